@@ -1,0 +1,37 @@
+"""ament_python package definition for intent_decision (also pip-installable)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "intent_decision"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*", "bench", "bench.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob("config/*.yaml")),
+        ("share/" + package_name + "/msg_docs", glob("msg_docs/*.md")),
+        ("share/" + package_name + "/checkpoints", glob("checkpoints/*.pt")),
+    ],
+    package_data={package_name: ["py.typed"]},
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="intent_decision maintainers",
+    maintainer_email="maintainers@users.noreply.github.com",
+    description="Integrated intention prediction and decision-making (spectrum attention net + PPO) for ROS 2.",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            "intent-decision = intent_decision.cli:main",
+            "sim_bridge_node = intent_decision.ros.sim_bridge_node:main",
+            "predictor_node = intent_decision.ros.predictor_node:main",
+            "planner_node = intent_decision.ros.planner_node:main",
+            "trainer_node = intent_decision.ros.trainer_node:main",
+        ],
+    },
+)
