@@ -1,0 +1,119 @@
+"""Vehicle table validation, state matrix, trajectory buffer, seeding and simple policies."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from intent_decision.features import (
+    InvalidTableError,
+    StateMatrixConfig,
+    TrajectoryBuffer,
+    empty_table,
+    state_matrix,
+    validate_table,
+)
+from intent_decision.features.vehicle_table import ID, PRESENCE, VX, X, Y
+from intent_decision.policies import ConstantPolicy, PolicySpecError, RandomPolicy, load_policy
+from intent_decision.seeding import (
+    TRAIN_SEED_BASE,
+    check_eval_seeds,
+    training_episode_seeds,
+)
+
+
+def table_with(rows: list[tuple[int, float, float]], n: int = 4) -> np.ndarray:
+    """Table with present vehicles (id, x, y), the first being the ego."""
+    table = empty_table(n)
+    for k, (vid, x, y) in enumerate(rows):
+        table[k, PRESENCE] = 1
+        table[k, ID] = vid
+        table[k, X] = x
+        table[k, Y] = y
+        table[k, VX] = 10.0 + vid
+    return table
+
+
+def test_validate_table_reasons():
+    good = table_with([(0, 0, 0), (3, 10, 4)])
+    validate_table(good)
+    cases = {
+        "shape": np.zeros((3, 5), np.float32),
+        "NaN": np.where(np.arange(good.size).reshape(good.shape) == 10, np.nan, good),
+        "duplicate": table_with([(0, 0, 0), (3, 1, 1), (3, 2, 2)]),
+        "ego": empty_table(3),
+        "zero rows": np.zeros((0, 8), np.float32),
+    }
+    for reason, bad in cases.items():
+        with pytest.raises(InvalidTableError) as err:
+            validate_table(bad)
+        assert "\n" not in str(err.value), reason
+
+
+def test_state_matrix_ego_absolute_others_relative():
+    cfg = StateMatrixConfig(position_scale=100.0, velocity_scale=20.0, origin_x=50.0)
+    table = table_with([(0, 60.0, 4.0), (2, 80.0, 8.0)])
+    s = state_matrix(table, cfg)
+    assert s.shape == (5, 7)
+    np.testing.assert_allclose(s[0, :5], [1, 0.1, 0.04, 0.5, 0.0], rtol=1e-6)
+    np.testing.assert_allclose(s[1, :5], [1, 0.2, 0.04, 2 / 20, 0.0], rtol=1e-6)
+    assert np.all(s[2:] == 0), "padding rows are zero"
+    batch = state_matrix(np.stack([table, table]), cfg)
+    np.testing.assert_array_equal(batch[1], s)
+
+
+def test_trajectory_buffer_order_masks_and_forgetting():
+    buf = TrajectoryBuffer(horizon=3)
+    buf.push(table_with([(0, 0, 0), (5, 1, 0)]))
+    buf.push(table_with([(0, 1, 0), (7, 9, 0)]))  # 5 missing at this step, 7 appears
+    buf.push(table_with([(0, 2, 0), (5, 3, 0), (7, 10, 0)]))
+    hist, mask = buf.histories([5, 7, 99])
+    assert hist.shape == (3, 3, 6)
+    np.testing.assert_array_equal(mask[0], [True, False, True])
+    np.testing.assert_array_equal(hist[0, [0, 2], 0], [1, 3])  # oldest first
+    np.testing.assert_array_equal(mask[1], [False, True, True])
+    assert not mask[2].any(), "unknown id is all missing"
+    # 5 then disappears for H steps and is forgotten
+    for k in range(3):
+        buf.push(table_with([(0, 3 + k, 0), (7, 11 + k, 0)]))
+    assert 5 not in buf and 7 in buf
+    hist, mask = buf.histories([7])
+    np.testing.assert_array_equal(hist[0, :, 0], [11, 12, 13])
+
+
+def test_trajectory_buffer_short_history_masked():
+    buf = TrajectoryBuffer(horizon=4)
+    buf.push(table_with([(0, 0, 0), (1, 5, 0)]))
+    _, mask = buf.histories([1])
+    np.testing.assert_array_equal(mask[0], [False, False, False, True])
+    buf.reset()
+    _, mask = buf.histories([1])
+    assert not mask.any()
+
+
+def test_eval_and_training_seeds_are_disjoint():
+    assert check_eval_seeds(10000, 3) == [10000, 10001, 10002]
+    with pytest.raises(ValueError):
+        check_eval_seeds(TRAIN_SEED_BASE - 1, 2)
+    with pytest.raises(ValueError):
+        check_eval_seeds(-1, 1)
+    seeds = training_episode_seeds(run_seed=1, env_index=0, count=1000)
+    assert min(seeds) >= TRAIN_SEED_BASE
+    assert seeds == training_episode_seeds(1, 0, 1000)
+    assert seeds != training_episode_seeds(1, 1, 1000)
+
+
+def test_simple_policies_and_specs():
+    table = table_with([(0, 0, 0)])
+    pol = RandomPolicy()
+    pol.reset(3)
+    first = [pol.act(table) for _ in range(20)]
+    pol.reset(3)
+    assert first == [pol.act(table) for _ in range(20)]
+    assert set(first) <= set(range(5))
+    assert ConstantPolicy().act(table) == 1
+    assert load_policy("idle", "straight_road").act(table) == 1
+    with pytest.raises(PolicySpecError):
+        load_policy("nonsense", "straight_road")
+    with pytest.raises(PolicySpecError):
+        load_policy("/nonexistent/model.pt", "straight_road")
