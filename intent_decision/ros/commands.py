@@ -1,0 +1,130 @@
+"""``intent-decision stack | record | replay``: the ROS 2 sub-commands."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("stack", help="run the 4-node ROS 2 stack in lockstep")
+    p.add_argument("--config", default=None, help="stack YAML (e.g. config/demo.yaml)")
+    p.add_argument("--scenario", default=None)
+    p.add_argument("--checkpoint", default=None, help="default checkpoints/<scenario>/ours.pt")
+    p.add_argument("--episodes", type=int, default=None)
+    p.add_argument("--seed", type=int, default=None, help="first evaluation seed")
+    p.add_argument("--bag", default=None, help="bag directory to record ('' = none)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--processes",
+        dest="processes",
+        action="store_true",
+        default=True,
+        help="one process per node (default)",
+    )
+    g.add_argument(
+        "--single-process",
+        dest="processes",
+        action="store_false",
+        help="all nodes in one process / executor",
+    )
+    p.set_defaults(func=_stack)
+
+    r = subparsers.add_parser("record", help="record the contract topics into a bag")
+    r.add_argument("out", help="bag directory to create")
+    r.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    r.add_argument("--duration", type=float, default=0.0, help="seconds (0 = until Ctrl-C)")
+    r.set_defaults(func=_record)
+
+    q = subparsers.add_parser("replay", help="evaluate (and republish) a recorded bag")
+    q.add_argument("bag")
+    q.add_argument("--checkpoint", default=None, help="predictor/planner checkpoint to score")
+    q.add_argument("--scenario", default=None)
+    q.add_argument("--republish", action="store_true", help="republish with recorded timing")
+    q.add_argument("--rate", type=float, default=1.0)
+    q.add_argument("--json", action="store_true", help="print the report as JSON")
+    q.set_defaults(func=_replay)
+
+
+def _stack(args: argparse.Namespace) -> int:
+    from intent_decision.ros.stack import run_stack
+
+    run_stack(
+        config_path=args.config,
+        scenario=args.scenario,
+        checkpoint=args.checkpoint,
+        episodes=args.episodes,
+        seed=args.seed,
+        bag=args.bag,
+        processes=args.processes,
+    )
+    return 0
+
+
+def record(out: str, storage: str = "mcap", duration: float = 0.0, stop=None) -> dict:
+    """Subscribe to every contract topic and write a bag; returns message counts."""
+    import time
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from intent_decision.ros import bags
+
+    writer = bags.BagWriter(out, storage)
+    rclpy.init()
+    node = rclpy.create_node("bag_recorder")
+    for topic, (type_name, qos) in bags.CONTRACT_TOPICS.items():
+        writer.add_topic(topic, type_name, qos)
+        node.create_subscription(
+            bags.msg_class(type_name),
+            topic,
+            lambda raw, t=topic: writer.write(t, raw),
+            qos,
+            raw=True,
+        )
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    end = time.monotonic() + duration if duration > 0 else float("inf")
+    try:
+        while rclpy.ok() and time.monotonic() < end and not (stop and stop.is_set()):
+            executor.spin_once(timeout_sec=0.05)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        writer.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return dict(writer.counts)
+
+
+def _record(args: argparse.Namespace) -> int:
+    counts = record(args.out, args.storage, args.duration)
+    print(f"wrote {args.out}: " + ", ".join(f"{t}={n}" for t, n in counts.items()))
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from intent_decision.ros.replay import analyse_bag, republish
+
+    rep = analyse_bag(args.bag, args.scenario, args.checkpoint, args.checkpoint)
+    if args.json:
+        print(json.dumps(rep, indent=2, default=str))
+    else:
+        for p in rep["problems"]:
+            print(f"problem: {p}")
+        for t in rep["unknown_topics"]:
+            print(f"unknown topic (ignored): {t}")
+        for ep in rep["episodes"]:
+            print(
+                f"episode seed {ep['seed']}: {ep['outcome']} t={ep['time']:.1f} s "
+                f"steps={ep['steps']}"
+            )
+        print("summary: " + json.dumps(rep["summary"], default=str))
+        if "prediction" in rep:
+            print("prediction: " + json.dumps(rep["prediction"]))
+        if "agreement" in rep:
+            print("planner agreement: " + json.dumps(rep["agreement"]))
+    if args.republish:
+        n = republish(args.bag, args.rate)
+        print(f"republished {n} messages")
+    return 0

@@ -1,0 +1,113 @@
+"""Pieces shared by the four nodes: drop counting + /diagnostics, parameters, main()."""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+
+from intent_decision.ros import contracts
+
+
+class DropCounter:
+    """Counts dropped messages per reason, logs them throttled, publishes /diagnostics."""
+
+    def __init__(self, node: Node, period_s: float = 1.0) -> None:
+        self.node = node
+        self.counts: Counter[str] = Counter()
+        self.extra: dict[str, object] = {}
+        self._pub = node.create_publisher(
+            contracts.DiagnosticArray, contracts.TOPIC_DIAGNOSTICS, contracts.QOS_DIAGNOSTICS
+        )
+        self._last_log: dict[str, float] = {}
+        self._dirty = True
+        self._timer = node.create_timer(
+            period_s, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
+
+    def drop(self, reason: str, message: str) -> None:
+        self.counts[reason] += 1
+        self._dirty = True
+        now = time.monotonic()
+        if now - self._last_log.get(reason, -1e9) >= 2.0:
+            self._last_log[reason] = now
+            self.node.get_logger().warning(
+                f"dropped message ({reason}, {self.counts[reason]} so far): {message}"
+            )
+        self.publish()
+
+    def publish(self) -> None:
+        stamp = self.node.get_clock().now().nanoseconds
+        self._pub.publish(
+            contracts.diagnostics_msg(self.node.get_name(), stamp, dict(self.counts), self.extra)
+        )
+        self._dirty = False
+
+
+class Throttle:
+    """True at most once per ``period_s`` (wall clock)."""
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self._last = -1e18
+
+    def __call__(self) -> bool:
+        now = time.monotonic()
+        if now - self._last >= self.period_s:
+            self._last = now
+            return True
+        return False
+
+
+def declare(
+    node: Node,
+    name: str,
+    default,
+    description: str,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    read_only: bool = False,
+):
+    """Declare a parameter with a descriptor (and a range for numbers); returns its value."""
+    kwargs: dict = {"description": description, "read_only": read_only}
+    if lo is not None and hi is not None:
+        if isinstance(default, bool):
+            pass
+        elif isinstance(default, int):
+            kwargs["integer_range"] = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+        elif isinstance(default, float):
+            kwargs["floating_point_range"] = [
+                FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)
+            ]
+    node.declare_parameter(name, default, ParameterDescriptor(**kwargs))
+    return node.get_parameter(name).value
+
+
+def run_node(factory: Callable[[], Node], args: list[str] | None = None, threads: int = 2) -> int:
+    """The demo_nodes_py main: init, spin, clean shutdown on Ctrl-C or external shutdown."""
+    rclpy.init(args=args if args is not None else sys.argv)
+    node = None
+    rc = 0
+    try:
+        node = factory()
+        executor = MultiThreadedExecutor(num_threads=threads)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:  # bad parameters / checkpoint: one line, exit 2
+        print(f"{exc}".splitlines()[0] if str(exc) else type(exc).__name__, file=sys.stderr)
+        rc = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return rc

@@ -1,0 +1,195 @@
+"""planner_node (lifecycle): vehicle states (+ intentions) -> maneuver (PPO policy).
+
+States and intentions are paired by ``header.stamp``. If the intentions for a state do not
+arrive within ``intention_timeout_s`` of wall time (the predictor is slow or silent) the
+maneuver is decided from the states alone (intentions ``None``) with a throttled warning,
+so the planner never hangs. A newer state supersedes an older one still waiting.
+The maneuver is stamped with the state's stamp so the bridge can pair it in lockstep.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.clock import Clock, ClockType
+from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
+from sensor_msgs.msg import Joy, PointCloud2
+from std_srvs.srv import Trigger
+
+from intent_decision.ros import contracts
+from intent_decision.ros.common import DropCounter, Throttle, declare, run_node
+
+
+class PlannerNode(LifecycleNode):
+    def __init__(self, **kwargs) -> None:
+        super().__init__("planner", **kwargs)
+        self.checkpoint = declare(self, "checkpoint", "", "agent checkpoint (.pt)")
+        self.scenario = declare(self, "scenario", "", "expected scenario ('' = any)")
+        self.stream_qos = declare(self, "stream_qos", "reliable", "reliable | sensor_data")
+        self.intention_timeout_s = declare(
+            self, "intention_timeout_s", 1.0, "wait for intentions [s]", lo=0.0, hi=60.0
+        )
+        self.agent = None
+        self._lock = threading.RLock()
+        self._active = False
+        self._pending: dict[int, tuple[float, object]] = {}  # stamp -> (arrival, StateMessage)
+        self._intentions: dict[int, object] = {}  # stamp -> IntentionMessage
+        self._decided: set[int] = set()
+        self._mono = contracts.StampMonotonicity()
+        self._warn = Throttle(2.0)
+        self.fallbacks = 0
+        self.decisions = 0
+        self.drops: DropCounter | None = None
+        self._handles = []
+
+    def on_configure(self, state: State) -> TransitionCallbackReturn:
+        from intent_decision.models.agent import IntentAgent
+
+        try:
+            self.agent = IntentAgent.load(self.checkpoint, self.scenario or None)
+        except (ValueError, OSError) as exc:
+            self.get_logger().error(f"cannot load checkpoint {self.checkpoint!r}: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        qos = contracts.stream_qos(self.stream_qos)
+        if self.drops is None:
+            self.drops = DropCounter(self)
+        self.pub = self.create_lifecycle_publisher(
+            Joy, contracts.TOPIC_MANEUVER, contracts.QOS_COMMAND
+        )
+        group = MutuallyExclusiveCallbackGroup()
+        self._handles = [
+            self.create_subscription(
+                PointCloud2, contracts.TOPIC_STATES, self._on_states, qos, callback_group=group
+            ),
+            self.create_subscription(
+                PointCloud2,
+                contracts.TOPIC_INTENTIONS,
+                self._on_intentions,
+                qos,
+                callback_group=group,
+            ),
+        ]
+        self._timer = self.create_timer(
+            0.002,
+            self._on_timer,
+            callback_group=group,
+            clock=Clock(clock_type=ClockType.STEADY_TIME),
+        )
+        self._srv = self.create_service(
+            Trigger, "~/reload", self._on_reload, callback_group=MutuallyExclusiveCallbackGroup()
+        )
+        self.get_logger().info(f"configured: {self.checkpoint}")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: State) -> TransitionCallbackReturn:
+        self._active = True
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: State) -> TransitionCallbackReturn:
+        self._active = False
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: State) -> TransitionCallbackReturn:
+        self._active = False
+        for h in self._handles:
+            self.destroy_subscription(h)
+        self._handles = []
+        self.destroy_timer(self._timer)
+        self.destroy_service(self._srv)
+        self.destroy_publisher(self.pub)
+        self.agent = None
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: State) -> TransitionCallbackReturn:
+        self._active = False
+        return TransitionCallbackReturn.SUCCESS
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_reload(self, request: Trigger.Request, response: Trigger.Response):
+        path = self.get_parameter("checkpoint").value
+        try:
+            with self._lock:
+                self.agent.reload(path)
+            response.success, response.message = True, f"reloaded {path}"
+        except (ValueError, OSError, AttributeError) as exc:
+            response.success, response.message = False, str(exc).splitlines()[0]
+        self.get_logger().info(f"reload: {response.message}")
+        return response
+
+    def _on_states(self, msg: PointCloud2) -> None:
+        if not self._active:
+            return
+        try:
+            sm = contracts.states_to_table(msg)
+            if sm.episode == 0 and sm.step == 0:
+                self._mono.reset()
+            self._mono.check(sm.stamp_ns)
+        except contracts.ContractError as exc:
+            self.drops.drop(exc.reason, str(exc))
+            return
+        with self._lock:
+            self._pending.clear()  # a newer state supersedes any older one
+            if not self.agent.use_intentions or sm.stamp_ns in self._intentions:
+                self._decide(sm, self._intentions.pop(sm.stamp_ns, None))
+            else:
+                self._pending[sm.stamp_ns] = (time.monotonic(), sm)
+            for s in [s for s in self._intentions if s < sm.stamp_ns]:
+                del self._intentions[s]
+
+    def _on_intentions(self, msg: PointCloud2) -> None:
+        if not self._active:
+            return
+        try:
+            im = contracts.msg_to_intentions(msg, self.agent.intention_dim)
+        except contracts.ContractError as exc:
+            self.drops.drop(exc.reason, str(exc))
+            return
+        with self._lock:
+            entry = self._pending.pop(im.stamp_ns, None)
+            if entry is not None:
+                self._decide(entry[1], im)
+            elif im.stamp_ns not in self._decided:
+                self._intentions[im.stamp_ns] = im
+                while len(self._intentions) > 50:
+                    del self._intentions[min(self._intentions)]
+
+    def _on_timer(self) -> None:
+        if not self._active or not self._pending:
+            return
+        now = time.monotonic()
+        with self._lock:
+            for stamp, (arrival, sm) in list(self._pending.items()):
+                if now - arrival >= self.intention_timeout_s:
+                    del self._pending[stamp]
+                    self.fallbacks += 1
+                    self.drops.extra["fallbacks_without_intentions"] = self.fallbacks
+                    if self._warn():
+                        self.get_logger().warning(
+                            f"no intentions for stamp {stamp} within "
+                            f"{self.intention_timeout_s} s: deciding from states alone "
+                            f"({self.fallbacks} so far)"
+                        )
+                    self._decide(sm, None)
+
+    def _decide(self, sm, im) -> None:
+        agent = self.agent
+        table = sm.padded(agent.n_svs)
+        intentions = None if im is None else im.for_table(table)
+        action = agent.act(table, intentions, deterministic=True)
+        self.pub.publish(contracts.maneuver_to_msg(action, sm.stamp_ns))
+        self.decisions += 1
+        self._decided.add(sm.stamp_ns)
+        if len(self._decided) > 200:
+            self._decided = set(sorted(self._decided)[-100:])
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(PlannerNode, args)
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main(sys.argv))

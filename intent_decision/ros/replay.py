@@ -1,0 +1,210 @@
+"""Evaluation from a bag alone: outcomes/metrics, predictor ADE/FDE, planner agreement."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from intent_decision.ros import bags, contracts
+
+
+def episode_results(events: list[dict]) -> list:
+    """EpisodeResult-like records of ``end`` events (evaluation's type when available)."""
+    out = []
+    for ev in sorted(events, key=lambda e: e["episode"]):
+        if ev.get("event") != "end" or ev.get("episode", -1) < 0:
+            continue
+        o = ev["outcome"]
+        fields = {
+            "seed": int(ev["seed"]),
+            "outcome": o,
+            "success": o == "success",
+            "collision": o == "collision",
+            "offroad": o == "offroad",
+            "timeout": o == "timeout",
+            "time": float(ev["time"]),
+            "return": float(ev["return"]),
+            "steps": int(ev["steps"]),
+        }
+        out.append(_make_result(fields))
+    return out
+
+
+def _make_result(fields: dict):
+    from intent_decision.evaluation.metrics import EpisodeResult
+
+    return EpisodeResult.from_outcome(
+        fields["seed"], fields["outcome"], fields["time"], fields["return"], fields["steps"]
+    )
+
+
+def summary_of(results: list, scenario: str, overrides: dict | None = None) -> dict:
+    """``evaluation.metrics.summarize`` over the results, as ``evaluate`` computes it."""
+    from intent_decision.evaluation.metrics import summarize
+    from intent_decision.scenarios import get_scenario
+
+    cfg = get_scenario(scenario).with_overrides(**(overrides or {}))
+    return dict(summarize(results, cfg.t_min, cfg.t_max))
+
+
+def _unused(results, scenario):  # pragma: no cover
+    try:
+        from intent_decision.evaluation import metrics
+        from intent_decision.scenarios import get_scenario
+
+        cfg = get_scenario(scenario)
+        t_min = getattr(cfg, "t_min", None)
+        t_max = getattr(cfg, "t_max", getattr(cfg, "duration", None))
+        return dict(metrics.summarize(results, t_min, t_max))
+    except ImportError:
+        n = max(1, len(results))
+        get = (lambda r, k: r[k]) if results and isinstance(results[0], dict) else getattr
+        return {
+            "episodes": len(results),
+            "success_rate": sum(get(r, "success") for r in results) / n,
+            "collision_rate": sum(get(r, "collision") for r in results) / n,
+            "mean_time": float(np.mean([get(r, "time") for r in results])) if results else 0.0,
+        }
+
+
+def analyse_bag(
+    path: str | Path,
+    scenario: str | None = None,
+    predictor_checkpoint: str | None = None,
+    planner_checkpoint: str | None = None,
+) -> dict:
+    """Everything that can be evaluated from a bag (never raises for a damaged bag)."""
+    contents = bags.read_bag(path)
+    report: dict = {
+        "problems": list(contents.problems),
+        "unknown_topics": list(contents.unknown_topics),
+        "counts": defaultdict(int),
+        "malformed": defaultdict(int),
+    }
+    events, states, maneuvers = [], [], {}
+    for rec in contents.records:
+        report["counts"][rec.topic] += 1
+        if rec.topic not in bags.CONTRACT_TOPICS:
+            continue
+        try:
+            msg = bags.deserialize(rec)
+            if rec.topic == contracts.TOPIC_EPISODE_EVENTS:
+                events.append(contracts.msg_to_event(msg))
+            elif rec.topic == contracts.TOPIC_STATES:
+                states.append(contracts.states_to_table(msg))
+            elif rec.topic == contracts.TOPIC_MANEUVER:
+                stamp, action = contracts.msg_to_maneuver(msg)
+                maneuvers[stamp] = action
+        except (contracts.ContractError, Exception) as exc:
+            report["malformed"][getattr(exc, "reason", type(exc).__name__)] += 1
+    report["counts"] = dict(report["counts"])
+    report["malformed"] = dict(report["malformed"])
+    if scenario is None:
+        starts = [e for e in events if e["event"] == "start" and "scenario" in e]
+        scenario = starts[0]["scenario"] if starts else "straight_road"
+    report["scenario"] = scenario
+    results = episode_results(events)
+    report["episodes"] = [r if isinstance(r, dict) else r.__dict__ for r in results]
+    report["summary"] = summary_of(results, scenario) if results else {}
+    report["states"] = len(states)
+    report["maneuvers"] = len(maneuvers)
+    if predictor_checkpoint:
+        report["prediction"] = prediction_errors(states, predictor_checkpoint, scenario)
+    if planner_checkpoint:
+        report["agreement"] = planner_agreement(states, maneuvers, planner_checkpoint, scenario)
+    return report
+
+
+def _episodes(states: list) -> list[list]:
+    eps: dict[int, list] = defaultdict(list)
+    for sm in sorted(states, key=lambda s: s.stamp_ns):
+        eps[sm.episode].append(sm)
+    return [sorted(v, key=lambda s: s.step) for _, v in sorted(eps.items())]
+
+
+def prediction_errors(states: list, checkpoint: str, scenario: str) -> dict:
+    """ADE/FDE [m] of decoded futures vs the positions recorded in the following states."""
+    from intent_decision.features.trajectory_buffer import TrajectoryBuffer
+    from intent_decision.models.agent import IntentAgent
+
+    agent = IntentAgent.load(checkpoint, scenario)
+    H = agent.horizon
+    ade, fde = [], []
+    for ep in _episodes(states):
+        buf = TrajectoryBuffer(H)
+        pos = [{int(r[1]): r[2:4] for r in sm.table} for sm in ep]
+        for k, sm in enumerate(ep):
+            table = sm.padded(agent.n_svs)
+            buf.push(table)
+            if k + H >= len(ep):
+                continue
+            hist, mask = agent.sv_histories(buf, table)
+            n = min(len(sm.table), 1 + agent.n_svs) - 1
+            if n == 0:
+                continue
+            fut = agent.decode_trajectories(hist[:n], mask[:n])
+            for j, vid in enumerate(sm.table[1 : 1 + n, 1].astype(int)):
+                truth = [pos[k + 1 + h].get(int(vid)) for h in range(H)]
+                if any(t is None for t in truth):
+                    continue
+                err = np.linalg.norm(fut[j] - np.array(truth), axis=1)
+                ade.append(float(err.mean()))
+                fde.append(float(err[-1]))
+    return {
+        "samples": len(ade),
+        "ade_m": float(np.mean(ade)) if ade else float("nan"),
+        "fde_m": float(np.mean(fde)) if fde else float("nan"),
+    }
+
+
+def planner_agreement(states: list, maneuvers: dict, checkpoint: str, scenario: str) -> dict:
+    """Share of recorded maneuvers the checkpoint (with its own predictor) reproduces."""
+    from intent_decision.features.trajectory_buffer import TrajectoryBuffer
+    from intent_decision.models.agent import IntentAgent
+
+    agent = IntentAgent.load(checkpoint, scenario)
+    same = total = 0
+    for ep in _episodes(states):
+        buf = TrajectoryBuffer(agent.horizon)
+        for sm in ep:
+            table = sm.padded(agent.n_svs)
+            buf.push(table)
+            if sm.stamp_ns not in maneuvers:
+                continue
+            hist, mask = agent.sv_histories(buf, table)
+            action = agent.act(table, agent.predict_intentions(hist, mask))
+            same += int(action == maneuvers[sm.stamp_ns])
+            total += 1
+    return {"compared": total, "agreement": same / total if total else float("nan")}
+
+
+def republish(path: str | Path, rate: float = 1.0) -> int:
+    """Publish a bag's topics with their recorded timing (scaled by ``rate``); returns count."""
+    import time
+
+    import rclpy
+
+    contents = bags.read_bag(path)
+    rclpy.init()
+    node = rclpy.create_node("bag_replay")
+    try:
+        pubs = {
+            t: node.create_publisher(
+                bags.msg_class(ty), t, contents.qos.get(t, contracts.QOS_RELIABLE)
+            )
+            for t, ty in contents.types.items()
+        }
+        time.sleep(1.0)  # discovery
+        if not contents.records:
+            return 0
+        t0_bag, t0 = contents.records[0].timestamp_ns, time.monotonic()
+        for rec in contents.records:
+            due = t0 + (rec.timestamp_ns - t0_bag) / 1e9 / rate
+            time.sleep(max(0.0, due - time.monotonic()))
+            pubs[rec.topic].publish(rec.raw)
+        return len(contents.records)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()

@@ -1,0 +1,263 @@
+"""sim_bridge_node: runs a scenario, publishes vehicle states + /clock, applies maneuvers.
+
+Modes:
+
+* ``lockstep`` (deterministic): publish state k, wait for the maneuver stamped with state
+  k's stamp, step. A maneuver not arriving within ``deadline_s`` -> IDLE, counted.
+* ``realtime``: one step per ``1 / policy_frequency`` s of wall time; the maneuver
+  answering the current state is used if it arrives within ``min(deadline_s, period)``,
+  else IDLE (counted).
+
+Sim time: ``/clock`` starts at 1 s and advances by exactly ``1 / policy_frequency`` per
+published state over the whole run (never reset between episodes), so stamps are unique
+and increasing and every node can pair messages by stamp.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Image, Joy, PointCloud2
+from std_msgs.msg import String
+
+from intent_decision.policies import IDLE
+from intent_decision.ros import contracts
+from intent_decision.ros.common import DropCounter, declare
+
+START_NS = 1_000_000_000
+MODES = ("lockstep", "realtime")
+
+
+class SimBridgeNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__("sim_bridge", **kwargs)
+        self.scenario = declare(self, "scenario", "straight_road", "scenario name (make_env)")
+        self.episodes = declare(self, "episodes", 3, "episodes to run", lo=1, hi=100000)
+        self.seed = declare(self, "seed", 0, "first evaluation seed", lo=0, hi=999999)
+        self.mode = declare(self, "mode", "lockstep", "lockstep | realtime")
+        self.deadline_s = declare(
+            self, "deadline_s", 5.0, "wait for a maneuver before IDLE [s]", lo=0.001, hi=3600.0
+        )
+        self.publish_frames = declare(self, "publish_frames", False, "publish rendered frames")
+        self.stream_qos = declare(self, "stream_qos", "reliable", "reliable | sensor_data")
+        self.wait_subscribers = declare(
+            self, "wait_for_subscribers", 1, "states subscribers to wait for", lo=0, hi=100
+        )
+        self.start_timeout_s = declare(
+            self, "start_timeout_s", 30.0, "max wait for subscribers [s]", lo=0.0, hi=3600.0
+        )
+        self.overrides = declare(self, "overrides", "{}", "JSON ScenarioConfig overrides")
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        from intent_decision.seeding import check_eval_seeds
+
+        self.seeds = check_eval_seeds(int(self.seed), int(self.episodes))
+        qos = contracts.stream_qos(self.stream_qos)
+        self.pub_states = self.create_publisher(PointCloud2, contracts.TOPIC_STATES, qos)
+        self.pub_clock = self.create_publisher(Clock, contracts.TOPIC_CLOCK, contracts.QOS_CLOCK)
+        self.pub_events = self.create_publisher(
+            String, contracts.TOPIC_EPISODE_EVENTS, contracts.QOS_EVENTS
+        )
+        self.pub_frames = (
+            self.create_publisher(Image, contracts.TOPIC_FRAMES, contracts.QOS_SENSOR)
+            if self.publish_frames
+            else None
+        )
+        self.drops = DropCounter(self)
+        self._cv = threading.Condition()
+        self._answers: dict[int, int] = {}
+        self._awaited: int | None = None
+        self.deadline_misses = 0
+        self.unmatched = 0
+        self.results: list[dict] = []
+        self.done = threading.Event()
+        self.create_subscription(
+            Joy,
+            contracts.TOPIC_MANEUVER,
+            self._on_maneuver,
+            contracts.QOS_COMMAND,
+            callback_group=MutuallyExclusiveCallbackGroup(),
+        )
+        self._thread = threading.Thread(target=self._run_safe, daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ maneuvers
+    def _on_maneuver(self, msg: Joy) -> None:
+        try:
+            stamp, action = contracts.msg_to_maneuver(msg)
+        except contracts.ContractError as exc:
+            self.drops.drop(exc.reason, str(exc))
+            return
+        with self._cv:
+            if stamp == self._awaited:
+                self._answers[stamp] = action
+                self._cv.notify_all()
+            else:
+                self.unmatched += 1
+
+    def _wait_answer(self, stamp: int, timeout: float) -> int | None:
+        end = time.monotonic() + timeout
+        with self._cv:
+            while stamp not in self._answers:
+                left = end - time.monotonic()
+                if left <= 0 or self.done.is_set():
+                    return None
+                self._cv.wait(left)
+            return self._answers.pop(stamp)
+
+    # ------------------------------------------------------------------ episode loop
+    def _run_safe(self) -> None:
+        try:
+            self._run()
+        except Exception as exc:
+            self.get_logger().error(f"bridge failed: {type(exc).__name__}: {exc}")
+        finally:
+            self.done.set()
+
+    def _wait_for_subscribers(self) -> None:
+        end = time.monotonic() + self.start_timeout_s
+        while time.monotonic() < end and not self.done.is_set():
+            if self.pub_states.get_subscription_count() >= self.wait_subscribers and (
+                self.wait_subscribers == 0 or self.count_publishers(contracts.TOPIC_MANEUVER)
+            ):
+                time.sleep(0.3)  # let discovery settle on both sides
+                return
+            time.sleep(0.05)
+        self.get_logger().warning("starting without all expected subscribers")
+
+    def _publish_state(self, table: np.ndarray, stamp: int, episode: int, step: int) -> None:
+        self.pub_clock.publish(Clock(clock=contracts.ns_to_stamp(stamp)))
+        self.pub_states.publish(contracts.table_to_states(table, stamp, episode, step))
+
+    def _event(self, **event) -> None:
+        self.pub_events.publish(contracts.event_to_msg(event))
+
+    def _run(self) -> None:
+        import json
+
+        from intent_decision.scenarios import get_scenario, make_env
+
+        overrides = json.loads(self.overrides or "{}")
+        cfg = get_scenario(self.scenario).with_overrides(**overrides)
+        period_ns = round(1e9 / cfg.policy_frequency)
+        env = make_env(
+            self.scenario, render_mode="rgb_array" if self.publish_frames else None, **overrides
+        )
+        self.pub_clock.publish(Clock(clock=contracts.ns_to_stamp(START_NS - period_ns)))
+        self._wait_for_subscribers()
+        stamp = START_NS - period_ns
+        period_s = period_ns / 1e9
+        try:
+            for episode, seed in enumerate(self.seeds):
+                obs, info = env.reset(seed=seed)
+                self._event(
+                    event="start",
+                    episode=episode,
+                    seed=seed,
+                    scenario=self.scenario,
+                    stamp_ns=stamp + period_ns,
+                )
+                step, ret, misses_before = 0, 0.0, self.deadline_misses
+                while True:
+                    stamp += period_ns
+                    t0 = time.monotonic()
+                    with self._cv:
+                        self._awaited = stamp
+                    self._publish_state(obs, stamp, episode, step)
+                    if self.pub_frames is not None:
+                        self.pub_frames.publish(contracts.frame_to_image(env.render(), stamp))
+                    timeout = (
+                        self.deadline_s
+                        if self.mode == "lockstep"
+                        else min(self.deadline_s, period_s)
+                    )
+                    action = self._wait_answer(stamp, timeout)
+                    if self.done.is_set():
+                        return
+                    if action is None:
+                        action = IDLE
+                        self.deadline_misses += 1
+                        self.drops.extra["deadline_misses"] = self.deadline_misses
+                        self.get_logger().warning(
+                            f"no maneuver for stamp {stamp} within {timeout:.3f} s: IDLE"
+                        )
+                    obs, reward, terminated, truncated, info = env.step(action)
+                    ret += float(reward)
+                    self._event(
+                        event="step",
+                        episode=episode,
+                        step=step,
+                        stamp_ns=stamp,
+                        action=int(action),
+                        reward=float(reward),
+                        terminated=bool(terminated),
+                        truncated=bool(truncated),
+                    )
+                    step += 1
+                    if self.mode == "realtime":
+                        time.sleep(max(0.0, period_s - (time.monotonic() - t0)))
+                    if terminated or truncated:
+                        break
+                # the terminal state (future of the last step; nobody needs to answer it)
+                stamp += period_ns
+                with self._cv:
+                    self._awaited = None
+                self._publish_state(obs, stamp, episode, step)
+                outcome = info.get("outcome") or ("timeout" if truncated else "collision")
+                result = {
+                    "event": "end",
+                    "episode": episode,
+                    "seed": seed,
+                    "outcome": outcome,
+                    "time": float(info.get("time", step * period_s)),
+                    "return": ret,
+                    "steps": step,
+                    "stamp_ns": stamp,
+                    "deadline_misses": self.deadline_misses - misses_before,
+                }
+                self.results.append(result)
+                self.pub_events.publish(contracts.event_to_msg(result))
+                self.get_logger().info(
+                    f"episode {episode} (seed {seed}): {outcome} after {step} steps, "
+                    f"t={result['time']:.1f} s, return {ret:.3f}"
+                )
+            self._event(event="end", episode=-1, outcome="run_complete", episodes=len(self.seeds))
+        finally:
+            env.close()
+        time.sleep(0.5)  # let reliable events drain before shutdown
+
+
+def main(args: list[str] | None = None) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SimBridgeNode()
+        executor = MultiThreadedExecutor(num_threads=2)
+        executor.add_node(node)
+        while rclpy.ok() and not node.done.is_set():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        print(str(exc).splitlines()[0], flush=True)
+        return 2
+    finally:
+        if node is not None:
+            node.done.set()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main(sys.argv))

@@ -1,0 +1,319 @@
+"""Bring-up of the four nodes (no ros2 launch): processes by default, or one executor.
+
+The supervisor (this process) drives the predictor/planner/trainer through their lifecycle
+(configure -> activate over ``lifecycle_msgs/srv/ChangeState``), records the contract
+topics into a bag, starts the bridge last, prints each episode's outcome and the summary,
+and shuts everything down.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import yaml
+
+from intent_decision.ros import contracts
+
+NODES = ("predictor", "planner", "trainer")
+CONSOLE = {
+    "sim_bridge": "intent_decision.ros.sim_bridge_node",
+    "predictor": "intent_decision.ros.predictor_node",
+    "planner": "intent_decision.ros.planner_node",
+    "trainer": "intent_decision.ros.trainer_node",
+}
+
+
+def default_checkpoint(scenario: str) -> Path:
+    return Path("checkpoints") / scenario / "ours.pt"
+
+
+def make_untrained_checkpoint(path: str | Path, scenario: str, seed: int = 0) -> Path:
+    """A freshly initialised agent checkpoint (stand-in until trained weights ship)."""
+    import torch
+
+    from intent_decision.learning.baselines import _state_matrix_config
+    from intent_decision.models.checkpoint import save_checkpoint
+    from intent_decision.models.networks import IntentModel, ModelConfig
+    from intent_decision.scenarios import get_scenario
+
+    torch.manual_seed(seed)
+    model = IntentModel(ModelConfig(n_svs=int(get_scenario(scenario).n_svs)))
+    return save_checkpoint(
+        path,
+        model,
+        scenario=scenario,
+        method="ours",
+        state_matrix=_state_matrix_config(scenario),
+        training={"note": "untrained (random init) stand-in"},
+    )
+
+
+def load_stack_config(path: str | None) -> dict:
+    """The ``stack:`` section plus per-node ``ros__parameters`` of a demo-style YAML."""
+    if not path:
+        return {}
+    data = yaml.safe_load(Path(path).read_text()) or {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a mapping")
+    return data
+
+
+def _params_file(config: dict, overrides: dict[str, dict], out: Path) -> Path:
+    """Write a ROS params YAML (node: ros__parameters) merging config and overrides."""
+    params: dict[str, dict] = {}
+    for node in ("sim_bridge", *NODES):
+        p = dict((config.get(node) or {}).get("ros__parameters", {}))
+        p.update(overrides.get(node, {}))
+        params[node] = {"ros__parameters": p}
+    out.write_text(yaml.safe_dump(params))
+    return out
+
+
+class Supervisor:
+    """Lifecycle client + recorder + event listener, in its own node."""
+
+    def __init__(self, node, bag_writer=None) -> None:
+        from lifecycle_msgs.srv import ChangeState
+        from std_msgs.msg import String
+
+        from intent_decision.ros import bags
+
+        self.node = node
+        self.results: list[dict] = []
+        self.run_complete = threading.Event()
+        self.bag = bag_writer
+        self._bag_lock = threading.Lock()
+        self._clients = {n: node.create_client(ChangeState, f"/{n}/change_state") for n in NODES}
+        node.create_subscription(
+            String, contracts.TOPIC_EPISODE_EVENTS, self._on_event, contracts.QOS_EVENTS
+        )
+        if bag_writer is not None:
+            for topic, (type_name, qos) in bags.CONTRACT_TOPICS.items():
+                bag_writer.add_topic(topic, type_name, qos)
+                node.create_subscription(
+                    bags.msg_class(type_name),
+                    topic,
+                    lambda raw, t=topic: self._record(t, raw),
+                    qos,
+                    raw=True,
+                )
+
+    def _record(self, topic: str, raw: bytes) -> None:
+        with self._bag_lock:
+            if self.bag is not None:
+                self.bag.write(topic, raw)
+
+    def close_bag(self) -> None:
+        with self._bag_lock:
+            if self.bag is not None:
+                self.bag.close()
+                self.bag = None
+
+    def _on_event(self, msg) -> None:
+        try:
+            ev = contracts.msg_to_event(msg)
+        except contracts.ContractError:
+            return
+        if ev["event"] != "end":
+            return
+        if ev.get("outcome") == "run_complete":
+            self.run_complete.set()
+            return
+        if any(r["episode"] == ev["episode"] for r in self.results):
+            return
+        self.results.append(ev)
+        print(
+            f"episode {ev['episode']:3d}  seed {ev['seed']:6d}  {ev['outcome']:9s}  "
+            f"t={ev['time']:6.1f} s  steps={ev['steps']:4d}  return={ev['return']:8.3f}",
+            flush=True,
+        )
+
+    def transition(self, node: str, label: str, timeout: float = 60.0) -> bool:
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+
+        ids = {
+            "configure": Transition.TRANSITION_CONFIGURE,
+            "activate": Transition.TRANSITION_ACTIVATE,
+            "deactivate": Transition.TRANSITION_DEACTIVATE,
+            "cleanup": Transition.TRANSITION_CLEANUP,
+        }
+        client = self._clients[node]
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise RuntimeError(f"{node}: lifecycle service not available after {timeout} s")
+        req = ChangeState.Request()
+        req.transition.id = ids[label]
+        future = client.call_async(req)
+        end = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < end:
+            time.sleep(0.01)
+        return bool(future.done() and future.result().success)
+
+
+def summarize_results(results: list[dict], scenario: str) -> dict:
+    """The evaluation summary of end events (the same summarize as ``evaluate``)."""
+    from intent_decision.ros.replay import episode_results, summary_of
+
+    return summary_of(episode_results(results), scenario)
+
+
+def run_stack(
+    *,
+    config_path: str | None = None,
+    scenario: str | None = None,
+    checkpoint: str | None = None,
+    episodes: int | None = None,
+    seed: int | None = None,
+    bag: str | None = None,
+    processes: bool = True,
+    domain_id: int | None = None,
+    bridge_overrides: dict | None = None,
+    quiet: bool = False,
+    timeout_s: float = 3600.0,
+) -> dict:
+    """Run the closed loop; returns ``{"results": [...], "summary": {...}, "bag": path}``."""
+    import rclpy
+    from rclpy.executors import MultiThreadedExecutor
+
+    from intent_decision.ros import bags
+
+    config = load_stack_config(config_path)
+    stack_cfg = dict(config.get("stack") or {})
+    scenario = scenario or stack_cfg.get("scenario", "straight_road")
+    episodes = int(episodes if episodes is not None else stack_cfg.get("episodes", 3))
+    seed = int(seed if seed is not None else stack_cfg.get("seed", 0))
+    bag = bag if bag is not None else stack_cfg.get("bag")
+    ckpt = checkpoint or stack_cfg.get("checkpoint") or str(default_checkpoint(scenario))
+    ckpt_path = Path(ckpt)
+    if not ckpt_path.is_file():
+        if checkpoint:
+            raise FileNotFoundError(f"checkpoint not found: {checkpoint}")
+        ckpt_path = Path("runs") / "stack" / scenario / "untrained.pt"
+        if not ckpt_path.is_file():
+            make_untrained_checkpoint(ckpt_path, scenario)
+        print(
+            f"note: {ckpt} not found; using an untrained stand-in checkpoint {ckpt_path}",
+            flush=True,
+        )
+    from intent_decision.models.checkpoint import load_checkpoint
+
+    load_checkpoint(ckpt_path, scenario)  # fail early with a one-line mismatch error
+    run_dir = Path("runs") / "stack" / time.strftime("%Y%m%d-%H%M%S")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    overrides = {
+        "sim_bridge": {
+            "scenario": scenario,
+            "episodes": episodes,
+            "seed": seed,
+            "mode": "lockstep",
+            "wait_for_subscribers": 2,
+            "overrides": json.dumps(bridge_overrides or {}),
+        },
+        "predictor": {"checkpoint": str(ckpt_path), "scenario": scenario, "use_sim_time": True},
+        "planner": {"checkpoint": str(ckpt_path), "scenario": scenario, "use_sim_time": True},
+        "trainer": {
+            "checkpoint": str(ckpt_path),
+            "scenario": scenario,
+            "use_sim_time": True,
+            "output_dir": str(run_dir / "trainer"),
+        },
+    }
+    params = _params_file(config, overrides, run_dir / "params.yaml")
+    env = dict(os.environ)
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.update(
+        {k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE") if k in env}
+    )
+    if bag is None:
+        bag = str(run_dir / "bag")
+    bag_writer = bags.BagWriter(bag) if bag else None
+    procs: list[subprocess.Popen] = []
+    rclpy.init(args=["--ros-args", "--params-file", str(params)])
+    sup_node = rclpy.create_node("stack_supervisor")
+    sup = Supervisor(sup_node, bag_writer)
+    executor = MultiThreadedExecutor(num_threads=4)
+    executor.add_node(sup_node)
+    in_proc = []
+    spin = threading.Thread(target=executor.spin, daemon=True)
+
+    def start(name: str) -> None:
+        if processes:
+            cmd = [sys.executable, "-m", CONSOLE[name], "--ros-args", "--params-file", str(params)]
+            log = open(run_dir / f"{name}.log", "w")  # noqa: SIM115
+            procs.append(subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT))
+        else:
+            import importlib
+
+            mod = importlib.import_module(CONSOLE[name])
+            cls = {
+                "sim_bridge": "SimBridgeNode",
+                "predictor": "PredictorNode",
+                "planner": "PlannerNode",
+                "trainer": "TrainerNode",
+            }[name]
+            node = getattr(mod, cls)()
+            in_proc.append(node)
+            executor.add_node(node)
+
+    t_start = time.monotonic()
+    try:
+        spin.start()
+        for name in NODES:
+            start(name)
+        for name in NODES:
+            for label in ("configure", "activate"):
+                if not sup.transition(name, label):
+                    raise RuntimeError(f"{name}: lifecycle {label} failed (see {run_dir})")
+        if not quiet:
+            print(
+                f"stack: {scenario}, {episodes} episodes from seed {seed}, "
+                f"checkpoint {ckpt_path}, lockstep",
+                flush=True,
+            )
+        start("sim_bridge")
+        end = time.monotonic() + timeout_s
+        while not sup.run_complete.is_set() and time.monotonic() < end:
+            if processes and procs[-1].poll() is not None and not sup.run_complete.wait(2.0):
+                raise RuntimeError(f"sim_bridge exited early (see {run_dir}/sim_bridge.log)")
+            time.sleep(0.05)
+        if not sup.run_complete.is_set():
+            raise RuntimeError(f"stack timed out after {timeout_s} s")
+        time.sleep(0.3)
+    finally:
+        for p in reversed(procs):
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        sup.close_bag()
+        executor.shutdown(timeout_sec=1.0)
+        for node in in_proc:
+            if hasattr(node, "done"):
+                node.done.set()
+            node.destroy_node()
+        sup_node.destroy_node()
+        rclpy.try_shutdown()
+    results = sorted(sup.results, key=lambda r: r["episode"])
+    summary = summarize_results(results, scenario)
+    if not quiet:
+        print(
+            f"summary ({len(results)} episodes, {time.monotonic() - t_start:.1f} s wall): "
+            + ", ".join(
+                f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in summary.items()
+            ),
+            flush=True,
+        )
+        print(f"bag: {bag}", flush=True)
+    return {"results": results, "summary": summary, "bag": bag, "run_dir": str(run_dir)}

@@ -1,0 +1,85 @@
+"""Contracts: table/intentions/maneuver <-> messages round trips and one-line rejections."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import Joy, PointField
+
+from intent_decision.features.vehicle_table import empty_table
+from intent_decision.ros import contracts as c
+
+
+def _table(n=8, present=5, seed=0):
+    rng = np.random.default_rng(seed)
+    t = empty_table(n)
+    t[:present, 0] = 1.0
+    t[:present, 1] = [0, *rng.choice(np.arange(1, 100), present - 1, replace=False)]
+    t[:present, 2:6] = rng.normal(0, 30, (present, 4)).astype(np.float32)
+    psi = rng.uniform(-np.pi, np.pi, present)
+    t[:present, 6], t[:present, 7] = np.sin(psi), np.cos(psi)
+    return t
+
+
+def test_states_round_trip_is_bit_exact():
+    t = _table()
+    msg = c.table_to_states(t, 1_200_000_000, episode=3, step=7)
+    sm = c.states_to_table(msg)
+    assert (sm.stamp_ns, sm.episode, sm.step) == (1_200_000_000, 3, 7)
+    assert sm.table.shape == (5, 8)
+    np.testing.assert_array_equal(sm.padded(8), t)
+
+
+def test_intentions_and_maneuver_round_trip():
+    ids = np.array([4, 9, 2])
+    vec = np.arange(3 * 6, dtype=np.float32).reshape(3, 6) / 7
+    im = c.msg_to_intentions(c.intentions_to_msg(ids, vec, 5), dim=6)
+    assert im.stamp_ns == 5
+    np.testing.assert_array_equal(im.intentions, vec)
+    table = empty_table(4)
+    table[:3, 0] = 1
+    table[:3, 1] = [0, 9, 4]
+    m = im.for_table(table)
+    np.testing.assert_array_equal(m[0], vec[1])
+    np.testing.assert_array_equal(m[1], vec[0])
+    assert not m[2:].any()
+    empty = c.msg_to_intentions(c.intentions_to_msg([], np.zeros((0, 6)), 5), dim=6)
+    assert empty.intentions.shape == (0, 6)
+    for a in range(5):
+        assert c.msg_to_maneuver(c.maneuver_to_msg(a, 77)) == (77, a)
+
+
+def _bad(kind):
+    msg = c.table_to_states(_table(), 10, 0, 0)
+    if kind == "field_layout":
+        msg.fields = [PointField(name="x", offset=0, datatype=PointField.FLOAT32, count=1)]
+    elif kind == "non_finite":
+        rec = np.frombuffer(bytes(msg.data), dtype=c.STATE_DTYPE).copy()
+        rec["vx"][2] = np.nan
+        msg.data = rec.tobytes()
+    elif kind == "duplicate_ids":
+        rec = np.frombuffer(bytes(msg.data), dtype=c.STATE_DTYPE).copy()
+        rec["id"][2] = rec["id"][1]
+        msg.data = rec.tobytes()
+    elif kind == "zero_vehicles":
+        msg.width, msg.row_step, msg.data = 0, 0, b""
+    return msg
+
+
+@pytest.mark.parametrize("kind", ["field_layout", "non_finite", "duplicate_ids", "zero_vehicles"])
+def test_malformed_states_raise_one_line(kind):
+    with pytest.raises(c.ContractError) as err:
+        c.states_to_table(_bad(kind))
+    assert err.value.reason == kind
+    assert "\n" not in str(err.value)
+
+
+def test_bad_maneuver_and_backwards_stamp():
+    bad = Joy(buttons=[1, 1, 0, 0, 0])
+    with pytest.raises(c.ContractError, match="exactly one"):
+        c.msg_to_maneuver(bad)
+    mono = c.StampMonotonicity()
+    mono.check(5)
+    with pytest.raises(c.ContractError) as err:
+        mono.check(4)
+    assert err.value.reason == "stamp_backwards"
