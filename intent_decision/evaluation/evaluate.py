@@ -1,0 +1,115 @@
+"""Evaluation harness: run a policy on a scenario's evaluation seeds and score it.
+
+Deterministic by construction: episode ``k`` is reset with seed ``seed + k`` (checked to
+lie in the evaluation range by :func:`intent_decision.seeding.check_eval_seeds`) and the
+policy is reset with the same seed, so the same seeds and policy give identical numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import time as _time
+from pathlib import Path
+from typing import Any
+
+import gymnasium
+from tqdm import tqdm
+
+from intent_decision.evaluation.metrics import (
+    TABLE_HEADER,
+    EpisodeResult,
+    summarize,
+    table_row,
+)
+from intent_decision.policies import Policy, load_policy
+from intent_decision.scenarios import get_scenario, make_env
+from intent_decision.seeding import check_eval_seeds
+
+
+def run_episode(env: gymnasium.Env, policy: Policy, seed: int) -> EpisodeResult:
+    """Run one episode of ``env`` reset with ``seed`` (policy reset with it too)."""
+    table, info = env.reset(seed=int(seed))
+    policy.reset(int(seed))
+    total, steps = 0.0, 0
+    while True:
+        table, reward, terminated, truncated, info = env.step(int(policy.act(table)))
+        total += float(reward)
+        steps += 1
+        if terminated or truncated:
+            break
+    outcome = info.get("outcome") or ("timeout" if truncated else "collision")
+    return EpisodeResult.from_outcome(seed, outcome, float(info["time"]), total, steps)
+
+
+def evaluate(
+    scenario: str,
+    policy: str | Policy,
+    episodes: int = 100,
+    seed: int = 10000,
+    progress: bool = True,
+    out: str | Path | None = None,
+    method: str | None = None,
+    **env_overrides: Any,
+) -> dict[str, Any]:
+    """Evaluate ``policy`` on ``episodes`` episodes of ``scenario`` seeded ``seed..``.
+
+    :param policy: a :class:`~intent_decision.policies.Policy` or a spec for
+        :func:`~intent_decision.policies.load_policy` (``random``, ``idle``, ``.pt``, ``.zip``).
+    :param out: if given, write the result JSON there and the markdown row next to it
+        (same path with ``.md``).
+    :param method: name for the table row (default: the policy's name).
+    :param env_overrides: passed to :func:`~intent_decision.scenarios.make_env`.
+    :returns: dict with ``scenario``, ``policy``, ``method``, ``seeds`` (first, count),
+        ``summary`` (see :func:`~intent_decision.evaluation.metrics.summarize`),
+        ``episodes`` (per-episode dicts) and ``table_row``.
+    :raises ValueError: unknown scenario, bad seeds, unknown policy spec.
+    """
+    config = get_scenario(scenario).with_overrides(**env_overrides)
+    seeds = check_eval_seeds(int(seed), int(episodes))
+    spec = policy if isinstance(policy, str) else getattr(policy, "name", type(policy).__name__)
+    pol = load_policy(policy, scenario) if isinstance(policy, str) else policy
+    method = method or str(getattr(pol, "name", spec))
+    env = make_env(scenario, **env_overrides)
+    results: list[EpisodeResult] = []
+    started = _time.perf_counter()
+    try:
+        for s in tqdm(seeds, desc=f"{scenario}/{method}", disable=not progress, unit="ep"):
+            results.append(run_episode(env, pol, s))
+    finally:
+        env.close()
+    wall = _time.perf_counter() - started
+    summary = summarize(results, config.t_min, config.t_max)
+    report: dict[str, Any] = {
+        "scenario": scenario,
+        "policy": str(spec),
+        "method": method,
+        "seeds": {"first": int(seed), "count": int(episodes)},
+        "overrides": {k: _jsonable(v) for k, v in env_overrides.items()},
+        "summary": summary,
+        "episodes": [r.to_dict() for r in results],
+        "table_row": table_row(method, summary),
+    }
+    if out is not None:
+        write_report(report, out)
+    report["wall_s"] = wall  # not written: keeps the JSON identical between runs
+    return report
+
+
+def write_report(report: dict[str, Any], out: str | Path) -> Path:
+    """Write ``report`` as JSON to ``out`` and its Table II row to ``out`` with ``.md``."""
+    path = Path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = {k: v for k, v in report.items() if k != "wall_s"}
+    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    path.with_suffix(".md").write_text(
+        f"{report['scenario']}\n\n{TABLE_HEADER}\n{report['table_row']}\n"
+    )
+    return path
+
+
+def _jsonable(value: Any) -> Any:
+    try:
+        json.dumps(value)
+        return value
+    except TypeError:
+        return repr(value)

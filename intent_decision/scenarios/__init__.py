@@ -1,0 +1,78 @@
+"""The four evaluation scenarios (highway-env 1.12.1), the ground truth of every number.
+
+``make_env(name)`` builds a scenario; each is also a gymnasium id
+``intent_decision/<name>-v0``. Observation: the vehicle table ``(1 + 8, 8)`` float32
+(see :mod:`intent_decision.features.vehicle_table`). Action: ``Discrete(5)`` in the
+paper's order 0 LANE_LEFT, 1 IDLE, 2 LANE_RIGHT, 3 FASTER, 4 SLOWER. ``info`` carries
+``outcome`` (None/"success"/"collision"/"offroad"/"timeout"), ``time`` [s],
+``reward_terms``, ``crashed``, ``on_road``.
+
+Step cost, random policy, 1 CPU core of a shared 2-core machine (policy 5 Hz, simulation
+15 Hz; resets included):
+
+===============  ===========
+scenario         steps/s
+===============  ===========
+straight_road    STEPS_STRAIGHT
+intersection_v0  STEPS_I0
+intersection_v1  STEPS_I1
+roundabout       STEPS_RB
+===============  ===========
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+
+from intent_decision.scenarios.config import (
+    SCENARIOS,
+    ScenarioConfig,
+    get_scenario,
+    scenario_names,
+)
+
+__all__ = [
+    "SCENARIOS",
+    "ScenarioConfig",
+    "get_scenario",
+    "gym_id",
+    "make_env",
+    "scenario_names",
+]
+
+
+def gym_id(name: str) -> str:
+    """The gymnasium id of scenario ``name`` (``intent_decision/<name>-v0``)."""
+    get_scenario(name)
+    return f"intent_decision/{name}-v0"
+
+
+def make_env(name: str, render_mode: str | None = None, **overrides: Any) -> gymnasium.Env:
+    """Build scenario ``name``.
+
+    :param render_mode: ``None``, ``"rgb_array"`` (offscreen) or ``"human"``.
+    :param overrides: :class:`ScenarioConfig` fields (e.g. ``duration=2.0``) or extra
+        highway-env config entries (whole values, highway-env merges shallowly).
+    :raises ValueError: for an unknown scenario.
+    """
+    from intent_decision.scenarios.envs import ENV_CLASSES
+
+    scenario = get_scenario(name).with_overrides(**overrides)
+    return ENV_CLASSES[name](scenario=scenario, render_mode=render_mode)
+
+
+def _register() -> None:
+    for name in SCENARIOS:
+        env_id = f"intent_decision/{name}-v0"
+        if env_id not in gymnasium.registry:
+            gymnasium.register(
+                id=env_id,
+                entry_point="intent_decision.scenarios:make_env",
+                kwargs={"name": name},
+                disable_env_checker=True,
+            )
+
+
+_register()

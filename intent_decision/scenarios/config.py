@@ -1,0 +1,234 @@
+"""Typed description of the four evaluation scenarios (the paper's Section IV-A).
+
+Every number that shapes an episode lives in a :class:`ScenarioConfig`: the number of
+surrounding vehicles (SVs), frequencies, duration, the efficiency thresholds
+``t_min``/``t_max`` and every reward weight. The paper names the reward terms per scenario
+but gives no weights; the weights below are ours (documented per field).
+
+Efficiency thresholds (``efficiency = (t_max - t) / (t_max - t_min)`` over successful
+episodes, clipped to [0, 1]):
+
+=================  ======  ======  ==================================================
+scenario           t_min   t_max   reasoning
+=================  ======  ======  ==================================================
+straight_road      20 s    60 s    600 m at the top target speed 30 m/s; time limit
+intersection_v0    8 s     20 s    fastest unobstructed left turn at 9 m/s; time limit
+intersection_v1    8 s     20 s    same route and speeds as v0
+roundabout         7 s     25 s    fastest passage (FASTER from the start, ~7.2 s); limit
+=================  ======  ======  ==================================================
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from intent_decision.features.state_matrix import StateMatrixConfig
+from intent_decision.scenarios import vehicles
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """One scenario: road, traffic, termination and reward.
+
+    Reward per decision step (all weights are fields, penalties are negative weights)::
+
+        r = r_Rel + r_R + r_col + r_LC + r_speed + r_OfR + r_TO
+        r_Rel   = w_rel * [success]
+        r_R     = w_right * lane_index / (n_lanes - 1)           (0 = leftmost lane)
+        r_col   = w_col * [crashed] * (1 + col_speed_gain * v / v_top)   ("r_col(v, N)")
+        r_LC    = w_lc * [action in {LANE_LEFT, LANE_RIGHT}]
+        r_speed = w_speed * clip((v - v_lo) / (v_hi - v_lo), 0, 1)
+                  + w_overspeed * [v > speed_limit]
+        r_OfR   = w_offroad * [not on road]
+        r_TO    = w_timeout * [timeout]
+
+    ``v`` is the forward speed on the straight road and the speed elsewhere; ``v_top`` the
+    top target speed. The per-term values go into ``info["reward_terms"]``.
+    """
+
+    name: str
+    """Registry key, e.g. ``"straight_road"``."""
+    base_env: str
+    """highway-env environment the scenario is built on (documentation only)."""
+    duration: float
+    """Time limit [s]; reaching it truncates the episode (outcome ``"timeout"``)."""
+    t_min: float
+    """Completion time that scores efficiency 1 [s]."""
+    t_max: float
+    """Completion time that scores efficiency 0 [s]."""
+    n_svs: int = 8
+    """Number of surrounding vehicles (also the number of SV rows of the observation)."""
+    policy_frequency: int = 5
+    """Decision frequency [Hz]."""
+    simulation_frequency: int = 15
+    """Physics frequency [Hz]."""
+    target_speeds: tuple[float, ...] = (20.0, 25.0, 30.0)
+    """Speeds the FASTER/SLOWER maneuvers switch between [m/s]."""
+    perception_distance: float = 200.0
+    """SVs farther than this from the ego are not observed [m]."""
+    # --- task ---
+    success_distance: float | None = None
+    """straight_road: distance to travel for success [m] (None elsewhere)."""
+    destination: str | None = None
+    """Road-network node of the designated exit (intersections, roundabout)."""
+    exit_distance: float = 25.0
+    """How far along the exit road the ego must be for success [m]."""
+    lanes_per_direction: int = 1
+    """Intersections: lanes per approach/exit (2 for intersection_v1)."""
+    spawn_probability: float = 0.6
+    """Intersections: probability per step to spawn an SV while fewer than ``n_svs``."""
+    # --- reward weights ---
+    w_rel: float = 5.0
+    """r_Rel: task completion (paid once, at success)."""
+    w_right: float = 0.0
+    """r_R: right-lane reward per step (straight road only)."""
+    w_col: float = -5.0
+    """r_col: collision penalty (paid once, at the collision)."""
+    col_speed_gain: float = 0.0
+    """r_col(v, N): extra collision penalty proportional to the ego speed."""
+    w_lc: float = 0.0
+    """r_LC: penalty per lane-change maneuver."""
+    w_speed: float = 0.1
+    """r_speed: reward per step at or above the top of ``reward_speed_range``."""
+    reward_speed_range: tuple[float, float] = (20.0, 30.0)
+    """Speeds mapped to 0 and 1 by r_speed [m/s]."""
+    speed_limit: float = 30.0
+    """Speed above which r_speed adds ``w_overspeed`` [m/s]."""
+    w_overspeed: float = -0.1
+    """r_speed: penalty per step above ``speed_limit``."""
+    w_offroad: float = 0.0
+    """r_OfR: off-road penalty (paid once, off road terminates)."""
+    w_timeout: float = 0.0
+    """r_TO: timeout penalty (paid once, at truncation)."""
+    state_matrix: StateMatrixConfig = field(default_factory=StateMatrixConfig)
+    """How the policy normalises this scenario's vehicle table."""
+    highway_config: dict[str, Any] = field(default_factory=dict)
+    """Extra highway-env config entries (merged over :meth:`env_config`; give whole
+    nested dicts, highway-env merges shallowly)."""
+
+    def env_config(self) -> dict[str, Any]:
+        """The complete highway-env config dict of this scenario."""
+        base: dict[str, Any] = {
+            "observation": {"type": "Kinematics"},  # replaced by the vehicle table
+            "action": {
+                "type": "DiscreteMetaAction",
+                "longitudinal": True,
+                "lateral": True,
+                "target_speeds": list(self.target_speeds),
+            },
+            "simulation_frequency": self.simulation_frequency,
+            "policy_frequency": self.policy_frequency,
+            "duration": self.duration,
+            "other_vehicles_type": vehicles.dotted_path(_IDM_CLASSES[self.name]),
+            "offroad_terminal": True,
+            "normalize_reward": False,
+        }
+        if self.destination is not None:
+            base["destination"] = self.destination
+        if self.name.startswith("intersection"):
+            base["spawn_probability"] = self.spawn_probability
+            base["initial_vehicle_count"] = self.n_svs
+        if self.name == "straight_road":
+            base["vehicles_count"] = self.n_svs
+        base.update(self.highway_config)
+        return base
+
+    def with_overrides(self, **overrides: Any) -> ScenarioConfig:
+        """A copy with ``overrides``: field names replace fields, anything else goes into
+        ``highway_config`` (a whole value per key)."""
+        names = {f.name for f in dataclasses.fields(self)}
+        fields_ = {k: v for k, v in overrides.items() if k in names}
+        extra = {k: v for k, v in overrides.items() if k not in names}
+        if "name" in fields_ and fields_["name"] != self.name:
+            raise ValueError("cannot override a scenario's name")
+        if extra:
+            fields_["highway_config"] = {**self.highway_config, **extra}
+        return dataclasses.replace(self, **fields_)
+
+
+_IDM_CLASSES: dict[str, type] = {
+    "straight_road": vehicles.StraightRoadIDM,
+    "intersection_v0": vehicles.IntersectionV0IDM,
+    "intersection_v1": vehicles.IntersectionV1IDM,
+    "roundabout": vehicles.RoundaboutIDM,
+}
+
+_INTERSECTION = dict(
+    duration=20.0,
+    t_min=8.0,
+    t_max=20.0,
+    target_speeds=(0.0, 4.5, 9.0),
+    destination="o1",
+    exit_distance=25.0,
+    col_speed_gain=0.5,
+    reward_speed_range=(7.0, 9.0),
+    speed_limit=10.0,
+    w_offroad=-1.0,
+    state_matrix=StateMatrixConfig(position_scale=100.0, velocity_scale=20.0),
+)
+
+SCENARIOS: dict[str, ScenarioConfig] = {
+    "straight_road": ScenarioConfig(
+        name="straight_road",
+        base_env="highway-v0",
+        duration=60.0,
+        t_min=20.0,
+        t_max=60.0,
+        target_speeds=(20.0, 25.0, 30.0),
+        success_distance=600.0,
+        w_right=0.05,
+        w_lc=-0.05,
+        reward_speed_range=(20.0, 30.0),
+        speed_limit=30.0,
+        state_matrix=StateMatrixConfig(position_scale=100.0, velocity_scale=30.0),
+        highway_config={"lanes_count": 4, "vehicles_density": 1.5, "ego_spacing": 1.5},
+    ),
+    "intersection_v0": ScenarioConfig(
+        name="intersection_v0", base_env="intersection-v0", **_INTERSECTION
+    ),
+    "intersection_v1": ScenarioConfig(
+        name="intersection_v1",
+        base_env="intersection-v0 (custom two-lane road network)",
+        lanes_per_direction=2,
+        w_lc=-0.05,
+        **_INTERSECTION,
+    ),
+    "roundabout": ScenarioConfig(
+        name="roundabout",
+        base_env="roundabout-v0",
+        duration=25.0,
+        t_min=7.0,
+        t_max=25.0,
+        target_speeds=(0.0, 8.0, 16.0),
+        destination="nxr",
+        exit_distance=5.0,
+        col_speed_gain=0.5,
+        w_lc=-0.05,
+        reward_speed_range=(8.0, 16.0),
+        speed_limit=16.5,
+        w_offroad=-1.0,
+        w_timeout=-2.0,
+        state_matrix=StateMatrixConfig(position_scale=100.0, velocity_scale=20.0),
+    ),
+}
+"""The four scenarios of the paper, by name."""
+
+
+def scenario_names() -> list[str]:
+    """Names of the registered scenarios, in the paper's order."""
+    return list(SCENARIOS)
+
+
+def get_scenario(name: str) -> ScenarioConfig:
+    """The scenario called ``name``.
+
+    :raises ValueError: for an unknown name (the message lists the valid ones).
+    """
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown scenario {name!r}; valid scenarios: {', '.join(SCENARIOS)}"
+        ) from None

@@ -1,0 +1,108 @@
+"""Evaluation harness, rendering and CLI, on real highway-env (short episodes)."""
+
+from __future__ import annotations
+
+import json
+
+import imageio.v2 as imageio
+import numpy as np
+import pytest
+
+from intent_decision import cli
+from intent_decision.evaluation.evaluate import evaluate, run_episode
+from intent_decision.evaluation.render import render_episode, world_to_pixels
+from intent_decision.policies import RandomPolicy
+from intent_decision.scenarios import make_env
+
+
+def test_run_episode_result():
+    env = make_env("straight_road", duration=1.0)
+    r = run_episode(env, RandomPolicy(), 10000)
+    assert r.seed == 10000 and r.outcome in ("timeout", "collision", "success")
+    assert r.steps <= 5 and r.time == pytest.approx(0.2 * r.steps)
+
+
+def test_evaluate_deterministic(tmp_path):
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    ra = evaluate("intersection_v0", "random", episodes=3, seed=10000, progress=False, out=a)
+    rb = evaluate("intersection_v0", "random", episodes=3, seed=10000, progress=False, out=b)
+    assert a.read_text() == b.read_text()
+    data = json.loads(a.read_text())
+    assert [e["seed"] for e in data["episodes"]] == [10000, 10001, 10002]
+    assert data["summary"] == ra["summary"] == rb["summary"]
+    md = a.with_suffix(".md").read_text()
+    assert "| method | succ.(%) | eff.(%) | safety(%) |" in md and ra["table_row"] in md
+
+
+def test_evaluate_refuses_training_seeds():
+    with pytest.raises(ValueError, match="evaluation seeds"):
+        evaluate("roundabout", "idle", episodes=2, seed=999_999, progress=False)
+    with pytest.raises(ValueError, match="unknown scenario"):
+        evaluate("nowhere", "idle", episodes=1, progress=False)
+
+
+def test_render_gif_not_black(tmp_path):
+    calls = []
+
+    def overlay(frame, env, step):
+        px = world_to_pixels(env, env.unwrapped.vehicle.position[None])[0].astype(int)
+        calls.append(step)
+        frame[px[1] - 2 : px[1] + 2, px[0] - 2 : px[0] + 2] = (255, 0, 255)
+
+    out = render_episode(
+        "roundabout",
+        "idle",
+        10000,
+        tmp_path / "ep.mp4",
+        overlay=overlay,
+        predicted=lambda env, step: [env.unwrapped.vehicle.position + np.array([[0, 0], [0, -10]])],
+        max_steps=4,
+    )
+    path = tmp_path / "ep.gif"  # no ffmpeg plugin here: falls back to GIF
+    assert out["path"] in (str(path), str(tmp_path / "ep.mp4"))
+    frames = imageio.mimread(out["path"])
+    assert len(frames) == out["frames"] == 5 and calls == [0, 1, 2, 3, 4]
+    assert np.asarray(frames[-1])[..., :3].mean() > 30  # not black
+    assert np.asarray(frames[-1])[..., :3].std() > 10  # not a flat colour
+
+
+def test_cli_errors_are_one_line(monkeypatch, capsys, tmp_path):
+    monkeypatch.setattr(cli, "COMMAND_MODULES", ("intent_decision.evaluation.commands",))
+    assert cli.main(["evaluate", "--scenario", "roundabout", "--policy", "nope"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("intent-decision evaluate: error:") and "\n" not in err
+    assert (
+        cli.main(
+            [
+                "evaluate",
+                "--scenario",
+                "roundabout",
+                "--policy",
+                "idle",
+                "--seed",
+                "1000000",
+                "--episodes",
+                "1",
+            ]
+        )
+        == 2
+    )
+    out = tmp_path / "r.json"
+    assert (
+        cli.main(
+            [
+                "evaluate",
+                "--scenario",
+                "straight_road",
+                "--policy",
+                "idle",
+                "--episodes",
+                "1",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    assert json.loads(out.read_text())["seeds"] == {"first": 10000, "count": 1}

@@ -1,0 +1,176 @@
+"""Scenario registry and environments, on real highway-env (no mocks)."""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+import pytest
+from highway_env.vehicle.behavior import IDMVehicle
+
+from intent_decision.features.vehicle_table import ID, PRESENCE, X, Y, validate_table
+from intent_decision.scenarios import (
+    SCENARIOS,
+    ScenarioConfig,
+    get_scenario,
+    gym_id,
+    make_env,
+    scenario_names,
+)
+from intent_decision.scenarios import vehicles as sv_classes
+
+IDLE, LANE_LEFT, LANE_RIGHT, FASTER = 1, 0, 2, 3
+IDM_DEFAULTS = (IDMVehicle.DISTANCE_WANTED, IDMVehicle.COMFORT_ACC_MAX, IDMVehicle.COMFORT_ACC_MIN)
+
+
+def test_registry():
+    assert scenario_names() == ["straight_road", "intersection_v0", "intersection_v1", "roundabout"]
+    assert all(isinstance(c, ScenarioConfig) and c.n_svs == 8 for c in SCENARIOS.values())
+    assert get_scenario("roundabout").policy_frequency == 5
+    with pytest.raises(ValueError, match="straight_road, intersection_v0"):
+        get_scenario("highway")
+
+
+@pytest.mark.parametrize("name", scenario_names())
+def test_reset_and_step(name):
+    env = make_env(name)
+    assert env.action_space == gymnasium.spaces.Discrete(5)
+    assert env.observation_space.shape == (9, 8)
+    obs, info = env.reset(seed=3)
+    assert obs.shape == (9, 8) and obs.dtype == np.float32
+    validate_table(obs)
+    assert obs[0, ID] == 0 and info["outcome"] is None and info["time"] == 0.0
+    assert obs[:, PRESENCE].sum() >= 5  # ego + SVs
+    for action in range(5):
+        obs, reward, terminated, truncated, info = env.step(action)
+        validate_table(obs)
+        assert set(info["reward_terms"]) >= {"r_rel", "r_col", "r_lc", "r_speed"}
+        assert reward == pytest.approx(sum(info["reward_terms"].values()))
+        assert {"outcome", "time", "crashed", "on_road"} <= set(info)
+        if terminated or truncated:
+            break
+    assert info["time"] == pytest.approx(0.2 * (action + 1))
+    # ordered by distance to the ego
+    present = obs[1:, PRESENCE] > 0
+    d = np.hypot(obs[1:, X] - obs[0, X], obs[1:, Y] - obs[0, Y])[present]
+    assert np.all(np.diff(d) >= 0)
+
+
+def test_gym_id_and_same_seed_same_episode():
+    env_a = gymnasium.make(gym_id("intersection_v0"))
+    env_b = make_env("intersection_v0")
+    for env in (env_a, env_b):
+        env.reset(seed=11)
+    obs_a, _ = env_a.reset(seed=5)
+    obs_b, _ = env_b.reset(seed=5)
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        np.testing.assert_array_equal(obs_a, obs_b)
+        a = int(rng.integers(5))
+        obs_a, *_ = env_a.step(a)
+        obs_b, *_ = env_b.step(a)
+    np.testing.assert_array_equal(obs_a, obs_b)
+
+
+def test_intersection_v1_lane_change_on_approach():
+    env = make_env("intersection_v1")
+    changed = 0
+    for seed in range(4):
+        env.reset(seed=seed)
+        ego = env.unwrapped.vehicle
+        start = ego.lane_index
+        assert start[:2] == ("o0", "ir0")
+        action = LANE_RIGHT if start[2] == 0 else LANE_LEFT
+        for _ in range(4):
+            *_, terminated, truncated, info = env.step(action)
+            if terminated or truncated:
+                break
+        lane = ego.lane_index
+        if lane[:2] == ("o0", "ir0") and not info["crashed"]:
+            assert lane[2] != start[2], (seed, start, lane)
+            changed += 1
+    assert changed >= 2
+
+
+def test_ids_stable_while_vehicles_move():
+    env = make_env("roundabout")
+    obs, _ = env.reset(seed=2)
+    prev = {int(r[ID]): r[[X, Y]].copy() for r in obs if r[PRESENCE] > 0}
+    moved = 0
+    for _ in range(6):
+        obs, *_ = env.step(IDLE)
+        cur = {int(r[ID]): r[[X, Y]].copy() for r in obs if r[PRESENCE] > 0}
+        for vid, xy in cur.items():
+            if vid in prev:
+                step = np.linalg.norm(xy - prev[vid])
+                assert step < 20.0 * 0.2 + 0.5  # at most ~20 m/s for 0.2 s
+                moved += step > 0.5
+        prev = cur
+    assert moved > 10
+    # the same vehicle object keeps its id
+    ids = {id(v): v.intent_id for v in env.unwrapped.road.vehicles}
+    env.step(IDLE)
+    assert all(ids[id(v)] == v.intent_id for v in env.unwrapped.road.vehicles if id(v) in ids)
+
+
+def test_no_idm_class_attribute_leak():
+    for name in ("intersection_v0", "intersection_v1", "straight_road", "roundabout"):
+        make_env(name).reset(seed=0)
+    assert IDM_DEFAULTS[:2] == (IDMVehicle.DISTANCE_WANTED, IDMVehicle.COMFORT_ACC_MAX)
+    assert IDM_DEFAULTS[0] == sv_classes.StraightRoadIDM.DISTANCE_WANTED
+    assert IDM_DEFAULTS[2] == sv_classes.RoundaboutIDM.COMFORT_ACC_MIN
+    assert sv_classes.IntersectionV0IDM.DISTANCE_WANTED == 7.0
+    env = make_env("straight_road")
+    env.reset(seed=0)
+    others = [v for v in env.unwrapped.road.vehicles if v is not env.unwrapped.vehicle]
+    assert all(type(v) is sv_classes.StraightRoadIDM for v in others)
+    assert all(IDM_DEFAULTS[0] == v.DISTANCE_WANTED for v in others)
+
+
+def _run(env, action=IDLE, limit=400):
+    for _ in range(limit):
+        _obs, reward, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            return reward, terminated, truncated, info
+    raise AssertionError("episode did not end")
+
+
+def test_success_detection_straight_road():
+    env = make_env("straight_road", success_distance=15.0)
+    for seed in range(5):
+        env.reset(seed=seed)
+        _reward, terminated, truncated, info = _run(env)
+        if info["outcome"] == "success":
+            break
+    assert info["outcome"] == "success" and terminated and not truncated
+    assert env.unwrapped.travelled() >= 15.0
+    assert info["reward_terms"]["r_rel"] == SCENARIOS["straight_road"].w_rel
+
+
+def test_timeout_truncates():
+    env = make_env("roundabout", duration=1.0)
+    env.reset(seed=1)
+    _reward, terminated, truncated, info = _run(env, action=4)
+    assert info["outcome"] == "timeout" and truncated and not terminated
+    assert info["time"] == pytest.approx(1.0)
+    assert info["reward_terms"]["r_to"] == SCENARIOS["roundabout"].w_timeout
+
+
+def test_forced_collision():
+    env = make_env("straight_road")
+    env.reset(seed=0)
+    ego = env.unwrapped.vehicle
+    sv = next(v for v in env.unwrapped.road.vehicles if v is not ego)
+    sv.position = ego.position + np.array([4.0, 0.0])
+    sv.heading, sv.speed = ego.heading, 0.0
+    _reward, terminated, _truncated, info = _run(env, limit=5)
+    assert info["outcome"] == "collision" and terminated and info["crashed"]
+    assert info["reward_terms"]["r_col"] < 0
+
+
+def test_forced_offroad():
+    env = make_env("intersection_v0")
+    env.reset(seed=0)
+    ego = env.unwrapped.vehicle
+    ego.position = ego.position + np.array([30.0, 0.0])  # sideways off the approach
+    _reward, terminated, _truncated, info = _run(env, limit=3)
+    assert info["outcome"] == "offroad" and terminated and not info["on_road"]
