@@ -1,0 +1,110 @@
+"""``train`` and ``plot`` sub-commands of ``intent-decision``.
+
+``train --scenario S --timesteps N --seed K [--config file.yaml] [--method M]
+[--run-dir DIR] [--no-intention] [--decode-at-inference] [--resume]``: ``ours`` and
+``ppo_ablation`` run :class:`~intent_decision.learning.joint_ppo.JointPPO`; ``sb3_dqn``,
+``sb3_a2c``, ``sb3_ppo`` dispatch to
+``intent_decision.learning.baselines.train_baseline(method, scenario, timesteps, seed,
+run_dir)``. ``plot RUN_DIR... --out fig.png`` draws the learning curves of the runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+OUR_METHODS = ("ours", "ppo_ablation")
+SB3_METHODS = ("sb3_dqn", "sb3_a2c", "sb3_ppo")
+
+
+def default_run_dir(scenario: str, method: str, seed: int) -> Path:
+    """``runs/<scenario>/<method>_s<seed>``."""
+    return Path("runs") / scenario / f"{method}_s{seed}"
+
+
+def _train(args: argparse.Namespace) -> int:
+    method = "ppo_ablation" if args.no_intention and args.method == "ours" else args.method
+    if args.no_intention and method not in OUR_METHODS:
+        raise ValueError("--no-intention only applies to --method ours")
+    run_dir = (
+        Path(args.run_dir) if args.run_dir else default_run_dir(args.scenario, method, args.seed)
+    )
+    if method in SB3_METHODS:
+        if args.resume or args.config or args.decode_at_inference:
+            raise ValueError(f"--resume/--config/--decode-at-inference do not apply to {method}")
+        from intent_decision.learning.baselines import train_baseline
+
+        path = train_baseline(method, args.scenario, args.timesteps, args.seed, run_dir)
+        print(f"saved {path}")
+        return 0
+    from intent_decision.learning.config import load_config
+    from intent_decision.learning.joint_ppo import JointPPO
+
+    overrides = {
+        "scenario": args.scenario,
+        "total_timesteps": args.timesteps,
+        "seed": args.seed,
+        "method": method,
+    }
+    if args.decode_at_inference:
+        overrides["decode_at_inference"] = True
+    config = load_config(args.config, overrides)
+    from intent_decision.scenarios import get_scenario
+
+    get_scenario(config.scenario)  # unknown scenario -> ValueError
+    if (run_dir / "metrics.csv").exists() and not args.resume:
+        raise ValueError(f"run dir {run_dir} already holds a run (use --resume or --run-dir)")
+    path = JointPPO(config, run_dir, resume=args.resume).train()
+    print(f"saved {path}")
+    return 0
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from intent_decision.learning.plot import plot_runs
+
+    out = plot_runs(args.run_dirs, args.out, window=args.window, title=args.title)
+    print(f"wrote {out}")
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add ``train`` and ``plot``."""
+    p = subparsers.add_parser(
+        "train",
+        help="train our method (joint spectrum attention + PPO), its ablation or an SB3 baseline",
+        description="Train on a scenario; writes metrics.csv, tb/, checkpoints/ and final.pt "
+        "(SB3: final.zip) into the run dir.",
+    )
+    p.add_argument("--scenario", required=True, help="scenario name, e.g. straight_road")
+    p.add_argument("--timesteps", type=int, required=True, help="environment steps to train")
+    p.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
+    p.add_argument("--config", default=None, help="YAML file of JointPPOConfig fields")
+    p.add_argument(
+        "--method", default="ours", choices=(*OUR_METHODS, *SB3_METHODS), help="default: ours"
+    )
+    p.add_argument("--run-dir", default=None, help="default: runs/<scenario>/<method>_s<seed>")
+    p.add_argument(
+        "--no-intention",
+        action="store_true",
+        help="the PPO ablation (same as --method ppo_ablation)",
+    )
+    p.add_argument(
+        "--decode-at-inference",
+        action="store_true",
+        help="checkpoint's policy also decodes trajectories at inference (display)",
+    )
+    p.add_argument(
+        "--resume", action="store_true", help="continue from run-dir/checkpoints/latest.pt"
+    )
+    p.set_defaults(func=_train)
+
+    q = subparsers.add_parser(
+        "plot",
+        help="learning curves (return, success rate) of run dirs",
+        description="Savitzky-Golay smoothed episodic return and success rate vs env steps.",
+    )
+    q.add_argument("run_dirs", nargs="+", help="run directories (each with metrics.csv)")
+    q.add_argument("--out", required=True, help="output image, e.g. fig.png")
+    q.add_argument("--window", type=int, default=21, help="Savitzky-Golay window (default 21)")
+    q.add_argument("--title", default=None, help="figure title")
+    q.set_defaults(func=_plot)

@@ -1,0 +1,186 @@
+"""Typed configuration of a joint training run (CleanRL style: one docstring per field).
+
+Defaults follow the paper's Table I (γ 0.99, learning rate 5e-4, batch 64, 1024 steps
+per rollout, entropy 0, value coefficient 0.5) and the usual PPO values for what the
+paper leaves open (clip 0.2, GAE λ 0.95, 10 epochs). ``config/train_default.yaml`` holds
+the same values; :func:`load_config` merges a YAML file (and then explicit overrides)
+over these defaults and rejects unknown keys.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from intent_decision.features.spectral import SpectralConfig
+from intent_decision.models.networks import ModelConfig
+
+METHODS = ("ours", "ppo_ablation")
+
+
+@dataclass
+class JointPPOConfig:
+    """Everything that defines a run of :class:`~intent_decision.learning.joint_ppo.JointPPO`."""
+
+    # --- experiment ---
+    scenario: str = "straight_road"
+    """Scenario name (see :mod:`intent_decision.scenarios`)."""
+    method: str = "ours"
+    """``ours`` (intentions fed to the policy, predictor trained jointly) or
+    ``ppo_ablation`` (same code, no intentions, no predictor update)."""
+    total_timesteps: int = 200_000
+    """Environment steps (decisions, summed over all envs) to train for."""
+    seed: int = 0
+    """Run seed: torch / numpy / python RNGs and the training episode seeds."""
+    torch_threads: int = 0
+    """``torch.set_num_threads`` of the learner during updates (0: all cores; collection
+    always uses 1 thread since the env subprocesses need the others). Checkpoints always
+    record 1 thread for inference."""
+    # --- rollout ---
+    n_envs: int = 2
+    """Parallel environments (``gymnasium.vector.AsyncVectorEnv`` subprocesses)."""
+    n_steps: int = 1024
+    """Steps per environment per rollout (SB3 semantics: a rollout is n_envs * n_steps)."""
+    # --- PPO (Table I) ---
+    gamma: float = 0.99
+    """Discount factor γ."""
+    gae_lambda: float = 0.95
+    """GAE λ."""
+    learning_rate: float = 5e-4
+    """Adam learning rate of the actor and the critic."""
+    batch_size: int = 64
+    """Minibatch size (transitions) of each gradient step."""
+    n_epochs: int = 10
+    """Passes over each rollout (E of Algorithm 1)."""
+    clip_coef: float = 0.2
+    """PPO clipping ε of eq. (8)."""
+    ent_coef: float = 0.0
+    """Entropy bonus coefficient."""
+    vf_coef: float = 0.5
+    """Value-loss coefficient."""
+    max_grad_norm: float = 0.5
+    """Gradient-norm clip of every update (predictor, actor, critic)."""
+    norm_adv: bool = True
+    """Normalise advantages per minibatch."""
+    target_kl: float | None = None
+    """Stop the epochs of a rollout early once the approximate KL exceeds this (None: off)."""
+    # --- predictor ---
+    pred_lr: float = 5e-4
+    """Adam learning rate of the spectrum attention net and trajectory decoder."""
+    horizon: int = 16
+    """History / prediction horizon H [steps] (3.2 s at 5 Hz)."""
+    n_fft: int = 8
+    """STFT window length."""
+    hop_length: int = 2
+    """STFT hop."""
+    window: str = "hann"
+    """STFT window (hann or hamming)."""
+    position_scale: float = 50.0
+    """Predictor position normalisation [m]."""
+    velocity_scale: float = 20.0
+    """Predictor velocity normalisation [m/s]."""
+    # --- architecture ---
+    d_model: int = 32
+    """Token width of the spectrum attention net."""
+    n_heads: int = 4
+    """Attention heads of the spectrum attention net."""
+    intention_dim: int = 16
+    """D: intention vector width per SV."""
+    pred_hidden: int = 128
+    """Hidden width of the intention and trajectory decoders."""
+    policy_hidden: int = 64
+    """Per-vehicle encoder / ego-attention width of actor and critic."""
+    policy_heads: int = 4
+    """Ego-attention heads of actor and critic."""
+    decode_at_inference: bool = False
+    """Saved in the checkpoint: the evaluation policy also decodes trajectories (display)."""
+    # --- logging / checkpoints ---
+    checkpoint_every: int = 10
+    """Write ``checkpoints/step_<global_step>.pt`` every this many rollouts (0: only final)."""
+    progress_bar: bool = True
+    """Show a tqdm progress bar."""
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        for name in ("n_envs", "n_steps", "batch_size", "n_epochs", "total_timesteps"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        self.spectral_config().validate()
+
+    @property
+    def use_intentions(self) -> bool:
+        return self.method == "ours"
+
+    @property
+    def rollout_size(self) -> int:
+        return self.n_envs * self.n_steps
+
+    def spectral_config(self, dt: float = 0.2) -> SpectralConfig:
+        return SpectralConfig(
+            horizon=self.horizon,
+            n_fft=self.n_fft,
+            hop_length=self.hop_length,
+            window=self.window,
+            position_scale=self.position_scale,
+            velocity_scale=self.velocity_scale,
+            dt=dt,
+        )
+
+    def model_config(self, n_svs: int, dt: float) -> ModelConfig:
+        return ModelConfig(
+            n_svs=n_svs,
+            spectral=self.spectral_config(dt),
+            d_model=self.d_model,
+            n_heads=self.n_heads,
+            intention_dim=self.intention_dim,
+            pred_hidden=self.pred_hidden,
+            policy_hidden=self.policy_hidden,
+            policy_heads=self.policy_heads,
+            use_intentions=self.use_intentions,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def _field_names() -> set[str]:
+    return {f.name for f in dataclasses.fields(JointPPOConfig)}
+
+
+def merge_config(
+    base: JointPPOConfig, updates: dict[str, Any], source: str = "overrides"
+) -> JointPPOConfig:
+    """A copy of ``base`` with ``updates``; unknown keys raise a one-line ``ValueError``."""
+    unknown = sorted(set(updates) - _field_names())
+    if unknown:
+        raise ValueError(f"{source}: unknown config key(s): {', '.join(unknown)}")
+    return dataclasses.replace(base, **updates)
+
+
+def load_config(
+    path: str | Path | None = None, overrides: dict[str, Any] | None = None
+) -> JointPPOConfig:
+    """Defaults, then the YAML file ``path`` (a mapping of field names), then ``overrides``
+    (``None`` values are skipped)."""
+    config = JointPPOConfig()
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"config file not found: {path}")
+        data = yaml.safe_load(path.read_text()) or {}
+        if not isinstance(data, dict):
+            raise ValueError(f"{path}: expected a mapping of config keys")
+        config = merge_config(config, data, str(path))
+    if overrides:
+        config = merge_config(config, {k: v for k, v in overrides.items() if v is not None})
+    return config
+
+
+def dump_config(config: JointPPOConfig, path: str | Path) -> None:
+    """Write ``config`` as YAML (the run dir's ``config.yaml``)."""
+    Path(path).write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))

@@ -1,0 +1,352 @@
+"""Joint learning of the spectrum attention net and the PPO planner (paper Algorithm 1).
+
+Per iteration k:
+
+1. collect ``n_envs × n_steps`` transitions with the current predictor and policy
+   (:class:`~intent_decision.learning.rollout.RolloutCollector`): intentions ``P_t`` are
+   predicted from every SV's history, the policy samples ``a_t`` from ``(S_t, P_t)``,
+   and ``(S_t, P_t, a_t, r_t, S_{t+1})`` plus the histories are stored;
+2. compute returns and GAE advantages with V_φ (truncation bootstraps, termination
+   does not), and the prediction targets (the same SVs' kinematics over [t+1, t+H]);
+3. for each epoch ``e < E`` and minibatch ``b``:
+
+   a. re-predict ``P`` for the minibatch's SV histories, decode it with the trajectory
+      decoder + ISTFT and update the spectrum attention net (and decoder) by ``L_pred``
+      (own Adam, ``pred_lr``);
+   b. update the actor θ by the PPO-clip objective (eq. 8) on the *stored, detached*
+      ``P_t`` (the paper's Remark: the predictor gets no gradient from the policy loss,
+      and the old/new ratio is taken on identical inputs);
+   c. fit the critic φ by MSE to the returns (own Adam).
+
+   The three parts have separate parameters and optimizers, so the order a-b-c inside a
+   minibatch is exactly Algorithm 1's. With ``method="ppo_ablation"`` step 3a is skipped
+   and the policy sees no intentions: plain PPO, same code.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from intent_decision.features.spectral import history_spectrogram, normalize_future
+from intent_decision.features.state_matrix import StateMatrixConfig
+from intent_decision.learning import MetricsLogger
+from intent_decision.learning.config import JointPPOConfig, dump_config
+from intent_decision.learning.rollout import (
+    EnvFactory,
+    EpisodeRecord,
+    RolloutBuffer,
+    RolloutCollector,
+    make_vector_env,
+    scenario_env_factory,
+)
+from intent_decision.models.checkpoint import load_checkpoint, save_checkpoint
+from intent_decision.models.networks import IntentModel, prediction_loss
+
+
+def seed_everything(seed: int) -> None:
+    """Seed python, numpy and torch; deterministic torch algorithms (warn-only)."""
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+    torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+def ppo_clip_loss(
+    new_logprob: torch.Tensor, old_logprob: torch.Tensor, advantages: torch.Tensor, clip: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Negated PPO-clip objective (eq. 8) with its diagnostics.
+
+    ``L = −mean(min(r A, clip(r, 1−ε, 1+ε) A))``, ``r = exp(new − old)``.
+
+    :return: ``(loss, approx_kl, clipfrac)``; ``approx_kl = mean((r − 1) − log r)``.
+    """
+    log_ratio = new_logprob - old_logprob
+    ratio = log_ratio.exp()
+    surr1 = ratio * advantages
+    surr2 = torch.clamp(ratio, 1.0 - clip, 1.0 + clip) * advantages
+    loss = -torch.min(surr1, surr2).mean()
+    with torch.no_grad():
+        approx_kl = ((ratio - 1.0) - log_ratio).mean()
+        clipfrac = ((ratio - 1.0).abs() > clip).float().mean()
+    return loss, approx_kl, clipfrac
+
+
+def _scenario_info(scenario: str) -> tuple[int, float, StateMatrixConfig]:
+    """``(n_svs, dt, state_matrix_config)`` of a registered scenario."""
+    from intent_decision.scenarios import get_scenario
+
+    sc = get_scenario(scenario)
+    sm = getattr(sc, "state_matrix", None) or StateMatrixConfig()
+    return int(sc.n_svs), 1.0 / float(sc.policy_frequency), sm
+
+
+class JointPPO:
+    """The learner. ``JointPPO(config, run_dir).train()`` returns the final checkpoint path.
+
+    :param config: the run config.
+    :param run_dir: output directory (created).
+    :param env_factory: builds one env (default: the scenario's ``make_env``).
+    :param env_overrides: scenario overrides for the default factory (e.g. ``duration``).
+    :param resume: continue from ``<run_dir>/checkpoints/latest.pt``.
+    """
+
+    def __init__(
+        self,
+        config: JointPPOConfig,
+        run_dir: str | Path,
+        *,
+        env_factory: EnvFactory | None = None,
+        env_overrides: dict[str, Any] | None = None,
+        resume: bool = False,
+        tensorboard: bool = True,
+    ) -> None:
+        self.config = config
+        self.run_dir = Path(run_dir)
+        self.ckpt_dir = self.run_dir / "checkpoints"
+        n_svs, dt, sm = _scenario_info(config.scenario)
+        self.state_matrix_config = sm
+        self.env_factory = env_factory or scenario_env_factory(
+            config.scenario, **(env_overrides or {})
+        )
+        self.resume = resume
+        self.tensorboard = tensorboard
+        seed_everything(config.seed)
+        self.model = IntentModel(config.model_config(n_svs, dt))
+        self.pred_opt = torch.optim.Adam(self.model.predictor_parameters(), lr=config.pred_lr)
+        self.actor_opt = torch.optim.Adam(self.model.actor.parameters(), lr=config.learning_rate)
+        self.critic_opt = torch.optim.Adam(self.model.critic.parameters(), lr=config.learning_rate)
+        self.global_step = 0
+        self.n_updates = 0
+        self.n_episodes = 0
+        self.seeds_used: list[int] = []
+        self.history: list[dict[str, float]] = []
+        if resume:
+            self._load_resume()
+
+    # ------------------------------------------------------------------ checkpoints
+    def _optimizers(self) -> dict[str, Any]:
+        return {
+            "pred": self.pred_opt.state_dict(),
+            "actor": self.actor_opt.state_dict(),
+            "critic": self.critic_opt.state_dict(),
+        }
+
+    def save(self, path: Path, with_optimizers: bool = True) -> Path:
+        return save_checkpoint(
+            path,
+            self.model,
+            scenario=self.config.scenario,
+            method=self.config.method,
+            state_matrix=self.state_matrix_config,
+            inference={"torch_threads": 1, "decode_at_inference": self.config.decode_at_inference},
+            training={
+                "global_step": self.global_step,
+                "n_updates": self.n_updates,
+                "episodes": self.n_episodes,
+                "seed": self.config.seed,
+                "seeds_used": list(self.seeds_used),
+                "config": self.config.to_dict(),
+                "saved_at": time.time(),
+                "torch_rng_state": torch.get_rng_state(),
+            },
+            optimizers=self._optimizers() if with_optimizers else None,
+        )
+
+    def _load_resume(self) -> None:
+        path = self.ckpt_dir / "latest.pt"
+        if not path.is_file():
+            raise FileNotFoundError(f"--resume: no checkpoint at {path}")
+        ckpt = load_checkpoint(path, self.config.scenario)
+        if ckpt.model_config != self.model.config:
+            raise ValueError(f"--resume: {path} was trained with another model config")
+        self.model.load_state_dict(ckpt.model.state_dict())
+        if ckpt.optimizers:
+            self.pred_opt.load_state_dict(ckpt.optimizers["pred"])
+            self.actor_opt.load_state_dict(ckpt.optimizers["actor"])
+            self.critic_opt.load_state_dict(ckpt.optimizers["critic"])
+        tr = ckpt.training
+        self.global_step = int(tr.get("global_step", 0))
+        self.n_updates = int(tr.get("n_updates", 0))
+        self.n_episodes = int(tr.get("episodes", 0))
+        self.seeds_used = [int(s) for s in tr.get("seeds_used", [])]
+        if "torch_rng_state" in tr:
+            torch.set_rng_state(tr["torch_rng_state"])
+
+    # ----------------------------------------------------------------------- update
+    def update(self, buf: RolloutBuffer) -> dict[str, float]:
+        """Algorithm 1 lines 17-25 on one finalised rollout; returns mean losses."""
+        cfg = self.config
+        T, E = buf.n_steps, buf.n_envs
+        n = T * E
+
+        def flat(a: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.ascontiguousarray(a.reshape(n, *a.shape[2:])))
+
+        S, P = flat(buf.states), flat(buf.intentions)
+        A, old_logp = flat(buf.actions), flat(buf.logprobs)
+        adv_all, ret_all = flat(buf.advantages), flat(buf.returns)
+        hist, hmask = flat(buf.hist), flat(buf.hist_mask)
+        fut, fmask = flat(buf.future), flat(buf.future_mask)
+        has_target = flat(buf.sv_present) & fmask.any(-1)  # (n, N)
+        spectral = self.model.config.spectral
+        if cfg.use_intentions:
+            # parameter-free preprocessing, once per rollout: spectrograms and targets
+            with torch.no_grad():
+                sel_all = has_target.reshape(-1)
+                spec_all, fv_all, ref = history_spectrogram(
+                    hist.reshape(-1, *hist.shape[2:])[sel_all],
+                    hmask.reshape(-1, hmask.shape[-1])[sel_all],
+                    spectral,
+                )
+                target_all = normalize_future(
+                    fut.reshape(-1, *fut.shape[2:])[sel_all], ref, spectral
+                )
+                tmask_all = fmask.reshape(-1, fmask.shape[-1])[sel_all]
+                # row of the compact arrays for each (transition, SV), -1 if no target
+                row_of = torch.full((n * hist.shape[1],), -1, dtype=torch.long)
+                row_of[sel_all] = torch.arange(int(sel_all.sum()))
+                row_of = row_of.reshape(n, hist.shape[1])
+        sums: dict[str, float] = {}
+        counts: dict[str, int] = {}
+
+        def add(name: str, value: torch.Tensor | float) -> None:
+            sums[name] = sums.get(name, 0.0) + float(value)
+            counts[name] = counts.get(name, 0) + 1
+
+        stop = False
+        for _epoch in range(cfg.n_epochs):
+            perm = torch.randperm(n)
+            for start in range(0, n, cfg.batch_size):
+                mb = perm[start : start + cfg.batch_size]
+                # (a) predictor by L_pred
+                if cfg.use_intentions:
+                    rows = row_of[mb].reshape(-1)
+                    rows = rows[rows >= 0]
+                    if len(rows):
+                        p = self.model.predictor(spec_all[rows], fv_all[rows])
+                        pred = self.model.decoder(p)
+                        l_pred = prediction_loss(pred, target_all[rows], tmask_all[rows])
+                        self.pred_opt.zero_grad(set_to_none=True)
+                        l_pred.backward()
+                        torch.nn.utils.clip_grad_norm_(
+                            self.model.predictor_parameters(), cfg.max_grad_norm
+                        )
+                        self.pred_opt.step()
+                        add("losses/pred", l_pred.detach())
+                # (b) policy by PPO-clip on the stored (detached) intentions
+                s_mb, p_mb = S[mb], P[mb]
+                dist = torch.distributions.Categorical(logits=self.model.logits(s_mb, p_mb))
+                new_logp = dist.log_prob(A[mb])
+                entropy = dist.entropy().mean()
+                adv = adv_all[mb]
+                if cfg.norm_adv and len(mb) > 1:
+                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+                pg_loss, approx_kl, clipfrac = ppo_clip_loss(
+                    new_logp, old_logp[mb], adv, cfg.clip_coef
+                )
+                self.actor_opt.zero_grad(set_to_none=True)
+                (pg_loss - cfg.ent_coef * entropy).backward()
+                torch.nn.utils.clip_grad_norm_(self.model.actor.parameters(), cfg.max_grad_norm)
+                self.actor_opt.step()
+                # (c) value by MSE
+                v_loss = ((self.model.value(s_mb, p_mb) - ret_all[mb]) ** 2).mean()
+                self.critic_opt.zero_grad(set_to_none=True)
+                (cfg.vf_coef * v_loss).backward()
+                torch.nn.utils.clip_grad_norm_(self.model.critic.parameters(), cfg.max_grad_norm)
+                self.critic_opt.step()
+                add("losses/policy", pg_loss.detach())
+                add("losses/value", v_loss.detach())
+                add("losses/entropy", entropy.detach())
+                add("losses/approx_kl", approx_kl)
+                add("losses/clipfrac", clipfrac)
+                if cfg.target_kl is not None and float(approx_kl) > cfg.target_kl:
+                    stop = True
+                    break
+            if stop:
+                break
+        return {k: sums[k] / counts[k] for k in sums}
+
+    # ------------------------------------------------------------------------ train
+    def train(self) -> Path:
+        """Run until ``total_timesteps``; returns the path of ``final.pt``."""
+        from tqdm import tqdm
+
+        cfg = self.config
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        dump_config(cfg, self.run_dir / "config.yaml")
+        update_threads = cfg.torch_threads if cfg.torch_threads > 0 else (os.cpu_count() or 1)
+        logger = MetricsLogger(self.run_dir, tensorboard=self.tensorboard, append=self.resume)
+        envs = make_vector_env(self.env_factory, cfg.n_envs)
+        collector = RolloutCollector(
+            envs, self.model, self.state_matrix_config, cfg.seed, self.seeds_used
+        )
+        start_time, start_step = time.time(), self.global_step
+        recent: list[EpisodeRecord] = []
+        pbar = tqdm(
+            total=cfg.total_timesteps,
+            initial=min(self.global_step, cfg.total_timesteps),
+            disable=not cfg.progress_bar,
+            unit="step",
+            dynamic_ncols=True,
+        )
+        try:
+            while self.global_step < cfg.total_timesteps:
+                torch.set_num_threads(1)  # the envs use the other core(s) while collecting
+                self.model.eval()
+                buf, episodes = collector.collect(cfg.n_steps)
+                self.seeds_used = list(collector.seeds_used)
+                self.global_step += cfg.n_steps * cfg.n_envs
+                buf.finalize(cfg.gamma, cfg.gae_lambda)
+                torch.set_num_threads(update_threads)
+                self.model.train()
+                losses = self.update(buf)
+                self.n_updates += 1
+                self.n_episodes += len(episodes)
+                recent = (recent + episodes)[-20:]
+                elapsed = time.time() - start_time
+                metrics: dict[str, Any] = {
+                    "time": elapsed,
+                    "charts/episodes": self.n_episodes,
+                    "charts/sps": (self.global_step - start_step) / max(elapsed, 1e-9),
+                    **losses,
+                }
+                if episodes:
+                    metrics["charts/episodic_return"] = float(np.mean([e.ret for e in episodes]))
+                    metrics["charts/episodic_length"] = float(np.mean([e.length for e in episodes]))
+                    metrics["charts/success_rate"] = float(
+                        np.mean([e.outcome == "success" for e in episodes])
+                    )
+                logger.log(self.global_step, metrics)
+                self.history.append({"global_step": self.global_step, **metrics})
+                pbar.update(cfg.n_steps * cfg.n_envs)
+                post = {"ep": self.n_episodes}
+                if recent:
+                    post["succ"] = f"{np.mean([e.outcome == 'success' for e in recent]):.2f}"
+                    post["ret"] = f"{np.mean([e.ret for e in recent]):.2f}"
+                for key in ("losses/pred", "losses/policy", "losses/value"):
+                    if key in losses:
+                        post[key.split("/")[1]] = f"{losses[key]:.3g}"
+                pbar.set_postfix(post)
+                if cfg.checkpoint_every and self.n_updates % cfg.checkpoint_every == 0:
+                    self.save(self.ckpt_dir / f"step_{self.global_step}.pt", with_optimizers=False)
+                    self.save(self.ckpt_dir / "latest.pt")
+        finally:
+            pbar.close()
+            envs.close()
+            logger.close()
+        self.save(self.ckpt_dir / "latest.pt")
+        return self.save(self.run_dir / "final.pt", with_optimizers=False)
+
+
+def train_joint_ppo(
+    config: JointPPOConfig, run_dir: str | Path, resume: bool = False, **kwargs: Any
+) -> Path:
+    """Convenience wrapper: ``JointPPO(config, run_dir, resume=resume).train()``."""
+    return JointPPO(config, run_dir, resume=resume, **kwargs).train()

@@ -1,0 +1,73 @@
+"""Learning curves from run directories (paper Fig. 2 style).
+
+Reads each run's ``metrics.csv`` (format in :mod:`intent_decision.learning`), drops rows
+where the metric is empty, smooths with a Savitzky-Golay filter
+(``scipy.signal.savgol_filter``, polynomial order 2, window shrunk to the number of
+points) and draws episodic return and success rate against environment steps, one line
+per run (raw values faint behind the smoothed line).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from intent_decision.learning import read_metrics
+
+PANELS: tuple[tuple[str, str], ...] = (
+    ("charts/episodic_return", "episodic return"),
+    ("charts/success_rate", "success rate"),
+)
+
+
+def smooth(values: np.ndarray, window: int = 21, polyorder: int = 2) -> np.ndarray:
+    """Savitzky-Golay smoothing; the window is made odd and at most ``len(values)``."""
+    from scipy.signal import savgol_filter
+
+    values = np.asarray(values, dtype=float)
+    n = len(values)
+    w = min(window, n if n % 2 else n - 1)
+    if w < 3 or w <= polyorder:
+        return values
+    return savgol_filter(values, w, min(polyorder, w - 1))
+
+
+def run_label(run_dir: Path) -> str:
+    """``<parent>/<name>`` of a run dir (e.g. ``straight_road/ours_s0``)."""
+    return f"{run_dir.parent.name}/{run_dir.name}" if run_dir.parent.name else run_dir.name
+
+
+def plot_runs(
+    run_dirs: list[str | Path], out: str | Path, window: int = 21, title: str | None = None
+) -> Path:
+    """Draw the learning curves of ``run_dirs`` into ``out`` (png/pdf/svg)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [(Path(d), read_metrics(d)) for d in run_dirs]
+    fig, axes = plt.subplots(1, len(PANELS), figsize=(5 * len(PANELS), 3.6))
+    for ax, (column, label) in zip(axes, PANELS, strict=True):
+        for run_dir, cols in runs:
+            x = np.asarray(cols["global_step"])
+            y = np.asarray(cols.get(column, [math.nan] * len(x)))
+            ok = ~np.isnan(y)
+            if not ok.any():
+                continue
+            (line,) = ax.plot(x[ok], smooth(y[ok], window), label=run_label(run_dir))
+            ax.plot(x[ok], y[ok], color=line.get_color(), alpha=0.2, linewidth=0.8)
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out

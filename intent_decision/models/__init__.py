@@ -1,0 +1,38 @@
+"""Models of the integrated framework: spectrum attention net, trajectory decoder, planner.
+
+* :mod:`intent_decision.models.networks`: :class:`ModelConfig`, :class:`SpectrumAttentionNet`,
+  :class:`TrajectoryDecoder`, :class:`EgoAttentionNet`, :class:`IntentModel`,
+  :func:`prediction_loss`;
+* :mod:`intent_decision.models.checkpoint`: :func:`save_checkpoint`, :func:`load_checkpoint`,
+  :class:`CheckpointMismatchError`;
+* :mod:`intent_decision.models.agent`: :class:`IntentAgent` (ROS nodes) and
+  :class:`IntentAgentPolicy` (evaluation harness).
+"""
+
+from intent_decision.models.checkpoint import (
+    Checkpoint,
+    CheckpointMismatchError,
+    load_checkpoint,
+    save_checkpoint,
+)
+from intent_decision.models.networks import (
+    EgoAttentionNet,
+    IntentModel,
+    ModelConfig,
+    SpectrumAttentionNet,
+    TrajectoryDecoder,
+    prediction_loss,
+)
+
+__all__ = [
+    "Checkpoint",
+    "CheckpointMismatchError",
+    "EgoAttentionNet",
+    "IntentModel",
+    "ModelConfig",
+    "SpectrumAttentionNet",
+    "TrajectoryDecoder",
+    "load_checkpoint",
+    "prediction_loss",
+    "save_checkpoint",
+]

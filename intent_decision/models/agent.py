@@ -1,0 +1,254 @@
+"""The trained agent at inference time: intentions + maneuver from vehicle tables.
+
+Used by the evaluation harness (:class:`IntentAgentPolicy`, through
+:func:`intent_decision.policies.load_policy`) and by the ROS nodes (:class:`IntentAgent`:
+the predictor node calls :meth:`IntentAgent.intentions_for_table`, the planner node
+:meth:`IntentAgent.act`).
+
+Determinism: every numpy -> torch -> numpy path is float32, the networks use no
+nondeterministic op, each call runs with a fixed batch shape (always all ``N`` rows,
+padding masked out) and ``torch.set_num_threads`` is set from the checkpoint's
+``inference.torch_threads`` (default 1) when an agent is loaded. Two processes fed the
+same float32 tables therefore compute the same intentions and actions bit for bit.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from intent_decision.features.spectral import denormalize_future
+from intent_decision.features.state_matrix import StateMatrixConfig, state_matrix
+from intent_decision.features.trajectory_buffer import TrajectoryBuffer
+from intent_decision.features.vehicle_table import ID, N_COLUMNS, PRESENCE
+from intent_decision.models.checkpoint import CheckpointMismatchError, load_checkpoint
+from intent_decision.models.networks import IntentModel
+
+
+def fit_rows(table: np.ndarray, n_svs: int) -> np.ndarray:
+    """A float32 table with exactly ``1 + n_svs`` rows (nearest kept, padding added)."""
+    table = np.asarray(table, dtype=np.float32)
+    if table.ndim != 2 or table.shape[1] != N_COLUMNS:
+        raise ValueError(f"expected a vehicle table (1+N, {N_COLUMNS}), got {table.shape}")
+    rows = 1 + n_svs
+    if table.shape[0] == rows:
+        return table
+    if table.shape[0] > rows:
+        return np.ascontiguousarray(table[:rows])
+    out = np.zeros((rows, N_COLUMNS), dtype=np.float32)
+    out[: table.shape[0]] = table
+    return out
+
+
+def fit_intentions(intentions: np.ndarray | None, n_svs: int, dim: int) -> np.ndarray:
+    """``(n_svs, dim)`` float32 intentions (None -> zeros; extra rows cut, missing zero)."""
+    out = np.zeros((n_svs, dim), dtype=np.float32)
+    if intentions is None:
+        return out
+    p = np.asarray(intentions, dtype=np.float32)
+    if p.ndim != 2 or p.shape[1] != dim:
+        raise ValueError(f"expected intentions of shape (N, {dim}), got {p.shape}")
+    n = min(n_svs, p.shape[0])
+    out[:n] = p[:n]
+    return out
+
+
+class IntentAgent:
+    """Spectrum attention net + PPO planner loaded from one checkpoint.
+
+    :ivar scenario: scenario the checkpoint was trained on.
+    :ivar horizon: H, history length (and prediction horizon) in steps.
+    :ivar intention_dim: D, width of one SV's intention vector.
+    :ivar n_svs: N, SV rows the planner expects.
+    :ivar use_intentions: False for the PPO ablation (intentions are ignored by :meth:`act`).
+    :ivar decode_at_inference: whether :class:`IntentAgentPolicy` also decodes trajectories.
+    """
+
+    def __init__(
+        self,
+        model: IntentModel,
+        *,
+        scenario: str,
+        state_matrix_config: StateMatrixConfig,
+        method: str = "ours",
+        decode_at_inference: bool = False,
+        torch_threads: int = 1,
+        path: Path | None = None,
+    ) -> None:
+        torch.set_num_threads(max(1, int(torch_threads)))
+        self.model = model.eval()
+        self.scenario = scenario
+        self.method = method
+        self.state_matrix_config = state_matrix_config
+        self.decode_at_inference = bool(decode_at_inference)
+        self.torch_threads = int(torch_threads)
+        self.path = path
+        self._refresh_attributes()
+
+    def _refresh_attributes(self) -> None:
+        cfg = self.model.config
+        self.horizon = cfg.horizon
+        self.intention_dim = cfg.intention_dim
+        self.n_svs = cfg.n_svs
+        self.use_intentions = cfg.use_intentions
+
+    @classmethod
+    def load(cls, path: str | Path, scenario: str | None = None) -> IntentAgent:
+        """Load a ``.pt`` checkpoint (see :func:`~.checkpoint.load_checkpoint`)."""
+        ckpt = load_checkpoint(path, scenario)
+        return cls(
+            ckpt.model,
+            scenario=ckpt.scenario,
+            state_matrix_config=ckpt.state_matrix,
+            method=ckpt.method,
+            decode_at_inference=bool(ckpt.inference.get("decode_at_inference", False)),
+            torch_threads=int(ckpt.inference.get("torch_threads", 1)),
+            path=Path(path),
+        )
+
+    def reload(self, path: str | Path) -> None:
+        """Swap in the weights of another checkpoint of the same config, in place."""
+        ckpt = load_checkpoint(path, self.scenario)
+        if ckpt.model_config != self.model.config:
+            raise CheckpointMismatchError(
+                f"{path}: model config differs from the loaded agent's; load it instead"
+            )
+        self.model.load_state_dict(ckpt.model.state_dict())
+        self.state_matrix_config = ckpt.state_matrix
+        self.path = Path(path)
+
+    # ----------------------------------------------------------------- predictor
+    def _check_hist(self, hist: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        hist = np.asarray(hist, dtype=np.float32)
+        mask = np.asarray(mask, dtype=bool)
+        if hist.ndim != 3 or hist.shape[1:] != (self.horizon, 6) or mask.shape != hist.shape[:2]:
+            raise ValueError(
+                f"expected hist (K, {self.horizon}, 6) and mask (K, {self.horizon}), "
+                f"got {hist.shape} and {mask.shape}"
+            )
+        return hist, mask
+
+    def predict_intentions(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Intentions ``(K, D)`` float32 of K histories ``(K, H, 6)`` with mask ``(K, H)``."""
+        hist, mask = self._check_hist(hist, mask)
+        if hist.shape[0] == 0:
+            return np.zeros((0, self.intention_dim), dtype=np.float32)
+        with torch.inference_mode():
+            p, _ = self.model.predictor.from_history(torch.from_numpy(hist), torch.from_numpy(mask))
+        return p.numpy().astype(np.float32, copy=False)
+
+    def decode_trajectories(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Predicted future world-frame ``x, y`` over ``[t+1, t+H]``, ``(K, H, 2)`` float32."""
+        hist, mask = self._check_hist(hist, mask)
+        if hist.shape[0] == 0:
+            return np.zeros((0, self.horizon, 2), dtype=np.float32)
+        with torch.inference_mode():
+            p, ref = self.model.predictor.from_history(
+                torch.from_numpy(hist), torch.from_numpy(mask)
+            )
+            fut = denormalize_future(self.model.decoder(p), ref, self.model.config.spectral)
+        return fut[..., :2].numpy().astype(np.float32, copy=False)
+
+    def intentions_for_table(self, buffer: TrajectoryBuffer, table: np.ndarray) -> np.ndarray:
+        """Intentions ``(N, D)`` of table rows 1..N from ``buffer`` (zeros for padding rows).
+
+        ``buffer`` must already hold the current step (``buffer.push(table)`` first).
+        """
+        if buffer.horizon != self.horizon:
+            raise ValueError(f"buffer horizon {buffer.horizon} != agent horizon {self.horizon}")
+        table = np.asarray(table, dtype=np.float32)
+        hist, mask = self.sv_histories(buffer, table)
+        return self.predict_intentions(hist, mask)
+
+    def sv_histories(
+        self, buffer: TrajectoryBuffer, table: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Histories ``(N, H, 6)`` and masks ``(N, H)`` of rows 1..N (padding rows all-missing)."""
+        table = np.asarray(table, dtype=np.float32)
+        svs = table[1:]
+        present = svs[:, PRESENCE] > 0.5
+        hist, mask = buffer.histories(svs[:, ID].astype(np.int64))
+        mask[~present] = False
+        hist[~present] = 0.0
+        return hist, mask
+
+    # ------------------------------------------------------------------- planner
+    def _policy_tensors(
+        self, table: np.ndarray, intentions: np.ndarray | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        tab = fit_rows(table, self.n_svs)
+        s = state_matrix(tab, self.state_matrix_config)
+        p = fit_intentions(intentions, self.n_svs, self.intention_dim)
+        p[tab[1:, PRESENCE] <= 0.5] = 0.0
+        return torch.from_numpy(s)[None], torch.from_numpy(p)[None]
+
+    def action_probabilities(self, table: np.ndarray, intentions: np.ndarray | None) -> np.ndarray:
+        """Probabilities of the 5 maneuvers ``(5,)`` float32."""
+        s, p = self._policy_tensors(table, intentions)
+        with torch.inference_mode():
+            logits = self.model.logits(s, p)[0]
+        return torch.softmax(logits, dim=-1).numpy()
+
+    def act(
+        self,
+        table: np.ndarray,
+        intentions: np.ndarray | None = None,
+        deterministic: bool = True,
+        rng: np.random.Generator | None = None,
+    ) -> int:
+        """The maneuver (0..4) for a vehicle table ``(1+N, 8)`` and intentions ``(N, D)``.
+
+        Rows of ``intentions`` correspond to table rows 1..N (padding rows are zeroed);
+        ``None`` means no prediction is available (zeros). ``deterministic`` takes the
+        arg-max; otherwise a sample is drawn with ``rng`` (default: a fresh seeded 0).
+        """
+        s, p = self._policy_tensors(table, intentions)
+        with torch.inference_mode():
+            logits = self.model.logits(s, p)[0]
+        if deterministic:
+            return int(torch.argmax(logits).item())
+        probs = torch.softmax(logits.double(), dim=-1).numpy()
+        rng = rng if rng is not None else np.random.default_rng(0)
+        return int(rng.choice(len(probs), p=probs / probs.sum()))
+
+
+class IntentAgentPolicy:
+    """The evaluation :class:`~intent_decision.policies.Policy` of our method (or ablation).
+
+    ``act`` pushes the table into its own :class:`TrajectoryBuffer`, predicts the SVs'
+    intentions and returns the deterministic maneuver. With ``decode_at_inference`` the
+    decoded future trajectories of rows 1..N are kept in :attr:`last_trajectories`
+    (``(N, H, 2)``, world frame; for display).
+    """
+
+    def __init__(self, agent: IntentAgent, decode_at_inference: bool | None = None) -> None:
+        self.agent = agent
+        self.name = "ours" if agent.use_intentions else "ppo_ablation"
+        self.buffer = TrajectoryBuffer(agent.horizon)
+        self.decode_at_inference = (
+            agent.decode_at_inference if decode_at_inference is None else decode_at_inference
+        )
+        self.last_intentions: np.ndarray | None = None
+        self.last_trajectories: np.ndarray | None = None
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, scenario: str | None) -> IntentAgentPolicy:
+        return cls(IntentAgent.load(path, scenario))
+
+    def reset(self, seed: int | None = None) -> None:
+        self.buffer.reset()
+        self.last_intentions = None
+        self.last_trajectories = None
+
+    def act(self, table: np.ndarray) -> int:
+        table = np.asarray(table, dtype=np.float32)
+        self.buffer.push(table)
+        tab = fit_rows(table, self.agent.n_svs)
+        hist, mask = self.agent.sv_histories(self.buffer, tab)
+        intentions = self.agent.predict_intentions(hist, mask)
+        self.last_intentions = intentions
+        if self.decode_at_inference:
+            self.last_trajectories = self.agent.decode_trajectories(hist, mask)
+        return self.agent.act(tab, intentions, deterministic=True)

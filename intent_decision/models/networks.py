@@ -1,0 +1,255 @@
+"""Networks of the integrated framework: spectrum attention net, trajectory decoder, policy.
+
+* :class:`SpectrumAttentionNet` (predictor, parameters ω of Algorithm 1): spectrogram
+  ``X_s(m, ω)`` of each SV's history ``(K, F, Ω, M)`` -> intention tensor ``P (K, D)``.
+  Every frequency component ω is one token, embedded linearly from its *trend over the
+  M time frames* for all F features (real and imaginary part per frame and feature,
+  ``F·M·2`` values, plus the per-frame validity of the history), plus a learned
+  frequency embedding. Multi-head attention runs across the Ω frequency tokens:
+  ``softmax(Q Kᵀ / sqrt(d_k)) V`` per head with ``Q, K, V ∈ R^{Ω × d_k}``, the softmax
+  taken over the frequency dimension (paper eq. 7), so the attention matrix relates
+  the frequency components (LTO ~ low, STD ~ high) to each other. The heads are
+  concatenated and linearly combined (plus a residual, layer norm and a small
+  feed-forward block), then the intention decoder (MLP over the Ω tokens) produces
+  ``P``. (Per-(f, ω) tokens with attention within each feature cost 6x more on CPU, so
+  the F features share each frequency token.) Vehicles are independent rows of the
+  batch: nothing mixes two vehicles, so a missing vehicle cannot change another one's
+  intention; a vehicle with no observed sample gets ``P = 0``.
+* :class:`TrajectoryDecoder` (training and display only): ``P`` -> future spectrogram
+  ``(K, F, Ω, M)`` (real+imag, MLP) -> ``torch.istft`` -> normalised future trajectory
+  ``(K, H, F)`` over ``[t+1, t+H]``; :func:`prediction_loss` is the paper's ``L_pred``.
+* :class:`EgoAttentionNet` (actor θ and critic φ are two separate instances): the policy
+  over the state matrix ``S_t`` ``(1+N, 7)`` and the *detached* intentions ``(N, D)`` of
+  rows 1..N. A shared per-vehicle encoder (MLP over ``[s_i, P_i]``, ego row gets
+  ``P = 0``) followed by ego-attention pooling (Leurent & Mercat 2019): the ego token
+  queries all present vehicles (multi-head, masked by presence), the pooled vector is
+  concatenated with the ego encoding and mapped to the head (5 logits or 1 value). This
+  is permutation-invariant over SV rows and ignores padding rows exactly.
+  ``use_intentions=False`` drops the intention input (the paper's PPO ablation) with the
+  same code.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import torch
+from torch import nn
+
+from intent_decision.features.spectral import (
+    SpectralConfig,
+    history_spectrogram,
+    istft,
+    make_window,
+    real_to_spectrogram,
+)
+
+N_ACTIONS = 5
+STATE_DIM = 7
+N_KIN = 6
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Shapes and architecture of predictor, decoder and policy (saved in checkpoints)."""
+
+    n_svs: int = 8
+    """N: surrounding-vehicle rows of the state matrix."""
+    spectral: SpectralConfig = field(default_factory=SpectralConfig)
+    """History horizon, STFT and normalisation."""
+    d_model: int = 32
+    """Token width of the spectrum attention net."""
+    n_heads: int = 4
+    """Attention heads of the spectrum attention net."""
+    intention_dim: int = 16
+    """D: width of the intention tensor P per SV."""
+    pred_hidden: int = 128
+    """Hidden width of the intention decoder and trajectory decoder MLPs."""
+    policy_hidden: int = 64
+    """Per-vehicle encoder / attention width of actor and critic."""
+    policy_heads: int = 4
+    """Ego-attention heads of actor and critic."""
+    use_intentions: bool = True
+    """Feed the predicted intentions to the policy (False: the PPO ablation)."""
+
+    @property
+    def horizon(self) -> int:
+        return self.spectral.horizon
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ModelConfig:
+        data = dict(data)
+        data["spectral"] = SpectralConfig(**data.get("spectral", {}))
+        return cls(**data)
+
+
+class SpectrumAttentionNet(nn.Module):
+    """Spectrogram of each SV's history -> intention tensor ``P (K, D)``."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        sc = config.spectral
+        sc.validate()
+        if config.d_model % config.n_heads:
+            raise ValueError("d_model must be divisible by n_heads")
+        self.config = config
+        self.n_freq, self.n_frames = sc.n_freq, sc.n_frames
+        d = config.d_model
+        self.n_heads, self.d_k = config.n_heads, d // config.n_heads
+        # token ω input: real+imag trend over the M frames of all F features + validity
+        self.embed = nn.Linear(N_KIN * 2 * self.n_frames + self.n_frames, d)
+        self.freq_emb = nn.Parameter(torch.zeros(1, self.n_freq, d))
+        nn.init.normal_(self.freq_emb, std=0.02)
+        self.L_q = nn.Linear(d, d)
+        self.L_k = nn.Linear(d, d)
+        self.L_v = nn.Linear(d, d)
+        self.combine = nn.Linear(d, d)
+        self.norm1 = nn.LayerNorm(d)
+        self.ffn = nn.Sequential(nn.Linear(d, 2 * d), nn.GELU(), nn.Linear(2 * d, d))
+        self.norm2 = nn.LayerNorm(d)
+        self.intention_decoder = nn.Sequential(
+            nn.Linear(self.n_freq * d, config.pred_hidden),
+            nn.GELU(),
+            nn.Linear(config.pred_hidden, config.intention_dim),
+        )
+        self.register_buffer("window", make_window(sc), persistent=False)
+        self.last_attention: torch.Tensor | None = None
+
+    def forward(self, spec: torch.Tensor, frame_valid: torch.Tensor) -> torch.Tensor:
+        """:param spec: ``(K, F, Ω, M, 2)`` real spectrogram; :param frame_valid: ``(K, M)``.
+
+        :return: ``P (K, D)``.
+        """
+        K = spec.shape[0]
+        W, M = self.n_freq, self.n_frames
+        # (K, F, Ω, M, 2) -> (K, Ω, F·M·2): token ω = trend of component ω over the frames
+        trend = spec.permute(0, 2, 1, 3, 4).reshape(K, W, N_KIN * M * 2)
+        fv = frame_valid.reshape(K, 1, M).expand(K, W, M)
+        x = self.embed(torch.cat([trend, fv], dim=-1)) + self.freq_emb  # (K, Ω, d)
+        # multi-head attention across the frequency components
+        q = self.L_q(x).reshape(K, W, self.n_heads, self.d_k).transpose(1, 2)
+        k = self.L_k(x).reshape(K, W, self.n_heads, self.d_k).transpose(1, 2)
+        v = self.L_v(x).reshape(K, W, self.n_heads, self.d_k).transpose(1, 2)
+        scores = q @ k.transpose(-1, -2) / math.sqrt(self.d_k)  # (K, h, Ω, Ω)
+        attn = torch.softmax(scores, dim=-1)  # over the frequency components
+        self.last_attention = attn.detach()
+        heads = (attn @ v).transpose(1, 2).reshape(K, W, -1)  # concat heads
+        x = self.norm1(x + self.combine(heads))
+        x = self.norm2(x + self.ffn(x))
+        return self.intention_decoder(x.reshape(K, -1))
+
+    def from_history(
+        self, hist: torch.Tensor, mask: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(P (K, D), ref (K, 2))`` from raw world-frame histories ``(K, H, 6)``."""
+        spec, fv, ref = history_spectrogram(hist, mask, self.config.spectral)
+        if spec.shape[0] == 0:
+            return spec.new_zeros(0, self.config.intention_dim), ref
+        valid = torch.as_tensor(mask).to(torch.bool).any(dim=-1, keepdim=True)
+        return self(spec, fv) * valid, ref
+
+
+class TrajectoryDecoder(nn.Module):
+    """``P (K, D)`` -> future spectrogram -> ISTFT -> normalised future ``(K, H, 6)``."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        sc = config.spectral
+        self.spectral = sc
+        self.shape = (N_KIN, sc.n_freq, sc.n_frames, 2)
+        self.mlp = nn.Sequential(
+            nn.Linear(config.intention_dim, config.pred_hidden),
+            nn.GELU(),
+            nn.Linear(config.pred_hidden, math.prod(self.shape)),
+        )
+        self.register_buffer("window", make_window(sc), persistent=False)
+
+    def spectrogram(self, intentions: torch.Tensor) -> torch.Tensor:
+        """Predicted future spectrogram, complex ``(K, F, Ω, M)``."""
+        return real_to_spectrogram(self.mlp(intentions).reshape(-1, *self.shape))
+
+    def forward(self, intentions: torch.Tensor) -> torch.Tensor:
+        if intentions.shape[0] == 0:
+            return intentions.new_zeros(0, self.spectral.horizon, N_KIN)
+        return istft(self.spectrogram(intentions), self.spectral, self.window)
+
+
+def prediction_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Masked ``L_pred = 1/(H·F) Σ_τ ||ŝ_τ − s_τ||₂`` averaged over vehicles.
+
+    :param pred: ``(K, H, F)`` predicted (normalised) future; :param target: same shape;
+    :param mask: ``(K, H)`` bool, ``False`` where the target is missing (vehicle left,
+        episode or rollout ended). Masked samples contribute nothing (their target values
+        may be anything); the sum is divided by ``F ×`` the number of valid samples, which
+        equals the paper's ``1/(H·F)`` when every target is present.
+    """
+    m = mask.to(pred.dtype)
+    err = torch.sqrt(((pred - target) ** 2).sum(-1) + 1e-12)  # (K, H) Euclidean
+    err = torch.where(mask, err, torch.zeros_like(err))
+    return err.sum() / (m.sum().clamp(min=1.0) * pred.shape[-1])
+
+
+class EgoAttentionNet(nn.Module):
+    """Per-vehicle encoder + ego-attention pooling -> ``out_dim`` (logits or value)."""
+
+    def __init__(self, config: ModelConfig, out_dim: int) -> None:
+        super().__init__()
+        self.use_intentions = config.use_intentions
+        self.intention_dim = config.intention_dim
+        h = config.policy_hidden
+        if h % config.policy_heads:
+            raise ValueError("policy_hidden must be divisible by policy_heads")
+        self.n_heads, self.d_k = config.policy_heads, h // config.policy_heads
+        in_dim = STATE_DIM + (config.intention_dim if config.use_intentions else 0)
+        self.encoder = nn.Sequential(nn.Linear(in_dim, h), nn.Tanh(), nn.Linear(h, h), nn.Tanh())
+        self.q = nn.Linear(h, h, bias=False)
+        self.k = nn.Linear(h, h, bias=False)
+        self.v = nn.Linear(h, h, bias=False)
+        self.combine = nn.Linear(h, h)
+        self.head = nn.Sequential(nn.Linear(2 * h, h), nn.Tanh(), nn.Linear(h, out_dim))
+
+    def forward(self, state: torch.Tensor, intentions: torch.Tensor | None) -> torch.Tensor:
+        """:param state: ``(B, 1+N, 7)``; :param intentions: ``(B, N, D)`` (detached) or None."""
+        B, R, _ = state.shape
+        x = state
+        if self.use_intentions:
+            if intentions is None:
+                intentions = state.new_zeros(B, R - 1, self.intention_dim)
+            pad = state.new_zeros(B, 1, self.intention_dim)
+            x = torch.cat([state, torch.cat([pad, intentions.detach()], dim=1)], dim=-1)
+        e = self.encoder(x)  # (B, R, h)
+        present = state[..., 0] > 0.5
+        present = present.clone()
+        present[:, 0] = True
+        q = self.q(e[:, :1]).reshape(B, 1, self.n_heads, self.d_k).transpose(1, 2)
+        k = self.k(e).reshape(B, R, self.n_heads, self.d_k).transpose(1, 2)
+        v = self.v(e).reshape(B, R, self.n_heads, self.d_k).transpose(1, 2)
+        scores = q @ k.transpose(-1, -2) / math.sqrt(self.d_k)  # (B, h, 1, R)
+        scores = scores.masked_fill(~present[:, None, None, :], -1e9)
+        pooled = (torch.softmax(scores, dim=-1) @ v).transpose(1, 2).reshape(B, -1)
+        return self.head(torch.cat([e[:, 0], self.combine(pooled)], dim=-1))
+
+
+class IntentModel(nn.Module):
+    """All trainable parts: predictor (ω), decoder, actor (θ), critic (φ)."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.predictor = SpectrumAttentionNet(config)
+        self.decoder = TrajectoryDecoder(config)
+        self.actor = EgoAttentionNet(config, N_ACTIONS)
+        self.critic = EgoAttentionNet(config, 1)
+
+    def predictor_parameters(self) -> list[nn.Parameter]:
+        return [*self.predictor.parameters(), *self.decoder.parameters()]
+
+    def logits(self, state: torch.Tensor, intentions: torch.Tensor | None) -> torch.Tensor:
+        return self.actor(state, intentions)
+
+    def value(self, state: torch.Tensor, intentions: torch.Tensor | None) -> torch.Tensor:
+        return self.critic(state, intentions).squeeze(-1)
