@@ -7,17 +7,21 @@ paper's order 0 LANE_LEFT, 1 IDLE, 2 LANE_RIGHT, 3 FASTER, 4 SLOWER. ``info`` ca
 ``outcome`` (None/"success"/"collision"/"offroad"/"timeout"), ``time`` [s],
 ``reward_terms``, ``crashed``, ``on_road``.
 
-Step cost, random policy, 1 CPU core of a shared 2-core machine (policy 5 Hz, simulation
-15 Hz; resets included):
+Step cost (decision steps per second), random policy, one process on a shared 2-core CPU
+machine; policy 5 Hz, simulation 15 Hz, resets included. "loaded": load average ~4-5
+(seeds 10000..10011); "lighter": an earlier run at lower load (seeds 0..5):
 
-===============  ===========
-scenario         steps/s
-===============  ===========
-straight_road    STEPS_STRAIGHT
-intersection_v0  STEPS_I0
-intersection_v1  STEPS_I1
-roundabout       STEPS_RB
-===============  ===========
+===============  ========  ========
+scenario         loaded    lighter
+===============  ========  ========
+straight_road    ~260      ~300
+intersection_v0  ~100      ~130
+intersection_v1  ~40-60    ~105
+roundabout       ~65-75    ~140
+===============  ========  ========
+
+intersection_v1 is the slowest: highway-env's ``get_closest_lane_index`` scans all 40
+lanes of the two-lane network for every vehicle at every 15 Hz frame (~60 % of the time).
 """
 
 from __future__ import annotations

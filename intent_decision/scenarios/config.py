@@ -183,7 +183,7 @@ SCENARIOS: dict[str, ScenarioConfig] = {
         reward_speed_range=(20.0, 30.0),
         speed_limit=30.0,
         state_matrix=StateMatrixConfig(position_scale=100.0, velocity_scale=30.0),
-        highway_config={"lanes_count": 4, "vehicles_density": 1.5, "ego_spacing": 1.5},
+        highway_config={"lanes_count": 4, "vehicles_density": 1.0, "ego_spacing": 1.5},
     ),
     "intersection_v0": ScenarioConfig(
         name="intersection_v0", base_env="intersection-v0", **_INTERSECTION
