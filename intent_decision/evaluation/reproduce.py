@@ -1,0 +1,613 @@
+"""``intent-decision reproduce``: the paper's Table II (and learning curves) end to end.
+
+Two modes:
+
+* **quick** (``--quick``): re-evaluate the shipped checkpoints only, found as
+  ``<checkpoints>/<scenario>/<method>[_seed<K>].{pt,zip}`` (``.zip`` with its ``.json``
+  sidecar; an optional ``<method>_seed<K>.metrics.csv`` next to it feeds the learning
+  curves);
+* **full** (default): train every method x scenario x seed of the plan (the ``reproduce``
+  section of ``config/baselines.yaml``: ours, ppo_ablation and sb3_ppo with 3 seeds,
+  sb3_dqn and sb3_a2c with 1, a budget per scenario) through the same entry points as
+  ``intent-decision train`` into its default ``<runs>/<scenario>/<method>_s<K>/`` (a run whose
+  final checkpoint exists is not retrained, so ``scripts/train_all.sh`` runs are reused; an
+  interrupted run of ours resumes), collect
+  the final checkpoints under ``<runs>/checkpoints/`` in the quick-mode layout, then
+  evaluate them exactly as quick mode does.
+
+Every checkpoint is evaluated on the same episodes (``--seed`` .. ``--seed + --episodes -
+1``, evaluation range only). Per method and scenario, the per-seed success rate,
+efficiency and safety are aggregated over seeds: mean, sample std and a 95 % interval
+(Student t over the seed means for >= 2 seeds; for a single seed, the episode-level
+interval of :func:`intent_decision.evaluation.metrics.summarize`: Wilson for rates,
+Student t for efficiency). Outputs under ``--out``:
+
+* ``table2.csv``: one row per method x scenario (percentages);
+* ``table2.md``: the same next to the paper's numbers (``results/paper_table2.csv``, a copy
+  of the paper's Table II shipped with the repository); the paper's "PPO" row is shown
+  against both ``ppo_ablation`` (the paper's ablation) and ``sb3_ppo``;
+* ``eval/<scenario>/<method>_seed<K>.json``: every evaluation report;
+* ``curves_<scenario>.png``: learning curves of all methods (where metrics exist).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import re
+import shutil
+import statistics
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from scipy import stats
+
+#: Table II methods, in the order of the output table.
+METHODS: tuple[str, ...] = ("sb3_a2c", "sb3_dqn", "sb3_ppo", "ppo_ablation", "ours")
+SB3_METHODS: tuple[str, ...] = ("sb3_dqn", "sb3_a2c", "sb3_ppo")
+#: Checkpoint suffix per method.
+SUFFIX: dict[str, str] = {m: (".zip" if m in SB3_METHODS else ".pt") for m in METHODS}
+#: Paper Table II row compared against each of our methods.
+PAPER_ROW: dict[str, str] = {
+    "sb3_a2c": "A2C",
+    "sb3_dqn": "DQN",
+    "sb3_ppo": "PPO",
+    "ppo_ablation": "PPO",
+    "ours": "Ours",
+}
+METRICS: tuple[str, ...] = ("success", "efficiency", "safety")
+_SUMMARY_KEY = {"success": "success_rate", "efficiency": "efficiency", "safety": "safety"}
+_SUMMARY_CI = {"success": "success_ci", "efficiency": "efficiency_ci", "safety": "safety_ci"}
+_CKPT_RE = re.compile(r"^(?P<method>[a-z0-9_]+?)(?:_seed(?P<seed>\d+))?\.(?P<ext>pt|zip)$")
+
+TABLE_COLUMNS: tuple[str, ...] = (
+    "method",
+    "scenario",
+    "n_seeds",
+    "seeds",
+    "episodes",
+    "eval_seed_first",
+    "eval_seed_last",
+    "train_timesteps",
+    *(f"{m}_{s}" for m in METRICS for s in ("mean", "std", "ci_low", "ci_high")),
+    "ci_method",
+)
+
+
+# --------------------------------------------------------------------------- plan
+
+
+@dataclass
+class Plan:
+    """What full mode trains, and the evaluation protocol (``reproduce`` of the YAML)."""
+
+    seeds: dict[str, list[int]] = field(default_factory=dict)
+    timesteps: dict[str, int] = field(default_factory=dict)
+    eval_episodes: int = 100
+    eval_seed: int = 10000
+
+
+def load_plan(path: str | Path | None = None) -> Plan:
+    """The ``reproduce`` section of ``config/baselines.yaml`` (or of ``path``)."""
+    from intent_decision.learning.baselines import load_yaml
+
+    data = load_yaml(path).get("reproduce") or {}
+    plan = Plan(
+        seeds={str(k): [int(s) for s in v] for k, v in (data.get("seeds") or {}).items()},
+        timesteps={str(k): int(v) for k, v in (data.get("timesteps") or {}).items()},
+        eval_episodes=int(data.get("eval_episodes", 100)),
+        eval_seed=int(data.get("eval_seed", 10000)),
+    )
+    unknown = sorted(set(plan.seeds) - set(METHODS))
+    if unknown:
+        raise ValueError(f"reproduce plan: unknown method(s) {', '.join(unknown)}")
+    return plan
+
+
+def default_paper_table() -> Path:
+    """``results/paper_table2.csv`` of the source tree (the paper's Table II)."""
+    return Path(__file__).resolve().parents[2] / "results" / "paper_table2.csv"
+
+
+def load_paper_table(path: str | Path | None = None) -> dict[tuple[str, str], dict[str, float]]:
+    """``{(paper method, scenario): {"success": %, "efficiency": %, "safety": %}}``;
+    empty if the file is missing."""
+    path = Path(path) if path is not None else default_paper_table()
+    if not path.is_file():
+        return {}
+    out: dict[tuple[str, str], dict[str, float]] = {}
+    with path.open(newline="") as fh:
+        for row in csv.DictReader(fh):
+            out[(row["method"], row["scenario"])] = {
+                "success": float(row["success_pct"]),
+                "efficiency": float(row["efficiency_pct"]),
+                "safety": float(row["safety_pct"]),
+            }
+    return out
+
+
+# --------------------------------------------------------------------------- training
+
+
+def train_command(
+    method: str, scenario: str, timesteps: int, seed: int, run_dir: Path
+) -> list[str]:
+    """The ``intent-decision train`` arguments of one run (as in ``scripts/train_all.sh``)."""
+    args = [
+        "train",
+        "--method",
+        method,
+        "--scenario",
+        scenario,
+        "--timesteps",
+        str(int(timesteps)),
+        "--seed",
+        str(int(seed)),
+        "--run-dir",
+        str(run_dir),
+    ]
+    if method not in SB3_METHODS and (Path(run_dir) / "checkpoints" / "latest.pt").is_file():
+        args.append("--resume")  # an interrupted run of ours continues
+    return args
+
+
+def train_run(method: str, scenario: str, timesteps: int, seed: int, run_dir: str | Path) -> Path:
+    """Train one run through ``intent-decision train`` itself; its final checkpoint."""
+    from intent_decision.cli import main
+
+    run_dir = Path(run_dir)
+    if main(train_command(method, scenario, timesteps, seed, run_dir)) != 0:
+        raise RuntimeError(f"training {scenario}/{method}/seed {seed} failed (see above)")
+    return final_checkpoint(run_dir, method)
+
+
+def run_dir_of(runs_dir: Path, scenario: str, method: str, seed: int) -> Path:
+    """``<runs>/<scenario>/<method>_s<seed>``: ``intent-decision train``'s default layout."""
+    return Path(runs_dir) / scenario / f"{method}_s{seed}"
+
+
+def final_checkpoint(run_dir: Path, method: str) -> Path:
+    """Where a finished run of ``method`` keeps its final checkpoint."""
+    return Path(run_dir) / f"final{SUFFIX[method]}"
+
+
+def export_checkpoint(run_dir: Path, method: str, seed: int, dest_dir: Path) -> Path:
+    """Copy a run's final checkpoint (+ sidecar, + metrics.csv) into the quick layout."""
+    src = final_checkpoint(run_dir, method)
+    dest_dir.mkdir(parents=True, exist_ok=True)
+    dest = dest_dir / f"{method}_seed{seed}{SUFFIX[method]}"
+    shutil.copy2(src, dest)
+    if src.with_suffix(".json").is_file():
+        shutil.copy2(src.with_suffix(".json"), dest.with_suffix(".json"))
+    if (run_dir / "metrics.csv").is_file():
+        shutil.copy2(run_dir / "metrics.csv", dest.with_suffix(".metrics.csv"))
+    return dest
+
+
+def train_plan(
+    plan: Plan,
+    scenarios: Sequence[str],
+    runs_dir: Path,
+    methods: Sequence[str] = METHODS,
+    progress: bool = True,
+) -> Path:
+    # each run shows its own tqdm bar (train's); this outer bar counts runs
+    """Train (or reuse) every run of the plan; returns the collected checkpoints dir."""
+    from tqdm import tqdm
+
+    jobs = [
+        (scenario, method, seed)
+        for scenario in scenarios
+        for method in methods
+        for seed in plan.seeds.get(method, [])
+    ]
+    ckpt_dir = runs_dir / "checkpoints"
+    bar = tqdm(jobs, desc="train", unit="run", disable=not progress)
+    for scenario, method, seed in bar:
+        if scenario not in plan.timesteps:
+            raise ValueError(f"reproduce plan: no timesteps for scenario {scenario!r}")
+        run_dir = run_dir_of(runs_dir, scenario, method, seed)
+        bar.set_postfix_str(f"{scenario}/{method}/seed{seed}")
+        if not final_checkpoint(run_dir, method).is_file():
+            train_run(method, scenario, plan.timesteps[scenario], seed, run_dir)
+        export_checkpoint(run_dir, method, seed, ckpt_dir / scenario)
+    return ckpt_dir
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+def find_checkpoints(
+    checkpoints_dir: str | Path, scenario: str, methods: Sequence[str] = METHODS
+) -> dict[str, list[tuple[int | None, Path]]]:
+    """``{method: [(seed or None, path), ...]}`` under ``<checkpoints_dir>/<scenario>/``."""
+    found: dict[str, list[tuple[int | None, Path]]] = {}
+    folder = Path(checkpoints_dir) / scenario
+    if not folder.is_dir():
+        return found
+    for path in sorted(folder.iterdir()):
+        m = _CKPT_RE.match(path.name)
+        if not m or m["method"] not in methods or SUFFIX[m["method"]] != path.suffix:
+            continue
+        seed = int(m["seed"]) if m["seed"] is not None else None
+        found.setdefault(m["method"], []).append((seed, path))
+    for runs in found.values():
+        runs.sort(key=lambda r: -1 if r[0] is None else r[0])
+    return found
+
+
+def train_budget(path: Path) -> int | None:
+    """Environment steps a checkpoint was trained for (None if not recorded)."""
+    try:
+        if path.suffix == ".zip":
+            return int(json.loads(path.with_suffix(".json").read_text())["timesteps"])
+        import torch
+
+        data = torch.load(path, map_location="cpu", weights_only=True)
+        return int(data.get("training", {}).get("global_step"))
+    except Exception:
+        return None
+
+
+def aggregate(values: Sequence[float], single_ci: Sequence[float] | None = None) -> dict:
+    """Mean, sample std and 95 % interval over seeds, in the units of ``values``."""
+    vals = [float(v) for v in values if v is not None]
+    n = len(vals)
+    if n == 0:
+        return {"mean": None, "std": None, "ci_low": None, "ci_high": None}
+    mean = statistics.fmean(vals)
+    if n == 1:
+        std = 0.0
+        lo, hi = single_ci if single_ci is not None else (mean, mean)
+    else:
+        std = statistics.stdev(vals)
+        half = float(stats.t.ppf(0.975, n - 1)) * std / math.sqrt(n)
+        lo, hi = mean - half, mean + half
+    return {"mean": mean, "std": std, "ci_low": max(0.0, lo), "ci_high": min(100.0, hi)}
+
+
+def table_row(
+    method: str, scenario: str, runs: Sequence[dict[str, Any]], episodes: int, first_seed: int
+) -> dict[str, Any]:
+    """One ``table2.csv`` row from the evaluation reports of a method's seeds."""
+    row: dict[str, Any] = {
+        "method": method,
+        "scenario": scenario,
+        "n_seeds": len(runs),
+        "seeds": " ".join("-" if r["train_seed"] is None else str(r["train_seed"]) for r in runs),
+        "episodes": int(episodes),
+        "eval_seed_first": int(first_seed),
+        "eval_seed_last": int(first_seed) + int(episodes) - 1,
+    }
+    budgets = sorted({r["train_timesteps"] for r in runs if r["train_timesteps"] is not None})
+    row["train_timesteps"] = " ".join(str(b) for b in budgets)
+    for metric in METRICS:
+        per_seed = [r["summary"][_SUMMARY_KEY[metric]] for r in runs]
+        per_seed = [None if v is None else 100.0 * v for v in per_seed]
+        ci = runs[0]["summary"][_SUMMARY_CI[metric]] if len(runs) == 1 else None
+        agg = aggregate(per_seed, None if ci is None else [100.0 * c for c in ci])
+        for key, value in agg.items():
+            row[f"{metric}_{key}"] = value
+    row["ci_method"] = (
+        "t over seeds"
+        if len(runs) > 1
+        else "single seed: Wilson (succ., safety), t over episodes (eff.)"
+    )
+    return row
+
+
+def evaluate_checkpoints(
+    checkpoints_dir: Path,
+    scenarios: Sequence[str],
+    episodes: int,
+    seed: int,
+    out_dir: Path,
+    methods: Sequence[str] = METHODS,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Evaluate every checkpoint found; the ``table2.csv`` rows."""
+    from tqdm import tqdm
+
+    from intent_decision.evaluation.evaluate import evaluate, write_report
+    from intent_decision.seeding import check_eval_seeds
+
+    check_eval_seeds(int(seed), int(episodes))
+    jobs = []
+    for scenario in scenarios:
+        for method, runs in find_checkpoints(checkpoints_dir, scenario, methods).items():
+            jobs.extend((scenario, method, s, p) for s, p in runs)
+    if not jobs:
+        raise FileNotFoundError(
+            f"no checkpoints under {checkpoints_dir}/<scenario>/<method>[_seedK].(pt|zip) "
+            f"for {', '.join(scenarios)}"
+        )
+    reports: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    bar = tqdm(jobs, desc="evaluate", unit="ckpt", disable=not progress)
+    for scenario, method, train_seed, path in bar:
+        bar.set_postfix_str(f"{scenario}/{path.name}")
+        report = evaluate(
+            scenario, str(path), episodes=episodes, seed=seed, progress=False, method=method
+        )
+        stem = path.stem
+        write_report(report, out_dir / "eval" / scenario / f"{stem}.json")
+        report["train_seed"] = train_seed
+        report["train_timesteps"] = train_budget(path)
+        reports.setdefault((scenario, method), []).append(report)
+    rows = []
+    for scenario in scenarios:
+        for method in methods:
+            if (scenario, method) in reports:
+                rows.append(table_row(method, scenario, reports[scenario, method], episodes, seed))
+    return rows
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+def _fmt(value: Any, digits: int = 1) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return ""
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def write_table_csv(rows: Sequence[dict[str, Any]], path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=TABLE_COLUMNS)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: _fmt(row.get(k), 2) for k in TABLE_COLUMNS})
+    return path
+
+
+def _cell(row: dict[str, Any], metric: str) -> str:
+    mean = row.get(f"{metric}_mean")
+    if mean is None:
+        return "-"
+    text = f"{mean:.1f}"
+    if row["n_seeds"] > 1:
+        text += f" ± {row[f'{metric}_std']:.1f}"
+    lo, hi = row.get(f"{metric}_ci_low"), row.get(f"{metric}_ci_high")
+    if lo is not None and hi is not None:
+        text += f" [{lo:.0f}, {hi:.0f}]"
+    return text
+
+
+def render_markdown(
+    rows: Sequence[dict[str, Any]],
+    paper: dict[tuple[str, str], dict[str, float]],
+    mode: str,
+    wall_s: float | None = None,
+) -> str:
+    """``table2.md``: per scenario, ours next to the paper's Table II."""
+    lines = [
+        "# Table II: success rate, efficiency and safety (%)",
+        "",
+        f"Mode: {mode}. Cells: mean over training seeds ± sample std, [95 % interval] "
+        "(t over seeds; one seed: Wilson for succ./safety, t over episodes for eff.). "
+        "Paper: the paper's Table II (its PPO row is the ablation; shown against both "
+        "`ppo_ablation` and `sb3_ppo`).",
+        "",
+    ]
+    if rows:
+        r0 = rows[0]
+        lines += [
+            f"Evaluation: {r0['episodes']} episodes per checkpoint, seeds "
+            f"{r0['eval_seed_first']}..{r0['eval_seed_last']} (never used in training).",
+            "",
+        ]
+    for scenario in dict.fromkeys(r["scenario"] for r in rows):
+        lines += [
+            f"## {scenario}",
+            "",
+            "| method | seeds | train steps | succ. | eff. | safety "
+            "| paper succ. | paper eff. | paper safety |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for row in (r for r in rows if r["scenario"] == scenario):
+            ref = paper.get((PAPER_ROW.get(row["method"], ""), scenario), {})
+            paper_cells = [_fmt(ref.get(m), 0) if m in ref else "-" for m in METRICS]
+            lines.append(
+                f"| {row['method']} | {row['n_seeds']} | {row['train_timesteps'] or '-'} | "
+                + " | ".join(_cell(row, m) for m in METRICS)
+                + " | "
+                + " | ".join(paper_cells)
+                + " |"
+            )
+        lines.append("")
+    if wall_s is not None:
+        lines += [f"Wall time: {wall_s:.0f} s.", ""]
+    return "\n".join(lines)
+
+
+def plot_curves(
+    checkpoints_dir: Path, scenarios: Sequence[str], out_dir: Path, methods=METHODS
+) -> list[Path]:
+    """``curves_<scenario>.png``: every run's learning curves (the ``*.metrics.csv`` next to
+    the checkpoints), drawn by the learner's :func:`intent_decision.learning.plot.plot_runs`
+    (one line per run), or by a built-in mean-over-seeds plot if that is unavailable."""
+    written = []
+    for scenario in scenarios:
+        runs: dict[str, list[Path]] = {}
+        for method, found in find_checkpoints(checkpoints_dir, scenario, methods).items():
+            csvs = [p.with_suffix(".metrics.csv") for _, p in found]
+            csvs = [c for c in csvs if c.is_file()]
+            if csvs:
+                runs[method] = csvs
+        if not runs:
+            continue
+        out = out_dir / f"curves_{scenario}.png"
+        try:
+            from intent_decision.learning.plot import plot_runs
+        except ImportError:
+            _plot_fallback(runs, out, scenario)
+        else:
+            plot_runs([c for csvs in runs.values() for c in csvs], out, title=scenario)
+        written.append(out)
+    return written
+
+
+def _plot_fallback(runs: dict[str, list[Path]], out: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from intent_decision.learning import read_metrics
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for label, paths in runs.items():
+        for ax, key in zip(axes, ("charts/success_rate", "charts/episodic_return")):
+            curves = []
+            for p in paths:
+                cols = read_metrics(p)
+                x, y = np.asarray(cols["global_step"]), np.asarray(cols.get(key, []))
+                ok = ~np.isnan(y)
+                if ok.sum():
+                    curves.append((x[ok], y[ok]))
+            if not curves:
+                continue
+            grid = np.linspace(0, min(c[0][-1] for c in curves), 100)
+            ys = np.stack([np.interp(grid, cx, cy) for cx, cy in curves])
+            line = ax.plot(grid, ys.mean(0), label=f"{label} (n={len(curves)})")[0]
+            if len(curves) > 1:
+                ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.2, color=line.get_color())
+    for ax, name in zip(axes, ("success rate", "episodic return")):
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------- entry point
+
+
+def reproduce(
+    quick: bool = False,
+    scenarios: Sequence[str] | None = None,
+    episodes: int | None = None,
+    seed: int | None = None,
+    out: str | Path = "results",
+    checkpoints: str | Path = "checkpoints",
+    runs: str | Path = "runs",
+    methods: Sequence[str] = METHODS,
+    config: str | Path | None = None,
+    paper_table: str | Path | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run the whole pipeline; returns ``{"rows", "table_csv", "table_md", "curves"}``."""
+    from intent_decision.scenarios import scenario_names
+
+    started = time.perf_counter()
+    plan = load_plan(config)
+    scenarios = list(scenarios or scenario_names())
+    episodes = int(episodes if episodes is not None else plan.eval_episodes)
+    seed = int(seed if seed is not None else plan.eval_seed)
+    out_dir = Path(out)
+    if quick:
+        ckpt_dir = Path(checkpoints)
+    else:
+        ckpt_dir = train_plan(plan, scenarios, Path(runs), methods, progress)
+    rows = evaluate_checkpoints(ckpt_dir, scenarios, episodes, seed, out_dir, methods, progress)
+    curves = plot_curves(ckpt_dir, scenarios, out_dir, methods)
+    wall = time.perf_counter() - started
+    table_csv = write_table_csv(rows, out_dir / "table2.csv")
+    table_md = out_dir / "table2.md"
+    table_md.write_text(
+        render_markdown(
+            rows, load_paper_table(paper_table), "quick" if quick else "full", wall_s=wall
+        )
+    )
+    return {
+        "rows": rows,
+        "table_csv": table_csv,
+        "table_md": table_md,
+        "curves": curves,
+        "wall_s": wall,
+    }
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``reproduce`` sub-command."""
+    from intent_decision.scenarios import scenario_names
+
+    p = subparsers.add_parser(
+        "reproduce",
+        help="train and evaluate every method (Table II), or re-evaluate checkpoints (--quick)",
+        description=(
+            "Reproduce the paper's Table II. Full mode trains every method x scenario x seed "
+            "of the plan in config/baselines.yaml (finished runs are reused) and evaluates "
+            "the final checkpoints; --quick only re-evaluates the checkpoints under "
+            "--checkpoints. Writes <out>/table2.csv, <out>/table2.md (next to the paper's "
+            "numbers) and learning curves."
+        ),
+    )
+    p.add_argument("--quick", action="store_true", help="evaluate shipped checkpoints only")
+    p.add_argument(
+        "--scenarios",
+        nargs="+",
+        choices=scenario_names(),
+        default=None,
+        help="scenarios (default: all four)",
+    )
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        choices=METHODS,
+        default=list(METHODS),
+        help="methods (default: all five)",
+    )
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="evaluation episodes per checkpoint (default: plan, 100)",
+    )
+    p.add_argument(
+        "--seed", type=int, default=None, help="first evaluation seed (default: plan, 10000)"
+    )
+    p.add_argument("--out", default="results", help="output directory (default: results)")
+    p.add_argument(
+        "--checkpoints",
+        default="checkpoints",
+        help="quick mode: <dir>/<scenario>/<method>[_seedK].(pt|zip)",
+    )
+    p.add_argument(
+        "--runs",
+        default="runs/reproduce",
+        help="full mode: training run directories (default: runs/reproduce)",
+    )
+    p.add_argument("--config", default=None, help="plan YAML (default: config/baselines.yaml)")
+    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    p.set_defaults(func=_main)
+
+
+def _main(args: argparse.Namespace) -> int:
+    result = reproduce(
+        quick=args.quick,
+        scenarios=args.scenarios,
+        episodes=args.episodes,
+        seed=args.seed,
+        out=args.out,
+        checkpoints=args.checkpoints,
+        runs=args.runs,
+        methods=args.methods,
+        config=args.config,
+        progress=not args.no_progress,
+    )
+    print(result["table_md"].read_text())
+    print(f"wrote {result['table_csv']} and {result['table_md']} ({result['wall_s']:.0f} s)")
+    return 0

@@ -1,0 +1,124 @@
+"""SB3 baselines: Table I config, training on a scenario, checkpoint -> Policy, refusal."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from intent_decision.evaluation.evaluate import evaluate
+from intent_decision.learning import CSV_COLUMNS
+from intent_decision.learning import baselines as bl
+from intent_decision.models.checkpoint import CheckpointMismatchError
+from intent_decision.policies import load_policy
+from intent_decision.scenarios import get_scenario, make_env
+from intent_decision.seeding import TRAIN_SEED_BASE
+
+SCENARIO = "straight_road"
+#: tiny budgets: PPO/A2C rollouts of 64 steps per env, DQN learning after 64 steps
+TINY = {
+    "sb3_dqn": {"learning_starts": 64, "buffer_size": 1000, "net_arch": [32, 32]},
+    "sb3_a2c": {"n_steps": 64, "net_arch": [32, 32]},
+    "sb3_ppo": {"n_steps": 64, "n_epochs": 2, "net_arch": [32, 32]},
+}
+STEPS = 256
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("baselines")
+    paths = {}
+    for method in bl.METHODS:
+        paths[method] = bl.train_baseline(
+            method,
+            SCENARIO,
+            STEPS,
+            seed=3,
+            run_dir=root / method,
+            config=TINY[method],
+            progress=False,
+        )
+    return paths
+
+
+def test_table1_hyperparameters():
+    for method in bl.METHODS:
+        cfg = bl.load_config(method)
+        assert cfg["gamma"] == 0.99 and cfg["learning_rate"] == 5e-4
+    dqn = bl.load_config("sb3_dqn")
+    assert dqn["batch_size"] == 64
+    assert dqn["exploration_final_eps"] == 0.1
+    assert dqn["target_update_interval"] == 5000
+    for method in ("sb3_a2c", "sb3_ppo"):
+        cfg = bl.load_config(method)
+        assert (cfg["ent_coef"], cfg["vf_coef"], cfg["n_steps"]) == (0.0, 0.5, 1024)
+    assert bl.load_config("sb3_ppo")["batch_size"] == 64
+    assert bl.load_config("sb3_a2c")["use_rms_prop"] is False  # Adam
+    with pytest.raises(ValueError):
+        bl.load_config("sb3_sac")
+
+
+def test_wrappers_state_matrix_and_training_seeds():
+    env = bl.make_training_env(SCENARIO, run_seed=5, env_index=0)
+    obs, _ = env.reset(seed=123)  # an outside seed is ignored
+    assert obs.shape == (9, 7) and obs.dtype == np.float32
+    assert env.observation_space.contains(obs)
+    inner = env.env  # Monitor -> TrainingSeedReset
+    first = inner.last_seed
+    assert first >= TRAIN_SEED_BASE
+    env.reset()
+    assert inner.last_seed >= TRAIN_SEED_BASE and inner.last_seed != first
+    raw = make_env(SCENARIO)
+    table, _ = raw.reset(seed=first)
+    again = bl.make_training_env(SCENARIO, run_seed=5, env_index=0)
+    obs2, _ = again.reset()
+    from intent_decision.features import state_matrix
+
+    np.testing.assert_allclose(obs2, state_matrix(table, get_scenario(SCENARIO).state_matrix))
+
+
+def test_training_writes_run_dir(trained):
+    for method, path in trained.items():
+        assert path.name == "final.zip" and path.is_file()
+        meta = json.loads(path.with_suffix(".json").read_text())
+        assert meta["method"] == method and meta["scenario"] == SCENARIO
+        assert meta["obs_shape"] == [9, 7] and meta["n_svs"] == 8
+        assert meta["timesteps"] >= STEPS and meta["seed"] == 3
+        assert meta["wall_time_s"] > 0
+        run_dir = path.parent
+        assert (run_dir / "config.yaml").is_file()
+        assert any((run_dir / "tb").iterdir())
+        with (run_dir / "metrics.csv").open() as fh:
+            rows = list(csv.reader(fh))
+        assert tuple(rows[0]) == CSV_COLUMNS
+        assert len(rows) >= 2
+        last = dict(zip(rows[0], rows[-1]))
+        assert int(last["global_step"]) == meta["timesteps"]
+        assert float(last["charts/sps"]) > 0
+
+
+def test_checkpoint_evaluates_through_load_policy(trained):
+    for method, path in trained.items():
+        policy = load_policy(str(path), SCENARIO)
+        assert policy.name == method
+        env = make_env(SCENARIO)
+        table, _ = env.reset(seed=10000)
+        assert 0 <= policy.act(table) < 5
+        report = evaluate(SCENARIO, policy, episodes=2, seed=10000, progress=False, duration=3.0)
+        assert report["summary"]["episodes"] == 2
+
+
+def test_checkpoint_refuses_other_scenario(trained, tmp_path):
+    path = trained["sb3_ppo"]
+    with pytest.raises(CheckpointMismatchError, match="trained on scenario 'straight_road'"):
+        load_policy(str(path), "roundabout")
+    # same scenario name, different observation shape
+    meta = json.loads(path.with_suffix(".json").read_text())
+    meta["obs_shape"] = [5, 7]
+    bad = tmp_path / "bad.zip"
+    bad.write_bytes(path.read_bytes())
+    bad.with_suffix(".json").write_text(json.dumps(meta))
+    with pytest.raises(bl.BaselineCheckpointMismatchError, match="shape"):
+        bl.SB3Policy.from_checkpoint(bad, SCENARIO)

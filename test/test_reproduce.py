@@ -1,0 +1,144 @@
+"""``intent-decision reproduce --quick`` on checkpoints made in a tmp dir."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+
+from intent_decision.cli import main
+from intent_decision.evaluation import reproduce as rp
+from intent_decision.learning.baselines import train_baseline
+
+SCENARIO = "straight_road"
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory):
+    """sb3_ppo with two seeds (seed aggregation) and sb3_dqn with one, tiny budgets."""
+    root = tmp_path_factory.mktemp("repro")
+    tiny = {
+        "sb3_ppo": {"n_steps": 64, "n_epochs": 1, "net_arch": [16]},
+        "sb3_dqn": {"learning_starts": 64, "buffer_size": 500, "net_arch": [16]},
+    }
+    for method, seeds in (("sb3_ppo", (1, 2)), ("sb3_dqn", (1,))):
+        for seed in seeds:
+            run = rp.run_dir_of(root / "runs", SCENARIO, method, seed)
+            train_baseline(method, SCENARIO, 128, seed, run, config=tiny[method], progress=False)
+            rp.export_checkpoint(run, method, seed, root / "ckpt" / SCENARIO)
+    return root / "ckpt"
+
+
+def test_find_checkpoints_layout(tmp_path):
+    d = tmp_path / SCENARIO
+    d.mkdir()
+    for name in ("ours_seed1.pt", "ours_seed2.pt", "sb3_a2c.zip", "sb3_ppo.pt", "notes.txt"):
+        (d / name).write_text("x")
+    found = rp.find_checkpoints(tmp_path, SCENARIO)
+    assert [s for s, _ in found["ours"]] == [1, 2]
+    assert [s for s, _ in found["sb3_a2c"]] == [None]
+    assert "sb3_ppo" not in found  # wrong suffix for an SB3 method
+
+
+def test_aggregate_over_seeds():
+    agg = rp.aggregate([60.0, 70.0, 80.0])
+    assert agg["mean"] == pytest.approx(70.0) and agg["std"] == pytest.approx(10.0)
+    assert agg["ci_low"] < 70.0 < agg["ci_high"]
+    one = rp.aggregate([50.0], single_ci=[40.0, 60.0])
+    assert (one["std"], one["ci_low"], one["ci_high"]) == (0.0, 40.0, 60.0)
+    assert rp.aggregate([None])["mean"] is None
+
+
+def test_plan_from_config():
+    plan = rp.load_plan()
+    assert plan.seeds["ours"] == [1, 2, 3] and plan.seeds["sb3_dqn"] == [1]
+    assert set(plan.timesteps) == {
+        "straight_road",
+        "intersection_v0",
+        "intersection_v1",
+        "roundabout",
+    }
+    assert (plan.eval_episodes, plan.eval_seed) == (100, 10000)
+
+
+def test_reproduce_quick(checkpoints, tmp_path, capsys):
+    out = tmp_path / "results"
+    rc = main(
+        [
+            "reproduce",
+            "--quick",
+            "--scenarios",
+            SCENARIO,
+            "--episodes",
+            "5",
+            "--seed",
+            "10000",
+            "--checkpoints",
+            str(checkpoints),
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
+    assert rc == 0
+    with (out / "table2.csv").open() as fh:
+        rows = {r["method"]: r for r in csv.DictReader(fh)}
+    assert tuple(rows["sb3_ppo"]) == rp.TABLE_COLUMNS
+    assert set(rows) == {"sb3_ppo", "sb3_dqn"}
+    ppo, dqn = rows["sb3_ppo"], rows["sb3_dqn"]
+    assert (ppo["n_seeds"], ppo["seeds"], dqn["n_seeds"]) == ("2", "1 2", "1")
+    assert (ppo["episodes"], ppo["eval_seed_first"], ppo["eval_seed_last"]) == (
+        "5",
+        "10000",
+        "10004",
+    )
+    assert int(ppo["train_timesteps"]) >= 128
+    for row in rows.values():
+        for metric in ("success", "safety"):
+            lo, mean, hi = (float(row[f"{metric}_{k}"]) for k in ("ci_low", "mean", "ci_high"))
+            assert 0.0 <= lo <= mean <= hi <= 100.0
+    md = (out / "table2.md").read_text()
+    assert f"## {SCENARIO}" in md and "| sb3_ppo | 2 |" in md
+    assert "| 75 | 70 | 81 |" in md  # the paper's PPO row, straight road
+    assert (out / "eval" / SCENARIO / "sb3_ppo_seed1.json").is_file()
+    assert (out / f"curves_{SCENARIO}.png").is_file()
+    assert "table2.md" in capsys.readouterr().out
+
+
+def test_reproduce_quick_without_checkpoints(tmp_path, capsys):
+    rc = main(
+        [
+            "reproduce",
+            "--quick",
+            "--scenarios",
+            SCENARIO,
+            "--episodes",
+            "5",
+            "--checkpoints",
+            str(tmp_path),
+            "--out",
+            str(tmp_path / "r"),
+            "--no-progress",
+        ]
+    )
+    assert rc == 2
+    assert "no checkpoints" in capsys.readouterr().err
+
+
+def test_paper_table_shipped_in_repo():
+    paper = rp.load_paper_table()
+    assert paper[("Ours", "roundabout")] == {"success": 93.0, "efficiency": 92.0, "safety": 96.0}
+    assert len(paper) == 16
+    assert rp.default_paper_table().parts[-2:] == ("results", "paper_table2.csv")
+
+
+def test_train_command_matches_cli(tmp_path):
+    args = rp.train_command("sb3_dqn", SCENARIO, 5000, 1, tmp_path / "r")
+    assert args[:2] == ["train", "--method"] and "--resume" not in args
+    (tmp_path / "o" / "checkpoints").mkdir(parents=True)
+    (tmp_path / "o" / "checkpoints" / "latest.pt").write_text("x")
+    assert rp.train_command("ours", SCENARIO, 5000, 1, tmp_path / "o")[-1] == "--resume"
+    from intent_decision.cli import build_parser
+
+    ns = build_parser().parse_args(args)
+    assert (ns.method, ns.scenario, ns.timesteps, ns.seed) == ("sb3_dqn", SCENARIO, 5000, 1)
