@@ -167,7 +167,9 @@ def read_bag(path: str | Path) -> BagContents:
     except Exception as exc:
         out.problems.append(f"cannot open bag: {type(exc).__name__}: {str(exc).splitlines()[0]}")
         return out
+    expected = 0
     try:
+        expected = sum(c.msgcount for c in reader.connections)
         for conn in reader.connections:
             out.types[conn.topic] = conn.msgtype
             out.qos[conn.topic] = from_bag_qos(list(conn.ext.offered_qos_profiles))
@@ -189,7 +191,6 @@ def read_bag(path: str | Path) -> BagContents:
     finally:
         with contextlib.suppress(Exception):
             reader.close()
-    expected = sum(c.msgcount for c in reader.connections)
     if expected and len(out.records) < expected and not out.problems:
         out.problems.append(f"bag lists {expected} messages but only {len(out.records)} read")
     out.records.sort(key=lambda r: r.timestamp_ns)

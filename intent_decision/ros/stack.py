@@ -207,13 +207,15 @@ def run_stack(
     load_checkpoint(ckpt_path, scenario)  # fail early with a one-line mismatch error
     run_dir = Path("runs") / "stack" / time.strftime("%Y%m%d-%H%M%S")
     run_dir.mkdir(parents=True, exist_ok=True)
+    if bag is None:
+        bag = str(run_dir / "bag")
     overrides = {
         "sim_bridge": {
             "scenario": scenario,
             "episodes": episodes,
             "seed": seed,
             "mode": "lockstep",
-            "wait_for_subscribers": 2,
+            "wait_for_subscribers": len(NODES) + (1 if bag else 0),
             "overrides": json.dumps(bridge_overrides or {}),
         },
         "predictor": {"checkpoint": str(ckpt_path), "scenario": scenario, "use_sim_time": True},

@@ -1,0 +1,23 @@
+# `make demo`: the 4-node stack in lockstep on the default scenario.
+stack:
+  scenario: straight_road
+  episodes: 3
+  seed: 0
+  # checkpoint: checkpoints/straight_road/ours.pt   (default; an untrained stand-in if absent)
+sim_bridge:
+  ros__parameters:
+    mode: lockstep
+    deadline_s: 5.0
+    publish_frames: false
+    stream_qos: reliable
+predictor:
+  ros__parameters:
+    stream_qos: reliable
+planner:
+  ros__parameters:
+    stream_qos: reliable
+    intention_timeout_s: 2.0
+trainer:
+  ros__parameters:
+    stream_qos: reliable
+    batch_steps: 100000  # no update during the demo: the metrics stay those of the checkpoint

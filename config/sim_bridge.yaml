@@ -1,0 +1,12 @@
+sim_bridge:
+  ros__parameters:
+    scenario: straight_road
+    episodes: 3
+    seed: 0
+    mode: lockstep        # lockstep | realtime
+    deadline_s: 5.0       # [s] wait for a maneuver before IDLE (realtime: min(deadline, 1/f))
+    publish_frames: false
+    stream_qos: reliable  # reliable (lockstep) | sensor_data (realtime)
+    wait_for_subscribers: 3
+    start_timeout_s: 30.0
+    overrides: "{}"

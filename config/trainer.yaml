@@ -1,0 +1,10 @@
+trainer:
+  ros__parameters:
+    use_sim_time: true
+    checkpoint: checkpoints/straight_road/ours.pt
+    scenario: straight_road
+    stream_qos: reliable
+    batch_steps: 1024
+    output_dir: runs/trainer
+    bags: [""]
+    reload_nodes: predictor,planner

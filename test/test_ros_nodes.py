@@ -1,0 +1,232 @@
+"""Predictor and planner alone over real DDS, against a test node written from msg_docs.
+
+Covers lifecycle transitions, the reload service, stamp pairing, every malformed input
+(dropped + counted on /diagnostics + node alive) and the planner's fallback when the
+predictor is silent.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+import numpy as np
+import pytest
+
+os.environ["ROS_DOMAIN_ID"] = "61"
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+import rclpy  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from rclpy.executors import MultiThreadedExecutor  # noqa: E402
+from sensor_msgs.msg import Joy, PointCloud2, PointField  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from intent_decision.features.vehicle_table import empty_table  # noqa: E402
+from intent_decision.ros import contracts as c  # noqa: E402
+from intent_decision.ros.stack import make_untrained_checkpoint  # noqa: E402
+
+SCENARIO = "straight_road"
+
+
+def _table(step: int, n_present: int = 4) -> np.ndarray:
+    t = empty_table(8)
+    t[:n_present, 0] = 1.0
+    t[:n_present, 1] = np.arange(n_present)
+    t[:n_present, 2] = 20.0 * np.arange(n_present) + 5.0 * step
+    t[:n_present, 3] = 4.0 * (np.arange(n_present) % 3)
+    t[:n_present, 4] = 25.0
+    t[:n_present, 7] = 1.0
+    return t
+
+
+class Probe:
+    """The test side: publishes states/intentions, collects everything the nodes send."""
+
+    def __init__(self, node) -> None:
+        self.node = node
+        self.pub_states = node.create_publisher(PointCloud2, c.TOPIC_STATES, c.QOS_RELIABLE)
+        self.pub_int = node.create_publisher(PointCloud2, c.TOPIC_INTENTIONS, c.QOS_RELIABLE)
+        self.intentions: dict[int, object] = {}
+        self.maneuvers: dict[int, int] = {}
+        self.diag: dict[str, dict[str, str]] = {}
+        node.create_subscription(PointCloud2, c.TOPIC_INTENTIONS, self._on_int, c.QOS_RELIABLE)
+        node.create_subscription(Joy, c.TOPIC_MANEUVER, self._on_man, c.QOS_COMMAND)
+        node.create_subscription(
+            DiagnosticArray, c.TOPIC_DIAGNOSTICS, self._on_diag, c.QOS_DIAGNOSTICS
+        )
+
+    def _on_int(self, msg):
+        im = c.msg_to_intentions(msg)
+        self.intentions[im.stamp_ns] = im
+
+    def _on_man(self, msg):
+        stamp, action = c.msg_to_maneuver(msg)
+        self.maneuvers[stamp] = action
+
+    def _on_diag(self, msg):
+        self.diag.update(c.diagnostics_counts(msg))
+
+
+def wait_for(pred, timeout=10.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+@pytest.fixture(scope="module")
+def ros(tmp_path_factory):
+    ckpt = make_untrained_checkpoint(tmp_path_factory.mktemp("ck") / "a.pt", SCENARIO, seed=1)
+    ckpt2 = make_untrained_checkpoint(tmp_path_factory.mktemp("ck") / "b.pt", SCENARIO, seed=2)
+    rclpy.init()
+    from rclpy.parameter import Parameter
+
+    from intent_decision.ros.planner_node import PlannerNode
+    from intent_decision.ros.predictor_node import PredictorNode
+
+    params = [Parameter("checkpoint", value=str(ckpt)), Parameter("scenario", value=SCENARIO)]
+    predictor = PredictorNode(parameter_overrides=params)
+    planner = PlannerNode(
+        parameter_overrides=[*params, Parameter("intention_timeout_s", value=0.3)]
+    )
+    probe_node = rclpy.create_node("probe")
+    probe = Probe(probe_node)
+    executor = MultiThreadedExecutor(num_threads=4)
+    for n in (predictor, planner, probe_node):
+        executor.add_node(n)
+    spin = threading.Thread(target=executor.spin, daemon=True)
+    spin.start()
+    yield {
+        "predictor": predictor,
+        "planner": planner,
+        "probe": probe,
+        "ckpt2": ckpt2,
+        "node": probe_node,
+    }
+    executor.shutdown(timeout_sec=2.0)
+    for n in (predictor, planner, probe_node):
+        n.destroy_node()
+    rclpy.try_shutdown()
+
+
+class Stamps:
+    ns = 1_000_000_000
+
+    @classmethod
+    def next(cls) -> int:
+        cls.ns += 200_000_000
+        return cls.ns
+
+
+def test_lifecycle_and_inactive_nodes_ignore_states(ros):
+    from lifecycle_msgs.msg import State
+
+    pred, plan, probe = ros["predictor"], ros["planner"], ros["probe"]
+    assert pred._state_machine.current_state[1] == "unconfigured"
+    pred.trigger_configure()
+    assert pred._state_machine.current_state[0] == State.PRIMARY_STATE_INACTIVE
+    plan.trigger_configure()
+    assert wait_for(lambda: probe.pub_states.get_subscription_count() >= 2)
+    stamp = Stamps.next()
+    probe.pub_states.publish(c.table_to_states(_table(0), stamp, 0, 0))
+    time.sleep(0.5)
+    assert stamp not in probe.intentions and stamp not in probe.maneuvers
+    pred.trigger_activate()
+    plan.trigger_activate()
+    assert pred._state_machine.current_state[0] == State.PRIMARY_STATE_ACTIVE
+    assert plan._state_machine.current_state[0] == State.PRIMARY_STATE_ACTIVE
+
+
+def test_intentions_stamped_and_maneuver_paired(ros):
+    probe, pred = ros["probe"], ros["predictor"]
+    stamps = []
+    for step in range(5):
+        stamp = Stamps.next()
+        stamps.append(stamp)
+        probe.pub_states.publish(c.table_to_states(_table(step), stamp, 1, step))
+        assert wait_for(lambda s=stamp: s in probe.maneuvers, 5.0)
+    for s in stamps:
+        im = probe.intentions[s]
+        assert list(im.ids) == [1, 2, 3]
+        assert im.intentions.shape == (3, pred.agent.intention_dim)
+    assert ros["planner"].fallbacks == 0
+
+
+def _malformed(kind: str, stamp: int) -> PointCloud2:
+    msg = c.table_to_states(_table(9), stamp, 1, 9)
+    rec = np.frombuffer(bytes(msg.data), dtype=c.STATE_DTYPE).copy()
+    if kind == "field_layout":
+        msg.fields = [PointField(name="x", offset=0, datatype=PointField.FLOAT32, count=1)]
+    elif kind == "non_finite":
+        rec["x"][1] = np.inf
+    elif kind == "duplicate_ids":
+        rec["id"][2] = 1
+    elif kind == "zero_vehicles":
+        msg.width, msg.row_step, msg.data = 0, 0, b""
+        return msg
+    msg.data = rec.tobytes()
+    return msg
+
+
+def test_bad_inputs_dropped_counted_and_nodes_alive(ros):
+    probe = ros["probe"]
+    kinds = ["field_layout", "non_finite", "duplicate_ids", "zero_vehicles"]
+    for kind in kinds:
+        probe.pub_states.publish(_malformed(kind, Stamps.next()))
+    good = Stamps.next()
+    probe.pub_states.publish(c.table_to_states(_table(10), good, 1, 10))
+    assert wait_for(lambda: good in probe.maneuvers, 5.0)
+    back = good - 100_000_000  # stamp going backwards
+    probe.pub_states.publish(c.table_to_states(_table(11), back, 1, 11))
+    for name in ("predictor", "planner"):
+        key = f"{name}: contracts"
+        assert wait_for(
+            lambda k=key: all(
+                int(probe.diag.get(k, {}).get(f"dropped/{r}", 0)) >= 1
+                for r in [*kinds, "stamp_backwards"]
+            ),
+            5.0,
+        ), probe.diag.get(key)
+    assert back not in probe.maneuvers and back not in probe.intentions
+    alive = Stamps.next()
+    probe.pub_states.publish(c.table_to_states(_table(12), alive, 1, 12))
+    assert wait_for(lambda: alive in probe.maneuvers and alive in probe.intentions, 5.0)
+
+
+def test_reload_swaps_weights_and_service_answers(ros):
+    pred, node = ros["predictor"], ros["node"]
+    before = {k: v.clone() for k, v in pred.agent.model.state_dict().items()}
+    from rclpy.parameter import Parameter
+
+    pred.set_parameters([Parameter("checkpoint", value=str(ros["ckpt2"]))])
+    client = node.create_client(Trigger, "/predictor/reload")
+    assert client.wait_for_service(timeout_sec=5.0)
+    t0 = time.monotonic()
+    future = client.call_async(Trigger.Request())
+    assert wait_for(future.done, 10.0)
+    assert future.result().success, future.result().message
+    after = pred.agent.model.state_dict()
+    assert any(not (before[k] == after[k]).all() for k in before)
+    assert time.monotonic() - t0 < 5.0
+    stamp = Stamps.next()
+    ros["probe"].pub_states.publish(c.table_to_states(_table(13), stamp, 1, 13))
+    assert wait_for(lambda: stamp in ros["probe"].maneuvers, 5.0)
+
+
+def test_planner_falls_back_when_predictor_silent(ros):
+    pred, plan, probe = ros["predictor"], ros["planner"], ros["probe"]
+    pred.trigger_deactivate()
+    n0 = plan.fallbacks
+    stamps = [Stamps.next() for _ in range(2)]
+    for k, s in enumerate(stamps):
+        t0 = time.monotonic()
+        probe.pub_states.publish(c.table_to_states(_table(20 + k), s, 1, 20 + k))
+        assert wait_for(lambda s=s: s in probe.maneuvers, 5.0)
+        assert time.monotonic() - t0 < 2.0
+        assert s not in probe.intentions
+    assert plan.fallbacks == n0 + 2
+    pred.trigger_activate()
