@@ -50,7 +50,7 @@ def test_stft_istft_round_trip(cfg):
 
 def test_normalisation_reference_and_scales():
     hist, mask = _straight()
-    norm, m, ref = normalize_history(hist, mask, CFG)
+    norm, _, ref = normalize_history(hist, mask, CFG)
     assert torch.allclose(ref, torch.tensor([[100.0 + 15 * 2.0, 4.0]] * 3))
     assert torch.allclose(norm[:, -1, :2], torch.zeros(3, 2))  # latest position is the origin
     assert torch.allclose(norm[:, :, 2], torch.full((3, 16), 10.0 / CFG.velocity_scale))

@@ -1,0 +1,178 @@
+"""Joint PPO: clip loss, GAE, prediction targets, rollout autoreset, a short training run."""
+
+import argparse
+
+import numpy as np
+import pytest
+import torch
+
+from intent_decision.learning import CSV_COLUMNS, read_metrics
+from intent_decision.learning.config import JointPPOConfig, load_config
+from intent_decision.learning.joint_ppo import JointPPO, ppo_clip_loss
+from intent_decision.learning.rollout import (
+    RolloutCollector,
+    compute_gae,
+    make_vector_env,
+    prediction_targets,
+    scenario_env_factory,
+)
+from intent_decision.models import IntentModel
+from intent_decision.models.agent import IntentAgent
+from intent_decision.seeding import TRAIN_SEED_BASE
+
+SMALL = {
+    "d_model": 16,
+    "n_heads": 2,
+    "intention_dim": 8,
+    "pred_hidden": 32,
+    "policy_hidden": 32,
+    "policy_heads": 2,
+}
+
+
+def test_ppo_clip_loss_hand_case():
+    old = torch.log(torch.tensor([0.5, 0.5, 0.5, 0.5]))
+    new = torch.log(torch.tensor([0.8, 0.8, 0.3, 0.55]))  # ratios 1.6, 1.6, 0.6, 1.1
+    adv = torch.tensor([1.0, -1.0, -2.0, 3.0])
+    loss, kl, clipfrac = ppo_clip_loss(new, old, adv, clip=0.2)
+    # min(r A, clip(r) A): 1.2, -1.6, -1.6, 3.3 -> mean 0.325
+    assert loss.item() == pytest.approx(-0.325, abs=1e-6)
+    assert clipfrac.item() == pytest.approx(0.75)
+    r = torch.tensor([1.6, 1.6, 0.6, 1.1])
+    assert kl.item() == pytest.approx(((r - 1) - r.log()).mean().item(), abs=1e-6)
+
+
+def test_gae_truncation_vs_termination_hand_case():
+    # columns: no end, truncated at t=1 (V(final obs) = 4), terminated at t=1
+    rewards = np.array([[1, 1, 1], [2, 2, 2], [3, 3, 3]], np.float32)
+    values = np.array([[0.5] * 3, [1.0] * 3, [1.5] * 3], np.float32)
+    term = np.zeros((3, 3), bool)
+    trunc = np.zeros((3, 3), bool)
+    trunc[1, 1] = True
+    term[1, 2] = True
+    final = np.zeros((3, 3), np.float32)
+    final[1, 1] = 4.0
+    adv, ret = compute_gae(rewards, values, term, trunc, final, np.full(3, 2.0), 0.9, 0.5)
+    expect = np.array([[3.12575, 3.47, 1.85], [3.835, 4.6, 1.0], [3.3, 3.3, 3.3]])
+    np.testing.assert_allclose(adv, expect, atol=1e-5)
+    np.testing.assert_allclose(ret, expect + values, atol=1e-5)
+
+
+def test_prediction_targets_hand_case():
+    T, N, H = 4, 2, 3
+    nxt = np.zeros((T, 1, 1 + N, 8), np.float32)
+    nxt[:, 0, 0, :2] = [1, 0]  # ego
+    for t in range(T):
+        nxt[t, 0, 1, :3] = [1, 5 if t < 2 else 9, 10 + t]
+    nxt[0, 0, 2, :3] = [1, 7, 50]
+    ids = np.array([[5, 7], [5, 0], [9, 0], [9, 0]])[:, None]
+    present = np.array([[1, 1], [1, 0], [1, 0], [1, 0]], bool)[:, None]
+    dones = np.zeros((T, 1), bool)
+    dones[1] = True  # episode ends at step 1 (next_tables[1] is its final obs)
+    fut, mask = prediction_targets(nxt, ids, present, dones, H)
+    m = mask[:, 0]
+    assert m[0, 0].tolist() == [True, True, False]  # crosses the episode end at k=3
+    assert fut[0, 0, 0, :2, 0].tolist() == [10, 11]
+    assert m[0, 1].tolist() == [True, False, False]  # vehicle 7 left
+    assert m[1, 0].tolist() == [True, False, False]  # final obs is a valid target
+    assert m[2, 0].tolist() == [True, True, False]  # rollout ends
+    assert fut[2, 0, 0, :2, 0].tolist() == [12, 13]
+    assert m[3, 0].tolist() == [True, False, False]
+    assert not m[1:, 1].any()  # padding rows never get targets
+
+
+def test_config_yaml_merge_and_unknown_keys(tmp_path):
+    cfg = JointPPOConfig()
+    assert (cfg.gamma, cfg.learning_rate, cfg.batch_size, cfg.n_steps) == (0.99, 5e-4, 64, 1024)
+    assert (cfg.ent_coef, cfg.vf_coef, cfg.clip_coef, cfg.gae_lambda) == (0.0, 0.5, 0.2, 0.95)
+    assert load_config("config/train_default.yaml") == cfg
+    (tmp_path / "a.yaml").write_text("n_epochs: 3\nmethod: ppo_ablation\n")
+    got = load_config(tmp_path / "a.yaml", {"seed": 4, "n_envs": None})
+    assert (got.n_epochs, got.method, got.seed, got.n_envs) == (3, "ppo_ablation", 4, 2)
+    assert not got.use_intentions
+    (tmp_path / "b.yaml").write_text("n_epoch: 3\n")
+    with pytest.raises(ValueError, match="unknown config key"):
+        load_config(tmp_path / "b.yaml")
+    with pytest.raises(ValueError):
+        JointPPOConfig(method="dqn")
+
+
+def test_rollout_autoreset_seeds_and_bootstrap():
+    torch.manual_seed(0)
+    cfg = JointPPOConfig(**SMALL)
+    model = IntentModel(cfg.model_config(8, 0.2)).eval()
+    factory = scenario_env_factory("straight_road", duration=2.0)  # 10 decisions
+    envs = make_vector_env(factory, 1, asynchronous=False)
+    from intent_decision.scenarios import get_scenario
+
+    col = RolloutCollector(envs, model, get_scenario("straight_road").state_matrix, run_seed=3)
+    buf, episodes = col.collect(25)
+    envs.close()
+    done = buf.terminated[:, 0] | buf.truncated[:, 0]
+    assert len(episodes) == done.sum() >= 2
+    assert all(ep.seed >= TRAIN_SEED_BASE for ep in episodes)
+    for t in np.flatnonzero(done):
+        if t + 1 < 25:  # next step starts a new episode from a reset obs, not the final obs
+            assert not np.array_equal(buf.tables[t + 1, 0], buf.next_tables[t, 0])
+        if buf.truncated[t, 0]:
+            assert buf.final_values[t, 0] != 0.0
+    inside = np.flatnonzero(~done[:-1])
+    np.testing.assert_array_equal(buf.tables[inside + 1, 0], buf.next_tables[inside, 0])
+    buf.finalize(0.99, 0.95)
+    assert buf.future_mask[-1].sum() <= buf.future_mask[-1].size // 16  # last step: k=1 only
+
+
+def test_short_training_run_and_resume(tmp_path):
+    run = tmp_path / "run"
+    cfg = JointPPOConfig(
+        scenario="straight_road",
+        total_timesteps=512,
+        n_steps=128,
+        n_envs=2,
+        n_epochs=4,
+        checkpoint_every=1,
+        progress_bar=False,
+        seed=1,
+        **SMALL,
+    )
+    learner = JointPPO(cfg, run)
+    final = learner.train()
+    hist = learner.history
+    assert [h["global_step"] for h in hist] == [256, 512]
+    assert hist[-1]["losses/pred"] < hist[0]["losses/pred"]  # the predictor learns
+    cols = read_metrics(run)
+    assert list(cols) == list(CSV_COLUMNS) and cols["global_step"] == [256.0, 512.0]
+    assert list((run / "tb").glob("events.out.tfevents.*"))
+    assert (run / "checkpoints" / "latest.pt").is_file()
+    assert (run / "checkpoints" / "step_512.pt").is_file()
+    agent = IntentAgent.load(final, "straight_road")
+    assert agent.use_intentions and agent.intention_dim == 8
+    # resume: one more rollout, CSV appended, step counter continued
+    cfg.total_timesteps = 768
+    learner2 = JointPPO(cfg, run, resume=True)
+    assert learner2.global_step == 512
+    learner2.train()
+    assert read_metrics(run)["global_step"] == [256.0, 512.0, 768.0]
+    # plot
+    from intent_decision.learning.plot import plot_runs
+
+    out = plot_runs([run], tmp_path / "fig.png")
+    assert out.stat().st_size > 1000
+
+
+def test_cli_parser():
+    from intent_decision.learning import commands
+
+    parser = argparse.ArgumentParser()
+    commands.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(
+        ["train", "--scenario", "roundabout", "--timesteps", "10", "--no-intention"]
+    )
+    assert args.func is commands._train and args.seed == 0 and args.no_intention
+    args = parser.parse_args(["plot", "a", "b", "--out", "f.png"])
+    assert args.run_dirs == ["a", "b"]
+    bad = parser.parse_args(
+        ["train", "--scenario", "nope", "--timesteps", "10", "--run-dir", "/tmp/x_never"]
+    )
+    with pytest.raises(ValueError, match="unknown scenario"):
+        bad.func(bad)

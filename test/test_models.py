@@ -1,0 +1,209 @@
+"""Predictor, decoder, policy, checkpoint and the IntentAgent API (synthetic tensors)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from intent_decision.features.state_matrix import StateMatrixConfig, state_matrix
+from intent_decision.features.trajectory_buffer import TrajectoryBuffer
+from intent_decision.models import (
+    CheckpointMismatchError,
+    IntentModel,
+    ModelConfig,
+    load_checkpoint,
+    prediction_loss,
+    save_checkpoint,
+)
+from intent_decision.models.agent import IntentAgent, IntentAgentPolicy
+
+SMALL = ModelConfig(d_model=16, n_heads=2, intention_dim=8, pred_hidden=32, policy_hidden=32)
+
+
+def _model(config=SMALL, seed=0):
+    torch.manual_seed(seed)
+    return IntentModel(config).eval()
+
+
+def _hist(K, H=16, seed=0):
+    rng = np.random.default_rng(seed)
+    hist = np.zeros((K, H, 6), np.float32)
+    v = rng.uniform(5, 25, size=(K, 1))
+    hist[:, :, 0] = rng.uniform(0, 200, size=(K, 1)) + np.arange(H) * 0.2 * v
+    hist[:, :, 1] = rng.uniform(-4, 12, size=(K, 1)) + rng.normal(0, 0.1, (K, H))
+    hist[:, :, 2] = v
+    hist[:, :, 5] = 1.0
+    return hist, np.ones((K, H), bool)
+
+
+def _table(n_present, N=8, seed=0):
+    rng = np.random.default_rng(seed)
+    table = np.zeros((1 + N, 8), np.float32)
+    table[:, 7] = 1.0
+    for i in range(1 + n_present):
+        table[i, :6] = [1, i * 3, 50 + 15 * i + rng.normal(), 4 * (i % 3), 20 + rng.normal(), 0]
+    return table
+
+
+def test_predictor_shapes_and_padding():
+    model = _model()
+    hist, mask = _hist(5)
+    mask[3] = False  # a padding row
+    mask[4, :10] = False  # a short history
+    p, ref = model.predictor.from_history(torch.from_numpy(hist), torch.from_numpy(mask))
+    assert p.shape == (5, SMALL.intention_dim) and ref.shape == (5, 2)
+    assert torch.all(p[3] == 0) and torch.any(p[4] != 0)
+    fut = model.decoder(p)
+    assert fut.shape == (5, 16, 6)
+    # batched over a minibatch of steps: (B*N) rows give the same as one step at a time
+    p2, _ = model.predictor.from_history(torch.from_numpy(hist[:2]), torch.from_numpy(mask[:2]))
+    assert torch.allclose(p[:2], p2, atol=1e-6)
+
+
+def test_missing_vehicle_changes_no_other_output():
+    model = _model()
+    hist, mask = _hist(4)
+    p_all, _ = model.predictor.from_history(torch.from_numpy(hist), torch.from_numpy(mask))
+    mask2, hist2 = mask.copy(), hist.copy()
+    mask2[1] = False
+    hist2[1] = 0.0
+    p_miss, _ = model.predictor.from_history(torch.from_numpy(hist2), torch.from_numpy(mask2))
+    keep = [0, 2, 3]
+    assert torch.allclose(p_all[keep], p_miss[keep], atol=1e-6)
+    assert torch.all(p_miss[1] == 0)
+
+
+def test_prediction_loss_ignores_masked_targets():
+    torch.manual_seed(0)
+    pred, target = torch.randn(3, 16, 6), torch.randn(3, 16, 6)
+    mask = torch.ones(3, 16, dtype=torch.bool)
+    mask[0, 8:] = False
+    mask[2] = False
+    base = prediction_loss(pred, target, mask)
+    target2 = target.clone()
+    target2[~mask] = 1e6  # garbage where masked
+    assert torch.allclose(prediction_loss(pred, target2, mask), base)
+    # hand value: sum of per-sample Euclidean errors / (F * valid samples)
+    err = torch.linalg.vector_norm(pred - target, dim=-1)
+    assert torch.allclose(base, err[mask].sum() / (6 * mask.sum()), atol=1e-6)
+    full = prediction_loss(pred, target, torch.ones(3, 16, dtype=torch.bool))
+    assert torch.allclose(full, err.sum() / (16 * 6 * 3), atol=1e-6)  # paper's 1/(H·F)
+
+
+def test_predictor_gets_no_gradient_from_policy():
+    model = _model()
+    hist, mask = _hist(8)
+    p, _ = model.predictor.from_history(torch.from_numpy(hist), torch.from_numpy(mask))
+    state = torch.zeros(1, 9, 7)
+    state[0, :, 0] = 1
+    model.logits(state, p[None]).sum().backward()
+    assert all(q.grad is None for q in model.predictor.parameters())
+
+
+def test_policy_ignores_padding_rows_and_ablation():
+    model = _model()
+    state = torch.zeros(1, 9, 7)
+    state[0, :4, 0] = 1
+    state[0, :4, 1:] = torch.randn(4, 6)
+    p = torch.randn(1, 8, SMALL.intention_dim)
+    a = model.logits(state, p)
+    state2, p2 = state.clone(), p.clone()
+    state2[0, 6, 1:] = 5.0  # padding row (presence 0) content
+    p2[0, 6] = 7.0
+    assert torch.allclose(a, model.logits(state2, p2), atol=1e-6)
+    p3 = p.clone()
+    p3[0, 0] += 1.0  # a present SV's intention changes the decision logits
+    assert not torch.allclose(a, model.logits(state, p3))
+    abl = _model(dataclasses.replace(SMALL, use_intentions=False))
+    la = abl.logits(state, p)
+    assert torch.allclose(la, abl.logits(state, p3)) and torch.allclose(la, abl.logits(state, None))
+
+
+def _save(tmp_path, model, scenario="straight_road", name="a.pt"):
+    return save_checkpoint(
+        tmp_path / name,
+        model,
+        scenario=scenario,
+        method="ours",
+        state_matrix=StateMatrixConfig(),
+        training={"global_step": 7},
+    )
+
+
+def test_checkpoint_round_trip_identical_actions(tmp_path):
+    model = _model()
+    path = _save(tmp_path, model)
+    ckpt = load_checkpoint(path, "straight_road")
+    assert ckpt.model_config == SMALL and ckpt.training["global_step"] == 7
+    agent = IntentAgent.load(path, "straight_road")
+    assert (agent.scenario, agent.horizon, agent.n_svs) == ("straight_road", 16, 8)
+    assert agent.intention_dim == SMALL.intention_dim and agent.use_intentions
+    rng = np.random.default_rng(1)
+    for seed in range(5):
+        table = _table(5, seed=seed)
+        p = rng.normal(size=(8, SMALL.intention_dim)).astype(np.float32)
+        s = torch.from_numpy(state_matrix(table))[None]
+        p_t = torch.from_numpy(p)
+        p_t[table[1:, 0] == 0] = 0
+        with torch.no_grad():
+            expect = int(model.logits(s, p_t[None]).argmax())
+        assert agent.act(table, p) == expect
+
+
+def test_checkpoint_refuses_wrong_scenario_and_shapes(tmp_path):
+    path = _save(tmp_path, _model())
+    with pytest.raises(CheckpointMismatchError, match="straight_road"):
+        load_checkpoint(path, "roundabout")
+    data = torch.load(path, weights_only=True)
+    data["model_config"]["intention_dim"] = 4
+    torch.save(data, tmp_path / "bad.pt")
+    with pytest.raises(CheckpointMismatchError, match="weights do not match"):
+        load_checkpoint(tmp_path / "bad.pt")
+    data["model_config"]["n_svs"] = 5
+    torch.save(data, tmp_path / "bad2.pt")
+    with pytest.raises(CheckpointMismatchError, match="SVs"):
+        load_checkpoint(tmp_path / "bad2.pt")
+    torch.save({"x": 1}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointMismatchError):
+        load_checkpoint(tmp_path / "other.pt")
+    assert issubclass(CheckpointMismatchError, ValueError)
+
+
+def test_agent_api_and_reload(tmp_path):
+    agent = IntentAgent.load(_save(tmp_path, _model(seed=0)))
+    assert agent.predict_intentions(np.zeros((0, 16, 6)), np.zeros((0, 16), bool)).shape == (0, 8)
+    hist, mask = _hist(3)
+    p = agent.predict_intentions(hist, mask)
+    assert p.shape == (3, 8) and p.dtype == np.float32
+    traj = agent.decode_trajectories(hist, mask)
+    assert traj.shape == (3, 16, 2) and traj.dtype == np.float32
+    buf = TrajectoryBuffer(16)
+    table = _table(3)
+    buf.push(table)
+    rows = agent.intentions_for_table(buf, table)
+    assert rows.shape == (8, 8) and np.all(rows[3:] == 0) and np.any(rows[:3] != 0)
+    assert agent.act(table, None) in range(5)
+    with pytest.raises(ValueError):
+        agent.predict_intentions(np.zeros((2, 10, 6)), np.zeros((2, 10), bool))
+    other = _save(tmp_path, _model(seed=3), name="b.pt")
+    agent.reload(other)
+    assert not np.allclose(agent.predict_intentions(hist, mask), p)
+    wrong = _save(tmp_path, _model(ModelConfig()), name="c.pt")
+    with pytest.raises(CheckpointMismatchError):
+        agent.reload(wrong)
+
+
+def test_policy_deterministic_across_instances(tmp_path):
+    path = _save(tmp_path, _model())
+    pols = [IntentAgentPolicy.from_checkpoint(path, "straight_road") for _ in range(2)]
+    pols[1].decode_at_inference = True
+    for pol in pols:
+        pol.reset(0)
+    tables = [_table(6, seed=s) for s in range(20)]
+    for t, table in enumerate(tables):
+        table[1:7, 2] += t * 4.0  # moving SVs
+        a, b = (pol.act(table.copy()) for pol in pols)
+        assert a == b
+        assert np.array_equal(pols[0].last_intentions, pols[1].last_intentions)
+    assert pols[1].last_trajectories.shape == (8, 16, 2)
