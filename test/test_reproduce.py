@@ -142,3 +142,29 @@ def test_train_command_matches_cli(tmp_path):
 
     ns = build_parser().parse_args(args)
     assert (ns.method, ns.scenario, ns.timesteps, ns.seed) == ("sb3_dqn", SCENARIO, 5000, 1)
+
+
+def test_reproduce_quick_parallel_is_identical(checkpoints, tmp_path):
+    tables = []
+    for jobs in ("1", "2"):
+        out = tmp_path / f"r{jobs}"
+        argv = [
+            "reproduce",
+            "--quick",
+            "--scenarios",
+            SCENARIO,
+            "--episodes",
+            "3",
+            "--checkpoints",
+            str(checkpoints),
+            "--out",
+            str(out),
+            "--no-progress",
+            "--methods",
+            "sb3_ppo",
+            "--jobs",
+            jobs,
+        ]
+        assert main(argv) == 0
+        tables.append((out / "table2.csv").read_text())
+    assert tables[0] == tables[1]

@@ -309,11 +309,13 @@ def evaluate_checkpoints(
     out_dir: Path,
     methods: Sequence[str] = METHODS,
     progress: bool = True,
+    jobs_n: int = 1,
 ) -> list[dict[str, Any]]:
-    """Evaluate every checkpoint found; the ``table2.csv`` rows."""
+    """Evaluate every checkpoint found (``jobs_n`` in parallel processes); the
+    ``table2.csv`` rows (identical for any ``jobs_n``: each episode is seeded)."""
     from tqdm import tqdm
 
-    from intent_decision.evaluation.evaluate import evaluate, write_report
+    from intent_decision.evaluation.evaluate import write_report
     from intent_decision.seeding import check_eval_seeds
 
     check_eval_seeds(int(seed), int(episodes))
@@ -327,14 +329,30 @@ def evaluate_checkpoints(
             f"for {', '.join(scenarios)}"
         )
     reports: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    bar = tqdm(jobs, desc="evaluate", unit="ckpt", disable=not progress)
-    for scenario, method, train_seed, path in bar:
-        bar.set_postfix_str(f"{scenario}/{path.name}")
-        report = evaluate(
-            scenario, str(path), episodes=episodes, seed=seed, progress=False, method=method
-        )
-        stem = path.stem
-        write_report(report, out_dir / "eval" / scenario / f"{stem}.json")
+    bar = tqdm(total=len(jobs), desc="evaluate", unit="ckpt", disable=not progress)
+    results: dict[int, dict[str, Any]] = {}
+    if jobs_n <= 1:
+        for i, (scenario, method, _, path) in enumerate(jobs):
+            bar.set_postfix_str(f"{scenario}/{path.name}")
+            results[i] = _evaluate_one(scenario, method, str(path), episodes, seed)
+            bar.update()
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=jobs_n, mp_context=ctx) as pool:
+            futures = {
+                pool.submit(_evaluate_one, sc, m, str(p), episodes, seed): i
+                for i, (sc, m, _, p) in enumerate(jobs)
+            }
+            for fut in as_completed(futures):
+                results[futures[fut]] = fut.result()
+                bar.update()
+    bar.close()
+    for i, (scenario, method, train_seed, path) in enumerate(jobs):
+        report = results[i]
+        write_report(report, out_dir / "eval" / scenario / f"{path.stem}.json")
         report["train_seed"] = train_seed
         report["train_timesteps"] = train_budget(path)
         reports.setdefault((scenario, method), []).append(report)
@@ -344,6 +362,18 @@ def evaluate_checkpoints(
             if (scenario, method) in reports:
                 rows.append(table_row(method, scenario, reports[scenario, method], episodes, seed))
     return rows
+
+
+def _evaluate_one(
+    scenario: str, method: str, path: str, episodes: int, seed: int
+) -> dict[str, Any]:
+    """One checkpoint's evaluation report (top level: runs in worker processes)."""
+    import torch
+
+    from intent_decision.evaluation.evaluate import evaluate
+
+    torch.set_num_threads(1)
+    return evaluate(scenario, path, episodes=episodes, seed=seed, progress=False, method=method)
 
 
 # --------------------------------------------------------------------------- outputs
@@ -507,6 +537,7 @@ def reproduce(
     config: str | Path | None = None,
     paper_table: str | Path | None = None,
     progress: bool = True,
+    jobs: int = 1,
 ) -> dict[str, Any]:
     """Run the whole pipeline; returns ``{"rows", "table_csv", "table_md", "curves"}``."""
     from intent_decision.scenarios import scenario_names
@@ -521,7 +552,9 @@ def reproduce(
         ckpt_dir = Path(checkpoints)
     else:
         ckpt_dir = train_plan(plan, scenarios, Path(runs), methods, progress)
-    rows = evaluate_checkpoints(ckpt_dir, scenarios, episodes, seed, out_dir, methods, progress)
+    rows = evaluate_checkpoints(
+        ckpt_dir, scenarios, episodes, seed, out_dir, methods, progress, jobs_n=jobs
+    )
     curves = plot_curves(ckpt_dir, scenarios, out_dir, methods)
     wall = time.perf_counter() - started
     table_csv = write_table_csv(rows, out_dir / "table2.csv")
@@ -591,6 +624,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="full mode: training run directories (default: runs/reproduce)",
     )
     p.add_argument("--config", default=None, help="plan YAML (default: config/baselines.yaml)")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="checkpoints evaluated in parallel processes (default 1)",
+    )
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     p.set_defaults(func=_main)
 
@@ -607,6 +646,7 @@ def _main(args: argparse.Namespace) -> int:
         methods=args.methods,
         config=args.config,
         progress=not args.no_progress,
+        jobs=args.jobs,
     )
     print(result["table_md"].read_text())
     print(f"wrote {result['table_csv']} and {result['table_md']} ({result['wall_s']:.0f} s)")
