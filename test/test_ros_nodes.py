@@ -17,15 +17,15 @@ import pytest
 os.environ["ROS_DOMAIN_ID"] = "61"
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
-import rclpy  # noqa: E402
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from rclpy.executors import MultiThreadedExecutor  # noqa: E402
-from sensor_msgs.msg import Joy, PointCloud2, PointField  # noqa: E402
-from std_srvs.srv import Trigger  # noqa: E402
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import MultiThreadedExecutor
+from sensor_msgs.msg import Joy, PointCloud2, PointField
+from std_srvs.srv import Trigger
 
-from intent_decision.features.vehicle_table import empty_table  # noqa: E402
-from intent_decision.ros import contracts as c  # noqa: E402
-from intent_decision.ros.stack import make_untrained_checkpoint  # noqa: E402
+from intent_decision.features.vehicle_table import empty_table
+from intent_decision.ros import contracts as c
+from intent_decision.ros.stack import make_untrained_checkpoint
 
 SCENARIO = "straight_road"
 
@@ -82,6 +82,7 @@ def wait_for(pred, timeout=10.0):
 def ros(tmp_path_factory):
     ckpt = make_untrained_checkpoint(tmp_path_factory.mktemp("ck") / "a.pt", SCENARIO, seed=1)
     ckpt2 = make_untrained_checkpoint(tmp_path_factory.mktemp("ck") / "b.pt", SCENARIO, seed=2)
+    os.environ["ROS_DOMAIN_ID"] = "61"  # set here too: all modules are imported first
     rclpy.init()
     from rclpy.parameter import Parameter
 
