@@ -168,3 +168,37 @@ def test_reproduce_quick_parallel_is_identical(checkpoints, tmp_path):
         assert main(argv) == 0
         tables.append((out / "table2.csv").read_text())
     assert tables[0] == tables[1]
+
+
+def test_reproduce_full_mode_tiny_plan(tmp_path):
+    plan = tmp_path / "plan.yaml"
+    plan.write_text(
+        "reproduce:\n  seeds: {sb3_dqn: [4]}\n  timesteps: {straight_road: 96}\n"
+        "  eval_episodes: 2\n  eval_seed: 20000\n"
+    )
+    runs, out = tmp_path / "runs", tmp_path / "results"
+    argv = [
+        "reproduce",
+        "--scenarios",
+        SCENARIO,
+        "--methods",
+        "sb3_dqn",
+        "--config",
+        str(plan),
+        "--runs",
+        str(runs),
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
+    assert main(argv) == 0
+    run_dir = runs / SCENARIO / "sb3_dqn_s4"
+    assert (run_dir / "final.zip").is_file() and (run_dir / "metrics.csv").is_file()
+    assert (runs / "checkpoints" / SCENARIO / "sb3_dqn_seed4.metrics.csv").is_file()
+    with (out / "table2.csv").open() as fh:
+        (row,) = list(csv.DictReader(fh))
+    assert (row["method"], row["seeds"], row["train_timesteps"]) == ("sb3_dqn", "4", "96")
+    assert (row["eval_seed_first"], row["episodes"]) == ("20000", "2")
+    mtime = (run_dir / "final.zip").stat().st_mtime
+    assert main(argv) == 0  # a finished run is reused, not retrained
+    assert (run_dir / "final.zip").stat().st_mtime == mtime
