@@ -5,7 +5,7 @@ scenario: straight_road
 method: ours
 total_timesteps: 200000
 seed: 0
-torch_threads: 0
+torch_threads: 1
 n_envs: 2
 n_steps: 1024
 gamma: 0.99
@@ -20,6 +20,7 @@ max_grad_norm: 0.5
 norm_adv: true
 target_kl: null
 pred_lr: 0.0005
+pred_max_svs: 256
 horizon: 16
 n_fft: 8
 hop_length: 2

@@ -176,3 +176,46 @@ def test_cli_parser():
     )
     with pytest.raises(ValueError, match="unknown scenario"):
         bad.func(bad)
+
+
+def test_update_from_transitions(tmp_path):
+    from intent_decision.features.state_matrix import StateMatrixConfig
+    from intent_decision.learning.joint_ppo import update_from_transitions
+    from intent_decision.models import load_checkpoint, save_checkpoint
+    from intent_decision.scenarios import make_env
+
+    torch.manual_seed(0)
+    cfg = JointPPOConfig(n_epochs=1, **SMALL)
+    model = IntentModel(cfg.model_config(8, 0.2))
+    path = save_checkpoint(
+        tmp_path / "a.pt",
+        model,
+        scenario="straight_road",
+        method="ours",
+        state_matrix=StateMatrixConfig(),
+        training={"config": cfg.to_dict()},
+    )
+    env = make_env("straight_road", duration=2.0)
+    batch, rng = [], np.random.default_rng(0)
+    for episode in range(2):
+        obs, _ = env.reset(seed=TRAIN_SEED_BASE + episode)
+        for step in range(30):
+            action = int(rng.integers(5))
+            nxt, reward, term, trunc, _ = env.step(action)
+            batch.append(
+                dict(episode=episode, step=step, table=obs, action=action, reward=reward,
+                     terminated=term, truncated=trunc)
+            )  # fmt: skip
+            obs = nxt
+            if term or trunc:
+                break
+    env.close()
+    ckpt = load_checkpoint(path)
+    before = {k: v.clone() for k, v in ckpt.model.state_dict().items()}
+    out = update_from_transitions(ckpt, batch, output_dir=tmp_path / "out", update_index=3)
+    assert out.name == "update_3.pt"
+    new = load_checkpoint(out, "straight_road")
+    assert new.training["global_step"] == len(batch)
+    changed = [k for k, v in new.model.state_dict().items() if not torch.equal(v, before[k])]
+    assert any(k.startswith("predictor.") for k in changed)
+    assert any(k.startswith("actor.") for k in changed)

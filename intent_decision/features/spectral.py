@@ -38,6 +38,7 @@ trip is exact up to float32 rounding.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,10 +91,17 @@ class SpectralConfig:
             raise ValueError("position_scale, velocity_scale and dt must be > 0")
 
 
+@functools.lru_cache(maxsize=16)
+def _cached_window(kind: str, n_fft: int) -> torch.Tensor:
+    fn = torch.hann_window if kind == "hann" else torch.hamming_window
+    return fn(n_fft, periodic=True, dtype=torch.float32)
+
+
 def make_window(config: SpectralConfig, device: torch.device | None = None) -> torch.Tensor:
-    """The (periodic) analysis/synthesis window of length ``n_fft`` (float32)."""
-    fn = torch.hann_window if config.window == "hann" else torch.hamming_window
-    return fn(config.n_fft, periodic=True, dtype=torch.float32, device=device)
+    """The (periodic) analysis/synthesis window of length ``n_fft`` (float32, cached:
+    treat it as read-only)."""
+    win = _cached_window(config.window, config.n_fft)
+    return win if device is None or win.device == torch.device(device) else win.to(device)
 
 
 def _as_tensor(x: np.ndarray | torch.Tensor, dtype: torch.dtype) -> torch.Tensor:

@@ -36,10 +36,11 @@ class JointPPOConfig:
     """Environment steps (decisions, summed over all envs) to train for."""
     seed: int = 0
     """Run seed: torch / numpy / python RNGs and the training episode seeds."""
-    torch_threads: int = 0
-    """``torch.set_num_threads`` of the learner during updates (0: all cores; collection
-    always uses 1 thread since the env subprocesses need the others). Checkpoints always
-    record 1 thread for inference."""
+    torch_threads: int = 1
+    """``torch.set_num_threads`` of the learner during updates (0: all cores). Collection
+    always uses 1 thread (the env subprocesses need the other cores); on the shared
+    2-core machine 2 update threads were 12x *slower* (oversubscription), hence 1.
+    Checkpoints always record 1 thread for inference."""
     # --- rollout ---
     n_envs: int = 2
     """Parallel environments (``gymnasium.vector.AsyncVectorEnv`` subprocesses)."""
@@ -71,6 +72,10 @@ class JointPPOConfig:
     # --- predictor ---
     pred_lr: float = 5e-4
     """Adam learning rate of the spectrum attention net and trajectory decoder."""
+    pred_max_svs: int = 256
+    """At most this many SV histories (a random subset of the minibatch's SVs that have
+    a target) per predictor step; 0 = all (~8 per transition, 512 per minibatch). Bounds
+    the predictor's share of the update time."""
     horizon: int = 16
     """History / prediction horizon H [steps] (3.2 s at 5 Hz)."""
     n_fft: int = 8

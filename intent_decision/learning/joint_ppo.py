@@ -229,6 +229,8 @@ class JointPPO:
                 if cfg.use_intentions:
                     rows = row_of[mb].reshape(-1)
                     rows = rows[rows >= 0]
+                    if 0 < cfg.pred_max_svs < len(rows):
+                        rows = rows[torch.randperm(len(rows))[: cfg.pred_max_svs]]
                     if len(rows):
                         p = self.model.predictor(spec_all[rows], fv_all[rows])
                         pred = self.model.decoder(p)
@@ -242,7 +244,9 @@ class JointPPO:
                         add("losses/pred", l_pred.detach())
                 # (b) policy by PPO-clip on the stored (detached) intentions
                 s_mb, p_mb = S[mb], P[mb]
-                dist = torch.distributions.Categorical(logits=self.model.logits(s_mb, p_mb))
+                dist = torch.distributions.Categorical(
+                    logits=self.model.logits(s_mb, p_mb), validate_args=False
+                )
                 new_logp = dist.log_prob(A[mb])
                 entropy = dist.entropy().mean()
                 adv = adv_all[mb]
@@ -350,3 +354,106 @@ def train_joint_ppo(
 ) -> Path:
     """Convenience wrapper: ``JointPPO(config, run_dir, resume=resume).train()``."""
     return JointPPO(config, run_dir, resume=resume, **kwargs).train()
+
+
+def buffer_from_transitions(
+    model: IntentModel, state_matrix_config: StateMatrixConfig, batch: list[dict[str, Any]]
+) -> RolloutBuffer:
+    """A one-env :class:`RolloutBuffer` from recorded transitions (ROS trainer node / bags).
+
+    Each transition is ``{"episode", "step", "table", "action", "reward", "terminated",
+    "truncated"}``; they are ordered by (episode, step). Histories and intentions are
+    rebuilt with a fresh trajectory buffer per episode, log-probabilities and values are
+    the *current* model's (the recorded actions came from this policy, so the PPO ratio
+    starts at 1). A change of episode id without a done flag counts as a truncation.
+    Recordings carry no final observation: the last table of an episode stands in for
+    it (targets/bootstrap of that step use it).
+    """
+    from intent_decision.features.state_matrix import state_matrix
+    from intent_decision.features.trajectory_buffer import TrajectoryBuffer
+    from intent_decision.learning.rollout import sv_histories
+
+    items = sorted(batch, key=lambda d: (d["episode"], d["step"]))
+    cfg = model.config
+    T = len(items)
+    buf = RolloutBuffer.allocate(T, 1, cfg.n_svs, cfg.horizon, cfg.intention_dim)
+    traj = TrajectoryBuffer(cfg.horizon)
+    n_rows = 1 + cfg.n_svs
+    for t, item in enumerate(items):
+        if t == 0 or item["episode"] != items[t - 1]["episode"]:
+            traj.reset()
+        table = np.zeros((n_rows, 8), np.float32)
+        src = np.asarray(item["table"], np.float32)[:n_rows]
+        table[: len(src)] = src
+        traj.push(table)
+        h, m = sv_histories(traj, table)
+        buf.tables[t, 0], buf.hist[t, 0], buf.hist_mask[t, 0] = table, h, m
+        buf.states[t, 0] = state_matrix(table, state_matrix_config)
+        buf.ids[t, 0] = table[1:, 1].astype(np.int64)
+        buf.sv_present[t, 0] = table[1:, 0] > 0.5
+        buf.actions[t, 0] = int(item["action"])
+        buf.rewards[t, 0] = float(item["reward"])
+        last_of_episode = t == T - 1 or items[t + 1]["episode"] != item["episode"]
+        buf.terminated[t, 0] = bool(item["terminated"])
+        buf.truncated[t, 0] = not item["terminated"] and (
+            bool(item["truncated"]) or (last_of_episode and t < T - 1)
+        )
+    for t in range(T):
+        same = t + 1 < T and items[t + 1]["episode"] == items[t]["episode"]
+        buf.next_tables[t, 0] = buf.tables[t + 1, 0] if same else buf.tables[t, 0]
+    with torch.no_grad():
+        S = torch.from_numpy(buf.states[:, 0])
+        if cfg.use_intentions:
+            p, _ = model.predictor.from_history(
+                torch.from_numpy(buf.hist[:, 0].reshape(-1, cfg.horizon, 6)),
+                torch.from_numpy(buf.hist_mask[:, 0].reshape(-1, cfg.horizon)),
+            )
+            buf.intentions[:, 0] = p.reshape(T, cfg.n_svs, cfg.intention_dim).numpy()
+        P = torch.from_numpy(buf.intentions[:, 0])
+        logits = model.logits(S, P)
+        buf.logprobs[:, 0] = (
+            torch.log_softmax(logits, -1).gather(1, torch.from_numpy(buf.actions[:, :1])).squeeze(1)
+        ).numpy()
+        values = model.value(S, P).numpy()
+    buf.values[:, 0] = values
+    buf.final_values[:, 0] = np.where(buf.truncated[:, 0], values, 0.0)
+    done_last = buf.terminated[-1, 0] or buf.truncated[-1, 0]
+    buf.last_values[0] = 0.0 if done_last else values[-1]
+    return buf
+
+
+def update_from_transitions(
+    ckpt: Any, batch: list[dict[str, Any]], output_dir: str | Path, update_index: int = 0
+) -> Path:
+    """One joint update (Algorithm 1 lines 15-25) from recorded transitions; writes
+    ``<output_dir>/update_<index>.pt`` and returns its path.
+
+    Entry point of the ROS trainer node. ``ckpt`` is a loaded
+    :class:`~intent_decision.models.checkpoint.Checkpoint`; its ``model`` is updated in
+    place (so consecutive calls continue training). Hyper-parameters come from the
+    checkpoint's ``training["config"]`` when present, else the defaults. Optimizer state
+    is not carried across calls (fresh Adam per update).
+    """
+    saved = dict(ckpt.training.get("config", {}) or {})
+    known = {f for f in JointPPOConfig.__dataclass_fields__}
+    config = JointPPOConfig(**{k: v for k, v in saved.items() if k in known})
+    config.method = ckpt.method if ckpt.method in ("ours", "ppo_ablation") else config.method
+    config.scenario = ckpt.scenario
+    learner = JointPPO.__new__(JointPPO)
+    learner.config = config
+    learner.model = ckpt.model
+    learner.state_matrix_config = ckpt.state_matrix
+    learner.pred_opt = torch.optim.Adam(ckpt.model.predictor_parameters(), lr=config.pred_lr)
+    learner.actor_opt = torch.optim.Adam(ckpt.model.actor.parameters(), lr=config.learning_rate)
+    learner.critic_opt = torch.optim.Adam(ckpt.model.critic.parameters(), lr=config.learning_rate)
+    learner.global_step = int(ckpt.training.get("global_step", 0)) + len(batch)
+    learner.n_updates = int(ckpt.training.get("n_updates", 0)) + 1
+    learner.n_episodes = int(ckpt.training.get("episodes", 0))
+    learner.seeds_used = list(ckpt.training.get("seeds_used", []))
+    buf = buffer_from_transitions(ckpt.model, ckpt.state_matrix, batch)
+    buf.finalize(config.gamma, config.gae_lambda)
+    ckpt.model.train()
+    learner.update(buf)
+    ckpt.model.eval()
+    ckpt.training.update(global_step=learner.global_step, n_updates=learner.n_updates)
+    return learner.save(Path(output_dir) / f"update_{int(update_index)}.pt", with_optimizers=False)

@@ -323,7 +323,9 @@ class RolloutCollector:
             states, hist, mask = self._policy_inputs(tables)
             intentions = self._intentions(hist, mask)
             s_t, p_t = torch.from_numpy(states), torch.from_numpy(intentions)
-            dist = torch.distributions.Categorical(logits=self.model.logits(s_t, p_t))
+            dist = torch.distributions.Categorical(
+                logits=self.model.logits(s_t, p_t), validate_args=False
+            )
             action = dist.sample()
             buf.tables[t], buf.states[t], buf.hist[t], buf.hist_mask[t] = tables, states, hist, mask
             buf.intentions[t] = intentions

@@ -130,13 +130,21 @@ class IntentAgent:
             )
         return hist, mask
 
+    def _predict(self, hist: np.ndarray, mask: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.inference_mode():
+            return self.model.predictor.from_history(torch.from_numpy(hist), torch.from_numpy(mask))
+
+    def _decode(self, p: torch.Tensor, ref: torch.Tensor) -> np.ndarray:
+        with torch.inference_mode():
+            fut = denormalize_future(self.model.decoder(p), ref, self.model.config.spectral)
+        return fut[..., :2].numpy().astype(np.float32, copy=False)
+
     def predict_intentions(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Intentions ``(K, D)`` float32 of K histories ``(K, H, 6)`` with mask ``(K, H)``."""
         hist, mask = self._check_hist(hist, mask)
         if hist.shape[0] == 0:
             return np.zeros((0, self.intention_dim), dtype=np.float32)
-        with torch.inference_mode():
-            p, _ = self.model.predictor.from_history(torch.from_numpy(hist), torch.from_numpy(mask))
+        p, _ = self._predict(hist, mask)
         return p.numpy().astype(np.float32, copy=False)
 
     def decode_trajectories(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -144,12 +152,17 @@ class IntentAgent:
         hist, mask = self._check_hist(hist, mask)
         if hist.shape[0] == 0:
             return np.zeros((0, self.horizon, 2), dtype=np.float32)
-        with torch.inference_mode():
-            p, ref = self.model.predictor.from_history(
-                torch.from_numpy(hist), torch.from_numpy(mask)
-            )
-            fut = denormalize_future(self.model.decoder(p), ref, self.model.config.spectral)
-        return fut[..., :2].numpy().astype(np.float32, copy=False)
+        return self._decode(*self._predict(hist, mask))
+
+    def predict_and_decode(
+        self, hist: np.ndarray, mask: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(intentions (K, D), trajectories (K, H, 2))`` with one predictor pass."""
+        hist, mask = self._check_hist(hist, mask)
+        if hist.shape[0] == 0:
+            return self.predict_intentions(hist, mask), self.decode_trajectories(hist, mask)
+        p, ref = self._predict(hist, mask)
+        return p.numpy().astype(np.float32, copy=False), self._decode(p, ref)
 
     def intentions_for_table(self, buffer: TrajectoryBuffer, table: np.ndarray) -> np.ndarray:
         """Intentions ``(N, D)`` of table rows 1..N from ``buffer`` (zeros for padding rows).
@@ -247,8 +260,9 @@ class IntentAgentPolicy:
         self.buffer.push(table)
         tab = fit_rows(table, self.agent.n_svs)
         hist, mask = self.agent.sv_histories(self.buffer, tab)
-        intentions = self.agent.predict_intentions(hist, mask)
-        self.last_intentions = intentions
         if self.decode_at_inference:
-            self.last_trajectories = self.agent.decode_trajectories(hist, mask)
+            intentions, self.last_trajectories = self.agent.predict_and_decode(hist, mask)
+        else:
+            intentions = self.agent.predict_intentions(hist, mask)
+        self.last_intentions = intentions
         return self.agent.act(tab, intentions, deterministic=True)
