@@ -406,7 +406,7 @@ def _cell(row: dict[str, Any], metric: str) -> str:
         text += f" ± {row[f'{metric}_std']:.1f}"
     lo, hi = row.get(f"{metric}_ci_low"), row.get(f"{metric}_ci_high")
     if lo is not None and hi is not None:
-        text += f" [{lo:.0f}, {hi:.0f}]"
+        text += f" [{lo:.1f}, {hi:.1f}]"
     return text
 
 
