@@ -288,7 +288,7 @@ def _algorithm(method: str):
     return {"sb3_dqn": DQN, "sb3_a2c": A2C, "sb3_ppo": PPO}[method]
 
 
-def build_model(method: str, scenario: str, seed: int, config: dict[str, Any], run_dir=None):
+def build_model(method: str, scenario: str, seed: int, config: dict[str, Any]):
     """The SB3 model of ``method`` on the vectorised training envs of ``scenario``."""
     params = dict(config)
     n_envs = int(params.pop("n_envs", 2))
