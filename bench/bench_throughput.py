@@ -20,7 +20,9 @@ from pathlib import Path
 import torch
 
 
-def ours_sps(scenario: str, steps: int, method: str, run_dir: Path) -> float:
+def ours_sps(
+    scenario: str, steps: int, method: str, run_dir: Path, pred_max_svs: int = 256
+) -> float:
     from intent_decision.learning.config import JointPPOConfig
     from intent_decision.learning.joint_ppo import JointPPO
 
@@ -30,6 +32,7 @@ def ours_sps(scenario: str, steps: int, method: str, run_dir: Path) -> float:
         total_timesteps=steps,
         progress_bar=False,
         checkpoint_every=0,
+        pred_max_svs=pred_max_svs,
     )
     t0 = time.perf_counter()
     JointPPO(cfg, run_dir, tensorboard=False).train()
@@ -71,14 +74,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", default="straight_road")
     parser.add_argument("--steps", type=int, default=4096)
     parser.add_argument("--method", default="ours", choices=("ours", "ppo_ablation"))
+    parser.add_argument("--pred-max-svs", type=int, default=256, help="JointPPOConfig field")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
-        ours = ours_sps(args.scenario, args.steps, args.method, Path(tmp) / "ours")
+        ours = ours_sps(
+            args.scenario, args.steps, args.method, Path(tmp) / "ours", args.pred_max_svs
+        )
     torch.set_num_threads(1)
     sb3 = sb3_sps(args.scenario, args.steps)
     print(f"{args.scenario}, {args.steps} steps each, 2 envs, torch threads 1")
-    print(f"  ours ({args.method}): {ours:8.1f} env steps/s")
+    print(f"  ours ({args.method}, pred_max_svs {args.pred_max_svs}): {ours:8.1f} env steps/s")
     print(f"  SB3 PPO:           {sb3:8.1f} env steps/s")
     print(f"  ours / SB3 = {ours / sb3:.2f}")
     return 0
