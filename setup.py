@@ -22,7 +22,7 @@ setup(
     zip_safe=True,
     maintainer="intent_decision maintainers",
     maintainer_email="maintainers@users.noreply.github.com",
-    description="Integrated intention prediction and decision-making (spectrum attention net + PPO) for ROS 2.",
+    description="Intention prediction (spectrum attention net) and PPO decisions, ROS 2.",
     license="Apache-2.0",
     tests_require=["pytest"],
     entry_points={

@@ -40,7 +40,7 @@ def state_matrix(table: np.ndarray, config: StateMatrixConfig = StateMatrixConfi
     :param table: vehicle table ``(1 + N, 8)`` (or a batch ``(B, 1 + N, 8)``).
     """
     table = np.asarray(table, dtype=np.float32)
-    out = np.zeros(table.shape[:-1] + (N_STATE_COLUMNS,), dtype=np.float32)
+    out = np.zeros((*table.shape[:-1], N_STATE_COLUMNS), dtype=np.float32)
     present = table[..., PRESENCE : PRESENCE + 1]
     ego = table[..., :1, :]
     pos = table[..., [X, Y]] - ego[..., [X, Y]]
