@@ -1,10 +1,22 @@
 """ament_python package definition for intent_decision (also pip-installable)."""
 
+import os
 from glob import glob
 
 from setuptools import find_packages, setup
 
 package_name = "intent_decision"
+
+
+def tree(folder: str) -> list[tuple[str, list[str]]]:
+    """data_files entries installing ``folder`` recursively under share/<package>/."""
+    entries = []
+    for root, _dirs, files in os.walk(folder):
+        if files:
+            dest = os.path.join("share", package_name, root)
+            entries.append((dest, [os.path.join(root, f) for f in sorted(files)]))
+    return entries
+
 
 setup(
     name=package_name,
@@ -15,7 +27,8 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*.yaml")),
         ("share/" + package_name + "/msg_docs", glob("msg_docs/*.md")),
-        ("share/" + package_name + "/checkpoints", glob("checkpoints/*.pt")),
+        ("share/" + package_name + "/results", glob("results/paper_table2.csv")),
+        *tree("checkpoints"),
     ],
     package_data={package_name: ["py.typed"]},
     install_requires=["setuptools"],

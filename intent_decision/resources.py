@@ -1,0 +1,46 @@
+"""Find the files the package ships (config, checkpoints, reference tables).
+
+From a source checkout (``pip install -e .``) they are found in the repository; from a
+``colcon build`` / ament install they are found in ``share/intent_decision/`` through the
+ament index, so ``ros2 run intent_decision planner_node`` finds the shipped weights too.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+PACKAGE = "intent_decision"
+SOURCE_ROOT = Path(__file__).resolve().parents[1]
+
+
+def package_file(relative: str | Path) -> Path:
+    """The shipped file ``relative`` (e.g. ``config/demo.yaml``).
+
+    Looks in the source tree first, then in the ament share directory; returns the
+    source-tree path (which may not exist) when neither has it, so callers can report it.
+    """
+    relative = Path(relative)
+    candidate = SOURCE_ROOT / relative
+    if candidate.exists():
+        return candidate
+    try:
+        from ament_index_python.packages import (
+            PackageNotFoundError,
+            get_package_share_directory,
+        )
+
+        try:
+            shared = Path(get_package_share_directory(PACKAGE)) / relative
+        except (PackageNotFoundError, ValueError, LookupError):
+            return candidate
+        if shared.exists():
+            return shared
+    except ImportError:  # pragma: no cover - ament_index_python is a hard dependency
+        pass
+    return candidate
+
+
+def default_checkpoint(scenario: str, method: str = "ours") -> Path:
+    """Shipped checkpoint of ``method`` for ``scenario``: ``checkpoints/<scenario>/<method>.pt``."""
+    suffix = ".zip" if method.startswith("sb3_") else ".pt"
+    return package_file(Path("checkpoints") / scenario / f"{method}{suffix}")
