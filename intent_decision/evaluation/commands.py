@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+import numpy as np
+
 from intent_decision.scenarios import scenario_names
 
 _POLICY_HELP = (
@@ -51,6 +53,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rd.add_argument("--seed", type=int, default=10000, help="episode seed")
     rd.add_argument("--out", default="episode.gif", help="output .gif or .mp4")
     rd.add_argument("--max-steps", type=int, default=None, help="stop after N decisions")
+    rd.add_argument(
+        "--no-predictions",
+        action="store_true",
+        help="do not draw our predictor's decoded trajectories (drawn by default for .pt)",
+    )
     rd.set_defaults(func=_render)
 
 
@@ -73,11 +80,63 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def _render(args: argparse.Namespace) -> int:
     from intent_decision.evaluation.render import render_episode
+    from intent_decision.policies import load_policy
     from intent_decision.seeding import check_eval_seeds
 
     check_eval_seeds(args.seed, 1)
+    policy = load_policy(args.policy, args.scenario)
+    recorder = None if args.no_predictions else PredictionRecorder.wrap(policy)
+    if recorder is not None:
+        policy = recorder
     result = render_episode(
-        args.scenario, args.policy, args.seed, args.out, max_steps=args.max_steps
+        args.scenario,
+        policy,
+        args.seed,
+        args.out,
+        max_steps=args.max_steps,
+        predicted=recorder and recorder.predicted,
     )
     print(json.dumps(result))
     return 0
+
+
+class PredictionRecorder:
+    """Wraps our policy to expose its decoded SV trajectories to the renderer.
+
+    The wrapped policy decodes at inference (display only: its actions are unchanged);
+    after each decision :meth:`predicted` returns the predicted future (x, y) over
+    [t+1, t+H] of every SV present in the table it decided on.
+    """
+
+    def __init__(self, policy) -> None:
+        self.policy = policy
+        self.name = policy.name
+        self._present = None
+        policy.decode_at_inference = True
+
+    @classmethod
+    def wrap(cls, policy):
+        """A recorder around ``policy``, or ``None`` for a policy without a predictor."""
+        from intent_decision.models.agent import IntentAgentPolicy
+
+        if isinstance(policy, IntentAgentPolicy) and policy.agent.use_intentions:
+            return cls(policy)
+        return None
+
+    def reset(self, seed=None) -> None:
+        self._present = None
+        self.policy.reset(seed)
+
+    def act(self, table) -> int:
+        from intent_decision.features.vehicle_table import PRESENCE
+
+        action = self.policy.act(table)
+        rows = np.asarray(table)[1 : 1 + self.policy.agent.n_svs]
+        self._present = rows[:, PRESENCE] > 0.5
+        return action
+
+    def predicted(self, env, step) -> list:
+        trajectories = self.policy.last_trajectories
+        if trajectories is None or self._present is None:
+            return []
+        return [t for t, ok in zip(trajectories, self._present, strict=False) if ok]
