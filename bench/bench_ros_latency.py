@@ -1,96 +1,166 @@
 """State publish -> maneuver received latency over DDS (predictor + planner, 8 SVs).
 
-Runs the real predictor and planner nodes (one process, multi-threaded executor) and a
-probe that publishes a vehicle table with ego + 8 SVs and waits for the maneuver answering
-it, 1000 times. Prints median and p99 [ms]. Target: p99 <= 5 ms.
+The real predictor and planner nodes run in their own process(es) (``--layout one``: both
+in one process and executor; ``separate``: one process each, as ``intent-decision stack``
+runs them), the probe in this process: it publishes a vehicle table with ego + 8 SVs and
+spins its own single-threaded executor until the maneuver answering it arrives, ``--steps``
+times after 20 warm-up steps, ``--repeats`` times. Prints median / p99 / max [ms] per
+repeat and the medians over repeats. Target: p99 <= 5 ms on loopback.
 
-    ROS_DOMAIN_ID=71 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_ros_latency.py
+    source .venv/bin/activate
+    ROS_DOMAIN_ID=71 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \\
+        python bench/bench_ros_latency.py --steps 1000 --repeats 3 --layout separate \\
+        --executor single
+
+``--executor multi`` hosts the nodes in a MultiThreadedExecutor(2) instead (compare).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import signal
+import subprocess
+import sys
 import tempfile
-import threading
 import time
 
 import numpy as np
+
+SCENARIO = "straight_road"
+
+
+def _serve(names: list[str], ckpt: str, executor_kind: str) -> None:
+    """Host the given nodes (configured + active) until SIGINT."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.parameter import Parameter
+
+    from intent_decision.ros.common import make_executor
+    from intent_decision.ros.planner_node import PlannerNode
+    from intent_decision.ros.predictor_node import PredictorNode
+
+    rclpy.init()
+    params = [Parameter("checkpoint", value=ckpt), Parameter("scenario", value=SCENARIO)]
+    cls = {"predictor": PredictorNode, "planner": PlannerNode}
+    nodes = [cls[n](parameter_overrides=params) for n in names]
+    ex = make_executor(executor_kind, 2)
+    for n in nodes:
+        n.trigger_configure()
+        n.trigger_activate()
+        ex.add_node(n)
+    try:
+        ex.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _table(k: int) -> np.ndarray:
+    from intent_decision.features.vehicle_table import empty_table
+
+    t = empty_table(8)
+    t[:, 0] = 1.0
+    t[:, 1] = np.arange(9)
+    t[:, 2] = 10.0 * np.arange(9) + 5.0 * k
+    t[:, 3] = 4.0 * (np.arange(9) % 3)
+    t[:, 4] = 25.0
+    t[:, 7] = 1.0
+    return t
+
+
+def _probe(steps: int, repeats: int) -> list[np.ndarray]:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import Joy, PointCloud2
+
+    from intent_decision.ros import contracts as c
+
+    rclpy.init()
+    probe = rclpy.create_node("latency_probe")
+    got: dict[int, float] = {}
+
+    def on_man(msg):
+        got[c.msg_to_maneuver(msg)[0]] = time.perf_counter()
+
+    pub = probe.create_publisher(PointCloud2, c.TOPIC_STATES, c.QOS_RELIABLE)
+    probe.create_subscription(Joy, c.TOPIC_MANEUVER, on_man, c.QOS_COMMAND)
+    ex = SingleThreadedExecutor()
+    ex.add_node(probe)
+    end = time.monotonic() + 120.0
+    while (
+        pub.get_subscription_count() < 2 or probe.count_publishers(c.TOPIC_MANEUVER) < 1
+    ) and time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.05)
+    t_settle = time.monotonic() + 1.0
+    while time.monotonic() < t_settle:
+        ex.spin_once(timeout_sec=0.05)
+    out = []
+    stamp, k = 1_000_000_000, 0
+    for _ in range(repeats):
+        lat = []
+        for i in range(steps + 20):
+            stamp += 200_000_000
+            msg = c.table_to_states(_table(k), stamp, 0, k)
+            k += 1
+            t0 = time.perf_counter()
+            pub.publish(msg)
+            deadline = t0 + 5.0
+            while stamp not in got and time.perf_counter() < deadline:
+                ex.spin_once(timeout_sec=0.1)
+            if stamp not in got:
+                raise RuntimeError(f"no maneuver for stamp {stamp} within 5 s")
+            if i >= 20:  # warm-up
+                lat.append((got.pop(stamp) - t0) * 1e3)
+        out.append(np.array(lat))
+    probe.destroy_node()
+    rclpy.try_shutdown()
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--layout", choices=("one", "separate"), default="separate")
+    ap.add_argument("--executor", choices=("single", "multi"), default="single")
+    ap.add_argument("--serve", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     os.environ.setdefault("ROS_DOMAIN_ID", "71")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    import rclpy
-    from rclpy.executors import MultiThreadedExecutor
-    from rclpy.parameter import Parameter
-    from sensor_msgs.msg import Joy, PointCloud2
-
-    from intent_decision.features.vehicle_table import empty_table
-    from intent_decision.ros import contracts as c
-    from intent_decision.ros.planner_node import PlannerNode
-    from intent_decision.ros.predictor_node import PredictorNode
+    if args.serve:
+        _serve(args.serve.split(","), args.checkpoint, args.executor)
+        return
     from intent_decision.ros.stack import make_untrained_checkpoint
 
-    ckpt = args.checkpoint or str(
-        make_untrained_checkpoint(tempfile.mkdtemp() + "/a.pt", "straight_road")
-    )
-    rclpy.init()
-    params = [Parameter("checkpoint", value=ckpt), Parameter("scenario", value="straight_road")]
-    pred, plan = PredictorNode(parameter_overrides=params), PlannerNode(parameter_overrides=params)
-    probe = rclpy.create_node("latency_probe")
-    got: dict[int, float] = {}
-    cv = threading.Condition()
-
-    def on_man(msg):
-        stamp, _ = c.msg_to_maneuver(msg)
-        with cv:
-            got[stamp] = time.perf_counter()
-            cv.notify_all()
-
-    pub = probe.create_publisher(PointCloud2, c.TOPIC_STATES, c.QOS_RELIABLE)
-    probe.create_subscription(Joy, c.TOPIC_MANEUVER, on_man, c.QOS_COMMAND)
-    ex = MultiThreadedExecutor(num_threads=4)
-    for n in (pred, plan, probe):
-        ex.add_node(n)
-    threading.Thread(target=ex.spin, daemon=True).start()
-    for n in (pred, plan):
-        n.trigger_configure()
-        n.trigger_activate()
-    while pub.get_subscription_count() < 2:
-        time.sleep(0.05)
-    time.sleep(0.5)
-    lat = []
-    stamp = 1_000_000_000
-    for k in range(args.steps + 20):
-        t = empty_table(8)
-        t[:, 0] = 1.0
-        t[:, 1] = np.arange(9)
-        t[:, 2] = 10.0 * np.arange(9) + 5.0 * k
-        t[:, 3] = 4.0 * (np.arange(9) % 3)
-        t[:, 4] = 25.0
-        stamp += 200_000_000
-        msg = c.table_to_states(t, stamp, 0, k)
-        t0 = time.perf_counter()
-        pub.publish(msg)
-        with cv:
-            cv.wait_for(lambda s=stamp: s in got, timeout=5.0)
-        if k >= 20:  # warm-up
-            lat.append((got[stamp] - t0) * 1e3)
-    lat = np.array(lat)
+    ckpt = args.checkpoint or str(make_untrained_checkpoint(tempfile.mkdtemp() + "/a.pt", SCENARIO))
+    groups = ["predictor,planner"] if args.layout == "one" else ["predictor", "planner"]
+    serve = [sys.executable, __file__, "--checkpoint", ckpt, "--executor", args.executor]
+    procs = [subprocess.Popen([*serve, "--serve", g]) for g in groups]
+    try:
+        runs = _probe(args.steps, args.repeats)
+    finally:
+        for p in procs:
+            p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    med, p99 = [], []
+    for r, lat in enumerate(runs):
+        med.append(float(np.median(lat)))
+        p99.append(float(np.percentile(lat, 99)))
+        print(f"repeat {r}: median {med[-1]:.2f} ms, p99 {p99[-1]:.2f} ms, max {lat.max():.2f} ms")
     print(
-        f"state -> maneuver over DDS, 8 SVs, {len(lat)} steps: median {np.median(lat):.2f} ms, "
-        f"p99 {np.percentile(lat, 99):.2f} ms, max {lat.max():.2f} ms "
-        f"(fallbacks {plan.fallbacks})"
+        f"state -> maneuver over DDS, 8 SVs, {args.steps} steps x {args.repeats}, layout "
+        f"{args.layout}, executor {args.executor}: median {np.median(med):.2f} ms, "
+        f"p99 {np.median(p99):.2f} ms (medians over repeats)"
     )
-    ex.shutdown(timeout_sec=1.0)
-    for n in (pred, plan, probe):
-        n.destroy_node()
-    rclpy.try_shutdown()
 
 
 if __name__ == "__main__":

@@ -99,14 +99,21 @@ def from_bag_qos(profiles: list) -> QoSProfile:
 class BagWriter:
     """Writes CDR messages to a new rosbag2 directory; topics are added on first use."""
 
-    def __init__(self, path: str | Path, storage: str = "mcap") -> None:
+    def __init__(self, path: str | Path, storage: str = "mcap", compression: str = "none") -> None:
+        """``compression``: ``none`` or ``zstd`` (mcap: zstd-compressed chunks)."""
         if storage not in STORAGES:
             raise ValueError(f"storage must be one of {sorted(STORAGES)}, got {storage!r}")
+        if compression not in ("none", "zstd"):
+            raise ValueError(f"compression must be 'none' or 'zstd', got {compression!r}")
         self.path = Path(path)
         if self.path.exists():
             raise ValueError(f"bag {self.path} exists already, not overwriting")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._writer = Writer(self.path, version=9, storage_plugin=STORAGES[storage])
+        if compression == "zstd":
+            from rosbags.rosbag2 import CompressionFormat, CompressionMode
+
+            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self._writer.open()
         self._conns: dict[str, object] = {}
         self.counts: dict[str, int] = {}
@@ -151,16 +158,217 @@ class BagContents:
     problems: list[str] = field(default_factory=list)
 
 
+# --------------------------------------------------------------------------- tolerant mcap
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
+_OP_FOOTER, _OP_DATA_END = 0x02, 0x0F
+
+
+class _TruncatedError(Exception):
+    pass
+
+
+class _Buf:
+    """Little-endian cursor over bytes; raises :class:`_TruncatedError` past the end."""
+
+    def __init__(self, data: bytes | memoryview, pos: int = 0) -> None:
+        self.data, self.pos = memoryview(data), pos
+
+    def take(self, n: int) -> memoryview:
+        if n < 0 or self.pos + n > len(self.data):
+            raise _TruncatedError
+        out = self.data[self.pos : self.pos + n]
+        self.pos += n
+        return out
+
+    def u16(self) -> int:
+        return int.from_bytes(self.take(2), "little")
+
+    def u32(self) -> int:
+        return int.from_bytes(self.take(4), "little")
+
+    def u64(self) -> int:
+        return int.from_bytes(self.take(8), "little")
+
+    def string(self) -> str:
+        return bytes(self.take(self.u32())).decode("utf-8", "replace")
+
+    def left(self) -> int:
+        return len(self.data) - self.pos
+
+
+def _partial_decompress(data: bytes, compression: str) -> bytes:
+    """As much of a (possibly cut) compressed chunk body as can be decoded."""
+    if compression == "":
+        return bytes(data)
+    if compression == "lz4":
+        from lz4.frame import LZ4FrameDecompressor
+
+        try:
+            return LZ4FrameDecompressor().decompress(bytes(data))
+        except RuntimeError:
+            return b""
+    if compression == "zstd":
+        try:
+            from compression import zstd  # Python >= 3.14
+        except ImportError:
+            from backports import zstd
+        try:
+            return zstd.ZstdDecompressor().decompress(bytes(data))
+        except zstd.ZstdError:
+            return b""
+    raise ValueError(f"unsupported mcap chunk compression {compression!r}")
+
+
+def read_mcap_tolerant(path: str | Path, out: BagContents | None = None) -> BagContents:
+    """Read the messages of an mcap file up to the first damage (e.g. a cut-off file).
+
+    Needs no summary section, footer or metadata.yaml: the data section is scanned record
+    by record (magic, Schema, Channel, Message, Chunk with ``''``/``lz4``/``zstd``
+    compression; rosbags writes uncompressed 1 MiB chunks, or zstd with storage
+    compression). A cut chunk is decompressed as far as possible and its complete
+    records are used. Reports ``"bag truncated after N messages ..."`` in ``problems``.
+    """
+    import zlib
+
+    out = out if out is not None else BagContents()
+    data = Path(path).read_bytes()
+    if not data.startswith(MCAP_MAGIC):
+        out.problems.append(f"{Path(path).name}: not an mcap file (bad magic)")
+        return out
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}  # id -> (topic, type)
+    n_before = len(out.records)
+    problem: str | None = None
+
+    def records(buf: _Buf, top: bool) -> Iterator[tuple[int, _Buf]]:
+        while buf.left():
+            op = buf.take(1)[0]
+            length = buf.u64()
+            if length > buf.left():
+                # a cut record: a chunk is still partly usable, anything else is lost
+                if top and op == _OP_CHUNK:
+                    yield op, _Buf(buf.take(buf.left()))
+                raise _TruncatedError
+            yield op, _Buf(buf.take(length))
+
+    def handle(op: int, rec: _Buf, top: bool) -> bool:
+        """Decode one record; False at the end of the data section."""
+        nonlocal problem
+        if op == _OP_SCHEMA:
+            sid = rec.u16()
+            schemas[sid] = rec.string()
+        elif op == _OP_CHANNEL:
+            cid, sid = rec.u16(), rec.u16()
+            topic, _encoding = rec.string(), rec.string()
+            meta = _Buf(rec.take(rec.u32()))
+            type_name = schemas.get(sid, "")
+            channels[cid] = (topic, type_name)
+            out.types.setdefault(topic, type_name)
+            profiles: list = []
+            while meta.left():
+                key, value = meta.string(), meta.string()
+                if key == "offered_qos_profiles":
+                    with contextlib.suppress(Exception):
+                        profiles = _parse_qos_yaml(value)
+            out.qos.setdefault(topic, from_bag_qos(profiles))
+            if topic not in CONTRACT_TOPICS and topic not in out.unknown_topics:
+                out.unknown_topics.append(topic)
+        elif op == _OP_MESSAGE:
+            cid, _seq, log_time, _pub = rec.u16(), rec.u32(), rec.u64(), rec.u64()
+            payload = bytes(rec.take(rec.left()))
+            if cid in channels:
+                topic, type_name = channels[cid]
+                out.records.append(BagRecord(topic, type_name, int(log_time), payload))
+        elif op == _OP_CHUNK and top:
+            rec.u64(), rec.u64()  # message start/end time
+            size, crc = rec.u64(), rec.u32()
+            compression = rec.string()
+            clen = rec.u64()
+            body = rec.take(min(clen, rec.left()))
+            cut = len(body) < clen
+            raw = _partial_decompress(body, compression)
+            if not cut and crc and len(raw) == size and zlib.crc32(raw) != crc:
+                problem = "chunk CRC mismatch"
+                return False
+            inner = _Buf(raw[:size])
+            try:
+                for iop, irec in records(inner, False):
+                    handle(iop, irec, False)
+            except _TruncatedError:
+                if not cut:
+                    raise
+            if cut:
+                raise _TruncatedError
+        elif op in (_OP_DATA_END, _OP_FOOTER) and top:
+            return False
+        return True
+
+    buf = _Buf(data, len(MCAP_MAGIC))
+    try:
+        for op, rec in records(buf, True):
+            if not handle(op, rec, True):
+                break
+        else:
+            problem = "no data end / footer (file cut at a record boundary)"
+    except _TruncatedError:
+        problem = "cut inside a record"
+    except (ValueError, UnicodeDecodeError) as exc:
+        problem = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    if problem is not None:
+        out.problems.append(
+            f"bag truncated after {len(out.records) - n_before} messages "
+            f"({Path(path).name}: {problem}); the readable part is used"
+        )
+    return out
+
+
+def _parse_qos_yaml(value: str) -> list:
+    """rosbags' offered_qos_profiles parser, fed the mcap channel metadata encoding."""
+    import io
+
+    from rosbags.rosbag2.storage_mcap import get_qos
+
+    meta = io.BytesIO()
+    for s in ("offered_qos_profiles", value):
+        b = s.encode()
+        meta.write(len(b).to_bytes(4, "little") + b)
+    return list(get_qos(meta.getvalue()))
+
+
 def read_bag(path: str | Path) -> BagContents:
     """Every readable message of a bag, in time order; never raises for a damaged bag.
 
     A truncated file, a missing/garbled metadata.yaml or unknown topics are listed in
-    ``problems`` / ``unknown_topics`` and the readable part is returned.
+    ``problems`` / ``unknown_topics`` and the readable part is returned. rosbags needs an
+    intact mcap (summary + footer); when it cannot open or read one, the bag's ``.mcap``
+    is read again with :func:`read_mcap_tolerant` (problem ``bag truncated after N
+    messages``).
     """
-    out = BagContents()
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"bag not found: {path}")
+    out = _read_bag_rosbags(path)
+    mcaps = sorted(path.glob("*.mcap")) if path.is_dir() else [path]
+    mcaps = [m for m in mcaps if m.suffix == ".mcap"]
+    if out.problems and mcaps:
+        tolerant = BagContents(unknown_topics=[])
+        tolerant.problems = [p for p in out.problems if not p.startswith("bag ")]
+        for m in mcaps:
+            read_mcap_tolerant(m, tolerant)
+        tolerant.records.sort(key=lambda r: r.timestamp_ns)
+        if not any(p.startswith("bag truncated") for p in tolerant.problems):
+            tolerant.problems.append(
+                f"mcap summary unreadable; all {len(tolerant.records)} messages of the data "
+                "section recovered by scanning"
+            )
+        if len(tolerant.records) >= len(out.records):
+            return tolerant
+    return out
+
+
+def _read_bag_rosbags(path: Path) -> BagContents:
+    out = BagContents()
     try:
         reader = Reader(path)
         reader.open()

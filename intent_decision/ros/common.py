@@ -6,11 +6,16 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Callable
+from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import (
+    ExternalShutdownException,
+    MultiThreadedExecutor,
+    SingleThreadedExecutor,
+)
 from rclpy.node import Node
 
 from intent_decision.ros import contracts
@@ -91,6 +96,64 @@ def declare(
     return node.get_parameter(name).value
 
 
+def weights_checksum(model) -> str:
+    """CRC32 (8 hex digits) over a model's ``state_dict`` tensors, in key order.
+
+    Published by predictor/planner on /diagnostics (``weights_crc32``) and in the reload
+    answer, so a client can tell which weights a node is running.
+    """
+    import zlib
+
+    crc = 0
+    for key, value in model.state_dict().items():
+        crc = zlib.crc32(key.encode(), crc)
+        crc = zlib.crc32(value.detach().cpu().contiguous().numpy().tobytes(), crc)
+    return f"{crc:08x}"
+
+
+def reload_agent(agent, path: str, lock) -> str:
+    """Swap ``path``'s weights into ``agent``; returns the new weights checksum.
+
+    The checkpoint is read and checked *outside* ``lock`` (disk + unpickling is the slow
+    part); only the in-place ``load_state_dict`` holds it, so a reload blocks a running
+    prediction/decision for well under a millisecond and vice versa.
+    """
+    from intent_decision.models.checkpoint import CheckpointMismatchError, load_checkpoint
+
+    ckpt = load_checkpoint(path, agent.scenario)
+    if ckpt.model_config != agent.model.config:
+        raise CheckpointMismatchError(
+            f"{path}: model config differs from the loaded agent's; load it instead"
+        )
+    with lock:
+        agent.model.load_state_dict(ckpt.model.state_dict())
+        agent.state_matrix_config = ckpt.state_matrix
+        agent.path = Path(path)
+        return weights_checksum(agent.model)
+
+
+def make_executor(kind: str, threads: int = 2):
+    """``single`` -> SingleThreadedExecutor, ``multi`` -> MultiThreadedExecutor(threads)."""
+    if kind == "single":
+        return SingleThreadedExecutor()
+    if kind == "multi":
+        return MultiThreadedExecutor(num_threads=threads)
+    raise ValueError(f"executor must be 'single' or 'multi', got {kind!r}")
+
+
+def executor_kind() -> str:
+    """The executor a node process uses: env ``INTENT_DECISION_EXECUTOR`` (default single).
+
+    Measured with bench/bench_ros_latency.py: on 2 cores one thread per process is faster
+    (no GIL hand-over between executor threads); the reload services stay responsive
+    because a decision/prediction takes ~1 ms and the reload swaps weights under a lock
+    held only for the ``load_state_dict``.
+    """
+    import os
+
+    return os.environ.get("INTENT_DECISION_EXECUTOR", "single")
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None, threads: int = 2) -> int:
     """The demo_nodes_py main: init, spin, clean shutdown on Ctrl-C or external shutdown."""
     rclpy.init(args=args if args is not None else sys.argv)
@@ -98,7 +161,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, threads
     rc = 0
     try:
         node = factory()
-        executor = MultiThreadedExecutor(num_threads=threads)
+        executor = make_executor(executor_kind(), threads)
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

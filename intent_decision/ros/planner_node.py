@@ -1,10 +1,19 @@
 """planner_node (lifecycle): vehicle states (+ intentions) -> maneuver (PPO policy).
 
-States and intentions are paired by ``header.stamp``. If the intentions for a state do not
-arrive within ``intention_timeout_s`` of wall time (the predictor is slow or silent) the
-maneuver is decided from the states alone (intentions ``None``) with a throttled warning,
-so the planner never hangs. A newer state supersedes an older one still waiting.
+Event-driven: states and intentions are paired by ``header.stamp`` and the maneuver is
+decided *in the subscription callback* that completes a pair (whichever of the two
+arrives second; intentions may arrive first). Nothing polls. If the intentions for a
+state do not arrive within ``intention_timeout_s`` of wall time (the predictor is slow or
+silent) a one-shot steady-clock timer (re-armed per waiting state, cancelled when the
+pair completes) decides from the states alone (intentions ``None``) with a throttled
+warning, so the planner never hangs. A newer state supersedes an older one still waiting.
 The maneuver is stamped with the state's stamp so the bridge can pair it in lockstep.
+
+``~/reload`` (std_srvs/Trigger) re-reads the ``checkpoint`` parameter and swaps the
+weights in place (the trainer sets that parameter to its new checkpoint first, then calls
+the service); the answer and /diagnostics (``checkpoint``, ``weights_crc32``) name the
+weights now running. The checkpoint is read outside the decision lock, so a reload never
+waits for more than one decision and never delays one by more than the weight copy.
 """
 
 from __future__ import annotations
@@ -19,7 +28,14 @@ from sensor_msgs.msg import Joy, PointCloud2
 from std_srvs.srv import Trigger
 
 from intent_decision.ros import contracts
-from intent_decision.ros.common import DropCounter, Throttle, declare, run_node
+from intent_decision.ros.common import (
+    DropCounter,
+    Throttle,
+    declare,
+    reload_agent,
+    run_node,
+    weights_checksum,
+)
 
 
 class PlannerNode(LifecycleNode):
@@ -71,15 +87,20 @@ class PlannerNode(LifecycleNode):
                 callback_group=group,
             ),
         ]
+        # one-shot intention time-out: armed (reset) when a state starts waiting,
+        # cancelled when its intentions complete the pair; never fires otherwise
         self._timer = self.create_timer(
-            0.002,
-            self._on_timer,
+            max(self.intention_timeout_s, 1e-3),
+            self._on_timeout,
             callback_group=group,
             clock=Clock(clock_type=ClockType.STEADY_TIME),
+            autostart=False,
         )
         self._srv = self.create_service(
             Trigger, "~/reload", self._on_reload, callback_group=MutuallyExclusiveCallbackGroup()
         )
+        self.drops.extra["checkpoint"] = self.checkpoint
+        self.drops.extra["weights_crc32"] = weights_checksum(self.agent.model)
         self.get_logger().info(f"configured: {self.checkpoint}")
         return TransitionCallbackReturn.SUCCESS
 
@@ -89,6 +110,9 @@ class PlannerNode(LifecycleNode):
 
     def on_deactivate(self, state: State) -> TransitionCallbackReturn:
         self._active = False
+        with self._lock:
+            self._timer.cancel()
+            self._pending.clear()
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: State) -> TransitionCallbackReturn:
@@ -110,9 +134,10 @@ class PlannerNode(LifecycleNode):
     def _on_reload(self, request: Trigger.Request, response: Trigger.Response):
         path = self.get_parameter("checkpoint").value
         try:
-            with self._lock:
-                self.agent.reload(path)
-            response.success, response.message = True, f"reloaded {path}"
+            crc = reload_agent(self.agent, path, self._lock)
+            response.success, response.message = True, f"reloaded {path} (weights crc32 {crc})"
+            self.drops.extra.update(checkpoint=path, weights_crc32=crc)
+            self.drops.publish()
         except (ValueError, OSError, AttributeError) as exc:
             response.success, response.message = False, str(exc).splitlines()[0]
         self.get_logger().info(f"reload: {response.message}")
@@ -132,9 +157,13 @@ class PlannerNode(LifecycleNode):
         with self._lock:
             self._pending.clear()  # a newer state supersedes any older one
             if not self.agent.use_intentions or sm.stamp_ns in self._intentions:
+                self._timer.cancel()
                 self._decide(sm, self._intentions.pop(sm.stamp_ns, None))
+            elif self.intention_timeout_s <= 0.0:
+                self._fallback(sm)
             else:
                 self._pending[sm.stamp_ns] = (time.monotonic(), sm)
+                self._timer.reset()  # (re)arm the one-shot time-out for this state
             for s in [s for s in self._intentions if s < sm.stamp_ns]:
                 del self._intentions[s]
 
@@ -149,29 +178,38 @@ class PlannerNode(LifecycleNode):
         with self._lock:
             entry = self._pending.pop(im.stamp_ns, None)
             if entry is not None:
+                if not self._pending:
+                    self._timer.cancel()
                 self._decide(entry[1], im)
             elif im.stamp_ns not in self._decided:
                 self._intentions[im.stamp_ns] = im
                 while len(self._intentions) > 50:
                     del self._intentions[min(self._intentions)]
 
-    def _on_timer(self) -> None:
-        if not self._active or not self._pending:
-            return
-        now = time.monotonic()
+    def _on_timeout(self) -> None:
         with self._lock:
+            self._timer.cancel()  # one-shot
+            if not self._active:
+                self._pending.clear()
+                return
+            now = time.monotonic()
             for stamp, (arrival, sm) in list(self._pending.items()):
-                if now - arrival >= self.intention_timeout_s:
+                if now - arrival >= self.intention_timeout_s - 1e-3:
                     del self._pending[stamp]
-                    self.fallbacks += 1
-                    self.drops.extra["fallbacks_without_intentions"] = self.fallbacks
-                    if self._warn():
-                        self.get_logger().warning(
-                            f"no intentions for stamp {stamp} within "
-                            f"{self.intention_timeout_s} s: deciding from states alone "
-                            f"({self.fallbacks} so far)"
-                        )
-                    self._decide(sm, None)
+                    self._fallback(sm)
+            if self._pending:  # not due yet (re-armed late): wait for the rest
+                self._timer.reset()
+
+    def _fallback(self, sm) -> None:
+        self.fallbacks += 1
+        self.drops.extra["fallbacks_without_intentions"] = self.fallbacks
+        if self._warn():
+            self.get_logger().warning(
+                f"no intentions for stamp {sm.stamp_ns} within "
+                f"{self.intention_timeout_s} s: deciding from states alone "
+                f"({self.fallbacks} so far)"
+            )
+        self._decide(sm, None)
 
     def _decide(self, sm, im) -> None:
         agent = self.agent

@@ -6,8 +6,13 @@
 * One batched forward pass per message (all N SV rows, as in-process), intentions of the
   present SVs published stamped with the state's stamp.
 * Decoded trajectories on ``predicted_trajectories`` only while someone subscribes.
-* ``~/reload`` (std_srvs/Trigger) swaps weights in place; it runs in its own callback group
-  of a multi-threaded executor, so it is answered while a prediction is running.
+* ``~/reload`` (std_srvs/Trigger) re-reads the ``checkpoint`` parameter and swaps the
+  weights in place (the trainer sets that parameter to its new checkpoint, then calls the
+  service). The file is read outside the prediction lock, which is held only for the
+  weight copy; the service has its own callback group, so with a multi-threaded executor
+  it is answered while a prediction runs, and with the (default, faster) single-threaded
+  one it waits for at most one ~1 ms prediction. The answer and /diagnostics
+  (``checkpoint``, ``weights_crc32``) name the weights now running.
 """
 
 from __future__ import annotations
@@ -22,7 +27,13 @@ from visualization_msgs.msg import MarkerArray
 
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.ros import contracts
-from intent_decision.ros.common import DropCounter, declare, run_node
+from intent_decision.ros.common import (
+    DropCounter,
+    declare,
+    reload_agent,
+    run_node,
+    weights_checksum,
+)
 
 
 class PredictorNode(LifecycleNode):
@@ -71,6 +82,8 @@ class PredictorNode(LifecycleNode):
         self._srv = self.create_service(
             Trigger, "~/reload", self._on_reload, callback_group=MutuallyExclusiveCallbackGroup()
         )
+        self.drops.extra["checkpoint"] = self.checkpoint
+        self.drops.extra["weights_crc32"] = weights_checksum(self.agent.model)
         self.get_logger().info(
             f"configured: {self.checkpoint} (H={self.agent.horizon}, D={self.agent.intention_dim})"
         )
@@ -103,9 +116,10 @@ class PredictorNode(LifecycleNode):
     def _on_reload(self, request: Trigger.Request, response: Trigger.Response):
         path = self.get_parameter("checkpoint").value
         try:
-            with self._lock:
-                self.agent.reload(path)
-            response.success, response.message = True, f"reloaded {path}"
+            crc = reload_agent(self.agent, path, self._lock)
+            response.success, response.message = True, f"reloaded {path} (weights crc32 {crc})"
+            self.drops.extra.update(checkpoint=path, weights_crc32=crc)
+            self.drops.publish()
         except (ValueError, OSError, AttributeError) as exc:
             response.success, response.message = False, str(exc).splitlines()[0]
         self.get_logger().info(f"reload: {response.message}")

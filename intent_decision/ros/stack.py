@@ -90,6 +90,10 @@ class Supervisor:
         self.run_complete = threading.Event()
         self.bag = bag_writer
         self._bag_lock = threading.Lock()
+        self._recorded: dict[str, set[int]] = {
+            t: set()
+            for t in (contracts.TOPIC_STATES, contracts.TOPIC_INTENTIONS, contracts.TOPIC_MANEUVER)
+        }
         self._clients = {n: node.create_client(ChangeState, f"/{n}/change_state") for n in NODES}
         node.create_subscription(
             String, contracts.TOPIC_EPISODE_EVENTS, self._on_event, contracts.QOS_EVENTS
@@ -109,6 +113,32 @@ class Supervisor:
         with self._bag_lock:
             if self.bag is not None:
                 self.bag.write(topic, raw)
+                if topic in self._recorded:
+                    stamp = _cdr_header_stamp_ns(raw)
+                    if stamp is not None:
+                        self._recorded[topic].add(stamp)
+
+    def unanswered(self) -> int:
+        """Recorded states still lacking their recorded intentions or maneuver."""
+        with self._bag_lock:
+            states = self._recorded[contracts.TOPIC_STATES]
+            return len(states - self._recorded[contracts.TOPIC_INTENTIONS]) + len(
+                states - self._recorded[contracts.TOPIC_MANEUVER]
+            )
+
+    def flush(self, timeout: float = 5.0) -> bool:
+        """Wait until every recorded state has its intentions and maneuver in the bag.
+
+        The planner also answers each episode's terminal state (the bridge ignores it), and
+        those last answers are still in flight when ``run_complete`` arrives; shutting the
+        nodes down before they are recorded would cut them from the bag.
+        """
+        if self.bag is None:
+            return True
+        end = time.monotonic() + timeout
+        while self.unanswered() and time.monotonic() < end:
+            time.sleep(0.02)
+        return self.unanswered() == 0
 
     def close_bag(self) -> None:
         with self._bag_lock:
@@ -155,6 +185,16 @@ class Supervisor:
         while not future.done() and time.monotonic() < end:
             time.sleep(0.01)
         return bool(future.done() and future.result().success)
+
+
+def _cdr_header_stamp_ns(raw: bytes) -> int | None:
+    """``header.stamp`` [ns] of a CDR message whose first field is a std_msgs/Header."""
+    import struct
+
+    if len(raw) < 12 or raw[1] not in (0, 1):
+        return None
+    sec, nsec = struct.unpack_from("<iI" if raw[1] == 1 else ">iI", raw, 4)
+    return sec * 1_000_000_000 + nsec
 
 
 def summarize_results(results: list[dict], scenario: str) -> dict:
@@ -289,7 +329,12 @@ def run_stack(
             time.sleep(0.05)
         if not sup.run_complete.is_set():
             raise RuntimeError(f"stack timed out after {timeout_s} s")
-        time.sleep(0.3)
+        if not sup.flush(timeout=10.0):
+            print(
+                f"warning: {sup.unanswered()} answers missing from the bag at shutdown",
+                file=sys.stderr,
+                flush=True,
+            )
     finally:
         for p in reversed(procs):
             if p.poll() is None:

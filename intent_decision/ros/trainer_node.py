@@ -3,16 +3,29 @@
 Transitions come from the live topics (vehicle states + maneuvers + episode ``step``
 events carrying the reward) or from bag files (parameter ``bags``). When ``batch_steps``
 transitions are collected, the update of :mod:`intent_decision.learning.joint_ppo` runs
-(this node holds no learning logic), a checkpoint is written to ``output_dir`` and the
-predictor's and planner's ``~/reload`` services are called.
+(this node holds no learning logic) in a worker thread, and a checkpoint is written to
+``<output_dir>/update_<k>.pt``.
+
+Reload path (the one way new weights reach the other nodes): for each node of
+``reload_nodes`` the trainer first sets that node's ``checkpoint`` parameter to the new
+file (``/<node>/set_parameters``), then calls ``/<node>/reload`` (std_srvs/Trigger), which
+re-reads the ``checkpoint`` parameter. So after an update a node's ``checkpoint``
+parameter always names the weights it runs (a restarted node starts again from its launch
+parameters, not from the trainer's latest file). The reload answers (``reloaded <path>
+(weights crc32 <crc>)``) are logged and published on /diagnostics (``reload/<node>``),
+next to ``updates`` and ``last_checkpoint``; predictor and planner publish
+``weights_crc32`` of the weights they run.
 """
 
 from __future__ import annotations
 
 import threading
+import time
 
+from rcl_interfaces.srv import SetParameters
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import Joy, PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -39,6 +52,7 @@ class TrainerNode(LifecycleNode):
         self._states: dict[int, object] = {}
         self._actions: dict[int, int] = {}
         self.updates = 0
+        self.last_checkpoint = ""
         self.drops: DropCounter | None = None
         self._handles: list = []
 
@@ -83,8 +97,12 @@ class TrainerNode(LifecycleNode):
                 callback_group=group,
             ),
         ]
+        group = ReentrantCallbackGroup()
         self._reload_clients = {
-            n: self.create_client(Trigger, f"/{n}/reload", callback_group=ReentrantCallbackGroup())
+            n: (
+                self.create_client(SetParameters, f"/{n}/set_parameters", callback_group=group),
+                self.create_client(Trigger, f"/{n}/reload", callback_group=group),
+            )
             for n in self.reload_nodes.split(",")
             if n
         }
@@ -173,23 +191,53 @@ class TrainerNode(LifecycleNode):
                 self.drops.drop(exc.reason, str(exc))
 
     def _update(self, batch: list[dict]) -> None:
-        """Hand the batch to the learner, save, ask the other nodes to reload."""
+        """Hand the batch to the learner, save, point the other nodes at it, reload them."""
         with self._lock:
             try:
                 from intent_decision.learning import joint_ppo
-            except ImportError as exc:
-                self.get_logger().error(f"learner unavailable: {exc}")
+
+                path = joint_ppo.update_from_transitions(  # the learner's entry point
+                    self.ckpt, batch, output_dir=self.output_dir, update_index=self.updates
+                )
+            except Exception as exc:
+                self.get_logger().error(f"update failed: {type(exc).__name__}: {exc}")
                 return
-            path = joint_ppo.update_from_transitions(  # the learner's entry point
-                self.ckpt, batch, output_dir=self.output_dir, update_index=self.updates
-            )
             self.updates += 1
+            self.last_checkpoint = str(path)
+            self.drops.extra.update(updates=self.updates, last_checkpoint=str(path))
             self.get_logger().info(f"update {self.updates}: wrote {path}")
-            for name, client in self._reload_clients.items():
-                if client.service_is_ready():
-                    client.call_async(Trigger.Request())
-                else:
-                    self.get_logger().warning(f"{name}/reload not available")
+            for name in self._reload_clients:
+                msg = self.reload_node(name, str(path))
+                self.drops.extra[f"reload/{name}"] = msg
+                self.get_logger().info(f"{name}: {msg}")
+            self.drops.publish()
+
+    def reload_node(self, name: str, path: str, timeout: float = 10.0) -> str:
+        """Set ``/<name>``'s ``checkpoint`` parameter to ``path``, then call its reload."""
+        set_client, reload_client = self._reload_clients[name]
+        if not (
+            set_client.wait_for_service(timeout_sec=timeout)
+            and reload_client.wait_for_service(timeout_sec=timeout)
+        ):
+            return f"not reloaded: /{name} services not available"
+        req = SetParameters.Request()
+        req.parameters = [Parameter("checkpoint", value=path).to_parameter_msg()]
+        res = _wait(set_client.call_async(req), timeout)
+        if res is None or not all(r.successful for r in res.results):
+            reason = "timeout" if res is None else "; ".join(r.reason for r in res.results)
+            return f"not reloaded: setting checkpoint failed ({reason})"
+        res = _wait(reload_client.call_async(Trigger.Request()), timeout)
+        if res is None:
+            return "not reloaded: reload timed out"
+        return res.message if res.success else f"reload failed: {res.message}"
+
+
+def _wait(future, timeout: float):
+    """The result of a future completed by the executor (called from a worker thread)."""
+    end = time.monotonic() + timeout
+    while not future.done() and time.monotonic() < end:
+        time.sleep(0.005)
+    return future.result() if future.done() else None
 
 
 def main(args: list[str] | None = None) -> int:
