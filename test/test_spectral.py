@@ -81,7 +81,7 @@ def test_frame_validity_and_network_input():
     assert fv[1, 0] == 0 and fv[1, 6] == pytest.approx(1.0)
     spec, fv2, ref = history_spectrogram(hist, mask, CFG)
     assert spec.shape == (2, 6, 5, 9, 2) and spec.dtype == torch.float32
-    assert torch.equal(fv, fv2) and ref.shape == (2, 2)
+    assert torch.allclose(fv, fv2, atol=1e-6) and ref.shape == (2, 2)  # matrix form
 
 
 def test_invalid_config():

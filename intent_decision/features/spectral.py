@@ -230,6 +230,63 @@ def istft(
     return sig.reshape(*lead, F, config.horizon).transpose(-1, -2)
 
 
+# ---------------------------------------------------------------- matrix STFT / ISTFT
+# For a fixed config, the (centred, reflect-padded) STFT and the ISTFT are fixed linear
+# maps between H time samples and the Ω·M·2 real+imag spectrogram values of one feature.
+# They are materialised once, by applying the reference ``torch.stft`` / ``torch.istft``
+# (float64) to identity bases, and applied by one matmul; ``stft`` / ``istft`` above stay
+# the reference implementation (tests check the two agree to float32 rounding).
+
+
+@functools.lru_cache(maxsize=16)
+def _stft_matrix(config: SpectralConfig) -> torch.Tensor:
+    win = _cached_window(config.window, config.n_fft).double()
+    basis = torch.eye(config.horizon, dtype=torch.float64)  # (H, H): one impulse per row
+    spec = stft(basis.unsqueeze(-1), config, win)[:, 0]  # (H, Ω, M) complex128
+    return torch.view_as_real(spec).reshape(config.horizon, -1).float().contiguous()
+
+
+@functools.lru_cache(maxsize=16)
+def _istft_matrix(config: SpectralConfig) -> torch.Tensor:
+    win = _cached_window(config.window, config.n_fft).double()
+    q = config.n_freq * config.n_frames * 2
+    basis = torch.eye(q, dtype=torch.float64).reshape(q, 1, config.n_freq, config.n_frames, 2)
+    sig = istft(torch.view_as_complex(basis), config, win)  # (Q, H, 1)
+    return sig[..., 0].float().contiguous()
+
+
+@functools.lru_cache(maxsize=16)
+def _frame_validity_matrix(config: SpectralConfig) -> torch.Tensor:
+    return frame_validity(torch.eye(config.horizon, dtype=torch.float32), config).contiguous()
+
+
+def stft_matrix(config: SpectralConfig, device: torch.device | None = None) -> torch.Tensor:
+    """``(H, Ω·M·2)`` float32 ``A`` with ``x @ A == view_as_real(stft(x)).flatten()`` for one
+    feature signal ``x (H,)`` (cached: treat it as read-only)."""
+    a = _stft_matrix(config)
+    return a if device is None or a.device == torch.device(device) else a.to(device)
+
+
+def istft_matrix(config: SpectralConfig, device: torch.device | None = None) -> torch.Tensor:
+    """``(Ω·M·2, H)`` float32 ``B`` with ``s @ B == istft(s)`` for one feature's flattened
+    real+imag spectrogram ``s`` (cached: treat it as read-only)."""
+    b = _istft_matrix(config)
+    return b if device is None or b.device == torch.device(device) else b.to(device)
+
+
+def stft_real(x: torch.Tensor, config: SpectralConfig) -> torch.Tensor:
+    """Matrix form of ``spectrogram_to_real(stft(x))``: real ``(..., F, Ω, M, 2)`` of a
+    signal ``(..., H, F)``."""
+    out = x.transpose(-1, -2) @ stft_matrix(config, x.device)  # (..., F, Ω·M·2)
+    return out.reshape(*x.shape[:-2], x.shape[-1], config.n_freq, config.n_frames, 2)
+
+
+def istft_real(real: torch.Tensor, config: SpectralConfig) -> torch.Tensor:
+    """Matrix form of ``istft(real_to_spectrogram(real))``: time signal ``(..., H, F)`` of a
+    real spectrogram ``(..., F, Ω, M, 2)``."""
+    return (real.flatten(-3) @ istft_matrix(config, real.device)).transpose(-1, -2)
+
+
 def spectrogram_to_real(spec: torch.Tensor) -> torch.Tensor:
     """Complex ``(..., F, Ω, M)`` -> real ``(..., F, Ω, M, 2)`` as ``[real, imag]``."""
     return torch.view_as_real(spec).contiguous()
@@ -255,5 +312,5 @@ def history_spectrogram(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Network input: ``(spec_real (K, F, Ω, M, 2), frame_valid (K, M), ref (K, 2))``."""
     norm, m, ref = normalize_history(hist, mask, config)
-    spec = spectrogram_to_real(stft(norm, config))
-    return spec, frame_validity(m, config), ref
+    fv = m.to(torch.float32) @ _frame_validity_matrix(config).to(m.device)
+    return stft_real(norm, config), fv, ref

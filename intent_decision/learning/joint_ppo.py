@@ -78,6 +78,31 @@ def ppo_clip_loss(
     return loss, approx_kl, clipfrac
 
 
+def make_optimizers(
+    model: IntentModel, config: JointPPOConfig
+) -> tuple[torch.optim.Adam, torch.optim.Adam, torch.optim.Adam]:
+    """Own Adam for predictor(+decoder), actor and critic (``foreach``: one kernel per op
+    over all tensors of a group instead of a Python loop over them)."""
+    return (
+        torch.optim.Adam(model.predictor_parameters(), lr=config.pred_lr, foreach=True),
+        torch.optim.Adam(model.actor.parameters(), lr=config.learning_rate, foreach=True),
+        torch.optim.Adam(model.critic.parameters(), lr=config.learning_rate, foreach=True),
+    )
+
+
+def clip_grad_norms_(groups: list[list[torch.nn.Parameter]], max_norm: float) -> None:
+    """``torch.nn.utils.clip_grad_norm_(group, max_norm)`` for each group separately (same
+    arithmetic), with one ``_foreach_norm`` over the gradients of all groups."""
+    grads = [[p.grad for p in group if p.grad is not None] for group in groups]
+    norms = torch._foreach_norm([g for gs in grads for g in gs], 2.0)
+    i = 0
+    for gs in grads:
+        if gs:
+            total = torch.linalg.vector_norm(torch.stack(norms[i : i + len(gs)]), 2.0)
+            torch._foreach_mul_(gs, torch.clamp(max_norm / (total + 1e-6), max=1.0))
+        i += len(gs)
+
+
 def _scenario_info(scenario: str) -> tuple[int, float, StateMatrixConfig]:
     """``(n_svs, dt, state_matrix_config)`` of a registered scenario."""
     from intent_decision.scenarios import get_scenario
@@ -119,9 +144,7 @@ class JointPPO:
         self.tensorboard = tensorboard
         seed_everything(config.seed)
         self.model = IntentModel(config.model_config(n_svs, dt))
-        self.pred_opt = torch.optim.Adam(self.model.predictor_parameters(), lr=config.pred_lr)
-        self.actor_opt = torch.optim.Adam(self.model.actor.parameters(), lr=config.learning_rate)
-        self.critic_opt = torch.optim.Adam(self.model.critic.parameters(), lr=config.learning_rate)
+        self.pred_opt, self.actor_opt, self.critic_opt = make_optimizers(self.model, config)
         self.global_step = 0
         self.n_updates = 0
         self.n_episodes = 0
@@ -209,22 +232,33 @@ class JointPPO:
                     fut.reshape(-1, *fut.shape[2:])[sel_all], ref, spectral
                 )
                 tmask_all = fmask.reshape(-1, fmask.shape[-1])[sel_all]
+                tokens_all = self.model.predictor.tokens_input(spec_all, fv_all)
                 # row of the compact arrays for each (transition, SV), -1 if no target
                 row_of = torch.full((n * hist.shape[1],), -1, dtype=torch.long)
                 row_of[sel_all] = torch.arange(int(sel_all.sum()))
                 row_of = row_of.reshape(n, hist.shape[1])
-        sums: dict[str, float] = {}
-        counts: dict[str, int] = {}
+        model = self.model
+        pred_params = model.predictor_parameters()
+        actor_params, critic_params = (
+            list(model.actor.parameters()),
+            list(model.critic.parameters()),
+        )
+        all_params = [*pred_params, *actor_params, *critic_params]
+        stats: dict[str, list[torch.Tensor]] = {}
 
-        def add(name: str, value: torch.Tensor | float) -> None:
-            sums[name] = sums.get(name, 0.0) + float(value)
-            counts[name] = counts.get(name, 0) + 1
+        def add(name: str, value: torch.Tensor) -> None:
+            stats.setdefault(name, []).append(value.detach())
 
         stop = False
         for _epoch in range(cfg.n_epochs):
             perm = torch.randperm(n)
             for start in range(0, n, cfg.batch_size):
                 mb = perm[start : start + cfg.batch_size]
+                # The three losses below depend on disjoint parameter sets (the policy sees
+                # the stored, detached P), so one backward of their sum gives each part
+                # exactly the gradient of its own loss, and the steps below, in Algorithm 1's
+                # order (predictor, policy, value), are the sequential updates.
+                loss, pred_step = None, False
                 # (a) predictor by L_pred
                 if cfg.use_intentions:
                     rows = row_of[mb].reshape(-1)
@@ -232,42 +266,40 @@ class JointPPO:
                     if 0 < cfg.pred_max_svs < len(rows):
                         rows = rows[torch.randperm(len(rows))[: cfg.pred_max_svs]]
                     if len(rows):
-                        p = self.model.predictor(spec_all[rows], fv_all[rows])
-                        pred = self.model.decoder(p)
-                        l_pred = prediction_loss(pred, target_all[rows], tmask_all[rows])
-                        self.pred_opt.zero_grad(set_to_none=True)
-                        l_pred.backward()
-                        torch.nn.utils.clip_grad_norm_(
-                            self.model.predictor_parameters(), cfg.max_grad_norm
-                        )
-                        self.pred_opt.step()
-                        add("losses/pred", l_pred.detach())
-                # (b) policy by PPO-clip on the stored (detached) intentions
-                s_mb, p_mb = S[mb], P[mb]
-                dist = torch.distributions.Categorical(
-                    logits=self.model.logits(s_mb, p_mb), validate_args=False
-                )
-                new_logp = dist.log_prob(A[mb])
-                entropy = dist.entropy().mean()
+                        pred = model.decoder(model.predictor.forward_tokens(tokens_all[rows]))
+                        loss = prediction_loss(pred, target_all[rows], tmask_all[rows])
+                        pred_step = True
+                        add("losses/pred", loss)
+                # (b) policy by PPO-clip on the stored (detached) intentions, (c) value by MSE
+                logits, values = model.logits_and_value(S[mb], P[mb])
+                logp_all = torch.log_softmax(logits, dim=-1)
+                new_logp = logp_all.gather(1, A[mb].unsqueeze(1)).squeeze(1)
+                entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
                 adv = adv_all[mb]
                 if cfg.norm_adv and len(mb) > 1:
                     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
                 pg_loss, approx_kl, clipfrac = ppo_clip_loss(
                     new_logp, old_logp[mb], adv, cfg.clip_coef
                 )
-                self.actor_opt.zero_grad(set_to_none=True)
-                (pg_loss - cfg.ent_coef * entropy).backward()
-                torch.nn.utils.clip_grad_norm_(self.model.actor.parameters(), cfg.max_grad_norm)
+                v_loss = ((values - ret_all[mb]) ** 2).mean()
+                policy_loss = (pg_loss - cfg.ent_coef * entropy) + cfg.vf_coef * v_loss
+                loss = policy_loss if loss is None else loss + policy_loss
+                for p_ in all_params:
+                    p_.grad = None
+                loss.backward()
+                clip_grad_norms_(
+                    [pred_params, actor_params, critic_params]
+                    if pred_step
+                    else [actor_params, critic_params],
+                    cfg.max_grad_norm,
+                )
+                if pred_step:
+                    self.pred_opt.step()
                 self.actor_opt.step()
-                # (c) value by MSE
-                v_loss = ((self.model.value(s_mb, p_mb) - ret_all[mb]) ** 2).mean()
-                self.critic_opt.zero_grad(set_to_none=True)
-                (cfg.vf_coef * v_loss).backward()
-                torch.nn.utils.clip_grad_norm_(self.model.critic.parameters(), cfg.max_grad_norm)
                 self.critic_opt.step()
-                add("losses/policy", pg_loss.detach())
-                add("losses/value", v_loss.detach())
-                add("losses/entropy", entropy.detach())
+                add("losses/policy", pg_loss)
+                add("losses/value", v_loss)
+                add("losses/entropy", entropy)
                 add("losses/approx_kl", approx_kl)
                 add("losses/clipfrac", clipfrac)
                 if cfg.target_kl is not None and float(approx_kl) > cfg.target_kl:
@@ -275,7 +307,7 @@ class JointPPO:
                     break
             if stop:
                 break
-        return {k: sums[k] / counts[k] for k in sums}
+        return {k: float(torch.stack(v).double().mean()) for k, v in stats.items()}
 
     # ------------------------------------------------------------------------ train
     def train(self) -> Path:
@@ -443,9 +475,7 @@ def update_from_transitions(
     learner.config = config
     learner.model = ckpt.model
     learner.state_matrix_config = ckpt.state_matrix
-    learner.pred_opt = torch.optim.Adam(ckpt.model.predictor_parameters(), lr=config.pred_lr)
-    learner.actor_opt = torch.optim.Adam(ckpt.model.actor.parameters(), lr=config.learning_rate)
-    learner.critic_opt = torch.optim.Adam(ckpt.model.critic.parameters(), lr=config.learning_rate)
+    learner.pred_opt, learner.actor_opt, learner.critic_opt = make_optimizers(ckpt.model, config)
     learner.global_step = int(ckpt.training.get("global_step", 0)) + len(batch)
     learner.n_updates = int(ckpt.training.get("n_updates", 0)) + 1
     learner.n_episodes = int(ckpt.training.get("episodes", 0))

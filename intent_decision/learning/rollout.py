@@ -299,7 +299,7 @@ class RolloutCollector:
         hs, ms = zip(*(sv_histories(b, t) for b, t in zip(self.buffers, tables)), strict=True)
         return state_matrix(tables, self.sm_config), np.stack(hs), np.stack(ms)
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def _intentions(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
         E = hist.shape[0]
         if not self.use_intentions:
@@ -310,7 +310,7 @@ class RolloutCollector:
         )
         return p.reshape(E, self.n_svs, self.dim).numpy()
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def collect(self, n_steps: int) -> tuple[RolloutBuffer, list[EpisodeRecord]]:
         """Run ``n_steps`` steps in every env; returns the (unfinalised) buffer and the
         episodes that ended."""
@@ -322,18 +322,18 @@ class RolloutCollector:
             tables = self.obs.copy()
             states, hist, mask = self._policy_inputs(tables)
             intentions = self._intentions(hist, mask)
-            s_t, p_t = torch.from_numpy(states), torch.from_numpy(intentions)
-            dist = torch.distributions.Categorical(
-                logits=self.model.logits(s_t, p_t), validate_args=False
+            logits, values = self.model.logits_and_value(
+                torch.from_numpy(states), torch.from_numpy(intentions)
             )
-            action = dist.sample()
+            logp_all = torch.log_softmax(logits, dim=-1)
+            action = torch.multinomial(logp_all.exp(), 1)  # (E, 1): a_t ~ π(·|S_t, P_t)
             buf.tables[t], buf.states[t], buf.hist[t], buf.hist_mask[t] = tables, states, hist, mask
             buf.intentions[t] = intentions
             buf.ids[t] = tables[:, 1:, ID].astype(np.int64)
             buf.sv_present[t] = tables[:, 1:, PRESENCE] > 0.5
-            buf.actions[t] = action.numpy()
-            buf.logprobs[t] = dist.log_prob(action).numpy()
-            buf.values[t] = self.model.value(s_t, p_t).numpy()
+            buf.actions[t] = action[:, 0].numpy()
+            buf.logprobs[t] = logp_all.gather(1, action)[:, 0].numpy()
+            buf.values[t] = values.numpy()
 
             obs, reward, term, trunc, info = self.envs.step(buf.actions[t])
             obs = np.asarray(obs, dtype=np.float32)
@@ -343,8 +343,8 @@ class RolloutCollector:
             self.ep_return += reward
             self.ep_length += 1
             done = term | trunc
+            self.obs[:] = obs
             for e in range(self.n_envs):
-                self.obs[e] = obs[e]
                 self.buffers[e].push(obs[e])
             if trunc.any():  # bootstrap from V(final obs)
                 st, h, m = self._policy_inputs(obs)

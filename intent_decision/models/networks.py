@@ -16,7 +16,7 @@
   batch: nothing mixes two vehicles, so a missing vehicle cannot change another one's
   intention; a vehicle with no observed sample gets ``P = 0``.
 * :class:`TrajectoryDecoder` (training and display only): ``P`` -> future spectrogram
-  ``(K, F, Ω, M)`` (real+imag, MLP) -> ``torch.istft`` -> normalised future trajectory
+  ``(K, F, Ω, M)`` (real+imag, MLP) -> ISTFT -> normalised future trajectory
   ``(K, H, F)`` over ``[t+1, t+H]``; :func:`prediction_loss` is the paper's ``L_pred``.
 * :class:`EgoAttentionNet` (actor θ and critic φ are two separate instances): the policy
   over the state matrix ``S_t`` ``(1+N, 7)`` and the *detached* intentions ``(N, D)`` of
@@ -35,12 +35,13 @@ import math
 from dataclasses import asdict, dataclass, field
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from intent_decision.features.spectral import (
     SpectralConfig,
     history_spectrogram,
-    istft,
+    istft_matrix,
     make_window,
     real_to_spectrogram,
 )
@@ -119,28 +120,47 @@ class SpectrumAttentionNet(nn.Module):
         self.register_buffer("window", make_window(sc), persistent=False)
         self.last_attention: torch.Tensor | None = None
 
+    def tokens_input(self, spec: torch.Tensor, frame_valid: torch.Tensor) -> torch.Tensor:
+        """Parameter-free token layout ``(K, Ω, F·M·2 + M)``: token ω = trend of component ω
+        over the frames of all features, plus the per-frame validity."""
+        K = spec.shape[0]
+        W, M = self.n_freq, self.n_frames
+        trend = spec.permute(0, 2, 1, 3, 4).reshape(K, W, N_KIN * M * 2)
+        fv = frame_valid.reshape(K, 1, M).expand(K, W, M)
+        return torch.cat([trend, fv], dim=-1)
+
     def forward(self, spec: torch.Tensor, frame_valid: torch.Tensor) -> torch.Tensor:
         """:param spec: ``(K, F, Ω, M, 2)`` real spectrogram; :param frame_valid: ``(K, M)``.
 
         :return: ``P (K, D)``.
         """
-        K = spec.shape[0]
-        W, M = self.n_freq, self.n_frames
-        # (K, F, Ω, M, 2) -> (K, Ω, F·M·2): token ω = trend of component ω over the frames
-        trend = spec.permute(0, 2, 1, 3, 4).reshape(K, W, N_KIN * M * 2)
-        fv = frame_valid.reshape(K, 1, M).expand(K, W, M)
-        x = self.embed(torch.cat([trend, fv], dim=-1)) + self.freq_emb  # (K, Ω, d)
+        return self.forward_tokens(self.tokens_input(spec, frame_valid))
+
+    def forward_tokens(self, tokens: torch.Tensor) -> torch.Tensor:
+        """``P (K, D)`` from :meth:`tokens_input` (precomputed once per rollout in training).
+
+        Submodules are applied through their functional form (same ops as calling them,
+        less per-call overhead at these small sizes).
+        """
+        K, W = tokens.shape[0], self.n_freq
+        x = F.linear(tokens, self.embed.weight, self.embed.bias) + self.freq_emb  # (K, Ω, d)
         # multi-head attention across the frequency components
-        q = self.L_q(x).reshape(K, W, self.n_heads, self.d_k).transpose(1, 2)
-        k = self.L_k(x).reshape(K, W, self.n_heads, self.d_k).transpose(1, 2)
-        v = self.L_v(x).reshape(K, W, self.n_heads, self.d_k).transpose(1, 2)
+        q = F.linear(x, self.L_q.weight, self.L_q.bias).reshape(K, W, self.n_heads, self.d_k)
+        k = F.linear(x, self.L_k.weight, self.L_k.bias).reshape(K, W, self.n_heads, self.d_k)
+        v = F.linear(x, self.L_v.weight, self.L_v.bias).reshape(K, W, self.n_heads, self.d_k)
+        q, k, v = q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2)
         scores = q @ k.transpose(-1, -2) / math.sqrt(self.d_k)  # (K, h, Ω, Ω)
         attn = torch.softmax(scores, dim=-1)  # over the frequency components
         self.last_attention = attn.detach()
         heads = (attn @ v).transpose(1, 2).reshape(K, W, -1)  # concat heads
-        x = self.norm1(x + self.combine(heads))
-        x = self.norm2(x + self.ffn(x))
-        return self.intention_decoder(x.reshape(K, -1))
+        n1, n2, ffn, dec = self.norm1, self.norm2, self.ffn, self.intention_decoder
+        x = x + F.linear(heads, self.combine.weight, self.combine.bias)
+        x = F.layer_norm(x, n1.normalized_shape, n1.weight, n1.bias, n1.eps)
+        h = F.gelu(F.linear(x, ffn[0].weight, ffn[0].bias))
+        x = x + F.linear(h, ffn[2].weight, ffn[2].bias)
+        x = F.layer_norm(x, n2.normalized_shape, n2.weight, n2.bias, n2.eps)
+        h = F.gelu(F.linear(x.reshape(K, -1), dec[0].weight, dec[0].bias))
+        return F.linear(h, dec[2].weight, dec[2].bias)
 
     def from_history(
         self, hist: torch.Tensor, mask: torch.Tensor
@@ -167,6 +187,9 @@ class TrajectoryDecoder(nn.Module):
             nn.Linear(config.pred_hidden, math.prod(self.shape)),
         )
         self.register_buffer("window", make_window(sc), persistent=False)
+        # ISTFT as a fixed (Ω·M·2, H) matrix (built from torch.istft, equal to float32
+        # rounding); not persistent, so the checkpoint layout is unchanged
+        self.register_buffer("istft_matrix", istft_matrix(sc).clone(), persistent=False)
 
     def spectrogram(self, intentions: torch.Tensor) -> torch.Tensor:
         """Predicted future spectrogram, complex ``(K, F, Ω, M)``."""
@@ -175,7 +198,10 @@ class TrajectoryDecoder(nn.Module):
     def forward(self, intentions: torch.Tensor) -> torch.Tensor:
         if intentions.shape[0] == 0:
             return intentions.new_zeros(0, self.spectral.horizon, N_KIN)
-        return istft(self.spectrogram(intentions), self.spectral, self.window)
+        m = self.mlp
+        h = F.gelu(F.linear(intentions, m[0].weight, m[0].bias))
+        spec = F.linear(h, m[2].weight, m[2].bias).reshape(-1, N_KIN, self.istft_matrix.shape[0])
+        return (spec @ self.istft_matrix).transpose(-1, -2)  # == istft(spectrogram(P))
 
 
 def prediction_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -212,8 +238,11 @@ class EgoAttentionNet(nn.Module):
         self.combine = nn.Linear(h, h)
         self.head = nn.Sequential(nn.Linear(2 * h, h), nn.Tanh(), nn.Linear(h, out_dim))
 
-    def forward(self, state: torch.Tensor, intentions: torch.Tensor | None) -> torch.Tensor:
-        """:param state: ``(B, 1+N, 7)``; :param intentions: ``(B, N, D)`` (detached) or None."""
+    def prepare(
+        self, state: torch.Tensor, intentions: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Parameter-free inputs ``(x (B, R, in_dim), key_mask (B, 1, 1, R))`` of
+        :meth:`forward_prepared`; the actor and critic share them."""
         B, R, _ = state.shape
         x = state
         if self.use_intentions:
@@ -221,17 +250,28 @@ class EgoAttentionNet(nn.Module):
                 intentions = state.new_zeros(B, R - 1, self.intention_dim)
             pad = state.new_zeros(B, 1, self.intention_dim)
             x = torch.cat([state, torch.cat([pad, intentions.detach()], dim=1)], dim=-1)
-        e = self.encoder(x)  # (B, R, h)
-        present = state[..., 0] > 0.5
-        present = present.clone()
-        present[:, 0] = True
-        q = self.q(e[:, :1]).reshape(B, 1, self.n_heads, self.d_k).transpose(1, 2)
-        k = self.k(e).reshape(B, R, self.n_heads, self.d_k).transpose(1, 2)
-        v = self.v(e).reshape(B, R, self.n_heads, self.d_k).transpose(1, 2)
+        absent = ~(state[..., 0] > 0.5)
+        absent[:, 0] = False  # the ego always attends to itself
+        return x, absent[:, None, None, :]
+
+    def forward(self, state: torch.Tensor, intentions: torch.Tensor | None) -> torch.Tensor:
+        """:param state: ``(B, 1+N, 7)``; :param intentions: ``(B, N, D)`` (detached) or None."""
+        return self.forward_prepared(*self.prepare(state, intentions))
+
+    def forward_prepared(self, x: torch.Tensor, absent: torch.Tensor) -> torch.Tensor:
+        B, R, _ = x.shape
+        enc, head = self.encoder, self.head
+        e = torch.tanh(F.linear(x, enc[0].weight, enc[0].bias))
+        e = torch.tanh(F.linear(e, enc[2].weight, enc[2].bias))  # (B, R, h)
+        q = F.linear(e[:, :1], self.q.weight).reshape(B, 1, self.n_heads, self.d_k).transpose(1, 2)
+        k = F.linear(e, self.k.weight).reshape(B, R, self.n_heads, self.d_k).transpose(1, 2)
+        v = F.linear(e, self.v.weight).reshape(B, R, self.n_heads, self.d_k).transpose(1, 2)
         scores = q @ k.transpose(-1, -2) / math.sqrt(self.d_k)  # (B, h, 1, R)
-        scores = scores.masked_fill(~present[:, None, None, :], -1e9)
+        scores = scores.masked_fill(absent, -1e9)
         pooled = (torch.softmax(scores, dim=-1) @ v).transpose(1, 2).reshape(B, -1)
-        return self.head(torch.cat([e[:, 0], self.combine(pooled)], dim=-1))
+        pooled = F.linear(pooled, self.combine.weight, self.combine.bias)
+        h = torch.tanh(F.linear(torch.cat([e[:, 0], pooled], dim=-1), head[0].weight, head[0].bias))
+        return F.linear(h, head[2].weight, head[2].bias)
 
 
 class IntentModel(nn.Module):
@@ -253,3 +293,12 @@ class IntentModel(nn.Module):
 
     def value(self, state: torch.Tensor, intentions: torch.Tensor | None) -> torch.Tensor:
         return self.critic(state, intentions).squeeze(-1)
+
+    def logits_and_value(
+        self, state: torch.Tensor, intentions: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(logits (B, 5), value (B,))``; the parameter-free input preparation is shared."""
+        prepared = self.actor.prepare(state, intentions)
+        return self.actor.forward_prepared(*prepared), self.critic.forward_prepared(
+            *prepared
+        ).squeeze(-1)
