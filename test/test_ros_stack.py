@@ -1,7 +1,9 @@
 """The key test: the 4-process closed loop over DDS gives the same metrics as ``evaluate``.
 
-Also: bag write -> read -> replay round trip (outcomes, ADE/FDE, planner agreement), a
-truncated bag, sqlite3 storage, and the bridge's deadline fallback.
+Also: bag write -> read -> replay round trip (outcomes, ADE/FDE, planner agreement), every
+answer flushed into the bag, a bag cut in half (tolerant mcap reader, uncompressed, zstd
+and lz4 chunks), sqlite3 storage, the trainer learning from the stack's bag and the
+predictor/planner reloading its checkpoint, and the bridge's deadline fallback.
 """
 
 from __future__ import annotations
@@ -61,22 +63,87 @@ def test_bag_replay_round_trip(closed_loop):
     assert rep["summary"] == out["summary"]
     steps = sum(r["steps"] for r in out["results"])
     assert rep["states"] == steps + len(out["results"])  # + one terminal state per episode
-    # the planner also answers the terminal state of each episode (ignored by the bridge)
-    assert rep["agreement"]["compared"] >= steps and rep["agreement"]["agreement"] == 1.0
+    # the planner also answers the terminal state of each episode (ignored by the bridge),
+    # and the stack waits for those last answers to reach the bag before shutting down
+    assert rep["maneuvers"] == rep["states"]
+    assert rep["agreement"]["compared"] == rep["states"]
+    assert rep["agreement"]["agreement"] == 1.0
     assert rep["prediction"]["samples"] > 0 and rep["prediction"]["ade_m"] >= 0.0
     assert rep["counts"][contracts.TOPIC_INTENTIONS] == rep["states"]
 
 
-def test_truncated_bag_reports_and_evaluates_readable_part(closed_loop, tmp_path):
-    out, _, _ = closed_loop
-    bad = tmp_path / "bag"
-    shutil.copytree(out["bag"], bad)
-    data = next(bad.glob("*.mcap"))
+def _cut_in_half(src, dst):
+    shutil.copytree(src, dst)
+    data = next(dst.glob("*.mcap"))
     raw = data.read_bytes()
-    data.write_bytes(raw[: len(raw) * 2 // 3])
-    rep = analyse_bag(bad, SCENARIO)
-    assert rep["problems"], "truncation must be reported"
-    assert rep["states"] >= 0  # no crash (mcap without its summary: see report)
+    data.write_bytes(raw[: len(raw) // 2])
+    return data
+
+
+def test_truncated_bag_reports_and_evaluates_readable_part(closed_loop, tmp_path):
+    import re
+
+    out, _, _ = closed_loop
+    full = bags.read_bag(out["bag"])
+    _cut_in_half(out["bag"], tmp_path / "bag")
+    half = bags.read_bag(tmp_path / "bag")
+    msg = [p for p in half.problems if p.startswith("bag truncated after")]
+    assert msg, half.problems
+    n = int(re.match(r"bag truncated after (\d+) messages", msg[0]).group(1))
+    assert 0 < n < len(full.records) and n == len(half.records)
+    # what was read is exactly the first part of the recording (rosbags writes in order)
+    key = [(r.topic, r.timestamp_ns, r.raw) for r in full.records]
+    assert sorted(key[:n]) == sorted((r.topic, r.timestamp_ns, r.raw) for r in half.records)
+    rep = analyse_bag(tmp_path / "bag", SCENARIO)
+    assert 0 < rep["states"] < sum(r["steps"] + 1 for r in out["results"])
+    assert rep["malformed"] == {}
+    # without metadata.yaml (a recorder killed before close) the same messages are read
+    (tmp_path / "bag" / "metadata.yaml").unlink()
+    assert len(bags.read_bag(tmp_path / "bag").records) == n
+
+
+def _events_bag(path, n: int, compression: str = "none"):
+    from rclpy.serialization import serialize_message
+
+    w = bags.BagWriter(path, compression=compression)
+    for i in range(n):
+        ev = {"event": "step", "episode": 0, "step": i, "stamp_ns": i, "action": 1}
+        ev.update(reward=0.5, terminated=False, truncated=False)
+        w.write(contracts.TOPIC_EPISODE_EVENTS, serialize_message(contracts.event_to_msg(ev)), i)
+    w.close()
+    return path
+
+
+def test_truncated_zstd_and_lz4_chunks(tmp_path):
+    """Compressed chunks (zstd: rosbags storage compression; lz4: re-encoded) cut in half."""
+    import struct
+
+    import lz4.frame
+
+    for comp in ("zstd", "lz4"):
+        src = _events_bag(tmp_path / f"{comp}_full", 4000, "zstd" if comp == "zstd" else "none")
+        f = next(src.glob("*.mcap"))
+        raw = f.read_bytes()
+        off = 8 + 9 + struct.unpack_from("<Q", raw, 9)[0]  # the first chunk, after the header
+        assert raw[off] == 0x06
+        size = struct.unpack_from("<Q", raw, off + 1)[0]
+        if comp == "lz4":  # rewrite the data section as one lz4 chunk (a valid mcap prefix)
+            body = raw[off + 9 : off + 9 + size]
+            t0, t1, usize, _crc, slen = struct.unpack_from("<QQQII", body)
+            assert slen == 0  # rosbags: uncompressed chunk
+            packed = lz4.frame.compress(body[28 + 4 + 8 :])
+            chunk = struct.pack("<QQQI", t0, t1, usize, 0) + struct.pack("<I", 3) + b"lz4"
+            chunk += struct.pack("<Q", len(packed)) + packed
+            raw = raw[:off] + b"\x06" + struct.pack("<Q", len(chunk)) + chunk
+            size = len(chunk)
+        half = tmp_path / f"{comp}_half"
+        shutil.copytree(src, half)
+        next(half.glob("*.mcap")).write_bytes(raw[: off + 9 + size // 2])  # chunk cut in half
+        got = bags.read_bag(tmp_path / f"{comp}_half")
+        assert any(p.startswith("bag truncated after") for p in got.problems), got.problems
+        assert 0 < len(got.records) < 4000, comp
+        steps = [contracts.msg_to_event(bags.deserialize(r))["step"] for r in got.records]
+        assert steps == list(range(len(steps)))  # a clean prefix, nothing garbled
 
 
 def test_sqlite3_bag_and_unknown_topic(tmp_path):
@@ -110,6 +177,100 @@ def test_sqlite3_bag_and_unknown_topic(tmp_path):
     rep = analyse_bag(tmp_path / "b", SCENARIO)
     assert rep["unknown_topics"] == ["/other"]
     assert rep["episodes"][0]["outcome"] == "success"
+
+
+def test_trainer_updates_from_stack_bag_and_nodes_reload(closed_loop, tmp_path):
+    """Trainer fed the stack's bag: one update when the batch is full, a new checkpoint,
+    predictor and planner pointed at it and reloaded (new weights crc on /diagnostics)."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from intent_decision.models.checkpoint import load_checkpoint
+    from intent_decision.ros.common import weights_checksum
+    from intent_decision.ros.planner_node import PlannerNode
+    from intent_decision.ros.predictor_node import PredictorNode
+    from intent_decision.ros.trainer_node import TrainerNode
+
+    out, ckpt, _ = closed_loop
+    n_transitions = sum(r["steps"] for r in out["results"])
+    batch = n_transitions - 10  # exactly one full batch in the bag
+    os.environ["ROS_DOMAIN_ID"] = "65"
+    rclpy.init()
+    common = [Parameter("checkpoint", value=str(ckpt)), Parameter("scenario", value=SCENARIO)]
+    pred = PredictorNode(parameter_overrides=common)
+    plan = PlannerNode(parameter_overrides=common)
+    trainer = TrainerNode(
+        parameter_overrides=[
+            *common,
+            Parameter("bags", value=[out["bag"]]),
+            Parameter("batch_steps", value=batch),
+            Parameter("output_dir", value=str(tmp_path / "trainer")),
+        ]
+    )
+    probe = rclpy.create_node("trainer_probe")
+    diag: dict[str, dict[str, str]] = {}
+    probe.create_subscription(
+        DiagnosticArray,
+        contracts.TOPIC_DIAGNOSTICS,
+        lambda m: diag.update(contracts.diagnostics_counts(m)),
+        contracts.QOS_DIAGNOSTICS,
+    )
+    ex = MultiThreadedExecutor(num_threads=3)
+    nodes = (pred, plan, trainer, probe)
+    for n in nodes:
+        ex.add_node(n)
+    spin = threading.Thread(target=ex.spin, daemon=True)
+    spin.start()
+    try:
+        for n in (pred, plan):
+            n.trigger_configure()
+            n.trigger_activate()
+        crc0 = weights_checksum(load_checkpoint(ckpt, SCENARIO).model)
+        assert _wait(
+            lambda: all(
+                diag.get(f"{n}: contracts", {}).get("weights_crc32") == crc0
+                for n in ("predictor", "planner")
+            )
+        ), diag
+        trainer.trigger_configure()
+        trainer.trigger_activate()  # ingests the bag -> batch full -> update thread
+        new = tmp_path / "trainer" / "update_0.pt"
+        assert _wait(lambda: trainer.drops.extra.get("reload/planner"), 120.0), diag
+        assert trainer.updates == 1 and new.is_file()
+        assert len(trainer.transitions) == n_transitions - batch
+        crc1 = weights_checksum(load_checkpoint(new, SCENARIO).model)
+        assert crc1 != crc0
+        for name, node in (("predictor", pred), ("planner", plan)):
+            assert node.get_parameter("checkpoint").value == str(new)
+            assert trainer.drops.extra[f"reload/{name}"] == (
+                f"reloaded {new} (weights crc32 {crc1})"
+            )
+        assert _wait(
+            lambda: all(
+                diag.get(f"{n}: contracts", {}).get("weights_crc32") == crc1
+                for n in ("predictor", "planner")
+            )
+        ), diag
+        assert weights_checksum(pred.agent.model) == weights_checksum(plan.agent.model) == crc1
+        assert diag["trainer: contracts"]["last_checkpoint"] == str(new)
+    finally:
+        ex.shutdown(timeout_sec=2.0)
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _wait(pred, timeout=15.0):
+    import time
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return False
 
 
 def test_bridge_deadline_falls_back_to_idle():

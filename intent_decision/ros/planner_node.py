@@ -6,7 +6,12 @@ arrives second; intentions may arrive first). Nothing polls. If the intentions f
 state do not arrive within ``intention_timeout_s`` of wall time (the predictor is slow or
 silent) a one-shot steady-clock timer (re-armed per waiting state, cancelled when the
 pair completes) decides from the states alone (intentions ``None``) with a throttled
-warning, so the planner never hangs. A newer state supersedes an older one still waiting.
+warning, so the planner never hangs. A newer state supersedes an older one of the *same
+episode* still waiting (a stale answer is useless); the terminal state of an episode
+(published right before the next episode's first state) is not superseded, so every
+state the bridge publishes, terminal ones included, gets its maneuver (bags, trainer).
+With two states waiting, the time-out is re-armed for the second, so the first may wait
+up to twice ``intention_timeout_s``.
 The maneuver is stamped with the state's stamp so the bridge can pair it in lockstep.
 
 ``~/reload`` (std_srvs/Trigger) re-reads the ``checkpoint`` parameter and swaps the
@@ -155,9 +160,13 @@ class PlannerNode(LifecycleNode):
             self.drops.drop(exc.reason, str(exc))
             return
         with self._lock:
-            self._pending.clear()  # a newer state supersedes any older one
+            for stamp in [k for k, (_, old) in self._pending.items() if old.episode == sm.episode]:
+                del self._pending[stamp]  # superseded by a newer state of the same episode
+            while len(self._pending) > 8:
+                del self._pending[min(self._pending)]
             if not self.agent.use_intentions or sm.stamp_ns in self._intentions:
-                self._timer.cancel()
+                if not self._pending:
+                    self._timer.cancel()
                 self._decide(sm, self._intentions.pop(sm.stamp_ns, None))
             elif self.intention_timeout_s <= 0.0:
                 self._fallback(sm)
