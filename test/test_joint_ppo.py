@@ -16,7 +16,7 @@ from intent_decision.learning.rollout import (
     prediction_targets,
     scenario_env_factory,
 )
-from intent_decision.models import IntentModel
+from intent_decision.models import IntentModel, ModelConfig
 from intent_decision.models.agent import IntentAgent
 from intent_decision.seeding import TRAIN_SEED_BASE
 
@@ -219,3 +219,55 @@ def test_update_from_transitions(tmp_path):
     changed = [k for k, v in new.model.state_dict().items() if not torch.equal(v, before[k])]
     assert any(k.startswith("predictor.") for k in changed)
     assert any(k.startswith("actor.") for k in changed)
+
+
+def test_clip_grad_norms_matches_torch_per_group():
+    from intent_decision.learning.joint_ppo import clip_grad_norms_
+
+    torch.manual_seed(0)
+    groups = [[torch.nn.Parameter(torch.randn(4, 3)) for _ in range(3)] for _ in range(2)]
+    groups.append([torch.nn.Parameter(torch.randn(5))])
+    scales = (10.0, 0.01, 3.0)
+    for group, scale in zip(groups, scales, strict=True):
+        for p in group:
+            p.grad = torch.randn_like(p) * scale
+    expect = []
+    for group in groups:
+        grads = [torch.nn.Parameter(p.detach().clone()) for p in group]
+        for g, p in zip(grads, group, strict=True):
+            g.grad = p.grad.clone()
+        torch.nn.utils.clip_grad_norm_(grads, 0.5)
+        expect.append([g.grad for g in grads])
+    clip_grad_norms_(groups, 0.5)
+    for group, exp in zip(groups, expect, strict=True):
+        for p, e in zip(group, exp, strict=True):
+            assert torch.allclose(p.grad, e, rtol=1e-6, atol=1e-7)
+
+
+def test_summed_backward_equals_separate_losses():
+    """One backward of L_pred + L_policy + c·L_value gives each of the disjoint parameter
+    groups exactly the gradient of its own loss (the basis of the fused update)."""
+    torch.manual_seed(0)
+    cfg = ModelConfig(n_svs=8, **SMALL)
+    model = IntentModel(cfg)
+    hist = torch.randn(20, 16, 6)
+    mask = torch.rand(20, 16) > 0.2
+    s, p = torch.randn(4, 9, 7), torch.randn(4, 8, SMALL["intention_dim"])
+    s[..., 0] = 1.0
+
+    def losses():
+        pp, _ = model.predictor.from_history(hist, mask)
+        l_pred = model.decoder(pp).square().mean()
+        logits, value = model.logits_and_value(s, p)
+        return l_pred, logits.log_softmax(-1)[:, 1].mean(), 0.5 * value.square().mean()
+
+    params = list(model.parameters())
+    sep = [torch.zeros_like(x) for x in params]
+    for i in range(3):
+        model.zero_grad(set_to_none=True)
+        losses()[i].backward()
+        sep = [a + (x.grad if x.grad is not None else 0) for a, x in zip(sep, params, strict=True)]
+    model.zero_grad(set_to_none=True)
+    sum(losses()).backward()
+    for a, x in zip(sep, params, strict=True):
+        assert torch.equal(a, x.grad)

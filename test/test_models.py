@@ -1,6 +1,7 @@
 """Predictor, decoder, policy, checkpoint and the IntentAgent API (synthetic tensors)."""
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -207,3 +208,105 @@ def test_policy_deterministic_across_instances(tmp_path):
         assert a == b
         assert np.array_equal(pols[0].last_intentions, pols[1].last_intentions)
     assert pols[1].last_trajectories.shape == (8, 16, 2)
+
+
+FIXTURES = Path(__file__).parent / "fixtures"
+
+
+def test_legacy_checkpoint_same_intentions_and_actions():
+    """A checkpoint saved, and reference outputs recorded, with the code before the
+    matrix-STFT / functional-forward rewrite (commit 38a3a2d) still load and give the same
+    actions, and the same intentions / probabilities to float32 rounding."""
+    ref = np.load(FIXTURES / "legacy_ours_ref.npz")
+    pol = IntentAgentPolicy.from_checkpoint(FIXTURES / "legacy_ours.pt", "straight_road")
+    pol.decode_at_inference = True
+    pol.reset(0)
+    for t, table in enumerate(ref["tables"]):
+        assert pol.act(table) == ref["actions"][t]
+        np.testing.assert_allclose(pol.last_intentions, ref["intentions"][t], rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(
+            pol.last_trajectories, ref["trajectories"][t], rtol=1e-5, atol=2e-3
+        )
+        probs = pol.agent.action_probabilities(table, pol.last_intentions)
+        np.testing.assert_allclose(probs, ref["probs"][t], atol=1e-5)
+
+
+def _reference_predictor(net, spec, fv):
+    """The predictor's forward as it was written before (module calls, torch.stft input)."""
+    K, W, M = spec.shape[0], net.n_freq, net.n_frames
+    trend = spec.permute(0, 2, 1, 3, 4).reshape(K, W, 6 * M * 2)
+    x = net.embed(torch.cat([trend, fv.reshape(K, 1, M).expand(K, W, M)], -1)) + net.freq_emb
+    q, k, v = (
+        f(x).reshape(K, W, net.n_heads, net.d_k).transpose(1, 2)
+        for f in (net.L_q, net.L_k, net.L_v)
+    )
+    attn = torch.softmax(q @ k.transpose(-1, -2) / np.sqrt(net.d_k), dim=-1)
+    x = net.norm1(x + net.combine((attn @ v).transpose(1, 2).reshape(K, W, -1)))
+    x = net.norm2(x + net.ffn(x))
+    return net.intention_decoder(x.reshape(K, -1))
+
+
+def test_fast_paths_match_reference_default_size(tmp_path):
+    """Default-size model: predictor (matrix STFT), decoder (matrix ISTFT), actor, critic
+    against the reference computation; the saved state dict has the same keys/shapes."""
+    from intent_decision.features.spectral import (
+        frame_validity,
+        istft,
+        normalize_history,
+        spectrogram_to_real,
+        stft,
+    )
+
+    model = _model(ModelConfig(), seed=4)
+    sd = load_checkpoint(_save(tmp_path, model), "straight_road").model.state_dict()
+    assert {k: v.shape for k, v in sd.items()} == {
+        k: v.shape for k, v in model.state_dict().items()
+    }
+    hist, mask = _hist(12, seed=2)
+    mask[3, :9] = False
+    mask[7] = False
+    cfg = model.config.spectral
+    with torch.no_grad():
+        p, _ = model.predictor.from_history(torch.from_numpy(hist), torch.from_numpy(mask))
+        norm, m, _ = normalize_history(hist, mask, cfg)
+        spec = spectrogram_to_real(stft(norm, cfg))
+        p_ref = _reference_predictor(model.predictor, spec, frame_validity(m, cfg))
+        p_ref = p_ref * m.any(-1, keepdim=True)
+        assert torch.allclose(p, p_ref, rtol=1e-5, atol=1e-5)
+        d = model.decoder
+        d_ref = istft(d.spectrogram(p), cfg, d.window)
+        assert torch.allclose(d(p), d_ref, atol=1e-5)
+        s = torch.from_numpy(np.stack([state_matrix(_table(n, seed=n)) for n in range(9)]))
+        pp = p_ref[:8].expand(9, 8, -1).clone()
+        logits, value = model.logits_and_value(s, pp)
+        assert torch.equal(logits, model.actor(s, pp)) and torch.equal(value, model.value(s, pp))
+        assert torch.equal(logits.argmax(-1), model.logits(s, pp).argmax(-1))
+
+
+_DETERMINISM_SCRIPT = """
+import sys, numpy as np
+from intent_decision.models.agent import IntentAgentPolicy
+ref = np.load(sys.argv[1])
+pol = IntentAgentPolicy.from_checkpoint(sys.argv[2], None)
+pol.decode_at_inference = True
+acts, ints = [], []
+for table in ref["tables"]:
+    acts.append(pol.act(table))
+    ints.append(pol.last_intentions)
+sys.stdout.write(np.array(acts).tobytes().hex() + " " + np.stack(ints).tobytes().hex())
+"""
+
+
+def test_two_processes_identical_intentions_and_actions():
+    import subprocess
+    import sys
+
+    args = [
+        sys.executable,
+        "-c",
+        _DETERMINISM_SCRIPT,
+        str(FIXTURES / "legacy_ours_ref.npz"),
+        str(FIXTURES / "legacy_ours.pt"),
+    ]
+    outs = [subprocess.run(args, capture_output=True, text=True, check=True).stdout for _ in "ab"]
+    assert outs[0] == outs[1] and len(outs[0]) > 100

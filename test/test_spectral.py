@@ -10,11 +10,15 @@ from intent_decision.features.spectral import (
     frame_validity,
     history_spectrogram,
     istft,
+    istft_matrix,
+    istft_real,
     normalize_future,
     normalize_history,
     real_to_spectrogram,
     spectrogram_to_real,
     stft,
+    stft_matrix,
+    stft_real,
 )
 
 CFG = SpectralConfig()
@@ -89,3 +93,22 @@ def test_invalid_config():
         SpectralConfig(hop_length=8).validate()
     with pytest.raises(ValueError):
         SpectralConfig(window="boxcar").validate()
+
+
+@pytest.mark.parametrize(
+    "cfg",
+    [CFG, SpectralConfig(horizon=20, n_fft=8, hop_length=1), SpectralConfig(window="hamming")],
+)
+def test_matrix_stft_istft_match_torch_reference(cfg):
+    """The precomputed STFT / ISTFT / frame-validity matrices equal the torch reference."""
+    torch.manual_seed(0)
+    x = torch.randn(5, cfg.horizon, 6) * 3
+    assert torch.allclose(stft_real(x, cfg), spectrogram_to_real(stft(x, cfg)), atol=2e-6)
+    real = torch.randn(5, 6, cfg.n_freq, cfg.n_frames, 2)
+    assert torch.allclose(istft_real(real, cfg), istft(real_to_spectrogram(real), cfg), atol=1e-6)
+    assert torch.allclose(istft_real(stft_real(x, cfg), cfg), x, atol=1e-5)  # round trip
+    assert stft_matrix(cfg).shape == (cfg.horizon, cfg.n_freq * cfg.n_frames * 2)
+    assert istft_matrix(cfg).shape == (cfg.n_freq * cfg.n_frames * 2, cfg.horizon)
+    mask = torch.rand(5, cfg.horizon) > 0.3
+    _, fv, _ = history_spectrogram(x.numpy(), mask.numpy(), cfg)
+    assert torch.allclose(fv, frame_validity(mask, cfg), atol=1e-6)
