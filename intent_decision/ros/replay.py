@@ -180,8 +180,13 @@ def planner_agreement(states: list, maneuvers: dict, checkpoint: str, scenario: 
     return {"compared": total, "agreement": same / total if total else float("nan")}
 
 
-def republish(path: str | Path, rate: float = 1.0) -> int:
-    """Publish a bag's topics with their recorded timing (scaled by ``rate``); returns count."""
+def republish(path: str | Path, rate: float = 1.0, discovery_s: float = 5.0) -> int:
+    """Publish a bag's topics with their recorded timing (scaled by ``rate``); returns count.
+
+    Waits up to ``discovery_s`` for a first subscriber (then 0.3 s more for the others to
+    match), so the first messages are not lost to discovery. Timing: message k is
+    published at ``t_start + (stamp_k - stamp_0) / rate`` (monotonic clock, no drift).
+    """
     import time
 
     import rclpy
@@ -196,7 +201,10 @@ def republish(path: str | Path, rate: float = 1.0) -> int:
             )
             for t, ty in contents.types.items()
         }
-        time.sleep(1.0)  # discovery
+        end = time.monotonic() + discovery_s
+        while time.monotonic() < end and not any(p.get_subscription_count() for p in pubs.values()):
+            time.sleep(0.02)
+        time.sleep(0.3)  # let the other subscribers match too
         if not contents.records:
             return 0
         t0_bag, t0 = contents.records[0].timestamp_ns, time.monotonic()

@@ -1,0 +1,263 @@
+"""The CLI tools and the bridge's real-time mode over real DDS.
+
+* ``intent-decision record OUT`` (a subprocess, stopped with Ctrl-C) writes what the
+  contract topics carried into a complete bag.
+* ``intent-decision replay BAG --republish`` (a subprocess) republishes a bag's messages;
+  they arrive at a subscriber with their recorded relative timing.
+* sim_bridge ``mode: realtime`` steps at the policy frequency, applying the maneuver that
+  answers the current state; with no planner it applies IDLE and counts each miss.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ["ROS_DOMAIN_ID"] = "66"
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import Joy, PointCloud2
+from std_msgs.msg import String
+
+from intent_decision.features.vehicle_table import empty_table
+from intent_decision.policies import IDLE
+from intent_decision.ros import bags
+from intent_decision.ros import contracts as c
+
+DOMAIN = 66
+CLI = str(Path(sys.executable).parent / "intent-decision")
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    return env
+
+
+def _table(step: int) -> np.ndarray:
+    t = empty_table(8)
+    t[:3, 0] = 1.0
+    t[:3, 1] = np.arange(3)
+    t[:3, 2] = 20.0 * np.arange(3) + 5.0 * step
+    t[:3, 4] = 25.0
+    t[:3, 7] = 1.0
+    return t
+
+
+def _event(i: int) -> dict:
+    return {
+        "event": "step",
+        "episode": 0,
+        "step": i,
+        "stamp_ns": 1_000_000_000 + i,
+        "action": 1,
+        "reward": 0.0,
+        "terminated": False,
+        "truncated": False,
+    }
+
+
+@pytest.fixture
+def ros_node():
+    os.environ["ROS_DOMAIN_ID"] = str(DOMAIN)
+    rclpy.init()
+    node = rclpy.create_node("tools_probe")
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    stop = threading.Event()
+
+    def spin():
+        while not stop.is_set():
+            ex.spin_once(timeout_sec=0.02)
+
+    t = threading.Thread(target=spin, daemon=True)
+    t.start()
+    yield node
+    stop.set()
+    t.join(timeout=2.0)
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+def _wait(pred, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_record_cli_writes_complete_bag(ros_node, tmp_path):
+    out = tmp_path / "rec"
+    pub_states = ros_node.create_publisher(PointCloud2, c.TOPIC_STATES, c.QOS_RELIABLE)
+    pub_events = ros_node.create_publisher(String, c.TOPIC_EPISODE_EVENTS, c.QOS_EVENTS)
+    proc = subprocess.Popen(
+        [CLI, "record", str(out)],
+        env=_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        assert _wait(
+            lambda: (
+                pub_states.get_subscription_count() >= 1
+                and pub_events.get_subscription_count() >= 1
+            ),
+            60.0,
+        ), "recorder did not subscribe"
+        time.sleep(0.3)
+        for i in range(10):
+            pub_states.publish(c.table_to_states(_table(i), 1_000_000_000 + i, 0, i))
+            pub_events.publish(c.event_to_msg(_event(i)))
+            time.sleep(0.01)
+        time.sleep(0.5)
+    finally:
+        proc.send_signal(signal.SIGINT)  # Ctrl-C: the recorder closes the bag
+        stdout, _ = proc.communicate(timeout=20)
+    assert proc.returncode == 0, stdout
+    assert f"wrote {out}" in stdout
+    got = bags.read_bag(out)
+    assert got.problems == [], got.problems  # metadata.yaml + mcap summary present
+    by_topic: dict[str, list] = {}
+    for r in got.records:
+        by_topic.setdefault(r.topic, []).append(r)
+    states = [c.states_to_table(bags.deserialize(r)) for r in by_topic[c.TOPIC_STATES]]
+    assert [s.step for s in states] == list(range(10))
+    np.testing.assert_array_equal(states[3].padded(8), _table(3))
+    events = [c.msg_to_event(bags.deserialize(r)) for r in by_topic[c.TOPIC_EPISODE_EVENTS]]
+    assert events == [_event(i) for i in range(10)]
+
+
+def test_replay_republish_keeps_relative_timing(ros_node, tmp_path):
+    bag = tmp_path / "timed"
+    w = bags.BagWriter(bag)
+    t0 = 5_000_000_000
+    offsets_ms = [0, 50, 100, 110, 120, 300, 310, 500, 700, 705, 900, 1000]
+    for i, off in enumerate(offsets_ms):
+        w.write(
+            c.TOPIC_EPISODE_EVENTS, serialize_message(c.event_to_msg(_event(i))), t0 + off * 10**6
+        )
+    w.close()
+    arrivals: dict[int, float] = {}
+
+    def on_event(msg):
+        arrivals[c.msg_to_event(msg)["step"]] = time.monotonic()
+
+    ros_node.create_subscription(String, c.TOPIC_EPISODE_EVENTS, on_event, c.QOS_EVENTS)
+    res = subprocess.run(
+        [CLI, "replay", str(bag), "--republish"],
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=90,
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert f"republished {len(offsets_ms)} messages" in res.stdout
+    assert _wait(lambda: len(arrivals) == len(offsets_ms), 5.0), sorted(arrivals)
+    got = np.array([arrivals[i] - arrivals[0] for i in range(len(offsets_ms))]) * 1e3
+    want = np.array(offsets_ms, dtype=float)
+    assert np.all(np.diff(got) >= -1.0), got  # order kept
+    # each message within 30 ms of its recorded offset (loaded 2-core CI box)
+    assert np.max(np.abs(got - want)) < 30.0, (got, want)
+
+
+class FakePlanner:
+    """Answers each state with action ``step % 5`` after ``delay_s`` (wall time)."""
+
+    def __init__(self, node, delay_s: float) -> None:
+        self.delay_s = delay_s
+        self.pub = node.create_publisher(Joy, c.TOPIC_MANEUVER, c.QOS_COMMAND)
+        node.create_subscription(PointCloud2, c.TOPIC_STATES, self._on_states, c.QOS_RELIABLE)
+
+    def _on_states(self, msg):
+        sm = c.states_to_table(msg)
+        threading.Timer(
+            self.delay_s, lambda: self.pub.publish(c.maneuver_to_msg(sm.step % 5, sm.stamp_ns))
+        ).start()
+
+
+def _run_bridge(extra_params: list, node=None):
+    from rclpy.parameter import Parameter
+
+    from intent_decision.ros.sim_bridge_node import SimBridgeNode
+
+    bridge = SimBridgeNode(
+        parameter_overrides=[
+            Parameter("episodes", value=1),
+            Parameter("mode", value="realtime"),
+            Parameter("overrides", value='{"duration": 1.6}'),
+            *extra_params,
+        ]
+    )
+    steps: list[tuple[float, dict]] = []
+    bridge.create_subscription(
+        String,
+        c.TOPIC_EPISODE_EVENTS,
+        lambda m: steps.append((time.monotonic(), c.msg_to_event(m))),
+        c.QOS_EVENTS,
+    )
+    ex = SingleThreadedExecutor()
+    ex.add_node(bridge)
+    if node is not None:
+        ex.add_node(node)
+    t_start = time.monotonic()
+    while not bridge.done.is_set() and time.monotonic() - t_start < 60:
+        ex.spin_once(timeout_sec=0.01)
+    for _ in range(20):
+        ex.spin_once(timeout_sec=0.01)
+    bridge.destroy_node()
+    return bridge, [(t, e) for t, e in steps if e["event"] == "step"]
+
+
+def test_realtime_bridge_steps_at_policy_frequency_with_answers():
+    from rclpy.parameter import Parameter
+
+    os.environ["ROS_DOMAIN_ID"] = "67"
+    rclpy.init()
+    try:
+        planner_node = rclpy.create_node("fake_planner")
+        FakePlanner(planner_node, delay_s=0.03)
+        bridge, steps = _run_bridge(
+            [Parameter("wait_for_subscribers", value=1), Parameter("deadline_s", value=5.0)],
+            planner_node,
+        )
+        planner_node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    n = bridge.results[0]["steps"]
+    assert n == 8 and len(steps) == n  # 1.6 s at 5 Hz
+    assert bridge.deadline_misses == 0
+    assert [e["action"] for _, e in steps] == [k % 5 for k in range(n)]  # this state's answer
+    gaps = np.diff([t for t, _ in steps])
+    assert abs(float(np.median(gaps)) - 0.2) < 0.03, gaps  # policy frequency in wall time
+    assert 0.2 * (n - 1) - 0.1 < steps[-1][0] - steps[0][0] < 0.2 * (n - 1) + 0.3
+
+
+def test_realtime_bridge_without_planner_applies_idle_and_counts():
+    from rclpy.parameter import Parameter
+
+    os.environ["ROS_DOMAIN_ID"] = "67"
+    rclpy.init()
+    try:
+        bridge, steps = _run_bridge([Parameter("wait_for_subscribers", value=0)])
+    finally:
+        rclpy.try_shutdown()
+    n = bridge.results[0]["steps"]
+    assert n == 8 and len(steps) == n
+    assert all(e["action"] == IDLE for _, e in steps)
+    assert bridge.deadline_misses == n == bridge.results[0]["deadline_misses"]
+    gaps = np.diff([t for t, _ in steps])
+    assert abs(float(np.median(gaps)) - 0.2) < 0.03, gaps  # waits one period, not deadline_s
