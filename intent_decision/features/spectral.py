@@ -97,6 +97,11 @@ def _cached_window(kind: str, n_fft: int) -> torch.Tensor:
     return fn(n_fft, periodic=True, dtype=torch.float32)
 
 
+@functools.lru_cache(maxsize=16)
+def _cached_arange(n: int) -> torch.Tensor:
+    return torch.arange(n)
+
+
 def make_window(config: SpectralConfig, device: torch.device | None = None) -> torch.Tensor:
     """The (periodic) analysis/synthesis window of length ``n_fft`` (float32, cached:
     treat it as read-only)."""
@@ -127,12 +132,12 @@ def normalize_history(
     h = _as_tensor(hist, torch.float32)
     m = _as_tensor(mask, torch.bool)
     H = h.shape[-2]
-    t = torch.arange(H, device=h.device)
+    t = _cached_arange(H) if h.device.type == "cpu" else torch.arange(H, device=h.device)
     any_valid = m.any(dim=-1)  # (...)
     # index of the last valid sample at or before each step (-1 if none) ...
-    idx_before = torch.where(m, t, torch.full_like(t, -1)).cummax(dim=-1).values
+    idx_before = torch.where(m, t, -1).cummax(dim=-1).values
     # ... and of the first valid sample overall (for leading gaps)
-    first = torch.where(m, t, torch.full_like(t, H)).min(dim=-1, keepdim=True).values
+    first = torch.where(m, t, H).min(dim=-1, keepdim=True).values
     src = torch.where(idx_before >= 0, idx_before, first.expand_as(idx_before))
     src = src.clamp(0, H - 1)
     last = idx_before[..., -1:].clamp(0, H - 1)  # latest valid index

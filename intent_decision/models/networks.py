@@ -119,6 +119,13 @@ class SpectrumAttentionNet(nn.Module):
         )
         self.register_buffer("window", make_window(sc), persistent=False)
         self.last_attention: torch.Tensor | None = None
+        # plain tuple (not registered: the state-dict keys stay the same) for fast access
+        self._layers = (
+            self.ffn[0],
+            self.ffn[2],
+            self.intention_decoder[0],
+            self.intention_decoder[2],
+        )
 
     def tokens_input(self, spec: torch.Tensor, frame_valid: torch.Tensor) -> torch.Tensor:
         """Parameter-free token layout ``(K, Ω, F·M·2 + M)``: token ω = trend of component ω
@@ -153,14 +160,15 @@ class SpectrumAttentionNet(nn.Module):
         attn = torch.softmax(scores, dim=-1)  # over the frequency components
         self.last_attention = attn.detach()
         heads = (attn @ v).transpose(1, 2).reshape(K, W, -1)  # concat heads
-        n1, n2, ffn, dec = self.norm1, self.norm2, self.ffn, self.intention_decoder
+        n1, n2 = self.norm1, self.norm2
+        ffn0, ffn2, dec0, dec2 = self._layers
         x = x + F.linear(heads, self.combine.weight, self.combine.bias)
         x = F.layer_norm(x, n1.normalized_shape, n1.weight, n1.bias, n1.eps)
-        h = F.gelu(F.linear(x, ffn[0].weight, ffn[0].bias))
-        x = x + F.linear(h, ffn[2].weight, ffn[2].bias)
+        h = F.gelu(F.linear(x, ffn0.weight, ffn0.bias))
+        x = x + F.linear(h, ffn2.weight, ffn2.bias)
         x = F.layer_norm(x, n2.normalized_shape, n2.weight, n2.bias, n2.eps)
-        h = F.gelu(F.linear(x.reshape(K, -1), dec[0].weight, dec[0].bias))
-        return F.linear(h, dec[2].weight, dec[2].bias)
+        h = F.gelu(F.linear(x.reshape(K, -1), dec0.weight, dec0.bias))
+        return F.linear(h, dec2.weight, dec2.bias)
 
     def from_history(
         self, hist: torch.Tensor, mask: torch.Tensor
@@ -237,6 +245,8 @@ class EgoAttentionNet(nn.Module):
         self.v = nn.Linear(h, h, bias=False)
         self.combine = nn.Linear(h, h)
         self.head = nn.Sequential(nn.Linear(2 * h, h), nn.Tanh(), nn.Linear(h, out_dim))
+        # plain tuple (not registered: the state-dict keys stay the same) for fast access
+        self._layers = (self.encoder[0], self.encoder[2], self.head[0], self.head[2])
 
     def prepare(
         self, state: torch.Tensor, intentions: torch.Tensor | None
@@ -260,9 +270,9 @@ class EgoAttentionNet(nn.Module):
 
     def forward_prepared(self, x: torch.Tensor, absent: torch.Tensor) -> torch.Tensor:
         B, R, _ = x.shape
-        enc, head = self.encoder, self.head
-        e = torch.tanh(F.linear(x, enc[0].weight, enc[0].bias))
-        e = torch.tanh(F.linear(e, enc[2].weight, enc[2].bias))  # (B, R, h)
+        enc0, enc2, head0, head2 = self._layers
+        e = torch.tanh(F.linear(x, enc0.weight, enc0.bias))
+        e = torch.tanh(F.linear(e, enc2.weight, enc2.bias))  # (B, R, h)
         q = F.linear(e[:, :1], self.q.weight).reshape(B, 1, self.n_heads, self.d_k).transpose(1, 2)
         k = F.linear(e, self.k.weight).reshape(B, R, self.n_heads, self.d_k).transpose(1, 2)
         v = F.linear(e, self.v.weight).reshape(B, R, self.n_heads, self.d_k).transpose(1, 2)
@@ -270,8 +280,8 @@ class EgoAttentionNet(nn.Module):
         scores = scores.masked_fill(absent, -1e9)
         pooled = (torch.softmax(scores, dim=-1) @ v).transpose(1, 2).reshape(B, -1)
         pooled = F.linear(pooled, self.combine.weight, self.combine.bias)
-        h = torch.tanh(F.linear(torch.cat([e[:, 0], pooled], dim=-1), head[0].weight, head[0].bias))
-        return F.linear(h, head[2].weight, head[2].bias)
+        h = torch.tanh(F.linear(torch.cat([e[:, 0], pooled], dim=-1), head0.weight, head0.bias))
+        return F.linear(h, head2.weight, head2.bias)
 
 
 class IntentModel(nn.Module):
