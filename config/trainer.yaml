@@ -7,4 +7,4 @@ trainer:
     batch_steps: 1024
     output_dir: runs/trainer
     bags: [""]
-    reload_nodes: predictor,planner
+    reload_nodes: predictor,planner  # set each node's `checkpoint` to the new file, then call its ~/reload

@@ -157,6 +157,35 @@ def test_intentions_stamped_and_maneuver_paired(ros):
     assert ros["planner"].fallbacks == 0
 
 
+def test_planner_event_driven_pairs_either_order_and_answers_terminal_state(ros):
+    probe, plan, pred = ros["probe"], ros["planner"], ros["predictor"]
+    # the usual order: state, then the predictor's intentions -> decided in that callback
+    stamp = Stamps.next()
+    probe.pub_states.publish(c.table_to_states(_table(0), stamp, 2, 0))
+    assert wait_for(lambda: stamp in probe.maneuvers and stamp in probe.intentions, 5.0)
+    assert plan._timer.is_canceled()  # the one-shot time-out is idle between decisions
+    pred.trigger_deactivate()
+    try:
+        # intentions first (the real predictor's, re-stamped), state 0.2 s later
+        early = Stamps.next()
+        im = probe.intentions[stamp]
+        probe.pub_int.publish(c.intentions_to_msg(im.ids, im.intentions, early))
+        time.sleep(0.2)
+        probe.pub_states.publish(c.table_to_states(_table(1), early, 2, 1))
+        assert wait_for(lambda: early in probe.maneuvers, 0.25)  # well before the time-out
+    finally:
+        pred.trigger_activate()
+    # an episode's terminal state followed at once by the next episode's first state:
+    # both answered (only a newer state of the same episode supersedes a waiting one)
+    n0 = plan.fallbacks
+    last, first = Stamps.next(), Stamps.next()
+    probe.pub_states.publish(c.table_to_states(_table(2), last, 2, 2))
+    probe.pub_states.publish(c.table_to_states(_table(0), first, 3, 0))
+    assert wait_for(lambda: last in probe.maneuvers and first in probe.maneuvers, 5.0)
+    assert plan.fallbacks == n0
+    assert wait_for(plan._timer.is_canceled, 1.0)
+
+
 def _malformed(kind: str, stamp: int) -> PointCloud2:
     msg = c.table_to_states(_table(9), stamp, 1, 9)
     rec = np.frombuffer(bytes(msg.data), dtype=c.STATE_DTYPE).copy()
