@@ -234,13 +234,15 @@ class SimBridgeNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     import rclpy
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
+
+    from intent_decision.ros.common import executor_kind, make_executor
 
     rclpy.init(args=args)
     node = None
     try:
         node = SimBridgeNode()
-        executor = MultiThreadedExecutor(num_threads=2)
+        executor = make_executor(executor_kind(), 2)
         executor.add_node(node)
         while rclpy.ok() and not node.done.is_set():
             executor.spin_once(timeout_sec=0.1)
