@@ -132,6 +132,19 @@ def reload_agent(agent, path: str, lock) -> str:
         return weights_checksum(agent.model)
 
 
+def freeze_gc() -> None:
+    """Move everything allocated so far (torch, the model) out of the cyclic GC's reach.
+
+    Called at the end of ``on_configure``: a full (generation 2) collection then only
+    scans objects made while running, instead of the ~250k objects of torch + rclpy + the
+    model, which takes 0.2 s on a loaded 2-core box (a rare but huge latency spike).
+    """
+    import gc
+
+    gc.collect()
+    gc.freeze()
+
+
 def make_executor(kind: str, threads: int = 2):
     """``single`` -> SingleThreadedExecutor, ``multi`` -> MultiThreadedExecutor(threads)."""
     if kind == "single":

@@ -37,6 +37,7 @@ from intent_decision.ros.common import (
     DropCounter,
     Throttle,
     declare,
+    freeze_gc,
     reload_agent,
     run_node,
     weights_checksum,
@@ -107,6 +108,7 @@ class PlannerNode(LifecycleNode):
         self.drops.extra["checkpoint"] = self.checkpoint
         self.drops.extra["weights_crc32"] = weights_checksum(self.agent.model)
         self.get_logger().info(f"configured: {self.checkpoint}")
+        freeze_gc()
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:

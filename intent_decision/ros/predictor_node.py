@@ -30,6 +30,7 @@ from intent_decision.ros import contracts
 from intent_decision.ros.common import (
     DropCounter,
     declare,
+    freeze_gc,
     reload_agent,
     run_node,
     weights_checksum,
@@ -87,6 +88,7 @@ class PredictorNode(LifecycleNode):
         self.get_logger().info(
             f"configured: {self.checkpoint} (H={self.agent.horizon}, D={self.agent.intention_dim})"
         )
+        freeze_gc()
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
