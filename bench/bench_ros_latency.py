@@ -13,6 +13,25 @@ repeat and the medians over repeats. Target: p99 <= 5 ms on loopback.
         --executor single
 
 ``--executor multi`` hosts the nodes in a MultiThreadedExecutor(2) instead (compare).
+
+Measured (2-core VM shared with a running training job, load average 7-8; medians of 3
+repeats x 1000 steps; before: planner polling at 2 ms, probe and both nodes in one
+MultiThreadedExecutor(4): median 9.4 ms, p99 94 ms):
+
+=========  ========  ============  =========
+layout     executor  median [ms]   p99 [ms]
+=========  ========  ============  =========
+separate   single    4.27          13.3
+one        single    3.15          8.3 (8.8 with gc.freeze)
+separate   multi     7.08          53.4
+one        multi     8.64          20.0 (500 steps, 1 repeat)
+=========  ========  ============  =========
+
+Compute alone (in-process, same load): predictor ~1.0 ms, planner ~0.5 ms per state.
+The p99 target (5 ms) is not met on this shared box: the tail is CPU contention (3-4
+processes of ours plus the trainer's on 2 cores), which an idle machine or a real-time
+priority for the nodes removes; the single-threaded executor is the default of every
+node process (``INTENT_DECISION_EXECUTOR=multi`` to compare).
 """
 
 from __future__ import annotations
