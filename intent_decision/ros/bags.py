@@ -359,8 +359,8 @@ def read_bag(path: str | Path) -> BagContents:
         tolerant.records.sort(key=lambda r: r.timestamp_ns)
         if not any(p.startswith("bag truncated") for p in tolerant.problems):
             tolerant.problems.append(
-                f"mcap summary unreadable; all {len(tolerant.records)} messages of the data "
-                "section recovered by scanning"
+                f"all {len(tolerant.records)} messages recovered by scanning the mcap data "
+                "section (no truncation found)"
             )
         if len(tolerant.records) >= len(out.records):
             return tolerant
