@@ -202,3 +202,27 @@ def test_reproduce_full_mode_tiny_plan(tmp_path):
     mtime = (run_dir / "final.zip").stat().st_mtime
     assert main(argv) == 0  # a finished run is reused, not retrained
     assert (run_dir / "final.zip").stat().st_mtime == mtime
+
+
+def test_reproduce_reuses_evaluations_of_unchanged_checkpoints(checkpoints, tmp_path, monkeypatch):
+    out = tmp_path / "results"
+    rows = rp.evaluate_checkpoints(checkpoints, [SCENARIO], 3, 10000, out, progress=False)
+    calls = []
+    real = rp._evaluate_one
+
+    def counting(*args):
+        calls.append(args[2])
+        return real(*args)
+
+    monkeypatch.setattr(rp, "_evaluate_one", counting)
+    again = rp.evaluate_checkpoints(checkpoints, [SCENARIO], 3, 10000, out, progress=False)
+    assert calls == [] and again == rows, "unchanged checkpoints are not evaluated again"
+    rp.evaluate_checkpoints(checkpoints, [SCENARIO], 4, 10000, out, progress=False)
+    assert len(calls) == 3, "another episode count is a new evaluation"
+    calls.clear()
+    report = out / "eval" / SCENARIO / "sb3_dqn_seed1.json"
+    report.write_text(
+        report.read_text().replace('"checkpoint_sha256": "', '"checkpoint_sha256": "x')
+    )
+    rp.evaluate_checkpoints(checkpoints, [SCENARIO], 4, 10000, out, progress=False)
+    assert [p.rsplit("/", 1)[-1] for p in calls] == ["sb3_dqn_seed1.zip"]

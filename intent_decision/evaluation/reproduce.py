@@ -329,10 +329,15 @@ def evaluate_checkpoints(
             f"for {', '.join(scenarios)}"
         )
     reports: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    bar = tqdm(total=len(jobs), desc="evaluate", unit="ckpt", disable=not progress)
     results: dict[int, dict[str, Any]] = {}
+    for i, (scenario, _method, _, path) in enumerate(jobs):
+        cached = _cached_report(out_dir / "eval" / scenario / f"{path.stem}.json", path)
+        if cached is not None and cached.get("seeds") == {"first": int(seed), "count": episodes}:
+            results[i] = cached
+    todo = [(i, job) for i, job in enumerate(jobs) if i not in results]
+    bar = tqdm(total=len(todo), desc="evaluate", unit="ckpt", disable=not progress)
     if jobs_n <= 1:
-        for i, (scenario, method, _, path) in enumerate(jobs):
+        for i, (scenario, method, _, path) in todo:
             bar.set_postfix_str(f"{scenario}/{path.name}")
             results[i] = _evaluate_one(scenario, method, str(path), episodes, seed)
             bar.update()
@@ -344,7 +349,7 @@ def evaluate_checkpoints(
         with ProcessPoolExecutor(max_workers=jobs_n, mp_context=ctx) as pool:
             futures = {
                 pool.submit(_evaluate_one, sc, m, str(p), episodes, seed): i
-                for i, (sc, m, _, p) in enumerate(jobs)
+                for i, (sc, m, _, p) in todo
             }
             for fut in as_completed(futures):
                 results[futures[fut]] = fut.result()
@@ -373,7 +378,31 @@ def _evaluate_one(
     from intent_decision.evaluation.evaluate import evaluate
 
     torch.set_num_threads(1)
-    return evaluate(scenario, path, episodes=episodes, seed=seed, progress=False, method=method)
+    report = evaluate(scenario, path, episodes=episodes, seed=seed, progress=False, method=method)
+    report["checkpoint_sha256"] = file_sha256(Path(path))
+    return report
+
+
+def file_sha256(path: Path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _cached_report(report_path: Path, checkpoint: Path) -> dict[str, Any] | None:
+    """An earlier evaluation report of exactly this checkpoint file (by SHA-256), if any.
+
+    Lets ``reproduce`` re-run in seconds after only some checkpoints changed; the episode
+    count and seed are checked by the caller.
+    """
+    try:
+        report = json.loads(report_path.read_text())
+    except (OSError, ValueError):
+        return None
+    if report.get("checkpoint_sha256") != file_sha256(checkpoint):
+        return None
+    return report
 
 
 # --------------------------------------------------------------------------- outputs
