@@ -82,6 +82,7 @@ def test_colcon_build_and_ros2_run_lookup(tmp_path):
             "print(get_package_prefix('intent_decision'))",
         ],
         env=env,
+        cwd=tmp_path,
         capture_output=True,
         text=True,
     )
@@ -90,13 +91,18 @@ def test_colcon_build_and_ros2_run_lookup(tmp_path):
     for name in ("sim_bridge_node", "predictor_node", "planner_node", "trainer_node"):
         assert (exe_dir / name).is_file(), name
     ran = subprocess.run(
-        [str(exe_dir / "intent-decision"), "--help"], env=env, capture_output=True, text=True
+        [str(exe_dir / "intent-decision"), "--help"],
+        env=env,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
     )
     assert ran.returncode == 0, ran.stderr
     assert "usage: intent-decision" in ran.stdout
     where = subprocess.run(
         [sys.executable, "-c", "import intent_decision; print(intent_decision.__file__)"],
         env=env,
+        cwd=tmp_path,
         capture_output=True,
         text=True,
     )
