@@ -3,7 +3,7 @@ stack:
   scenario: straight_road
   episodes: 3
   seed: 0
-  # checkpoint: checkpoints/straight_road/ours.pt   (default; an untrained stand-in if absent)
+  # checkpoint: path/to/ours.pt   (default: the shipped checkpoints/<scenario>/ours_seed<K>.pt)
 sim_bridge:
   ros__parameters:
     mode: lockstep

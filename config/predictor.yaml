@@ -1,6 +1,6 @@
 predictor:
   ros__parameters:
     use_sim_time: true
-    checkpoint: checkpoints/straight_road/ours.pt
+    checkpoint: ""   # "" = the shipped weights of `scenario` (checkpoints/<scenario>/ours_seed<K>.pt)
     scenario: straight_road
     stream_qos: reliable

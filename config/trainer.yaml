@@ -1,7 +1,7 @@
 trainer:
   ros__parameters:
     use_sim_time: true
-    checkpoint: checkpoints/straight_road/ours.pt
+    checkpoint: ""   # "" = the shipped weights of `scenario` (checkpoints/<scenario>/ours_seed<K>.pt)
     scenario: straight_road
     stream_qos: reliable
     batch_steps: 1024

@@ -41,6 +41,20 @@ def package_file(relative: str | Path) -> Path:
 
 
 def default_checkpoint(scenario: str, method: str = "ours") -> Path:
-    """Shipped checkpoint of ``method`` for ``scenario``: ``checkpoints/<scenario>/<method>.pt``."""
+    """The shipped checkpoint of ``method`` for ``scenario``.
+
+    ``checkpoints/<scenario>/<method>.pt`` if present, else the lowest training seed of
+    ``checkpoints/<scenario>/<method>_seed<K>.pt`` (the layout ``reproduce`` reads);
+    ``.zip`` for the SB3 baselines. The returned path may not exist: callers report it.
+    """
     suffix = ".zip" if method.startswith("sb3_") else ".pt"
-    return package_file(Path("checkpoints") / scenario / f"{method}{suffix}")
+    folder = package_file(Path("checkpoints") / scenario)
+    plain = folder / f"{method}{suffix}"
+    if plain.is_file() or not folder.is_dir():
+        return plain
+    seeded = []
+    for path in folder.glob(f"{method}_seed*{suffix}"):
+        tail = path.stem[len(method) + len("_seed") :]
+        if tail.isdigit():
+            seeded.append((int(tail), path))
+    return min(seeded)[1] if seeded else plain

@@ -10,7 +10,11 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("stack", help="run the 4-node ROS 2 stack in lockstep")
     p.add_argument("--config", default=None, help="stack YAML (e.g. config/demo.yaml)")
     p.add_argument("--scenario", default=None)
-    p.add_argument("--checkpoint", default=None, help="default checkpoints/<scenario>/ours.pt")
+    p.add_argument(
+        "--checkpoint",
+        default=None,
+        help="agent checkpoint (default: the shipped checkpoints/<scenario>/ours_seed<K>.pt)",
+    )
     p.add_argument("--episodes", type=int, default=None)
     p.add_argument("--seed", type=int, default=None, help="first evaluation seed")
     p.add_argument("--bag", default=None, help="bag directory to record ('' = none)")

@@ -96,6 +96,20 @@ def declare(
     return node.get_parameter(name).value
 
 
+def resolve_checkpoint(checkpoint: str, scenario: str) -> str:
+    """The ``checkpoint`` parameter, or the shipped default of ``scenario`` when it is ''.
+
+    :raises ValueError: when both are empty.
+    """
+    if checkpoint:
+        return checkpoint
+    if not scenario:
+        raise ValueError("set the 'checkpoint' parameter (or 'scenario' for its shipped weights)")
+    from intent_decision.resources import default_checkpoint
+
+    return str(default_checkpoint(scenario))
+
+
 def weights_checksum(model) -> str:
     """CRC32 (8 hex digits) over a model's ``state_dict`` tensors, in key order.
 

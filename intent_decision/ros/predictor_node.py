@@ -32,6 +32,7 @@ from intent_decision.ros.common import (
     declare,
     freeze_gc,
     reload_agent,
+    resolve_checkpoint,
     run_node,
     weights_checksum,
 )
@@ -59,6 +60,7 @@ class PredictorNode(LifecycleNode):
         from intent_decision.models.agent import IntentAgent
 
         try:
+            self.checkpoint = resolve_checkpoint(self.checkpoint, self.scenario)
             self.agent = IntentAgent.load(self.checkpoint, self.scenario or None)
         except (ValueError, OSError) as exc:
             self.get_logger().error(f"cannot load checkpoint {self.checkpoint!r}: {exc}")
@@ -116,7 +118,7 @@ class PredictorNode(LifecycleNode):
 
     # ------------------------------------------------------------------ callbacks
     def _on_reload(self, request: Trigger.Request, response: Trigger.Response):
-        path = self.get_parameter("checkpoint").value
+        path = resolve_checkpoint(self.get_parameter("checkpoint").value, self.scenario)
         try:
             crc = reload_agent(self.agent, path, self._lock)
             response.success, response.message = True, f"reloaded {path} (weights crc32 {crc})"

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import yaml
 
+from intent_decision.resources import default_checkpoint
 from intent_decision.ros import contracts
 
 NODES = ("predictor", "planner", "trainer")
@@ -30,15 +31,10 @@ CONSOLE = {
 }
 
 
-def default_checkpoint(scenario: str) -> Path:
-    return Path("checkpoints") / scenario / "ours.pt"
-
-
 def make_untrained_checkpoint(path: str | Path, scenario: str, seed: int = 0) -> Path:
     """A freshly initialised agent checkpoint (stand-in until trained weights ship)."""
     import torch
 
-    from intent_decision.learning.baselines import _state_matrix_config
     from intent_decision.models.checkpoint import save_checkpoint
     from intent_decision.models.networks import IntentModel, ModelConfig
     from intent_decision.scenarios import get_scenario
@@ -50,7 +46,7 @@ def make_untrained_checkpoint(path: str | Path, scenario: str, seed: int = 0) ->
         model,
         scenario=scenario,
         method="ours",
-        state_matrix=_state_matrix_config(scenario),
+        state_matrix=get_scenario(scenario).state_matrix,
         training={"note": "untrained (random init) stand-in"},
     )
 
@@ -233,14 +229,9 @@ def run_stack(
     ckpt = checkpoint or stack_cfg.get("checkpoint") or str(default_checkpoint(scenario))
     ckpt_path = Path(ckpt)
     if not ckpt_path.is_file():
-        if checkpoint:
-            raise FileNotFoundError(f"checkpoint not found: {checkpoint}")
-        ckpt_path = Path("runs") / "stack" / scenario / "untrained.pt"
-        if not ckpt_path.is_file():
-            make_untrained_checkpoint(ckpt_path, scenario)
-        print(
-            f"note: {ckpt} not found; using an untrained stand-in checkpoint {ckpt_path}",
-            flush=True,
+        raise FileNotFoundError(
+            f"checkpoint not found: {ckpt} (train one with `intent-decision train --scenario "
+            f"{scenario} ...` or pass --checkpoint)"
         )
     from intent_decision.models.checkpoint import load_checkpoint
 

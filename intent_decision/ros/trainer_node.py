@@ -31,7 +31,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from intent_decision.ros import contracts
-from intent_decision.ros.common import DropCounter, declare, run_node
+from intent_decision.ros.common import DropCounter, declare, resolve_checkpoint, run_node
 
 
 class TrainerNode(LifecycleNode):
@@ -70,6 +70,7 @@ class TrainerNode(LifecycleNode):
         from intent_decision.models.checkpoint import load_checkpoint
 
         try:
+            self.checkpoint = resolve_checkpoint(self.checkpoint, self.scenario)
             self.ckpt = load_checkpoint(self.checkpoint, self.scenario or None)
         except (ValueError, OSError) as exc:
             self.get_logger().error(f"cannot load checkpoint {self.checkpoint!r}: {exc}")
