@@ -63,6 +63,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from intent_decision.evaluation.evaluate import evaluate
+    from intent_decision.evaluation.metrics import format_summary
 
     report = evaluate(
         args.scenario,
@@ -73,7 +74,12 @@ def _evaluate(args: argparse.Namespace) -> int:
         out=args.out,
         method=args.method,
     )
-    print(json.dumps(report["summary"], indent=2))
+    print(
+        f"{args.scenario}, seeds {args.seed}..{args.seed + args.episodes - 1}: "
+        + format_summary(report["summary"])
+    )
+    if args.out:
+        print(f"report: {args.out}")
     print(report["table_row"])
     return 0
 

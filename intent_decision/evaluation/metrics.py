@@ -149,5 +149,29 @@ def table_row(method: str, summary: dict[str, Any]) -> str:
     )
 
 
+def format_summary(summary: dict[str, Any]) -> str:
+    """One human-readable line: each metric in percent with its 95% interval."""
+
+    def pct(name: str, ci: str) -> str:
+        value = summary.get(name)
+        if value is None:
+            return f"{name} -"
+        lo, hi = summary.get(ci) or (value, value)
+        return f"{name} {100 * value:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+    return (
+        f"{summary['episodes']} episodes: "
+        + ", ".join(
+            (
+                pct("success_rate", "success_ci"),
+                pct("efficiency", "efficiency_ci"),
+                pct("safety", "safety_ci"),
+            )
+        )
+        + f" (95% CI); {summary['collisions']} collisions, {summary['offroads']} off-road, "
+        f"{summary['timeouts']} timeouts"
+    )
+
+
 TABLE_HEADER = "| method | succ.(%) | eff.(%) | safety(%) |\n|---|---|---|---|"
 """Header of the markdown table :func:`table_row` rows belong to."""

@@ -346,11 +346,10 @@ def run_stack(
     results = sorted(sup.results, key=lambda r: r["episode"])
     summary = summarize_results(results, scenario)
     if not quiet:
+        from intent_decision.evaluation.metrics import format_summary
+
         print(
-            f"summary ({len(results)} episodes, {time.monotonic() - t_start:.1f} s wall): "
-            + ", ".join(
-                f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in summary.items()
-            ),
+            f"summary ({time.monotonic() - t_start:.1f} s wall): {format_summary(summary)}",
             flush=True,
         )
         print(f"bag: {bag}", flush=True)
