@@ -7,6 +7,8 @@ ament index, so ``ros2 run intent_decision planner_node`` finds the shipped weig
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
 PACKAGE = "intent_decision"
@@ -23,21 +25,28 @@ def package_file(relative: str | Path) -> Path:
     candidate = SOURCE_ROOT / relative
     if candidate.exists():
         return candidate
-    try:
-        from ament_index_python.packages import (
-            PackageNotFoundError,
-            get_package_share_directory,
-        )
-
-        try:
-            shared = Path(get_package_share_directory(PACKAGE)) / relative
-        except (PackageNotFoundError, ValueError, LookupError):
-            return candidate
-        if shared.exists():
-            return shared
-    except ImportError:  # pragma: no cover - ament_index_python is a hard dependency
-        pass
+    for share in _share_dirs():
+        if (share / relative).exists():
+            return share / relative
     return candidate
+
+
+def _share_dirs() -> list[Path]:
+    """``share/intent_decision`` of the ament prefixes, then of this Python's prefix.
+
+    A plain ``pip install .`` puts the data files under ``sys.prefix/share`` without
+    setting ``AMENT_PREFIX_PATH``; a colcon install is found through the ament index.
+    """
+    dirs = []
+    if os.environ.get("AMENT_PREFIX_PATH"):
+        try:
+            from ament_index_python.packages import get_package_share_directory
+
+            dirs.append(Path(get_package_share_directory(PACKAGE)))
+        except (ImportError, LookupError, ValueError, OSError):
+            pass
+    dirs.append(Path(sys.prefix) / "share" / PACKAGE)
+    return dirs
 
 
 def default_checkpoint(scenario: str, method: str = "ours") -> Path:

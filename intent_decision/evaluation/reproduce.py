@@ -111,7 +111,9 @@ def load_plan(path: str | Path | None = None) -> Plan:
 
 def default_paper_table() -> Path:
     """``results/paper_table2.csv`` of the source tree (the paper's Table II)."""
-    return Path(__file__).resolve().parents[2] / "results" / "paper_table2.csv"
+    from intent_decision.resources import package_file
+
+    return package_file("results/paper_table2.csv")
 
 
 def load_paper_table(path: str | Path | None = None) -> dict[tuple[str, str], dict[str, float]]:

@@ -62,16 +62,9 @@ OFF_POLICY_LOG_EVERY = 2048
 
 def default_config_path() -> Path:
     """``config/baselines.yaml`` of the source tree, or of the installed share directory."""
-    here = Path(__file__).resolve()
-    candidate = here.parents[2] / "config" / "baselines.yaml"
-    if candidate.is_file():
-        return candidate
-    try:
-        from ament_index_python.packages import get_package_share_directory
+    from intent_decision.resources import package_file
 
-        return Path(get_package_share_directory("intent_decision")) / "config" / "baselines.yaml"
-    except Exception:  # pragma: no cover - neither a source tree nor an ament install
-        return candidate
+    return package_file("config/baselines.yaml")
 
 
 def load_yaml(path: str | Path | None = None) -> dict[str, Any]:
