@@ -87,3 +87,15 @@ class TrajectoryBuffer:
         if self._step + 1 < self.horizon:  # slots never written in this episode
             mask[:, : self.horizon - (self._step + 1)] = False
         return hist, mask
+
+    def sv_histories(self, table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Histories ``(N, H, F)`` and masks ``(N, H)`` of a table's rows 1..N (the SVs).
+
+        Padding rows (presence 0) come out all-missing, whatever their id column holds.
+        """
+        svs = np.asarray(table)[1:]
+        present = svs[:, PRESENCE] > 0.5
+        hist, mask = self.histories(svs[:, ID].astype(np.int64))
+        mask[~present] = False
+        hist[~present] = 0.0
+        return hist, mask

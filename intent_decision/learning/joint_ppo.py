@@ -403,7 +403,6 @@ def buffer_from_transitions(
     """
     from intent_decision.features.state_matrix import state_matrix
     from intent_decision.features.trajectory_buffer import TrajectoryBuffer
-    from intent_decision.learning.rollout import sv_histories
 
     items = sorted(batch, key=lambda d: (d["episode"], d["step"]))
     cfg = model.config
@@ -418,7 +417,7 @@ def buffer_from_transitions(
         src = np.asarray(item["table"], np.float32)[:n_rows]
         table[: len(src)] = src
         traj.push(table)
-        h, m = sv_histories(traj, table)
+        h, m = traj.sv_histories(table)
         buf.tables[t, 0], buf.hist[t, 0], buf.hist_mask[t, 0] = table, h, m
         buf.states[t, 0] = state_matrix(table, state_matrix_config)
         buf.ids[t, 0] = table[1:, 1].astype(np.int64)

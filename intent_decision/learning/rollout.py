@@ -61,16 +61,6 @@ def make_vector_env(factory: EnvFactory, n_envs: int, asynchronous: bool = True)
     return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED)
 
 
-def sv_histories(buffer: TrajectoryBuffer, table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Histories ``(N, H, 6)`` / masks ``(N, H)`` of table rows 1..N (padding all-missing)."""
-    svs = table[1:]
-    present = svs[:, PRESENCE] > 0.5
-    hist, mask = buffer.histories(svs[:, ID].astype(np.int64))
-    mask[~present] = False
-    hist[~present] = 0.0
-    return hist, mask
-
-
 @dataclass
 class RolloutBuffer:
     """One rollout, arrays shaped ``(T, E, ...)``."""
@@ -296,7 +286,7 @@ class RolloutCollector:
 
     def _policy_inputs(self, tables: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """State matrices ``(E, 1+N, 7)``, histories and masks for the current obs."""
-        hs, ms = zip(*(sv_histories(b, t) for b, t in zip(self.buffers, tables)), strict=True)
+        hs, ms = zip(*(b.sv_histories(t) for b, t in zip(self.buffers, tables)), strict=True)
         return state_matrix(tables, self.sm_config), np.stack(hs), np.stack(ms)
 
     @torch.inference_mode()

@@ -22,7 +22,7 @@ import torch
 from intent_decision.features.spectral import denormalize_future
 from intent_decision.features.state_matrix import StateMatrixConfig, state_matrix
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
-from intent_decision.features.vehicle_table import ID, N_COLUMNS, PRESENCE
+from intent_decision.features.vehicle_table import N_COLUMNS, PRESENCE
 from intent_decision.models.checkpoint import CheckpointMismatchError, load_checkpoint
 from intent_decision.models.networks import IntentModel
 
@@ -179,13 +179,7 @@ class IntentAgent:
         self, buffer: TrajectoryBuffer, table: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """Histories ``(N, H, 6)`` and masks ``(N, H)`` of rows 1..N (padding rows all-missing)."""
-        table = np.asarray(table, dtype=np.float32)
-        svs = table[1:]
-        present = svs[:, PRESENCE] > 0.5
-        hist, mask = buffer.histories(svs[:, ID].astype(np.int64))
-        mask[~present] = False
-        hist[~present] = 0.0
-        return hist, mask
+        return buffer.sv_histories(np.asarray(table, dtype=np.float32))
 
     # ------------------------------------------------------------------- planner
     def _policy_tensors(

@@ -146,6 +146,25 @@ def reload_agent(agent, path: str, lock) -> str:
         return weights_checksum(agent.model)
 
 
+def answer_reload(node, response):
+    """The ``~/reload`` service (std_srvs/Trigger) of the predictor and the planner.
+
+    Re-reads the node's ``checkpoint`` parameter (the trainer sets it before calling),
+    swaps the weights in place, publishes the new checksum on /diagnostics and answers
+    with success and a one-line message; a bad checkpoint leaves the old weights running.
+    """
+    path = resolve_checkpoint(node.get_parameter("checkpoint").value, node.scenario)
+    try:
+        crc = reload_agent(node.agent, path, node._lock)
+        response.success, response.message = True, f"reloaded {path} (weights crc32 {crc})"
+        node.drops.extra.update(checkpoint=path, weights_crc32=crc)
+        node.drops.publish()
+    except (ValueError, OSError, AttributeError) as exc:
+        response.success, response.message = False, str(exc).splitlines()[0]
+    node.get_logger().info(f"reload: {response.message}")
+    return response
+
+
 def freeze_gc() -> None:
     """Move everything allocated so far (torch, the model) out of the cyclic GC's reach.
 

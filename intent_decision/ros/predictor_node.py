@@ -29,9 +29,9 @@ from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.ros import contracts
 from intent_decision.ros.common import (
     DropCounter,
+    answer_reload,
     declare,
     freeze_gc,
-    reload_agent,
     resolve_checkpoint,
     run_node,
     weights_checksum,
@@ -118,16 +118,7 @@ class PredictorNode(LifecycleNode):
 
     # ------------------------------------------------------------------ callbacks
     def _on_reload(self, request: Trigger.Request, response: Trigger.Response):
-        path = resolve_checkpoint(self.get_parameter("checkpoint").value, self.scenario)
-        try:
-            crc = reload_agent(self.agent, path, self._lock)
-            response.success, response.message = True, f"reloaded {path} (weights crc32 {crc})"
-            self.drops.extra.update(checkpoint=path, weights_crc32=crc)
-            self.drops.publish()
-        except (ValueError, OSError, AttributeError) as exc:
-            response.success, response.message = False, str(exc).splitlines()[0]
-        self.get_logger().info(f"reload: {response.message}")
-        return response
+        return answer_reload(self, response)
 
     def _on_states(self, msg: PointCloud2) -> None:
         if not self._active:
