@@ -491,9 +491,10 @@ def render_markdown(
 def plot_curves(
     checkpoints_dir: Path, scenarios: Sequence[str], out_dir: Path, methods=METHODS
 ) -> list[Path]:
-    """``curves_<scenario>.png``: every run's learning curves (the ``*.metrics.csv`` next to
-    the checkpoints), drawn by the learner's :func:`intent_decision.learning.plot.plot_runs`
-    (one line per run), or by a built-in mean-over-seeds plot if that is unavailable."""
+    """``curves_<scenario>.png``: learning curves of every method (mean over its training
+    seeds with a min-max band), from the ``*.metrics.csv`` shipped next to the checkpoints."""
+    from intent_decision.learning.plot import plot_groups
+
     written = []
     for scenario in scenarios:
         runs: dict[str, list[Path]] = {}
@@ -505,52 +506,9 @@ def plot_curves(
         if not runs:
             continue
         out = out_dir / f"curves_{scenario}.png"
-        try:
-            from intent_decision.learning.plot import plot_runs
-        except ImportError:
-            _plot_fallback(runs, out, scenario)
-        else:
-            plot_runs([c for csvs in runs.values() for c in csvs], out, title=scenario)
+        plot_groups(runs, out, title=f"{scenario}: learning curves (Savitzky-Golay smoothed)")
         written.append(out)
     return written
-
-
-def _plot_fallback(runs: dict[str, list[Path]], out: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from intent_decision.learning import read_metrics
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for label, paths in runs.items():
-        for ax, key in zip(axes, ("charts/success_rate", "charts/episodic_return")):
-            curves = []
-            for p in paths:
-                cols = read_metrics(p)
-                x, y = np.asarray(cols["global_step"]), np.asarray(cols.get(key, []))
-                ok = ~np.isnan(y)
-                if ok.sum():
-                    curves.append((x[ok], y[ok]))
-            if not curves:
-                continue
-            grid = np.linspace(0, min(c[0][-1] for c in curves), 100)
-            ys = np.stack([np.interp(grid, cx, cy) for cx, cy in curves])
-            line = ax.plot(grid, ys.mean(0), label=f"{label} (n={len(curves)})")[0]
-            if len(curves) > 1:
-                ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.2, color=line.get_color())
-    for ax, name in zip(axes, ("success rate", "episodic return")):
-        ax.set_xlabel("environment steps")
-        ax.set_ylabel(name)
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
 
 
 # --------------------------------------------------------------------------- entry point

@@ -42,23 +42,50 @@ def run_label(run_dir: Path) -> str:
 def plot_runs(
     run_dirs: list[str | Path], out: str | Path, window: int = 21, title: str | None = None
 ) -> Path:
-    """Draw the learning curves of ``run_dirs`` into ``out`` (png/pdf/svg)."""
+    """Draw the learning curves of ``run_dirs`` into ``out`` (png/pdf/svg), one line per run."""
+    return plot_groups({run_label(Path(d)): [d] for d in run_dirs}, out, window, title)
+
+
+def plot_groups(
+    groups: dict[str, list[str | Path]],
+    out: str | Path,
+    window: int = 21,
+    title: str | None = None,
+) -> Path:
+    """Learning curves with one line per group (e.g. a method over its training seeds).
+
+    Each run is smoothed on its own; a group of one run is drawn with its raw values faint
+    behind, a group of several as the mean over runs (on the steps all of them reached)
+    with a min-max band. The legend gives the number of runs.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = [(Path(d), read_metrics(d)) for d in run_dirs]
+    loaded = {label: [read_metrics(p) for p in paths] for label, paths in groups.items()}
     fig, axes = plt.subplots(1, len(PANELS), figsize=(5 * len(PANELS), 3.6))
     for ax, (column, label) in zip(axes, PANELS, strict=True):
-        for run_dir, cols in runs:
-            x = np.asarray(cols["global_step"])
-            y = np.asarray(cols.get(column, [math.nan] * len(x)))
-            ok = ~np.isnan(y)
-            if not ok.any():
+        for name, runs in loaded.items():
+            curves = []
+            for cols in runs:
+                x = np.asarray(cols["global_step"], dtype=float)
+                y = np.asarray(cols.get(column, [math.nan] * len(x)), dtype=float)
+                ok = ~np.isnan(y)
+                if ok.any():
+                    curves.append((x[ok], y[ok]))
+            if not curves:
                 continue
-            (line,) = ax.plot(x[ok], smooth(y[ok], window), label=run_label(run_dir))
-            ax.plot(x[ok], y[ok], color=line.get_color(), alpha=0.2, linewidth=0.8)
+            legend = f"{name} (n={len(curves)})" if len(groups[name]) > 1 else name
+            if len(curves) == 1:
+                x, y = curves[0]
+                (line,) = ax.plot(x, smooth(y, window), label=legend)
+                ax.plot(x, y, color=line.get_color(), alpha=0.2, linewidth=0.8)
+                continue
+            grid = np.linspace(max(c[0][0] for c in curves), min(c[0][-1] for c in curves), 100)
+            ys = np.stack([np.interp(grid, cx, smooth(cy, window)) for cx, cy in curves])
+            (line,) = ax.plot(grid, ys.mean(0), label=legend)
+            ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.2, color=line.get_color())
         ax.set_xlabel("environment steps")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
