@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -182,17 +181,13 @@ def main() -> None:
     groups = ["predictor,planner"] if args.layout == "one" else ["predictor", "planner"]
     serve = [sys.executable, __file__, "--checkpoint", ckpt, "--executor", args.executor]
     serve += ["--rt-priority", str(args.rt_priority)]
+    from intent_decision.ros.stack import stop_processes
+
     procs = [subprocess.Popen([*serve, "--serve", g]) for g in groups]
     try:
         runs = _probe(args.steps, args.repeats, args.rt_priority)
     finally:
-        for p in procs:
-            p.send_signal(signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(procs)
     med, p99 = [], []
     for r, lat in enumerate(runs):
         med.append(float(np.median(lat)))

@@ -410,3 +410,16 @@ def deserialize(record: BagRecord):
     from rclpy.serialization import deserialize_message
 
     return deserialize_message(record.raw, msg_class(record.type_name))
+
+
+def record_contract_topics(node, writer, on_message) -> None:
+    """Add every contract topic to ``writer`` and subscribe ``node`` to it as raw CDR.
+
+    ``on_message(topic, raw)`` is called for each message (typically ``writer.write``,
+    possibly under a lock); the subscriptions use the topic's contract QoS.
+    """
+    for topic, (type_name, qos) in CONTRACT_TOPICS.items():
+        writer.add_topic(topic, type_name, qos)
+        node.create_subscription(
+            msg_class(type_name), topic, lambda raw, t=topic: on_message(t, raw), qos, raw=True
+        )

@@ -77,15 +77,7 @@ def record(out: str, storage: str = "mcap", duration: float = 0.0, stop=None) ->
     writer = bags.BagWriter(out, storage)
     rclpy.init()
     node = rclpy.create_node("bag_recorder")
-    for topic, (type_name, qos) in bags.CONTRACT_TOPICS.items():
-        writer.add_topic(topic, type_name, qos)
-        node.create_subscription(
-            bags.msg_class(type_name),
-            topic,
-            lambda raw, t=topic: writer.write(t, raw),
-            qos,
-            raw=True,
-        )
+    bags.record_contract_topics(node, writer, writer.write)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     end = time.monotonic() + duration if duration > 0 else float("inf")

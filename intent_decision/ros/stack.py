@@ -51,6 +51,18 @@ def make_untrained_checkpoint(path: str | Path, scenario: str, seed: int = 0) ->
     )
 
 
+def stop_processes(procs: list[subprocess.Popen], timeout: float = 10.0) -> None:
+    """Ctrl-C each still-running process (in the given order), then wait; kill stragglers."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    for p in procs:
+        try:
+            p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
 def load_stack_config(path: str | None) -> dict:
     """The ``stack:`` section plus per-node ``ros__parameters`` of a demo-style YAML."""
     if not path:
@@ -95,15 +107,7 @@ class Supervisor:
             String, contracts.TOPIC_EPISODE_EVENTS, self._on_event, contracts.QOS_EVENTS
         )
         if bag_writer is not None:
-            for topic, (type_name, qos) in bags.CONTRACT_TOPICS.items():
-                bag_writer.add_topic(topic, type_name, qos)
-                node.create_subscription(
-                    bags.msg_class(type_name),
-                    topic,
-                    lambda raw, t=topic: self._record(t, raw),
-                    qos,
-                    raw=True,
-                )
+            bags.record_contract_topics(node, bag_writer, self._record)
 
     def _record(self, topic: str, raw: bytes) -> None:
         with self._bag_lock:
@@ -327,14 +331,7 @@ def run_stack(
                 flush=True,
             )
     finally:
-        for p in reversed(procs):
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(list(reversed(procs)))
         sup.close_bag()
         executor.shutdown(timeout_sec=1.0)
         for node in in_proc:
