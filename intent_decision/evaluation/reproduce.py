@@ -464,6 +464,7 @@ def render_markdown(
             f"{r0['eval_seed_first']}..{r0['eval_seed_last']} (never used in training).",
             "",
         ]
+    lines += [*overview_table(rows, paper), ""]
     for scenario in dict.fromkeys(r["scenario"] for r in rows):
         lines += [
             f"## {scenario}",
@@ -486,6 +487,49 @@ def render_markdown(
     if wall_s is not None:
         lines += [f"Wall time: {wall_s:.0f} s.", ""]
     return "\n".join(lines)
+
+
+def overview_table(
+    rows: Sequence[dict[str, Any]], paper: dict[tuple[str, str], dict[str, float]]
+) -> list[str]:
+    """The paper's Table II layout: one row per method, succ./eff./safety per scenario
+    (our means over training seeds, then the paper's rows in italics); best succ. in bold."""
+    scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
+    by_key = {(r["method"], r["scenario"]): r for r in rows}
+    methods = [m for m in METHODS if any((m, sc) in by_key for sc in scenarios)]
+    best = {
+        sc: max(float(by_key[m, sc]["success_mean"]) for m in methods if (m, sc) in by_key)
+        for sc in scenarios
+    }
+    head = "| method | " + " | ".join(f"{sc} succ. | eff. | safety" for sc in scenarios) + " |"
+    lines = [
+        "## Overview (mean over training seeds, %)",
+        "",
+        head,
+        "|---|" + "---|---|---|" * len(scenarios),
+    ]
+    for m in methods:
+        cells = []
+        for sc in scenarios:
+            row = by_key.get((m, sc))
+            if row is None:
+                cells += ["-", "-", "-"]
+                continue
+            values = [_fmt(row[f"{metric}_mean"], 1) or "-" for metric in METRICS]
+            if float(row["success_mean"]) == best[sc]:
+                values[0] = f"**{values[0]}**"
+            cells += values
+        seeds = sorted({int(by_key[m, sc]["n_seeds"]) for sc in scenarios if (m, sc) in by_key})
+        label = f"{m} (seeds: {'/'.join(map(str, seeds))})"
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    for name in ("A2C", "PPO", "DQN", "Ours"):
+        cells = []
+        for sc in scenarios:
+            ref = paper.get((name, sc), {})
+            cells += [_fmt(ref.get(metric), 0) or "-" for metric in METRICS]
+        if any(c != "-" for c in cells):
+            lines.append(f"| *paper {name}* | " + " | ".join(f"*{c}*" for c in cells) + " |")
+    return lines
 
 
 def plot_curves(
