@@ -100,6 +100,10 @@ def test_reproduce_quick(checkpoints, tmp_path, capsys):
     md = (out / "table2.md").read_text()
     assert f"## {SCENARIO}" in md and "| sb3_ppo | 2 |" in md
     assert "| 75 | 70 | 81 |" in md  # the paper's PPO row, straight road
+    overview = md.split("## Overview", 1)[1].split("## ", 1)[0]
+    assert (
+        "| sb3_ppo (seeds: 2) |" in overview and "| *paper Ours* | *93* | *86* | *95* |" in overview
+    )
     assert (out / "eval" / SCENARIO / "sb3_ppo_seed1.json").is_file()
     assert (out / f"curves_{SCENARIO}.png").is_file()
     assert "table2.md" in capsys.readouterr().out
