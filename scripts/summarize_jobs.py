@@ -1,0 +1,49 @@
+"""Write results/training_runs.md from runs/logs/jobs.log (written by scripts/run_job.sh).
+
+One row per finished training run: method, scenario, seed, budget, wall time and the
+exact command. Usage: ``python scripts/summarize_jobs.py [runs/logs/jobs.log] [out.md]``.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+from pathlib import Path
+
+END = re.compile(
+    r"end rc=(?P<rc>\d+) (?P<method>\S+) (?P<scenario>\S+) s(?P<seed>\d+) (?P<steps>\d+) "
+    r"wall_s=(?P<wall>\d+)"
+)
+
+
+def main(log: str = "runs/logs/jobs.log", out: str = "results/training_runs.md") -> None:
+    rows = []
+    for line in Path(log).read_text().splitlines():
+        m = END.search(line)
+        if m and m["rc"] == "0":
+            rows.append(m.groupdict())
+    rows.sort(key=lambda r: (r["scenario"], r["method"], int(r["seed"])))
+    lines = [
+        "# Training runs behind results/table2.md",
+        "",
+        "Each run: `intent-decision train --method M --scenario S --timesteps N --seed K` "
+        "(`scripts/run_job.sh M S K N`, queued by `scripts/queue.sh scripts/table_jobs.txt`, "
+        "two runs at a time on the 2-core machine, so wall times include sharing the CPU). "
+        "A2C/PPO and our learner round the budget up to whole rollouts of 2048 steps.",
+        "",
+        "| scenario | method | seed | env steps | wall time [min] |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['scenario']} | {r['method']} | {r['seed']} | {int(r['steps']):,} | "
+            f"{int(r['wall']) / 60:.1f} |"
+        )
+    total = sum(int(r["wall"]) for r in rows) / 3600
+    lines += ["", f"{len(rows)} runs, {total:.1f} h of run time in all.", ""]
+    Path(out).write_text("\n".join(lines))
+    print(f"wrote {out} ({len(rows)} runs)")
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])
