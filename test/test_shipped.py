@@ -1,0 +1,43 @@
+"""The shipped checkpoints load, match their scenario, act, and refuse another scenario."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from intent_decision.models.checkpoint import CheckpointMismatchError
+from intent_decision.policies import load_policy
+from intent_decision.resources import default_checkpoint
+from intent_decision.scenarios import make_env, scenario_names
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = sorted(p for p in (ROOT / "checkpoints").glob("*/*") if p.suffix in (".pt", ".zip"))
+
+
+def test_every_scenario_ships_our_default_checkpoint():
+    for scenario in scenario_names():
+        path = default_checkpoint(scenario)
+        assert path.is_file(), f"no shipped checkpoint of ours for {scenario}"
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_shipped_checkpoint_loads_acts_and_refuses_other_scenarios(path):
+    scenario = path.parent.name
+    policy = load_policy(str(path), scenario)
+    env = make_env(scenario)
+    try:
+        table, _ = env.reset(seed=123)
+        policy.reset(123)
+        actions = [policy.act(table)]
+        for _ in range(3):
+            table, *_ = env.step(actions[-1])
+            actions.append(policy.act(table))
+    finally:
+        env.close()
+    assert all(a in range(5) for a in actions)
+    other = next(s for s in scenario_names() if s != scenario)
+    with pytest.raises(CheckpointMismatchError):
+        load_policy(str(path), other)
+    assert np.isfinite(table).all()
