@@ -350,4 +350,9 @@ def run_stack(
             flush=True,
         )
         print(f"bag: {bag}", flush=True)
+        print(
+            f"same numbers in process: intent-decision evaluate --scenario {scenario} "
+            f"--policy {ckpt_path} --episodes {episodes} --seed {seed}",
+            flush=True,
+        )
     return {"results": results, "summary": summary, "bag": bag, "run_dir": str(run_dir)}
