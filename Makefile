@@ -35,10 +35,9 @@ format: $(STAMP)
 	$(VENV)/bin/ruff format .
 	$(VENV)/bin/ruff check --fix .
 
+## Benchmarks quoted in the README (run on a quiet machine); outputs in results/bench/.
 bench: $(STAMP)
-	$(PY) bench/bench_decision.py
-	$(PY) bench/bench_throughput.py
-	$(PY) bench/bench_ros_latency.py
+	scripts/run_benches.sh
 
 clean:
 	rm -rf build install log .pytest_cache .ruff_cache
