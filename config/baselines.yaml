@@ -53,18 +53,20 @@ sb3_ppo:
   max_grad_norm: 0.5              # SB3 default
 
 reproduce:
+  # The plan of `intent-decision reproduce` (full mode) and scripts/train_all.sh: exactly the
+  # runs behind the shipped results/table2.md (results/training_runs.md lists them).
   # seeds trained per method (each seed is one run; Table II aggregates over them)
   seeds:
-    ours: [1, 2, 3]
-    ppo_ablation: [1, 2, 3]
-    sb3_ppo: [1, 2, 3]
+    ours: [1, 2]
+    ppo_ablation: [1]
+    sb3_ppo: [1, 2]
     sb3_dqn: [1]
     sb3_a2c: [1]
-  # environment steps per run, per scenario (the lead sets these from measured steps/s)
+  # environment steps per run, per scenario (the same for every method of a scenario)
   timesteps:
-    straight_road: 200000
-    intersection_v0: 200000
-    intersection_v1: 200000
-    roundabout: 200000
+    straight_road: 60000
+    intersection_v0: 30000
+    intersection_v1: 20000
+    roundabout: 20000
   eval_episodes: 100
   eval_seed: 10000

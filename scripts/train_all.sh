@@ -5,7 +5,7 @@
 #   tail -f runs/train_all.log runs/logs/*.log
 #
 # The plan (same as the `reproduce` section of config/baselines.yaml):
-#   ours, ppo_ablation, sb3_ppo: seeds 1 2 3;  sb3_dqn, sb3_a2c: seed 1;
+#   ours, sb3_ppo: seeds 1 2;  ppo_ablation, sb3_dqn, sb3_a2c: seed 1;
 #   TIMESTEPS env steps per run and scenario (below; override e.g. TIMESTEPS_ROUNDABOUT=...).
 # Runs go to runs/<scenario>/<method>_s<seed>/ (intent-decision train's default layout);
 # a run whose final checkpoint exists is skipped, an interrupted run of ours resumes.
@@ -19,15 +19,15 @@ JOBS=${JOBS:-1}
 SHIP=${SHIP:-0}
 SCENARIOS=${SCENARIOS:-"straight_road intersection_v0 intersection_v1 roundabout"}
 declare -A TIMESTEPS=(
-  [straight_road]=${TIMESTEPS_STRAIGHT_ROAD:-200000}
-  [intersection_v0]=${TIMESTEPS_INTERSECTION_V0:-200000}
-  [intersection_v1]=${TIMESTEPS_INTERSECTION_V1:-200000}
-  [roundabout]=${TIMESTEPS_ROUNDABOUT:-200000}
+  [straight_road]=${TIMESTEPS_STRAIGHT_ROAD:-60000}
+  [intersection_v0]=${TIMESTEPS_INTERSECTION_V0:-30000}
+  [intersection_v1]=${TIMESTEPS_INTERSECTION_V1:-20000}
+  [roundabout]=${TIMESTEPS_ROUNDABOUT:-20000}
 )
 declare -A SEEDS=(
-  [ours]="1 2 3"
-  [ppo_ablation]="1 2 3"
-  [sb3_ppo]="1 2 3"
+  [ours]="1 2"
+  [ppo_ablation]="1"
+  [sb3_ppo]="1 2"
   [sb3_dqn]="1"
   [sb3_a2c]="1"
 )

@@ -51,7 +51,7 @@ def test_aggregate_over_seeds():
 
 def test_plan_from_config():
     plan = rp.load_plan()
-    assert plan.seeds["ours"] == [1, 2, 3] and plan.seeds["sb3_dqn"] == [1]
+    assert plan.seeds["sb3_dqn"] == [1] and len(plan.seeds["ours"]) >= 2
     assert set(plan.timesteps) == {
         "straight_road",
         "intersection_v0",
@@ -59,6 +59,19 @@ def test_plan_from_config():
         "roundabout",
     }
     assert (plan.eval_episodes, plan.eval_seed) == (100, 10000)
+
+
+def test_plan_is_what_the_repository_ships():
+    """Full `reproduce` retrains exactly the shipped runs, with their budgets."""
+    plan = rp.load_plan()
+    root = rp.default_paper_table().parents[1] / "checkpoints"
+    for scenario, budget in plan.timesteps.items():
+        found = rp.find_checkpoints(root, scenario)
+        assert {m: sorted(s for s, _ in runs) for m, runs in found.items()} == plan.seeds
+        for runs in found.values():
+            for _, path in runs:
+                steps = rp.train_budget(path)
+                assert budget <= steps < budget + 2048, (path, steps)
 
 
 def test_reproduce_quick(checkpoints, tmp_path, capsys):
