@@ -146,6 +146,23 @@ def reload_agent(agent, path: str, lock) -> str:
         return weights_checksum(agent.model)
 
 
+def accept_states(msg, monotonic, drops):
+    """Decode a ``vehicle_states`` message, or drop and count it (``None``).
+
+    Checks the contract (:func:`contracts.states_to_table`) and that stamps increase
+    (``monotonic``); episode 0 step 0 starts a new run, so the stamp order restarts there.
+    """
+    try:
+        states = contracts.states_to_table(msg)
+        if states.episode == 0 and states.step == 0:
+            monotonic.reset()
+        monotonic.check(states.stamp_ns)
+    except contracts.ContractError as exc:
+        drops.drop(exc.reason, str(exc))
+        return None
+    return states
+
+
 def answer_reload(node, response):
     """The ``~/reload`` service (std_srvs/Trigger) of the predictor and the planner.
 

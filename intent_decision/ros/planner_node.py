@@ -36,6 +36,7 @@ from intent_decision.ros import contracts
 from intent_decision.ros.common import (
     DropCounter,
     Throttle,
+    accept_states,
     answer_reload,
     declare,
     freeze_gc,
@@ -146,13 +147,8 @@ class PlannerNode(LifecycleNode):
     def _on_states(self, msg: PointCloud2) -> None:
         if not self._active:
             return
-        try:
-            sm = contracts.states_to_table(msg)
-            if sm.episode == 0 and sm.step == 0:
-                self._mono.reset()
-            self._mono.check(sm.stamp_ns)
-        except contracts.ContractError as exc:
-            self.drops.drop(exc.reason, str(exc))
+        sm = accept_states(msg, self._mono, self.drops)
+        if sm is None:
             return
         with self._lock:
             for stamp in [k for k, (_, old) in self._pending.items() if old.episode == sm.episode]:

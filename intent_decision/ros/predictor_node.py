@@ -29,6 +29,7 @@ from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.ros import contracts
 from intent_decision.ros.common import (
     DropCounter,
+    accept_states,
     answer_reload,
     declare,
     freeze_gc,
@@ -123,13 +124,8 @@ class PredictorNode(LifecycleNode):
     def _on_states(self, msg: PointCloud2) -> None:
         if not self._active:
             return
-        try:
-            sm = contracts.states_to_table(msg)
-            if sm.episode == 0 and sm.step == 0:
-                self._mono.reset()  # a (re)started run
-            self._mono.check(sm.stamp_ns)
-        except contracts.ContractError as exc:
-            self.drops.drop(exc.reason, str(exc))
+        sm = accept_states(msg, self._mono, self.drops)
+        if sm is None:
             return
         if sm.episode != self._episode or sm.step <= self._last_step:
             self.buffer.reset()
