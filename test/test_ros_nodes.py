@@ -92,7 +92,7 @@ def ros(tmp_path_factory):
     params = [Parameter("checkpoint", value=str(ckpt)), Parameter("scenario", value=SCENARIO)]
     predictor = PredictorNode(parameter_overrides=params)
     planner = PlannerNode(
-        parameter_overrides=[*params, Parameter("intention_timeout_s", value=0.3)]
+        parameter_overrides=[*params, Parameter("intention_timeout_s", value=1.0)]
     )
     probe_node = rclpy.create_node("probe")
     probe = Probe(probe_node)
