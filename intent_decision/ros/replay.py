@@ -184,7 +184,8 @@ def republish(path: str | Path, rate: float = 1.0, discovery_s: float = 5.0) -> 
     """Publish a bag's topics with their recorded timing (scaled by ``rate``); returns count.
 
     Waits up to ``discovery_s`` for a first subscriber (then 0.3 s more for the others to
-    match), so the first messages are not lost to discovery. Timing: message k is
+    match), so the first messages are not lost to discovery, and for the acknowledgements
+    of reliable subscribers at the end, so the last ones are not lost either. Timing: message k is
     published at ``t_start + (stamp_k - stamp_0) / rate`` (monotonic clock, no drift).
     """
     import time
@@ -212,6 +213,12 @@ def republish(path: str | Path, rate: float = 1.0, discovery_s: float = 5.0) -> 
             due = t0 + (rec.timestamp_ns - t0_bag) / 1e9 / rate
             time.sleep(max(0.0, due - time.monotonic()))
             pubs[rec.topic].publish(rec.raw)
+        # reliable topics: wait for the subscribers' acknowledgements before the
+        # publishers are destroyed, or the last messages can be lost in flight
+        from rclpy.duration import Duration
+
+        for pub in pubs.values():
+            pub.wait_for_all_acked(Duration(seconds=2.0))
         return len(contents.records)
     finally:
         node.destroy_node()
