@@ -163,6 +163,28 @@ def accept_states(msg, monotonic, drops):
     return states
 
 
+def finish_agent_configure(node, description: str) -> None:
+    """End of ``on_configure`` of the predictor and the planner (model just loaded).
+
+    Serves ``~/reload`` in its own callback group (answered while a decision runs), names
+    the running weights on /diagnostics, logs ``configured: <description>`` and freezes
+    the objects allocated so far out of the garbage collector's reach.
+    """
+    from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+    from std_srvs.srv import Trigger
+
+    node._srv = node.create_service(
+        Trigger,
+        "~/reload",
+        lambda request, response: answer_reload(node, response),
+        callback_group=MutuallyExclusiveCallbackGroup(),
+    )
+    node.drops.extra["checkpoint"] = node.checkpoint
+    node.drops.extra["weights_crc32"] = weights_checksum(node.agent.model)
+    node.get_logger().info(f"configured: {description}")
+    freeze_gc()
+
+
 def answer_reload(node, response):
     """The ``~/reload`` service (std_srvs/Trigger) of the predictor and the planner.
 

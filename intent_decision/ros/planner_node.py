@@ -30,19 +30,16 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
 from sensor_msgs.msg import Joy, PointCloud2
-from std_srvs.srv import Trigger
 
 from intent_decision.ros import contracts
 from intent_decision.ros.common import (
     DropCounter,
     Throttle,
     accept_states,
-    answer_reload,
     declare,
-    freeze_gc,
+    finish_agent_configure,
     resolve_checkpoint,
     run_node,
-    weights_checksum,
 )
 
 
@@ -105,13 +102,7 @@ class PlannerNode(LifecycleNode):
             clock=Clock(clock_type=ClockType.STEADY_TIME),
             autostart=False,
         )
-        self._srv = self.create_service(
-            Trigger, "~/reload", self._on_reload, callback_group=MutuallyExclusiveCallbackGroup()
-        )
-        self.drops.extra["checkpoint"] = self.checkpoint
-        self.drops.extra["weights_crc32"] = weights_checksum(self.agent.model)
-        self.get_logger().info(f"configured: {self.checkpoint}")
-        freeze_gc()
+        finish_agent_configure(self, self.checkpoint)
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
@@ -141,9 +132,6 @@ class PlannerNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     # ------------------------------------------------------------------ callbacks
-    def _on_reload(self, request: Trigger.Request, response: Trigger.Response):
-        return answer_reload(self, response)
-
     def _on_states(self, msg: PointCloud2) -> None:
         if not self._active:
             return

@@ -22,7 +22,6 @@ import threading
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
 from sensor_msgs.msg import PointCloud2
-from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
@@ -30,12 +29,10 @@ from intent_decision.ros import contracts
 from intent_decision.ros.common import (
     DropCounter,
     accept_states,
-    answer_reload,
     declare,
-    freeze_gc,
+    finish_agent_configure,
     resolve_checkpoint,
     run_node,
-    weights_checksum,
 )
 
 
@@ -83,15 +80,9 @@ class PredictorNode(LifecycleNode):
                 callback_group=MutuallyExclusiveCallbackGroup(),
             )
         )
-        self._srv = self.create_service(
-            Trigger, "~/reload", self._on_reload, callback_group=MutuallyExclusiveCallbackGroup()
+        finish_agent_configure(
+            self, f"{self.checkpoint} (H={self.agent.horizon}, D={self.agent.intention_dim})"
         )
-        self.drops.extra["checkpoint"] = self.checkpoint
-        self.drops.extra["weights_crc32"] = weights_checksum(self.agent.model)
-        self.get_logger().info(
-            f"configured: {self.checkpoint} (H={self.agent.horizon}, D={self.agent.intention_dim})"
-        )
-        freeze_gc()
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
@@ -118,9 +109,6 @@ class PredictorNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     # ------------------------------------------------------------------ callbacks
-    def _on_reload(self, request: Trigger.Request, response: Trigger.Response):
-        return answer_reload(self, response)
-
     def _on_states(self, msg: PointCloud2) -> None:
         if not self._active:
             return
