@@ -12,7 +12,7 @@ from intent_decision.learning.joint_ppo import JointPPO, ppo_clip_loss
 from intent_decision.learning.rollout import (
     RolloutCollector,
     compute_gae,
-    make_vector_env,
+    make_env_workers,
     prediction_targets,
     scenario_env_factory,
 )
@@ -102,7 +102,7 @@ def test_rollout_autoreset_seeds_and_bootstrap():
     cfg = JointPPOConfig(**SMALL)
     model = IntentModel(cfg.model_config(8, 0.2)).eval()
     factory = scenario_env_factory("straight_road", duration=2.0)  # 10 decisions
-    envs = make_vector_env(factory, 1, asynchronous=False)
+    envs = make_env_workers(factory, 1, asynchronous=False)
     from intent_decision.scenarios import get_scenario
 
     col = RolloutCollector(envs, model, get_scenario("straight_road").state_matrix, run_seed=3)

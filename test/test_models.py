@@ -310,3 +310,58 @@ def test_two_processes_identical_intentions_and_actions():
     ]
     outs = [subprocess.run(args, capture_output=True, text=True, check=True).stdout for _ in "ab"]
     assert outs[0] == outs[1] and len(outs[0]) > 100
+
+
+def test_traced_graphs_match_eager_and_follow_weight_updates():
+    """The traced inference graphs compute what the eager modules compute, for masks the
+    trace never saw (a missing vehicle, a short history), use the model's live weights,
+    and fall back to the eager modules for other row counts."""
+    from intent_decision.models.traced import TracedGraphs
+
+    model = _model(ModelConfig(), seed=5)
+    graphs = TracedGraphs(model, rows=8, batch=2)
+    hist, mask = _hist(8, seed=3)
+    mask[2] = False
+    mask[5, :11] = False
+    h, m = torch.from_numpy(hist), torch.from_numpy(mask)
+    s = torch.from_numpy(np.stack([state_matrix(_table(n, seed=n)) for n in (3, 8)]))
+
+    def check():
+        with torch.inference_mode():
+            p, ref = graphs.predictor(h, m)
+            p_eager, ref_eager = model.predictor.from_history(h, m)
+            torch.testing.assert_close(p, p_eager, rtol=1e-5, atol=1e-6)
+            assert torch.equal(ref, ref_eager) and torch.all(p[2] == 0) and torch.any(p[5] != 0)
+            xy = graphs.decode_xy(p, ref)
+            assert xy.shape == (8, 16, 2)
+            eager_xy = graphs.decode_xy(p[:3], ref[:3])
+            torch.testing.assert_close(xy[:3], eager_xy, rtol=1e-5, atol=1e-4)
+            pp = p.expand(2, 8, -1)
+            logits, value = graphs.actor_critic(s, pp)
+            logits_e, value_e = model.logits_and_value(s, pp)
+            torch.testing.assert_close(logits, logits_e, rtol=1e-5, atol=1e-6)
+            torch.testing.assert_close(value, value_e, rtol=1e-5, atol=1e-6)
+            torch.testing.assert_close(graphs.actor(s, pp), logits_e, rtol=1e-5, atol=1e-6)
+            return p
+
+    before = check()
+    model.load_state_dict(_model(ModelConfig(), seed=6).state_dict())  # in place
+    after = check()
+    assert not torch.allclose(before, after)
+
+
+def test_fused_decision_equals_separate_predictor_and_planner_calls(tmp_path):
+    """IntentAgentPolicy (evaluate) decides through one fused graph; the ROS predictor and
+    planner nodes call predict_intentions and act separately. Both give the same bits."""
+    path = _save(tmp_path, _model(ModelConfig(), seed=7))
+    pol = IntentAgentPolicy.from_checkpoint(path, "straight_road")
+    agent = IntentAgent.load(path, "straight_road")
+    buf = TrajectoryBuffer(16)
+    for t in range(30):
+        table = _table(2 + t % 7, seed=t)
+        table[1:, 2] += t * 3.0
+        action = pol.act(table)
+        buf.push(table)
+        p = agent.intentions_for_table(buf, table)
+        assert np.array_equal(pol.last_intentions, p)
+        assert action == agent.act(table, p)

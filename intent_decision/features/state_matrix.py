@@ -40,17 +40,19 @@ def state_matrix(table: np.ndarray, config: StateMatrixConfig = StateMatrixConfi
     :param table: vehicle table ``(1 + N, 8)`` (or a batch ``(B, 1 + N, 8)``).
     """
     table = np.asarray(table, dtype=np.float32)
-    out = np.zeros((*table.shape[:-1], N_STATE_COLUMNS), dtype=np.float32)
-    present = table[..., PRESENCE : PRESENCE + 1]
+    out = np.empty((*table.shape[:-1], N_STATE_COLUMNS), dtype=np.float32)
     ego = table[..., :1, :]
-    pos = table[..., [X, Y]] - ego[..., [X, Y]]
-    vel = table[..., [VX, VY]] - ego[..., [VX, VY]]
+    # SV rows relative to the ego (slices, not fancy indexing: this runs every decision)
+    pos = table[..., X : Y + 1] - ego[..., X : Y + 1]
+    vel = table[..., VX : VY + 1] - ego[..., VX : VY + 1]
     # ego row: absolute w.r.t. the scenario origin
-    pos[..., 0, :] = ego[..., 0, [X, Y]] - np.array([config.origin_x, config.origin_y], np.float32)
-    vel[..., 0, :] = ego[..., 0, [VX, VY]]
-    out[..., 0] = present[..., 0]
-    out[..., 1:3] = np.clip(pos / config.position_scale, -1.0, 1.0)
-    out[..., 3:5] = np.clip(vel / config.velocity_scale, -1.0, 1.0)
+    pos[..., 0, 0] = ego[..., 0, X] - np.float32(config.origin_x)
+    pos[..., 0, 1] = ego[..., 0, Y] - np.float32(config.origin_y)
+    vel[..., 0, :] = ego[..., 0, VX : VY + 1]
+    out[..., 0] = table[..., PRESENCE]
+    np.clip(pos / np.float32(config.position_scale), -1.0, 1.0, out=out[..., 1:3])
+    np.clip(vel / np.float32(config.velocity_scale), -1.0, 1.0, out=out[..., 3:5])
     out[..., 5] = table[..., SIN]
     out[..., 6] = table[..., COS]
-    return out * present
+    out *= table[..., PRESENCE : PRESENCE + 1]
+    return out

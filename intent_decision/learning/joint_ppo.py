@@ -43,7 +43,7 @@ from intent_decision.learning.rollout import (
     EpisodeRecord,
     RolloutBuffer,
     RolloutCollector,
-    make_vector_env,
+    make_env_workers,
     scenario_env_factory,
 )
 from intent_decision.models.checkpoint import load_checkpoint, save_checkpoint
@@ -81,12 +81,12 @@ def ppo_clip_loss(
 def make_optimizers(
     model: IntentModel, config: JointPPOConfig
 ) -> tuple[torch.optim.Adam, torch.optim.Adam, torch.optim.Adam]:
-    """Own Adam for predictor(+decoder), actor and critic (``foreach``: one kernel per op
-    over all tensors of a group instead of a Python loop over them)."""
+    """Own Adam for predictor(+decoder), actor and critic (``fused``: one C++ kernel per
+    step over all tensors of a group instead of a Python loop over them)."""
     return (
-        torch.optim.Adam(model.predictor_parameters(), lr=config.pred_lr, foreach=True),
-        torch.optim.Adam(model.actor.parameters(), lr=config.learning_rate, foreach=True),
-        torch.optim.Adam(model.critic.parameters(), lr=config.learning_rate, foreach=True),
+        torch.optim.Adam(model.predictor_parameters(), lr=config.pred_lr, fused=True),
+        torch.optim.Adam(model.actor.parameters(), lr=config.learning_rate, fused=True),
+        torch.optim.Adam(model.critic.parameters(), lr=config.learning_rate, fused=True),
     )
 
 
@@ -319,7 +319,7 @@ class JointPPO:
         dump_config(cfg, self.run_dir / "config.yaml")
         update_threads = cfg.torch_threads if cfg.torch_threads > 0 else (os.cpu_count() or 1)
         logger = MetricsLogger(self.run_dir, tensorboard=self.tensorboard, append=self.resume)
-        envs = make_vector_env(self.env_factory, cfg.n_envs)
+        envs = make_env_workers(self.env_factory, cfg.n_envs)
         collector = RolloutCollector(
             envs, self.model, self.state_matrix_config, cfg.seed, self.seeds_used
         )

@@ -1,16 +1,17 @@
 """Rollout collection for joint PPO: vectorised envs, storage, GAE, prediction targets.
 
-Autoreset. The envs run in a ``gymnasium.vector.AsyncVectorEnv`` (``SyncVectorEnv`` for
-one env) with ``autoreset_mode=AutoresetMode.DISABLED``: when a sub-env ends (terminated
-or truncated) its ``step`` returns the *final* observation and the collector resets just
-that env with ``reset(seed=..., options={"reset_mask": ...})`` and the next seed of its
-:class:`~intent_decision.seeding.TrainingSeeds` stream. So every episode starts from a
-training seed (>= 1_000_000), no transition ever spans an episode boundary, and no step
-is wasted on Gymnasium 1.x's default NEXT_STEP autoreset (where the step after a done
-returns the reset obs with reward 0 and ignores the action). Truncation (timeout)
-bootstraps with ``V(final obs)`` (the final obs is pushed into the env's trajectory
-buffer to get its intentions first); termination (success, collision, off-road) does
-not.
+Envs and autoreset. Each env runs in its own subprocess
+(:class:`~intent_decision.learning.workers.EnvWorkers`) and is stepped on its own, with
+no autoreset of any kind: when an env ends (terminated or truncated) its ``step``
+returns the *final* observation and the collector resets just that env with the next
+seed of its :class:`~intent_decision.seeding.TrainingSeeds` stream. So every episode
+starts from a training seed (>= 1_000_000), no transition ever spans an episode
+boundary, and no step is wasted on Gymnasium 1.x's default NEXT_STEP autoreset (where
+the step after a done returns the reset obs with reward 0 and ignores the action).
+Truncation (timeout) bootstraps with ``V(final obs)`` (the final obs is pushed into the
+env's trajectory buffer to get its intentions first); termination (success, collision,
+off-road) does not. Collection is pipelined (:meth:`RolloutCollector.collect`): the
+predictor and policy compute env ``e``'s next action while env ``e + 1`` simulates.
 
 Storage (``T = n_steps`` per env, ``E = n_envs``, ``N`` SV rows, ``H`` horizon, ``D``
 intention width), all numpy, see :class:`RolloutBuffer`.
@@ -26,22 +27,19 @@ of the rollout (so the targets of the last H steps are partial).
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import gymnasium
 import numpy as np
 import torch
-from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from intent_decision.features.state_matrix import StateMatrixConfig, state_matrix
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.features.vehicle_table import ID, KINEMATICS, PRESENCE
+from intent_decision.learning.workers import EnvFactory, EnvWorkers
 from intent_decision.models.networks import IntentModel
+from intent_decision.models.traced import TracedGraphs
 from intent_decision.seeding import TrainingSeeds
-
-EnvFactory = Callable[[], gymnasium.Env]
 
 
 def scenario_env_factory(scenario: str, **overrides: Any) -> EnvFactory:
@@ -53,12 +51,10 @@ def scenario_env_factory(scenario: str, **overrides: Any) -> EnvFactory:
     return functools.partial(make_env, scenario, None, **overrides)
 
 
-def make_vector_env(factory: EnvFactory, n_envs: int, asynchronous: bool = True):
-    """Vector env with autoreset disabled (the collector resets with training seeds)."""
-    fns = [factory] * n_envs
-    if asynchronous and n_envs > 1:
-        return AsyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED)
-    return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED)
+def make_env_workers(factory: EnvFactory, n_envs: int, asynchronous: bool = True) -> EnvWorkers:
+    """The training envs: one subprocess per env (in-process if ``asynchronous`` is False
+    or there is only one env)."""
+    return EnvWorkers(factory, n_envs, asynchronous=asynchronous and n_envs > 1)
 
 
 @dataclass
@@ -216,19 +212,11 @@ class EpisodeRecord:
     outcome: str | None
 
 
-def _info_item(info: dict, key: str, e: int) -> Any:
-    if key not in info:
-        return None
-    present = info.get("_" + key)
-    if present is not None and not bool(np.asarray(present)[e]):
-        return None
-    return np.asarray(info[key], dtype=object)[e]
-
-
 class RolloutCollector:
-    """Steps the vector env with the current model and fills :class:`RolloutBuffer` s.
+    """Steps the training envs with the current model and fills :class:`RolloutBuffer` s.
 
-    :param envs: a vector env from :func:`make_vector_env` (autoreset disabled).
+    :param envs: :class:`~intent_decision.learning.workers.EnvWorkers` (from
+        :func:`make_env_workers`).
     :param model: the :class:`IntentModel` (read only here).
     :param state_matrix_config: the scenario's state-matrix normalisation.
     :param run_seed: the run's seed (episode seeds from ``TrainingSeeds(run_seed, e)``).
@@ -237,7 +225,7 @@ class RolloutCollector:
 
     def __init__(
         self,
-        envs,
+        envs: EnvWorkers,
         model: IntentModel,
         state_matrix_config: StateMatrixConfig,
         run_seed: int,
@@ -250,6 +238,8 @@ class RolloutCollector:
         cfg = model.config
         self.n_svs, self.horizon, self.dim = cfg.n_svs, cfg.horizon, cfg.intention_dim
         self.use_intentions = cfg.use_intentions
+        # traced per-env inference (shares the model's parameters: sees every update)
+        self.graphs = TracedGraphs(model, self.n_svs, 1)
         self.seed_streams = [TrainingSeeds(run_seed, e) for e in range(self.n_envs)]
         self.seeds_used = [0] * self.n_envs
         for e, count in enumerate(seeds_used or []):
@@ -262,101 +252,103 @@ class RolloutCollector:
         self.ep_length = np.zeros(self.n_envs, np.int64)
         self.obs: np.ndarray | None = None
 
-    def _next_seed(self, e: int) -> int:
+    def _reset(self, e: int) -> None:
+        """Reset env ``e`` with the next seed of its training-seed stream."""
         self.seeds_used[e] += 1
         seed = self.seed_streams[e].next()
         self.episode_seed[e] = seed
-        return seed
-
-    def _reset(self, mask: np.ndarray) -> None:
-        seeds = [self._next_seed(e) if mask[e] else None for e in range(self.n_envs)]
-        if mask.all():
-            obs, _ = self.envs.reset(seed=seeds)
-        else:
-            obs, _ = self.envs.reset(seed=seeds, options={"reset_mask": mask})
-        obs = np.asarray(obs, dtype=np.float32)
+        obs = self.envs.reset(e, seed)
         if self.obs is None:
-            self.obs = obs.copy()
-        for e in np.flatnonzero(mask):
-            self.obs[e] = obs[e]
-            self.buffers[e].reset()
-            self.buffers[e].push(self.obs[e])
-            self.ep_return[e] = 0.0
-            self.ep_length[e] = 0
+            self.obs = np.zeros((self.n_envs, *obs.shape), np.float32)
+        self.obs[e] = obs
+        self.buffers[e].reset()
+        self.buffers[e].push(obs)
+        self.ep_return[e] = 0.0
+        self.ep_length[e] = 0
 
-    def _policy_inputs(self, tables: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """State matrices ``(E, 1+N, 7)``, histories and masks for the current obs."""
-        hs, ms = zip(*(b.sv_histories(t) for b, t in zip(self.buffers, tables)), strict=True)
-        return state_matrix(tables, self.sm_config), np.stack(hs), np.stack(ms)
+    def _inputs(self, e: int, table: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``(state (1+N, 7), hist (N, H, 6), mask (N, H), P (N, D))`` of env ``e``'s table
+        (``buffers[e]`` must already hold it)."""
+        hist, mask = self.buffers[e].sv_histories(table)
+        if self.use_intentions:
+            p, _ = self.graphs.predictor(torch.from_numpy(hist), torch.from_numpy(mask))
+            p = p.numpy()
+        else:
+            p = np.zeros((self.n_svs, self.dim), np.float32)
+        return state_matrix(table, self.sm_config), hist, mask, p
 
-    @torch.inference_mode()
-    def _intentions(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        E = hist.shape[0]
-        if not self.use_intentions:
-            return np.zeros((E, self.n_svs, self.dim), np.float32)
-        p, _ = self.model.predictor.from_history(
-            torch.from_numpy(hist.reshape(E * self.n_svs, self.horizon, 6)),
-            torch.from_numpy(mask.reshape(E * self.n_svs, self.horizon)),
+    def _value(self, e: int, table: np.ndarray) -> float:
+        state, _, _, p = self._inputs(e, table)
+        _, value = self.graphs.actor_critic(
+            torch.from_numpy(state)[None], torch.from_numpy(p)[None]
         )
-        return p.reshape(E, self.n_svs, self.dim).numpy()
+        return float(value[0])
+
+    def _act(self, buf: RolloutBuffer, t: int, e: int) -> None:
+        """Record ``S_t, P_t`` of env ``e``, sample ``a_t ~ π(·|S_t, P_t)``, start the step."""
+        table = self.obs[e].copy()
+        state, hist, mask, p = self._inputs(e, table)
+        logits, value = self.graphs.actor_critic(
+            torch.from_numpy(state)[None], torch.from_numpy(p)[None]
+        )
+        logp_all = torch.log_softmax(logits[0], dim=-1)
+        action = int(torch.multinomial(logp_all.exp(), 1))
+        buf.tables[t, e], buf.states[t, e] = table, state
+        buf.hist[t, e], buf.hist_mask[t, e], buf.intentions[t, e] = hist, mask, p
+        buf.ids[t, e] = table[1:, ID].astype(np.int64)
+        buf.sv_present[t, e] = table[1:, PRESENCE] > 0.5
+        buf.actions[t, e], buf.logprobs[t, e] = action, float(logp_all[action])
+        buf.values[t, e] = float(value[0])
+        self.envs.step_async(e, action)
+
+    def _receive(self, buf: RolloutBuffer, t: int, e: int, episodes: list[EpisodeRecord]) -> None:
+        """Store the result of env ``e``'s step ``t``; reset it if the episode ended."""
+        obs, reward, term, trunc, outcome = self.envs.step_wait(e)
+        trunc = trunc and not term
+        buf.rewards[t, e], buf.terminated[t, e], buf.truncated[t, e] = reward, term, trunc
+        buf.next_tables[t, e] = obs
+        self.ep_return[e] += reward
+        self.ep_length[e] += 1
+        self.obs[e] = obs
+        self.buffers[e].push(obs)
+        if trunc:  # bootstrap from V(final obs)
+            buf.final_values[t, e] = self._value(e, obs)
+        if term or trunc:
+            if outcome is None and trunc:
+                outcome = "timeout"
+            episodes.append(
+                EpisodeRecord(
+                    e,
+                    self.episode_seed[e],
+                    float(self.ep_return[e]),
+                    int(self.ep_length[e]),
+                    None if outcome is None else str(outcome),
+                )
+            )
+            self._reset(e)
 
     @torch.inference_mode()
     def collect(self, n_steps: int) -> tuple[RolloutBuffer, list[EpisodeRecord]]:
         """Run ``n_steps`` steps in every env; returns the (unfinalised) buffer and the
-        episodes that ended."""
+        episodes that ended.
+
+        Pipelined: env ``e``'s step ``t`` is started as soon as its action is known, and
+        while it runs the collector stores env ``e - 1``'s previous step and computes its
+        next action, so inference overlaps simulation.
+        """
         if self.obs is None:
-            self._reset(np.ones(self.n_envs, bool))
+            for e in range(self.n_envs):
+                self._reset(e)
         buf = RolloutBuffer.allocate(n_steps, self.n_envs, self.n_svs, self.horizon, self.dim)
         episodes: list[EpisodeRecord] = []
         for t in range(n_steps):
-            tables = self.obs.copy()
-            states, hist, mask = self._policy_inputs(tables)
-            intentions = self._intentions(hist, mask)
-            logits, values = self.model.logits_and_value(
-                torch.from_numpy(states), torch.from_numpy(intentions)
-            )
-            logp_all = torch.log_softmax(logits, dim=-1)
-            action = torch.multinomial(logp_all.exp(), 1)  # (E, 1): a_t ~ π(·|S_t, P_t)
-            buf.tables[t], buf.states[t], buf.hist[t], buf.hist_mask[t] = tables, states, hist, mask
-            buf.intentions[t] = intentions
-            buf.ids[t] = tables[:, 1:, ID].astype(np.int64)
-            buf.sv_present[t] = tables[:, 1:, PRESENCE] > 0.5
-            buf.actions[t] = action[:, 0].numpy()
-            buf.logprobs[t] = logp_all.gather(1, action)[:, 0].numpy()
-            buf.values[t] = values.numpy()
-
-            obs, reward, term, trunc, info = self.envs.step(buf.actions[t])
-            obs = np.asarray(obs, dtype=np.float32)
-            term, trunc = np.asarray(term, bool), np.asarray(trunc, bool) & ~np.asarray(term, bool)
-            buf.rewards[t], buf.terminated[t], buf.truncated[t] = reward, term, trunc
-            buf.next_tables[t] = obs
-            self.ep_return += reward
-            self.ep_length += 1
-            done = term | trunc
-            self.obs[:] = obs
             for e in range(self.n_envs):
-                self.buffers[e].push(obs[e])
-            if trunc.any():  # bootstrap from V(final obs)
-                st, h, m = self._policy_inputs(obs)
-                p = self._intentions(h, m)
-                v = self.model.value(torch.from_numpy(st), torch.from_numpy(p)).numpy()
-                buf.final_values[t] = np.where(trunc, v, 0.0)
-            for e in np.flatnonzero(done):
-                outcome = _info_item(info, "outcome", e)
-                if outcome is None and trunc[e]:
-                    outcome = "timeout"
-                episodes.append(
-                    EpisodeRecord(
-                        e,
-                        self.episode_seed[e],
-                        float(self.ep_return[e]),
-                        int(self.ep_length[e]),
-                        None if outcome is None else str(outcome),
-                    )
-                )
-            if done.any():
-                self._reset(done)
-        states, hist, mask = self._policy_inputs(self.obs)
-        p = self._intentions(hist, mask)
-        buf.last_values = self.model.value(torch.from_numpy(states), torch.from_numpy(p)).numpy()
+                if t > 0:
+                    self._receive(buf, t - 1, e, episodes)
+                self._act(buf, t, e)
+        for e in range(self.n_envs):
+            self._receive(buf, n_steps - 1, e, episodes)
+        buf.last_values = np.array(
+            [self._value(e, self.obs[e]) for e in range(self.n_envs)], np.float32
+        )
         return buf, episodes

@@ -5,11 +5,16 @@ Used by the evaluation harness (:class:`IntentAgentPolicy`, through
 the predictor node calls :meth:`IntentAgent.intentions_for_table`, the planner node
 :meth:`IntentAgent.act`).
 
+Speed: the networks run as TorchScript traces (:class:`~.traced.TracedGraphs`, built
+once per agent for ``N`` rows; they share the model's parameters, so a reload needs no
+re-trace).
+
 Determinism: every numpy -> torch -> numpy path is float32, the networks use no
 nondeterministic op, each call runs with a fixed batch shape (always all ``N`` rows,
-padding masked out) and ``torch.set_num_threads`` is set from the checkpoint's
-``inference.torch_threads`` (default 1) when an agent is loaded. Two processes fed the
-same float32 tables therefore compute the same intentions and actions bit for bit.
+padding masked out) through the same traced graph, and ``torch.set_num_threads`` is set
+from the checkpoint's ``inference.torch_threads`` (default 1) when an agent is loaded.
+Two processes fed the same float32 tables therefore compute the same intentions and
+actions bit for bit.
 """
 
 from __future__ import annotations
@@ -19,12 +24,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from intent_decision.features.spectral import denormalize_future
 from intent_decision.features.state_matrix import StateMatrixConfig, state_matrix
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.features.vehicle_table import N_COLUMNS, PRESENCE
 from intent_decision.models.checkpoint import CheckpointMismatchError, load_checkpoint
 from intent_decision.models.networks import IntentModel
+from intent_decision.models.traced import TracedGraphs
 
 
 def fit_rows(table: np.ndarray, n_svs: int) -> np.ndarray:
@@ -86,6 +91,7 @@ class IntentAgent:
         self.torch_threads = int(torch_threads)
         self.path = path
         self._refresh_attributes()
+        self.graphs = TracedGraphs(self.model, self.n_svs, 1)
 
     def _refresh_attributes(self) -> None:
         cfg = self.model.config
@@ -132,12 +138,12 @@ class IntentAgent:
 
     def _predict(self, hist: np.ndarray, mask: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         with torch.inference_mode():
-            return self.model.predictor.from_history(torch.from_numpy(hist), torch.from_numpy(mask))
+            return self.graphs.predictor(torch.from_numpy(hist), torch.from_numpy(mask))
 
     def _decode(self, p: torch.Tensor, ref: torch.Tensor) -> np.ndarray:
         with torch.inference_mode():
-            fut = denormalize_future(self.model.decoder(p), ref, self.model.config.spectral)
-        return fut[..., :2].numpy().astype(np.float32, copy=False)
+            xy = self.graphs.decode_xy(p, ref)
+        return xy.numpy().astype(np.float32, copy=False)
 
     def predict_intentions(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Intentions ``(K, D)`` float32 of K histories ``(K, H, 6)`` with mask ``(K, H)``."""
@@ -181,6 +187,23 @@ class IntentAgent:
         """Histories ``(N, H, 6)`` and masks ``(N, H)`` of rows 1..N (padding rows all-missing)."""
         return buffer.sv_histories(np.asarray(table, dtype=np.float32))
 
+    def decide(
+        self, table: np.ndarray, hist: np.ndarray, mask: np.ndarray, decode: bool = False
+    ) -> tuple:
+        """``(intentions (N, D), maneuver)`` of a ``(1+N, 8)`` table and its SV histories in
+        one pass, plus the decoded trajectories ``(N, H, 2)`` with ``decode``: the same
+        numbers as :meth:`predict_intentions`, :meth:`decode_trajectories` and :meth:`act`."""
+        hist, mask = self._check_hist(hist, mask)
+        tab = fit_rows(table, self.n_svs)
+        s = torch.from_numpy(state_matrix(tab, self.state_matrix_config))[None]
+        h, m = torch.from_numpy(hist), torch.from_numpy(mask)
+        with torch.inference_mode():
+            if decode:
+                p, logits, xy = self.graphs.decide_and_decode(h, m, s)
+                return p.numpy(), int(torch.argmax(logits[0])), xy.numpy()
+            p, logits = self.graphs.decide(h, m, s)
+            return p.numpy(), int(torch.argmax(logits[0]))
+
     # ------------------------------------------------------------------- planner
     def _policy_tensors(
         self, table: np.ndarray, intentions: np.ndarray | None
@@ -195,7 +218,7 @@ class IntentAgent:
         """Probabilities of the 5 maneuvers ``(5,)`` float32."""
         s, p = self._policy_tensors(table, intentions)
         with torch.inference_mode():
-            logits = self.model.logits(s, p)[0]
+            logits = self.graphs.actor(s, p)[0]
         return torch.softmax(logits, dim=-1).numpy()
 
     def act(
@@ -213,7 +236,7 @@ class IntentAgent:
         """
         s, p = self._policy_tensors(table, intentions)
         with torch.inference_mode():
-            logits = self.model.logits(s, p)[0]
+            logits = self.graphs.actor(s, p)[0]
         if deterministic:
             return int(torch.argmax(logits).item())
         probs = torch.softmax(logits.double(), dim=-1).numpy()
@@ -254,9 +277,10 @@ class IntentAgentPolicy:
         self.buffer.push(table)
         tab = fit_rows(table, self.agent.n_svs)
         hist, mask = self.agent.sv_histories(self.buffer, tab)
+        # predictor + planner (+ decoder) in one traced graph: the same numbers as
+        # predict_intentions (decode_trajectories) and act, one dispatch
+        out = self.agent.decide(tab, hist, mask, decode=self.decode_at_inference)
+        self.last_intentions, action = out[0], out[1]
         if self.decode_at_inference:
-            intentions, self.last_trajectories = self.agent.predict_and_decode(hist, mask)
-        else:
-            intentions = self.agent.predict_intentions(hist, mask)
-        self.last_intentions = intentions
-        return self.agent.act(tab, intentions, deterministic=True)
+            self.last_trajectories = out[2]
+        return action

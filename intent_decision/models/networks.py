@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -177,7 +178,9 @@ class SpectrumAttentionNet(nn.Module):
         spec, fv, ref = history_spectrogram(hist, mask, self.config.spectral)
         if spec.shape[0] == 0:
             return spec.new_zeros(0, self.config.intention_dim), ref
-        valid = torch.as_tensor(mask).to(torch.bool).any(dim=-1, keepdim=True)
+        if not isinstance(mask, torch.Tensor):  # (a tensor stays a graph input when traced)
+            mask = torch.from_numpy(np.ascontiguousarray(mask))
+        valid = mask.to(torch.bool).any(dim=-1, keepdim=True)
         return self(spec, fv) * valid, ref
 
 

@@ -1,0 +1,188 @@
+"""TorchScript traces of the inference paths, for a fixed number of rows.
+
+At 8 SVs every network here is a few dozen tiny ops, so a decision costs far more in
+Python dispatch than in arithmetic. :class:`TracedGraphs` records each inference path
+once with :func:`torch.jit.trace` and then runs the recorded graph:
+
+* ``predictor(hist (K, H, 6), mask (K, H)) -> (P (K, D), ref (K, 2))``: normalisation,
+  STFT, spectrum attention net and the no-history masking (:meth:`SpectrumAttentionNet.\
+from_history`);
+* ``decoder(P (K, D), ref (K, 2)) -> (K, H, 2)``: trajectory decoder + ISTFT, world frame
+  (display and the ``decode_at_inference`` benchmark only);
+* ``decide(hist (N, H, 6), mask (N, H), state (1, 1+N, 7)) -> (P (N, D), logits (1, 5))``:
+  predictor and actor in one graph (one decision of
+  :class:`~intent_decision.models.agent.IntentAgentPolicy`; the same ops as
+  ``predictor`` followed by ``actor``, so the same numbers), and
+  ``decide_and_decode`` which also returns the decoded trajectories;
+* ``actor(state (B, 1+N, 7), P (B, N, D)) -> logits (B, 5)`` and
+  ``actor_critic(...) -> (logits, value (B,))``.
+
+The traces are *not* frozen: they hold the model's own parameter tensors, so an in-place
+weight update (``load_state_dict``, an optimizer step) is seen by the next call without
+re-tracing. A graph is specialised to the row counts it was traced with; a call with
+other shapes goes through the eager module instead (same math, same weights).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+
+import torch
+from torch import nn
+
+from intent_decision.features.spectral import denormalize_future
+from intent_decision.models.networks import STATE_DIM, IntentModel
+
+
+class _Predictor(nn.Module):
+    def __init__(self, model: IntentModel) -> None:
+        super().__init__()
+        self.predictor = model.predictor
+
+    def forward(self, hist: torch.Tensor, mask: torch.Tensor):
+        return self.predictor.from_history(hist, mask)
+
+
+class _Decide(nn.Module):
+    def __init__(self, model: IntentModel) -> None:
+        super().__init__()
+        self.predictor = model.predictor
+        self.actor = model.actor
+
+    def forward(self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor):
+        p, _ = self.predictor.from_history(hist, mask)
+        present = state[0, 1:, :1] > 0.5  # rows 1..N: padding rows get P = 0
+        return p, self.actor(state, torch.where(present, p, 0.0)[None])
+
+
+class _DecideDecode(_Decide):
+    def __init__(self, model: IntentModel) -> None:
+        super().__init__(model)
+        self.decode = _Decoder(model)
+
+    def forward(self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor):
+        p, ref = self.predictor.from_history(hist, mask)
+        present = state[0, 1:, :1] > 0.5
+        return p, self.actor(state, torch.where(present, p, 0.0)[None]), self.decode(p, ref)
+
+
+class _Decoder(nn.Module):
+    def __init__(self, model: IntentModel) -> None:
+        super().__init__()
+        self.decoder = model.decoder
+        self.spectral = model.config.spectral
+
+    def forward(self, p: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+        return denormalize_future(self.decoder(p), ref, self.spectral)[..., :2]
+
+
+class _Actor(nn.Module):
+    def __init__(self, model: IntentModel) -> None:
+        super().__init__()
+        self.actor = model.actor
+
+    def forward(self, state: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        return self.actor(state, p)
+
+
+class _ActorCritic(nn.Module):
+    def __init__(self, model: IntentModel) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, state: torch.Tensor, p: torch.Tensor):
+        return self.model.logits_and_value(state, p)
+
+
+def _trace(module: nn.Module, example: tuple[torch.Tensor, ...]) -> Callable:
+    training = module.training
+    try:
+        with warnings.catch_warnings(), torch.no_grad():
+            # one eager call first fills the feature caches (STFT/ISTFT matrices, window,
+            # index ranges), so the trace holds them as constants instead of recording
+            # their construction (an FFT of an identity basis) into every call
+            module.eval()(*example)
+            # shape-dependent Python branches (empty batches) are constant at a fixed shape
+            warnings.simplefilter("ignore", torch.jit.TracerWarning)
+            return torch.jit.trace(module.eval(), example, check_trace=False)
+    finally:
+        module.train(training)
+
+
+class TracedGraphs:
+    """Traced inference graphs of ``model`` for ``rows`` SVs per call and ``batch`` states.
+
+    :param model: the model whose parameters the graphs use (shared, not copied).
+    :param rows: K, histories per predictor call (N for one ego, ``E·N`` for E envs).
+    :param batch: B, state matrices per actor call.
+    """
+
+    def __init__(self, model: IntentModel, rows: int, batch: int = 1) -> None:
+        cfg = model.config
+        self.model, self.rows, self.batch = model, int(rows), int(batch)
+        H, N, D = cfg.horizon, cfg.n_svs, cfg.intention_dim
+        hist = torch.zeros(self.rows, H, 6)
+        hist[..., 5] = 1.0
+        mask = torch.ones(self.rows, H, dtype=torch.bool)
+        p = torch.zeros(self.batch, N, D)
+        state = torch.zeros(self.batch, 1 + N, STATE_DIM)
+        state[..., 0] = 1.0
+        self._predictor = _trace(_Predictor(model), (hist, mask))
+        self._decoder = _trace(
+            _Decoder(model), (torch.zeros(self.rows, D), torch.zeros(self.rows, 2))
+        )
+        self._actor = _trace(_Actor(model), (state, p))
+        self._decide = self._decide_decode = None
+        if self.rows == N and self.batch == 1:
+            self._decide = _trace(_Decide(model), (hist, mask, state))
+            self._decide_decode = _trace(_DecideDecode(model), (hist, mask, state))
+        self._actor_critic = _trace(_ActorCritic(model), (state, p))
+
+    def predictor(
+        self, hist: torch.Tensor, mask: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(P (K, D), ref (K, 2))`` of histories ``(K, H, 6)`` with masks ``(K, H)``."""
+        if hist.shape[0] == self.rows:
+            return self._predictor(hist, mask)
+        return self.model.predictor.from_history(hist, mask)
+
+    def decide(
+        self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(P (N, D), logits (1, 5))`` of one ego's SV histories and state matrix."""
+        if self._decide is not None and hist.shape[0] == self.rows:
+            return self._decide(hist, mask, state)
+        p, _ = self.predictor(hist, mask)
+        present = state[0, 1:, :1] > 0.5
+        return p, self.actor(state, torch.where(present, p, 0.0)[None])
+
+    def decide_and_decode(
+        self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`decide` plus the decoded future ``x, y`` ``(N, H, 2)`` of every row."""
+        if self._decide_decode is not None and hist.shape[0] == self.rows:
+            return self._decide_decode(hist, mask, state)
+        p, ref = self.predictor(hist, mask)
+        present = state[0, 1:, :1] > 0.5
+        return p, self.actor(state, torch.where(present, p, 0.0)[None]), self.decode_xy(p, ref)
+
+    def decode_xy(self, p: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+        """Predicted world-frame future ``x, y`` ``(K, H, 2)``."""
+        if p.shape[0] == self.rows:
+            return self._decoder(p, ref)
+        return denormalize_future(self.model.decoder(p), ref, self.model.config.spectral)[..., :2]
+
+    def actor(self, state: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        """Maneuver logits ``(B, 5)``."""
+        if state.shape[0] == self.batch and p.shape[0] == self.batch:
+            return self._actor(state, p)
+        return self.model.logits(state, p)
+
+    def actor_critic(
+        self, state: torch.Tensor, p: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(logits (B, 5), value (B,))``."""
+        if state.shape[0] == self.batch and p.shape[0] == self.batch:
+            return self._actor_critic(state, p)
+        return self.model.logits_and_value(state, p)
