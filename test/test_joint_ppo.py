@@ -271,3 +271,32 @@ def test_summed_backward_equals_separate_losses():
     sum(losses()).backward()
     for a, x in zip(sep, params, strict=True):
         assert torch.equal(a, x.grad)
+
+
+def test_update_threads_deterministic(tmp_path):
+    """The predictor's steps run in a second thread next to the policy's; the result does
+    not depend on the interleaving: two updates from the same state and seed give the
+    same parameters bit for bit, and the predictor and policy both moved."""
+    torch.manual_seed(0)
+    cfg = JointPPOConfig(n_epochs=2, batch_size=16, **SMALL)
+    model = IntentModel(cfg.model_config(8, 0.2)).eval()
+    from intent_decision.scenarios import get_scenario
+
+    envs = make_env_workers(scenario_env_factory("straight_road", duration=2.0), 1, False)
+    col = RolloutCollector(envs, model, get_scenario("straight_road").state_matrix, run_seed=4)
+    buf, _ = col.collect(40)
+    envs.close()
+    buf.finalize(0.99, 0.95)
+    init = {k: v.clone() for k, v in model.state_dict().items()}
+    results = []
+    for run in range(2):
+        learner = JointPPO(cfg, tmp_path / f"run{run}", tensorboard=False)
+        learner.model.load_state_dict(init)
+        torch.manual_seed(123)
+        losses = learner.update(buf)
+        assert losses["losses/pred"] > 0 and "losses/approx_kl" in losses
+        results.append({k: v.clone() for k, v in learner.model.state_dict().items()})
+    for k, v in results[0].items():
+        assert torch.equal(v, results[1][k]), k
+    moved = {k.split(".")[0] for k, v in results[0].items() if not torch.equal(v, init[k])}
+    assert {"predictor", "decoder", "actor", "critic"} <= moved

@@ -365,3 +365,25 @@ def test_fused_decision_equals_separate_predictor_and_planner_calls(tmp_path):
         p = agent.intentions_for_table(buf, table)
         assert np.array_equal(pol.last_intentions, p)
         assert action == agent.act(table, p)
+
+
+def test_traced_prediction_loss_gradients_equal_eager():
+    from intent_decision.features.spectral import history_spectrogram
+    from intent_decision.models.traced import PredictionLossGraph
+
+    model = _model(ModelConfig(), seed=8).train()
+    hist, mask = _hist(12, seed=4)
+    spec, fv, _ = history_spectrogram(hist, mask, model.config.spectral)
+    tokens = model.predictor.tokens_input(spec, fv)
+    target = torch.randn(12, 16, 6)
+    tmask = torch.rand(12, 16) > 0.3
+    graph = PredictionLossGraph(model, rows=12)
+    grads = []
+    for fn in (graph, graph.module, graph, graph):  # traced (profiled, then optimised), eager
+        model.zero_grad(set_to_none=True)
+        fn(tokens, target, tmask).backward()
+        grads.append([p.grad.clone() for p in model.predictor_parameters()])
+    assert graph._graph is not None
+    for a, b, c, d in zip(*grads, strict=True):
+        for traced in (a, c, d):  # TorchScript's autodiff: equal up to float32 rounding
+            torch.testing.assert_close(traced, b, rtol=1e-4, atol=1e-6)

@@ -18,15 +18,19 @@ Per iteration k:
       and the old/new ratio is taken on identical inputs);
    c. fit the critic φ by MSE to the returns (own Adam).
 
-   The three parts have separate parameters and optimizers, so the order a-b-c inside a
-   minibatch is exactly Algorithm 1's. With ``method="ppo_ablation"`` step 3a is skipped
-   and the policy sees no intentions: plain PPO, same code.
+   The three parts have separate parameters and optimizers and (b, c) read only the
+   stored ``P``, so no step depends on another's result: the order a-b-c inside a
+   minibatch is immaterial, and step a runs in a second thread, over the same
+   minibatches, while b and c run (:meth:`JointPPO.update`). With
+   ``method="ppo_ablation"`` step 3a is skipped and the policy sees no intentions:
+   plain PPO, same code.
 """
 
 from __future__ import annotations
 
 import os
 import random
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -47,7 +51,8 @@ from intent_decision.learning.rollout import (
     scenario_env_factory,
 )
 from intent_decision.models.checkpoint import load_checkpoint, save_checkpoint
-from intent_decision.models.networks import IntentModel, prediction_loss
+from intent_decision.models.networks import IntentModel
+from intent_decision.models.traced import PredictionLossGraph
 
 
 def seed_everything(seed: int) -> None:
@@ -243,70 +248,94 @@ class JointPPO:
             list(model.actor.parameters()),
             list(model.critic.parameters()),
         )
-        all_params = [*pred_params, *actor_params, *critic_params]
+        # the same minibatches (Algorithm 1) for the predictor and the policy
+        perms = [torch.randperm(n) for _ in range(cfg.n_epochs)]
         stats: dict[str, list[torch.Tensor]] = {}
 
         def add(name: str, value: torch.Tensor) -> None:
             stats.setdefault(name, []).append(value.detach())
 
-        stop = False
-        for _epoch in range(cfg.n_epochs):
-            perm = torch.randperm(n)
-            for start in range(0, n, cfg.batch_size):
-                mb = perm[start : start + cfg.batch_size]
-                # The three losses below depend on disjoint parameter sets (the policy sees
-                # the stored, detached P), so one backward of their sum gives each part
-                # exactly the gradient of its own loss, and the steps below, in Algorithm 1's
-                # order (predictor, policy, value), are the sequential updates.
-                loss, pred_step = None, False
-                # (a) predictor by L_pred
-                if cfg.use_intentions:
-                    rows = row_of[mb].reshape(-1)
-                    rows = rows[rows >= 0]
-                    if 0 < cfg.pred_max_svs < len(rows):
-                        rows = rows[torch.randperm(len(rows))[: cfg.pred_max_svs]]
-                    if len(rows):
-                        pred = model.decoder(model.predictor.forward_tokens(tokens_all[rows]))
-                        loss = prediction_loss(pred, target_all[rows], tmask_all[rows])
-                        pred_step = True
-                        add("losses/pred", loss)
-                # (b) policy by PPO-clip on the stored (detached) intentions, (c) value by MSE
-                logits, values = model.logits_and_value(S[mb], P[mb])
-                logp_all = torch.log_softmax(logits, dim=-1)
-                new_logp = logp_all.gather(1, A[mb].unsqueeze(1)).squeeze(1)
-                entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
-                adv = adv_all[mb]
-                if cfg.norm_adv and len(mb) > 1:
-                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-                pg_loss, approx_kl, clipfrac = ppo_clip_loss(
-                    new_logp, old_logp[mb], adv, cfg.clip_coef
-                )
-                v_loss = ((values - ret_all[mb]) ** 2).mean()
-                policy_loss = (pg_loss - cfg.ent_coef * entropy) + cfg.vf_coef * v_loss
-                loss = policy_loss if loss is None else loss + policy_loss
-                for p_ in all_params:
-                    p_.grad = None
-                loss.backward()
-                clip_grad_norms_(
-                    [pred_params, actor_params, critic_params]
-                    if pred_step
-                    else [actor_params, critic_params],
-                    cfg.max_grad_norm,
-                )
-                if pred_step:
-                    self.pred_opt.step()
-                self.actor_opt.step()
-                self.critic_opt.step()
-                add("losses/policy", pg_loss)
-                add("losses/value", v_loss)
-                add("losses/entropy", entropy)
-                add("losses/approx_kl", approx_kl)
-                add("losses/clipfrac", clipfrac)
-                if cfg.target_kl is not None and float(approx_kl) > cfg.target_kl:
-                    stop = True
+        # (a) predictor by L_pred: the predictor has its own parameters and optimizer, and
+        # the policy sees the stored, detached P, so (a) and (b, c) of each minibatch are
+        # independent; (a) runs in a second thread next to (b, c) (torch releases the GIL
+        # inside its kernels, so the two use both cores) with its own random generator,
+        # which keeps the result independent of how the threads interleave.
+        pred_losses: list[torch.Tensor] = []
+        pred_error: list[BaseException] = []
+
+        def predictor_steps(gen: torch.Generator) -> None:
+            try:
+                for perm in perms:
+                    for start in range(0, n, cfg.batch_size):
+                        rows = row_of[perm[start : start + cfg.batch_size]].reshape(-1)
+                        rows = rows[rows >= 0]
+                        if 0 < cfg.pred_max_svs < len(rows):
+                            rows = rows[
+                                torch.randperm(len(rows), generator=gen)[: cfg.pred_max_svs]
+                            ]
+                        if not len(rows):
+                            continue
+                        loss = pred_loss(tokens_all[rows], target_all[rows], tmask_all[rows])
+                        for p_ in pred_params:
+                            p_.grad = None
+                        loss.backward()
+                        clip_grad_norms_([pred_params], cfg.max_grad_norm)
+                        self.pred_opt.step()
+                        pred_losses.append(loss.detach())
+            except BaseException as exc:  # re-raised in the main thread
+                pred_error.append(exc)
+
+        pred_thread = None
+        if cfg.use_intentions:
+            pred_loss = getattr(self, "_pred_loss", None)
+            if pred_loss is None or pred_loss.module.predictor is not model.predictor:
+                pred_loss = self._pred_loss = PredictionLossGraph(model, cfg.pred_max_svs)
+            gen = torch.Generator().manual_seed(int(torch.randint(0, 2**62, (1,))))
+            pred_thread = threading.Thread(target=predictor_steps, args=(gen,), daemon=True)
+            pred_thread.start()
+        try:
+            # (b) policy by PPO-clip on the stored (detached) intentions, (c) value by MSE
+            for perm in perms:
+                stop = False
+                for start in range(0, n, cfg.batch_size):
+                    mb = perm[start : start + cfg.batch_size]
+                    logits, values = model.logits_and_value(S[mb], P[mb])
+                    logp_all = torch.log_softmax(logits, dim=-1)
+                    new_logp = logp_all.gather(1, A[mb].unsqueeze(1)).squeeze(1)
+                    entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
+                    adv = adv_all[mb]
+                    if cfg.norm_adv and len(mb) > 1:
+                        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+                    pg_loss, approx_kl, clipfrac = ppo_clip_loss(
+                        new_logp, old_logp[mb], adv, cfg.clip_coef
+                    )
+                    v_loss = ((values - ret_all[mb]) ** 2).mean()
+                    # actor and critic have disjoint parameters: one backward of the sum
+                    # gives each exactly the gradient of its own loss
+                    loss = (pg_loss - cfg.ent_coef * entropy) + cfg.vf_coef * v_loss
+                    for p_ in (*actor_params, *critic_params):
+                        p_.grad = None
+                    loss.backward()
+                    clip_grad_norms_([actor_params, critic_params], cfg.max_grad_norm)
+                    self.actor_opt.step()
+                    self.critic_opt.step()
+                    add("losses/policy", pg_loss)
+                    add("losses/value", v_loss)
+                    add("losses/entropy", entropy)
+                    add("losses/approx_kl", approx_kl)
+                    add("losses/clipfrac", clipfrac)
+                    if cfg.target_kl is not None and float(approx_kl) > cfg.target_kl:
+                        stop = True
+                        break
+                if stop:
                     break
-            if stop:
-                break
+        finally:
+            if pred_thread is not None:
+                pred_thread.join()
+        if pred_error:
+            raise pred_error[0]
+        if pred_losses:
+            stats["losses/pred"] = pred_losses
         return {k: float(torch.stack(v).double().mean()) for k, v in stats.items()}
 
     # ------------------------------------------------------------------------ train
@@ -317,7 +346,10 @@ class JointPPO:
         cfg = self.config
         self.run_dir.mkdir(parents=True, exist_ok=True)
         dump_config(cfg, self.run_dir / "config.yaml")
-        update_threads = cfg.torch_threads if cfg.torch_threads > 0 else (os.cpu_count() or 1)
+        # 0: all cores, shared by the update's two threads (predictor | policy) if any
+        update_threads = cfg.torch_threads or max(
+            1, (os.cpu_count() or 1) // (2 if cfg.use_intentions else 1)
+        )
         logger = MetricsLogger(self.run_dir, tensorboard=self.tensorboard, append=self.resume)
         envs = make_env_workers(self.env_factory, cfg.n_envs)
         collector = RolloutCollector(

@@ -32,7 +32,7 @@ import torch
 from torch import nn
 
 from intent_decision.features.spectral import denormalize_future
-from intent_decision.models.networks import STATE_DIM, IntentModel
+from intent_decision.models.networks import STATE_DIM, IntentModel, prediction_loss
 
 
 class _Predictor(nn.Module):
@@ -93,6 +93,40 @@ class _ActorCritic(nn.Module):
 
     def forward(self, state: torch.Tensor, p: torch.Tensor):
         return self.model.logits_and_value(state, p)
+
+
+class _PredictionLoss(nn.Module):
+    def __init__(self, model: IntentModel) -> None:
+        super().__init__()
+        self.predictor, self.decoder = model.predictor, model.decoder
+
+    def forward(self, tokens: torch.Tensor, target: torch.Tensor, mask: torch.Tensor):
+        return prediction_loss(self.decoder(self.predictor.forward_tokens(tokens)), target, mask)
+
+
+class PredictionLossGraph:
+    """``L_pred`` of precomputed predictor tokens ``(K, Ω, ·)`` against normalised targets
+    ``(K, H, 6)`` with masks ``(K, H)``: the predictor's training step in joint PPO.
+
+    Traced (on first use) for ``rows`` vehicles per call, other row counts run eagerly.
+    The trace is differentiable and, once called, runs with the GIL released, so the
+    predictor's steps can run in a thread next to the policy's.
+    """
+
+    def __init__(self, model: IntentModel, rows: int) -> None:
+        self.module, self.rows = _PredictionLoss(model), int(rows)
+        self._graph: Callable | None = None
+
+    def __call__(self, tokens: torch.Tensor, target: torch.Tensor, mask: torch.Tensor):
+        if tokens.shape[0] != self.rows:
+            return self.module(tokens, target, mask)
+        if self._graph is None:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                self._graph = torch.jit.trace(
+                    self.module, (tokens, target, mask), check_trace=False
+                )
+        return self._graph(tokens, target, mask)
 
 
 def _trace(module: nn.Module, example: tuple[torch.Tensor, ...]) -> Callable:
