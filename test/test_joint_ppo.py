@@ -300,3 +300,26 @@ def test_update_threads_deterministic(tmp_path):
         assert torch.equal(v, results[1][k]), k
     moved = {k.split(".")[0] for k, v in results[0].items() if not torch.equal(v, init[k])}
     assert {"predictor", "decoder", "actor", "critic"} <= moved
+
+
+def test_reward_overrides_reach_the_training_envs(tmp_path):
+    """``--reward w_col=-20`` changes the collision penalty of the training envs of our
+    learner and of the SB3 baselines; an unknown weight or a bad value is refused."""
+    from intent_decision.learning.baselines import make_vec_env
+    from intent_decision.learning.commands import parse_reward_overrides
+
+    reward = parse_reward_overrides(["w_col=-20", "w_rel = 8"])
+    assert reward == {"w_col": -20.0, "w_rel": 8.0}
+    for bad in (["w_foo=1"], ["w_col"], ["w_col=abc"]):
+        with pytest.raises(ValueError):
+            parse_reward_overrides(bad)
+    cfg = JointPPOConfig(reward=reward, **SMALL)
+    learner = JointPPO(cfg, tmp_path / "run", tensorboard=False)
+    env = learner.env_factory()
+    assert env.unwrapped.scenario.w_col == -20.0 and env.unwrapped.scenario.w_rel == 8.0
+    env.close()
+    venv = make_vec_env("straight_road", 1, n_envs=1, reward=reward)
+    assert venv.envs[0].unwrapped.scenario.w_col == -20.0
+    venv.close()
+    with pytest.raises(ValueError, match="unknown reward weight"):
+        JointPPOConfig(reward={"speed": 1.0})

@@ -51,7 +51,7 @@ except ImportError:  # pragma: no cover - models package not there yet
 #: Methods implemented here (names used by ``intent-decision train --method``).
 METHODS: tuple[str, ...] = ("sb3_dqn", "sb3_a2c", "sb3_ppo")
 #: Keys of a method section consumed by the harness, not passed to the SB3 constructor.
-HARNESS_KEYS: tuple[str, ...] = ("n_envs", "vec_env", "net_arch")
+HARNESS_KEYS: tuple[str, ...] = ("n_envs", "vec_env", "net_arch", "reward")
 #: Sections of the YAML file that are not methods.
 NON_METHOD_SECTIONS: tuple[str, ...] = ("common", "reproduce")
 #: File name of a baseline's final checkpoint in its run directory (+ ``final.json``).
@@ -134,13 +134,16 @@ class TrainingSeedReset(gym.Wrapper):
         return self.env.reset(seed=self.last_seed, options=options)
 
 
-def make_training_env(scenario: str, run_seed: int, env_index: int) -> gym.Env:
-    """One training environment: scenario -> state matrix -> training seeds -> Monitor."""
+def make_training_env(
+    scenario: str, run_seed: int, env_index: int, reward: dict[str, float] | None = None
+) -> gym.Env:
+    """One training environment: scenario (with training-only ``reward`` weight
+    overrides) -> state matrix -> training seeds -> Monitor."""
     from stable_baselines3.common.monitor import Monitor
 
     from intent_decision.scenarios import make_env
 
-    env = make_env(scenario)
+    env = make_env(scenario, **(reward or {}))
     env = StateMatrixObservation(env, _state_matrix_config(scenario))
     env = TrainingSeedReset(env, run_seed, env_index)
     return Monitor(env)
@@ -149,18 +152,30 @@ def make_training_env(scenario: str, run_seed: int, env_index: int) -> gym.Env:
 class _EnvFactory:
     """Picklable env constructor (for SubprocVecEnv)."""
 
-    def __init__(self, scenario: str, run_seed: int, env_index: int) -> None:
+    def __init__(
+        self, scenario: str, run_seed: int, env_index: int, reward: dict[str, float]
+    ) -> None:
         self.scenario, self.run_seed, self.env_index = scenario, run_seed, env_index
+        self.reward = reward
 
     def __call__(self) -> gym.Env:
-        return make_training_env(self.scenario, self.run_seed, self.env_index)
+        return make_training_env(self.scenario, self.run_seed, self.env_index, self.reward)
 
 
-def make_vec_env(scenario: str, run_seed: int, n_envs: int = 2, vec_env: str = "dummy"):
+def make_vec_env(
+    scenario: str,
+    run_seed: int,
+    n_envs: int = 2,
+    vec_env: str = "dummy",
+    reward: dict[str, float] | None = None,
+):
     """``n_envs`` training envs in a DummyVecEnv (``vec_env="dummy"``) or SubprocVecEnv."""
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    factories = [_EnvFactory(scenario, run_seed, i) for i in range(int(n_envs))]
+    from intent_decision.scenarios.config import check_reward_overrides
+
+    reward = check_reward_overrides(reward or {})
+    factories = [_EnvFactory(scenario, run_seed, i, reward) for i in range(int(n_envs))]
     if vec_env == "dummy":
         return DummyVecEnv(factories)
     if vec_env == "subproc":
@@ -286,11 +301,12 @@ def build_model(method: str, scenario: str, seed: int, config: dict[str, Any]):
     params = dict(config)
     n_envs = int(params.pop("n_envs", 2))
     vec_env = str(params.pop("vec_env", "dummy"))
+    reward = dict(params.pop("reward", {}) or {})
     net_arch = params.pop("net_arch", None)
     policy_kwargs = dict(params.pop("policy_kwargs", {}) or {})
     if net_arch is not None:
         policy_kwargs["net_arch"] = list(net_arch)
-    env = make_vec_env(scenario, seed, n_envs=n_envs, vec_env=vec_env)
+    env = make_vec_env(scenario, seed, n_envs=n_envs, vec_env=vec_env, reward=reward)
     return _algorithm(method)(
         "MlpPolicy",
         env,

@@ -1,7 +1,8 @@
 """``train`` and ``plot`` sub-commands of ``intent-decision``.
 
 ``train --scenario S --timesteps N --seed K [--config file.yaml] [--method M]
-[--run-dir DIR] [--no-intention] [--decode-at-inference] [--resume]``: ``ours`` and
+[--run-dir DIR] [--no-intention] [--decode-at-inference] [--resume]
+[--reward WEIGHT=VALUE ...]``: ``ours`` and
 ``ppo_ablation`` run :class:`~intent_decision.learning.joint_ppo.JointPPO`; ``sb3_dqn``,
 ``sb3_a2c``, ``sb3_ppo`` dispatch to
 ``intent_decision.learning.baselines.train_baseline(method, scenario, timesteps, seed,
@@ -22,8 +23,22 @@ def default_run_dir(scenario: str, method: str, seed: int) -> Path:
     return Path("runs") / scenario / f"{method}_s{seed}"
 
 
+def parse_reward_overrides(items: list[str]) -> dict[str, float]:
+    """``["w_col=-20", ...]`` -> ``{"w_col": -20.0}`` (checked against the reward fields)."""
+    from intent_decision.scenarios.config import check_reward_overrides
+
+    pairs = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"--reward expects WEIGHT=VALUE, got {item!r}")
+        pairs[key.strip()] = value.strip()
+    return check_reward_overrides(pairs)
+
+
 def _train(args: argparse.Namespace) -> int:
     method = "ppo_ablation" if args.no_intention and args.method == "ours" else args.method
+    reward = parse_reward_overrides(args.reward)
     if args.no_intention and method not in OUR_METHODS:
         raise ValueError("--no-intention only applies to --method ours")
     run_dir = (
@@ -34,7 +49,14 @@ def _train(args: argparse.Namespace) -> int:
             raise ValueError(f"--resume/--config/--decode-at-inference do not apply to {method}")
         from intent_decision.learning.baselines import train_baseline
 
-        path = train_baseline(method, args.scenario, args.timesteps, args.seed, run_dir)
+        path = train_baseline(
+            method,
+            args.scenario,
+            args.timesteps,
+            args.seed,
+            run_dir,
+            config={"reward": reward} if reward else None,
+        )
         print(f"saved {path}")
         return 0
     from intent_decision.learning.config import load_config
@@ -48,6 +70,8 @@ def _train(args: argparse.Namespace) -> int:
     }
     if args.decode_at_inference:
         overrides["decode_at_inference"] = True
+    if reward:
+        overrides["reward"] = reward
     config = load_config(args.config, overrides)
     from intent_decision.scenarios import get_scenario
 
@@ -95,6 +119,15 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--resume", action="store_true", help="continue from run-dir/checkpoints/latest.pt"
+    )
+    p.add_argument(
+        "--reward",
+        action="append",
+        default=[],
+        metavar="WEIGHT=VALUE",
+        help="training-only override of a scenario reward weight, e.g. --reward w_col=-20 "
+        "(repeatable; w_rel, w_right, w_col, col_speed_gain, w_lc, w_speed, w_overspeed, "
+        "w_offroad, w_timeout). Evaluation metrics do not use the reward.",
     )
     p.set_defaults(func=_train)
 

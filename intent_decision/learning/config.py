@@ -101,6 +101,10 @@ class JointPPOConfig:
     """Per-vehicle encoder / ego-attention width of actor and critic."""
     policy_heads: int = 4
     """Ego-attention heads of actor and critic."""
+    reward: dict[str, float] = dataclasses.field(default_factory=dict)
+    """Training-only overrides of the scenario's reward weights, e.g. ``{w_col: -20}``
+    (keys from :data:`~intent_decision.scenarios.config.REWARD_FIELDS`; evaluation metrics
+    do not use the reward). Empty: the scenario's own weights."""
     decode_at_inference: bool = False
     """Saved in the checkpoint: the evaluation policy also decodes trajectories (display)."""
     # --- logging / checkpoints ---
@@ -116,6 +120,9 @@ class JointPPOConfig:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         self.spectral_config().validate()
+        from intent_decision.scenarios.config import check_reward_overrides
+
+        self.reward = check_reward_overrides(self.reward)
 
     @property
     def use_intentions(self) -> bool:

@@ -143,7 +143,7 @@ class JointPPO:
         n_svs, dt, sm = _scenario_info(config.scenario)
         self.state_matrix_config = sm
         self.env_factory = env_factory or scenario_env_factory(
-            config.scenario, **(env_overrides or {})
+            config.scenario, **config.reward, **(env_overrides or {})
         )
         self.resume = resume
         self.tensorboard = tensorboard

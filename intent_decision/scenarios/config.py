@@ -216,6 +216,37 @@ SCENARIOS: dict[str, ScenarioConfig] = {
 """The four scenarios of the paper, by name."""
 
 
+REWARD_FIELDS: tuple[str, ...] = (
+    "w_rel",
+    "w_right",
+    "w_col",
+    "col_speed_gain",
+    "w_lc",
+    "w_speed",
+    "w_overspeed",
+    "w_offroad",
+    "w_timeout",
+)
+"""The reward weights of :class:`ScenarioConfig` a training run may override (the
+success / efficiency / safety metrics do not depend on them)."""
+
+
+def check_reward_overrides(overrides: dict[str, Any]) -> dict[str, float]:
+    """``overrides`` as ``{field: float}``; :raises ValueError: for a key that is not one
+    of :data:`REWARD_FIELDS` or a value that is not a number."""
+    out = {}
+    for key, value in (overrides or {}).items():
+        if key not in REWARD_FIELDS:
+            raise ValueError(
+                f"unknown reward weight {key!r}; valid ones: {', '.join(REWARD_FIELDS)}"
+            )
+        try:
+            out[key] = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"reward weight {key} must be a number, got {value!r}") from None
+    return out
+
+
 def scenario_names() -> list[str]:
     """Names of the registered scenarios, in the paper's order."""
     return list(SCENARIOS)
