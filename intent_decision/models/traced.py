@@ -147,14 +147,29 @@ def _trace(module: nn.Module, example: tuple[torch.Tensor, ...]) -> Callable:
 class TracedGraphs:
     """Traced inference graphs of ``model`` for ``rows`` SVs per call and ``batch`` states.
 
+    Each graph is traced on first use (a few hundred ms) or ahead of time with
+    :meth:`prepare` (the ROS nodes do it in ``on_configure``, so no message waits for it).
+
     :param model: the model whose parameters the graphs use (shared, not copied).
     :param rows: K, histories per predictor call (N for one ego, ``E·N`` for E envs).
     :param batch: B, state matrices per actor call.
     """
 
+    NAMES: tuple[str, ...] = (
+        "predictor",
+        "decoder",
+        "actor",
+        "actor_critic",
+        "decide",
+        "decide_and_decode",
+    )
+
     def __init__(self, model: IntentModel, rows: int, batch: int = 1) -> None:
-        cfg = model.config
         self.model, self.rows, self.batch = model, int(rows), int(batch)
+        self._graphs: dict[str, Callable] = {}
+
+    def _examples(self, name: str) -> tuple[nn.Module, tuple[torch.Tensor, ...]]:
+        cfg = self.model.config
         H, N, D = cfg.horizon, cfg.n_svs, cfg.intention_dim
         hist = torch.zeros(self.rows, H, 6)
         hist[..., 5] = 1.0
@@ -162,31 +177,47 @@ class TracedGraphs:
         p = torch.zeros(self.batch, N, D)
         state = torch.zeros(self.batch, 1 + N, STATE_DIM)
         state[..., 0] = 1.0
-        self._predictor = _trace(_Predictor(model), (hist, mask))
-        self._decoder = _trace(
-            _Decoder(model), (torch.zeros(self.rows, D), torch.zeros(self.rows, 2))
-        )
-        self._actor = _trace(_Actor(model), (state, p))
-        self._decide = self._decide_decode = None
-        if self.rows == N and self.batch == 1:
-            self._decide = _trace(_Decide(model), (hist, mask, state))
-            self._decide_decode = _trace(_DecideDecode(model), (hist, mask, state))
-        self._actor_critic = _trace(_ActorCritic(model), (state, p))
+        return {
+            "predictor": (_Predictor, (hist, mask)),
+            "decoder": (_Decoder, (torch.zeros(self.rows, D), torch.zeros(self.rows, 2))),
+            "actor": (_Actor, (state, p)),
+            "actor_critic": (_ActorCritic, (state, p)),
+            "decide": (_Decide, (hist, mask, state)),
+            "decide_and_decode": (_DecideDecode, (hist, mask, state)),
+        }[name]
+
+    def _graph(self, name: str) -> Callable:
+        graph = self._graphs.get(name)
+        if graph is None:
+            cls, example = self._examples(name)
+            graph = self._graphs[name] = _trace(cls(self.model), example)
+        return graph
+
+    def prepare(self, *names: str) -> None:
+        """Trace the named graphs now (all of :attr:`NAMES` without arguments)."""
+        for name in names or self.NAMES:
+            if name not in self.NAMES:
+                raise ValueError(f"unknown graph {name!r}; valid: {', '.join(self.NAMES)}")
+            self._graph(name)
+
+    @property
+    def _fused_ok(self) -> bool:
+        return self.rows == self.model.config.n_svs and self.batch == 1
 
     def predictor(
         self, hist: torch.Tensor, mask: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(P (K, D), ref (K, 2))`` of histories ``(K, H, 6)`` with masks ``(K, H)``."""
         if hist.shape[0] == self.rows:
-            return self._predictor(hist, mask)
+            return self._graph("predictor")(hist, mask)
         return self.model.predictor.from_history(hist, mask)
 
     def decide(
         self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(P (N, D), logits (1, 5))`` of one ego's SV histories and state matrix."""
-        if self._decide is not None and hist.shape[0] == self.rows:
-            return self._decide(hist, mask, state)
+        if self._fused_ok and hist.shape[0] == self.rows:
+            return self._graph("decide")(hist, mask, state)
         p, _ = self.predictor(hist, mask)
         present = state[0, 1:, :1] > 0.5
         return p, self.actor(state, torch.where(present, p, 0.0)[None])
@@ -195,8 +226,8 @@ class TracedGraphs:
         self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """:meth:`decide` plus the decoded future ``x, y`` ``(N, H, 2)`` of every row."""
-        if self._decide_decode is not None and hist.shape[0] == self.rows:
-            return self._decide_decode(hist, mask, state)
+        if self._fused_ok and hist.shape[0] == self.rows:
+            return self._graph("decide_and_decode")(hist, mask, state)
         p, ref = self.predictor(hist, mask)
         present = state[0, 1:, :1] > 0.5
         return p, self.actor(state, torch.where(present, p, 0.0)[None]), self.decode_xy(p, ref)
@@ -204,13 +235,13 @@ class TracedGraphs:
     def decode_xy(self, p: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         """Predicted world-frame future ``x, y`` ``(K, H, 2)``."""
         if p.shape[0] == self.rows:
-            return self._decoder(p, ref)
+            return self._graph("decoder")(p, ref)
         return denormalize_future(self.model.decoder(p), ref, self.model.config.spectral)[..., :2]
 
     def actor(self, state: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         """Maneuver logits ``(B, 5)``."""
         if state.shape[0] == self.batch and p.shape[0] == self.batch:
-            return self._actor(state, p)
+            return self._graph("actor")(state, p)
         return self.model.logits(state, p)
 
     def actor_critic(
@@ -218,5 +249,5 @@ class TracedGraphs:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(logits (B, 5), value (B,))``."""
         if state.shape[0] == self.batch and p.shape[0] == self.batch:
-            return self._actor_critic(state, p)
+            return self._graph("actor_critic")(state, p)
         return self.model.logits_and_value(state, p)

@@ -163,13 +163,16 @@ def accept_states(msg, monotonic, drops):
     return states
 
 
-def finish_agent_configure(node, description: str) -> None:
+def finish_agent_configure(node, description: str, graphs: tuple[str, ...] = ()) -> None:
     """End of ``on_configure`` of the predictor and the planner (model just loaded).
 
-    Serves ``~/reload`` in its own callback group (answered while a decision runs), names
-    the running weights on /diagnostics, logs ``configured: <description>`` and freezes
-    the objects allocated so far out of the garbage collector's reach.
+    Traces the inference ``graphs`` the node runs (so the first message does not wait for
+    it), serves ``~/reload`` in its own callback group (answered while a decision runs),
+    names the running weights on /diagnostics, logs ``configured: <description>`` and
+    freezes the objects allocated so far out of the garbage collector's reach.
     """
+    if graphs:
+        node.agent.graphs.prepare(*graphs)
     from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
     from std_srvs.srv import Trigger
 

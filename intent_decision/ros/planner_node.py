@@ -102,7 +102,7 @@ class PlannerNode(LifecycleNode):
             clock=Clock(clock_type=ClockType.STEADY_TIME),
             autostart=False,
         )
-        finish_agent_configure(self, self.checkpoint)
+        finish_agent_configure(self, self.checkpoint, graphs=("actor",))
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:

@@ -81,7 +81,9 @@ class PredictorNode(LifecycleNode):
             )
         )
         finish_agent_configure(
-            self, f"{self.checkpoint} (H={self.agent.horizon}, D={self.agent.intention_dim})"
+            self,
+            f"{self.checkpoint} (H={self.agent.horizon}, D={self.agent.intention_dim})",
+            graphs=("predictor",),
         )
         return TransitionCallbackReturn.SUCCESS
 
