@@ -57,9 +57,9 @@ reproduce:
   # runs behind the shipped results/table2.md (results/training_runs.md lists them).
   # seeds trained per method (each seed is one run; Table II aggregates over them)
   seeds:
-    ours: [1, 2]
+    ours: [1, 2, 3]
     ppo_ablation: [1]
-    sb3_ppo: [1, 2]
+    sb3_ppo: [1, 2, 3]
     sb3_dqn: [1]
     sb3_a2c: [1]
   # environment steps per run, per scenario (the same for every method of a scenario)
