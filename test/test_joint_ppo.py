@@ -323,3 +323,34 @@ def test_reward_overrides_reach_the_training_envs(tmp_path):
     venv.close()
     with pytest.raises(ValueError, match="unknown reward weight"):
         JointPPOConfig(reward={"speed": 1.0})
+
+
+def _broken_env_factory():
+    raise RuntimeError("no road network")
+
+
+def test_env_workers_step_independently_and_report_errors():
+    """Subprocess envs match in-process ones step for step (same seeds, same actions), and
+    an env that fails in its subprocess raises in the learner with the env's error."""
+    from intent_decision.learning.workers import EnvWorkers
+
+    factory = scenario_env_factory("straight_road", duration=2.0)
+    sub, local = EnvWorkers(factory, 2), EnvWorkers(factory, 2, asynchronous=False)
+    try:
+        for workers in (sub, local):
+            for e in range(2):
+                workers.reset(e, TRAIN_SEED_BASE + e)
+        for action in (1, 3, 0, 4):
+            for e in (1, 0):  # any order: each env has its own pipe
+                sub.step_async(e, action)
+                local.step_async(e, action)
+            for e in (0, 1):
+                a, b = sub.step_wait(e), local.step_wait(e)
+                assert np.array_equal(a[0], b[0]) and a[1:] == b[1:]
+    finally:
+        sub.close()
+        local.close()
+    with pytest.raises(RuntimeError, match="no road network"):
+        EnvWorkers(_broken_env_factory, 1)
+    with pytest.raises(RuntimeError, match="no road network"):
+        EnvWorkers(_broken_env_factory, 2, asynchronous=True)
