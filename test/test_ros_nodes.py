@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 import pytest
+from ros_helpers import wait_for
 
 os.environ["ROS_DOMAIN_ID"] = "61"
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -67,15 +68,6 @@ class Probe:
 
     def _on_diag(self, msg):
         self.diag.update(c.diagnostics_counts(msg))
-
-
-def wait_for(pred, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return False
 
 
 @pytest.fixture(scope="module")

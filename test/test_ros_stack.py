@@ -13,6 +13,7 @@ import shutil
 import threading
 
 import pytest
+from ros_helpers import wait_for
 
 os.environ["ROS_DOMAIN_ID"] = "62"
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -228,16 +229,17 @@ def test_trainer_updates_from_stack_bag_and_nodes_reload(closed_loop, tmp_path):
             n.trigger_configure()
             n.trigger_activate()
         crc0 = weights_checksum(load_checkpoint(ckpt, SCENARIO).model)
-        assert _wait(
+        assert wait_for(
             lambda: all(
                 diag.get(f"{n}: contracts", {}).get("weights_crc32") == crc0
                 for n in ("predictor", "planner")
-            )
+            ),
+            15.0,
         ), diag
         trainer.trigger_configure()
         trainer.trigger_activate()  # ingests the bag -> batch full -> update thread
         new = tmp_path / "trainer" / "update_0.pt"
-        assert _wait(lambda: trainer.drops.extra.get("reload/planner"), 120.0), diag
+        assert wait_for(lambda: trainer.drops.extra.get("reload/planner"), 120.0), diag
         assert trainer.updates == 1 and new.is_file()
         assert len(trainer.transitions) == n_transitions - batch
         crc1 = weights_checksum(load_checkpoint(new, SCENARIO).model)
@@ -247,11 +249,12 @@ def test_trainer_updates_from_stack_bag_and_nodes_reload(closed_loop, tmp_path):
             assert trainer.drops.extra[f"reload/{name}"] == (
                 f"reloaded {new} (weights crc32 {crc1})"
             )
-        assert _wait(
+        assert wait_for(
             lambda: all(
                 diag.get(f"{n}: contracts", {}).get("weights_crc32") == crc1
                 for n in ("predictor", "planner")
-            )
+            ),
+            15.0,
         ), diag
         assert weights_checksum(pred.agent.model) == weights_checksum(plan.agent.model) == crc1
         assert diag["trainer: contracts"]["last_checkpoint"] == str(new)
@@ -260,17 +263,6 @@ def test_trainer_updates_from_stack_bag_and_nodes_reload(closed_loop, tmp_path):
         for n in nodes:
             n.destroy_node()
         rclpy.try_shutdown()
-
-
-def _wait(pred, timeout=15.0):
-    import time
-
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 def test_bridge_deadline_falls_back_to_idle():

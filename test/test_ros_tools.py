@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ros_helpers import wait_for
 
 os.environ["ROS_DOMAIN_ID"] = "66"
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -90,15 +91,6 @@ def ros_node():
     rclpy.try_shutdown()
 
 
-def _wait(pred, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return False
-
-
 def test_record_cli_writes_complete_bag(ros_node, tmp_path):
     out = tmp_path / "rec"
     pub_states = ros_node.create_publisher(PointCloud2, c.TOPIC_STATES, c.QOS_RELIABLE)
@@ -111,7 +103,7 @@ def test_record_cli_writes_complete_bag(ros_node, tmp_path):
         text=True,
     )
     try:
-        assert _wait(
+        assert wait_for(
             lambda: (
                 pub_states.get_subscription_count() >= 1
                 and pub_events.get_subscription_count() >= 1
@@ -166,7 +158,7 @@ def test_replay_republish_keeps_relative_timing(ros_node, tmp_path):
     )
     assert res.returncode == 0, res.stdout + res.stderr
     assert f"republished {len(offsets_ms)} messages" in res.stdout
-    assert _wait(lambda: len(arrivals) == len(offsets_ms), 5.0), sorted(arrivals)
+    assert wait_for(lambda: len(arrivals) == len(offsets_ms), 5.0), sorted(arrivals)
     got = np.array([arrivals[i] - arrivals[0] for i in range(len(offsets_ms))]) * 1e3
     want = np.array(offsets_ms, dtype=float)
     assert np.all(np.diff(got) >= -1.0), got  # order kept

@@ -37,10 +37,11 @@ class JointPPOConfig:
     seed: int = 0
     """Run seed: torch / numpy / python RNGs and the training episode seeds."""
     torch_threads: int = 1
-    """``torch.set_num_threads`` of the learner during updates (0: all cores). Collection
-    always uses 1 thread (the env subprocesses need the other cores); on the shared
-    2-core machine 2 update threads were 12x *slower* (oversubscription), hence 1.
-    Checkpoints always record 1 thread for inference."""
+    """``torch.set_num_threads`` of the learner during updates (0: all cores, split between
+    the predictor's and the policy's update threads). Collection always uses 1 thread
+    (the env subprocesses need the other cores); on the shared 2-core machine 2 intra-op
+    threads were 12x *slower* (oversubscription), hence 1 per update thread. Checkpoints
+    always record 1 thread for inference."""
     # --- rollout ---
     n_envs: int = 2
     """Parallel environments (``gymnasium.vector.AsyncVectorEnv`` subprocesses)."""
