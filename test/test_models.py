@@ -387,3 +387,21 @@ def test_traced_prediction_loss_gradients_equal_eager():
     for a, b, c, d in zip(*grads, strict=True):
         for traced in (a, c, d):  # TorchScript's autodiff: equal up to float32 rounding
             torch.testing.assert_close(traced, b, rtol=1e-4, atol=1e-6)
+
+
+def test_decoder_composed_path_matches_istft_for_many_vehicles():
+    """For large batches the decoder composes its last layer with the ISTFT matrix; output
+    and gradients equal those of spectrogram -> torch.istft (float32 rounding)."""
+    from intent_decision.features.spectral import istft
+
+    model = _model(ModelConfig(), seed=9)
+    d = model.decoder
+    for K in (8, 300):  # spectrogram path, composed path
+        p = torch.randn(K, 16, requires_grad=True)
+        out = d(p)
+        ref = istft(d.spectrogram(p), d.spectral, d.window)
+        torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-5)
+        g = torch.autograd.grad(out.square().sum(), [d.mlp[2].weight, d.mlp[2].bias, p])
+        g_ref = torch.autograd.grad(ref.square().sum(), [d.mlp[2].weight, d.mlp[2].bias, p])
+        for a, b in zip(g, g_ref, strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)

@@ -207,12 +207,24 @@ class TrajectoryDecoder(nn.Module):
         return real_to_spectrogram(self.mlp(intentions).reshape(-1, *self.shape))
 
     def forward(self, intentions: torch.Tensor) -> torch.Tensor:
-        if intentions.shape[0] == 0:
+        K = intentions.shape[0]
+        if K == 0:
             return intentions.new_zeros(0, self.spectral.horizon, N_KIN)
         m = self.mlp
-        h = F.gelu(F.linear(intentions, m[0].weight, m[0].bias))
-        spec = F.linear(h, m[2].weight, m[2].bias).reshape(-1, N_KIN, self.istft_matrix.shape[0])
-        return (spec @ self.istft_matrix).transpose(-1, -2)  # == istft(spectrogram(P))
+        B = self.istft_matrix  # (Q = Ω·M·2, H)
+        h = F.gelu(F.linear(intentions, m[0].weight, m[0].bias))  # (K, hidden)
+        if K * B.shape[0] <= h.shape[1] * B.shape[1] * 4:
+            # few vehicles (inference): spectrogram, then ISTFT
+            spec = F.linear(h, m[2].weight, m[2].bias).reshape(K, N_KIN, B.shape[0])
+            return (spec @ B).transpose(-1, -2)  # == istft(spectrogram(P))
+        # many vehicles (training): the last layer and the ISTFT are both linear, so
+        # (h Wᵀ + b) B = h (Wᵀ B) + b B; composing them first costs F·Q·hidden·H once
+        # instead of K·F·Q·(hidden + H) (same function and gradients, float32 rounding)
+        hid = h.shape[1]
+        w = m[2].weight.reshape(N_KIN, B.shape[0], hid).transpose(1, 2) @ B  # (F, hid, H)
+        b = m[2].bias.reshape(N_KIN, B.shape[0]) @ B  # (F, H)
+        out = h @ w.transpose(0, 1).reshape(hid, -1) + b.reshape(-1)  # (K, F·H)
+        return out.reshape(K, N_KIN, -1).transpose(-1, -2)
 
 
 def prediction_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
