@@ -92,8 +92,12 @@ class EnvWorkers:
             child.close()
             self._conns.append(parent)
             self._procs.append(proc)
-        for e in range(self.num_envs):
-            self._receive(e)
+        try:
+            for e in range(self.num_envs):
+                self._receive(e)  # each env built (or its error reported)
+        except BaseException:
+            self.close()
+            raise
 
     def _receive(self, e: int) -> Any:
         try:
