@@ -17,6 +17,9 @@ from_history`);
 * ``actor(state (B, 1+N, 7), P (B, N, D)) -> logits (B, 5)`` and
   ``actor_critic(...) -> (logits, value (B,))``.
 
+:class:`PredictionLossGraph` does the same for the predictor's training loss ``L_pred``
+(differentiable; joint PPO runs it in a thread beside the policy update).
+
 The traces are *not* frozen: they hold the model's own parameter tensors, so an in-place
 weight update (``load_state_dict``, an optimizer step) is seen by the next call without
 re-tracing. A graph is specialised to the row counts it was traced with; a call with
