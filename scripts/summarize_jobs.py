@@ -31,11 +31,12 @@ def main(log: str = "runs/logs/jobs.log", out: str = "results/training_runs.md")
         "two runs at a time on the 2-core machine, so wall times include sharing the CPU). "
         "A2C/PPO and our learner round the budget up to whole rollouts of 2048 steps.",
         "",
-        "Seeds 1-2 (and DQN/A2C/ablation) were trained in session 1, seed 3 of `ours` and "
-        "`sb3_ppo` in session 2, with the code of commit 81f3d22 (the training code before "
-        "the pipelined collector and the threaded predictor update). During the seed-3 runs "
-        "the machine was also used for development and, for a few minutes, the runs were "
-        "paused (SIGSTOP) for quiet benchmarks: their wall times are upper bounds.",
+        "Seeds 1-2 of `ours` and `sb3_ppo` and seed 1 of the others were trained in session "
+        "1; seed 3 of `ours` and `sb3_ppo` in session 2 with the same code (commit 81f3d22, "
+        "before the pipelined collector and the threaded predictor update; the machine was "
+        "also used for development and the runs were paused with SIGSTOP for a few minutes "
+        "of quiet benchmarks, so their wall times are upper bounds); seeds 2-3 of "
+        "`ppo_ablation` at the end of session 2 with the current code.",
         "",
         "| scenario | method | seed | env steps | wall time [min] |",
         "|---|---|---|---|---|",
