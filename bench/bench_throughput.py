@@ -3,7 +3,9 @@
 Both learners use Table I settings (2 envs in subprocesses, 1024 steps per env per
 rollout, minibatch 64, 10 epochs, lr 5e-4) and train for the same number of steps
 (default 4096 = 2 rollouts each); the wall time includes env start-up, collection and
-updates. Prints both figures and ``ours / sb3`` (target >= 0.9). The machine is shared:
+updates. Prints both figures and ``ours / sb3`` (target >= 0.9), and our learner's
+collection and update time per rollout (``--method ppo_ablation``: the same without the
+predictor). The machine is shared:
 run the two back to back (as here) and compare only within one invocation.
 
 Usage: ``python bench/bench_throughput.py [--scenario straight_road] [--steps 4096]
@@ -35,8 +37,19 @@ def ours_sps(
         pred_max_svs=pred_max_svs,
     )
     t0 = time.perf_counter()
-    JointPPO(cfg, run_dir, tensorboard=False).train()
-    return steps / (time.perf_counter() - t0)
+    learner = JointPPO(cfg, run_dir, tensorboard=False)
+    learner.train()
+    sps = steps / (time.perf_counter() - t0)
+    collect = [h["perf/collect_s"] for h in learner.history]
+    update = [h["perf/update_s"] for h in learner.history]
+    print(
+        f"  {method} per {cfg.rollout_size}-step rollout: collect "
+        + ", ".join(f"{c:.2f}" for c in collect)
+        + " s; update "
+        + ", ".join(f"{u:.2f}" for u in update)
+        + " s"
+    )
+    return sps
 
 
 def sb3_sps(scenario: str, steps: int) -> float:

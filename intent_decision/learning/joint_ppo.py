@@ -368,13 +368,16 @@ class JointPPO:
             while self.global_step < cfg.total_timesteps:
                 torch.set_num_threads(1)  # the envs use the other core(s) while collecting
                 self.model.eval()
+                t_collect = time.perf_counter()
                 buf, episodes = collector.collect(cfg.n_steps)
+                t_update = time.perf_counter()
                 self.seeds_used = list(collector.seeds_used)
                 self.global_step += cfg.n_steps * cfg.n_envs
                 buf.finalize(cfg.gamma, cfg.gae_lambda)
                 torch.set_num_threads(update_threads)
                 self.model.train()
                 losses = self.update(buf)
+                t_done = time.perf_counter()
                 self.n_updates += 1
                 self.n_episodes += len(episodes)
                 recent = (recent + episodes)[-20:]
@@ -383,6 +386,9 @@ class JointPPO:
                     "time": elapsed,
                     "charts/episodes": self.n_episodes,
                     "charts/sps": (self.global_step - start_step) / max(elapsed, 1e-9),
+                    # TensorBoard only (not CSV columns): where this iteration's time went
+                    "perf/collect_s": t_update - t_collect,
+                    "perf/update_s": t_done - t_update,
                     **losses,
                 }
                 if episodes:
