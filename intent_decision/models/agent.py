@@ -160,16 +160,6 @@ class IntentAgent:
             return np.zeros((0, self.horizon, 2), dtype=np.float32)
         return self._decode(*self._predict(hist, mask))
 
-    def predict_and_decode(
-        self, hist: np.ndarray, mask: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """``(intentions (K, D), trajectories (K, H, 2))`` with one predictor pass."""
-        hist, mask = self._check_hist(hist, mask)
-        if hist.shape[0] == 0:
-            return self.predict_intentions(hist, mask), self.decode_trajectories(hist, mask)
-        p, ref = self._predict(hist, mask)
-        return p.numpy().astype(np.float32, copy=False), self._decode(p, ref)
-
     def intentions_for_table(self, buffer: TrajectoryBuffer, table: np.ndarray) -> np.ndarray:
         """Intentions ``(N, D)`` of table rows 1..N from ``buffer`` (zeros for padding rows).
 

@@ -47,29 +47,6 @@ class _Predictor(nn.Module):
         return self.predictor.from_history(hist, mask)
 
 
-class _Decide(nn.Module):
-    def __init__(self, model: IntentModel) -> None:
-        super().__init__()
-        self.predictor = model.predictor
-        self.actor = model.actor
-
-    def forward(self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor):
-        p, _ = self.predictor.from_history(hist, mask)
-        present = state[0, 1:, :1] > 0.5  # rows 1..N: padding rows get P = 0
-        return p, self.actor(state, torch.where(present, p, 0.0)[None])
-
-
-class _DecideDecode(_Decide):
-    def __init__(self, model: IntentModel) -> None:
-        super().__init__(model)
-        self.decode = _Decoder(model)
-
-    def forward(self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor):
-        p, ref = self.predictor.from_history(hist, mask)
-        present = state[0, 1:, :1] > 0.5
-        return p, self.actor(state, torch.where(present, p, 0.0)[None]), self.decode(p, ref)
-
-
 class _Decoder(nn.Module):
     def __init__(self, model: IntentModel) -> None:
         super().__init__()
@@ -96,6 +73,22 @@ class _ActorCritic(nn.Module):
 
     def forward(self, state: torch.Tensor, p: torch.Tensor):
         return self.model.logits_and_value(state, p)
+
+
+class _Decide(nn.Module):
+    def __init__(self, model: IntentModel, decode: bool = False) -> None:
+        super().__init__()
+        self.predictor = model.predictor
+        self.actor = model.actor
+        self.decode = _Decoder(model) if decode else None
+
+    def forward(self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor):
+        p, ref = self.predictor.from_history(hist, mask)
+        present = state[0, 1:, :1] > 0.5  # rows 1..N: padding rows get P = 0
+        logits = self.actor(state, torch.where(present, p, 0.0)[None])
+        if self.decode is None:
+            return p, logits
+        return p, logits, self.decode(p, ref)
 
 
 class _PredictionLoss(nn.Module):
@@ -170,8 +163,9 @@ class TracedGraphs:
     def __init__(self, model: IntentModel, rows: int, batch: int = 1) -> None:
         self.model, self.rows, self.batch = model, int(rows), int(batch)
         self._graphs: dict[str, Callable] = {}
+        self._eager: dict[str, nn.Module] = {}
 
-    def _examples(self, name: str) -> tuple[nn.Module, tuple[torch.Tensor, ...]]:
+    def _examples(self, name: str) -> tuple[Callable[[], nn.Module], tuple[torch.Tensor, ...]]:
         cfg = self.model.config
         H, N, D = cfg.horizon, cfg.n_svs, cfg.intention_dim
         hist = torch.zeros(self.rows, H, 6)
@@ -180,21 +174,35 @@ class TracedGraphs:
         p = torch.zeros(self.batch, N, D)
         state = torch.zeros(self.batch, 1 + N, STATE_DIM)
         state[..., 0] = 1.0
+        m = self.model
         return {
-            "predictor": (_Predictor, (hist, mask)),
-            "decoder": (_Decoder, (torch.zeros(self.rows, D), torch.zeros(self.rows, 2))),
-            "actor": (_Actor, (state, p)),
-            "actor_critic": (_ActorCritic, (state, p)),
-            "decide": (_Decide, (hist, mask, state)),
-            "decide_and_decode": (_DecideDecode, (hist, mask, state)),
+            "predictor": (lambda: _Predictor(m), (hist, mask)),
+            "decoder": (
+                lambda: _Decoder(m),
+                (torch.zeros(self.rows, D), torch.zeros(self.rows, 2)),
+            ),
+            "actor": (lambda: _Actor(m), (state, p)),
+            "actor_critic": (lambda: _ActorCritic(m), (state, p)),
+            "decide": (lambda: _Decide(m), (hist, mask, state)),
+            "decide_and_decode": (lambda: _Decide(m, decode=True), (hist, mask, state)),
         }[name]
 
     def _graph(self, name: str) -> Callable:
         graph = self._graphs.get(name)
         if graph is None:
-            cls, example = self._examples(name)
-            graph = self._graphs[name] = _trace(cls(self.model), example)
+            make, example = self._examples(name)
+            graph = self._graphs[name] = _trace(make(), example)
         return graph
+
+    def _run(self, name: str, traced_shape: bool, *args: torch.Tensor):
+        """The traced graph ``name`` if the inputs have its shapes, else the same module
+        run eagerly (same math, same weights)."""
+        if traced_shape:
+            return self._graph(name)(*args)
+        module = self._eager.get(name)
+        if module is None:
+            module = self._eager[name] = self._examples(name)[0]()
+        return module(*args)
 
     def prepare(self, *names: str) -> None:
         """Trace the named graphs now (all of :attr:`NAMES` without arguments)."""
@@ -203,54 +211,40 @@ class TracedGraphs:
                 raise ValueError(f"unknown graph {name!r}; valid: {', '.join(self.NAMES)}")
             self._graph(name)
 
-    @property
-    def _fused_ok(self) -> bool:
-        return self.rows == self.model.config.n_svs and self.batch == 1
+    def _one_ego(self, hist: torch.Tensor) -> bool:
+        return self.batch == 1 and hist.shape[0] == self.rows == self.model.config.n_svs
+
+    def _batch(self, state: torch.Tensor, p: torch.Tensor) -> bool:
+        return state.shape[0] == p.shape[0] == self.batch
 
     def predictor(
         self, hist: torch.Tensor, mask: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(P (K, D), ref (K, 2))`` of histories ``(K, H, 6)`` with masks ``(K, H)``."""
-        if hist.shape[0] == self.rows:
-            return self._graph("predictor")(hist, mask)
-        return self.model.predictor.from_history(hist, mask)
+        return self._run("predictor", hist.shape[0] == self.rows, hist, mask)
 
     def decide(
         self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(P (N, D), logits (1, 5))`` of one ego's SV histories and state matrix."""
-        if self._fused_ok and hist.shape[0] == self.rows:
-            return self._graph("decide")(hist, mask, state)
-        p, _ = self.predictor(hist, mask)
-        present = state[0, 1:, :1] > 0.5
-        return p, self.actor(state, torch.where(present, p, 0.0)[None])
+        return self._run("decide", self._one_ego(hist), hist, mask, state)
 
     def decide_and_decode(
         self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """:meth:`decide` plus the decoded future ``x, y`` ``(N, H, 2)`` of every row."""
-        if self._fused_ok and hist.shape[0] == self.rows:
-            return self._graph("decide_and_decode")(hist, mask, state)
-        p, ref = self.predictor(hist, mask)
-        present = state[0, 1:, :1] > 0.5
-        return p, self.actor(state, torch.where(present, p, 0.0)[None]), self.decode_xy(p, ref)
+        return self._run("decide_and_decode", self._one_ego(hist), hist, mask, state)
 
     def decode_xy(self, p: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         """Predicted world-frame future ``x, y`` ``(K, H, 2)``."""
-        if p.shape[0] == self.rows:
-            return self._graph("decoder")(p, ref)
-        return denormalize_future(self.model.decoder(p), ref, self.model.config.spectral)[..., :2]
+        return self._run("decoder", p.shape[0] == self.rows, p, ref)
 
     def actor(self, state: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         """Maneuver logits ``(B, 5)``."""
-        if state.shape[0] == self.batch and p.shape[0] == self.batch:
-            return self._graph("actor")(state, p)
-        return self.model.logits(state, p)
+        return self._run("actor", self._batch(state, p), state, p)
 
     def actor_critic(
         self, state: torch.Tensor, p: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(logits (B, 5), value (B,))``."""
-        if state.shape[0] == self.batch and p.shape[0] == self.batch:
-            return self._graph("actor_critic")(state, p)
-        return self.model.logits_and_value(state, p)
+        return self._run("actor_critic", self._batch(state, p), state, p)
