@@ -21,6 +21,7 @@ norm_adv: true
 target_kl: null
 pred_lr: 0.0005
 pred_max_svs: 256
+pred_subprocess: true
 horizon: 16
 n_fft: 8
 hop_length: 2

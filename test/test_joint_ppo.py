@@ -9,6 +9,11 @@ import torch
 from intent_decision.learning import CSV_COLUMNS, read_metrics
 from intent_decision.learning.config import JointPPOConfig, load_config
 from intent_decision.learning.joint_ppo import JointPPO, ppo_clip_loss
+from intent_decision.learning.predictor_worker import (
+    PredictorJob,
+    PredictorWorker,
+    subprocess_supported,
+)
 from intent_decision.learning.rollout import (
     RolloutCollector,
     compute_gae,
@@ -145,6 +150,8 @@ def test_short_training_run_and_resume(tmp_path):
     assert list((run / "tb").glob("events.out.tfevents.*"))
     assert (run / "checkpoints" / "latest.pt").is_file()
     assert (run / "checkpoints" / "step_512.pt").is_file()
+    latest = torch.load(run / "checkpoints" / "latest.pt", weights_only=False)
+    assert latest["optimizers"]["pred"]["state"]  # fetched from the predictor subprocess
     agent = IntentAgent.load(final, "straight_road")
     assert agent.use_intentions and agent.intention_dim == 8
     # resume: one more rollout, CSV appended, step counter continued
@@ -273,33 +280,75 @@ def test_summed_backward_equals_separate_losses():
         assert torch.equal(a, x.grad)
 
 
-def test_update_threads_deterministic(tmp_path):
-    """The predictor's steps run in a second thread next to the policy's; the result does
-    not depend on the interleaving: two updates from the same state and seed give the
-    same parameters bit for bit, and the predictor and policy both moved."""
-    torch.manual_seed(0)
-    cfg = JointPPOConfig(n_epochs=2, batch_size=16, **SMALL)
-    model = IntentModel(cfg.model_config(8, 0.2)).eval()
+def _small_rollout(model, steps=40):
     from intent_decision.scenarios import get_scenario
 
     envs = make_env_workers(scenario_env_factory("straight_road", duration=2.0), 1, False)
     col = RolloutCollector(envs, model, get_scenario("straight_road").state_matrix, run_seed=4)
-    buf, _ = col.collect(40)
+    buf, _ = col.collect(steps)
     envs.close()
     buf.finalize(0.99, 0.95)
+    return buf
+
+
+@pytest.mark.skipif(not subprocess_supported(), reason="the predictor subprocess needs fork")
+def test_update_with_predictor_subprocess_equals_inline(tmp_path):
+    """The predictor's steps give the same parameters bit for bit whether they run in the
+    learner's process after the policy's or in the subprocess beside them; predictor and
+    policy both moved; the subprocess's Adam state comes back for checkpoints."""
+    torch.manual_seed(0)
+    cfg = JointPPOConfig(n_epochs=2, batch_size=16, **SMALL)
+    model = IntentModel(cfg.model_config(8, 0.2)).eval()
+    buf = _small_rollout(model)
     init = {k: v.clone() for k, v in model.state_dict().items()}
-    results = []
-    for run in range(2):
-        learner = JointPPO(cfg, tmp_path / f"run{run}", tensorboard=False)
+    results, pred_losses = [], []
+    for run in ("inline", "subprocess"):
+        learner = JointPPO(cfg, tmp_path / run, tensorboard=False)
         learner.model.load_state_dict(init)
-        torch.manual_seed(123)
-        losses = learner.update(buf)
+        if run == "subprocess":
+            learner._pred_worker = PredictorWorker(learner.model, learner.pred_opt)
+        try:
+            torch.manual_seed(123)
+            losses = learner.update(buf)
+            opt_state = learner._optimizers()["pred"]
+        finally:
+            if learner._pred_worker is not None:
+                learner._pred_worker.close()
         assert losses["losses/pred"] > 0 and "losses/approx_kl" in losses
+        assert opt_state["state"], "the predictor's Adam state is empty"
+        pred_losses.append(losses["losses/pred"])
         results.append({k: v.clone() for k, v in learner.model.state_dict().items()})
+    assert pred_losses[0] == pred_losses[1]
     for k, v in results[0].items():
         assert torch.equal(v, results[1][k]), k
     moved = {k.split(".")[0] for k, v in results[0].items() if not torch.equal(v, init[k])}
     assert {"predictor", "decoder", "actor", "critic"} <= moved
+
+
+@pytest.mark.skipif(not subprocess_supported(), reason="the predictor subprocess needs fork")
+def test_predictor_subprocess_reports_errors():
+    cfg = JointPPOConfig(**SMALL)
+    model = IntentModel(cfg.model_config(8, 0.2))
+    opt = torch.optim.Adam(model.predictor_parameters())
+    worker = PredictorWorker(model, opt)
+    try:
+        bad = PredictorJob(
+            hist=np.zeros((4, 8, 3, 6), np.float32),  # horizon 3, the model expects 16
+            hist_mask=np.ones((4, 8, 3), bool),
+            future=np.zeros((4, 8, 3, 6), np.float32),
+            future_mask=np.ones((4, 8, 3), bool),
+            sv_present=np.ones((4, 8), bool),
+            perms=[torch.arange(4)],
+            seed=0,
+            batch_size=2,
+            max_svs=0,
+            max_grad_norm=0.5,
+        )
+        worker.submit(bad)
+        with pytest.raises(RuntimeError, match="predictor subprocess failed"):
+            worker.result()
+    finally:
+        worker.close()
 
 
 def test_reward_overrides_reach_the_training_envs(tmp_path):

@@ -38,7 +38,7 @@ class JointPPOConfig:
     """Run seed: torch / numpy / python RNGs and the training episode seeds."""
     torch_threads: int = 1
     """``torch.set_num_threads`` of the learner during updates (0: all cores, split between
-    the predictor's and the policy's update threads). Collection always uses 1 thread
+    the predictor's subprocess and the policy's update). Collection always uses 1 thread
     (the env subprocesses need the other cores); on the shared 2-core machine 2 intra-op
     threads were 12x *slower* (oversubscription), hence 1 per update thread. Checkpoints
     always record 1 thread for inference."""
@@ -77,6 +77,10 @@ class JointPPOConfig:
     """At most this many SV histories (a random subset of the minibatch's SVs that have
     a target) per predictor step; 0 = all (~8 per transition, 512 per minibatch). Bounds
     the predictor's share of the update time."""
+    pred_subprocess: bool = True
+    """Run the predictor's steps of each update in a forked subprocess, concurrently with
+    the policy's (Linux; elsewhere, or False: in the learner's process, after them).
+    Same minibatches and random numbers either way."""
     horizon: int = 16
     """History / prediction horizon H [steps] (3.2 s at 5 Hz)."""
     n_fft: int = 8

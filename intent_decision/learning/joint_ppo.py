@@ -20,8 +20,9 @@ Per iteration k:
 
    The three parts have separate parameters and optimizers and (b, c) read only the
    stored ``P``, so no step depends on another's result: the order a-b-c inside a
-   minibatch is immaterial, and step a runs in a second thread, over the same
-   minibatches, while b and c run (:meth:`JointPPO.update`). With
+   minibatch is immaterial, and the steps a of all minibatches run in a subprocess
+   (:mod:`~intent_decision.learning.predictor_worker`), over the same minibatches,
+   while b and c run here (:meth:`JointPPO.update`). With
    ``method="ppo_ablation"`` step 3a is skipped and the policy sees no intentions:
    plain PPO, same code.
 """
@@ -30,7 +31,6 @@ from __future__ import annotations
 
 import os
 import random
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -38,10 +38,16 @@ from typing import Any
 import numpy as np
 import torch
 
-from intent_decision.features.spectral import history_spectrogram, normalize_future
 from intent_decision.features.state_matrix import StateMatrixConfig
 from intent_decision.learning import MetricsLogger
 from intent_decision.learning.config import JointPPOConfig, dump_config
+from intent_decision.learning.predictor_worker import (
+    PredictorJob,
+    PredictorWorker,
+    clip_grad_norms_,
+    run_predictor_steps,
+    subprocess_supported,
+)
 from intent_decision.learning.rollout import (
     EnvFactory,
     EpisodeRecord,
@@ -95,19 +101,6 @@ def make_optimizers(
     )
 
 
-def clip_grad_norms_(groups: list[list[torch.nn.Parameter]], max_norm: float) -> None:
-    """``torch.nn.utils.clip_grad_norm_(group, max_norm)`` for each group separately (same
-    arithmetic), with one ``_foreach_norm`` over the gradients of all groups."""
-    grads = [[p.grad for p in group if p.grad is not None] for group in groups]
-    norms = torch._foreach_norm([g for gs in grads for g in gs], 2.0)
-    i = 0
-    for gs in grads:
-        if gs:
-            total = torch.linalg.vector_norm(torch.stack(norms[i : i + len(gs)]), 2.0)
-            torch._foreach_mul_(gs, torch.clamp(max_norm / (total + 1e-6), max=1.0))
-        i += len(gs)
-
-
 def _scenario_info(scenario: str) -> tuple[int, float, StateMatrixConfig]:
     """``(n_svs, dt, state_matrix_config)`` of a registered scenario."""
     from intent_decision.scenarios import get_scenario
@@ -155,11 +148,15 @@ class JointPPO:
         self.n_episodes = 0
         self.seeds_used: list[int] = []
         self.history: list[dict[str, float]] = []
+        self._pred_worker: PredictorWorker | None = None
         if resume:
             self._load_resume()
 
     # ------------------------------------------------------------------ checkpoints
     def _optimizers(self) -> dict[str, Any]:
+        worker = getattr(self, "_pred_worker", None)
+        if worker is not None:  # the subprocess owns the predictor's Adam state
+            self.pred_opt.load_state_dict(worker.optimizer_state())
         return {
             "pred": self.pred_opt.state_dict(),
             "actor": self.actor_opt.state_dict(),
@@ -220,30 +217,7 @@ class JointPPO:
         S, P = flat(buf.states), flat(buf.intentions)
         A, old_logp = flat(buf.actions), flat(buf.logprobs)
         adv_all, ret_all = flat(buf.advantages), flat(buf.returns)
-        hist, hmask = flat(buf.hist), flat(buf.hist_mask)
-        fut, fmask = flat(buf.future), flat(buf.future_mask)
-        has_target = flat(buf.sv_present) & fmask.any(-1)  # (n, N)
-        spectral = self.model.config.spectral
-        if cfg.use_intentions:
-            # parameter-free preprocessing, once per rollout: spectrograms and targets
-            with torch.no_grad():
-                sel_all = has_target.reshape(-1)
-                spec_all, fv_all, ref = history_spectrogram(
-                    hist.reshape(-1, *hist.shape[2:])[sel_all],
-                    hmask.reshape(-1, hmask.shape[-1])[sel_all],
-                    spectral,
-                )
-                target_all = normalize_future(
-                    fut.reshape(-1, *fut.shape[2:])[sel_all], ref, spectral
-                )
-                tmask_all = fmask.reshape(-1, fmask.shape[-1])[sel_all]
-                tokens_all = self.model.predictor.tokens_input(spec_all, fv_all)
-                # row of the compact arrays for each (transition, SV), -1 if no target
-                row_of = torch.full((n * hist.shape[1],), -1, dtype=torch.long)
-                row_of[sel_all] = torch.arange(int(sel_all.sum()))
-                row_of = row_of.reshape(n, hist.shape[1])
         model = self.model
-        pred_params = model.predictor_parameters()
         actor_params, critic_params = (
             list(model.actor.parameters()),
             list(model.critic.parameters()),
@@ -255,44 +229,26 @@ class JointPPO:
         def add(name: str, value: torch.Tensor) -> None:
             stats.setdefault(name, []).append(value.detach())
 
-        # (a) predictor by L_pred: the predictor has its own parameters and optimizer, and
-        # the policy sees the stored, detached P, so (a) and (b, c) of each minibatch are
-        # independent; (a) runs in a second thread next to (b, c) (torch releases the GIL
-        # inside its kernels, so the two use both cores) with its own random generator,
-        # which keeps the result independent of how the threads interleave.
-        pred_losses: list[torch.Tensor] = []
-        pred_error: list[BaseException] = []
-
-        def predictor_steps(gen: torch.Generator) -> None:
-            try:
-                for perm in perms:
-                    for start in range(0, n, cfg.batch_size):
-                        rows = row_of[perm[start : start + cfg.batch_size]].reshape(-1)
-                        rows = rows[rows >= 0]
-                        if 0 < cfg.pred_max_svs < len(rows):
-                            rows = rows[
-                                torch.randperm(len(rows), generator=gen)[: cfg.pred_max_svs]
-                            ]
-                        if not len(rows):
-                            continue
-                        loss = pred_loss(tokens_all[rows], target_all[rows], tmask_all[rows])
-                        for p_ in pred_params:
-                            p_.grad = None
-                        loss.backward()
-                        clip_grad_norms_([pred_params], cfg.max_grad_norm)
-                        self.pred_opt.step()
-                        pred_losses.append(loss.detach())
-            except BaseException as exc:  # re-raised in the main thread
-                pred_error.append(exc)
-
-        pred_thread = None
+        # (a) predictor by L_pred: own parameters and optimizer, and the policy sees the
+        # stored, detached P, so (a) and (b, c) are independent; with a worker (a) runs
+        # in its subprocess while (b, c) run here (see predictor_worker)
+        job = None
         if cfg.use_intentions:
-            pred_loss = getattr(self, "_pred_loss", None)
-            if pred_loss is None or pred_loss.module.predictor is not model.predictor:
-                pred_loss = self._pred_loss = PredictionLossGraph(model, cfg.pred_max_svs)
-            gen = torch.Generator().manual_seed(int(torch.randint(0, 2**62, (1,))))
-            pred_thread = threading.Thread(target=predictor_steps, args=(gen,), daemon=True)
-            pred_thread.start()
+            job = PredictorJob(
+                hist=flat(buf.hist).numpy(),
+                hist_mask=flat(buf.hist_mask).numpy(),
+                future=flat(buf.future).numpy(),
+                future_mask=flat(buf.future_mask).numpy(),
+                sv_present=flat(buf.sv_present).numpy(),
+                perms=perms,
+                seed=int(torch.randint(0, 2**62, (1,))),
+                batch_size=cfg.batch_size,
+                max_svs=cfg.pred_max_svs,
+                max_grad_norm=cfg.max_grad_norm,
+            )
+        worker = getattr(self, "_pred_worker", None)
+        if job is not None and worker is not None:
+            worker.submit(job)
         try:
             # (b) policy by PPO-clip on the stored (detached) intentions, (c) value by MSE
             for perm in perms:
@@ -330,13 +286,16 @@ class JointPPO:
                 if stop:
                     break
         finally:
-            if pred_thread is not None:
-                pred_thread.join()
-        if pred_error:
-            raise pred_error[0]
+            pred_losses = worker.result() if job is not None and worker is not None else None
+        if job is not None and worker is None:
+            pred_loss = getattr(self, "_pred_loss", None)
+            if pred_loss is None or pred_loss.module.predictor is not model.predictor:
+                pred_loss = self._pred_loss = PredictionLossGraph(model, cfg.pred_max_svs)
+            pred_losses = run_predictor_steps(model, self.pred_opt, pred_loss, job)
+        result = {k: float(torch.stack(v).double().mean()) for k, v in stats.items()}
         if pred_losses:
-            stats["losses/pred"] = pred_losses
-        return {k: float(torch.stack(v).double().mean()) for k, v in stats.items()}
+            result["losses/pred"] = float(np.mean(np.asarray(pred_losses, np.float64)))
+        return result
 
     # ------------------------------------------------------------------------ train
     def train(self) -> Path:
@@ -346,10 +305,14 @@ class JointPPO:
         cfg = self.config
         self.run_dir.mkdir(parents=True, exist_ok=True)
         dump_config(cfg, self.run_dir / "config.yaml")
-        # 0: all cores, shared by the update's two threads (predictor | policy) if any
+        # 0: all cores, shared by the predictor subprocess and the policy update if any
         update_threads = cfg.torch_threads or max(
             1, (os.cpu_count() or 1) // (2 if cfg.use_intentions else 1)
         )
+        torch.set_num_threads(1)
+        if cfg.use_intentions and cfg.pred_subprocess and subprocess_supported():
+            # forked first: before the logger's and the envs' threads and pipes exist
+            self._pred_worker = PredictorWorker(self.model, self.pred_opt, update_threads)
         logger = MetricsLogger(self.run_dir, tensorboard=self.tensorboard, append=self.resume)
         envs = make_env_workers(self.env_factory, cfg.n_envs)
         collector = RolloutCollector(
@@ -415,6 +378,12 @@ class JointPPO:
             pbar.close()
             envs.close()
             logger.close()
+            if self._pred_worker is not None:
+                try:
+                    self.pred_opt.load_state_dict(self._pred_worker.optimizer_state())
+                finally:
+                    self._pred_worker.close()
+                    self._pred_worker = None
         self.save(self.ckpt_dir / "latest.pt")
         return self.save(self.run_dir / "final.pt", with_optimizers=False)
 

@@ -285,21 +285,23 @@ class RolloutCollector:
         return float(value[0])
 
     def _act(self, buf: RolloutBuffer, t: int, e: int) -> None:
-        """Record ``S_t, P_t`` of env ``e``, sample ``a_t ~ π(·|S_t, P_t)``, start the step."""
+        """Record ``S_t, P_t`` of env ``e``, sample ``a_t ~ π(·|S_t, P_t)`` (predictor, actor
+        and critic in one traced call), start the step."""
         table = self.obs[e].copy()
-        state, hist, mask, p = self._inputs(e, table)
-        logits, value = self.graphs.actor_critic(
-            torch.from_numpy(state)[None], torch.from_numpy(p)[None]
+        hist, mask = self.buffers[e].sv_histories(table)
+        state = state_matrix(table, self.sm_config)
+        p, logits, value = self.graphs.act(
+            torch.from_numpy(hist), torch.from_numpy(mask), torch.from_numpy(state)[None]
         )
         logp_all = torch.log_softmax(logits[0], dim=-1)
         action = int(torch.multinomial(logp_all.exp(), 1))
+        self.envs.step_async(e, action)
         buf.tables[t, e], buf.states[t, e] = table, state
-        buf.hist[t, e], buf.hist_mask[t, e], buf.intentions[t, e] = hist, mask, p
+        buf.hist[t, e], buf.hist_mask[t, e], buf.intentions[t, e] = hist, mask, p.numpy()
         buf.ids[t, e] = table[1:, ID].astype(np.int64)
         buf.sv_present[t, e] = table[1:, PRESENCE] > 0.5
         buf.actions[t, e], buf.logprobs[t, e] = action, float(logp_all[action])
         buf.values[t, e] = float(value[0])
-        self.envs.step_async(e, action)
 
     def _receive(self, buf: RolloutBuffer, t: int, e: int, episodes: list[EpisodeRecord]) -> None:
         """Store the result of env ``e``'s step ``t``; reset it if the episode ended."""

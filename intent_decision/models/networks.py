@@ -119,7 +119,6 @@ class SpectrumAttentionNet(nn.Module):
             nn.Linear(config.pred_hidden, config.intention_dim),
         )
         self.register_buffer("window", make_window(sc), persistent=False)
-        self.last_attention: torch.Tensor | None = None
         # plain tuple (not registered: the state-dict keys stay the same) for fast access
         self._layers = (
             self.ffn[0],
@@ -152,18 +151,28 @@ class SpectrumAttentionNet(nn.Module):
         """
         K, W = tokens.shape[0], self.n_freq
         x = F.linear(tokens, self.embed.weight, self.embed.bias) + self.freq_emb  # (K, Ω, d)
-        # multi-head attention across the frequency components
-        q = F.linear(x, self.L_q.weight, self.L_q.bias).reshape(K, W, self.n_heads, self.d_k)
-        k = F.linear(x, self.L_k.weight, self.L_k.bias).reshape(K, W, self.n_heads, self.d_k)
-        v = F.linear(x, self.L_v.weight, self.L_v.bias).reshape(K, W, self.n_heads, self.d_k)
-        q, k, v = q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2)
-        scores = q @ k.transpose(-1, -2) / math.sqrt(self.d_k)  # (K, h, Ω, Ω)
-        attn = torch.softmax(scores, dim=-1)  # over the frequency components
-        self.last_attention = attn.detach()
-        heads = (attn @ v).transpose(1, 2).reshape(K, W, -1)  # concat heads
+        # multi-head attention across the frequency components, computed in a
+        # "vehicles last" layout (Ω, h, d_k, K): with Ω = n_fft/2 + 1 tokens of d_k
+        # values, batched matmuls and a softmax over a 5-long last dimension run at a few
+        # elements per kernel step, while here every elementwise op and reduction
+        # vectorises over the K vehicles (same arithmetic, ~2x faster at K = 256)
+        h, dk = self.n_heads, self.d_k
+        w_qkv = torch.cat([self.L_q.weight, self.L_k.weight, self.L_v.weight])  # (3d, d)
+        b_qkv = torch.cat([self.L_q.bias, self.L_k.bias, self.L_v.bias])
+        x_t = x.permute(1, 2, 0).contiguous()  # (Ω, d, K)
+        qkv = torch.baddbmm(b_qkv[:, None].expand(W, -1, K), w_qkv.expand(W, -1, -1), x_t)
+        q, k, v = qkv.reshape(W, 3, h, dk, K).unbind(1)  # each (Ω, h, d_k, K)
+        scores = (q.unsqueeze(1) * k.unsqueeze(0)).sum(3) / math.sqrt(dk)  # (Ω_q, Ω_k, h, K)
+        attn = torch.softmax(scores, dim=1)  # over the frequency components (keys)
+        heads = (attn.unsqueeze(3) * v.unsqueeze(0)).sum(1).reshape(W, h * dk, K)
+        combined = torch.baddbmm(  # concatenated heads, linearly combined: (Ω, d, K)
+            self.combine.bias[:, None].expand(W, -1, K),
+            self.combine.weight.expand(W, -1, -1),
+            heads,
+        )
         n1, n2 = self.norm1, self.norm2
         ffn0, ffn2, dec0, dec2 = self._layers
-        x = x + F.linear(heads, self.combine.weight, self.combine.bias)
+        x = x + combined.permute(2, 0, 1)
         x = F.layer_norm(x, n1.normalized_shape, n1.weight, n1.bias, n1.eps)
         h = F.gelu(F.linear(x, ffn0.weight, ffn0.bias))
         x = x + F.linear(h, ffn2.weight, ffn2.bias)
@@ -266,7 +275,7 @@ class EgoAttentionNet(nn.Module):
     def prepare(
         self, state: torch.Tensor, intentions: torch.Tensor | None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Parameter-free inputs ``(x (B, R, in_dim), key_mask (B, 1, 1, R))`` of
+        """Parameter-free inputs ``(x (B, R, in_dim), key_mask (B, 1, R))`` of
         :meth:`forward_prepared`; the actor and critic share them."""
         B, R, _ = state.shape
         x = state
@@ -277,7 +286,7 @@ class EgoAttentionNet(nn.Module):
             x = torch.cat([state, torch.cat([pad, intentions.detach()], dim=1)], dim=-1)
         absent = ~(state[..., 0] > 0.5)
         absent[:, 0] = False  # the ego always attends to itself
-        return x, absent[:, None, None, :]
+        return x, absent[:, None, :]
 
     def forward(self, state: torch.Tensor, intentions: torch.Tensor | None) -> torch.Tensor:
         """:param state: ``(B, 1+N, 7)``; :param intentions: ``(B, N, D)`` (detached) or None."""
@@ -288,12 +297,14 @@ class EgoAttentionNet(nn.Module):
         enc0, enc2, head0, head2 = self._layers
         e = torch.tanh(F.linear(x, enc0.weight, enc0.bias))
         e = torch.tanh(F.linear(e, enc2.weight, enc2.bias))  # (B, R, h)
-        q = F.linear(e[:, :1], self.q.weight).reshape(B, 1, self.n_heads, self.d_k).transpose(1, 2)
+        # one query (the ego) per head: dot products and the weighted sum as broadcast
+        # multiply-and-sum, which beats batched (1 × d_k) @ (d_k × R) matmuls at this size
+        q = F.linear(e[:, 0], self.q.weight).reshape(B, self.n_heads, 1, self.d_k)
         k = F.linear(e, self.k.weight).reshape(B, R, self.n_heads, self.d_k).transpose(1, 2)
         v = F.linear(e, self.v.weight).reshape(B, R, self.n_heads, self.d_k).transpose(1, 2)
-        scores = q @ k.transpose(-1, -2) / math.sqrt(self.d_k)  # (B, h, 1, R)
+        scores = (q * k).sum(-1) / math.sqrt(self.d_k)  # (B, h, R)
         scores = scores.masked_fill(absent, -1e9)
-        pooled = (torch.softmax(scores, dim=-1) @ v).transpose(1, 2).reshape(B, -1)
+        pooled = (torch.softmax(scores, dim=-1).unsqueeze(-1) * v).sum(-2).reshape(B, -1)
         pooled = F.linear(pooled, self.combine.weight, self.combine.bias)
         h = torch.tanh(F.linear(torch.cat([e[:, 0], pooled], dim=-1), head0.weight, head0.bias))
         return F.linear(h, head2.weight, head2.bias)

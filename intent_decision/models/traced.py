@@ -15,7 +15,9 @@ from_history`);
   ``predictor`` followed by ``actor``, so the same numbers), and
   ``decide_and_decode`` which also returns the decoded trajectories;
 * ``actor(state (B, 1+N, 7), P (B, N, D)) -> logits (B, 5)`` and
-  ``actor_critic(...) -> (logits, value (B,))``.
+  ``actor_critic(...) -> (logits, value (B,))``;
+* ``act(hist (B·N, H, 6), mask (B·N, H), state (B, 1+N, 7)) -> (P, logits, value)``:
+  predictor, actor and critic of B envs in one graph (a step of rollout collection).
 
 :class:`PredictionLossGraph` does the same for the predictor's training loss ``L_pred``
 (differentiable; joint PPO runs it in a thread beside the policy update).
@@ -91,6 +93,21 @@ class _Decide(nn.Module):
         return p, logits, self.decode(p, ref)
 
 
+class _Act(nn.Module):
+    def __init__(self, model: IntentModel) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor):
+        batch, n_svs = state.shape[0], state.shape[1] - 1
+        if self.model.config.use_intentions:
+            p, _ = self.model.predictor.from_history(hist, mask)
+        else:
+            p = hist.new_zeros(hist.shape[0], self.model.config.intention_dim)
+        logits, value = self.model.logits_and_value(state, p.reshape(batch, n_svs, -1))
+        return p, logits, value
+
+
 class _PredictionLoss(nn.Module):
     def __init__(self, model: IntentModel) -> None:
         super().__init__()
@@ -158,6 +175,7 @@ class TracedGraphs:
         "actor_critic",
         "decide",
         "decide_and_decode",
+        "act",
     )
 
     def __init__(self, model: IntentModel, rows: int, batch: int = 1) -> None:
@@ -185,6 +203,7 @@ class TracedGraphs:
             "actor_critic": (lambda: _ActorCritic(m), (state, p)),
             "decide": (lambda: _Decide(m), (hist, mask, state)),
             "decide_and_decode": (lambda: _Decide(m, decode=True), (hist, mask, state)),
+            "act": (lambda: _Act(m), (hist, mask, state)),
         }[name]
 
     def _graph(self, name: str) -> Callable:
@@ -238,6 +257,15 @@ class TracedGraphs:
     def decode_xy(self, p: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         """Predicted world-frame future ``x, y`` ``(K, H, 2)``."""
         return self._run("decoder", p.shape[0] == self.rows, p, ref)
+
+    def act(
+        self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(P (B·N, D), logits (B, 5), value (B,))`` of B egos' SV histories
+        ``(B·N, H, 6)``, masks and state matrices ``(B, 1+N, 7)``: predictor, actor and
+        critic in one call (a rollout step of B envs; ``P = 0`` without intentions)."""
+        traced = hist.shape[0] == self.rows and state.shape[0] == self.batch
+        return self._run("act", traced, hist, mask, state)
 
     def actor(self, state: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         """Maneuver logits ``(B, 5)``."""

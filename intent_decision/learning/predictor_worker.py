@@ -1,0 +1,213 @@
+"""The predictor's half of a joint update (Algorithm 1, the ``L_pred`` step of every
+minibatch), run in the learner's process or in a subprocess beside the policy's half.
+
+Within one update the two halves share nothing but the minibatch order: the spectrum
+attention net and trajectory decoder have their own parameters and Adam, and the policy
+reads the *stored, detached* intentions of the rollout. So the predictor's steps can run
+concurrently with the policy's. A thread does not do it: the policy's steps are mostly
+Python dispatch holding the GIL, and a thread that needs the GIL back after each graph
+call waits for it (measured: predictor steps 20x slower next to a busy Python thread).
+:class:`PredictorWorker` therefore runs them in a forked process whose predictor and
+decoder parameters are the learner's own tensors, moved to shared memory: its optimizer
+steps write them in place, the learner reads them after :meth:`PredictorWorker.result`
+(the next rollout is collected with the updated predictor, as in Algorithm 1). The
+worker owns the predictor's Adam state while it runs; :meth:`PredictorWorker.optimizer_state`
+fetches it for checkpoints.
+
+Both paths run :func:`run_predictor_steps` on the same :class:`PredictorJob` (same
+minibatches, same random generator), so they give the same numbers.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import sys
+import traceback
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from intent_decision.features.spectral import history_spectrogram, normalize_future
+from intent_decision.models.networks import IntentModel
+from intent_decision.models.traced import PredictionLossGraph
+
+
+@dataclass
+class PredictorJob:
+    """The predictor's inputs of one update; arrays flattened over the rollout's
+    ``n = T·E`` transitions (``N`` SV rows, horizon ``H``)."""
+
+    hist: np.ndarray  # (n, N, H, 6) SV histories (world frame)
+    hist_mask: np.ndarray  # (n, N, H) bool
+    future: np.ndarray  # (n, N, H, 6) prediction targets (world frame)
+    future_mask: np.ndarray  # (n, N, H) bool
+    sv_present: np.ndarray  # (n, N) bool
+    perms: list[torch.Tensor]  # per epoch, the transition order; minibatches are slices
+    seed: int  # of the generator that subsamples SVs (``max_svs``)
+    batch_size: int  # transitions per minibatch
+    max_svs: int  # SV histories per step at most (0: all)
+    max_grad_norm: float
+
+
+def clip_grad_norms_(groups: list[list[torch.nn.Parameter]], max_norm: float) -> None:
+    """``torch.nn.utils.clip_grad_norm_(group, max_norm)`` for each group separately (same
+    arithmetic), with one ``_foreach_norm`` over the gradients of all groups."""
+    grads = [[p.grad for p in group if p.grad is not None] for group in groups]
+    norms = torch._foreach_norm([g for gs in grads for g in gs], 2.0)
+    i = 0
+    for gs in grads:
+        if gs:
+            total = torch.linalg.vector_norm(torch.stack(norms[i : i + len(gs)]), 2.0)
+            torch._foreach_mul_(gs, torch.clamp(max_norm / (total + 1e-6), max=1.0))
+        i += len(gs)
+
+
+def run_predictor_steps(
+    model: IntentModel,
+    optimizer: torch.optim.Optimizer,
+    loss_graph: PredictionLossGraph,
+    job: PredictorJob,
+) -> list[float]:
+    """One ``L_pred`` step per epoch and minibatch of ``job``; returns the losses.
+
+    The parameter-free preprocessing (spectrograms, tokens, normalised targets) runs
+    once, for every (transition, SV) with a target; a minibatch then selects the rows
+    of its transitions' SVs (a random subset of ``max_svs`` of them if there are more).
+    """
+    spectral = model.config.spectral
+    hist, hmask = torch.from_numpy(job.hist), torch.from_numpy(job.hist_mask)
+    fut, fmask = torch.from_numpy(job.future), torch.from_numpy(job.future_mask)
+    n, n_svs = job.sv_present.shape
+    has_target = torch.from_numpy(job.sv_present) & fmask.any(-1)  # (n, N)
+    with torch.no_grad():
+        sel = has_target.reshape(-1)
+        spec, frame_valid, ref = history_spectrogram(
+            hist.reshape(-1, *hist.shape[2:])[sel],
+            hmask.reshape(-1, hmask.shape[-1])[sel],
+            spectral,
+        )
+        targets = normalize_future(fut.reshape(-1, *fut.shape[2:])[sel], ref, spectral)
+        target_mask = fmask.reshape(-1, fmask.shape[-1])[sel]
+        tokens = model.predictor.tokens_input(spec, frame_valid)
+        # row of the compact arrays for each (transition, SV), -1 where there is no target
+        row_of = torch.full((n * n_svs,), -1, dtype=torch.long)
+        row_of[sel] = torch.arange(int(sel.sum()))
+        row_of = row_of.reshape(n, n_svs)
+    params = model.predictor_parameters()
+    gen = torch.Generator().manual_seed(job.seed)
+    losses: list[torch.Tensor] = []
+    for perm in job.perms:
+        for start in range(0, n, job.batch_size):
+            rows = row_of[perm[start : start + job.batch_size]].reshape(-1)
+            rows = rows[rows >= 0]
+            if 0 < job.max_svs < len(rows):
+                rows = rows[torch.randperm(len(rows), generator=gen)[: job.max_svs]]
+            if not len(rows):
+                continue
+            loss = loss_graph(
+                tokens.index_select(0, rows),
+                targets.index_select(0, rows),
+                target_mask.index_select(0, rows),
+            )
+            for p in params:
+                p.grad = None
+            loss.backward()
+            clip_grad_norms_([params], job.max_grad_norm)
+            optimizer.step()
+            losses.append(loss.detach())
+    return [float(v) for v in losses]
+
+
+def subprocess_supported() -> bool:
+    """Whether :class:`PredictorWorker` can run here (it needs ``fork``: Linux)."""
+    return sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
+
+
+def _serve(conn: Any, model: IntentModel, optimizer: torch.optim.Optimizer, threads: int) -> None:
+    try:
+        torch.set_num_threads(threads)
+        model.train()
+        loss_graph = PredictionLossGraph(model, 0)
+        while True:
+            cmd, arg = conn.recv()
+            if cmd == "update":
+                if loss_graph.rows != arg.max_svs:
+                    loss_graph = PredictionLossGraph(model, arg.max_svs)
+                conn.send(("ok", run_predictor_steps(model, optimizer, loss_graph, arg)))
+            elif cmd == "state":
+                conn.send(("ok", optimizer.state_dict()))
+            elif cmd == "close":
+                break
+    except (KeyboardInterrupt, EOFError):
+        pass
+    except Exception:  # reported to the learner, which raises it
+        with contextlib.suppress(OSError):
+            conn.send(("error", traceback.format_exc()))
+    finally:
+        conn.close()
+
+
+class PredictorWorker:
+    """A forked process that runs the predictor's steps of each update.
+
+    :param model: the learner's model; its predictor and decoder parameters are moved to
+        shared memory (in place: every other holder of those tensors, e.g. the traced
+        inference graphs, keeps seeing them).
+    :param optimizer: the predictor's Adam; the worker continues from its state.
+    :param threads: torch intra-op threads of the worker.
+    """
+
+    def __init__(self, model: IntentModel, optimizer: torch.optim.Optimizer, threads: int = 1):
+        if not subprocess_supported():
+            raise RuntimeError("the predictor subprocess needs the fork start method (Linux)")
+        for p in model.predictor_parameters():
+            p.share_memory_()
+        ctx = mp.get_context("fork")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(
+            target=_serve, args=(child, model, optimizer, int(threads)), daemon=True
+        )
+        self._proc.start()
+        child.close()
+        self._pending = False
+
+    def _receive(self) -> Any:
+        try:
+            status, payload = self._conn.recv()
+        except EOFError:
+            raise RuntimeError("the predictor subprocess died") from None
+        if status == "error":
+            raise RuntimeError(f"the predictor subprocess failed:\n{payload}")
+        return payload
+
+    def submit(self, job: PredictorJob) -> None:
+        """Start the steps of ``job``; :meth:`result` waits for them."""
+        if self._pending:
+            raise RuntimeError("the predictor subprocess is still busy with an update")
+        self._conn.send(("update", job))
+        self._pending = True
+
+    def result(self) -> list[float]:
+        """The losses of the submitted job, once its last optimizer step is done."""
+        if not self._pending:
+            raise RuntimeError("no predictor update was submitted")
+        self._pending = False
+        return self._receive()
+
+    def optimizer_state(self) -> dict[str, Any]:
+        """The predictor's current Adam ``state_dict`` (for a checkpoint)."""
+        if self._pending:
+            raise RuntimeError("the predictor subprocess is busy with an update")
+        self._conn.send(("state", None))
+        return self._receive()
+
+    def close(self) -> None:
+        with contextlib.suppress(BrokenPipeError, OSError):
+            self._conn.send(("close", None))
+        self._proc.join(timeout=5)
+        if self._proc.is_alive():
+            self._proc.terminate()
+        self._conn.close()
