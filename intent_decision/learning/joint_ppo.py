@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
 
 from intent_decision.features.state_matrix import StateMatrixConfig
 from intent_decision.learning import MetricsLogger
@@ -58,7 +59,7 @@ from intent_decision.learning.rollout import (
 )
 from intent_decision.models.checkpoint import load_checkpoint, save_checkpoint
 from intent_decision.models.networks import IntentModel
-from intent_decision.models.traced import PredictionLossGraph
+from intent_decision.models.traced import PredictionLossGraph, TracedLoss
 
 
 def seed_everything(seed: int) -> None:
@@ -87,6 +88,54 @@ def ppo_clip_loss(
         approx_kl = ((ratio - 1.0) - log_ratio).mean()
         clipfrac = ((ratio - 1.0).abs() > clip).float().mean()
     return loss, approx_kl, clipfrac
+
+
+POLICY_STATS = (
+    "losses/policy",
+    "losses/value",
+    "losses/entropy",
+    "losses/approx_kl",
+    "losses/clipfrac",
+)
+"""Names of the diagnostics :class:`PolicyLoss` returns, in order."""
+
+
+class PolicyLoss(nn.Module):
+    """The actor's and critic's loss on one minibatch (Algorithm 1's policy and value
+    steps): ``L_clip − c_ent · entropy + c_v · MSE(V, returns)``, on the stored, detached
+    intentions.
+
+    Actor and critic have disjoint parameters, so one backward of the sum gives each
+    exactly the gradient of its own loss. Returns ``(loss, stats)``, ``stats`` being the
+    :data:`POLICY_STATS` as one tensor.
+    """
+
+    def __init__(self, model: IntentModel, config: JointPPOConfig) -> None:
+        super().__init__()
+        self.model = model
+        self.clip, self.norm_adv = float(config.clip_coef), bool(config.norm_adv)
+        self.ent_coef, self.vf_coef = float(config.ent_coef), float(config.vf_coef)
+
+    def forward(
+        self,
+        states: torch.Tensor,
+        intentions: torch.Tensor,
+        actions: torch.Tensor,
+        old_logprob: torch.Tensor,
+        advantages: torch.Tensor,
+        returns: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        logits, values = self.model.logits_and_value(states, intentions)
+        logp_all = torch.log_softmax(logits, dim=-1)
+        new_logp = logp_all.gather(1, actions.unsqueeze(1)).squeeze(1)
+        entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
+        adv = advantages
+        if self.norm_adv and adv.shape[0] > 1:
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        pg_loss, approx_kl, clipfrac = ppo_clip_loss(new_logp, old_logprob, adv, self.clip)
+        v_loss = ((values - returns) ** 2).mean()
+        loss = (pg_loss - self.ent_coef * entropy) + self.vf_coef * v_loss
+        return loss, torch.stack([pg_loss, v_loss, entropy, approx_kl, clipfrac]).detach()
 
 
 def make_optimizers(
@@ -224,10 +273,11 @@ class JointPPO:
         )
         # the same minibatches (Algorithm 1) for the predictor and the policy
         perms = [torch.randperm(n) for _ in range(cfg.n_epochs)]
-        stats: dict[str, list[torch.Tensor]] = {}
-
-        def add(name: str, value: torch.Tensor) -> None:
-            stats.setdefault(name, []).append(value.detach())
+        policy_loss = getattr(self, "_policy_loss", None)
+        if policy_loss is None or policy_loss.module.model is not model:
+            # traced at the minibatch size (a shorter last minibatch runs eagerly)
+            policy_loss = self._policy_loss = TracedLoss(PolicyLoss(model, cfg), cfg.batch_size)
+        stats: list[torch.Tensor] = []
 
         # (a) predictor by L_pred: own parameters and optimizer, and the policy sees the
         # stored, detached P, so (a) and (b, c) are independent; with a worker (a) runs
@@ -255,32 +305,17 @@ class JointPPO:
                 stop = False
                 for start in range(0, n, cfg.batch_size):
                     mb = perm[start : start + cfg.batch_size]
-                    logits, values = model.logits_and_value(S[mb], P[mb])
-                    logp_all = torch.log_softmax(logits, dim=-1)
-                    new_logp = logp_all.gather(1, A[mb].unsqueeze(1)).squeeze(1)
-                    entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
-                    adv = adv_all[mb]
-                    if cfg.norm_adv and len(mb) > 1:
-                        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-                    pg_loss, approx_kl, clipfrac = ppo_clip_loss(
-                        new_logp, old_logp[mb], adv, cfg.clip_coef
+                    loss, mb_stats = policy_loss(
+                        S[mb], P[mb], A[mb], old_logp[mb], adv_all[mb], ret_all[mb]
                     )
-                    v_loss = ((values - ret_all[mb]) ** 2).mean()
-                    # actor and critic have disjoint parameters: one backward of the sum
-                    # gives each exactly the gradient of its own loss
-                    loss = (pg_loss - cfg.ent_coef * entropy) + cfg.vf_coef * v_loss
                     for p_ in (*actor_params, *critic_params):
                         p_.grad = None
                     loss.backward()
                     clip_grad_norms_([actor_params, critic_params], cfg.max_grad_norm)
                     self.actor_opt.step()
                     self.critic_opt.step()
-                    add("losses/policy", pg_loss)
-                    add("losses/value", v_loss)
-                    add("losses/entropy", entropy)
-                    add("losses/approx_kl", approx_kl)
-                    add("losses/clipfrac", clipfrac)
-                    if cfg.target_kl is not None and float(approx_kl) > cfg.target_kl:
+                    stats.append(mb_stats)
+                    if cfg.target_kl is not None and float(mb_stats[3]) > cfg.target_kl:
                         stop = True
                         break
                 if stop:
@@ -292,7 +327,8 @@ class JointPPO:
             if pred_loss is None or pred_loss.module.predictor is not model.predictor:
                 pred_loss = self._pred_loss = PredictionLossGraph(model, cfg.pred_max_svs)
             pred_losses = run_predictor_steps(model, self.pred_opt, pred_loss, job)
-        result = {k: float(torch.stack(v).double().mean()) for k, v in stats.items()}
+        means = torch.stack(stats).double().mean(0).tolist()
+        result = dict(zip(POLICY_STATS, means, strict=True))
         if pred_losses:
             result["losses/pred"] = float(np.mean(np.asarray(pred_losses, np.float64)))
         return result

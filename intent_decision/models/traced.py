@@ -19,8 +19,9 @@ from_history`);
 * ``act(hist (B·N, H, 6), mask (B·N, H), state (B, 1+N, 7)) -> (P, logits, value)``:
   predictor, actor and critic of B envs in one graph (a step of rollout collection).
 
-:class:`PredictionLossGraph` does the same for the predictor's training loss ``L_pred``
-(differentiable; joint PPO runs it in a thread beside the policy update).
+:class:`TracedLoss` does the same for a training loss (differentiable):
+:class:`PredictionLossGraph` for the predictor's ``L_pred``, and joint PPO's policy
+loss.
 
 The traces are *not* frozen: they hold the model's own parameter tensors, so an in-place
 weight update (``load_state_dict``, an optimizer step) is seen by the next call without
@@ -117,29 +118,36 @@ class _PredictionLoss(nn.Module):
         return prediction_loss(self.decoder(self.predictor.forward_tokens(tokens)), target, mask)
 
 
-class PredictionLossGraph:
-    """``L_pred`` of precomputed predictor tokens ``(K, Ω, ·)`` against normalised targets
-    ``(K, H, 6)`` with masks ``(K, H)``: the predictor's training step in joint PPO.
+class TracedLoss:
+    """A differentiable loss module, traced (on first use) for inputs with ``rows`` rows;
+    other row counts run the module eagerly (same math, same parameters).
 
-    Traced (on first use) for ``rows`` vehicles per call, other row counts run eagerly.
-    The trace is differentiable and, once called, runs with the GIL released, so the
-    predictor's steps can run in a thread next to the policy's.
+    The trace runs as one graph call and its backward in the autograd engine, both
+    without the Python interpreter, so a training step costs a few calls instead of a
+    few hundred op dispatches.
     """
 
-    def __init__(self, model: IntentModel, rows: int) -> None:
-        self.module, self.rows = _PredictionLoss(model), int(rows)
+    def __init__(self, module: nn.Module, rows: int) -> None:
+        self.module, self.rows = module, int(rows)
         self._graph: Callable | None = None
 
-    def __call__(self, tokens: torch.Tensor, target: torch.Tensor, mask: torch.Tensor):
-        if tokens.shape[0] != self.rows:
-            return self.module(tokens, target, mask)
+    def __call__(self, *inputs: torch.Tensor):
+        if inputs[0].shape[0] != self.rows:
+            return self.module(*inputs)
         if self._graph is None:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", torch.jit.TracerWarning)
-                self._graph = torch.jit.trace(
-                    self.module, (tokens, target, mask), check_trace=False
-                )
-        return self._graph(tokens, target, mask)
+                self._graph = torch.jit.trace(self.module, inputs, check_trace=False)
+        return self._graph(*inputs)
+
+
+class PredictionLossGraph(TracedLoss):
+    """``L_pred`` of precomputed predictor tokens ``(K, Ω, ·)`` against normalised targets
+    ``(K, H, 6)`` with masks ``(K, H)``: the predictor's training step in joint PPO,
+    traced for ``rows`` vehicles per call."""
+
+    def __init__(self, model: IntentModel, rows: int) -> None:
+        super().__init__(_PredictionLoss(model), rows)
 
 
 def _trace(module: nn.Module, example: tuple[torch.Tensor, ...]) -> Callable:
