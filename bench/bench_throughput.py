@@ -3,13 +3,15 @@
 Both learners use Table I settings (2 envs in subprocesses, 1024 steps per env per
 rollout, minibatch 64, 10 epochs, lr 5e-4) and train for the same number of steps
 (default 4096 = 2 rollouts each); the wall time includes env start-up, collection and
-updates. Prints both figures and ``ours / sb3`` (target >= 0.9), and our learner's
-collection and update time per rollout (``--method ppo_ablation``: the same without the
-predictor). The machine is shared:
-run the two back to back (as here) and compare only within one invocation.
+updates. The process's one-time import costs (highway-env, torch's optimizer machinery)
+are paid before either is timed (:func:`warm_process`), so the order of the two does not
+favour the second. Prints both figures and ``ours / sb3`` (target >= 0.9), and the time
+per 2048-step rollout of both (ours split into collection and update;
+``--method ppo_ablation``: the same learner without the predictor). The machine is
+shared: run the two back to back (as here) and compare only within one invocation.
 
 Usage: ``python bench/bench_throughput.py [--scenario straight_road] [--steps 4096]
-[--method ours|ppo_ablation]``
+[--method ours|ppo_ablation] [--repeats N]``
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 
@@ -52,8 +55,23 @@ def ours_sps(
     return sps
 
 
+def warm_process(scenario: str) -> None:
+    """One-time costs of the Python process, paid before either learner is timed: the
+    scenario's modules (highway-env) and torch's lazily imported optimizer machinery
+    (``torch._dynamo``, ~1 s on the first optimizer of a process)."""
+    import stable_baselines3  # noqa: F401
+
+    from intent_decision.scenarios import make_env
+
+    make_env(scenario).close()
+    layer = torch.nn.Linear(2, 2)
+    layer(torch.zeros(1, 2)).sum().backward()
+    torch.optim.Adam(layer.parameters()).step()
+
+
 def sb3_sps(scenario: str, steps: int) -> float:
     from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
@@ -77,9 +95,33 @@ def sb3_sps(scenario: str, steps: int) -> float:
         seed=0,
         verbose=0,
     )
-    model.learn(total_timesteps=steps)
+
+    class RolloutTimes(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.marks: list[float] = []
+
+        def _on_rollout_start(self) -> None:
+            self.marks.append(time.perf_counter())
+
+        def _on_training_end(self) -> None:
+            self.marks.append(time.perf_counter())
+
+        def _on_step(self) -> bool:
+            return True
+
+    times = RolloutTimes()
+    model.learn(total_timesteps=steps, callback=times)
+    sps = steps / (time.perf_counter() - t0)
     venv.close()
-    return steps / (time.perf_counter() - t0)
+    # rollout k's collection + update = from its start to the next rollout's start
+    per = [b - a for a, b in zip(times.marks, times.marks[1:], strict=False)]
+    print(
+        "  SB3 PPO per 2048-step rollout (collect + update): "
+        + ", ".join(f"{p:.2f}" for p in per)
+        + " s"
+    )
+    return sps
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -88,18 +130,33 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=4096)
     parser.add_argument("--method", default="ours", choices=("ours", "ppo_ablation"))
     parser.add_argument("--pred-max-svs", type=int, default=256, help="JointPPOConfig field")
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="alternate ours / SB3 this many times; the ratio of each pair and their median",
+    )
     args = parser.parse_args(argv)
+    if args.steps < 1 or args.repeats < 1:
+        parser.error("--steps and --repeats must be >= 1")
     torch.set_num_threads(1)
-    with tempfile.TemporaryDirectory() as tmp:
-        ours = ours_sps(
-            args.scenario, args.steps, args.method, Path(tmp) / "ours", args.pred_max_svs
-        )
-    torch.set_num_threads(1)
-    sb3 = sb3_sps(args.scenario, args.steps)
-    print(f"{args.scenario}, {args.steps} steps each, 2 envs, torch threads 1")
-    print(f"  ours ({args.method}, pred_max_svs {args.pred_max_svs}): {ours:8.1f} env steps/s")
-    print(f"  SB3 PPO:           {sb3:8.1f} env steps/s")
-    print(f"  ours / SB3 = {ours / sb3:.2f}")
+    warm_process(args.scenario)
+    ratios = []
+    for rep in range(args.repeats):
+        with tempfile.TemporaryDirectory() as tmp:
+            ours = ours_sps(
+                args.scenario, args.steps, args.method, Path(tmp) / "ours", args.pred_max_svs
+            )
+        torch.set_num_threads(1)
+        sb3 = sb3_sps(args.scenario, args.steps)
+        ratios.append(ours / sb3)
+        print(f"{args.scenario}, {args.steps} steps each, 2 envs, torch threads 1, pair {rep + 1}")
+        print(f"  ours ({args.method}, pred_max_svs {args.pred_max_svs}): {ours:8.1f} env steps/s")
+        print(f"  SB3 PPO:           {sb3:8.1f} env steps/s")
+        print(f"  ours / SB3 = {ours / sb3:.2f}", flush=True)
+    if args.repeats > 1:
+        listed = ", ".join(f"{r:.2f}" for r in ratios)
+        print(f"ours / SB3 over {args.repeats} pairs: {listed}; median {np.median(ratios):.2f}")
     return 0
 
 
