@@ -297,7 +297,7 @@ def test_update_with_predictor_subprocess_equals_inline(tmp_path):
     learner's process after the policy's or in the subprocess beside them; predictor and
     policy both moved; the subprocess's Adam state comes back for checkpoints."""
     torch.manual_seed(0)
-    cfg = JointPPOConfig(n_epochs=2, batch_size=16, **SMALL)
+    cfg = JointPPOConfig(n_epochs=2, batch_size=16, pred_max_svs=32, **SMALL)
     model = IntentModel(cfg.model_config(8, 0.2)).eval()
     buf = _small_rollout(model)
     init = {k: v.clone() for k, v in model.state_dict().items()}
@@ -306,7 +306,9 @@ def test_update_with_predictor_subprocess_equals_inline(tmp_path):
         learner = JointPPO(cfg, tmp_path / run, tensorboard=False)
         learner.model.load_state_dict(init)
         if run == "subprocess":
-            learner._pred_worker = PredictorWorker(learner.model, learner.pred_opt)
+            learner._pred_worker = PredictorWorker(
+                learner.model, learner.pred_opt, rows=cfg.pred_max_svs
+            )
         try:
             torch.manual_seed(123)
             losses = learner.update(buf)

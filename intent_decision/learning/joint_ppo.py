@@ -48,6 +48,7 @@ from intent_decision.learning.predictor_worker import (
     clip_grad_norms_,
     run_predictor_steps,
     subprocess_supported,
+    warm_loss_graph,
 )
 from intent_decision.learning.rollout import (
     EnvFactory,
@@ -59,7 +60,7 @@ from intent_decision.learning.rollout import (
 )
 from intent_decision.models.checkpoint import load_checkpoint, save_checkpoint
 from intent_decision.models.networks import IntentModel
-from intent_decision.models.traced import PredictionLossGraph, TracedLoss
+from intent_decision.models.traced import TracedLoss
 
 
 def seed_everything(seed: int) -> None:
@@ -325,7 +326,8 @@ class JointPPO:
         if job is not None and worker is None:
             pred_loss = getattr(self, "_pred_loss", None)
             if pred_loss is None or pred_loss.module.predictor is not model.predictor:
-                pred_loss = self._pred_loss = PredictionLossGraph(model, cfg.pred_max_svs)
+                # warmed as in the subprocess: the same graph runs, the same numbers
+                pred_loss = self._pred_loss = warm_loss_graph(model, cfg.pred_max_svs)
             pred_losses = run_predictor_steps(model, self.pred_opt, pred_loss, job)
         means = torch.stack(stats).double().mean(0).tolist()
         result = dict(zip(POLICY_STATS, means, strict=True))
@@ -348,7 +350,9 @@ class JointPPO:
         torch.set_num_threads(1)
         if cfg.use_intentions and cfg.pred_subprocess and subprocess_supported():
             # forked first: before the logger's and the envs' threads and pipes exist
-            self._pred_worker = PredictorWorker(self.model, self.pred_opt, update_threads)
+            self._pred_worker = PredictorWorker(
+                self.model, self.pred_opt, update_threads, cfg.pred_max_svs
+            )
         logger = MetricsLogger(self.run_dir, tensorboard=self.tensorboard, append=self.resume)
         envs = make_env_workers(self.env_factory, cfg.n_envs)
         collector = RolloutCollector(

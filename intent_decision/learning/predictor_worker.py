@@ -126,16 +126,36 @@ def subprocess_supported() -> bool:
     return sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
 
 
-def _serve(conn: Any, model: IntentModel, optimizer: torch.optim.Optimizer, threads: int) -> None:
+def warm_loss_graph(model: IntentModel, rows: int) -> PredictionLossGraph:
+    """A :class:`PredictionLossGraph` for ``rows`` SVs, traced and run forward and backward
+    twice on dummy inputs (TorchScript optimises a graph on its first runs), so the
+    first update does not pay for it. Parameters and optimizer are left untouched."""
+    graph = PredictionLossGraph(model, rows)
+    if rows > 0:
+        pred = model.predictor
+        tokens = torch.zeros(rows, pred.n_freq, pred.embed.in_features)
+        target = torch.zeros(rows, model.config.horizon, 6)
+        mask = torch.ones(rows, model.config.horizon, dtype=torch.bool)
+        for _ in range(2):
+            graph(tokens, target, mask).backward()
+        for p in model.predictor_parameters():
+            p.grad = None
+    return graph
+
+
+def _serve(
+    conn: Any, model: IntentModel, optimizer: torch.optim.Optimizer, threads: int, rows: int
+) -> None:
     try:
         torch.set_num_threads(threads)
         model.train()
-        loss_graph = PredictionLossGraph(model, 0)
+        # while the learner collects its first rollout
+        loss_graph = warm_loss_graph(model, rows)
         while True:
             cmd, arg = conn.recv()
             if cmd == "update":
                 if loss_graph.rows != arg.max_svs:
-                    loss_graph = PredictionLossGraph(model, arg.max_svs)
+                    loss_graph = warm_loss_graph(model, arg.max_svs)
                 conn.send(("ok", run_predictor_steps(model, optimizer, loss_graph, arg)))
             elif cmd == "state":
                 conn.send(("ok", optimizer.state_dict()))
@@ -158,9 +178,17 @@ class PredictorWorker:
         inference graphs, keeps seeing them).
     :param optimizer: the predictor's Adam; the worker continues from its state.
     :param threads: torch intra-op threads of the worker.
+    :param rows: SV histories per step the jobs will use (``pred_max_svs``): the worker
+        traces its loss graph for them as soon as it starts.
     """
 
-    def __init__(self, model: IntentModel, optimizer: torch.optim.Optimizer, threads: int = 1):
+    def __init__(
+        self,
+        model: IntentModel,
+        optimizer: torch.optim.Optimizer,
+        threads: int = 1,
+        rows: int = 0,
+    ):
         if not subprocess_supported():
             raise RuntimeError("the predictor subprocess needs the fork start method (Linux)")
         for p in model.predictor_parameters():
@@ -168,7 +196,7 @@ class PredictorWorker:
         ctx = mp.get_context("fork")
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(
-            target=_serve, args=(child, model, optimizer, int(threads)), daemon=True
+            target=_serve, args=(child, model, optimizer, int(threads), int(rows)), daemon=True
         )
         self._proc.start()
         child.close()
