@@ -405,3 +405,32 @@ def test_decoder_composed_path_matches_istft_for_many_vehicles():
         g_ref = torch.autograd.grad(ref.square().sum(), [d.mlp[2].weight, d.mlp[2].bias, p])
         for a, b in zip(g, g_ref, strict=True):
             torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+
+
+def test_act_graph_samples_by_inverse_cdf_and_matches_eager():
+    """The collection graph's action is the first one whose cumulative probability
+    reaches ``u`` (so ``u ~ U(0, 1)`` draws from π), its log-probability is the actor's,
+    and the traced graph (2 envs) gives what the eager modules give."""
+    from intent_decision.models.traced import TracedGraphs
+
+    model = _model(ModelConfig(), seed=7)
+    graphs = TracedGraphs(model, rows=16, batch=2)
+    hist, mask = _hist(16, seed=4)
+    h, m = torch.from_numpy(hist), torch.from_numpy(mask)
+    s = torch.from_numpy(np.stack([state_matrix(_table(n, seed=n)) for n in (5, 8)]))
+    with torch.inference_mode():
+        p_ref, _ = model.predictor.from_history(h, m)
+        logits = model.actor(s, p_ref.reshape(2, 8, -1))
+        cdf = torch.softmax(logits, -1).cumsum(-1).numpy()
+        logp = torch.log_softmax(logits, -1)
+        for u in (0.0, 0.1, 0.37, 0.5, 0.81, 0.999, 1.0):
+            uu = torch.full((2,), u)
+            p, action, lp = graphs.act(h, m, s, uu)
+            expected = [min(int(np.searchsorted(c, u, side="left")), 4) for c in cdf]
+            assert action.tolist() == expected, u
+            torch.testing.assert_close(lp, logp[torch.arange(2), action], rtol=1e-5, atol=1e-6)
+            torch.testing.assert_close(p, p_ref, rtol=1e-5, atol=1e-6)
+            # one env (other shapes than traced): the eager module, same numbers
+            p1, a1, lp1 = graphs.act(h[:8], m[:8], s[:1], uu[:1])
+            assert int(a1[0]) == expected[0]
+            torch.testing.assert_close(lp1[0], lp[0], rtol=1e-5, atol=1e-6)

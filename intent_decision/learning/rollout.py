@@ -286,22 +286,24 @@ class RolloutCollector:
 
     def _act(self, buf: RolloutBuffer, t: int, e: int) -> None:
         """Record ``S_t, P_t`` of env ``e``, sample ``a_t ~ π(·|S_t, P_t)`` (predictor, actor
-        and critic in one traced call), start the step."""
+        and sampling in one traced call), start the step. (``V(S_t)`` is computed for the
+        whole rollout at once at its end.)"""
         table = self.obs[e].copy()
         hist, mask = self.buffers[e].sv_histories(table)
         state = state_matrix(table, self.sm_config)
-        p, logits, value = self.graphs.act(
-            torch.from_numpy(hist), torch.from_numpy(mask), torch.from_numpy(state)[None]
+        p, action, logp = self.graphs.act(
+            torch.from_numpy(hist),
+            torch.from_numpy(mask),
+            torch.from_numpy(state)[None],
+            torch.rand(1),
         )
-        logp_all = torch.log_softmax(logits[0], dim=-1)
-        action = int(torch.multinomial(logp_all.exp(), 1))
+        action = int(action[0])
         self.envs.step_async(e, action)
         buf.tables[t, e], buf.states[t, e] = table, state
         buf.hist[t, e], buf.hist_mask[t, e], buf.intentions[t, e] = hist, mask, p.numpy()
         buf.ids[t, e] = table[1:, ID].astype(np.int64)
         buf.sv_present[t, e] = table[1:, PRESENCE] > 0.5
-        buf.actions[t, e], buf.logprobs[t, e] = action, float(logp_all[action])
-        buf.values[t, e] = float(value[0])
+        buf.actions[t, e], buf.logprobs[t, e] = action, float(logp[0])
 
     def _receive(self, buf: RolloutBuffer, t: int, e: int, episodes: list[EpisodeRecord]) -> None:
         """Store the result of env ``e``'s step ``t``; reset it if the episode ended."""
@@ -350,6 +352,17 @@ class RolloutCollector:
                 self._act(buf, t, e)
         for e in range(self.n_envs):
             self._receive(buf, n_steps - 1, e, episodes)
+        # V(S_t) of every step in one batched critic pass (same parameters as during
+        # the steps: nothing is updated while collecting)
+        n = n_steps * self.n_envs
+        buf.values[:] = (
+            self.model.value(
+                torch.from_numpy(buf.states.reshape(n, *buf.states.shape[2:])),
+                torch.from_numpy(buf.intentions.reshape(n, *buf.intentions.shape[2:])),
+            )
+            .reshape(n_steps, self.n_envs)
+            .numpy()
+        )
         buf.last_values = np.array(
             [self._value(e, self.obs[e]) for e in range(self.n_envs)], np.float32
         )

@@ -16,8 +16,9 @@ from_history`);
   ``decide_and_decode`` which also returns the decoded trajectories;
 * ``actor(state (B, 1+N, 7), P (B, N, D)) -> logits (B, 5)`` and
   ``actor_critic(...) -> (logits, value (B,))``;
-* ``act(hist (B·N, H, 6), mask (B·N, H), state (B, 1+N, 7)) -> (P, logits, value)``:
-  predictor, actor and critic of B envs in one graph (a step of rollout collection).
+* ``act(hist (B·N, H, 6), mask (B·N, H), state (B, 1+N, 7), u (B,)) -> (P, action,
+  log-probability)``: predictor, actor and the sampling of an action (by the inverse CDF
+  at the uniform ``u``) for B envs in one graph (a step of rollout collection).
 
 :class:`TracedLoss` does the same for a training loss (differentiable):
 :class:`PredictionLossGraph` for the predictor's ``L_pred``, and joint PPO's policy
@@ -99,14 +100,18 @@ class _Act(nn.Module):
         super().__init__()
         self.model = model
 
-    def forward(self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor):
+    def forward(self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor, u: torch.Tensor):
         batch, n_svs = state.shape[0], state.shape[1] - 1
         if self.model.config.use_intentions:
             p, _ = self.model.predictor.from_history(hist, mask)
         else:
             p = hist.new_zeros(hist.shape[0], self.model.config.intention_dim)
-        logits, value = self.model.logits_and_value(state, p.reshape(batch, n_svs, -1))
-        return p, logits, value
+        logits = self.model.actor(state, p.reshape(batch, n_svs, -1))
+        logp_all = torch.log_softmax(logits, dim=-1)
+        # inverse-CDF sample: the first action whose cumulative probability exceeds u
+        cdf = torch.cumsum(logp_all.exp(), dim=-1)
+        action = (cdf < u[:, None]).sum(-1).clamp(max=logits.shape[-1] - 1)
+        return p, action, logp_all.gather(1, action[:, None])[:, 0]
 
 
 class _PredictionLoss(nn.Module):
@@ -211,7 +216,7 @@ class TracedGraphs:
             "actor_critic": (lambda: _ActorCritic(m), (state, p)),
             "decide": (lambda: _Decide(m), (hist, mask, state)),
             "decide_and_decode": (lambda: _Decide(m, decode=True), (hist, mask, state)),
-            "act": (lambda: _Act(m), (hist, mask, state)),
+            "act": (lambda: _Act(m), (hist, mask, state, torch.full((self.batch,), 0.5))),
         }[name]
 
     def _graph(self, name: str) -> Callable:
@@ -267,13 +272,14 @@ class TracedGraphs:
         return self._run("decoder", p.shape[0] == self.rows, p, ref)
 
     def act(
-        self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor
+        self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor, u: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(P (B·N, D), logits (B, 5), value (B,))`` of B egos' SV histories
-        ``(B·N, H, 6)``, masks and state matrices ``(B, 1+N, 7)``: predictor, actor and
-        critic in one call (a rollout step of B envs; ``P = 0`` without intentions)."""
+        """``(P (B·N, D), action (B,), log π(action) (B,))`` of B egos' SV histories
+        ``(B·N, H, 6)``, masks and state matrices ``(B, 1+N, 7)``, the action drawn from
+        π by the inverse CDF at ``u ~ U(0, 1)`` ``(B,)``: predictor, actor and sampling in
+        one call (a rollout step of B envs; ``P = 0`` without intentions)."""
         traced = hist.shape[0] == self.rows and state.shape[0] == self.batch
-        return self._run("act", traced, hist, mask, state)
+        return self._run("act", traced, hist, mask, state, u)
 
     def actor(self, state: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         """Maneuver logits ``(B, 5)``."""
