@@ -432,5 +432,6 @@ def test_act_graph_samples_by_inverse_cdf_and_matches_eager():
             torch.testing.assert_close(p, p_ref, rtol=1e-5, atol=1e-6)
             # one env (other shapes than traced): the eager module, same numbers
             p1, a1, lp1 = graphs.act(h[:8], m[:8], s[:1], uu[:1])
+            torch.testing.assert_close(p1, p_ref[:8], rtol=1e-5, atol=1e-6)
             assert int(a1[0]) == expected[0]
             torch.testing.assert_close(lp1[0], lp[0], rtol=1e-5, atol=1e-6)
