@@ -60,7 +60,6 @@ from intent_decision.learning.rollout import (
 )
 from intent_decision.models.checkpoint import load_checkpoint, save_checkpoint
 from intent_decision.models.networks import IntentModel
-from intent_decision.models.traced import TracedLoss
 
 
 def seed_everything(seed: int) -> None:
@@ -274,10 +273,9 @@ class JointPPO:
         )
         # the same minibatches (Algorithm 1) for the predictor and the policy
         perms = [torch.randperm(n) for _ in range(cfg.n_epochs)]
-        policy_loss = getattr(self, "_policy_loss", None)
-        if policy_loss is None or policy_loss.module.model is not model:
-            # traced at the minibatch size (a shorter last minibatch runs eagerly)
-            policy_loss = self._policy_loss = TracedLoss(PolicyLoss(model, cfg), cfg.batch_size)
+        # eager, not traced: TorchScript's optimised backward of this loss (from its second
+        # call on) gave wrong actor gradients, and tracing saved only ~3% of the update
+        policy_loss = PolicyLoss(model, cfg)
         stats: list[torch.Tensor] = []
 
         # (a) predictor by L_pred: own parameters and optimizer, and the policy sees the
@@ -414,16 +412,15 @@ class JointPPO:
                 if cfg.checkpoint_every and self.n_updates % cfg.checkpoint_every == 0:
                     self.save(self.ckpt_dir / f"step_{self.global_step}.pt", with_optimizers=False)
                     self.save(self.ckpt_dir / "latest.pt")
+            if self._pred_worker is not None:  # for the final checkpoints, below
+                self.pred_opt.load_state_dict(self._pred_worker.optimizer_state())
         finally:
             pbar.close()
             envs.close()
             logger.close()
             if self._pred_worker is not None:
-                try:
-                    self.pred_opt.load_state_dict(self._pred_worker.optimizer_state())
-                finally:
-                    self._pred_worker.close()
-                    self._pred_worker = None
+                self._pred_worker.close()
+                self._pred_worker = None
         self.save(self.ckpt_dir / "latest.pt")
         return self.save(self.run_dir / "final.pt", with_optimizers=False)
 

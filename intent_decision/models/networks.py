@@ -155,7 +155,8 @@ class SpectrumAttentionNet(nn.Module):
         # "vehicles last" layout (Ω, h, d_k, K): with Ω = n_fft/2 + 1 tokens of d_k
         # values, batched matmuls and a softmax over a 5-long last dimension run at a few
         # elements per kernel step, while here every elementwise op and reduction
-        # vectorises over the K vehicles (same arithmetic, ~2x faster at K = 256)
+        # vectorises over the K vehicles (same arithmetic; a predictor training step at
+        # K = 256 went from 8.0 to 6.3 ms)
         h, dk = self.n_heads, self.d_k
         w_qkv = torch.cat([self.L_q.weight, self.L_k.weight, self.L_v.weight])  # (3d, d)
         b_qkv = torch.cat([self.L_q.bias, self.L_k.bias, self.L_v.bias])

@@ -21,8 +21,9 @@ from_history`);
   at the uniform ``u``) for B envs in one graph (a step of rollout collection).
 
 :class:`TracedLoss` does the same for a training loss (differentiable):
-:class:`PredictionLossGraph` for the predictor's ``L_pred``, and joint PPO's policy
-loss.
+:class:`PredictionLossGraph` for the predictor's ``L_pred``. (A traced loss must be
+checked over several calls: TorchScript optimises the graph after its first runs, and
+for joint PPO's policy loss that optimised backward was wrong, so that one runs eagerly.)
 
 The traces are *not* frozen: they hold the model's own parameter tensors, so an in-place
 weight update (``load_state_dict``, an optimizer step) is seen by the next call without
