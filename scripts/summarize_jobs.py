@@ -36,7 +36,12 @@ def main(log: str = "runs/logs/jobs.log", out: str = "results/training_runs.md")
         "before the pipelined collector and the threaded predictor update; the machine was "
         "also used for development and the runs were paused with SIGSTOP for a few minutes "
         "of quiet benchmarks, so their wall times are upper bounds); seeds 2-3 of "
-        "`ppo_ablation` at the end of session 2 with the current code.",
+        "`ppo_ablation` at the end of session 2 (the code of commit 7c52190). Session 3 "
+        "made the learner faster (the predictor's update in a subprocess, other tensor "
+        "layouts for the attention, actions sampled inside the traced graph): the same "
+        "algorithm, but other float rounding and random draws, so a rerun with today's "
+        "code gives other numbers; `results/experiments/README.md` compares one such "
+        "rerun (ours, straight road, seed 1) with its Table II checkpoint.",
         "",
         "| scenario | method | seed | env steps | wall time [min] |",
         "|---|---|---|---|---|",
