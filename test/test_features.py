@@ -117,3 +117,22 @@ def test_simple_policies_and_specs():
         load_policy("nonsense", "straight_road")
     with pytest.raises(PolicySpecError):
         load_policy("/nonexistent/model.pt", "straight_road")
+
+
+def test_state_matrix_torch_same_bits_as_numpy():
+    """The traced decision graph's state matrix (torch) equals the numpy one bit for bit:
+    absolute ego row, relative SV rows, clipping, padding rows, a batch dimension."""
+    import torch
+
+    from intent_decision.features.state_matrix import state_matrix_torch
+
+    rng = np.random.default_rng(3)
+    cfg = StateMatrixConfig(position_scale=80.0, velocity_scale=15.0, origin_x=12.5, origin_y=-3.0)
+    for shape in ((9, 8), (4, 9, 8)):
+        table = rng.normal(0, 60, shape).astype(np.float32)
+        table[..., 0] = rng.random(shape[:-1]) < 0.7
+        table[..., 6:] = rng.uniform(-1, 1, (*shape[:-1], 2))
+        for config in (StateMatrixConfig(), cfg):
+            expected = state_matrix(table, config)
+            got = state_matrix_torch(torch.from_numpy(table), config).numpy()
+            assert got.dtype == np.float32 and np.array_equal(got, expected)

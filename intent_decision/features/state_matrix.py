@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from intent_decision.features.vehicle_table import COS, PRESENCE, SIN, VX, VY, X, Y
 
@@ -56,3 +57,26 @@ def state_matrix(table: np.ndarray, config: StateMatrixConfig = StateMatrixConfi
     out[..., 6] = table[..., COS]
     out *= table[..., PRESENCE : PRESENCE + 1]
     return out
+
+
+def state_matrix_torch(table: torch.Tensor, config: StateMatrixConfig) -> torch.Tensor:
+    """:func:`state_matrix` in torch, the same float32 operations (so the same bits):
+    ``(..., 1 + N, 8)`` -> ``(..., 1 + N, 7)``. Used inside the traced decision graph."""
+    ego = table[..., :1, :]
+    presence = table[..., PRESENCE : PRESENCE + 1]
+    pos = table[..., X : Y + 1] - ego[..., X : Y + 1]
+    vel = table[..., VX : VY + 1] - ego[..., VX : VY + 1]
+    origin = torch.tensor([config.origin_x, config.origin_y], dtype=torch.float32)
+    # ego row: absolute w.r.t. the scenario origin (torch.cat: no in-place writes)
+    pos = torch.cat([ego[..., X : Y + 1] - origin, pos[..., 1:, :]], dim=-2)
+    vel = torch.cat([ego[..., VX : VY + 1], vel[..., 1:, :]], dim=-2)
+    out = torch.cat(
+        [
+            presence,
+            torch.clamp(pos / torch.tensor(config.position_scale, dtype=torch.float32), -1, 1),
+            torch.clamp(vel / torch.tensor(config.velocity_scale, dtype=torch.float32), -1, 1),
+            table[..., SIN : COS + 1],
+        ],
+        dim=-1,
+    )
+    return out * presence

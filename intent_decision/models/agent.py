@@ -91,7 +91,7 @@ class IntentAgent:
         self.torch_threads = int(torch_threads)
         self.path = path
         self._refresh_attributes()
-        self.graphs = TracedGraphs(self.model, self.n_svs, 1)
+        self.graphs = TracedGraphs(self.model, self.n_svs, 1, self.state_matrix_config)
 
     def _refresh_attributes(self) -> None:
         cfg = self.model.config
@@ -122,6 +122,8 @@ class IntentAgent:
                 f"{path}: model config differs from the loaded agent's; load it instead"
             )
         self.model.load_state_dict(ckpt.model.state_dict())
+        if ckpt.state_matrix != self.state_matrix_config:  # baked into the decide graphs
+            self.graphs = TracedGraphs(self.model, self.n_svs, 1, ckpt.state_matrix)
         self.state_matrix_config = ckpt.state_matrix
         self.path = Path(path)
 
@@ -184,14 +186,13 @@ class IntentAgent:
         one pass, plus the decoded trajectories ``(N, H, 2)`` with ``decode``: the same
         numbers as :meth:`predict_intentions`, :meth:`decode_trajectories` and :meth:`act`."""
         hist, mask = self._check_hist(hist, mask)
-        tab = fit_rows(table, self.n_svs)
-        s = torch.from_numpy(state_matrix(tab, self.state_matrix_config))[None]
+        tab = torch.from_numpy(fit_rows(table, self.n_svs))
         h, m = torch.from_numpy(hist), torch.from_numpy(mask)
         with torch.inference_mode():
             if decode:
-                p, logits, xy = self.graphs.decide_and_decode(h, m, s)
+                p, logits, xy = self.graphs.decide_and_decode(h, m, tab)
                 return p.numpy(), int(torch.argmax(logits[0])), xy.numpy()
-            p, logits = self.graphs.decide(h, m, s)
+            p, logits = self.graphs.decide(h, m, tab)
             return p.numpy(), int(torch.argmax(logits[0]))
 
     # ------------------------------------------------------------------- planner

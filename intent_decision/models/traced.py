@@ -9,8 +9,8 @@ once with :func:`torch.jit.trace` and then runs the recorded graph:
 from_history`);
 * ``decoder(P (K, D), ref (K, 2)) -> (K, H, 2)``: trajectory decoder + ISTFT, world frame
   (display and the ``decode_at_inference`` benchmark only);
-* ``decide(hist (N, H, 6), mask (N, H), state (1, 1+N, 7)) -> (P (N, D), logits (1, 5))``:
-  predictor and actor in one graph (one decision of
+* ``decide(hist (N, H, 6), mask (N, H), table (1+N, 8)) -> (P (N, D), logits (1, 5))``:
+  state matrix, predictor and actor in one graph (one decision of
   :class:`~intent_decision.models.agent.IntentAgentPolicy`; the same ops as
   ``predictor`` followed by ``actor``, so the same numbers), and
   ``decide_and_decode`` which also returns the decoded trajectories;
@@ -40,6 +40,8 @@ import torch
 from torch import nn
 
 from intent_decision.features.spectral import denormalize_future
+from intent_decision.features.state_matrix import StateMatrixConfig, state_matrix_torch
+from intent_decision.features.vehicle_table import N_COLUMNS, PRESENCE
 from intent_decision.models.networks import STATE_DIM, IntentModel, prediction_loss
 
 
@@ -81,15 +83,19 @@ class _ActorCritic(nn.Module):
 
 
 class _Decide(nn.Module):
-    def __init__(self, model: IntentModel, decode: bool = False) -> None:
+    def __init__(
+        self, model: IntentModel, state_matrix: StateMatrixConfig, decode: bool = False
+    ) -> None:
         super().__init__()
         self.predictor = model.predictor
         self.actor = model.actor
+        self.state_matrix = state_matrix
         self.decode = _Decoder(model) if decode else None
 
-    def forward(self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor):
+    def forward(self, hist: torch.Tensor, mask: torch.Tensor, table: torch.Tensor):
         p, ref = self.predictor.from_history(hist, mask)
-        present = state[0, 1:, :1] > 0.5  # rows 1..N: padding rows get P = 0
+        state = state_matrix_torch(table, self.state_matrix)[None]
+        present = table[1:, PRESENCE : PRESENCE + 1] > 0.5  # padding rows get P = 0
         logits = self.actor(state, torch.where(present, p, 0.0)[None])
         if self.decode is None:
             return p, logits
@@ -180,6 +186,8 @@ class TracedGraphs:
     :param model: the model whose parameters the graphs use (shared, not copied).
     :param rows: K, histories per predictor call (N for one ego, ``E·N`` for E envs).
     :param batch: B, state matrices per actor call.
+    :param state_matrix: the scenario's state-matrix normalisation (the ``decide``
+        graphs compute the state matrix from the vehicle table).
     """
 
     NAMES: tuple[str, ...] = (
@@ -192,8 +200,15 @@ class TracedGraphs:
         "act",
     )
 
-    def __init__(self, model: IntentModel, rows: int, batch: int = 1) -> None:
+    def __init__(
+        self,
+        model: IntentModel,
+        rows: int,
+        batch: int = 1,
+        state_matrix: StateMatrixConfig | None = None,
+    ) -> None:
         self.model, self.rows, self.batch = model, int(rows), int(batch)
+        self.state_matrix = state_matrix or StateMatrixConfig()
         self._graphs: dict[str, Callable] = {}
         self._eager: dict[str, nn.Module] = {}
 
@@ -206,6 +221,9 @@ class TracedGraphs:
         p = torch.zeros(self.batch, N, D)
         state = torch.zeros(self.batch, 1 + N, STATE_DIM)
         state[..., 0] = 1.0
+        table = torch.zeros(1 + N, N_COLUMNS)
+        table[:, PRESENCE] = 1.0
+        table[:, -1] = 1.0  # cos ψ
         m = self.model
         return {
             "predictor": (lambda: _Predictor(m), (hist, mask)),
@@ -215,8 +233,11 @@ class TracedGraphs:
             ),
             "actor": (lambda: _Actor(m), (state, p)),
             "actor_critic": (lambda: _ActorCritic(m), (state, p)),
-            "decide": (lambda: _Decide(m), (hist, mask, state)),
-            "decide_and_decode": (lambda: _Decide(m, decode=True), (hist, mask, state)),
+            "decide": (lambda: _Decide(m, self.state_matrix), (hist, mask, table)),
+            "decide_and_decode": (
+                lambda: _Decide(m, self.state_matrix, decode=True),
+                (hist, mask, table),
+            ),
             "act": (lambda: _Act(m), (hist, mask, state, torch.full((self.batch,), 0.5))),
         }[name]
 
@@ -257,16 +278,17 @@ class TracedGraphs:
         return self._run("predictor", hist.shape[0] == self.rows, hist, mask)
 
     def decide(
-        self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor
+        self, hist: torch.Tensor, mask: torch.Tensor, table: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(P (N, D), logits (1, 5))`` of one ego's SV histories and state matrix."""
-        return self._run("decide", self._one_ego(hist), hist, mask, state)
+        """``(P (N, D), logits (1, 5))`` of one ego's SV histories and vehicle table
+        ``(1+N, 8)`` (its state matrix is computed in the graph, with ``state_matrix``)."""
+        return self._run("decide", self._one_ego(hist), hist, mask, table)
 
     def decide_and_decode(
-        self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor
+        self, hist: torch.Tensor, mask: torch.Tensor, table: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """:meth:`decide` plus the decoded future ``x, y`` ``(N, H, 2)`` of every row."""
-        return self._run("decide_and_decode", self._one_ego(hist), hist, mask, state)
+        return self._run("decide_and_decode", self._one_ego(hist), hist, mask, table)
 
     def decode_xy(self, p: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         """Predicted world-frame future ``x, y`` ``(K, H, 2)``."""
