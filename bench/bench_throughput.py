@@ -5,8 +5,11 @@ rollout, minibatch 64, 10 epochs, lr 5e-4) and train for the same number of step
 (default 4096 = 2 rollouts each); the wall time includes env start-up, collection and
 updates. The process's one-time import costs (highway-env, torch's optimizer machinery)
 are paid before either is timed (:func:`warm_process`), so the order of the two does not
-favour the second. Prints both figures and ``ours / sb3`` (target >= 0.9), and the time
-per 2048-step rollout of both (ours split into collection and update;
+favour the second. Prints both figures and ``ours / sb3`` (target >= 0.9), over the whole
+runs and per rollout (start-up excluded: SB3's env processes take ~2 s to start, ours
+~0.1 s, so the whole-run ratio of a short run flatters ours; a long run approaches the
+per-rollout one), and the time per 2048-step rollout of both (ours split into
+collection and update;
 ``--method ppo_ablation``: the same learner without the predictor). The machine is
 shared: run the two back to back (as here) and compare only within one invocation.
 
@@ -27,7 +30,9 @@ import torch
 
 def ours_sps(
     scenario: str, steps: int, method: str, run_dir: Path, pred_max_svs: int = 256
-) -> float:
+) -> tuple[float, list[float]]:
+    """Env steps/s of our learner over the whole run, and each rollout's collection +
+    update time [s]."""
     from intent_decision.learning.config import JointPPOConfig
     from intent_decision.learning.joint_ppo import JointPPO
 
@@ -52,7 +57,7 @@ def ours_sps(
         + ", ".join(f"{u:.2f}" for u in update)
         + " s"
     )
-    return sps
+    return sps, [c + u for c, u in zip(collect, update, strict=True)]
 
 
 def warm_process(scenario: str) -> None:
@@ -69,7 +74,9 @@ def warm_process(scenario: str) -> None:
     torch.optim.Adam(layer.parameters()).step()
 
 
-def sb3_sps(scenario: str, steps: int) -> float:
+def sb3_sps(scenario: str, steps: int) -> tuple[float, list[float]]:
+    """Env steps/s of SB3 PPO over the whole run, and each rollout's collection + update
+    time [s]."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
@@ -141,22 +148,29 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--steps and --repeats must be >= 1")
     torch.set_num_threads(1)
     warm_process(args.scenario)
-    ratios = []
+    ratios, steady = [], []
     for rep in range(args.repeats):
         with tempfile.TemporaryDirectory() as tmp:
-            ours = ours_sps(
+            ours, ours_per = ours_sps(
                 args.scenario, args.steps, args.method, Path(tmp) / "ours", args.pred_max_svs
             )
         torch.set_num_threads(1)
-        sb3 = sb3_sps(args.scenario, args.steps)
+        sb3, sb3_per = sb3_sps(args.scenario, args.steps)
         ratios.append(ours / sb3)
+        # without the start-up (env processes, tracing): what a long run approaches
+        steady.append(float(np.mean(sb3_per) / np.mean(ours_per)))
         print(f"{args.scenario}, {args.steps} steps each, 2 envs, torch threads 1, pair {rep + 1}")
         print(f"  ours ({args.method}, pred_max_svs {args.pred_max_svs}): {ours:8.1f} env steps/s")
         print(f"  SB3 PPO:           {sb3:8.1f} env steps/s")
-        print(f"  ours / SB3 = {ours / sb3:.2f}", flush=True)
+        print(f"  ours / SB3 = {ours / sb3:.2f} (whole runs)")
+        print(f"  ours / SB3 = {steady[-1]:.2f} (per rollout, start-up excluded)", flush=True)
     if args.repeats > 1:
-        listed = ", ".join(f"{r:.2f}" for r in ratios)
-        print(f"ours / SB3 over {args.repeats} pairs: {listed}; median {np.median(ratios):.2f}")
+        for name, values in (("whole runs", ratios), ("per rollout", steady)):
+            listed = ", ".join(f"{r:.2f}" for r in values)
+            print(
+                f"ours / SB3 ({name}) over {args.repeats} pairs: {listed}; "
+                f"median {np.median(values):.2f}"
+            )
     return 0
 
 
