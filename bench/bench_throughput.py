@@ -128,7 +128,7 @@ def sb3_sps(scenario: str, steps: int) -> tuple[float, list[float]]:
         + ", ".join(f"{p:.2f}" for p in per)
         + " s"
     )
-    return sps
+    return sps, per
 
 
 def main(argv: list[str] | None = None) -> int:
