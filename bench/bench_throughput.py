@@ -51,7 +51,7 @@ def ours_sps(
     collect = [h["perf/collect_s"] for h in learner.history]
     update = [h["perf/update_s"] for h in learner.history]
     print(
-        f"  {method} per {cfg.rollout_size}-step rollout: collect "
+        f"  ours ({method}) per {cfg.rollout_size}-step rollout: collect "
         + ", ".join(f"{c:.2f}" for c in collect)
         + " s; update "
         + ", ".join(f"{u:.2f}" for u in update)
@@ -150,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     warm_process(args.scenario)
     ratios, steady = [], []
     for rep in range(args.repeats):
+        print(f"pair {rep + 1}: {args.scenario}, {args.steps} steps each, 2 envs, torch threads 1")
         with tempfile.TemporaryDirectory() as tmp:
             ours, ours_per = ours_sps(
                 args.scenario, args.steps, args.method, Path(tmp) / "ours", args.pred_max_svs
@@ -159,7 +160,6 @@ def main(argv: list[str] | None = None) -> int:
         ratios.append(ours / sb3)
         # without the start-up (env processes, tracing): what a long run approaches
         steady.append(float(np.mean(sb3_per) / np.mean(ours_per)))
-        print(f"{args.scenario}, {args.steps} steps each, 2 envs, torch threads 1, pair {rep + 1}")
         print(f"  ours ({args.method}, pred_max_svs {args.pred_max_svs}): {ours:8.1f} env steps/s")
         print(f"  SB3 PPO:           {sb3:8.1f} env steps/s")
         print(f"  ours / SB3 = {ours / sb3:.2f} (whole runs)")
