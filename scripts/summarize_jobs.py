@@ -40,8 +40,8 @@ def main(log: str = "runs/logs/jobs.log", out: str = "results/training_runs.md")
         "made the learner faster (the predictor's update in a subprocess, other tensor "
         "layouts for the attention, actions sampled inside the traced graph): the same "
         "algorithm, but other float rounding and random draws, so a rerun with today's "
-        "code gives other numbers; `results/experiments/README.md` compares one such "
-        "rerun (ours, straight road, seed 1) with its Table II checkpoint.",
+        "code gives other numbers; `results/experiments/README.md` compares such reruns "
+        "(ours, seed 1, all four scenarios) with their Table II checkpoints.",
         "",
         "| scenario | method | seed | env steps | wall time [min] |",
         "|---|---|---|---|---|",
