@@ -20,10 +20,10 @@ from_history`);
   log-probability)``: predictor, actor and the sampling of an action (by the inverse CDF
   at the uniform ``u``) for B envs in one graph (a step of rollout collection).
 
-:class:`TracedLoss` does the same for a training loss (differentiable):
-:class:`PredictionLossGraph` for the predictor's ``L_pred``. (A traced loss must be
-checked over several calls: TorchScript optimises the graph after its first runs, and
-for joint PPO's policy loss that optimised backward was wrong, so that one runs eagerly.)
+:class:`PredictionLossGraph` does the same for the predictor's training loss ``L_pred``
+(differentiable). A traced loss must be checked over several calls: TorchScript
+optimises the graph after its first runs, and for joint PPO's policy loss that optimised
+backward was wrong, so that one runs eagerly.
 
 The traces are *not* frozen: they hold the model's own parameter tensors, so an in-place
 weight update (``load_state_dict``, an optimizer step) is seen by the next call without
@@ -115,7 +115,7 @@ class _Act(nn.Module):
             p = hist.new_zeros(hist.shape[0], self.model.config.intention_dim)
         logits = self.model.actor(state, p.reshape(batch, n_svs, -1))
         logp_all = torch.log_softmax(logits, dim=-1)
-        # inverse-CDF sample: the first action whose cumulative probability exceeds u
+        # inverse-CDF sample: the first action whose cumulative probability reaches u
         cdf = torch.cumsum(logp_all.exp(), dim=-1)
         action = (cdf < u[:, None]).sum(-1).clamp(max=logits.shape[-1] - 1)
         return p, action, logp_all.gather(1, action[:, None])[:, 0]
@@ -130,36 +130,30 @@ class _PredictionLoss(nn.Module):
         return prediction_loss(self.decoder(self.predictor.forward_tokens(tokens)), target, mask)
 
 
-class TracedLoss:
-    """A differentiable loss module, traced (on first use) for inputs with ``rows`` rows;
-    other row counts run the module eagerly (same math, same parameters).
+class PredictionLossGraph:
+    """``L_pred`` of precomputed predictor tokens ``(K, Ω, ·)`` against normalised targets
+    ``(K, H, 6)`` with masks ``(K, H)``: the predictor's training step in joint PPO.
 
-    The trace runs as one graph call and its backward in the autograd engine, both
-    without the Python interpreter, so a training step costs a few calls instead of a
-    few hundred op dispatches.
+    Traced (on first use) for ``rows`` vehicles per call; other row counts run the module
+    eagerly (same math, same parameters). The trace runs as one graph call and its
+    backward in the autograd engine, so a step costs a few calls instead of a few hundred
+    op dispatches.
     """
 
-    def __init__(self, module: nn.Module, rows: int) -> None:
-        self.module, self.rows = module, int(rows)
+    def __init__(self, model: IntentModel, rows: int) -> None:
+        self.module, self.rows = _PredictionLoss(model), int(rows)
         self._graph: Callable | None = None
 
-    def __call__(self, *inputs: torch.Tensor):
-        if inputs[0].shape[0] != self.rows:
-            return self.module(*inputs)
+    def __call__(self, tokens: torch.Tensor, target: torch.Tensor, mask: torch.Tensor):
+        if tokens.shape[0] != self.rows:
+            return self.module(tokens, target, mask)
         if self._graph is None:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", torch.jit.TracerWarning)
-                self._graph = torch.jit.trace(self.module, inputs, check_trace=False)
-        return self._graph(*inputs)
-
-
-class PredictionLossGraph(TracedLoss):
-    """``L_pred`` of precomputed predictor tokens ``(K, Ω, ·)`` against normalised targets
-    ``(K, H, 6)`` with masks ``(K, H)``: the predictor's training step in joint PPO,
-    traced for ``rows`` vehicles per call."""
-
-    def __init__(self, model: IntentModel, rows: int) -> None:
-        super().__init__(_PredictionLoss(model), rows)
+                self._graph = torch.jit.trace(
+                    self.module, (tokens, target, mask), check_trace=False
+                )
+        return self._graph(tokens, target, mask)
 
 
 def _trace(module: nn.Module, example: tuple[torch.Tensor, ...]) -> Callable:
@@ -208,11 +202,13 @@ class TracedGraphs:
         state_matrix: StateMatrixConfig | None = None,
     ) -> None:
         self.model, self.rows, self.batch = model, int(rows), int(batch)
-        self.state_matrix = state_matrix or StateMatrixConfig()
+        self.state_matrix = state_matrix
         self._graphs: dict[str, Callable] = {}
         self._eager: dict[str, nn.Module] = {}
 
     def _examples(self, name: str) -> tuple[Callable[[], nn.Module], tuple[torch.Tensor, ...]]:
+        if name.startswith("decide") and self.state_matrix is None:
+            raise ValueError("the decide graphs need the scenario's state_matrix config")
         cfg = self.model.config
         H, N, D = cfg.horizon, cfg.n_svs, cfg.intention_dim
         hist = torch.zeros(self.rows, H, 6)
@@ -259,7 +255,8 @@ class TracedGraphs:
         return module(*args)
 
     def prepare(self, *names: str) -> None:
-        """Trace the named graphs now (all of :attr:`NAMES` without arguments)."""
+        """Trace the named graphs now (all of :attr:`NAMES` without arguments; the
+        ``decide`` graphs need ``state_matrix``)."""
         for name in names or self.NAMES:
             if name not in self.NAMES:
                 raise ValueError(f"unknown graph {name!r}; valid: {', '.join(self.NAMES)}")
