@@ -5,7 +5,9 @@ step: push the vehicle table into the trajectory buffer, build the 8 SV historie
 spectrogram + spectrum attention net -> intentions, state matrix + actor -> maneuver;
 with ``decode_at_inference`` also the trajectory decoder + ISTFT. Prints median and p99
 over 1000 decisions for both modes and their ratio (targets: p99 <= 1 ms for
-intentions-only; decoding >= 1.5x slower, i.e. what skipping the decoder saves).
+intentions-only; decoding >= 1.5x slower, i.e. what skipping the decoder saves). The
+two modes take turns in blocks of 50 decisions of one drive, after 100 warm-up
+decisions each.
 
 Usage: ``python bench/bench_decision.py [CHECKPOINT.pt] [--decisions 1000]`` (without a
 checkpoint a randomly initialised default-size model is used; latency does not depend
@@ -47,17 +49,38 @@ def synthetic_tables(n: int, n_svs: int = 8, seed: int = 0) -> list[np.ndarray]:
     return tables
 
 
-def measure(policy: IntentAgentPolicy, tables: list[np.ndarray], warmup: int = 50) -> np.ndarray:
-    """Latencies [ms] of ``policy.act`` over ``tables`` (after ``warmup`` decisions)."""
+def measure(
+    policy: IntentAgentPolicy,
+    tables: list[np.ndarray],
+    modes: tuple[bool, ...] = (False, True),
+    block: int = 50,
+    warmup: int = 100,
+) -> dict[bool, np.ndarray]:
+    """Latencies [ms] of ``policy.act`` per ``decode_at_inference`` mode.
+
+    One continuous drive (``tables``): ``warmup`` decisions in every mode first (the
+    traced graphs optimise themselves on their first calls), then the modes take turns
+    in blocks of ``block`` decisions (ABBA order), so both see the same machine: when
+    the modes ran one after the other, the first one measured paid for the process
+    still warming up (its p99 came out above the decoding mode's).
+    """
     policy.reset(0)
-    for table in tables[:warmup]:
-        policy.act(table)
-    out = np.empty(len(tables) - warmup)
-    for i, table in enumerate(tables[warmup:]):
-        t0 = time.perf_counter_ns()
-        policy.act(table)
-        out[i] = (time.perf_counter_ns() - t0) / 1e6
-    return out
+    stream = iter(tables)
+    for decode in modes:
+        policy.decode_at_inference = decode
+        for _ in range(warmup):
+            policy.act(next(stream))
+    out: dict[bool, list[float]] = {m: [] for m in modes}
+    n_blocks = (len(tables) - warmup * len(modes)) // (block * len(modes))
+    for b in range(n_blocks):
+        for decode in modes if b % 2 == 0 else modes[::-1]:
+            policy.decode_at_inference = decode
+            for _ in range(block):
+                table = next(stream)
+                t0 = time.perf_counter_ns()
+                policy.act(table)
+                out[decode].append((time.perf_counter_ns() - t0) / 1e6)
+    return {m: np.asarray(v) for m, v in out.items()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -78,13 +101,13 @@ def main(argv: list[str] | None = None) -> int:
                 state_matrix=StateMatrixConfig(),
             )
         policy = IntentAgentPolicy.from_checkpoint(path, None)
-    tables = synthetic_tables(args.decisions + 50, policy.agent.n_svs)
-    results = {}
-    for decode in (False, True):
-        policy.decode_at_inference = decode
-        results[decode] = measure(policy, tables)
+    block = 50
+    decisions = -(-args.decisions // block) * block  # whole blocks per mode
+    tables = synthetic_tables(2 * (decisions + 100), policy.agent.n_svs)
+    results = measure(policy, tables, block=block, warmup=100)
     print(
-        f"per-decision latency, {policy.agent.n_svs} SVs, torch threads {torch.get_num_threads()}"
+        f"per-decision latency, {policy.agent.n_svs} SVs, torch threads {torch.get_num_threads()}, "
+        f"{len(results[False])} decisions per mode in alternating blocks of {block}"
     )
     for decode, name in ((False, "intentions only"), (True, "decode at inference")):
         lat = results[decode]

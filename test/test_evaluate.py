@@ -106,3 +106,45 @@ def test_cli_errors_are_one_line(monkeypatch, capsys, tmp_path):
         == 0
     )
     assert json.loads(out.read_text())["seeds"] == {"first": 10000, "count": 1}
+
+
+def test_episode_errors_hand_case():
+    from intent_decision.evaluation.prediction import constant_velocity, episode_errors
+
+    H = 3
+    # vehicle 5 moves +1 m per step along x; vehicle 7 is missing at step 2
+    positions = [{5: np.array([float(k), 0.0])} for k in range(6)]
+    for k in (0, 1, 3, 4, 5):
+        positions[k][7] = np.array([0.0, float(k)])
+    exact = np.array([[[k + 1.0 + h, 0.0] for h in range(H)] for k in range(6)])
+    off = exact + np.array([3.0, 4.0])  # 5 m off at every step
+    preds = [(np.array([5, 7]), np.stack([off[k], np.zeros((H, 2))])) for k in range(6)]
+    ade, fde = episode_errors(positions, preds)
+    # step k scores vehicle 5 while k + H < 6 (k = 0..2); vehicle 7's futures from k = 0
+    # and 1 cross the missing step 2, from k = 2: targets (0, 3), (0, 4), (0, 5)
+    assert len(ade) == 4
+    np.testing.assert_allclose(np.sort(ade), [4.0, 5.0, 5.0, 5.0])  # 4 = mean of 3, 4, 5
+    assert sorted(fde) == [5.0, 5.0, 5.0, 5.0]
+    assert episode_errors(positions, [None] * 6)[0].size == 0
+    # constant velocity is exact on a constant-velocity trajectory
+    table = np.array([[1, 5, 2.0, 0.0, 5.0, 0.0, 0, 1]], np.float32)  # 5 m/s, dt 0.2 s
+    cv = constant_velocity(table, np.array([0]), H, 0.2)
+    np.testing.assert_allclose(cv[0], [[3.0, 0.0], [4.0, 0.0], [5.0, 0.0]], atol=1e-6)
+
+
+def test_evaluate_prediction_error_keeps_decisions():
+    from intent_decision.resources import default_checkpoint
+
+    ckpt = str(default_checkpoint("straight_road"))
+    kw = dict(episodes=2, seed=10000, progress=False, duration=6.0)
+    plain = evaluate("straight_road", ckpt, **kw)
+    scored = evaluate("straight_road", ckpt, prediction_error=True, **kw)
+    assert scored["episodes"] == plain["episodes"]  # decoding changes no decision
+    pred = scored["prediction"]
+    assert pred["horizon_steps"] == 16 and pred["horizon_s"] == pytest.approx(3.2)
+    p, cv = pred["predictor"], pred["constant_velocity"]
+    assert p["samples"] == cv["samples"] > 0
+    # a trained predictor on 3.2 s futures: metres, not tens of metres
+    assert 0.0 < p["ade_m"] < 10.0 and 0.0 < cv["ade_m"] < 10.0 and p["fde_m"] > p["ade_m"]
+    with pytest.raises(ValueError, match="prediction-error needs"):
+        evaluate("straight_road", "idle", prediction_error=True, **kw)

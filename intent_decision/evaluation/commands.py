@@ -35,6 +35,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--seed", type=int, default=10000, help="seed of the first episode")
     ev.add_argument("--out", default=None, help="result JSON path, e.g. results/x.json")
     ev.add_argument("--method", default=None, help="name in the table row (default: policy)")
+    ev.add_argument(
+        "--prediction-error",
+        action="store_true",
+        help=(
+            "also score the predictor (our .pt checkpoints): ADE/FDE [m] of its decoded "
+            "futures against what each SV then did, beside a constant-velocity reference"
+        ),
+    )
     ev.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     ev.set_defaults(func=_evaluate)
 
@@ -64,6 +72,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _evaluate(args: argparse.Namespace) -> int:
     from intent_decision.evaluation.evaluate import evaluate
     from intent_decision.evaluation.metrics import format_summary
+    from intent_decision.evaluation.prediction import format_prediction
 
     report = evaluate(
         args.scenario,
@@ -73,11 +82,14 @@ def _evaluate(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         out=args.out,
         method=args.method,
+        prediction_error=args.prediction_error,
     )
     print(
         f"{args.scenario}, seeds {args.seed}..{args.seed + args.episodes - 1}: "
         + format_summary(report["summary"])
     )
+    if "prediction" in report:
+        print(format_prediction(report["prediction"]))
     if args.out:
         print(f"report: {args.out}")
     print(report["table_row"])

@@ -21,6 +21,7 @@ from intent_decision.evaluation.metrics import (
     summarize,
     table_row,
 )
+from intent_decision.evaluation.prediction import PredictionScorer
 from intent_decision.policies import Policy, load_policy
 from intent_decision.scenarios import get_scenario, make_env
 from intent_decision.seeding import check_eval_seeds
@@ -49,6 +50,7 @@ def evaluate(
     progress: bool = True,
     out: str | Path | None = None,
     method: str | None = None,
+    prediction_error: bool = False,
     **env_overrides: Any,
 ) -> dict[str, Any]:
     """Evaluate ``policy`` on ``episodes`` episodes of ``scenario`` seeded ``seed..``.
@@ -58,23 +60,32 @@ def evaluate(
     :param out: if given, write the result JSON there and the markdown row next to it
         (same path with ``.md``).
     :param method: name for the table row (default: the policy's name).
+    :param prediction_error: also score the predictor's decoded futures against what the
+        SVs then did (our method only; see :mod:`~intent_decision.evaluation.prediction`);
+        adds ``prediction`` to the result. The decisions are the same either way.
     :param env_overrides: passed to :func:`~intent_decision.scenarios.make_env`.
     :returns: dict with ``scenario``, ``policy``, ``method``, ``seeds`` (first, count),
         ``summary`` (see :func:`~intent_decision.evaluation.metrics.summarize`),
-        ``episodes`` (per-episode dicts) and ``table_row``.
-    :raises ValueError: unknown scenario, bad seeds, unknown policy spec.
+        ``episodes`` (per-episode dicts), ``table_row`` and, with ``prediction_error``,
+        ``prediction``.
+    :raises ValueError: unknown scenario, bad seeds, unknown policy spec, or
+        ``prediction_error`` for a policy without a predictor.
     """
     config = get_scenario(scenario).with_overrides(**env_overrides)
     seeds = check_eval_seeds(int(seed), int(episodes))
     spec = policy if isinstance(policy, str) else getattr(policy, "name", type(policy).__name__)
     pol = load_policy(policy, scenario) if isinstance(policy, str) else policy
     method = method or str(getattr(pol, "name", spec))
+    scorer = PredictionScorer(pol) if prediction_error else None
+    runner = scorer or pol
     env = make_env(scenario, **env_overrides)
     results: list[EpisodeResult] = []
     started = _time.perf_counter()
     try:
         for s in tqdm(seeds, desc=f"{scenario}/{method}", disable=not progress, unit="ep"):
-            results.append(run_episode(env, pol, s))
+            results.append(run_episode(env, runner, s))
+            if scorer is not None:
+                scorer.end_episode()
     finally:
         env.close()
     wall = _time.perf_counter() - started
@@ -89,6 +100,8 @@ def evaluate(
         "episodes": [r.to_dict() for r in results],
         "table_row": table_row(method, summary),
     }
+    if scorer is not None:
+        report["prediction"] = scorer.summary()
     if out is not None:
         write_report(report, out)
     report["wall_s"] = wall  # not written: keeps the JSON identical between runs

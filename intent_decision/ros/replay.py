@@ -125,33 +125,31 @@ def _episodes(states: list) -> list[list]:
 
 
 def prediction_errors(states: list, checkpoint: str, scenario: str) -> dict:
-    """ADE/FDE [m] of decoded futures vs the positions recorded in the following states."""
+    """ADE/FDE [m] of decoded futures vs the positions recorded in the following states
+    (the scoring of :func:`intent_decision.evaluation.prediction.episode_errors`)."""
+    from intent_decision.evaluation.prediction import episode_errors, positions_of
     from intent_decision.features.trajectory_buffer import TrajectoryBuffer
     from intent_decision.models.agent import IntentAgent
 
     agent = IntentAgent.load(checkpoint, scenario)
-    H = agent.horizon
     ade, fde = [], []
     for ep in _episodes(states):
-        buf = TrajectoryBuffer(H)
-        pos = [{int(r[1]): r[2:4] for r in sm.table} for sm in ep]
-        for k, sm in enumerate(ep):
+        buf = TrajectoryBuffer(agent.horizon)
+        positions, predictions = [], []
+        for sm in ep:
             table = sm.padded(agent.n_svs)
             buf.push(table)
-            if k + H >= len(ep):
-                continue
-            hist, mask = agent.sv_histories(buf, table)
+            positions.append(positions_of(sm.table))
             n = min(len(sm.table), 1 + agent.n_svs) - 1
             if n == 0:
+                predictions.append(None)
                 continue
-            fut = agent.decode_trajectories(hist[:n], mask[:n])
-            for j, vid in enumerate(sm.table[1 : 1 + n, 1].astype(int)):
-                truth = [pos[k + 1 + h].get(int(vid)) for h in range(H)]
-                if any(t is None for t in truth):
-                    continue
-                err = np.linalg.norm(fut[j] - np.array(truth), axis=1)
-                ade.append(float(err.mean()))
-                fde.append(float(err[-1]))
+            hist, mask = agent.sv_histories(buf, table)
+            xy = agent.decode_trajectories(hist[:n], mask[:n])
+            predictions.append((sm.table[1 : 1 + n, 1], xy))
+        a, f = episode_errors(positions, predictions)
+        ade.extend(a.tolist())
+        fde.extend(f.tolist())
     return {
         "samples": len(ade),
         "ade_m": float(np.mean(ade)) if ade else float("nan"),
