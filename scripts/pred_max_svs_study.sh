@@ -37,6 +37,7 @@ elif [[ $phase == evaluate ]]; then
         d=$(run_dir $tag "$1" $k)
         name=${tag/session3_code/pred_max_svs256}
         [[ -f $out/${1}_${name}_s$k.json ]] && continue
+        [[ -f $d/final.pt ]] || { echo "not trained yet: $d"; continue; }
         .venv/bin/intent-decision evaluate --scenario "$1" --policy "$d/final.pt" --method ours \
           --episodes 100 --seed 900000 --prediction-error --no-progress \
           --out "$out/${1}_${name}_s$k.json" || exit 1

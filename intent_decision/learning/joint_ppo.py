@@ -302,10 +302,11 @@ class JointPPO:
             # (b) policy by PPO-clip on the stored (detached) intentions, (c) value by MSE
             for perm in perms:
                 stop = False
+                # the epoch's order gathered once; a minibatch is then a contiguous slice
+                epoch = [x.index_select(0, perm) for x in (S, P, A, old_logp, adv_all, ret_all)]
                 for start in range(0, n, cfg.batch_size):
-                    mb = perm[start : start + cfg.batch_size]
                     loss, mb_stats = policy_loss(
-                        S[mb], P[mb], A[mb], old_logp[mb], adv_all[mb], ret_all[mb]
+                        *(x[start : start + cfg.batch_size] for x in epoch)
                     )
                     for p_ in (*actor_params, *critic_params):
                         p_.grad = None
