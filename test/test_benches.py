@@ -1,0 +1,48 @@
+"""The decision-latency benchmark's measurement loop (not its timings)."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+
+from intent_decision.features.state_matrix import StateMatrixConfig
+from intent_decision.models import IntentModel, ModelConfig
+from intent_decision.models.agent import IntentAgent, IntentAgentPolicy
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _bench(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "bench" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+class _Spy(IntentAgentPolicy):
+    """Records the mode of every decision."""
+
+    def __init__(self, agent: IntentAgent) -> None:
+        super().__init__(agent)
+        self.modes: list[bool] = []
+
+    def act(self, table: np.ndarray) -> int:
+        self.modes.append(self.decode_at_inference)
+        return super().act(table)
+
+
+def test_bench_decision_warms_both_modes_then_alternates_blocks():
+    bench = _bench("bench_decision")
+    agent = IntentAgent(
+        IntentModel(ModelConfig()),
+        scenario="straight_road",
+        state_matrix_config=StateMatrixConfig(),
+    )
+    policy = _Spy(agent)
+    tables = bench.synthetic_tables(2 * 10 + 4 * 5 + 3)  # 3 left over: not a whole round
+    out = bench.measure(policy, tables, block=5, warmup=10)
+    assert len(out[False]) == len(out[True]) == 10 and (out[False] > 0).all()
+    A, B = False, True
+    assert policy.modes == [A] * 10 + [B] * 10 + [A] * 5 + [B] * 5 + [B] * 5 + [A] * 5
