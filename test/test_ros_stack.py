@@ -69,7 +69,8 @@ def test_bag_replay_round_trip(closed_loop):
     assert rep["maneuvers"] == rep["states"]
     assert rep["agreement"]["compared"] == rep["states"]
     assert rep["agreement"]["agreement"] == 1.0
-    assert rep["prediction"]["samples"] > 0 and rep["prediction"]["ade_m"] >= 0.0
+    pred = rep["prediction"]
+    assert pred["samples"] > 0 and pred["ade_m"] >= 0.0 and 0.0 < pred["cv_ade_m"] < 5.0
     assert rep["counts"][contracts.TOPIC_INTENTIONS] == rep["states"]
 
 

@@ -125,17 +125,23 @@ def _episodes(states: list) -> list[list]:
 
 
 def prediction_errors(states: list, checkpoint: str, scenario: str) -> dict:
-    """ADE/FDE [m] of decoded futures vs the positions recorded in the following states
-    (the scoring of :func:`intent_decision.evaluation.prediction.episode_errors`)."""
-    from intent_decision.evaluation.prediction import episode_errors, positions_of
+    """ADE/FDE [m] of decoded futures vs the positions recorded in the following states,
+    and of constant-velocity extrapolation on the same samples (the scoring of
+    :mod:`intent_decision.evaluation.prediction`)."""
+    from intent_decision.evaluation.prediction import (
+        constant_velocity,
+        episode_errors,
+        positions_of,
+    )
     from intent_decision.features.trajectory_buffer import TrajectoryBuffer
     from intent_decision.models.agent import IntentAgent
 
     agent = IntentAgent.load(checkpoint, scenario)
-    ade, fde = [], []
+    H, dt = agent.horizon, float(agent.model.config.spectral.dt)
+    errors: dict[str, list[float]] = {"ade_m": [], "fde_m": [], "cv_ade_m": [], "cv_fde_m": []}
     for ep in _episodes(states):
-        buf = TrajectoryBuffer(agent.horizon)
-        positions, predictions = [], []
+        buf = TrajectoryBuffer(H)
+        positions, predictions, cv = [], [], []
         for sm in ep:
             table = sm.padded(agent.n_svs)
             buf.push(table)
@@ -143,18 +149,19 @@ def prediction_errors(states: list, checkpoint: str, scenario: str) -> dict:
             n = min(len(sm.table), 1 + agent.n_svs) - 1
             if n == 0:
                 predictions.append(None)
+                cv.append(None)
                 continue
             hist, mask = agent.sv_histories(buf, table)
-            xy = agent.decode_trajectories(hist[:n], mask[:n])
-            predictions.append((sm.table[1 : 1 + n, 1], xy))
-        a, f = episode_errors(positions, predictions)
-        ade.extend(a.tolist())
-        fde.extend(f.tolist())
-    return {
-        "samples": len(ade),
-        "ade_m": float(np.mean(ade)) if ade else float("nan"),
-        "fde_m": float(np.mean(fde)) if fde else float("nan"),
-    }
+            ids = sm.table[1 : 1 + n, 1]
+            predictions.append((ids, agent.decode_trajectories(hist[:n], mask[:n])))
+            cv.append((ids, constant_velocity(sm.table, np.arange(1, 1 + n), H, dt)))
+        for preds, prefix in ((predictions, ""), (cv, "cv_")):
+            ade, fde = episode_errors(positions, preds)
+            errors[prefix + "ade_m"].extend(ade.tolist())
+            errors[prefix + "fde_m"].extend(fde.tolist())
+    out: dict = {"samples": len(errors["ade_m"])}
+    out.update({k: float(np.mean(v)) if v else float("nan") for k, v in errors.items()})
+    return out
 
 
 def planner_agreement(states: list, maneuvers: dict, checkpoint: str, scenario: str) -> dict:
