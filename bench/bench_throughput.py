@@ -10,11 +10,13 @@ runs and per rollout (start-up excluded: SB3's env processes take ~2 s to start,
 ~0.1 s, so the whole-run ratio of a short run flatters ours; a long run approaches the
 per-rollout one), and the time per 2048-step rollout of both (ours split into
 collection and update;
-``--method ppo_ablation``: the same learner without the predictor). The machine is
-shared: run the two back to back (as here) and compare only within one invocation.
+``--method ppo_ablation``: the same learner without the predictor). SB3 PPO runs in two
+configurations (``--sb3``): SB3's own defaults, and the Table II baseline exactly as this
+repository trains it. The machine is shared: run them back to back (as here) and compare
+only within one invocation.
 
 Usage: ``python bench/bench_throughput.py [--scenario straight_road] [--steps 4096]
-[--method ours|ppo_ablation] [--repeats N]``
+[--method ours|ppo_ablation] [--repeats N] [--sb3 default table2]``
 """
 
 from __future__ import annotations
@@ -74,34 +76,51 @@ def warm_process(scenario: str) -> None:
     torch.optim.Adam(layer.parameters()).step()
 
 
-def sb3_sps(scenario: str, steps: int) -> tuple[float, list[float]]:
+SB3_VARIANTS = {
+    "default": "SB3 PPO (SB3 defaults: MLP 64x64 on the raw table, SubprocVecEnv)",
+    "table2": "SB3 PPO (Table II baseline: config/baselines.yaml, MLP 256x256 on S_t, DummyVecEnv)",
+}
+
+
+def sb3_sps(scenario: str, steps: int, variant: str = "default") -> tuple[float, list[float]]:
     """Env steps/s of SB3 PPO over the whole run, and each rollout's collection + update
-    time [s]."""
+    time [s].
+
+    :param variant: ``default``: SB3's own defaults (MLP 64x64 on the flattened vehicle
+        table, envs in subprocesses); ``table2``: the Table II baseline exactly as
+        ``intent-decision train --method sb3_ppo`` builds it (``config/baselines.yaml``:
+        MLP 256x256 on the state matrix, DummyVecEnv). Both with Table I's settings.
+    """
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
+    from intent_decision.learning.baselines import build_model, load_config
     from intent_decision.scenarios import make_env
 
     t0 = time.perf_counter()
-    venv = make_vec_env(
-        lambda: make_env(scenario), n_envs=2, seed=1_000_000, vec_env_cls=SubprocVecEnv
-    )
-    model = PPO(
-        "MlpPolicy",
-        venv,
-        learning_rate=5e-4,
-        n_steps=1024,
-        batch_size=64,
-        n_epochs=10,
-        gamma=0.99,
-        ent_coef=0.0,
-        vf_coef=0.5,
-        device="cpu",
-        seed=0,
-        verbose=0,
-    )
+    if variant == "table2":
+        model = build_model("sb3_ppo", scenario, 1, load_config("sb3_ppo"))
+        venv = model.get_env()
+    else:
+        venv = make_vec_env(
+            lambda: make_env(scenario), n_envs=2, seed=1_000_000, vec_env_cls=SubprocVecEnv
+        )
+        model = PPO(
+            "MlpPolicy",
+            venv,
+            learning_rate=5e-4,
+            n_steps=1024,
+            batch_size=64,
+            n_epochs=10,
+            gamma=0.99,
+            ent_coef=0.0,
+            vf_coef=0.5,
+            device="cpu",
+            seed=0,
+            verbose=0,
+        )
 
     class RolloutTimes(BaseCallback):
         def __init__(self) -> None:
@@ -124,7 +143,7 @@ def sb3_sps(scenario: str, steps: int) -> tuple[float, list[float]]:
     # rollout k's collection + update = from its start to the next rollout's start
     per = [b - a for a, b in zip(times.marks, times.marks[1:], strict=False)]
     print(
-        "  SB3 PPO per 2048-step rollout (collect + update): "
+        f"  SB3 PPO ({variant}) per 2048-step rollout (collect + update): "
         + ", ".join(f"{p:.2f}" for p in per)
         + " s"
     )
@@ -141,36 +160,51 @@ def main(argv: list[str] | None = None) -> int:
         "--repeats",
         type=int,
         default=1,
-        help="alternate ours / SB3 this many times; the ratio of each pair and their median",
+        help="alternate ours / SB3 this many times; the ratio of each round and their median",
+    )
+    parser.add_argument(
+        "--sb3",
+        nargs="+",
+        default=["default", "table2"],
+        choices=sorted(SB3_VARIANTS),
+        help="SB3 PPO configurations to compare with: "
+        + "; ".join(f"{k}: {v}" for k, v in SB3_VARIANTS.items()),
     )
     args = parser.parse_args(argv)
     if args.steps < 1 or args.repeats < 1:
         parser.error("--steps and --repeats must be >= 1")
     torch.set_num_threads(1)
     warm_process(args.scenario)
-    ratios, steady = [], []
+    ratios: dict[str, list[float]] = {v: [] for v in args.sb3}
+    steady: dict[str, list[float]] = {v: [] for v in args.sb3}
     for rep in range(args.repeats):
-        print(f"pair {rep + 1}: {args.scenario}, {args.steps} steps each, 2 envs, torch threads 1")
+        print(f"round {rep + 1}: {args.scenario}, {args.steps} steps each, 2 envs, torch threads 1")
         with tempfile.TemporaryDirectory() as tmp:
             ours, ours_per = ours_sps(
                 args.scenario, args.steps, args.method, Path(tmp) / "ours", args.pred_max_svs
             )
-        torch.set_num_threads(1)
-        sb3, sb3_per = sb3_sps(args.scenario, args.steps)
-        ratios.append(ours / sb3)
-        # without the start-up (env processes, tracing): what a long run approaches
-        steady.append(float(np.mean(sb3_per) / np.mean(ours_per)))
         print(f"  ours ({args.method}, pred_max_svs {args.pred_max_svs}): {ours:8.1f} env steps/s")
-        print(f"  SB3 PPO:           {sb3:8.1f} env steps/s")
-        print(f"  ours / SB3 = {ours / sb3:.2f} (whole runs)")
-        print(f"  ours / SB3 = {steady[-1]:.2f} (per rollout, start-up excluded)", flush=True)
-    if args.repeats > 1:
-        for name, values in (("whole runs", ratios), ("per rollout", steady)):
-            listed = ", ".join(f"{r:.2f}" for r in values)
+        for variant in args.sb3:
+            torch.set_num_threads(1)
+            sb3, sb3_per = sb3_sps(args.scenario, args.steps, variant)
+            ratios[variant].append(ours / sb3)
+            # without the start-up (env processes, tracing): what a long run approaches
+            steady[variant].append(float(np.mean(sb3_per) / np.mean(ours_per)))
+            print(f"  SB3 PPO ({variant}): {sb3:8.1f} env steps/s")
+            print(f"  ours / SB3 ({variant}) = {ours / sb3:.2f} (whole runs)")
             print(
-                f"ours / SB3 ({name}) over {args.repeats} pairs: {listed}; "
-                f"median {np.median(values):.2f}"
+                f"  ours / SB3 ({variant}) = {steady[variant][-1]:.2f} "
+                "(per rollout, start-up excluded)",
+                flush=True,
             )
+    if args.repeats > 1:
+        for variant in args.sb3:
+            for name, values in (("whole runs", ratios[variant]), ("per rollout", steady[variant])):
+                listed = ", ".join(f"{r:.2f}" for r in values)
+                print(
+                    f"ours / SB3 ({variant}, {name}) over {args.repeats} rounds: {listed}; "
+                    f"median {np.median(values):.2f}"
+                )
     return 0
 
 
