@@ -6,12 +6,15 @@
 # then scores every run, seeds 1-3, on the 100 validation episodes (seeds 900000..900099,
 # neither training nor Table II seeds), with the predictor's held-out ADE/FDE:
 #   scripts/pred_max_svs_study.sh evaluate
+# and, paired (every predictor on the same traffic: 30 validation episodes driven by
+# `idle`, so the driving policy does not differ between the rows):
+#   scripts/pred_max_svs_study.sh paired
 # Run dirs: runs/experiments/{session3_code,pred_max_svs64}/SCENARIO/ours_sSEED;
 # results: results/experiments/pred_max_svs_study/.
 cd "$(dirname "$0")/.."
 jobs=("straight_road 60000" "intersection_v0 30000" "intersection_v1 20000" "roundabout 20000")
 run_dir() { echo "runs/experiments/$1/$2/ours_s$3"; }  # TAG SCENARIO SEED
-phase=${1:?usage: $0 train|evaluate}
+phase=${1:?usage: $0 train|evaluate|paired}
 if [[ $phase == train ]]; then
   for k in 2 3; do
     for job in "${jobs[@]}"; do set -- $job
@@ -28,8 +31,9 @@ if [[ $phase == train ]]; then
       done
     done
   done
-elif [[ $phase == evaluate ]]; then
+elif [[ $phase == evaluate || $phase == paired ]]; then
   out=results/experiments/pred_max_svs_study
+  [[ $phase == paired ]] && out=$out/paired
   mkdir -p "$out"
   for k in 1 2 3; do
     for job in "${jobs[@]}"; do set -- $job
@@ -38,6 +42,11 @@ elif [[ $phase == evaluate ]]; then
         name=${tag/session3_code/pred_max_svs256}
         [[ -f $out/${1}_${name}_s$k.json ]] && continue
         [[ -f $d/final.pt ]] || { echo "not trained yet: $d"; continue; }
+        if [[ $phase == paired ]]; then
+          .venv/bin/intent-decision evaluate --scenario "$1" --policy idle --predictor "$d/final.pt" \
+            --episodes 30 --seed 900000 --no-progress --out "$out/${1}_${name}_s$k.json" || exit 1
+          continue
+        fi
         .venv/bin/intent-decision evaluate --scenario "$1" --policy "$d/final.pt" --method ours \
           --episodes 100 --seed 900000 --prediction-error --no-progress \
           --out "$out/${1}_${name}_s$k.json" || exit 1

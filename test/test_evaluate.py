@@ -148,3 +148,12 @@ def test_evaluate_prediction_error_keeps_decisions():
     assert 0.0 < p["ade_m"] < 10.0 and 0.0 < cv["ade_m"] < 10.0 and p["fde_m"] > p["ade_m"]
     with pytest.raises(ValueError, match="prediction-error needs"):
         evaluate("straight_road", "idle", prediction_error=True, **kw)
+    # the same predictor scored from outside (--predictor) on the same traffic: same errors
+    outside = evaluate("straight_road", ckpt, predictor=ckpt, **kw)["prediction"]
+    for key in ("predictor", "constant_velocity"):
+        assert outside[key]["samples"] == pred[key]["samples"]
+        assert outside[key]["ade_m"] == pytest.approx(pred[key]["ade_m"], rel=1e-5)
+    # ... and on idle's traffic, which it does not change
+    idle = evaluate("straight_road", "idle", **kw)
+    on_idle = evaluate("straight_road", "idle", predictor=ckpt, **kw)
+    assert on_idle["episodes"] == idle["episodes"] and on_idle["prediction"]["predictor"]["samples"]

@@ -43,6 +43,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "futures against what each SV then did, beside a constant-velocity reference"
         ),
     )
+    ev.add_argument(
+        "--predictor",
+        default=None,
+        metavar="CKPT",
+        help=(
+            "score this .pt checkpoint's predictor instead, on the traffic POLICY drives "
+            "(e.g. --policy idle: several predictors on the same episodes); implies "
+            "--prediction-error"
+        ),
+    )
     ev.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     ev.set_defaults(func=_evaluate)
 
@@ -83,6 +93,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         out=args.out,
         method=args.method,
         prediction_error=args.prediction_error,
+        predictor=args.predictor,
     )
     print(
         f"{args.scenario}, seeds {args.seed}..{args.seed + args.episodes - 1}: "

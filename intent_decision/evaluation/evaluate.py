@@ -51,6 +51,7 @@ def evaluate(
     out: str | Path | None = None,
     method: str | None = None,
     prediction_error: bool = False,
+    predictor: str | None = None,
     **env_overrides: Any,
 ) -> dict[str, Any]:
     """Evaluate ``policy`` on ``episodes`` episodes of ``scenario`` seeded ``seed..``.
@@ -63,6 +64,8 @@ def evaluate(
     :param prediction_error: also score the predictor's decoded futures against what the
         SVs then did (our method only; see :mod:`~intent_decision.evaluation.prediction`);
         adds ``prediction`` to the result. The decisions are the same either way.
+    :param predictor: score this checkpoint's predictor instead of the policy's own, on
+        the traffic ``policy`` drives (implies ``prediction_error``).
     :param env_overrides: passed to :func:`~intent_decision.scenarios.make_env`.
     :returns: dict with ``scenario``, ``policy``, ``method``, ``seeds`` (first, count),
         ``summary`` (see :func:`~intent_decision.evaluation.metrics.summarize`),
@@ -76,7 +79,12 @@ def evaluate(
     spec = policy if isinstance(policy, str) else getattr(policy, "name", type(policy).__name__)
     pol = load_policy(policy, scenario) if isinstance(policy, str) else policy
     method = method or str(getattr(pol, "name", spec))
-    scorer = PredictionScorer(pol) if prediction_error else None
+    scorer = None
+    if prediction_error or predictor is not None:
+        from intent_decision.models.agent import IntentAgent
+
+        agent = IntentAgent.load(predictor, scenario) if predictor is not None else None
+        scorer = PredictionScorer(pol, agent)
     runner = scorer or pol
     env = make_env(scenario, **env_overrides)
     results: list[EpisodeResult] = []
@@ -102,6 +110,8 @@ def evaluate(
     }
     if scorer is not None:
         report["prediction"] = scorer.summary()
+        if predictor is not None:
+            report["prediction"]["predictor_checkpoint"] = str(predictor)
     if out is not None:
         write_report(report, out)
     report["wall_s"] = wall  # not written: keeps the JSON identical between runs

@@ -88,27 +88,42 @@ def summarize_errors(ade: np.ndarray, fde: np.ndarray) -> dict[str, float | int]
 
 
 class PredictionScorer:
-    """Wraps our policy for :func:`~intent_decision.evaluation.evaluate.evaluate`: it acts
-    exactly as the wrapped policy (which decodes for scoring only; the decoded futures do
-    not reach the planner) and scores the decoded futures per episode.
+    """Wraps a policy for :func:`~intent_decision.evaluation.evaluate.evaluate`: it acts
+    exactly as the wrapped policy and scores a predictor's decoded futures per episode.
+
+    The predictor is the policy's own (our method: the policy then decodes for scoring
+    only; the decoded futures do not reach the planner), or ``predictor``, an
+    :class:`~intent_decision.models.agent.IntentAgent` scored on the traffic of any
+    policy (e.g. several checkpoints' predictors on the same ``idle`` episodes, a paired
+    comparison).
 
     Call :meth:`end_episode` after each episode and :meth:`summary` at the end. The
     episode's last table (returned by the final ``env.step``) is not seen by a policy, so
     the last ``H`` decisions of an episode have no complete ground truth and are skipped.
     """
 
-    def __init__(self, policy) -> None:
+    def __init__(self, policy, predictor=None) -> None:
+        from intent_decision.features.trajectory_buffer import TrajectoryBuffer
         from intent_decision.models.agent import IntentAgentPolicy
 
-        if not isinstance(policy, IntentAgentPolicy) or not policy.agent.use_intentions:
-            raise ValueError(
-                "--prediction-error needs a .pt checkpoint of our method (with intentions)"
-            )
         self.policy = policy
-        self.name = policy.name
-        self.horizon = int(policy.agent.horizon)
-        self.dt = float(policy.agent.model.config.spectral.dt)  # [s]
-        policy.decode_at_inference = True
+        self.name = getattr(policy, "name", type(policy).__name__)
+        if predictor is None:
+            if not isinstance(policy, IntentAgentPolicy) or not policy.agent.use_intentions:
+                raise ValueError(
+                    "--prediction-error needs a .pt checkpoint of our method (with "
+                    "intentions) as the policy, or one given as --predictor"
+                )
+            self.agent = policy.agent
+            policy.decode_at_inference = True
+            self._buffer = None
+        else:
+            if not predictor.use_intentions:
+                raise ValueError("--predictor: this checkpoint has no predictor (PPO ablation)")
+            self.agent = predictor
+            self._buffer = TrajectoryBuffer(predictor.horizon)
+        self.horizon = int(self.agent.horizon)
+        self.dt = float(self.agent.model.config.spectral.dt)  # [s]
         self._positions: list[Positions] = []
         self._pred: list[tuple[np.ndarray, np.ndarray] | None] = []
         self._cv: list[tuple[np.ndarray, np.ndarray] | None] = []
@@ -119,16 +134,27 @@ class PredictionScorer:
 
     def reset(self, seed: int | None = None) -> None:
         self._positions, self._pred, self._cv = [], [], []
+        if self._buffer is not None:
+            self._buffer.reset()
         self.policy.reset(seed)
+
+    def _decoded(self, table: np.ndarray) -> np.ndarray | None:
+        """Decoded futures ``(N, H, 2)`` of rows 1..N of the step just decided on."""
+        if self._buffer is None:
+            return self.policy.last_trajectories
+        from intent_decision.models.agent import fit_rows
+
+        tab = fit_rows(table, self.agent.n_svs)
+        self._buffer.push(tab)
+        return self.agent.decode_trajectories(*self.agent.sv_histories(self._buffer, tab))
 
     def act(self, table: np.ndarray) -> int:
         action = self.policy.act(table)
         table = np.asarray(table, dtype=np.float32)
-        n = self.policy.agent.n_svs
-        svs = table[1 : 1 + n]
+        svs = table[1 : 1 + self.agent.n_svs]
         present = np.flatnonzero(svs[:, PRESENCE] > 0.5)
         ids = svs[present, ID]
-        xy = self.policy.last_trajectories
+        xy = self._decoded(table)
         self._positions.append(positions_of(table))
         self._pred.append(None if xy is None else (ids, xy[present]))
         self._cv.append((ids, constant_velocity(svs, present, self.horizon, self.dt)))
