@@ -109,7 +109,12 @@ def test_cli_errors_are_one_line(monkeypatch, capsys, tmp_path):
 
 
 def test_episode_errors_hand_case():
-    from intent_decision.evaluation.prediction import constant_velocity, episode_errors
+    from intent_decision.evaluation.prediction import (
+        constant_velocity,
+        episode_errors,
+        step_errors,
+        summarize_errors,
+    )
 
     H = 3
     # vehicle 5 moves +1 m per step along x; vehicle 7 is missing at step 2
@@ -126,6 +131,11 @@ def test_episode_errors_hand_case():
     np.testing.assert_allclose(np.sort(ade), [4.0, 5.0, 5.0, 5.0])  # 4 = mean of 3, 4, 5
     assert sorted(fde) == [5.0, 5.0, 5.0, 5.0]
     assert episode_errors(positions, [None] * 6)[0].size == 0
+    err = step_errors(positions, preds)
+    assert err.shape == (4, H) and [3.0, 4.0, 5.0] in err.tolist()
+    summary = summarize_errors(err)
+    assert summary["samples"] == 4 and summary["ade_m"] == pytest.approx(4.75)
+    assert summary["by_step_m"] == pytest.approx([4.5, 4.75, 5.0])
     # constant velocity is exact on a constant-velocity trajectory
     table = np.array([[1, 5, 2.0, 0.0, 5.0, 0.0, 0, 1]], np.float32)  # 5 m/s, dt 0.2 s
     cv = constant_velocity(table, np.array([0]), H, 0.2)
@@ -146,6 +156,8 @@ def test_evaluate_prediction_error_keeps_decisions():
     assert p["samples"] == cv["samples"] > 0
     # a trained predictor on 3.2 s futures: metres, not tens of metres
     assert 0.0 < p["ade_m"] < 10.0 and 0.0 < cv["ade_m"] < 10.0 and p["fde_m"] > p["ade_m"]
+    assert len(p["by_step_m"]) == 16 and p["by_step_m"][-1] == pytest.approx(p["fde_m"])
+    assert cv["by_step_m"][0] < cv["by_step_m"][-1]  # errors grow with the horizon
     with pytest.raises(ValueError, match="prediction-error needs"):
         evaluate("straight_road", "idle", prediction_error=True, **kw)
     # the same predictor scored from outside (--predictor) on the same traffic: same errors

@@ -32,20 +32,21 @@ def positions_of(table: np.ndarray) -> Positions:
     return {int(r[ID]): r[X : Y + 1] for r in rows}
 
 
-def episode_errors(
+def step_errors(
     positions: Sequence[Positions],
     predictions: Sequence[tuple[np.ndarray, np.ndarray] | None],
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per-sample ADE and FDE [m] of one episode.
+) -> np.ndarray:
+    """Euclidean position error [m] of every scored sample at every horizon step of one
+    episode, ``(S, H)``.
 
     :param positions: per step ``k``, the positions of the vehicles present at ``k``.
     :param predictions: per step ``k``, ``(ids (n,), xy (n, H, 2))`` predicted at ``k``
         for ``[k+1, k+H]`` (world frame), or ``None``.
-    :return: ``(ade (S,), fde (S,))`` over the ``S`` samples whose vehicle is present at
-        all ``H`` following steps.
+    :return: one row per sample whose vehicle is present at all ``H`` following steps;
+        column ``h`` is the error at ``k+1+h``.
     """
-    ade: list[float] = []
-    fde: list[float] = []
+    rows: list[np.ndarray] = []
+    H = 0
     for k, pred in enumerate(predictions):
         if pred is None:
             continue
@@ -57,10 +58,19 @@ def episode_errors(
             truth = [positions[k + 1 + h].get(int(vid)) for h in range(H)]
             if any(t is None for t in truth):
                 continue
-            err = np.linalg.norm(np.asarray(future, np.float64) - np.stack(truth), axis=1)
-            ade.append(float(err.mean()))
-            fde.append(float(err[-1]))
-    return np.asarray(ade), np.asarray(fde)
+            rows.append(np.linalg.norm(np.asarray(future, np.float64) - np.stack(truth), axis=1))
+    return np.stack(rows) if rows else np.zeros((0, H))
+
+
+def episode_errors(
+    positions: Sequence[Positions],
+    predictions: Sequence[tuple[np.ndarray, np.ndarray] | None],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-sample ADE and FDE [m] of one episode (see :func:`step_errors`)."""
+    err = step_errors(positions, predictions)
+    if not len(err):
+        return np.zeros(0), np.zeros(0)
+    return err.mean(axis=1), err[:, -1]
 
 
 def constant_velocity(table: np.ndarray, rows: np.ndarray, horizon: int, dt: float) -> np.ndarray:
@@ -73,17 +83,26 @@ def constant_velocity(table: np.ndarray, rows: np.ndarray, horizon: int, dt: flo
     return r[:, None, X : Y + 1] + r[:, None, VX : VX + 2] * steps
 
 
-def summarize_errors(ade: np.ndarray, fde: np.ndarray) -> dict[str, float | int]:
-    """``samples``, mean ADE / FDE [m] and the ADE's 95% interval half-width [m]."""
-    n = len(ade)
+def summarize_errors(err: np.ndarray) -> dict:
+    """``samples``, mean ADE / FDE [m], the ADE's 95% interval half-width [m] and the
+    mean error at each horizon step ``by_step_m`` [m] of step errors ``(S, H)``."""
+    n = len(err)
     if n == 0:
-        return {"samples": 0, "ade_m": float("nan"), "fde_m": float("nan"), "ade_ci95_m": 0.0}
+        return {
+            "samples": 0,
+            "ade_m": float("nan"),
+            "fde_m": float("nan"),
+            "ade_ci95_m": 0.0,
+            "by_step_m": [],
+        }
+    ade = err.mean(axis=1)
     half = 1.96 * float(np.std(ade, ddof=1)) / np.sqrt(n) if n > 1 else 0.0
     return {
-        "samples": n,
+        "samples": int(n),
         "ade_m": float(np.mean(ade)),
-        "fde_m": float(np.mean(fde)),
+        "fde_m": float(np.mean(err[:, -1])),
         "ade_ci95_m": half,
+        "by_step_m": [float(v) for v in err.mean(axis=0)],
     }
 
 
@@ -127,10 +146,8 @@ class PredictionScorer:
         self._positions: list[Positions] = []
         self._pred: list[tuple[np.ndarray, np.ndarray] | None] = []
         self._cv: list[tuple[np.ndarray, np.ndarray] | None] = []
-        self._ade: list[np.ndarray] = []
-        self._fde: list[np.ndarray] = []
-        self._cv_ade: list[np.ndarray] = []
-        self._cv_fde: list[np.ndarray] = []
+        self._err: list[np.ndarray] = []  # per episode, (S, H) step errors
+        self._cv_err: list[np.ndarray] = []
 
     def reset(self, seed: int | None = None) -> None:
         self._positions, self._pred, self._cv = [], [], []
@@ -162,26 +179,22 @@ class PredictionScorer:
 
     def end_episode(self) -> None:
         """Score the episode played since the last :meth:`reset`."""
-        for preds, ade_out, fde_out in (
-            (self._pred, self._ade, self._fde),
-            (self._cv, self._cv_ade, self._cv_fde),
-        ):
-            ade, fde = episode_errors(self._positions, preds)
-            ade_out.append(ade)
-            fde_out.append(fde)
+        self._err.append(step_errors(self._positions, self._pred))
+        self._cv_err.append(step_errors(self._positions, self._cv))
         self._positions, self._pred, self._cv = [], [], []
 
     def summary(self) -> dict:
         """``predictor`` and ``constant_velocity`` error summaries, and the horizon."""
 
         def cat(parts: list[np.ndarray]) -> np.ndarray:
-            return np.concatenate(parts) if parts else np.zeros(0)
+            parts = [p for p in parts if len(p)]
+            return np.concatenate(parts) if parts else np.zeros((0, self.horizon))
 
         return {
             "horizon_steps": self.horizon,
             "horizon_s": self.horizon * self.dt,
-            "predictor": summarize_errors(cat(self._ade), cat(self._fde)),
-            "constant_velocity": summarize_errors(cat(self._cv_ade), cat(self._cv_fde)),
+            "predictor": summarize_errors(cat(self._err)),
+            "constant_velocity": summarize_errors(cat(self._cv_err)),
         }
 
 
