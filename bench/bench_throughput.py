@@ -16,7 +16,8 @@ repository trains it. The machine is shared: run them back to back (as here) and
 only within one invocation.
 
 Usage: ``python bench/bench_throughput.py [--scenario straight_road] [--steps 4096]
-[--method ours|ppo_ablation] [--repeats N] [--sb3 default table2]``
+[--method ours|ppo_ablation] [--repeats N] [--sb3 default table2]
+[--env-layout subprocess hybrid]``
 """
 
 from __future__ import annotations
@@ -31,7 +32,12 @@ import torch
 
 
 def ours_sps(
-    scenario: str, steps: int, method: str, run_dir: Path, pred_max_svs: int = 256
+    scenario: str,
+    steps: int,
+    method: str,
+    run_dir: Path,
+    pred_max_svs: int = 256,
+    env_layout: str = "hybrid",
 ) -> tuple[float, list[float]]:
     """Env steps/s of our learner over the whole run, and each rollout's collection +
     update time [s]."""
@@ -45,6 +51,7 @@ def ours_sps(
         progress_bar=False,
         checkpoint_every=0,
         pred_max_svs=pred_max_svs,
+        env_layout=env_layout,
     )
     t0 = time.perf_counter()
     learner = JointPPO(cfg, run_dir, tensorboard=False)
@@ -53,7 +60,7 @@ def ours_sps(
     collect = [h["perf/collect_s"] for h in learner.history]
     update = [h["perf/update_s"] for h in learner.history]
     print(
-        f"  ours ({method}) per {cfg.rollout_size}-step rollout: collect "
+        f"  ours ({method}, {env_layout}) per {cfg.rollout_size}-step rollout: collect "
         + ", ".join(f"{c:.2f}" for c in collect)
         + " s; update "
         + ", ".join(f"{u:.2f}" for u in update)
@@ -157,6 +164,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--method", default="ours", choices=("ours", "ppo_ablation"))
     parser.add_argument("--pred-max-svs", type=int, default=256, help="JointPPOConfig field")
     parser.add_argument(
+        "--env-layout",
+        nargs="+",
+        default=["hybrid"],
+        choices=("subprocess", "hybrid"),
+        help="JointPPOConfig.env_layout of ours; several: each in every round",
+    )
+    parser.add_argument(
         "--repeats",
         type=int,
         default=1,
@@ -175,34 +189,46 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--steps and --repeats must be >= 1")
     torch.set_num_threads(1)
     warm_process(args.scenario)
-    ratios: dict[str, list[float]] = {v: [] for v in args.sb3}
-    steady: dict[str, list[float]] = {v: [] for v in args.sb3}
+    ratios: dict[str, list[float]] = {}  # "layout / sb3 variant" -> per round
+    steady: dict[str, list[float]] = {}
     for rep in range(args.repeats):
         print(f"round {rep + 1}: {args.scenario}, {args.steps} steps each, 2 envs, torch threads 1")
-        with tempfile.TemporaryDirectory() as tmp:
-            ours, ours_per = ours_sps(
-                args.scenario, args.steps, args.method, Path(tmp) / "ours", args.pred_max_svs
+        ours_runs = {}
+        for layout in args.env_layout:
+            with tempfile.TemporaryDirectory() as tmp:
+                ours_runs[layout] = ours_sps(
+                    args.scenario,
+                    args.steps,
+                    args.method,
+                    Path(tmp) / "ours",
+                    args.pred_max_svs,
+                    layout,
+                )
+            print(
+                f"  ours ({args.method}, pred_max_svs {args.pred_max_svs}, {layout}): "
+                f"{ours_runs[layout][0]:8.1f} env steps/s"
             )
-        print(f"  ours ({args.method}, pred_max_svs {args.pred_max_svs}): {ours:8.1f} env steps/s")
         for variant in args.sb3:
             torch.set_num_threads(1)
             sb3, sb3_per = sb3_sps(args.scenario, args.steps, variant)
-            ratios[variant].append(ours / sb3)
-            # without the start-up (env processes, tracing): what a long run approaches
-            steady[variant].append(float(np.mean(sb3_per) / np.mean(ours_per)))
             print(f"  SB3 PPO ({variant}): {sb3:8.1f} env steps/s")
-            print(f"  ours / SB3 ({variant}) = {ours / sb3:.2f} (whole runs)")
-            print(
-                f"  ours / SB3 ({variant}) = {steady[variant][-1]:.2f} "
-                "(per rollout, start-up excluded)",
-                flush=True,
-            )
+            for layout, (ours, ours_per) in ours_runs.items():
+                key = f"{layout} / {variant}"
+                ratios.setdefault(key, []).append(ours / sb3)
+                # without the start-up (env processes, tracing): what a long run approaches
+                steady.setdefault(key, []).append(float(np.mean(sb3_per) / np.mean(ours_per)))
+                print(f"  ours ({layout}) / SB3 ({variant}) = {ours / sb3:.2f} (whole runs)")
+                print(
+                    f"  ours ({layout}) / SB3 ({variant}) = {steady[key][-1]:.2f} "
+                    "(per rollout, start-up excluded)",
+                    flush=True,
+                )
     if args.repeats > 1:
-        for variant in args.sb3:
-            for name, values in (("whole runs", ratios[variant]), ("per rollout", steady[variant])):
+        for key in ratios:
+            for name, values in (("whole runs", ratios[key]), ("per rollout", steady[key])):
                 listed = ", ".join(f"{r:.2f}" for r in values)
                 print(
-                    f"ours / SB3 ({variant}, {name}) over {args.repeats} rounds: {listed}; "
+                    f"ours / SB3 ({key}, {name}) over {args.repeats} rounds: {listed}; "
                     f"median {np.median(values):.2f}"
                 )
     return 0

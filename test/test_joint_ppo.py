@@ -387,21 +387,61 @@ def test_env_workers_step_independently_and_report_errors():
 
     factory = scenario_env_factory("straight_road", duration=2.0)
     sub, local = EnvWorkers(factory, 2), EnvWorkers(factory, 2, asynchronous=False)
+    hybrid = EnvWorkers(factory, 2, in_process=1)  # env 0 here, env 1 in a subprocess
+    assert (sub.in_process, local.in_process, hybrid.in_process) == (0, 2, 1)
     try:
-        for workers in (sub, local):
+        for workers in (sub, local, hybrid):
             for e in range(2):
                 workers.reset(e, TRAIN_SEED_BASE + e)
         for action in (1, 3, 0, 4):
             for e in (1, 0):  # any order: each env has its own pipe
-                sub.step_async(e, action)
-                local.step_async(e, action)
+                for workers in (sub, local, hybrid):
+                    workers.step_async(e, action)
             for e in (0, 1):
-                a, b = sub.step_wait(e), local.step_wait(e)
+                a, b, c = sub.step_wait(e), local.step_wait(e), hybrid.step_wait(e)
                 assert np.array_equal(a[0], b[0]) and a[1:] == b[1:]
+                assert np.array_equal(a[0], c[0]) and a[1:] == c[1:]
     finally:
         sub.close()
         local.close()
+        hybrid.close()
+    with pytest.raises(ValueError, match="in_process"):
+        EnvWorkers(factory, 2, in_process=3)
     with pytest.raises(RuntimeError, match="no road network"):
         EnvWorkers(_broken_env_factory, 1)
     with pytest.raises(RuntimeError, match="no road network"):
         EnvWorkers(_broken_env_factory, 2, asynchronous=True)
+
+
+def test_hybrid_layout_collects_the_pipelined_rollout():
+    """env 0 in the learner's process, lockstep, one batched act: the same actions,
+    rewards and episode ends as the all-subprocess pipeline; intentions, log-probabilities
+    and values to float32 rounding (batched matmuls may round differently)."""
+    factory = scenario_env_factory("straight_road", duration=4.0)  # 20 decisions
+    torch.manual_seed(0)
+    model = IntentModel(JointPPOConfig(**SMALL).model_config(8, 0.2)).eval()
+    from intent_decision.scenarios import get_scenario
+
+    sm = get_scenario("straight_road").state_matrix
+    bufs, episodes = [], []
+    for layout in ("subprocess", "hybrid"):
+        envs = make_env_workers(factory, 2, layout=layout)
+        try:
+            torch.manual_seed(5)
+            collector = RolloutCollector(envs, model, sm, run_seed=3)
+            buf, eps = collector.collect(60)  # 20-step episodes: resets in both envs
+        finally:
+            envs.close()
+        bufs.append(buf)
+        episodes.append([(ep.env_index, ep.seed, ep.length, ep.outcome) for ep in eps])
+    a, b = bufs
+    assert episodes[0] == episodes[1] and len(episodes[0]) >= 4
+    for name in ("actions", "states", "rewards", "terminated", "truncated"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    np.testing.assert_allclose(a.intentions, b.intentions, atol=1e-5)
+    np.testing.assert_allclose(a.logprobs, b.logprobs, atol=1e-6)
+    np.testing.assert_allclose(a.values, b.values, atol=1e-5)
+    with pytest.raises(ValueError, match="env_layout"):
+        make_env_workers(factory, 2, layout="threads")
+    with pytest.raises(ValueError, match="env_layout"):
+        JointPPOConfig(env_layout="threads")

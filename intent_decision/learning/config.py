@@ -81,6 +81,10 @@ class JointPPOConfig:
     """Run the predictor's steps of each update in a forked subprocess, concurrently with
     the policy's (Linux; elsewhere, or False: in the learner's process, after them).
     Same minibatches and random numbers either way."""
+    env_layout: str = "hybrid"
+    """Where the training envs run: ``hybrid`` (the first env in the learner's process,
+    the others in subprocesses; lockstep collection, one batched act per step; the
+    faster one on 2 cores) or ``subprocess`` (one process each, pipelined collection)."""
     horizon: int = 16
     """History / prediction horizon H [steps] (3.2 s at 5 Hz)."""
     n_fft: int = 8
@@ -124,6 +128,10 @@ class JointPPOConfig:
         for name in ("n_envs", "n_steps", "batch_size", "n_epochs", "total_timesteps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.env_layout not in ("subprocess", "hybrid"):
+            raise ValueError(
+                f"env_layout must be 'subprocess' or 'hybrid', got {self.env_layout!r}"
+            )
         self.spectral_config().validate()
         from intent_decision.scenarios.config import check_reward_overrides
 

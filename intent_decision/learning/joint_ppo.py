@@ -353,7 +353,7 @@ class JointPPO:
                 self.model, self.pred_opt, update_threads, cfg.pred_max_svs
             )
         logger = MetricsLogger(self.run_dir, tensorboard=self.tensorboard, append=self.resume)
-        envs = make_env_workers(self.env_factory, cfg.n_envs)
+        envs = make_env_workers(self.env_factory, cfg.n_envs, layout=cfg.env_layout)
         collector = RolloutCollector(
             envs, self.model, self.state_matrix_config, cfg.seed, self.seeds_used
         )

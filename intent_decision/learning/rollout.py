@@ -51,10 +51,21 @@ def scenario_env_factory(scenario: str, **overrides: Any) -> EnvFactory:
     return functools.partial(make_env, scenario, None, **overrides)
 
 
-def make_env_workers(factory: EnvFactory, n_envs: int, asynchronous: bool = True) -> EnvWorkers:
-    """The training envs: one subprocess per env (in-process if ``asynchronous`` is False
-    or there is only one env)."""
-    return EnvWorkers(factory, n_envs, asynchronous=asynchronous and n_envs > 1)
+ENV_LAYOUTS = ("subprocess", "hybrid")
+
+
+def make_env_workers(
+    factory: EnvFactory, n_envs: int, asynchronous: bool = True, layout: str = "subprocess"
+) -> EnvWorkers:
+    """The training envs: one subprocess per env (``subprocess``), or the first env in
+    this process and the others in subprocesses (``hybrid``); all in-process if
+    ``asynchronous`` is False or there is only one env. See :class:`RolloutCollector`."""
+    if layout not in ENV_LAYOUTS:
+        raise ValueError(f"env_layout must be one of {', '.join(ENV_LAYOUTS)}, got {layout!r}")
+    asynchronous = asynchronous and n_envs > 1
+    return EnvWorkers(
+        factory, n_envs, asynchronous=asynchronous, in_process=int(layout == "hybrid")
+    )
 
 
 @dataclass
@@ -240,6 +251,8 @@ class RolloutCollector:
         self.use_intentions = cfg.use_intentions
         # traced per-env inference (shares the model's parameters: sees every update)
         self.graphs = TracedGraphs(model, self.n_svs, 1)
+        # all envs' steps in one call (lockstep collection)
+        self.graphs_all = TracedGraphs(model, self.n_svs * self.n_envs, self.n_envs)
         self.seed_streams = [TrainingSeeds(run_seed, e) for e in range(self.n_envs)]
         self.seeds_used = [0] * self.n_envs
         for e, count in enumerate(seeds_used or []):
@@ -305,6 +318,30 @@ class RolloutCollector:
         buf.sv_present[t, e] = table[1:, PRESENCE] > 0.5
         buf.actions[t, e], buf.logprobs[t, e] = action, float(logp[0])
 
+    def _act_all(self, buf: RolloutBuffer, t: int) -> None:
+        """:meth:`_act` for every env in one traced call (``hybrid`` layout); the
+        subprocess envs' steps start first, then the in-process envs step here."""
+        tables = self.obs.copy()
+        hm = [self.buffers[e].sv_histories(tables[e]) for e in range(self.n_envs)]
+        hist = np.stack([h for h, _ in hm])
+        mask = np.stack([m for _, m in hm])
+        states = state_matrix(tables, self.sm_config)
+        p, action, logp = self.graphs_all.act(
+            torch.from_numpy(hist.reshape(-1, *hist.shape[2:])),
+            torch.from_numpy(mask.reshape(-1, mask.shape[-1])),
+            torch.from_numpy(states),
+            torch.rand(self.n_envs),
+        )
+        actions = action.tolist()
+        for e in reversed(range(self.n_envs)):
+            self.envs.step_async(e, actions[e])
+        buf.tables[t], buf.states[t] = tables, states
+        buf.hist[t], buf.hist_mask[t] = hist, mask
+        buf.intentions[t] = p.numpy().reshape(self.n_envs, self.n_svs, -1)
+        buf.ids[t] = tables[:, 1:, ID].astype(np.int64)
+        buf.sv_present[t] = tables[:, 1:, PRESENCE] > 0.5
+        buf.actions[t], buf.logprobs[t] = actions, logp.numpy()
+
     def _receive(self, buf: RolloutBuffer, t: int, e: int, episodes: list[EpisodeRecord]) -> None:
         """Store the result of env ``e``'s step ``t``; reset it if the episode ended."""
         obs, reward, term, trunc, outcome = self.envs.step_wait(e)
@@ -336,16 +373,31 @@ class RolloutCollector:
         """Run ``n_steps`` steps in every env; returns the (unfinalised) buffer and the
         episodes that ended.
 
-        Pipelined: env ``e``'s step ``t`` is started as soon as its action is known, and
-        while it runs the collector stores env ``e - 1``'s previous step and computes its
-        next action, so inference overlaps simulation.
+        ``subprocess`` layout, pipelined: env ``e``'s step ``t`` is started as soon as its
+        action is known, and while it runs the collector stores env ``e - 1``'s previous
+        step and computes its next action, so inference overlaps simulation.
+
+        ``hybrid`` layout (env 0 in this process), lockstep: one traced call gives every
+        env's action, the subprocess envs' steps start, env 0 steps here meanwhile, then
+        all results are stored. Two processes for two cores instead of three: on the
+        2-core VM the pipes' wake-ups kept the all-subprocess pipeline from overlapping
+        well (2048 steps 6.7-7.5 s, against 6.0-6.6 s this way). The same actions and
+        rewards as the pipelined layout; intentions and log-probabilities to float32
+        rounding (batched matmuls may round differently).
         """
         if self.obs is None:
             for e in range(self.n_envs):
                 self._reset(e)
         buf = RolloutBuffer.allocate(n_steps, self.n_envs, self.n_svs, self.horizon, self.dim)
         episodes: list[EpisodeRecord] = []
+        lockstep = 0 < getattr(self.envs, "in_process", 0) < self.n_envs
         for t in range(n_steps):
+            if lockstep:
+                if t > 0:
+                    for e in range(self.n_envs):
+                        self._receive(buf, t - 1, e, episodes)
+                self._act_all(buf, t)
+                continue
             for e in range(self.n_envs):
                 if t > 0:
                     self._receive(buf, t - 1, e, episodes)

@@ -70,22 +70,34 @@ class EnvWorkers:
     :param n_envs: number of environments.
     :param asynchronous: one subprocess per env (default); ``False`` runs them in this
         process (tests, debugging).
+    :param in_process: with ``asynchronous``, how many of the envs (the first ones) run
+        in this process anyway: their :meth:`step_async` steps at once, so start the
+        subprocess envs' steps first (``hybrid`` collection, see
+        :class:`~intent_decision.learning.rollout.RolloutCollector`).
     """
 
-    def __init__(self, factory: EnvFactory, n_envs: int, asynchronous: bool = True) -> None:
+    def __init__(
+        self,
+        factory: EnvFactory,
+        n_envs: int,
+        asynchronous: bool = True,
+        in_process: int = 0,
+    ) -> None:
         self.num_envs = int(n_envs)
         self.asynchronous = bool(asynchronous)
-        self._envs: list[gymnasium.Env] = []
+        self.in_process = self.num_envs if not self.asynchronous else int(in_process)
+        if not 0 <= self.in_process <= self.num_envs:
+            raise ValueError(f"in_process must be in [0, {self.num_envs}], got {in_process}")
+        self._envs: list[gymnasium.Env] = [factory() for _ in range(self.in_process)]
         self._conns: list[Any] = []
         self._procs: list[Any] = []
         self._pending: list[StepResult | None] = [None] * self.num_envs
-        if not self.asynchronous:
-            self._envs = [factory() for _ in range(self.num_envs)]
+        if self.in_process == self.num_envs:
             return
         # fork (as gymnasium's AsyncVectorEnv): works from scripts without a main guard;
         # the children only simulate (numpy), they never touch torch's thread pools
         ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-        for _ in range(self.num_envs):
+        for _ in range(self.num_envs - self.in_process):
             parent, child = ctx.Pipe()
             proc = ctx.Process(target=_worker, args=(child, factory), daemon=True)
             proc.start()
@@ -93,7 +105,7 @@ class EnvWorkers:
             self._conns.append(parent)
             self._procs.append(proc)
         try:
-            for e in range(self.num_envs):
+            for e in range(self.in_process, self.num_envs):
                 self._receive(e)  # each env built (or its error reported)
         except BaseException:
             self.close()
@@ -101,7 +113,7 @@ class EnvWorkers:
 
     def _receive(self, e: int) -> Any:
         try:
-            status, payload = self._conns[e].recv()
+            status, payload = self._conns[e - self.in_process].recv()
         except EOFError:
             raise RuntimeError(f"training env {e} died (its subprocess exited)") from None
         if status == "error":
@@ -110,21 +122,21 @@ class EnvWorkers:
 
     def reset(self, e: int, seed: int | None) -> np.ndarray:
         """Reset env ``e`` with ``seed``; returns its first observation (blocking)."""
-        if not self.asynchronous:
+        if e < self.in_process:
             return _reset(self._envs[e], seed)
-        self._conns[e].send(("reset", seed))
+        self._conns[e - self.in_process].send(("reset", seed))
         return self._receive(e)
 
     def step_async(self, e: int, action: int) -> None:
         """Start one step of env ``e``; collect it with :meth:`step_wait`."""
-        if not self.asynchronous:
+        if e < self.in_process:
             self._pending[e] = _step(self._envs[e], int(action))
             return
-        self._conns[e].send(("step", int(action)))
+        self._conns[e - self.in_process].send(("step", int(action)))
 
     def step_wait(self, e: int) -> StepResult:
         """The result of env ``e``'s pending step."""
-        if not self.asynchronous:
+        if e < self.in_process:
             result, self._pending[e] = self._pending[e], None
             if result is None:
                 raise RuntimeError(f"env {e}: step_wait without step_async")
