@@ -20,6 +20,15 @@ from intent_decision.features.spectral import SpectralConfig
 from intent_decision.models.networks import ModelConfig
 
 METHODS = ("ours", "ppo_ablation")
+#: Where the training envs run (:func:`~intent_decision.learning.rollout.make_env_workers`).
+ENV_LAYOUTS = ("hybrid", "subprocess")
+
+
+def check_env_layout(layout: str) -> str:
+    """``layout`` if it is one of :data:`ENV_LAYOUTS`, else a ``ValueError``."""
+    if layout not in ENV_LAYOUTS:
+        raise ValueError(f"env_layout must be one of {', '.join(ENV_LAYOUTS)}, got {layout!r}")
+    return layout
 
 
 @dataclass
@@ -128,10 +137,7 @@ class JointPPOConfig:
         for name in ("n_envs", "n_steps", "batch_size", "n_epochs", "total_timesteps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.env_layout not in ("subprocess", "hybrid"):
-            raise ValueError(
-                f"env_layout must be 'subprocess' or 'hybrid', got {self.env_layout!r}"
-            )
+        check_env_layout(self.env_layout)
         self.spectral_config().validate()
         from intent_decision.scenarios.config import check_reward_overrides
 

@@ -36,6 +36,7 @@ import torch
 from intent_decision.features.state_matrix import StateMatrixConfig, state_matrix
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.features.vehicle_table import ID, KINEMATICS, PRESENCE
+from intent_decision.learning.config import check_env_layout
 from intent_decision.learning.workers import EnvFactory, EnvWorkers
 from intent_decision.models.networks import IntentModel
 from intent_decision.models.traced import TracedGraphs
@@ -51,17 +52,13 @@ def scenario_env_factory(scenario: str, **overrides: Any) -> EnvFactory:
     return functools.partial(make_env, scenario, None, **overrides)
 
 
-ENV_LAYOUTS = ("subprocess", "hybrid")
-
-
 def make_env_workers(
     factory: EnvFactory, n_envs: int, asynchronous: bool = True, layout: str = "subprocess"
 ) -> EnvWorkers:
     """The training envs: one subprocess per env (``subprocess``), or the first env in
     this process and the others in subprocesses (``hybrid``); all in-process if
     ``asynchronous`` is False or there is only one env. See :class:`RolloutCollector`."""
-    if layout not in ENV_LAYOUTS:
-        raise ValueError(f"env_layout must be one of {', '.join(ENV_LAYOUTS)}, got {layout!r}")
+    check_env_layout(layout)
     asynchronous = asynchronous and n_envs > 1
     return EnvWorkers(
         factory, n_envs, asynchronous=asynchronous, in_process=int(layout == "hybrid")
@@ -390,7 +387,7 @@ class RolloutCollector:
                 self._reset(e)
         buf = RolloutBuffer.allocate(n_steps, self.n_envs, self.n_svs, self.horizon, self.dim)
         episodes: list[EpisodeRecord] = []
-        lockstep = 0 < getattr(self.envs, "in_process", 0) < self.n_envs
+        lockstep = 0 < self.envs.in_process < self.n_envs  # the hybrid layout
         for t in range(n_steps):
             if lockstep:
                 if t > 0:
