@@ -53,7 +53,7 @@ def scenario_env_factory(scenario: str, **overrides: Any) -> EnvFactory:
 
 
 def make_env_workers(
-    factory: EnvFactory, n_envs: int, asynchronous: bool = True, layout: str = "subprocess"
+    factory: EnvFactory, n_envs: int, asynchronous: bool = True, layout: str = "hybrid"
 ) -> EnvWorkers:
     """The training envs: one subprocess per env (``subprocess``), or the first env in
     this process and the others in subprocesses (``hybrid``); all in-process if
@@ -378,7 +378,8 @@ class RolloutCollector:
         env's action, the subprocess envs' steps start, env 0 steps here meanwhile, then
         all results are stored. Two processes for two cores instead of three: on the
         2-core VM the pipes' wake-ups kept the all-subprocess pipeline from overlapping
-        well (2048 steps 6.7-7.5 s, against 6.0-6.6 s this way). The same actions and
+        well (2048 steps in 7.3-8.3 s, against 6.1-6.8 s this way, in the same bench
+        rounds). The same actions and
         rewards as the pipelined layout; intentions and log-probabilities to float32
         rounding (batched matmuls may round differently).
         """

@@ -7,6 +7,10 @@ computed and then works on env ``e + 1`` while ``e`` simulates, so on a 2-core m
 the predictor and policy run while the other env steps (see
 :meth:`~intent_decision.learning.rollout.RolloutCollector.collect`).
 
+With ``in_process`` the first envs run in the learner's own process instead (the
+``hybrid`` layout: one env here and one in a subprocess keep two cores busy with two
+processes, where the pipes' wake-ups between three processes cost more than they hid).
+
 There is no autoreset: a finished env returns its final observation and stays there
 until the collector resets it with the next training seed, so Gymnasium's autoreset
 modes do not come into it at all.
