@@ -1,15 +1,15 @@
 """Training throughput: env steps/s of our joint learner vs SB3 PPO, same scenario, same run.
 
-Both learners use Table I settings (2 envs in subprocesses, 1024 steps per env per
-rollout, minibatch 64, 10 epochs, lr 5e-4) and train for the same number of steps
-(default 4096 = 2 rollouts each); the wall time includes env start-up, collection and
-updates. The process's one-time import costs (highway-env, torch's optimizer machinery)
-are paid before either is timed (:func:`warm_process`), so the order of the two does not
-favour the second. Prints both figures and ``ours / sb3`` (target >= 0.9), over the whole
-runs and per rollout (start-up excluded: SB3's env processes take ~2 s to start, ours
-~0.1 s, so the whole-run ratio of a short run flatters ours; a long run approaches the
-per-rollout one), and the time per 2048-step rollout of both (ours split into
-collection and update;
+Both learners use Table I settings (2 envs, 1024 steps per env per rollout, minibatch
+64, 10 epochs, lr 5e-4; ours in its ``env_layout``, ``--env-layout``) and train for
+the same number of steps (default 4096 = 2 rollouts each); the wall time includes env
+start-up, collection and updates. The process's one-time import costs (highway-env,
+torch's optimizer machinery) are paid before either is timed (:func:`warm_process`),
+so the order of the two does not favour the second. Prints both figures and
+``ours / sb3`` (target >= 0.9), over the whole runs and per rollout (start-up excluded:
+SB3's env processes take ~2 s to start, ours ~0.1 s, so the whole-run ratio of a short
+run flatters ours; a long run approaches the per-rollout one), and the time per
+2048-step rollout of both (ours split into collection and update;
 ``--method ppo_ablation``: the same learner without the predictor). SB3 PPO runs in two
 configurations (``--sb3``): SB3's own defaults, and the Table II baseline exactly as this
 repository trains it. The machine is shared: run them back to back (as here) and compare
