@@ -38,10 +38,12 @@ def main(log: str = "runs/logs/jobs.log", out: str = "results/training_runs.md")
         "of quiet benchmarks, so their wall times are upper bounds); seeds 2-3 of "
         "`ppo_ablation` at the end of session 2 (the code of commit 7c52190). Session 3 "
         "made the learner faster (the predictor's update in a subprocess, other tensor "
-        "layouts for the attention, actions sampled inside the traced graph): the same "
-        "algorithm, but other float rounding and random draws, so a rerun with today's "
-        "code gives other numbers; `results/experiments/README.md` compares such reruns "
-        "(ours, seed 1, all four scenarios) with their Table II checkpoints.",
+        "layouts for the attention, actions sampled inside the traced graph), and "
+        "session 4 steps the first training env in the learner's process (`env_layout: "
+        "hybrid`, one batched act per step): the same algorithm, but other float rounding "
+        "and random draws, so a rerun with today's code gives other numbers; "
+        "`results/experiments/README.md` compares such reruns (ours, seed 1, all four "
+        "scenarios) with their Table II checkpoints.",
         "",
         "| scenario | method | seed | env steps | wall time [min] |",
         "|---|---|---|---|---|",
