@@ -21,7 +21,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-SCENARIOS = ("straight_road", "intersection_v0", "intersection_v1", "roundabout")
+from intent_decision.scenarios import scenario_names
+
+SCENARIOS = tuple(scenario_names())
 
 
 def main(argv: list[str] | None = None) -> int:

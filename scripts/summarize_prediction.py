@@ -14,7 +14,9 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-SCENARIOS = ("straight_road", "intersection_v0", "intersection_v1", "roundabout")
+from intent_decision.scenarios import scenario_names
+
+SCENARIOS = tuple(scenario_names())
 
 
 def parse(path: Path) -> tuple[str, str, int] | None:

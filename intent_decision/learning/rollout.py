@@ -294,50 +294,35 @@ class RolloutCollector:
         )
         return float(value[0])
 
-    def _act(self, buf: RolloutBuffer, t: int, e: int) -> None:
-        """Record ``S_t, P_t`` of env ``e``, sample ``a_t ~ π(·|S_t, P_t)`` (predictor, actor
-        and sampling in one traced call), start the step. (``V(S_t)`` is computed for the
-        whole rollout at once at its end.)"""
-        table = self.obs[e].copy()
-        hist, mask = self.buffers[e].sv_histories(table)
-        state = state_matrix(table, self.sm_config)
-        p, action, logp = self.graphs.act(
-            torch.from_numpy(hist),
-            torch.from_numpy(mask),
-            torch.from_numpy(state)[None],
-            torch.rand(1),
-        )
-        action = int(action[0])
-        self.envs.step_async(e, action)
-        buf.tables[t, e], buf.states[t, e] = table, state
-        buf.hist[t, e], buf.hist_mask[t, e], buf.intentions[t, e] = hist, mask, p.numpy()
-        buf.ids[t, e] = table[1:, ID].astype(np.int64)
-        buf.sv_present[t, e] = table[1:, PRESENCE] > 0.5
-        buf.actions[t, e], buf.logprobs[t, e] = action, float(logp[0])
-
-    def _act_all(self, buf: RolloutBuffer, t: int) -> None:
-        """:meth:`_act` for every env in one traced call (``hybrid`` layout); the
-        subprocess envs' steps start first, then the in-process envs step here."""
-        tables = self.obs.copy()
-        hm = [self.buffers[e].sv_histories(tables[e]) for e in range(self.n_envs)]
+    def _act(self, buf: RolloutBuffer, t: int, envs: range) -> None:
+        """Record ``S_t, P_t`` of the envs ``envs`` (one, or all of them in the ``hybrid``
+        layout), sample their ``a_t ~ π(·|S_t, P_t)`` (predictor, actor and sampling in
+        one traced call) and start their steps, the subprocess envs' first (an
+        in-process env steps at once). (``V(S_t)`` is computed for the whole rollout at
+        once at its end.)"""
+        sl = slice(envs.start, envs.stop)
+        k = len(envs)
+        tables = self.obs[sl].copy()
+        hm = [self.buffers[e].sv_histories(tables[i]) for i, e in enumerate(envs)]
         hist = np.stack([h for h, _ in hm])
         mask = np.stack([m for _, m in hm])
         states = state_matrix(tables, self.sm_config)
-        p, action, logp = self.graphs_all.act(
+        graphs = self.graphs if k == 1 else self.graphs_all
+        p, action, logp = graphs.act(
             torch.from_numpy(hist.reshape(-1, *hist.shape[2:])),
             torch.from_numpy(mask.reshape(-1, mask.shape[-1])),
             torch.from_numpy(states),
-            torch.rand(self.n_envs),
+            torch.rand(k),
         )
         actions = action.tolist()
-        for e in reversed(range(self.n_envs)):
-            self.envs.step_async(e, actions[e])
-        buf.tables[t], buf.states[t] = tables, states
-        buf.hist[t], buf.hist_mask[t] = hist, mask
-        buf.intentions[t] = p.numpy().reshape(self.n_envs, self.n_svs, -1)
-        buf.ids[t] = tables[:, 1:, ID].astype(np.int64)
-        buf.sv_present[t] = tables[:, 1:, PRESENCE] > 0.5
-        buf.actions[t], buf.logprobs[t] = actions, logp.numpy()
+        for i in reversed(range(k)):
+            self.envs.step_async(envs[i], actions[i])
+        buf.tables[t, sl], buf.states[t, sl] = tables, states
+        buf.hist[t, sl], buf.hist_mask[t, sl] = hist, mask
+        buf.intentions[t, sl] = p.numpy().reshape(k, self.n_svs, -1)
+        buf.ids[t, sl] = tables[:, 1:, ID].astype(np.int64)
+        buf.sv_present[t, sl] = tables[:, 1:, PRESENCE] > 0.5
+        buf.actions[t, sl], buf.logprobs[t, sl] = actions, logp.numpy()
 
     def _receive(self, buf: RolloutBuffer, t: int, e: int, episodes: list[EpisodeRecord]) -> None:
         """Store the result of env ``e``'s step ``t``; reset it if the episode ended."""
@@ -394,12 +379,12 @@ class RolloutCollector:
                 if t > 0:
                     for e in range(self.n_envs):
                         self._receive(buf, t - 1, e, episodes)
-                self._act_all(buf, t)
+                self._act(buf, t, range(self.n_envs))
                 continue
             for e in range(self.n_envs):
                 if t > 0:
                     self._receive(buf, t - 1, e, episodes)
-                self._act(buf, t, e)
+                self._act(buf, t, range(e, e + 1))
         for e in range(self.n_envs):
             self._receive(buf, n_steps - 1, e, episodes)
         # V(S_t) of every step in one batched critic pass (same parameters as during
