@@ -30,6 +30,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from intent_decision.learning.config import ENV_LAYOUTS
+
 
 def ours_sps(
     scenario: str,
@@ -37,7 +39,7 @@ def ours_sps(
     method: str,
     run_dir: Path,
     pred_max_svs: int = 256,
-    env_layout: str = "hybrid",
+    env_layout: str = "collectors",
 ) -> tuple[float, list[float]]:
     """Env steps/s of our learner over the whole run, and each rollout's collection +
     update time [s]."""
@@ -166,8 +168,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--env-layout",
         nargs="+",
-        default=["hybrid"],
-        choices=("subprocess", "hybrid"),
+        default=["collectors"],
+        choices=ENV_LAYOUTS,
         help="JointPPOConfig.env_layout of ours; several: each in every round",
     )
     parser.add_argument(

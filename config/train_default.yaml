@@ -22,7 +22,7 @@ target_kl: null
 pred_lr: 0.0005
 pred_max_svs: 256
 pred_subprocess: true
-env_layout: hybrid
+env_layout: collectors
 horizon: 16
 n_fft: 8
 hop_length: 2

@@ -413,35 +413,102 @@ def test_env_workers_step_independently_and_report_errors():
         EnvWorkers(_broken_env_factory, 2, asynchronous=True)
 
 
-def test_hybrid_layout_collects_the_pipelined_rollout():
-    """env 0 in the learner's process, lockstep, one batched act: the same actions,
-    rewards and episode ends as the all-subprocess pipeline; intentions, log-probabilities
-    and values to float32 rounding (batched matmuls may round differently)."""
-    factory = scenario_env_factory("straight_road", duration=4.0)  # 20 decisions
-    torch.manual_seed(0)
-    model = IntentModel(JointPPOConfig(**SMALL).model_config(8, 0.2)).eval()
+def _small_model(seed: int = 0) -> IntentModel:
+    torch.manual_seed(seed)
+    return IntentModel(JointPPOConfig(**SMALL).model_config(8, 0.2)).eval()
+
+
+def test_env_layouts_collect_the_same_rollout():
+    """The pipelined all-subprocess layout, the hybrid one (env 0 in the learner's
+    process, one batched act) and the collectors (env 1's steps and inference in a
+    forked process, the buffers joined): the same actions, rewards, episode ends, seeds
+    and episode records; intentions, log-probabilities and values to float32 rounding
+    (batched matmuls may round differently)."""
+    from intent_decision.learning.collectors import ParallelCollector, make_collector
     from intent_decision.scenarios import get_scenario
 
+    factory = scenario_env_factory("straight_road", duration=4.0)  # 20 decisions
+    model = _small_model()
     sm = get_scenario("straight_road").state_matrix
-    bufs, episodes = [], []
-    for layout in ("subprocess", "hybrid"):
-        envs = make_env_workers(factory, 2, layout=layout)
+    bufs, episodes, seeds = [], [], []
+    for layout in ("subprocess", "hybrid", "collectors"):
+        collector = make_collector(factory, 2, model, sm, run_seed=3, layout=layout)
         try:
+            if layout == "collectors":
+                assert isinstance(collector, ParallelCollector)
+                assert collector.slices == [range(0, 1), range(1, 2)]
             torch.manual_seed(5)
-            collector = RolloutCollector(envs, model, sm, run_seed=3)
             buf, eps = collector.collect(60)  # 20-step episodes: resets in both envs
         finally:
-            envs.close()
+            collector.close()
         bufs.append(buf)
         episodes.append([(ep.env_index, ep.seed, ep.length, ep.outcome) for ep in eps])
-    a, b = bufs
-    assert episodes[0] == episodes[1] and len(episodes[0]) >= 4
-    for name in ("actions", "states", "rewards", "terminated", "truncated"):
-        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
-    np.testing.assert_allclose(a.intentions, b.intentions, atol=1e-5)
-    np.testing.assert_allclose(a.logprobs, b.logprobs, atol=1e-6)
-    np.testing.assert_allclose(a.values, b.values, atol=1e-5)
+        seeds.append(list(collector.seeds_used))
+    a = bufs[0]
+    assert len(episodes[0]) >= 4 and {ep[0] for ep in episodes[0]} == {0, 1}
+    for b, eps, used in zip(bufs[1:], episodes[1:], seeds[1:], strict=True):
+        assert sorted(eps) == sorted(episodes[0]) and used == seeds[0]
+        for name in ("actions", "states", "rewards", "terminated", "truncated", "ids"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        np.testing.assert_allclose(a.intentions, b.intentions, atol=1e-5)
+        np.testing.assert_allclose(a.logprobs, b.logprobs, atol=1e-6)
+        np.testing.assert_allclose(a.values, b.values, atol=1e-5)
+        np.testing.assert_allclose(a.last_values, b.last_values, atol=1e-5)
     with pytest.raises(ValueError, match="env_layout"):
         make_env_workers(factory, 2, layout="threads")
     with pytest.raises(ValueError, match="env_layout"):
         JointPPOConfig(env_layout="threads")
+
+
+def test_collector_processes_act_with_the_current_weights():
+    """The learner's in-place optimizer steps reach the collector processes (the weights
+    are in shared memory): after the actor's output bias is pushed towards one
+    maneuver, every env, the forked one included, picks it in the next rollout."""
+    from intent_decision.learning.collectors import ParallelCollector
+    from intent_decision.scenarios import get_scenario
+
+    model = _small_model()
+    sm = get_scenario("straight_road").state_matrix
+    collector = ParallelCollector(
+        scenario_env_factory("straight_road", duration=4.0), 2, model, sm, run_seed=3
+    )
+    try:
+        if len(collector.slices) < 2:
+            pytest.skip("needs 2 cores and fork")
+        buf, _ = collector.collect(10)
+        assert len(set(buf.actions.ravel().tolist())) > 1  # an untrained, stochastic policy
+        with torch.no_grad():  # what an optimizer step does: write the tensor in place
+            model.actor.head[2].bias.copy_(torch.tensor([0.0, 0.0, 0.0, 50.0, 0.0]))
+        buf, _ = collector.collect(10)
+        assert (buf.actions == 3).all()
+    finally:
+        collector.close()
+
+
+class _FailsInChild:
+    """An env factory that works in the process that made it and fails in a fork."""
+
+    def __init__(self) -> None:
+        import os
+
+        self.pid = os.getpid()
+        self.factory = scenario_env_factory("straight_road", duration=2.0)
+
+    def __call__(self):
+        import os
+
+        if os.getpid() != self.pid:
+            raise RuntimeError("no road network in the collector")
+        return self.factory()
+
+
+def test_collector_process_reports_errors():
+    from intent_decision.learning.collectors import ParallelCollector, env_slices
+    from intent_decision.scenarios import get_scenario
+
+    assert env_slices(5, 2) == [range(0, 3), range(3, 5)]
+    assert env_slices(2, 8) == [range(0, 1), range(1, 2)]
+    assert env_slices(3, 1) == [range(0, 3)]
+    sm = get_scenario("straight_road").state_matrix
+    with pytest.raises(RuntimeError, match=r"(?s)envs \[1\] failed.*no road network"):
+        ParallelCollector(_FailsInChild(), 2, _small_model(), sm, run_seed=3, processes=2)

@@ -20,8 +20,9 @@ from intent_decision.features.spectral import SpectralConfig
 from intent_decision.models.networks import ModelConfig
 
 METHODS = ("ours", "ppo_ablation")
-#: Where the training envs run (:func:`~intent_decision.learning.rollout.make_env_workers`).
-ENV_LAYOUTS = ("hybrid", "subprocess")
+#: Where the training envs and their inference run
+#: (:func:`~intent_decision.learning.collectors.make_collector`).
+ENV_LAYOUTS = ("collectors", "hybrid", "subprocess")
 
 
 def check_env_layout(layout: str) -> str:
@@ -53,7 +54,7 @@ class JointPPOConfig:
     always record 1 thread for inference."""
     # --- rollout ---
     n_envs: int = 2
-    """Parallel environments (``gymnasium.vector.AsyncVectorEnv`` subprocesses)."""
+    """Parallel environments (where they run: ``env_layout``)."""
     n_steps: int = 1024
     """Steps per environment per rollout (SB3 semantics: a rollout is n_envs * n_steps)."""
     # --- PPO (Table I) ---
@@ -90,10 +91,14 @@ class JointPPOConfig:
     """Run the predictor's steps of each update in a forked subprocess, concurrently with
     the policy's (Linux; elsewhere, or False: in the learner's process, after them).
     Same minibatches and random numbers either way."""
-    env_layout: str = "hybrid"
-    """Where the training envs run: ``hybrid`` (the first env in the learner's process,
-    the others in subprocesses; lockstep collection, one batched act per step; the
-    faster one on 2 cores) or ``subprocess`` (one process each, pipelined collection)."""
+    env_layout: str = "collectors"
+    """Where the training envs and their inference run: ``collectors`` (the envs split
+    between one process per core, each stepping its envs and computing their actions
+    with the shared, current weights; the fastest on 2 cores), ``hybrid`` (inference in
+    the learner's process, the first env there too and the others in subprocesses;
+    lockstep, one batched act per step) or ``subprocess`` (inference in the learner's
+    process, every env in a subprocess, pipelined). The same rollouts to float32
+    rounding."""
     horizon: int = 16
     """History / prediction horizon H [steps] (3.2 s at 5 Hz)."""
     n_fft: int = 8

@@ -3,7 +3,8 @@
 Per iteration k:
 
 1. collect ``n_envs × n_steps`` transitions with the current predictor and policy
-   (:class:`~intent_decision.learning.rollout.RolloutCollector`): intentions ``P_t`` are
+   (:class:`~intent_decision.learning.rollout.RolloutCollector`, by default one per core in
+   a :class:`~intent_decision.learning.collectors.ParallelCollector`): intentions ``P_t`` are
    predicted from every SV's history, the policy samples ``a_t`` from ``(S_t, P_t)``,
    and ``(S_t, P_t, a_t, r_t, S_{t+1})`` plus the histories are stored;
 2. compute returns and GAE advantages with V_φ (truncation bootstraps, termination
@@ -41,6 +42,7 @@ from torch import nn
 
 from intent_decision.features.state_matrix import StateMatrixConfig
 from intent_decision.learning import MetricsLogger
+from intent_decision.learning.collectors import make_collector
 from intent_decision.learning.config import JointPPOConfig, dump_config
 from intent_decision.learning.predictor_worker import (
     PredictorJob,
@@ -54,8 +56,6 @@ from intent_decision.learning.rollout import (
     EnvFactory,
     EpisodeRecord,
     RolloutBuffer,
-    RolloutCollector,
-    make_env_workers,
     scenario_env_factory,
 )
 from intent_decision.models.checkpoint import load_checkpoint, save_checkpoint
@@ -352,11 +352,16 @@ class JointPPO:
             self._pred_worker = PredictorWorker(
                 self.model, self.pred_opt, update_threads, cfg.pred_max_svs
             )
-        logger = MetricsLogger(self.run_dir, tensorboard=self.tensorboard, append=self.resume)
-        envs = make_env_workers(self.env_factory, cfg.n_envs, layout=cfg.env_layout)
-        collector = RolloutCollector(
-            envs, self.model, self.state_matrix_config, cfg.seed, self.seeds_used
+        collector = make_collector(  # forks too: before the logger's threads
+            self.env_factory,
+            cfg.n_envs,
+            self.model,
+            self.state_matrix_config,
+            cfg.seed,
+            self.seeds_used,
+            layout=cfg.env_layout,
         )
+        logger = MetricsLogger(self.run_dir, tensorboard=self.tensorboard, append=self.resume)
         start_time, start_step = time.time(), self.global_step
         recent: list[EpisodeRecord] = []
         pbar = tqdm(
@@ -417,7 +422,7 @@ class JointPPO:
                 self.pred_opt.load_state_dict(self._pred_worker.optimizer_state())
         finally:
             pbar.close()
-            envs.close()
+            collector.close()
             logger.close()
             if self._pred_worker is not None:
                 self._pred_worker.close()

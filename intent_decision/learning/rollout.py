@@ -1,7 +1,10 @@
 """Rollout collection for joint PPO: vectorised envs, storage, GAE, prediction targets.
 
-Envs and autoreset. Each env runs in its own subprocess
-(:class:`~intent_decision.learning.workers.EnvWorkers`) and is stepped on its own, with
+Envs and autoreset. A :class:`RolloutCollector` steps its envs
+(:class:`~intent_decision.learning.workers.EnvWorkers`: in its process or in
+subprocesses; by default each process of a
+:class:`~intent_decision.learning.collectors.ParallelCollector` runs one
+:class:`RolloutCollector` over its slice of the envs) each on its own, with
 no autoreset of any kind: when an env ends (terminated or truncated) its ``step``
 returns the *final* observation and the collector resets just that env with the next
 seed of its :class:`~intent_decision.seeding.TrainingSeeds` stream. So every episode
@@ -10,8 +13,8 @@ boundary, and no step is wasted on Gymnasium 1.x's default NEXT_STEP autoreset (
 the step after a done returns the reset obs with reward 0 and ignores the action).
 Truncation (timeout) bootstraps with ``V(final obs)`` (the final obs is pushed into the
 env's trajectory buffer to get its intentions first); termination (success, collision,
-off-road) does not. Collection is pipelined (:meth:`RolloutCollector.collect`): the
-predictor and policy compute env ``e``'s next action while env ``e + 1`` simulates.
+off-road) does not. :meth:`RolloutCollector.collect` says how the steps and the
+inference interleave.
 
 Storage (``T = n_steps`` per env, ``E = n_envs``, ``N`` SV rows, ``H`` horizon, ``D``
 intention width), all numpy, see :class:`RolloutBuffer`.
@@ -27,6 +30,7 @@ of the rollout (so the targets of the last H steps are partial).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -119,6 +123,23 @@ class RolloutBuffer:
             final_values=np.zeros((T, E), f32),
             last_values=np.zeros(E, f32),
         )
+
+    @classmethod
+    def concat_envs(cls, parts: list[RolloutBuffer]) -> RolloutBuffer:
+        """The rollouts of disjoint env slices (same ``T``, not finalised) as one buffer,
+        envs in the order of ``parts``."""
+        if len(parts) == 1:
+            return parts[0]
+        arrays = {}
+        for f in dataclasses.fields(cls):
+            values = [getattr(part, f.name) for part in parts]
+            if any(v is None for v in values):
+                if not all(v is None for v in values):
+                    raise ValueError(f"{f.name} is set in some parts only")
+                arrays[f.name] = None
+            else:  # (T, E, ...) arrays; last_values is (E,)
+                arrays[f.name] = np.concatenate(values, axis=0 if f.name == "last_values" else 1)
+        return cls(**arrays)
 
     def finalize(self, gamma: float, gae_lambda: float) -> None:
         """Compute advantages, returns and prediction targets."""
@@ -229,6 +250,9 @@ class RolloutCollector:
     :param state_matrix_config: the scenario's state-matrix normalisation.
     :param run_seed: the run's seed (episode seeds from ``TrainingSeeds(run_seed, e)``).
     :param seeds_used: per env, training seeds already consumed (``--resume``).
+    :param env_offset: index of ``envs``' first env among all the run's envs (a
+        :class:`~intent_decision.learning.collectors.ParallelCollector` gives each process a
+        slice): its seed stream and the ``env_index`` of its episodes.
     """
 
     def __init__(
@@ -238,11 +262,13 @@ class RolloutCollector:
         state_matrix_config: StateMatrixConfig,
         run_seed: int,
         seeds_used: list[int] | None = None,
+        env_offset: int = 0,
     ) -> None:
         self.envs = envs
         self.model = model
         self.sm_config = state_matrix_config
         self.n_envs = envs.num_envs
+        self.env_offset = int(env_offset)
         cfg = model.config
         self.n_svs, self.horizon, self.dim = cfg.n_svs, cfg.horizon, cfg.intention_dim
         self.use_intentions = cfg.use_intentions
@@ -250,7 +276,9 @@ class RolloutCollector:
         self.graphs = TracedGraphs(model, self.n_svs, 1)
         # all envs' steps in one call (lockstep collection)
         self.graphs_all = TracedGraphs(model, self.n_svs * self.n_envs, self.n_envs)
-        self.seed_streams = [TrainingSeeds(run_seed, e) for e in range(self.n_envs)]
+        self.seed_streams = [
+            TrainingSeeds(run_seed, self.env_offset + e) for e in range(self.n_envs)
+        ]
         self.seeds_used = [0] * self.n_envs
         for e, count in enumerate(seeds_used or []):
             for _ in range(count):
@@ -294,10 +322,11 @@ class RolloutCollector:
         )
         return float(value[0])
 
-    def _act(self, buf: RolloutBuffer, t: int, envs: range) -> None:
+    def _act(self, buf: RolloutBuffer, t: int, envs: range, u: torch.Tensor) -> None:
         """Record ``S_t, P_t`` of the envs ``envs`` (one, or all of them in the ``hybrid``
-        layout), sample their ``a_t ~ π(·|S_t, P_t)`` (predictor, actor and sampling in
-        one traced call) and start their steps, the subprocess envs' first (an
+        layout), sample their ``a_t ~ π(·|S_t, P_t)`` by the inverse CDF at ``u`` (this
+        step's uniforms of all envs; predictor, actor and sampling in one traced call)
+        and start their steps, the subprocess envs' first (an
         in-process env steps at once). (``V(S_t)`` is computed for the whole rollout at
         once at its end.)"""
         sl = slice(envs.start, envs.stop)
@@ -312,7 +341,7 @@ class RolloutCollector:
             torch.from_numpy(hist.reshape(-1, *hist.shape[2:])),
             torch.from_numpy(mask.reshape(-1, mask.shape[-1])),
             torch.from_numpy(states),
-            torch.rand(k),
+            u[sl],
         )
         actions = action.tolist()
         for i in reversed(range(k)):
@@ -341,7 +370,7 @@ class RolloutCollector:
                 outcome = "timeout"
             episodes.append(
                 EpisodeRecord(
-                    e,
+                    self.env_offset + e,
                     self.episode_seed[e],
                     float(self.ep_return[e]),
                     int(self.ep_length[e]),
@@ -350,41 +379,63 @@ class RolloutCollector:
             )
             self._reset(e)
 
+    def prepare(self) -> None:
+        """Trace the inference graphs :meth:`collect` uses now, not in its first steps."""
+        (self.graphs if self.n_envs == 1 else self.graphs_all).prepare("act")
+        self.graphs.prepare("actor_critic")  # V(final obs), one env at a time
+
+    def close(self) -> None:
+        """Close the envs."""
+        self.envs.close()
+
     @torch.inference_mode()
-    def collect(self, n_steps: int) -> tuple[RolloutBuffer, list[EpisodeRecord]]:
+    def collect(
+        self, n_steps: int, uniforms: torch.Tensor | None = None
+    ) -> tuple[RolloutBuffer, list[EpisodeRecord]]:
         """Run ``n_steps`` steps in every env; returns the (unfinalised) buffer and the
         episodes that ended.
+
+        :param uniforms: ``(n_steps, n_envs)`` ``U(0, 1)`` draws that sample the actions
+            (inverse CDF); drawn here from torch's global generator if not given. Drawn
+            for the whole rollout at once, so every layout, and every split of the envs
+            between processes, samples the same actions from the same probabilities.
+
+        With an env in this process (``hybrid`` layout, or all envs here), lockstep: one
+        traced call gives every env's action, the subprocess envs' steps start, the
+        in-process envs step here meanwhile, then all results are stored. Two processes
+        for two cores instead of three: on the 2-core VM the pipes' wake-ups kept the
+        all-subprocess pipeline from overlapping well (2048 steps in 7.3-8.3 s, against
+        6.1-6.8 s this way, in the same bench rounds).
 
         ``subprocess`` layout, pipelined: env ``e``'s step ``t`` is started as soon as its
         action is known, and while it runs the collector stores env ``e - 1``'s previous
         step and computes its next action, so inference overlaps simulation.
 
-        ``hybrid`` layout (env 0 in this process), lockstep: one traced call gives every
-        env's action, the subprocess envs' steps start, env 0 steps here meanwhile, then
-        all results are stored. Two processes for two cores instead of three: on the
-        2-core VM the pipes' wake-ups kept the all-subprocess pipeline from overlapping
-        well (2048 steps in 7.3-8.3 s, against 6.1-6.8 s this way, in the same bench
-        rounds). The same actions and
-        rewards as the pipelined layout; intentions and log-probabilities to float32
-        rounding (batched matmuls may round differently).
+        All layouts give the same actions, rewards and episode ends; intentions and
+        log-probabilities agree to float32 rounding (batched matmuls may round
+        differently).
         """
+        if uniforms is None:
+            uniforms = torch.rand(n_steps, self.n_envs)
+        if tuple(uniforms.shape) != (n_steps, self.n_envs):
+            raise ValueError(f"uniforms must be ({n_steps}, {self.n_envs}), got {uniforms.shape}")
         if self.obs is None:
             for e in range(self.n_envs):
                 self._reset(e)
         buf = RolloutBuffer.allocate(n_steps, self.n_envs, self.n_svs, self.horizon, self.dim)
         episodes: list[EpisodeRecord] = []
-        lockstep = 0 < self.envs.in_process < self.n_envs  # the hybrid layout
+        lockstep = self.envs.in_process > 0
         for t in range(n_steps):
             if lockstep:
                 if t > 0:
                     for e in range(self.n_envs):
                         self._receive(buf, t - 1, e, episodes)
-                self._act(buf, t, range(self.n_envs))
+                self._act(buf, t, range(self.n_envs), uniforms[t])
                 continue
             for e in range(self.n_envs):
                 if t > 0:
                     self._receive(buf, t - 1, e, episodes)
-                self._act(buf, t, range(e, e + 1))
+                self._act(buf, t, range(e, e + 1), uniforms[t])
         for e in range(self.n_envs):
             self._receive(buf, n_steps - 1, e, episodes)
         # V(S_t) of every step in one batched critic pass (same parameters as during

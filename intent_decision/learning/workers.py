@@ -1,4 +1,7 @@
-"""Training environments, one per subprocess, stepped independently of each other.
+"""Training environments, one per subprocess (or in the caller's process), stepped
+independently of each other. The ``subprocess`` and ``hybrid`` env layouts use them as
+below; the default ``collectors`` layout (:mod:`~intent_decision.learning.collectors`)
+holds an in-process :class:`EnvWorkers` in each of its collector processes.
 
 A gymnasium vector env steps all its sub-envs together, so the learner's inference for
 the next step waits for the slowest env and the envs wait for the inference. Here each

@@ -1,0 +1,223 @@
+"""Rollout collection in several processes, each stepping its envs *and* running their
+inference (the ``collectors`` env layout, the default).
+
+The other layouts keep the predictor and policy in the learner's process, so on two
+cores one env subprocess idles while the learner computes every env's action: 2048
+steps took 6.1-6.8 s in the ``hybrid`` layout. Here the run's envs are split into
+contiguous slices, one per process (``min(n_envs, cores)`` processes): the learner's
+process collects the first slice with a :class:`~intent_decision.learning.rollout.RolloutCollector`
+of its own, and each forked :class:`_CollectorProcess` collects another slice with
+another. The model's parameters are moved to shared memory (in place) before the fork,
+so every process acts with the current predictor and policy: the optimizers' in-place
+steps in the learner (and in the predictor's subprocess) are what the next rollout's
+inference reads, as Algorithm 1 wants. Nothing is updated while collecting.
+
+Same rollout as one process would collect: each env keeps its seed stream and
+``env_index`` (``env_offset``), and the action-sampling uniforms are drawn in the
+learner for all envs and the whole rollout, then handed to each slice. Only float32
+rounding of batched matmuls can differ from another split.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import os
+import traceback
+from typing import Any
+
+import numpy as np
+import torch
+
+from intent_decision.features.state_matrix import StateMatrixConfig
+from intent_decision.learning.config import check_env_layout
+from intent_decision.learning.rollout import (
+    EpisodeRecord,
+    RolloutBuffer,
+    RolloutCollector,
+    make_env_workers,
+)
+from intent_decision.learning.workers import EnvFactory, EnvWorkers
+from intent_decision.models.networks import IntentModel
+
+
+def env_slices(n_envs: int, processes: int) -> list[range]:
+    """``n_envs`` env indices in ``processes`` contiguous slices, sizes differing by at
+    most one (the first slices the larger)."""
+    processes = max(1, min(int(processes), int(n_envs)))
+    bounds = np.linspace(0, n_envs, processes + 1).round().astype(int)
+    sizes = sorted(np.diff(bounds).tolist(), reverse=True)
+    starts = np.concatenate([[0], np.cumsum(sizes)]).tolist()
+    return [range(starts[i], starts[i + 1]) for i in range(processes)]
+
+
+def _serve(
+    conn: Any,
+    parent_end: Any,
+    factory: EnvFactory,
+    model: IntentModel,
+    sm_config: StateMatrixConfig,
+    run_seed: int,
+    seeds_used: list[int],
+    envs: range,
+) -> None:
+    parent_end.close()  # so that the learner's exit ends this process's recv (EOF)
+    collector = None
+    try:
+        torch.set_num_threads(1)
+        model.eval()
+        local = EnvWorkers(factory, len(envs), asynchronous=False)
+        collector = RolloutCollector(
+            local, model, sm_config, run_seed, seeds_used, env_offset=envs.start
+        )
+        collector.prepare()
+        conn.send(("ok", None))
+        while True:
+            cmd, arg = conn.recv()
+            if cmd == "collect":
+                n_steps, uniforms = arg
+                buf, episodes = collector.collect(n_steps, uniforms)
+                conn.send(("ok", (buf, episodes, list(collector.seeds_used))))
+            elif cmd == "close":
+                break
+    except (KeyboardInterrupt, EOFError):
+        pass
+    except Exception:  # reported to the learner, which raises it
+        with contextlib.suppress(OSError):
+            conn.send(("error", traceback.format_exc()))
+    finally:
+        if collector is not None:
+            collector.close()
+        conn.close()
+
+
+class _CollectorProcess:
+    """A forked process that collects the envs ``envs`` of the run."""
+
+    def __init__(self, envs: range, args: tuple[Any, ...]) -> None:
+        self.envs = envs
+        ctx = mp.get_context("fork")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_serve, args=(child, self._conn, *args, envs), daemon=True)
+        self._proc.start()
+        child.close()
+
+    def receive(self) -> Any:
+        try:
+            status, payload = self._conn.recv()
+        except EOFError:
+            raise RuntimeError(f"the collector of envs {list(self.envs)} died") from None
+        if status == "error":
+            raise RuntimeError(f"the collector of envs {list(self.envs)} failed:\n{payload}")
+        return payload
+
+    def send(self, cmd: str, arg: Any = None) -> None:
+        self._conn.send((cmd, arg))
+
+    def close(self) -> None:
+        with contextlib.suppress(BrokenPipeError, OSError):
+            self._conn.send(("close", None))
+        self._proc.join(timeout=5)
+        if self._proc.is_alive():
+            self._proc.terminate()
+        self._conn.close()
+
+
+class ParallelCollector:
+    """The run's ``n_envs`` envs collected by ``processes`` processes (this one included),
+    each stepping its slice of envs and computing their actions (see module doc).
+
+    Same interface as :class:`~intent_decision.learning.rollout.RolloutCollector`:
+    :meth:`collect`, :attr:`seeds_used`, :meth:`close`.
+
+    :param processes: how many (default: one per core, at most one per env); with 1,
+        everything runs in this process.
+    """
+
+    def __init__(
+        self,
+        factory: EnvFactory,
+        n_envs: int,
+        model: IntentModel,
+        state_matrix_config: StateMatrixConfig,
+        run_seed: int,
+        seeds_used: list[int] | None = None,
+        processes: int | None = None,
+    ) -> None:
+        self.n_envs = int(n_envs)
+        self.slices = env_slices(self.n_envs, processes or os.cpu_count() or 1)
+        seeds = (list(seeds_used or []) + [0] * self.n_envs)[: self.n_envs]
+        self.seeds_used = seeds
+        """Per env of the run, training seeds consumed so far (for ``--resume``)."""
+        self._workers: list[_CollectorProcess] = []
+        if len(self.slices) > 1 and "fork" not in mp.get_all_start_methods():
+            self.slices = env_slices(self.n_envs, 1)  # no fork (not Linux): one process
+        if len(self.slices) > 1:
+            for p in model.parameters():  # in place: every holder keeps seeing them
+                p.share_memory_()
+        try:
+            for sl in self.slices[1:]:
+                args = (factory, model, state_matrix_config, run_seed, seeds[sl.start : sl.stop])
+                self._workers.append(_CollectorProcess(sl, args))
+            first = self.slices[0]
+            self._local = RolloutCollector(
+                EnvWorkers(factory, len(first), asynchronous=False),
+                model,
+                state_matrix_config,
+                run_seed,
+                seeds[first.start : first.stop],
+            )
+            self._local.prepare()
+            for worker in self._workers:
+                worker.receive()  # envs built, graphs traced (or the error raised)
+        except BaseException:
+            self.close()
+            raise
+
+    def collect(self, n_steps: int) -> tuple[RolloutBuffer, list[EpisodeRecord]]:
+        """``n_steps`` steps of every env: the slices' rollouts as one buffer, and the
+        episodes that ended (the learner's slice first)."""
+        uniforms = torch.rand(n_steps, self.n_envs)
+        for worker in self._workers:
+            worker.send("collect", (n_steps, uniforms[:, worker.envs.start : worker.envs.stop]))
+        first = self.slices[0]
+        buf, episodes = self._local.collect(n_steps, uniforms[:, first.start : first.stop])
+        parts, seeds = [buf], list(self._local.seeds_used)
+        for worker in self._workers:
+            part, part_episodes, part_seeds = worker.receive()
+            parts.append(part)
+            episodes.extend(part_episodes)
+            seeds.extend(part_seeds)
+        self.seeds_used = seeds
+        return RolloutBuffer.concat_envs(parts), episodes
+
+    def close(self) -> None:
+        """Close every process's envs and end the collector processes."""
+        local = getattr(self, "_local", None)
+        if local is not None:
+            local.close()
+        for worker in self._workers:
+            worker.close()
+        self._workers = []
+
+
+def make_collector(
+    factory: EnvFactory,
+    n_envs: int,
+    model: IntentModel,
+    state_matrix_config: StateMatrixConfig,
+    run_seed: int,
+    seeds_used: list[int] | None = None,
+    layout: str = "collectors",
+) -> RolloutCollector | ParallelCollector:
+    """The training envs and their collector in the env layout ``layout`` (see
+    :data:`~intent_decision.learning.config.ENV_LAYOUTS`); close it with ``close()``.
+    Fork before any thread starts (the learner does it before its logger's)."""
+    if check_env_layout(layout) == "collectors":
+        return ParallelCollector(factory, n_envs, model, state_matrix_config, run_seed, seeds_used)
+    envs = make_env_workers(factory, n_envs, layout=layout)
+    try:
+        return RolloutCollector(envs, model, state_matrix_config, run_seed, seeds_used)
+    except BaseException:
+        envs.close()
+        raise
