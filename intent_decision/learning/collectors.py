@@ -76,7 +76,7 @@ def _serve(
             cmd, arg = conn.recv()
             if cmd == "collect":
                 n_steps, uniforms = arg
-                buf, episodes = collector.collect(n_steps, uniforms)
+                buf, episodes = collector.collect(n_steps, torch.from_numpy(uniforms))
                 conn.send(("ok", (buf, episodes, list(collector.seeds_used))))
             elif cmd == "close":
                 break
@@ -178,8 +178,9 @@ class ParallelCollector:
         """``n_steps`` steps of every env: the slices' rollouts as one buffer, and the
         episodes that ended (the learner's slice first)."""
         uniforms = torch.rand(n_steps, self.n_envs)
-        for worker in self._workers:
-            worker.send("collect", (n_steps, uniforms[:, worker.envs.start : worker.envs.stop]))
+        for worker in self._workers:  # as numpy: a pickled tensor would travel as shared memory
+            part = uniforms[:, worker.envs.start : worker.envs.stop].numpy().copy()
+            worker.send("collect", (n_steps, part))
         first = self.slices[0]
         buf, episodes = self._local.collect(n_steps, uniforms[:, first.start : first.stop])
         parts, seeds = [buf], list(self._local.seeds_used)

@@ -336,8 +336,7 @@ class RolloutCollector:
         hist = np.stack([h for h, _ in hm])
         mask = np.stack([m for _, m in hm])
         states = state_matrix(tables, self.sm_config)
-        graphs = self.graphs if k == 1 else self.graphs_all
-        p, action, logp = graphs.act(
+        p, action, logp = self._act_graphs(k).act(
             torch.from_numpy(hist.reshape(-1, *hist.shape[2:])),
             torch.from_numpy(mask.reshape(-1, mask.shape[-1])),
             torch.from_numpy(states),
@@ -379,9 +378,14 @@ class RolloutCollector:
             )
             self._reset(e)
 
+    def _act_graphs(self, k: int) -> TracedGraphs:
+        """The graphs that act for ``k`` envs at once (1, or all of them)."""
+        return self.graphs if k == 1 else self.graphs_all
+
     def prepare(self) -> None:
         """Trace the inference graphs :meth:`collect` uses now, not in its first steps."""
-        (self.graphs if self.n_envs == 1 else self.graphs_all).prepare("act")
+        lockstep = self.envs.in_process > 0
+        self._act_graphs(self.n_envs if lockstep else 1).prepare("act")
         self.graphs.prepare("actor_critic")  # V(final obs), one env at a time
 
     def close(self) -> None:
@@ -424,7 +428,7 @@ class RolloutCollector:
                 self._reset(e)
         buf = RolloutBuffer.allocate(n_steps, self.n_envs, self.n_svs, self.horizon, self.dim)
         episodes: list[EpisodeRecord] = []
-        lockstep = self.envs.in_process > 0
+        lockstep = self.envs.in_process > 0  # (else every env is in a subprocess)
         for t in range(n_steps):
             if lockstep:
                 if t > 0:
