@@ -40,8 +40,11 @@ def main(log: str = "runs/logs/jobs.log", out: str = "results/training_runs.md")
         "made the learner faster (the predictor's update in a subprocess, other tensor "
         "layouts for the attention, actions sampled inside the traced graph), and "
         "session 4 steps the first training env in the learner's process (`env_layout: "
-        "hybrid`, one batched act per step): the same algorithm, but other float rounding "
-        "and random draws, so a rerun with today's code gives other numbers; "
+        "hybrid`, one batched act per step), and session 5 splits the envs between "
+        "per-core collector processes that run their own inference (`env_layout: "
+        "collectors`) and draws the action-sampling uniforms once per rollout: the same "
+        "algorithm, but other float rounding and random draws, so a rerun with today's "
+        "code gives other numbers; "
         "`results/experiments/README.md` compares such reruns (ours, seed 1, all four "
         "scenarios) with their Table II checkpoints.",
         "",
