@@ -512,3 +512,25 @@ def test_collector_process_reports_errors():
     sm = get_scenario("straight_road").state_matrix
     with pytest.raises(RuntimeError, match=r"(?s)envs \[1\] failed.*no road network"):
         ParallelCollector(_FailsInChild(), 2, _small_model(), sm, run_seed=3, processes=2)
+
+
+def test_collectors_resume_each_env_seed_stream():
+    """``--resume`` hands every env the count of training seeds it consumed; the forked
+    collector's env continues its own stream (not the learner's, not from the start)."""
+    from intent_decision.learning.collectors import ParallelCollector
+    from intent_decision.scenarios import get_scenario
+    from intent_decision.seeding import training_episode_seeds
+
+    sm = get_scenario("straight_road").state_matrix
+    factory = scenario_env_factory("straight_road", duration=2.0)  # 10 decisions
+    collector = ParallelCollector(factory, 2, _small_model(), sm, run_seed=3, seeds_used=[2, 5])
+    try:
+        _, episodes = collector.collect(25)
+        used = list(collector.seeds_used)
+    finally:
+        collector.close()
+    for e, first in ((0, 2), (1, 5)):
+        seeds = [ep.seed for ep in episodes if ep.env_index == e]
+        assert len(seeds) >= 2
+        assert seeds == training_episode_seeds(3, e, first + len(seeds))[first:]
+        assert used[e] == first + 1 + len(seeds)  # the episodes that ended, and the current one
