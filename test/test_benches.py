@@ -46,3 +46,32 @@ def test_bench_decision_warms_both_modes_then_alternates_blocks():
     assert len(out[False]) == len(out[True]) == 10 and (out[False] > 0).all()
     A, B = False, True
     assert policy.modes == [A] * 10 + [B] * 10 + [A] * 5 + [B] * 5 + [B] * 5 + [A] * 5
+
+
+def test_bench_env_step_runs_and_rejects_bad_arguments(capsys):
+    import pytest
+
+    bench = _bench("bench_env_step")
+    assert bench.main(["--steps", "5"]) == 0
+    out = capsys.readouterr().out
+    assert "one env alone" in out and "two envs at once" in out
+    with pytest.raises(SystemExit) as exc:
+        bench.main(["--steps", "0"])
+    assert exc.value.code == 2
+
+
+def test_compare_metrics_script(tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location(
+        "compare_metrics", ROOT / "scripts" / "compare_metrics.py"
+    )
+    cmp = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cmp)
+    header = "global_step,time,charts/sps,losses/pred\n"
+    a, b, c = (tmp_path / f"{n}.csv" for n in "abc")
+    a.write_text(header + "256,1.5,170,0.01\n512,3.0,171,0.008\n")
+    b.write_text(header + "256,9.9,20,0.01\n512,19.0,27,0.008\n")  # wall clock differs only
+    c.write_text(header + "256,1.5,170,0.01\n512,3.0,171,0.009\n")
+    assert cmp.main([str(a), str(b)]) == 0
+    assert cmp.main([str(a), str(c)]) == 1
+    assert "max |diff| 0.001" in capsys.readouterr().out
+    assert cmp.main([str(a)]) == 2
