@@ -6,7 +6,8 @@ cores one env subprocess idles while the learner computes every env's action: 20
 steps took 6.1-6.8 s in the ``hybrid`` layout. Here the run's envs are split into
 contiguous slices, one per process (``min(n_envs, cores)`` processes): the learner's
 process collects the first slice with a :class:`~intent_decision.learning.rollout.RolloutCollector`
-of its own, and each forked :class:`_CollectorProcess` collects another slice with
+of its own, and each forked collector process (a
+:class:`~intent_decision.learning.workers.ForkedWorker`) collects another slice with
 another. The model's parameters are moved to shared memory (in place) before the fork,
 so every process acts with the current predictor and policy: the optimizers' in-place
 steps in the learner (and in the predictor's subprocess) are what the next rollout's
@@ -20,10 +21,10 @@ rounding of batched matmuls can differ from another split.
 
 from __future__ import annotations
 
-import contextlib
+import functools
 import multiprocessing as mp
 import os
-import traceback
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -37,7 +38,7 @@ from intent_decision.learning.rollout import (
     RolloutCollector,
     make_env_workers,
 )
-from intent_decision.learning.workers import EnvFactory, EnvWorkers
+from intent_decision.learning.workers import EnvFactory, EnvWorkers, ForkedWorker, Handler
 from intent_decision.models.networks import IntentModel
 
 
@@ -51,76 +52,29 @@ def env_slices(n_envs: int, processes: int) -> list[range]:
     return [range(starts[i], starts[i + 1]) for i in range(processes)]
 
 
-def _serve(
-    conn: Any,
-    parent_end: Any,
+def _setup(
     factory: EnvFactory,
     model: IntentModel,
     sm_config: StateMatrixConfig,
     run_seed: int,
     seeds_used: list[int],
     envs: range,
-) -> None:
-    parent_end.close()  # so that the learner's exit ends this process's recv (EOF)
-    collector = None
-    try:
-        torch.set_num_threads(1)
-        model.eval()
-        local = EnvWorkers(factory, len(envs), asynchronous=False)
-        collector = RolloutCollector(
-            local, model, sm_config, run_seed, seeds_used, env_offset=envs.start
-        )
-        collector.prepare()
-        conn.send(("ok", None))
-        while True:
-            cmd, arg = conn.recv()
-            if cmd == "collect":
-                n_steps, uniforms = arg
-                buf, episodes = collector.collect(n_steps, torch.from_numpy(uniforms))
-                conn.send(("ok", (buf, episodes, list(collector.seeds_used))))
-            elif cmd == "close":
-                break
-    except (KeyboardInterrupt, EOFError):
-        pass
-    except Exception:  # reported to the learner, which raises it
-        with contextlib.suppress(OSError):
-            conn.send(("error", traceback.format_exc()))
-    finally:
-        if collector is not None:
-            collector.close()
-        conn.close()
+) -> tuple[Handler, Callable[[], None]]:
+    """A collector process: its envs (in-process) and a RolloutCollector over them."""
+    torch.set_num_threads(1)
+    model.eval()
+    local = EnvWorkers(factory, len(envs), asynchronous=False)
+    collector = RolloutCollector(local, model, sm_config, run_seed, seeds_used, envs.start)
+    collector.prepare()
 
+    def handle(cmd: str, arg: Any) -> Any:
+        if cmd == "collect":
+            n_steps, uniforms = arg
+            buf, episodes = collector.collect(n_steps, torch.from_numpy(uniforms))
+            return buf, episodes, list(collector.seeds_used)
+        raise ValueError(f"unknown command {cmd!r}")
 
-class _CollectorProcess:
-    """A forked process that collects the envs ``envs`` of the run."""
-
-    def __init__(self, envs: range, args: tuple[Any, ...]) -> None:
-        self.envs = envs
-        ctx = mp.get_context("fork")
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, self._conn, *args, envs), daemon=True)
-        self._proc.start()
-        child.close()
-
-    def receive(self) -> Any:
-        try:
-            status, payload = self._conn.recv()
-        except EOFError:
-            raise RuntimeError(f"the collector of envs {list(self.envs)} died") from None
-        if status == "error":
-            raise RuntimeError(f"the collector of envs {list(self.envs)} failed:\n{payload}")
-        return payload
-
-    def send(self, cmd: str, arg: Any = None) -> None:
-        self._conn.send((cmd, arg))
-
-    def close(self) -> None:
-        with contextlib.suppress(BrokenPipeError, OSError):
-            self._conn.send(("close", None))
-        self._proc.join(timeout=5)
-        if self._proc.is_alive():
-            self._proc.terminate()
-        self._conn.close()
+    return handle, collector.close
 
 
 class ParallelCollector:
@@ -149,7 +103,7 @@ class ParallelCollector:
         seeds = (list(seeds_used or []) + [0] * self.n_envs)[: self.n_envs]
         self.seeds_used = seeds
         """Per env of the run, training seeds consumed so far (for ``--resume``)."""
-        self._workers: list[_CollectorProcess] = []
+        self._workers: list[ForkedWorker] = []
         if len(self.slices) > 1 and "fork" not in mp.get_all_start_methods():
             self.slices = env_slices(self.n_envs, 1)  # no fork (not Linux): one process
         if len(self.slices) > 1:
@@ -157,8 +111,18 @@ class ParallelCollector:
                 p.share_memory_()
         try:
             for sl in self.slices[1:]:
-                args = (factory, model, state_matrix_config, run_seed, seeds[sl.start : sl.stop])
-                self._workers.append(_CollectorProcess(sl, args))
+                setup = functools.partial(
+                    _setup,
+                    factory,
+                    model,
+                    state_matrix_config,
+                    run_seed,
+                    seeds[sl.start : sl.stop],
+                    sl,
+                )
+                self._workers.append(
+                    ForkedWorker(f"the collector of envs {list(sl)}", setup, start_method="fork")
+                )
             first = self.slices[0]
             self._local = RolloutCollector(
                 EnvWorkers(factory, len(first), asynchronous=False),
@@ -178,9 +142,9 @@ class ParallelCollector:
         """``n_steps`` steps of every env: the slices' rollouts as one buffer, and the
         episodes that ended (the learner's slice first)."""
         uniforms = torch.rand(n_steps, self.n_envs)
-        for worker in self._workers:  # as numpy: a pickled tensor would travel as shared memory
-            part = uniforms[:, worker.envs.start : worker.envs.stop].numpy().copy()
-            worker.send("collect", (n_steps, part))
+        for worker, sl in zip(self._workers, self.slices[1:], strict=True):
+            # as numpy: a pickled tensor would travel as a shared-memory handle
+            worker.send("collect", (n_steps, uniforms[:, sl.start : sl.stop].numpy().copy()))
         first = self.slices[0]
         buf, episodes = self._local.collect(n_steps, uniforms[:, first.start : first.stop])
         parts, seeds = [buf], list(self._local.seeds_used)

@@ -20,10 +20,9 @@ minibatches, same random generator), so they give the same numbers.
 
 from __future__ import annotations
 
-import contextlib
+import functools
 import multiprocessing as mp
 import sys
-import traceback
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,6 +30,7 @@ import numpy as np
 import torch
 
 from intent_decision.features.spectral import history_spectrogram, normalize_future
+from intent_decision.learning.workers import ForkedWorker, Handler
 from intent_decision.models.networks import IntentModel
 from intent_decision.models.traced import PredictionLossGraph
 
@@ -143,31 +143,25 @@ def warm_loss_graph(model: IntentModel, rows: int) -> PredictionLossGraph:
     return graph
 
 
-def _serve(
-    conn: Any, model: IntentModel, optimizer: torch.optim.Optimizer, threads: int, rows: int
-) -> None:
-    try:
-        torch.set_num_threads(threads)
-        model.train()
-        # while the learner collects its first rollout
-        loss_graph = warm_loss_graph(model, rows)
-        while True:
-            cmd, arg = conn.recv()
-            if cmd == "update":
-                if loss_graph.rows != arg.max_svs:
-                    loss_graph = warm_loss_graph(model, arg.max_svs)
-                conn.send(("ok", run_predictor_steps(model, optimizer, loss_graph, arg)))
-            elif cmd == "state":
-                conn.send(("ok", optimizer.state_dict()))
-            elif cmd == "close":
-                break
-    except (KeyboardInterrupt, EOFError):
-        pass
-    except Exception:  # reported to the learner, which raises it
-        with contextlib.suppress(OSError):
-            conn.send(("error", traceback.format_exc()))
-    finally:
-        conn.close()
+def _setup(
+    model: IntentModel, optimizer: torch.optim.Optimizer, threads: int, rows: int
+) -> tuple[Handler, None]:
+    torch.set_num_threads(threads)
+    model.train()
+    # while the learner collects its first rollout
+    loss_graph = warm_loss_graph(model, rows)
+
+    def handle(cmd: str, arg: Any) -> Any:
+        nonlocal loss_graph
+        if cmd == "update":
+            if loss_graph.rows != arg.max_svs:
+                loss_graph = warm_loss_graph(model, arg.max_svs)
+            return run_predictor_steps(model, optimizer, loss_graph, arg)
+        if cmd == "state":
+            return optimizer.state_dict()
+        raise ValueError(f"unknown command {cmd!r}")
+
+    return handle, None
 
 
 class PredictorWorker:
@@ -193,29 +187,19 @@ class PredictorWorker:
             raise RuntimeError("the predictor subprocess needs the fork start method (Linux)")
         for p in model.predictor_parameters():
             p.share_memory_()
-        ctx = mp.get_context("fork")
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(
-            target=_serve, args=(child, model, optimizer, int(threads), int(rows)), daemon=True
+        self._worker = ForkedWorker(
+            "the predictor subprocess",
+            functools.partial(_setup, model, optimizer, int(threads), int(rows)),
+            ready=False,
+            start_method="fork",
         )
-        self._proc.start()
-        child.close()
         self._pending = False
-
-    def _receive(self) -> Any:
-        try:
-            status, payload = self._conn.recv()
-        except EOFError:
-            raise RuntimeError("the predictor subprocess died") from None
-        if status == "error":
-            raise RuntimeError(f"the predictor subprocess failed:\n{payload}")
-        return payload
 
     def submit(self, job: PredictorJob) -> None:
         """Start the steps of ``job``; :meth:`result` waits for them."""
         if self._pending:
             raise RuntimeError("the predictor subprocess is still busy with an update")
-        self._conn.send(("update", job))
+        self._worker.send("update", job)
         self._pending = True
 
     def result(self) -> list[float]:
@@ -223,19 +207,13 @@ class PredictorWorker:
         if not self._pending:
             raise RuntimeError("no predictor update was submitted")
         self._pending = False
-        return self._receive()
+        return self._worker.receive()
 
     def optimizer_state(self) -> dict[str, Any]:
         """The predictor's current Adam ``state_dict`` (for a checkpoint)."""
         if self._pending:
             raise RuntimeError("the predictor subprocess is busy with an update")
-        self._conn.send(("state", None))
-        return self._receive()
+        return self._worker.call("state")
 
     def close(self) -> None:
-        with contextlib.suppress(BrokenPipeError, OSError):
-            self._conn.send(("close", None))
-        self._proc.join(timeout=5)
-        if self._proc.is_alive():
-            self._proc.terminate()
-        self._conn.close()
+        self._worker.close()

@@ -22,6 +22,7 @@ modes do not come into it at all.
 from __future__ import annotations
 
 import contextlib
+import functools
 import multiprocessing as mp
 import traceback
 from collections.abc import Callable
@@ -46,27 +47,109 @@ def _reset(env: gymnasium.Env, seed: int | None) -> np.ndarray:
     return np.asarray(obs, np.float32)
 
 
-def _worker(conn, factory: EnvFactory) -> None:
-    env = None
+Handler = Callable[[str, Any], Any]
+"""A served process's commands: ``handler(cmd, arg)`` returns the reply's payload."""
+
+
+def serve(
+    conn: Any,
+    parent_end: Any,
+    setup: Callable[[], tuple[Handler, Callable[[], None] | None]],
+    ready: bool,
+) -> None:
+    """The child side of a :class:`ForkedWorker`: ``setup()`` gives the command handler
+    and a clean-up (or None); every ``(cmd, arg)`` received is answered with
+    ``("ok", handler(cmd, arg))`` until ``"close"``. An exception, in the set-up or a
+    command, is answered with ``("error", traceback)`` and ends the process; with
+    ``ready`` the set-up's success is announced with ``("ok", None)``."""
+    parent_end.close()  # (fork) so that the parent's exit ends this recv with EOF
+    cleanup = None
     try:
-        env = factory()
-        conn.send(("ok", None))
+        handler, cleanup = setup()
+        if ready:
+            conn.send(("ok", None))
         while True:
             cmd, arg = conn.recv()
-            if cmd == "step":
-                conn.send(("ok", _step(env, arg)))
-            elif cmd == "reset":
-                conn.send(("ok", _reset(env, arg)))
-            elif cmd == "close":
+            if cmd == "close":
                 break
-    except KeyboardInterrupt:
+            conn.send(("ok", handler(cmd, arg)))
+    except (KeyboardInterrupt, EOFError):
         pass
-    except Exception:  # reported to the learner, which raises it
-        conn.send(("error", traceback.format_exc()))
+    except Exception:  # reported to the parent, which raises it
+        with contextlib.suppress(OSError):
+            conn.send(("error", traceback.format_exc()))
     finally:
-        if env is not None:
-            env.close()
+        if cleanup is not None:
+            cleanup()
         conn.close()
+
+
+class ForkedWorker:
+    """A child process serving commands over its own pipe (see :func:`serve`).
+
+    :param name: how errors name it (``"<name> failed: <traceback>"``).
+    :param setup: run in the child; returns ``(handler, cleanup)``. Picklable unless the
+        start method is ``fork`` (the default where it exists).
+    :param ready: the child announces a successful set-up, and :meth:`receive` waits for
+        it before anything else.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        setup: Callable[[], tuple[Handler, Callable[[], None] | None]],
+        ready: bool = True,
+        start_method: str | None = None,
+    ) -> None:
+        self.name = name
+        if start_method is None:
+            start_method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+        ctx = mp.get_context(start_method)
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=serve, args=(child, self._conn, setup, ready), daemon=True)
+        self._proc.start()
+        child.close()
+
+    def send(self, cmd: str, arg: Any = None) -> None:
+        """Send a command; :meth:`receive` gets its answer."""
+        self._conn.send((cmd, arg))
+
+    def receive(self) -> Any:
+        """The next answer's payload; a ``RuntimeError`` for an error or a dead child."""
+        try:
+            status, payload = self._conn.recv()
+        except EOFError:
+            raise RuntimeError(f"{self.name} died (its process exited)") from None
+        if status == "error":
+            raise RuntimeError(f"{self.name} failed:\n{payload}")
+        return payload
+
+    def call(self, cmd: str, arg: Any = None) -> Any:
+        """:meth:`send` and :meth:`receive`."""
+        self.send(cmd, arg)
+        return self.receive()
+
+    def close(self) -> None:
+        """Ask the child to stop; terminate it if it has not within 5 s."""
+        with contextlib.suppress(BrokenPipeError, OSError):
+            self._conn.send(("close", None))
+        self._proc.join(timeout=5)
+        if self._proc.is_alive():
+            self._proc.terminate()
+        self._conn.close()
+
+
+def _env_setup(factory: EnvFactory) -> tuple[Handler, Callable[[], None]]:
+    env = factory()
+
+    def handle(cmd: str, arg: Any) -> Any:
+        if cmd == "step":
+            return _step(env, arg)
+        if cmd == "reset":
+            return _reset(env, arg)
+        raise ValueError(f"unknown command {cmd!r}")
+
+    return handle, env.close
 
 
 class EnvWorkers:
@@ -96,50 +179,32 @@ class EnvWorkers:
         if not 0 <= self.in_process <= self.num_envs:
             raise ValueError(f"in_process must be in [0, {self.num_envs}], got {in_process}")
         self._envs: list[gymnasium.Env] = [factory() for _ in range(self.in_process)]
-        self._conns: list[Any] = []
-        self._procs: list[Any] = []
         self._pending: list[StepResult | None] = [None] * self.num_envs
-        if self.in_process == self.num_envs:
-            return
         # fork (as gymnasium's AsyncVectorEnv): works from scripts without a main guard;
         # the children only simulate (numpy), they never touch torch's thread pools
-        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-        for _ in range(self.num_envs - self.in_process):
-            parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_worker, args=(child, factory), daemon=True)
-            proc.start()
-            child.close()
-            self._conns.append(parent)
-            self._procs.append(proc)
+        self._workers = [
+            ForkedWorker(f"training env {e}", functools.partial(_env_setup, factory))
+            for e in range(self.in_process, self.num_envs)
+        ]
         try:
-            for e in range(self.in_process, self.num_envs):
-                self._receive(e)  # each env built (or its error reported)
+            for worker in self._workers:
+                worker.receive()  # each env built (or its error reported)
         except BaseException:
             self.close()
             raise
-
-    def _receive(self, e: int) -> Any:
-        try:
-            status, payload = self._conns[e - self.in_process].recv()
-        except EOFError:
-            raise RuntimeError(f"training env {e} died (its subprocess exited)") from None
-        if status == "error":
-            raise RuntimeError(f"training env {e} failed:\n{payload}")
-        return payload
 
     def reset(self, e: int, seed: int | None) -> np.ndarray:
         """Reset env ``e`` with ``seed``; returns its first observation (blocking)."""
         if e < self.in_process:
             return _reset(self._envs[e], seed)
-        self._conns[e - self.in_process].send(("reset", seed))
-        return self._receive(e)
+        return self._workers[e - self.in_process].call("reset", seed)
 
     def step_async(self, e: int, action: int) -> None:
         """Start one step of env ``e``; collect it with :meth:`step_wait`."""
         if e < self.in_process:
             self._pending[e] = _step(self._envs[e], int(action))
             return
-        self._conns[e - self.in_process].send(("step", int(action)))
+        self._workers[e - self.in_process].send("step", int(action))
 
     def step_wait(self, e: int) -> StepResult:
         """The result of env ``e``'s pending step."""
@@ -148,16 +213,11 @@ class EnvWorkers:
             if result is None:
                 raise RuntimeError(f"env {e}: step_wait without step_async")
             return result
-        return self._receive(e)
+        return self._workers[e - self.in_process].receive()
 
     def close(self) -> None:
         for env in self._envs:
             env.close()
-        for conn in self._conns:
-            with contextlib.suppress(BrokenPipeError, OSError):
-                conn.send(("close", None))
-        for proc in self._procs:
-            proc.join(timeout=5)
-            if proc.is_alive():
-                proc.terminate()
-        self._envs, self._conns, self._procs = [], [], []
+        for worker in self._workers:
+            worker.close()
+        self._envs, self._workers = [], []
