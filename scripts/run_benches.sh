@@ -20,6 +20,8 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=71
 { echo "# $(date -Is) load: $(cut -d' ' -f1-3 /proc/loadavg)"
   $PY bench/bench_env_step.py --steps 1000; } | tee "$out/env_step.txt"
 { echo "# $(date -Is) load: $(cut -d' ' -f1-3 /proc/loadavg)"
+  $PY scripts/profile_collection.py; } | tee "$out/collection_profile.txt"
+{ echo "# $(date -Is) load: $(cut -d' ' -f1-3 /proc/loadavg)"
   $PY bench/bench_ros_latency.py --steps 1000 --repeats 3 --layout separate --executor single
   $PY bench/bench_ros_latency.py --steps 1000 --repeats 3 --layout separate --executor single \
     --rt-priority 10; } | tee "$out/ros_latency.txt"

@@ -75,3 +75,15 @@ def test_compare_metrics_script(tmp_path, capsys):
     assert cmp.main([str(a), str(c)]) == 1
     assert "max |diff| 0.001" in capsys.readouterr().out
     assert cmp.main([str(a)]) == 2
+
+
+def test_profile_collection_script_splits_the_step():
+    spec = importlib.util.spec_from_file_location(
+        "profile_collection", ROOT / "scripts" / "profile_collection.py"
+    )
+    prof = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(prof)
+    per = prof.profile("collectors", 8)
+    assert set(per) == {"env_step", "act_graph", "whole_step", "rest"}
+    assert per["env_step"] > 0 and per["act_graph"] > 0
+    assert per["whole_step"] >= per["env_step"] + per["act_graph"]
