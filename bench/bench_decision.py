@@ -1,17 +1,18 @@
-"""Per-decision latency of predictor + planner (8 SVs, one CPU thread).
+"""Per-decision latency of predictor + planner (8 SVs, one CPU thread), per backend.
 
 One decision = what :class:`~intent_decision.models.agent.IntentAgentPolicy` does per
 step: push the vehicle table into the trajectory buffer, build the 8 SV histories,
 spectrogram + spectrum attention net -> intentions, state matrix + actor -> maneuver;
 with ``decode_at_inference`` also the trajectory decoder + ISTFT. Prints median and p99
-over 1000 decisions for both modes and their ratio (targets: p99 <= 1 ms for
-intentions-only; decoding >= 1.5x slower, i.e. what skipping the decoder saves). The
-two modes take turns in blocks of 50 decisions of one drive, after 100 warm-up
-decisions each.
+over 1000 decisions per mode, for each inference backend (``numpy``, the default: fused
+weights in numpy; ``torch``: the traced TorchScript graphs), and the ratios (targets:
+p99 <= 1 ms for intentions-only with the default backend; decoding >= 1.5x slower,
+i.e. what skipping the decoder saves). The modes take turns in blocks of 50 decisions
+(each backend on its own drive), after 100 warm-up decisions each.
 
-Usage: ``python bench/bench_decision.py [CHECKPOINT.pt] [--decisions 1000]`` (without a
-checkpoint a randomly initialised default-size model is used; latency does not depend
-on the weights).
+Usage: ``python bench/bench_decision.py [CHECKPOINT.pt] [--decisions 1000]
+[--backends numpy torch]`` (without a checkpoint a randomly initialised default-size
+model is used; latency does not depend on the weights).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import torch
 
 from intent_decision.features.state_matrix import StateMatrixConfig
 from intent_decision.models import IntentModel, ModelConfig, save_checkpoint
-from intent_decision.models.agent import IntentAgentPolicy
+from intent_decision.models.agent import BACKENDS, IntentAgentPolicy
 
 
 def synthetic_tables(n: int, n_svs: int = 8, seed: int = 0) -> list[np.ndarray]:
@@ -49,45 +50,68 @@ def synthetic_tables(n: int, n_svs: int = 8, seed: int = 0) -> list[np.ndarray]:
     return tables
 
 
+Mode = tuple[str, bool]  # (backend, decode_at_inference)
+
+
 def measure(
-    policy: IntentAgentPolicy,
+    policies: dict[str, IntentAgentPolicy],
     tables: list[np.ndarray],
-    modes: tuple[bool, ...] = (False, True),
+    modes: tuple[Mode, ...] | None = None,
     block: int = 50,
     warmup: int = 100,
-) -> dict[bool, np.ndarray]:
-    """Latencies [ms] of ``policy.act`` per ``decode_at_inference`` mode.
+) -> dict[Mode, np.ndarray]:
+    """Latencies [ms] of ``policy.act`` per mode ``(backend, decode_at_inference)``.
 
-    One continuous drive (``tables``): ``warmup`` decisions in every mode first (the
-    traced graphs optimise themselves on their first calls), then the modes take turns
-    in blocks of ``block`` decisions (ABBA order), so both see the same machine: when
-    the modes ran one after the other, the first one measured paid for the process
-    still warming up (its p99 came out above the decoding mode's).
+    Each backend's policy drives its own pass over ``tables`` (one continuous drive
+    each). ``warmup`` decisions in every mode first (the traced graphs optimise
+    themselves on their first calls), then the modes take turns in blocks of ``block``
+    decisions, in forward and reverse order alternately (ABBA), so every mode sees the
+    same machine: when the modes ran one after the other, the first one measured paid
+    for the process still warming up (its p99 came out above the decoding mode's).
     """
-    policy.reset(0)
-    stream = iter(tables)
-    for decode in modes:
-        policy.decode_at_inference = decode
+    if modes is None:
+        modes = tuple((b, d) for b in policies for d in (False, True))
+    streams = {b: iter(tables) for b in policies}
+    for policy in policies.values():
+        policy.reset(0)
+    for backend, decode in modes:
+        policies[backend].decode_at_inference = decode
         for _ in range(warmup):
-            policy.act(next(stream))
-    out: dict[bool, list[float]] = {m: [] for m in modes}
-    n_blocks = (len(tables) - warmup * len(modes)) // (block * len(modes))
+            policies[backend].act(next(streams[backend]))
+    out: dict[Mode, list[float]] = {m: [] for m in modes}
+    per_backend = max(sum(m[0] == b for m in modes) for b in policies)
+    n_blocks = (len(tables) - warmup * per_backend) // (block * per_backend)
     for b in range(n_blocks):
-        for decode in modes if b % 2 == 0 else modes[::-1]:
-            policy.decode_at_inference = decode
+        for mode in modes if b % 2 == 0 else modes[::-1]:
+            policy, stream = policies[mode[0]], streams[mode[0]]
+            policy.decode_at_inference = mode[1]
             for _ in range(block):
                 table = next(stream)
                 t0 = time.perf_counter_ns()
                 policy.act(table)
-                out[decode].append((time.perf_counter_ns() - t0) / 1e6)
+                out[mode].append((time.perf_counter_ns() - t0) / 1e6)
     return {m: np.asarray(v) for m, v in out.items()}
+
+
+def _stats(lat: np.ndarray) -> tuple[float, float]:
+    return float(np.median(lat)), float(np.percentile(lat, 99))
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint", nargs="?", default=None)
-    parser.add_argument("--decisions", type=int, default=1000)
+    parser.add_argument("--decisions", type=int, default=1000, help="per mode")
+    parser.add_argument(
+        "--backends",
+        nargs="+",
+        choices=BACKENDS,
+        default=list(BACKENDS),
+        help="inference backends to measure (each in both modes)",
+    )
     args = parser.parse_args(argv)
+    if args.decisions < 1:
+        parser.error("--decisions must be >= 1")
+    backends = list(dict.fromkeys(args.backends))
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
         path = args.checkpoint
@@ -100,21 +124,29 @@ def main(argv: list[str] | None = None) -> int:
                 method="ours",
                 state_matrix=StateMatrixConfig(),
             )
-        policy = IntentAgentPolicy.from_checkpoint(path, None)
+        policies = {b: IntentAgentPolicy.from_checkpoint(path, None, b) for b in backends}
     block = 50
     decisions = -(-args.decisions // block) * block  # whole blocks per mode
-    tables = synthetic_tables(2 * (decisions + 100), policy.agent.n_svs)
-    results = measure(policy, tables, block=block, warmup=100)
+    n_svs = next(iter(policies.values())).agent.n_svs
+    tables = synthetic_tables(2 * (decisions + 100), n_svs)
+    results = measure(policies, tables, block=block, warmup=100)
     print(
-        f"per-decision latency, {policy.agent.n_svs} SVs, torch threads {torch.get_num_threads()}, "
-        f"{len(results[False])} decisions per mode in alternating blocks of {block}"
+        f"per-decision latency, {n_svs} SVs, torch threads {torch.get_num_threads()}, "
+        f"{decisions} decisions per mode in alternating blocks of {block}"
     )
-    for decode, name in ((False, "intentions only"), (True, "decode at inference")):
-        lat = results[decode]
-        print(f"  {name:20s} median {np.median(lat):.3f} ms  p99 {np.percentile(lat, 99):.3f} ms")
-    ratio_med = np.median(results[True]) / np.median(results[False])
-    ratio_p99 = np.percentile(results[True], 99) / np.percentile(results[False], 99)
-    print(f"  decode / intentions-only: median x{ratio_med:.2f}, p99 x{ratio_p99:.2f}")
+    for (backend, decode), lat in results.items():
+        name = "decode at inference" if decode else "intentions only"
+        med, p99 = _stats(lat)
+        print(f"  {backend:5s} {name:20s} median {med:.3f} ms  p99 {p99:.3f} ms")
+    for backend in backends:
+        (m0, q0), (m1, q1) = _stats(results[backend, False]), _stats(results[backend, True])
+        print(f"  {backend}: decode / intentions-only: median x{m1 / m0:.2f}, p99 x{q1 / q0:.2f}")
+    if len(backends) == 2:
+        (m0, q0), (m1, q1) = (_stats(results[b, False]) for b in backends[::-1])
+        print(
+            f"  intentions only, {backends[1]} / {backends[0]}: median x{m0 / m1:.2f}, "
+            f"p99 x{q0 / q1:.2f}"
+        )
     return 0
 
 

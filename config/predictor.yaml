@@ -4,3 +4,4 @@ predictor:
     checkpoint: ""   # "" = the shipped weights of `scenario` (checkpoints/<scenario>/ours_seed<K>.pt)
     scenario: straight_road
     stream_qos: reliable
+    backend: ""      # inference backend: numpy | torch ("" = the checkpoint's: numpy)

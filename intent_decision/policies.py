@@ -71,8 +71,12 @@ class PolicySpecError(ValueError):
     """A policy spec that names nothing loadable."""
 
 
-def load_policy(spec: str, scenario: str) -> Policy:
+def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
     """Build the policy named by ``spec`` for ``scenario``.
+
+    ``backend`` picks the inference backend of a ``.pt`` checkpoint (``numpy`` or
+    ``torch``; default: the checkpoint's, ``numpy`` unless it names one); other policies
+    ignore it.
 
     :raises PolicySpecError: for an unknown spec or a missing file.
     :raises intent_decision.models.checkpoint.CheckpointMismatchError: for a checkpoint of
@@ -88,7 +92,7 @@ def load_policy(spec: str, scenario: str) -> Policy:
     if path.suffix == ".pt":
         from intent_decision.models.agent import IntentAgentPolicy
 
-        return IntentAgentPolicy.from_checkpoint(path, scenario)
+        return IntentAgentPolicy.from_checkpoint(path, scenario, backend)
     if path.suffix == ".zip":
         from intent_decision.learning.baselines import SB3Policy
 

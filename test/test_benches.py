@@ -6,6 +6,7 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from intent_decision.features.state_matrix import StateMatrixConfig
 from intent_decision.models import IntentModel, ModelConfig
@@ -33,24 +34,36 @@ class _Spy(IntentAgentPolicy):
         return super().act(table)
 
 
-def test_bench_decision_warms_both_modes_then_alternates_blocks():
+def test_bench_decision_warms_every_mode_then_alternates_blocks(capsys):
     bench = _bench("bench_decision")
-    agent = IntentAgent(
-        IntentModel(ModelConfig()),
-        scenario="straight_road",
-        state_matrix_config=StateMatrixConfig(),
-    )
-    policy = _Spy(agent)
+    policies = {
+        b: _Spy(
+            IntentAgent(
+                IntentModel(ModelConfig()),
+                scenario="straight_road",
+                state_matrix_config=StateMatrixConfig(),
+                backend=b,
+            )
+        )
+        for b in ("numpy", "torch")
+    }
     tables = bench.synthetic_tables(2 * 10 + 4 * 5 + 3)  # 3 left over: not a whole round
-    out = bench.measure(policy, tables, block=5, warmup=10)
-    assert len(out[False]) == len(out[True]) == 10 and (out[False] > 0).all()
+    out = bench.measure(policies, tables, block=5, warmup=10)
+    assert set(out) == {(b, d) for b in policies for d in (False, True)}
+    assert all(len(v) == 10 and (v > 0).all() for v in out.values())
     A, B = False, True
-    assert policy.modes == [A] * 10 + [B] * 10 + [A] * 5 + [B] * 5 + [B] * 5 + [A] * 5
+    for policy in policies.values():  # numpy A B, torch A B; then forward, reverse
+        assert policy.modes == [A] * 10 + [B] * 10 + [A] * 5 + [B] * 5 + [B] * 5 + [A] * 5
+    assert bench.main(["--decisions", "50"]) == 0
+    printed = capsys.readouterr().out
+    assert "numpy intentions only" in printed and "torch decode at inference" in printed
+    assert "intentions only, torch / numpy: median x" in printed
+    with pytest.raises(SystemExit) as exc:
+        bench.main(["--backends", "onnx"])
+    assert exc.value.code == 2
 
 
 def test_bench_env_step_runs_and_rejects_bad_arguments(capsys):
-    import pytest
-
     bench = _bench("bench_env_step")
     assert bench.main(["--steps", "5"]) == 0
     out = capsys.readouterr().out

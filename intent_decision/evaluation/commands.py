@@ -53,6 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "--prediction-error"
         ),
     )
+    _add_backend(ev)
     ev.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     ev.set_defaults(func=_evaluate)
 
@@ -76,7 +77,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="do not draw our predictor's decoded trajectories (drawn by default for .pt)",
     )
+    _add_backend(rd)
     rd.set_defaults(func=_render)
+
+
+def _add_backend(parser: argparse.ArgumentParser) -> None:
+    from intent_decision.models.agent import BACKENDS
+
+    parser.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default=None,
+        help=(
+            "inference backend of a .pt checkpoint: numpy (fused weights, ~2.5x faster per "
+            "decision) or torch (the traced training graphs); the decisions agree. "
+            "Default: the checkpoint's (numpy)"
+        ),
+    )
 
 
 def _evaluate(args: argparse.Namespace) -> int:
@@ -94,6 +111,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         method=args.method,
         prediction_error=args.prediction_error,
         predictor=args.predictor,
+        backend=args.backend,
     )
     print(
         f"{args.scenario}, seeds {args.seed}..{args.seed + args.episodes - 1}: "
@@ -113,7 +131,7 @@ def _render(args: argparse.Namespace) -> int:
     from intent_decision.seeding import check_eval_seeds
 
     check_eval_seeds(args.seed, 1)
-    policy = load_policy(args.policy, args.scenario)
+    policy = load_policy(args.policy, args.scenario, args.backend)
     recorder = None if args.no_predictions else PredictionRecorder.wrap(policy)
     if recorder is not None:
         policy = recorder

@@ -52,6 +52,7 @@ def evaluate(
     method: str | None = None,
     prediction_error: bool = False,
     predictor: str | None = None,
+    backend: str | None = None,
     **env_overrides: Any,
 ) -> dict[str, Any]:
     """Evaluate ``policy`` on ``episodes`` episodes of ``scenario`` seeded ``seed..``.
@@ -66,6 +67,8 @@ def evaluate(
         adds ``prediction`` to the result. The decisions are the same either way.
     :param predictor: score this checkpoint's predictor instead of the policy's own, on
         the traffic ``policy`` drives (implies ``prediction_error``).
+    :param backend: inference backend of ``.pt`` checkpoints (``numpy`` or ``torch``;
+        default: the checkpoint's); the decisions agree (``bench``/tests), the speed differs.
     :param env_overrides: passed to :func:`~intent_decision.scenarios.make_env`.
     :returns: dict with ``scenario``, ``policy``, ``method``, ``seeds`` (first, count),
         ``summary`` (see :func:`~intent_decision.evaluation.metrics.summarize`),
@@ -77,13 +80,13 @@ def evaluate(
     config = get_scenario(scenario).with_overrides(**env_overrides)
     seeds = check_eval_seeds(int(seed), int(episodes))
     spec = policy if isinstance(policy, str) else getattr(policy, "name", type(policy).__name__)
-    pol = load_policy(policy, scenario) if isinstance(policy, str) else policy
+    pol = load_policy(policy, scenario, backend) if isinstance(policy, str) else policy
     method = method or str(getattr(pol, "name", spec))
     scorer = None
     if prediction_error or predictor is not None:
         from intent_decision.models.agent import IntentAgent
 
-        agent = IntentAgent.load(predictor, scenario) if predictor is not None else None
+        agent = IntentAgent.load(predictor, scenario, backend) if predictor else None
         scorer = PredictionScorer(pol, agent)
     runner = scorer or pol
     env = make_env(scenario, **env_overrides)

@@ -5,16 +5,23 @@ Used by the evaluation harness (:class:`IntentAgentPolicy`, through
 the predictor node calls :meth:`IntentAgent.intentions_for_table`, the planner node
 :meth:`IntentAgent.act`).
 
-Speed: the networks run as TorchScript traces (:class:`~.traced.TracedGraphs`, built
-once per agent for ``N`` rows; they share the model's parameters, so a reload needs no
-re-trace).
+Backends (``backend``, from the checkpoint's ``inference.backend`` unless given):
 
-Determinism: every numpy -> torch -> numpy path is float32, the networks use no
-nondeterministic op, each call runs with a fixed batch shape (always all ``N`` rows,
-padding masked out) through the same traced graph, and ``torch.set_num_threads`` is set
-from the checkpoint's ``inference.torch_threads`` (default 1) when an agent is loaded.
-Two processes fed the same float32 tables therefore compute the same intentions and
-actions bit for bit.
+* ``numpy`` (default): :class:`~.numpy_engine.NumpyEngine`, the inference paths in numpy
+  with every input-independent linear map composed ahead of time (STFT and token
+  embedding in one matrix, and so on). About 3x faster per decision than ``torch`` at 8
+  SVs (``bench/bench_decision.py``); agrees with it to float32 rounding, not bit for bit.
+* ``torch``: the TorchScript traces of the modules themselves
+  (:class:`~.traced.TracedGraphs`, built once per agent for ``N`` rows; they share the
+  model's parameters, so a reload needs no re-trace): the graphs that collect the
+  training rollouts, so an agent with this backend replays a training rollout's
+  decisions bit for bit.
+
+Determinism: every path is float32, no op is nondeterministic, each call runs with a
+fixed batch shape (always all ``N`` rows, padding masked out), and
+``torch.set_num_threads`` is set from the checkpoint's ``inference.torch_threads``
+(default 1) when an agent is loaded. Two processes with the same backend fed the same
+float32 tables therefore compute the same intentions and actions bit for bit.
 """
 
 from __future__ import annotations
@@ -27,9 +34,13 @@ import torch
 from intent_decision.features.state_matrix import StateMatrixConfig, state_matrix
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.features.vehicle_table import N_COLUMNS, PRESENCE
-from intent_decision.models.checkpoint import CheckpointMismatchError, load_checkpoint
+from intent_decision.models.checkpoint import Checkpoint, CheckpointMismatchError, load_checkpoint
 from intent_decision.models.networks import IntentModel
+from intent_decision.models.numpy_engine import NumpyEngine
 from intent_decision.models.traced import TracedGraphs
+
+#: Inference backends of :class:`IntentAgent` (the first is the default).
+BACKENDS: tuple[str, ...] = ("numpy", "torch")
 
 
 def fit_rows(table: np.ndarray, n_svs: int) -> np.ndarray:
@@ -69,6 +80,7 @@ class IntentAgent:
     :ivar n_svs: N, SV rows the planner expects.
     :ivar use_intentions: False for the PPO ablation (intentions are ignored by :meth:`act`).
     :ivar decode_at_inference: whether :class:`IntentAgentPolicy` also decodes trajectories.
+    :ivar backend: ``numpy`` or ``torch`` (see the module docstring).
     """
 
     def __init__(
@@ -81,7 +93,12 @@ class IntentAgent:
         decode_at_inference: bool = False,
         torch_threads: int = 1,
         path: Path | None = None,
+        backend: str = BACKENDS[0],
     ) -> None:
+        if backend not in BACKENDS:
+            raise ValueError(
+                f"unknown inference backend {backend!r} (valid: {', '.join(BACKENDS)})"
+            )
         torch.set_num_threads(max(1, int(torch_threads)))
         self.model = model.eval()
         self.scenario = scenario
@@ -90,8 +107,10 @@ class IntentAgent:
         self.decode_at_inference = bool(decode_at_inference)
         self.torch_threads = int(torch_threads)
         self.path = path
+        self.backend = backend
         self._refresh_attributes()
         self.graphs = TracedGraphs(self.model, self.n_svs, 1, self.state_matrix_config)
+        self.engine = NumpyEngine(self.model) if backend == "numpy" else None
 
     def _refresh_attributes(self) -> None:
         cfg = self.model.config
@@ -101,8 +120,11 @@ class IntentAgent:
         self.use_intentions = cfg.use_intentions
 
     @classmethod
-    def load(cls, path: str | Path, scenario: str | None = None) -> IntentAgent:
-        """Load a ``.pt`` checkpoint (see :func:`~.checkpoint.load_checkpoint`)."""
+    def load(
+        cls, path: str | Path, scenario: str | None = None, backend: str | None = None
+    ) -> IntentAgent:
+        """Load a ``.pt`` checkpoint (see :func:`~.checkpoint.load_checkpoint`); ``backend``
+        overrides the checkpoint's ``inference.backend`` (default ``numpy``)."""
         ckpt = load_checkpoint(path, scenario)
         return cls(
             ckpt.model,
@@ -112,11 +134,23 @@ class IntentAgent:
             decode_at_inference=bool(ckpt.inference.get("decode_at_inference", False)),
             torch_threads=int(ckpt.inference.get("torch_threads", 1)),
             path=Path(path),
+            backend=backend or str(ckpt.inference.get("backend", BACKENDS[0])),
         )
+
+    def prepare(self, *graphs: str) -> None:
+        """Build what the backend needs before the first call: the named traced graphs
+        (:meth:`~.traced.TracedGraphs.prepare`) for ``torch``; nothing for ``numpy``
+        (its fused weights are built with the agent)."""
+        if self.backend == "torch":
+            self.graphs.prepare(*graphs)
 
     def reload(self, path: str | Path) -> None:
         """Swap in the weights of another checkpoint of the same config, in place."""
-        ckpt = load_checkpoint(path, self.scenario)
+        self.apply_checkpoint(load_checkpoint(path, self.scenario), path)
+
+    def apply_checkpoint(self, ckpt: Checkpoint, path: str | Path) -> None:
+        """Swap in the weights of a loaded checkpoint (:meth:`reload` without the disk
+        read; the ROS nodes read outside their lock and apply inside it)."""
         if ckpt.model_config != self.model.config:
             raise CheckpointMismatchError(
                 f"{path}: model config differs from the loaded agent's; load it instead"
@@ -125,6 +159,8 @@ class IntentAgent:
         if ckpt.state_matrix != self.state_matrix_config:  # baked into the decide graphs
             self.graphs = TracedGraphs(self.model, self.n_svs, 1, ckpt.state_matrix)
         self.state_matrix_config = ckpt.state_matrix
+        if self.engine is not None:
+            self.engine.refresh()
         self.path = Path(path)
 
     # ----------------------------------------------------------------- predictor
@@ -138,13 +174,18 @@ class IntentAgent:
             )
         return hist, mask
 
-    def _predict(self, hist: np.ndarray, mask: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    def _predict(self, hist: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.engine is not None:
+            return self.engine.predictor(hist, mask)
         with torch.inference_mode():
-            return self.graphs.predictor(torch.from_numpy(hist), torch.from_numpy(mask))
+            p, ref = self.graphs.predictor(torch.from_numpy(hist), torch.from_numpy(mask))
+        return p.numpy(), ref.numpy()
 
-    def _decode(self, p: torch.Tensor, ref: torch.Tensor) -> np.ndarray:
+    def _decode(self, p: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        if self.engine is not None:
+            return self.engine.decode_xy(p, ref)
         with torch.inference_mode():
-            xy = self.graphs.decode_xy(p, ref)
+            xy = self.graphs.decode_xy(torch.from_numpy(p), torch.from_numpy(ref))
         return xy.numpy().astype(np.float32, copy=False)
 
     def predict_intentions(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -152,8 +193,7 @@ class IntentAgent:
         hist, mask = self._check_hist(hist, mask)
         if hist.shape[0] == 0:
             return np.zeros((0, self.intention_dim), dtype=np.float32)
-        p, _ = self._predict(hist, mask)
-        return p.numpy().astype(np.float32, copy=False)
+        return self._predict(hist, mask)[0].astype(np.float32, copy=False)
 
     def decode_trajectories(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Predicted future world-frame ``x, y`` over ``[t+1, t+H]``, ``(K, H, 2)`` float32."""
@@ -186,7 +226,11 @@ class IntentAgent:
         one pass, plus the decoded trajectories ``(N, H, 2)`` with ``decode``: the same
         numbers as :meth:`predict_intentions`, :meth:`decode_trajectories` and :meth:`act`."""
         hist, mask = self._check_hist(hist, mask)
-        tab = torch.from_numpy(fit_rows(table, self.n_svs))
+        table = fit_rows(table, self.n_svs)
+        if self.engine is not None:
+            out = self.engine.decide(hist, mask, table, self.state_matrix_config, decode)
+            return (out[0], int(np.argmax(out[1][0])), *out[2:])
+        tab = torch.from_numpy(table)
         h, m = torch.from_numpy(hist), torch.from_numpy(mask)
         with torch.inference_mode():
             if decode:
@@ -196,21 +240,20 @@ class IntentAgent:
             return p.numpy(), int(torch.argmax(logits[0]))
 
     # ------------------------------------------------------------------- planner
-    def _policy_tensors(
-        self, table: np.ndarray, intentions: np.ndarray | None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def _logits(self, table: np.ndarray, intentions: np.ndarray | None) -> torch.Tensor:
+        """Maneuver logits ``(5,)`` of a table and intentions (padding rows get P = 0)."""
         tab = fit_rows(table, self.n_svs)
-        s = state_matrix(tab, self.state_matrix_config)
+        s = state_matrix(tab, self.state_matrix_config)[None]
         p = fit_intentions(intentions, self.n_svs, self.intention_dim)
         p[tab[1:, PRESENCE] <= 0.5] = 0.0
-        return torch.from_numpy(s)[None], torch.from_numpy(p)[None]
+        if self.engine is not None:
+            return torch.from_numpy(self.engine.actor(s, p[None])[0])
+        with torch.inference_mode():
+            return self.graphs.actor(torch.from_numpy(s), torch.from_numpy(p)[None])[0]
 
     def action_probabilities(self, table: np.ndarray, intentions: np.ndarray | None) -> np.ndarray:
         """Probabilities of the 5 maneuvers ``(5,)`` float32."""
-        s, p = self._policy_tensors(table, intentions)
-        with torch.inference_mode():
-            logits = self.graphs.actor(s, p)[0]
-        return torch.softmax(logits, dim=-1).numpy()
+        return torch.softmax(self._logits(table, intentions), dim=-1).numpy()
 
     def act(
         self,
@@ -225,9 +268,7 @@ class IntentAgent:
         ``None`` means no prediction is available (zeros). ``deterministic`` takes the
         arg-max; otherwise a sample is drawn with ``rng`` (default: a fresh seeded 0).
         """
-        s, p = self._policy_tensors(table, intentions)
-        with torch.inference_mode():
-            logits = self.graphs.actor(s, p)[0]
+        logits = self._logits(table, intentions)
         if deterministic:
             return int(torch.argmax(logits).item())
         probs = torch.softmax(logits.double(), dim=-1).numpy()
@@ -255,8 +296,10 @@ class IntentAgentPolicy:
         self.last_trajectories: np.ndarray | None = None
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, scenario: str | None) -> IntentAgentPolicy:
-        return cls(IntentAgent.load(path, scenario))
+    def from_checkpoint(
+        cls, path: str | Path, scenario: str | None, backend: str | None = None
+    ) -> IntentAgentPolicy:
+        return cls(IntentAgent.load(path, scenario, backend))
 
     def reset(self, seed: int | None = None) -> None:
         self.buffer.reset()

@@ -6,7 +6,6 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Callable
-from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -135,14 +134,12 @@ def reload_agent(agent, path: str, lock) -> str:
     from intent_decision.models.checkpoint import CheckpointMismatchError, load_checkpoint
 
     ckpt = load_checkpoint(path, agent.scenario)
-    if ckpt.model_config != agent.model.config:
+    if ckpt.model_config != agent.model.config:  # checked before the lock, too
         raise CheckpointMismatchError(
             f"{path}: model config differs from the loaded agent's; load it instead"
         )
     with lock:
-        agent.model.load_state_dict(ckpt.model.state_dict())
-        agent.state_matrix_config = ckpt.state_matrix
-        agent.path = Path(path)
+        agent.apply_checkpoint(ckpt, path)
         return weights_checksum(agent.model)
 
 
@@ -166,13 +163,14 @@ def accept_states(msg, monotonic, drops):
 def finish_agent_configure(node, description: str, graphs: tuple[str, ...] = ()) -> None:
     """End of ``on_configure`` of the predictor and the planner (model just loaded).
 
-    Traces the inference ``graphs`` the node runs (so the first message does not wait for
-    it), serves ``~/reload`` in its own callback group (answered while a decision runs),
-    names the running weights on /diagnostics, logs ``configured: <description>`` and
-    freezes the objects allocated so far out of the garbage collector's reach.
+    Prepares the inference ``graphs`` the node runs (traces them with the ``torch``
+    backend, so the first message does not wait for it), serves ``~/reload`` in its own
+    callback group (answered while a decision runs), names the running weights on
+    /diagnostics, logs ``configured: <description>`` and freezes the objects allocated
+    so far out of the garbage collector's reach.
     """
     if graphs:
-        node.agent.graphs.prepare(*graphs)
+        node.agent.prepare(*graphs)
     from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
     from std_srvs.srv import Trigger
 

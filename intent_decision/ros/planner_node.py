@@ -49,6 +49,9 @@ class PlannerNode(LifecycleNode):
         self.checkpoint = declare(self, "checkpoint", "", "agent checkpoint (.pt)")
         self.scenario = declare(self, "scenario", "", "expected scenario ('' = any)")
         self.stream_qos = declare(self, "stream_qos", "reliable", "reliable | sensor_data")
+        self.backend = declare(
+            self, "backend", "", "inference backend: numpy | torch ('' = the checkpoint's: numpy)"
+        )
         self.intention_timeout_s = declare(
             self, "intention_timeout_s", 1.0, "wait for intentions [s]", lo=0.0, hi=60.0
         )
@@ -70,7 +73,9 @@ class PlannerNode(LifecycleNode):
 
         try:
             self.checkpoint = resolve_checkpoint(self.checkpoint, self.scenario)
-            self.agent = IntentAgent.load(self.checkpoint, self.scenario or None)
+            self.agent = IntentAgent.load(
+                self.checkpoint, self.scenario or None, self.backend or None
+            )
         except (ValueError, OSError) as exc:
             self.get_logger().error(f"cannot load checkpoint {self.checkpoint!r}: {exc}")
             return TransitionCallbackReturn.FAILURE

@@ -42,6 +42,9 @@ class PredictorNode(LifecycleNode):
         self.checkpoint = declare(self, "checkpoint", "", "agent checkpoint (.pt)")
         self.scenario = declare(self, "scenario", "", "expected scenario ('' = any)")
         self.stream_qos = declare(self, "stream_qos", "reliable", "reliable | sensor_data")
+        self.backend = declare(
+            self, "backend", "", "inference backend: numpy | torch ('' = the checkpoint's: numpy)"
+        )
         self.agent = None
         self.buffer: TrajectoryBuffer | None = None
         self._lock = threading.Lock()
@@ -59,7 +62,9 @@ class PredictorNode(LifecycleNode):
 
         try:
             self.checkpoint = resolve_checkpoint(self.checkpoint, self.scenario)
-            self.agent = IntentAgent.load(self.checkpoint, self.scenario or None)
+            self.agent = IntentAgent.load(
+                self.checkpoint, self.scenario or None, self.backend or None
+            )
         except (ValueError, OSError) as exc:
             self.get_logger().error(f"cannot load checkpoint {self.checkpoint!r}: {exc}")
             return TransitionCallbackReturn.FAILURE

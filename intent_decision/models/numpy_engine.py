@@ -1,0 +1,313 @@
+"""The inference paths of :class:`~.networks.IntentModel` in numpy, with fused weights.
+
+At 8 SVs a decision is about a hundred tiny tensor operations, and their cost is the
+per-operation overhead, not the arithmetic: the traced TorchScript graphs
+(:class:`~.traced.TracedGraphs`) spend 2-3 µs per ATen call, numpy about 1 µs per ufunc
+or matmul on arrays this small. :class:`NumpyEngine` computes the same functions as the
+traced inference graphs from a *snapshot* of the model's weights, with every linear map
+that does not depend on the input composed ahead of time:
+
+* **STFT + token embedding.** The centred STFT of the normalised history, the token
+  layout (each frequency component's trend over the time frames of all features), the
+  frame validity and the linear token embedding are all linear in the history and its
+  mask, so they collapse into two matrices: ``(H·6) -> (Ω·d)`` for the samples (with the
+  position and velocity scales folded in) and ``H -> (Ω·d)`` for the mask; the bias and
+  the learned frequency embedding add up to one ``(Ω·d)`` constant.
+* **Attention scaling.** ``1/sqrt(d_k)`` is folded into the query weights (predictor and
+  policy).
+* **Ego attention's output.** The policy's head-combining linear layer and the first
+  layer of its output head are composed into one matrix on the pooled vector.
+* **Trajectory decoder.** Its last linear layer, the ISTFT (a fixed matrix) and the
+  de-normalisation of ``x, y`` compose into one ``hidden -> (2·H)`` matrix.
+
+Everything else (gap filling, softmax, layer norm, exact erf GELU, tanh) is the same
+arithmetic as the torch modules, in float32. The results agree with the traced graphs
+to float32 rounding (about 1e-6 relative; tests check intentions, logits and decoded
+trajectories to 1e-5 and the chosen maneuvers exactly), not bit for bit: the order of
+the summations differs. Within the engine, the same inputs give the same outputs bit
+for bit, in any process.
+
+The snapshot is refreshed automatically when any of the model's parameters changes in
+place (``load_state_dict``, an optimizer step): every call compares the parameters'
+version counters with the ones it was built from, so the engine cannot silently run
+stale weights.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from scipy.special import erf
+
+from intent_decision.features.spectral import (
+    HVX,
+    HX,
+    HY,
+    SpectralConfig,
+    _frame_validity_matrix,
+    istft_matrix,
+    stft_matrix,
+)
+from intent_decision.features.state_matrix import StateMatrixConfig, state_matrix
+from intent_decision.features.vehicle_table import PRESENCE
+from intent_decision.models.networks import N_KIN, EgoAttentionNet, IntentModel
+
+_F32 = np.float32
+_SQRT_HALF = _F32(1.0 / math.sqrt(2.0))
+
+
+def _np(t: torch.Tensor) -> np.ndarray:
+    return np.ascontiguousarray(t.detach().cpu().double().numpy())
+
+
+def _f32(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=_F32)
+
+
+def gelu(x: np.ndarray) -> np.ndarray:
+    """Exact (erf) GELU, as ``torch.nn.functional.gelu``'s default."""
+    return _F32(0.5) * x * (_F32(1.0) + erf(x * _SQRT_HALF))
+
+
+def _mean_last(x: np.ndarray) -> np.ndarray:
+    # a matmul with a constant vector: ~1 µs, against ~4 µs for ``mean`` at these sizes
+    return x @ np.full((x.shape[-1], 1), 1.0 / x.shape[-1], dtype=_F32)
+
+
+def layer_norm(x: np.ndarray, weight: np.ndarray, bias: np.ndarray, eps: float) -> np.ndarray:
+    """Layer norm over the last axis (biased variance, as torch)."""
+    xc = x - _mean_last(x)
+    return xc / np.sqrt(_mean_last(xc * xc) + _F32(eps)) * weight + bias
+
+
+def softmax(x: np.ndarray, axis: int) -> np.ndarray:
+    """Softmax along ``axis``, shifted by the global maximum (one reduction instead of
+    one per row: the same function, as the shift cancels). A row whose entries all lie
+    far below the global maximum would lose precision in float32's subnormal range
+    (or underflow to 0/0), so when any row sums to less than 1e-30 the per-row maximum
+    is used instead (1e-30 keeps a row's largest term a normal float; the terms it
+    flushes are below 1e-7 of it, as in the per-row form)."""
+    e = np.exp(x - x.max())
+    total = e.sum(axis, keepdims=True)
+    if total.min() < _F32(1e-30):
+        e = np.exp(x - x.max(axis, keepdims=True))
+        total = e.sum(axis, keepdims=True)
+    return e / total
+
+
+def fill_history(
+    hist: np.ndarray, mask: np.ndarray, config: SpectralConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gap-filled history relative to its reference position, *before* scaling.
+
+    The numpy form of :func:`~intent_decision.features.spectral.normalize_history`
+    without its division by the scales (the engine folds those into its weights):
+
+    :param hist: ``(K, H, 6)`` float32 world-frame samples, oldest first.
+    :param mask: ``(K, H)`` bool, ``True`` where observed.
+    :return: ``(u (K, H, 6), ref (K, 2), valid (K,))``: positions minus ``ref`` (the
+        latest valid position), velocities and sin/cos, every missing sample filled by
+        constant velocity from the nearest valid one; ``ref = 0`` for a vehicle with no
+        valid sample, whose ``u`` is meaningless (its intention is zeroed).
+    """
+    K, H, _ = hist.shape
+    t = np.arange(H)
+    valid = mask.any(-1)
+    idx_before = np.maximum.accumulate(np.where(mask, t, -1), axis=-1)
+    last = idx_before[:, -1].clip(0, H - 1)
+    ref = hist[np.arange(K), last, HX : HY + 1] * valid[:, None]
+    if mask.all():  # every sample observed (the common case): nothing to fill
+        u = hist.copy()
+        u[..., HX : HY + 1] -= ref[:, None, :]
+        return u, ref, valid
+    first = np.where(mask, t, H).min(-1, keepdims=True)
+    src = np.where(idx_before >= 0, idx_before, first).clip(0, H - 1)
+    gathered = np.take_along_axis(hist, src[..., None], axis=1)
+    steps = (t - src).astype(_F32)[..., None] * _F32(config.dt)
+    m = mask[..., None]
+    u = np.where(m, hist, gathered)
+    filled_pos = gathered[..., HX : HY + 1] + gathered[..., HVX : HVX + 2] * steps
+    u[..., HX : HY + 1] = np.where(m, hist[..., HX : HY + 1], filled_pos) - ref[:, None, :]
+    return u, ref, valid
+
+
+class _Policy:
+    """Fused weights of one :class:`~.networks.EgoAttentionNet` (actor or critic)."""
+
+    def __init__(self, net: EgoAttentionNet) -> None:
+        self.use_intentions = net.use_intentions
+        self.n_heads, self.d_k = net.n_heads, net.d_k
+        enc0, enc2, head0, head2 = net._layers
+        self.w0, self.b0 = _f32(_np(enc0.weight).T), _f32(_np(enc0.bias))
+        self.w1, self.b1 = _f32(_np(enc2.weight).T), _f32(_np(enc2.bias))
+        self.wq = _f32(_np(net.q.weight).T / math.sqrt(net.d_k))
+        self.wkv = _f32(np.concatenate([_np(net.k.weight), _np(net.v.weight)]).T)
+        h = _np(enc2.weight).shape[0]
+        wh = _np(head0.weight)  # (h, 2h): [ego encoding | combined pooled vector]
+        wa, wb = wh[:, :h], wh[:, h:]
+        self.wa = _f32(wa.T)
+        self.wpool = _f32((wb @ _np(net.combine.weight)).T)  # combine, then head0
+        self.bh = _f32(_np(head0.bias) + wb @ _np(net.combine.bias))
+        self.w2, self.b2 = _f32(_np(head2.weight).T), _f32(_np(head2.bias))
+
+    def __call__(self, state: np.ndarray, intentions: np.ndarray | None) -> np.ndarray:
+        """``(B, 1+N, 7)`` states and ``(B, N, D)`` intentions -> outputs ``(B, out)``."""
+        B, R, _ = state.shape
+        x = state
+        if self.use_intentions:
+            d = self.w0.shape[0] - state.shape[-1]
+            x = np.zeros((B, R, self.w0.shape[0]), dtype=_F32)
+            x[..., : state.shape[-1]] = state
+            if intentions is not None:
+                x[:, 1:, state.shape[-1] : state.shape[-1] + d] = intentions
+        e = np.tanh(x @ self.w0 + self.b0)
+        e = np.tanh(e @ self.w1 + self.b1)  # (B, R, h)
+        nh, dk = self.n_heads, self.d_k
+        q = (e[:, 0] @ self.wq).reshape(B, 1, nh, dk)
+        kv = e @ self.wkv  # (B, R, 2h)
+        k = kv[..., : nh * dk].reshape(B, R, nh, dk)
+        v = kv[..., nh * dk :].reshape(B, R, nh, dk)
+        scores = (q * k).sum(-1)  # (B, R, heads)
+        absent = ~(state[..., 0] > 0.5)
+        absent[:, 0] = False  # the ego always attends to itself
+        scores = np.where(absent[..., None], _F32(-1e9), scores)
+        pooled = (softmax(scores, axis=1)[..., None] * v).sum(1).reshape(B, nh * dk)
+        hid = np.tanh(e[:, 0] @ self.wa + pooled @ self.wpool + self.bh)
+        return hid @ self.w2 + self.b2
+
+
+class NumpyEngine:
+    """Predictor, trajectory decoder and actor of ``model`` as fused numpy computations.
+
+    The inference subset of :class:`~.traced.TracedGraphs`, on numpy arrays: every
+    method takes and returns float32 arrays (no torch tensors on the decision path).
+
+    :param model: the model whose weights are snapshotted (and re-snapshotted whenever
+        they change in place).
+    """
+
+    def __init__(self, model: IntentModel) -> None:
+        self.model = model
+        self._params = tuple(model.parameters())
+        self._versions: tuple[int, ...] = ()
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Rebuild the fused weights from the model's current parameters."""
+        m, cfg = self.model, self.model.config
+        sc = cfg.spectral
+        H, W, M, d = sc.horizon, sc.n_freq, sc.n_frames, cfg.d_model
+        pred = m.predictor
+        # STFT -> token layout -> embedding, as one (H·6, Ω·d) matrix on the samples
+        a = _np(stft_matrix(sc)).reshape(H, W, M, 2)
+        we = _np(pred.embed.weight)  # (d, 6·M·2 + M)
+        we_spec = we[:, : N_KIN * M * 2].reshape(d, N_KIN, M, 2)
+        w_samples = np.einsum("hwmc,jfmc->hfwj", a, we_spec)
+        scale = np.ones(N_KIN)
+        scale[HX : HY + 1] = 1.0 / sc.position_scale
+        scale[HVX : HVX + 2] = 1.0 / sc.velocity_scale
+        w_samples = w_samples * scale[None, :, None, None]
+        self.w_samples = _f32(w_samples.reshape(H * N_KIN, W * d))
+        fv = _np(_frame_validity_matrix(sc))  # (H, M)
+        w_mask = fv @ we[:, N_KIN * M * 2 :].T  # (H, d), the same for every token
+        self.w_mask = _f32(np.tile(w_mask, (1, W)))
+        tok_bias = _np(pred.embed.bias)[None] + _np(pred.freq_emb)[0]  # (Ω, d)
+        self.tok_bias = _f32(tok_bias.reshape(W * d))
+        # attention across the frequency tokens
+        self.n_heads, self.d_k, self.n_freq, self.d_model = pred.n_heads, pred.d_k, W, d
+        s = 1.0 / math.sqrt(pred.d_k)
+        w_qkv = np.concatenate(
+            [_np(pred.L_q.weight) * s, _np(pred.L_k.weight), _np(pred.L_v.weight)]
+        )
+        b_qkv = np.concatenate([_np(pred.L_q.bias) * s, _np(pred.L_k.bias), _np(pred.L_v.bias)])
+        self.w_qkv, self.b_qkv = _f32(w_qkv.T), _f32(b_qkv)
+        self.w_comb, self.b_comb = _f32(_np(pred.combine.weight).T), _f32(_np(pred.combine.bias))
+        n1, n2 = pred.norm1, pred.norm2
+        self.ln1 = (_f32(_np(n1.weight)), _f32(_np(n1.bias)), n1.eps)
+        self.ln2 = (_f32(_np(n2.weight)), _f32(_np(n2.bias)), n2.eps)
+        ffn0, ffn2, dec0, dec2 = pred._layers
+        self.w_f0, self.b_f0 = _f32(_np(ffn0.weight).T), _f32(_np(ffn0.bias))
+        self.w_f1, self.b_f1 = _f32(_np(ffn2.weight).T), _f32(_np(ffn2.bias))
+        self.w_d0, self.b_d0 = _f32(_np(dec0.weight).T), _f32(_np(dec0.bias))
+        self.w_d1, self.b_d1 = _f32(_np(dec2.weight).T), _f32(_np(dec2.bias))
+        # trajectory decoder: last layer -> ISTFT -> de-normalised x, y as one matrix
+        mlp = m.decoder.mlp
+        self.w_t0, self.b_t0 = _f32(_np(mlp[0].weight).T), _f32(_np(mlp[0].bias))
+        q = W * M * 2
+        b_ist = _np(istft_matrix(sc))  # (Q, H)
+        w2 = _np(mlp[2].weight).reshape(N_KIN, q, -1)[: HY + 1]  # x, y only: (2, Q, hid)
+        b2 = _np(mlp[2].bias).reshape(N_KIN, q)[: HY + 1]
+        w_xy = np.einsum("fqj,qh->jfh", w2, b_ist) * sc.position_scale  # (hid, 2, H)
+        self.w_xy = _f32(w_xy.reshape(w_xy.shape[0], -1))
+        self.b_xy = _f32((b2 @ b_ist).reshape(-1) * sc.position_scale)
+        self.actor_net = _Policy(m.actor)
+        self.intention_dim, self.horizon, self.n_svs = cfg.intention_dim, H, cfg.n_svs
+        self.use_intentions = cfg.use_intentions
+        self._versions = self._param_versions()
+
+    def _param_versions(self) -> tuple[int, ...]:
+        return tuple(p._version for p in self._params)
+
+    def _check_fresh(self) -> None:
+        if self._param_versions() != self._versions:
+            self.refresh()
+
+    # ------------------------------------------------------------------ predictor
+    def _intentions(self, u: np.ndarray, mask: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        K, W, d, nh, dk = u.shape[0], self.n_freq, self.d_model, self.n_heads, self.d_k
+        x = u.reshape(K, -1) @ self.w_samples + mask.astype(_F32) @ self.w_mask
+        x = (x + self.tok_bias).reshape(K, W, d)
+        qkv = (x @ self.w_qkv + self.b_qkv).reshape(K, W, 3, nh, dk).transpose(2, 0, 3, 1, 4)
+        q, k, v = qkv[0], qkv[1], qkv[2]  # (K, heads, Ω, d_k)
+        attn = softmax(q @ k.transpose(0, 1, 3, 2), axis=-1)  # over the frequency keys
+        heads = (attn @ v).transpose(0, 2, 1, 3).reshape(K, W, d)
+        x = layer_norm(x + heads @ self.w_comb + self.b_comb, *self.ln1)
+        x = x + gelu(x @ self.w_f0 + self.b_f0) @ self.w_f1 + self.b_f1
+        x = layer_norm(x, *self.ln2)
+        p = gelu(x.reshape(K, W * d) @ self.w_d0 + self.b_d0) @ self.w_d1 + self.b_d1
+        return np.where(valid[:, None], p, _F32(0.0))
+
+    def predictor(self, hist: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(P (K, D), ref (K, 2))`` of histories ``(K, H, 6)`` with masks ``(K, H)``."""
+        self._check_fresh()
+        if hist.shape[0] == 0:
+            return np.zeros((0, self.intention_dim), _F32), np.zeros((0, 2), _F32)
+        u, ref, valid = fill_history(hist, mask, self.model.config.spectral)
+        return self._intentions(u, mask, valid), ref
+
+    def decode_xy(self, p: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """Predicted world-frame future ``x, y`` ``(K, H, 2)`` of intentions ``(K, D)``."""
+        self._check_fresh()
+        hid = gelu(p @ self.w_t0 + self.b_t0)
+        xy = (hid @ self.w_xy + self.b_xy).reshape(p.shape[0], 2, self.horizon)
+        return xy.transpose(0, 2, 1) + ref[:, None, :]
+
+    # -------------------------------------------------------------------- planner
+    def actor(self, state: np.ndarray, p: np.ndarray | None) -> np.ndarray:
+        """Maneuver logits ``(B, 5)`` of states ``(B, 1+N, 7)`` and intentions ``(B, N, D)``."""
+        self._check_fresh()
+        return self.actor_net(state, p)
+
+    def decide(
+        self,
+        hist: np.ndarray,
+        mask: np.ndarray,
+        table: np.ndarray,
+        state_matrix_config: StateMatrixConfig,
+        decode: bool = False,
+    ) -> tuple[np.ndarray, ...]:
+        """``(P (N, D), logits (1, 5))`` of one ego's SV histories and vehicle table
+        ``(1+N, 8)`` (its state matrix normalised by ``state_matrix_config``), plus the
+        decoded ``x, y`` ``(N, H, 2)`` with ``decode``: the same functions as the traced
+        ``decide`` / ``decide_and_decode`` graphs."""
+        p, ref = self.predictor(hist, mask)
+        state = state_matrix(table, state_matrix_config)[None]
+        p_in = None
+        if self.use_intentions:
+            p_in = np.where(table[1:, PRESENCE : PRESENCE + 1] > 0.5, p, _F32(0.0))[None]
+        logits = self.actor_net(state, p_in)
+        if decode:
+            return p, logits, self.decode_xy(p, ref)
+        return p, logits
