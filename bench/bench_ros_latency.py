@@ -58,7 +58,9 @@ def _realtime(priority: int) -> None:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 
 
-def _serve(names: list[str], ckpt: str, executor_kind: str, priority: int = 0) -> None:
+def _serve(
+    names: list[str], ckpt: str, executor_kind: str, priority: int = 0, backend: str = ""
+) -> None:
     """Host the given nodes (configured + active) until SIGINT."""
     _realtime(priority)
     import rclpy
@@ -70,7 +72,11 @@ def _serve(names: list[str], ckpt: str, executor_kind: str, priority: int = 0) -
     from intent_decision.ros.predictor_node import PredictorNode
 
     rclpy.init()
-    params = [Parameter("checkpoint", value=ckpt), Parameter("scenario", value=SCENARIO)]
+    params = [
+        Parameter("checkpoint", value=ckpt),
+        Parameter("scenario", value=SCENARIO),
+        Parameter("backend", value=backend),
+    ]
     cls = {"predictor": PredictorNode, "planner": PlannerNode}
     nodes = [cls[n](parameter_overrides=params) for n in names]
     ex = make_executor(executor_kind, 2)
@@ -168,19 +174,27 @@ def main() -> None:
         default=0,
         help="SCHED_FIFO priority for probe and nodes (0 = normal scheduling)",
     )
+    ap.add_argument(
+        "--backend",
+        choices=("numpy", "torch"),
+        default="numpy",
+        help="the nodes' inference backend (parameter backend)",
+    )
     ap.add_argument("--serve", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     os.environ.setdefault("ROS_DOMAIN_ID", "71")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     if args.serve:
-        _serve(args.serve.split(","), args.checkpoint, args.executor, args.rt_priority)
+        _serve(
+            args.serve.split(","), args.checkpoint, args.executor, args.rt_priority, args.backend
+        )
         return
     from intent_decision.ros.stack import make_untrained_checkpoint
 
     ckpt = args.checkpoint or str(make_untrained_checkpoint(tempfile.mkdtemp() + "/a.pt", SCENARIO))
     groups = ["predictor,planner"] if args.layout == "one" else ["predictor", "planner"]
     serve = [sys.executable, __file__, "--checkpoint", ckpt, "--executor", args.executor]
-    serve += ["--rt-priority", str(args.rt_priority)]
+    serve += ["--rt-priority", str(args.rt_priority), "--backend", args.backend]
     from intent_decision.ros.stack import stop_processes
 
     procs = [subprocess.Popen([*serve, "--serve", g]) for g in groups]
@@ -195,7 +209,8 @@ def main() -> None:
         print(f"repeat {r}: median {med[-1]:.2f} ms, p99 {p99[-1]:.2f} ms, max {lat.max():.2f} ms")
     print(
         f"state -> maneuver over DDS, 8 SVs, {args.steps} steps x {args.repeats}, layout "
-        f"{args.layout}, executor {args.executor}, rt priority {args.rt_priority}: "
+        f"{args.layout}, executor {args.executor}, rt priority {args.rt_priority}, "
+        f"backend {args.backend}: "
         f"median {np.median(med):.2f} ms, "
         f"p99 {np.median(p99):.2f} ms (medians over repeats)"
     )

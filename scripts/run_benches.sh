@@ -22,6 +22,10 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=71
 { echo "# $(date -Is) load: $(cut -d' ' -f1-3 /proc/loadavg)"
   $PY scripts/profile_collection.py; } | tee "$out/collection_profile.txt"
 { echo "# $(date -Is) load: $(cut -d' ' -f1-3 /proc/loadavg)"
-  $PY bench/bench_ros_latency.py --steps 1000 --repeats 3 --layout separate --executor single
+  for b in numpy torch; do
+    $PY bench/bench_ros_latency.py --steps 1000 --repeats 3 --layout separate --executor single \
+      --backend $b
+  done
   $PY bench/bench_ros_latency.py --steps 1000 --repeats 3 --layout separate --executor single \
     --rt-priority 10; } | tee "$out/ros_latency.txt"
+# (not here, ~15 min: python scripts/check_backend_evaluations.py > $out/backend_agreement.txt)

@@ -233,6 +233,16 @@ def test_reload_swaps_weights_and_service_answers(ros):
     assert future.result().success, future.result().message
     after = pred.agent.model.state_dict()
     assert any(not (before[k] == after[k]).all() for k in before)
+    # the running backend computes with the new weights (its fused snapshot followed)
+    from intent_decision.models.agent import IntentAgent
+
+    fresh = IntentAgent.load(ros["ckpt2"], SCENARIO)
+    hist = np.cumsum(np.random.default_rng(0).normal(1, 0.1, (8, 16, 6)), 1).astype(np.float32)
+    mask = np.ones((8, 16), bool)
+    assert pred.agent.backend == fresh.backend == "numpy"
+    assert np.array_equal(
+        pred.agent.predict_intentions(hist, mask), fresh.predict_intentions(hist, mask)
+    )
     assert time.monotonic() - t0 < 5.0
     stamp = Stamps.next()
     ros["probe"].pub_states.publish(c.table_to_states(_table(13), stamp, 1, 13))
@@ -252,3 +262,27 @@ def test_planner_falls_back_when_predictor_silent(ros):
         assert s not in probe.intentions
     assert plan.fallbacks == n0 + 2
     pred.trigger_activate()
+
+
+def test_bad_backend_parameter_fails_configure_and_the_node_can_retry(ros):
+    from lifecycle_msgs.msg import State
+    from rclpy.parameter import Parameter
+
+    from intent_decision.ros.planner_node import PlannerNode
+
+    params = [
+        Parameter("checkpoint", value=str(ros["ckpt2"])),
+        Parameter("scenario", value=SCENARIO),
+        Parameter("backend", value="onnx"),
+    ]
+    node = PlannerNode(parameter_overrides=params)
+    try:
+        node.trigger_configure()
+        assert node._state_machine.current_state[0] == State.PRIMARY_STATE_UNCONFIGURED
+        assert node.agent is None
+        node.set_parameters([Parameter("backend", value="torch")])
+        node.trigger_configure()
+        assert node._state_machine.current_state[0] == State.PRIMARY_STATE_INACTIVE
+        assert node.agent.backend == "torch"
+    finally:
+        node.destroy_node()

@@ -13,7 +13,9 @@ key                    content
                        use_intentions)
 ``state_matrix``       the :class:`~intent_decision.features.StateMatrixConfig` dict
                        (policy-input normalisation)
-``inference``          ``{"torch_threads": 1, "decode_at_inference": False}``
+``inference``          ``{"torch_threads": 1, "decode_at_inference": False}``, and
+                       optionally ``"backend"`` (``numpy`` when absent; see
+                       :class:`~intent_decision.models.agent.IntentAgent`)
 ``state_dict``         :class:`~intent_decision.models.networks.IntentModel` weights
                        (predictor + decoder + actor + critic)
 ``training``           metadata: global_step, episodes, seed, train config, time...

@@ -60,6 +60,7 @@ class PredictorNode(LifecycleNode):
     def on_configure(self, state: State) -> TransitionCallbackReturn:
         from intent_decision.models.agent import IntentAgent
 
+        self.backend = self.get_parameter("backend").value  # may change between configures
         try:
             self.checkpoint = resolve_checkpoint(self.checkpoint, self.scenario)
             self.agent = IntentAgent.load(
