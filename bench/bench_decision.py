@@ -11,7 +11,8 @@ i.e. what skipping the decoder saves). The modes take turns in blocks of 50 deci
 (each backend on its own drive), after 100 warm-up decisions each.
 
 Usage: ``python bench/bench_decision.py [CHECKPOINT.pt] [--decisions 1000]
-[--backends numpy torch]`` (without a checkpoint a randomly initialised default-size
+[--backends numpy torch] [--split]`` (``--split``: the median cost of each stage of a
+numpy-backend decision, each timed alone) (without a checkpoint a randomly initialised default-size
 model is used; latency does not depend on the weights).
 """
 
@@ -26,6 +27,7 @@ import numpy as np
 import torch
 
 from intent_decision.features.state_matrix import StateMatrixConfig
+from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.models import IntentModel, ModelConfig, save_checkpoint
 from intent_decision.models.agent import BACKENDS, IntentAgentPolicy
 
@@ -93,6 +95,48 @@ def measure(
     return {m: np.asarray(v) for m, v in out.items()}
 
 
+def split(policy: IntentAgentPolicy, tables: list[np.ndarray], n: int = 2000) -> dict[str, float]:
+    """Median cost [µs] of each stage of a ``numpy``-backend decision, each timed alone
+    in a loop of ``n`` calls on the state reached after driving through ``tables``."""
+    from intent_decision.features.state_matrix import state_matrix
+    from intent_decision.models.agent import fit_rows
+    from intent_decision.models.numpy_engine import fill_history
+
+    agent, engine = policy.agent, policy.agent.engine
+    if engine is None:
+        raise ValueError("the split is of the numpy backend")
+    policy.reset(0)
+    for table in tables:
+        policy.act(table)
+    table = fit_rows(tables[-1], agent.n_svs)
+    hist, mask = agent.sv_histories(policy.buffer, table)
+    sc = agent.model.config.spectral
+    u, _, valid = fill_history(hist, mask, sc)
+    p = engine.predictor(hist, mask)[0]
+    state = state_matrix(table, agent.state_matrix_config)[None]
+    buffer = TrajectoryBuffer(agent.horizon)
+    for t in tables:
+        buffer.push(t)
+    stages = {
+        "trajectory buffer push": lambda: buffer.push(table),
+        "SV histories": lambda: agent.sv_histories(policy.buffer, table),
+        "gap filling": lambda: fill_history(hist, mask, sc),
+        "spectrum attention net": lambda: engine._intentions(u, mask, valid),
+        "state matrix": lambda: state_matrix(table, agent.state_matrix_config),
+        "actor": lambda: engine.actor_net(state, p[None]),
+        "whole decision (act)": lambda: policy.act(table),
+    }
+    out = {}
+    for name, fn in stages.items():
+        lat = []
+        for _ in range(n):
+            t0 = time.perf_counter_ns()
+            fn()
+            lat.append(time.perf_counter_ns() - t0)
+        out[name] = float(np.median(lat)) / 1e3
+    return out
+
+
 def _stats(lat: np.ndarray) -> tuple[float, float]:
     return float(np.median(lat)), float(np.percentile(lat, 99))
 
@@ -107,6 +151,11 @@ def main(argv: list[str] | None = None) -> int:
         choices=BACKENDS,
         default=list(BACKENDS),
         help="inference backends to measure (each in both modes)",
+    )
+    parser.add_argument(
+        "--split",
+        action="store_true",
+        help="also print the median cost of each stage of a numpy-backend decision",
     )
     args = parser.parse_args(argv)
     if args.decisions < 1:
@@ -141,6 +190,10 @@ def main(argv: list[str] | None = None) -> int:
     for backend in backends:
         (m0, q0), (m1, q1) = _stats(results[backend, False]), _stats(results[backend, True])
         print(f"  {backend}: decode / intentions-only: median x{m1 / m0:.2f}, p99 x{q1 / q0:.2f}")
+    if args.split and "numpy" in policies:
+        print("  numpy decision, each stage alone (median of 2000 calls):")
+        for name, us in split(policies["numpy"], tables[:200]).items():
+            print(f"    {name:24s} {us:6.1f} us")
     if len(backends) == 2:
         (m0, q0), (m1, q1) = (_stats(results[b, False]) for b in backends[::-1])
         print(

@@ -54,8 +54,9 @@ def test_bench_decision_warms_every_mode_then_alternates_blocks(capsys):
     A, B = False, True
     for policy in policies.values():  # numpy A B, torch A B; then forward, reverse
         assert policy.modes == [A] * 10 + [B] * 10 + [A] * 5 + [B] * 5 + [B] * 5 + [A] * 5
-    assert bench.main(["--decisions", "50"]) == 0
+    assert bench.main(["--decisions", "50", "--split"]) == 0
     printed = capsys.readouterr().out
+    assert "spectrum attention net" in printed and "whole decision (act)" in printed
     assert "numpy intentions only" in printed and "torch decode at inference" in printed
     assert "intentions only, torch / numpy: median x" in printed
     with pytest.raises(SystemExit) as exc:
