@@ -35,6 +35,7 @@ intention_dim: 16
 pred_hidden: 128
 policy_hidden: 64
 policy_heads: 4
+residual_cv: false
 decode_at_inference: false
 checkpoint_every: 10
 progress_bar: true

@@ -59,8 +59,13 @@ def _table(seed=0, n_present=6):
 
 @pytest.mark.parametrize(
     "config",
-    [ModelConfig(), ModelConfig(use_intentions=False), ModelConfig(d_model=16, n_heads=2)],
-    ids=["default", "ablation", "small"],
+    [
+        ModelConfig(),
+        ModelConfig(use_intentions=False),
+        ModelConfig(d_model=16, n_heads=2),
+        ModelConfig(residual_cv=True),
+    ],
+    ids=["default", "ablation", "small", "residual_cv"],
 )
 def test_engine_matches_the_torch_modules(config):
     model = _model(config, seed=3)
@@ -69,13 +74,17 @@ def test_engine_matches_the_torch_modules(config):
     h, m = torch.from_numpy(hist), torch.from_numpy(mask)
     with torch.inference_mode():
         p_ref, ref_ref = model.predictor.from_history(h, m)
-        xy_ref = model.decoder(p_ref)[..., :2] * config.spectral.position_scale + ref_ref[:, None]
+        last = normalize_history(h, m, config.spectral)[0][:, -1]
+        fut = model.decoder(p_ref, last)
+        xy_ref = fut[..., :2] * config.spectral.position_scale + ref_ref[:, None]
     p, ref = engine.predictor(hist, mask)
     assert p.dtype == ref.dtype == np.float32
     np.testing.assert_allclose(p, p_ref.numpy(), rtol=1e-5, atol=1e-5)
     assert np.array_equal(ref, ref_ref.numpy())
     assert np.all(p[1] == 0) and np.any(p[2] != 0)  # no history -> P = 0
-    np.testing.assert_allclose(engine.decode_xy(p, ref), xy_ref.numpy(), rtol=1e-5, atol=1e-3)
+    np.testing.assert_allclose(
+        engine.predict_and_decode(hist, mask)[2], xy_ref.numpy(), rtol=1e-5, atol=1e-3
+    )
     states = np.stack([state_matrix(_table(s, n), SM) for s, n in ((0, 2), (1, 8))])
     pp = np.stack([p, p[::-1]])
     with torch.inference_mode():
@@ -187,3 +196,77 @@ def test_backend_choice_and_errors(tmp_path):
     assert agent.state_matrix_config.position_scale == 50.0
     assert not np.allclose(agent.predict_intentions(hist, mask), before)
     assert agent.predict_intentions(hist[:0], mask[:0]).shape == (0, 16)
+
+
+def _cv_drive(K=8, H=16, dt=0.2):
+    """Vehicles at constant velocity: their histories and their true futures."""
+    rng = np.random.default_rng(11)
+    x0, y0 = rng.uniform(-80, 80, (K, 1)), rng.uniform(-10, 10, (K, 1))
+    vx, vy = rng.uniform(5, 25, (K, 1)), rng.uniform(-2, 2, (K, 1))
+    t = np.arange(2 * H)[None] * dt
+    track = np.zeros((K, 2 * H, 6), np.float32)
+    track[..., 0], track[..., 1] = x0 + vx * t, y0 + vy * t
+    track[..., 2], track[..., 3] = vx, vy
+    psi = np.arctan2(vy, vx)
+    track[..., 4], track[..., 5] = np.sin(psi), np.cos(psi)
+    return track[:, :H], np.ones((K, H), bool), track[:, H:]
+
+
+def test_constant_velocity_future_is_exact_for_constant_velocity_traffic():
+    from intent_decision.features.spectral import constant_velocity_future, normalize_future
+
+    cfg = ModelConfig().spectral
+    hist, mask, future = _cv_drive(dt=cfg.dt)
+    norm, _, ref = normalize_history(hist, mask, cfg)
+    cv = constant_velocity_future(norm[:, -1], cfg)
+    np.testing.assert_allclose(cv.numpy(), normalize_future(future, ref, cfg).numpy(), atol=1e-5)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_untrained_residual_decoder_predicts_constant_velocity(tmp_path, backend):
+    """A residual_cv decoder starts at zero residual: the decoded futures are the
+    constant-velocity extrapolation, exact for constant-velocity traffic; the paper's
+    decoder is nowhere near it untrained."""
+    hist, mask, future = _cv_drive()
+    for residual, close in ((True, True), (False, False)):
+        torch.manual_seed(0)
+        model = IntentModel(ModelConfig(residual_cv=residual))
+        path = save_checkpoint(
+            tmp_path / f"{residual}.pt", model, scenario="straight_road", method="ours",
+            state_matrix=SM,
+        )  # fmt: skip
+        agent = IntentAgent.load(path, backend=backend)
+        xy = agent.decode_trajectories(hist, mask)
+        assert np.allclose(xy, future[..., :2], atol=1e-3) == close
+        if residual:  # the decide path (render, decode_at_inference) decodes the same
+            pol = IntentAgentPolicy(agent, decode_at_inference=True)
+            table = np.zeros((9, 8), np.float32)
+            table[:, 0], table[:, 1] = 1, np.arange(9)
+            for k in range(16):
+                table[0, 2:] = [k * 4.0, 0, 20, 0, 0, 1]
+                table[1:, 2:] = hist[:, k]
+                pol.act(table)
+            np.testing.assert_allclose(pol.last_trajectories, future[..., :2], atol=1e-3)
+
+
+def test_residual_training_target_is_the_deviation_from_constant_velocity():
+    """The predictor's update compares the decoder's residual with targets minus the
+    constant-velocity extrapolation: for constant-velocity traffic an untrained
+    residual decoder has (almost) zero loss, and the loss is the full one's otherwise."""
+    from intent_decision.learning.predictor_worker import PredictorJob, run_predictor_steps
+    from intent_decision.models.traced import PredictionLossGraph
+
+    hist, mask, future = _cv_drive()
+    job = PredictorJob(
+        hist=hist[None], hist_mask=mask[None], future=future[None],
+        future_mask=np.ones((1, 8, 16), bool), sv_present=np.ones((1, 8), bool),
+        perms=[torch.zeros(1, dtype=torch.long)], seed=0, batch_size=1, max_svs=0,
+        max_grad_norm=0.5,
+    )  # fmt: skip
+    losses = {}
+    for residual in (True, False):
+        torch.manual_seed(0)
+        model = IntentModel(ModelConfig(residual_cv=residual))
+        opt = torch.optim.Adam(model.predictor_parameters(), lr=0.0)
+        losses[residual] = run_predictor_steps(model, opt, PredictionLossGraph(model, 0), job)[0]
+    assert losses[True] < 1e-5 < 0.01 < losses[False]

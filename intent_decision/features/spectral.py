@@ -189,6 +189,24 @@ def denormalize_future(
     )
 
 
+def constant_velocity_future(last: torch.Tensor, config: SpectralConfig) -> torch.Tensor:
+    """Constant-velocity extrapolation over ``[t+1, t+H]`` of a normalised sample.
+
+    :param last: ``(..., 6)`` the latest (gap-filled) sample of a normalised history
+        (:func:`normalize_history`'s ``norm[..., -1, :]``).
+    :return: ``(..., H, 6)`` normalised future: positions advance by the sample's
+        velocity (``v · dt`` per step, in the normalised units), velocity and heading stay.
+        The base that a ``residual_cv`` trajectory decoder adds its prediction to.
+    """
+    k = torch.arange(1, config.horizon + 1, dtype=last.dtype, device=last.device)
+    step = (
+        config.velocity_scale * config.dt / config.position_scale
+    )  # norm. pos per (norm. v · step)
+    pos = last[..., None, HX : HY + 1] + last[..., None, HVX : HVY + 1] * (k[:, None] * step)
+    rest = last[..., None, HVX:].expand(*last.shape[:-1], config.horizon, 4)
+    return torch.cat([pos, rest], dim=-1)
+
+
 def stft(
     x: torch.Tensor, config: SpectralConfig, window: torch.Tensor | None = None
 ) -> torch.Tensor:

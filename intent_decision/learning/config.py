@@ -124,6 +124,9 @@ class JointPPOConfig:
     """Per-vehicle encoder / ego-attention width of actor and critic."""
     policy_heads: int = 4
     """Ego-attention heads of actor and critic."""
+    residual_cv: bool = False
+    """Trajectory decoder = constant-velocity extrapolation + learned residual (see
+    :class:`~intent_decision.models.networks.ModelConfig`); False: the paper's decoder."""
     reward: dict[str, float] = dataclasses.field(default_factory=dict)
     """Training-only overrides of the scenario's reward weights, e.g. ``{w_col: -20}``
     (keys from :data:`~intent_decision.scenarios.config.REWARD_FIELDS`; evaluation metrics
@@ -178,6 +181,7 @@ class JointPPOConfig:
             policy_hidden=self.policy_hidden,
             policy_heads=self.policy_heads,
             use_intentions=self.use_intentions,
+            residual_cv=self.residual_cv,
         )
 
     def to_dict(self) -> dict[str, Any]:

@@ -29,7 +29,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from intent_decision.features.spectral import history_spectrogram, normalize_future
+from intent_decision.features.spectral import (
+    constant_velocity_future,
+    history_spectrogram,
+    normalize_future,
+    normalize_history,
+)
 from intent_decision.learning.workers import ForkedWorker, Handler
 from intent_decision.models.networks import IntentModel
 from intent_decision.models.traced import PredictionLossGraph
@@ -84,12 +89,15 @@ def run_predictor_steps(
     has_target = torch.from_numpy(job.sv_present) & fmask.any(-1)  # (n, N)
     with torch.no_grad():
         sel = has_target.reshape(-1)
-        spec, frame_valid, ref = history_spectrogram(
+        h_sel, m_sel = (
             hist.reshape(-1, *hist.shape[2:])[sel],
             hmask.reshape(-1, hmask.shape[-1])[sel],
-            spectral,
         )
+        spec, frame_valid, ref = history_spectrogram(h_sel, m_sel, spectral)
         targets = normalize_future(fut.reshape(-1, *fut.shape[2:])[sel], ref, spectral)
+        if model.config.residual_cv:  # the decoder learns the residual over constant velocity
+            last = normalize_history(h_sel, m_sel, spectral)[0][:, -1]
+            targets = targets - constant_velocity_future(last, spectral)
         target_mask = fmask.reshape(-1, fmask.shape[-1])[sel]
         tokens = model.predictor.tokens_input(spec, frame_valid)
         # row of the compact arrays for each (transition, SV), -1 where there is no target

@@ -37,7 +37,7 @@ from intent_decision.features.vehicle_table import N_COLUMNS, PRESENCE
 from intent_decision.models.checkpoint import Checkpoint, CheckpointMismatchError, load_checkpoint
 from intent_decision.models.networks import IntentModel
 from intent_decision.models.numpy_engine import NumpyEngine
-from intent_decision.models.traced import TracedGraphs
+from intent_decision.models.traced import TracedGraphs, latest_sample
 
 #: Inference backends of :class:`IntentAgent` (the first is the default).
 BACKENDS: tuple[str, ...] = ("numpy", "torch")
@@ -181,11 +181,14 @@ class IntentAgent:
             p, ref = self.graphs.predictor(torch.from_numpy(hist), torch.from_numpy(mask))
         return p.numpy(), ref.numpy()
 
-    def _decode(self, p: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    def _decode(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
         if self.engine is not None:
-            return self.engine.decode_xy(p, ref)
+            return self.engine.predict_and_decode(hist, mask)[2]
+        h, m = torch.from_numpy(hist), torch.from_numpy(mask)
         with torch.inference_mode():
-            xy = self.graphs.decode_xy(torch.from_numpy(p), torch.from_numpy(ref))
+            p, ref = self.graphs.predictor(h, m)
+            last = latest_sample(self.model.decoder, h, m)
+            xy = self.graphs.decode_xy(p, ref, last)
         return xy.numpy().astype(np.float32, copy=False)
 
     def predict_intentions(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -200,7 +203,7 @@ class IntentAgent:
         hist, mask = self._check_hist(hist, mask)
         if hist.shape[0] == 0:
             return np.zeros((0, self.horizon, 2), dtype=np.float32)
-        return self._decode(*self._predict(hist, mask))
+        return self._decode(hist, mask)
 
     def intentions_for_table(self, buffer: TrajectoryBuffer, table: np.ndarray) -> np.ndarray:
         """Intentions ``(N, D)`` of table rows 1..N from ``buffer`` (zeros for padding rows).

@@ -41,6 +41,7 @@ from torch import nn
 
 from intent_decision.features.spectral import (
     SpectralConfig,
+    constant_velocity_future,
     history_spectrogram,
     istft_matrix,
     make_window,
@@ -74,6 +75,11 @@ class ModelConfig:
     """Ego-attention heads of actor and critic."""
     use_intentions: bool = True
     """Feed the predicted intentions to the policy (False: the PPO ablation)."""
+    residual_cv: bool = False
+    """The trajectory decoder predicts the future as constant-velocity extrapolation of
+    the history's latest sample plus a learned residual (its last layer starts at zero,
+    so an untrained predictor predicts constant velocity). False: the paper's decoder,
+    the whole future from ``P``."""
 
     @property
     def horizon(self) -> int:
@@ -195,18 +201,29 @@ class SpectrumAttentionNet(nn.Module):
 
 
 class TrajectoryDecoder(nn.Module):
-    """``P (K, D)`` -> future spectrogram -> ISTFT -> normalised future ``(K, H, 6)``."""
+    """``P (K, D)`` -> future spectrogram -> ISTFT -> normalised future ``(K, H, 6)``.
+
+    With ``residual_cv`` the ISTFT output is a residual: :meth:`forward` adds it to the
+    constant-velocity extrapolation of ``last``, the history's latest normalised sample
+    (:func:`~intent_decision.features.spectral.constant_velocity_future`); without
+    ``last`` it returns the residual alone, which training compares with the targets
+    minus that same extrapolation (the same loss, no extra graph input).
+    """
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         sc = config.spectral
         self.spectral = sc
+        self.residual_cv = config.residual_cv
         self.shape = (N_KIN, sc.n_freq, sc.n_frames, 2)
         self.mlp = nn.Sequential(
             nn.Linear(config.intention_dim, config.pred_hidden),
             nn.GELU(),
             nn.Linear(config.pred_hidden, math.prod(self.shape)),
         )
+        if self.residual_cv:  # start from constant velocity (zeroing draws no random numbers)
+            nn.init.zeros_(self.mlp[2].weight)
+            nn.init.zeros_(self.mlp[2].bias)
         self.register_buffer("window", make_window(sc), persistent=False)
         # ISTFT as a fixed (Ω·M·2, H) matrix (built from torch.istft, equal to float32
         # rounding); not persistent, so the checkpoint layout is unchanged
@@ -216,7 +233,15 @@ class TrajectoryDecoder(nn.Module):
         """Predicted future spectrogram, complex ``(K, F, Ω, M)``."""
         return real_to_spectrogram(self.mlp(intentions).reshape(-1, *self.shape))
 
-    def forward(self, intentions: torch.Tensor) -> torch.Tensor:
+    def forward(self, intentions: torch.Tensor, last: torch.Tensor | None = None) -> torch.Tensor:
+        """Normalised future ``(K, H, 6)`` of intentions ``(K, D)``; with ``residual_cv``
+        and ``last (K, 6)``, plus the constant-velocity extrapolation of ``last``."""
+        out = self._decode(intentions)
+        if self.residual_cv and last is not None:
+            out = out + constant_velocity_future(last, self.spectral)
+        return out
+
+    def _decode(self, intentions: torch.Tensor) -> torch.Tensor:
         K = intentions.shape[0]
         if K == 0:
             return intentions.new_zeros(0, self.spectral.horizon, N_KIN)

@@ -242,6 +242,8 @@ class NumpyEngine:
         w_xy = np.einsum("fqj,qh->jfh", w2, b_ist) * sc.position_scale  # (hid, 2, H)
         self.w_xy = _f32(w_xy.reshape(w_xy.shape[0], -1))
         self.b_xy = _f32((b2 @ b_ist).reshape(-1) * sc.position_scale)
+        self.residual_cv = cfg.residual_cv
+        self.cv_steps = _f32((np.arange(1, H + 1) * sc.dt)[:, None])  # (H, 1) [s] ahead
         self.actor_net = _Policy(m.actor)
         self.intention_dim, self.horizon, self.n_svs = cfg.intention_dim, H, cfg.n_svs
         self.use_intentions = cfg.use_intentions
@@ -269,20 +271,36 @@ class NumpyEngine:
         p = gelu(x.reshape(K, W * d) @ self.w_d0 + self.b_d0) @ self.w_d1 + self.b_d1
         return np.where(valid[:, None], p, _F32(0.0))
 
+    def _predict(
+        self, hist: np.ndarray, mask: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        self._check_fresh()
+        K, H = hist.shape[:2]
+        if K == 0:
+            empty = np.zeros((0, self.intention_dim), _F32)
+            return empty, np.zeros((0, 2), _F32), np.zeros((0, H, N_KIN), _F32)
+        u, ref, valid = fill_history(hist, mask, self.model.config.spectral)
+        return self._intentions(u, mask, valid), ref, u
+
     def predictor(self, hist: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(P (K, D), ref (K, 2))`` of histories ``(K, H, 6)`` with masks ``(K, H)``."""
-        self._check_fresh()
-        if hist.shape[0] == 0:
-            return np.zeros((0, self.intention_dim), _F32), np.zeros((0, 2), _F32)
-        u, ref, valid = fill_history(hist, mask, self.model.config.spectral)
-        return self._intentions(u, mask, valid), ref
+        return self._predict(hist, mask)[:2]
 
-    def decode_xy(self, p: np.ndarray, ref: np.ndarray) -> np.ndarray:
-        """Predicted world-frame future ``x, y`` ``(K, H, 2)`` of intentions ``(K, D)``."""
-        self._check_fresh()
+    def predict_and_decode(
+        self, hist: np.ndarray, mask: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(P (K, D), ref (K, 2), xy (K, H, 2))``: :meth:`predictor` and the predicted
+        world-frame future ``x, y`` over ``[t+1, t+H]``."""
+        p, ref, u = self._predict(hist, mask)
+        return p, ref, self._decode_xy(p, ref, u)
+
+    def _decode_xy(self, p: np.ndarray, ref: np.ndarray, u: np.ndarray) -> np.ndarray:
         hid = gelu(p @ self.w_t0 + self.b_t0)
-        xy = (hid @ self.w_xy + self.b_xy).reshape(p.shape[0], 2, self.horizon)
-        return xy.transpose(0, 2, 1) + ref[:, None, :]
+        xy = (hid @ self.w_xy + self.b_xy).reshape(p.shape[0], 2, self.horizon).transpose(0, 2, 1)
+        if self.residual_cv:  # plus constant velocity from the latest (filled) sample
+            last = u[:, -1]
+            xy = xy + (last[:, None, HX : HY + 1] + last[:, None, HVX : HVX + 2] * self.cv_steps)
+        return xy + ref[:, None, :]
 
     # -------------------------------------------------------------------- planner
     def actor(self, state: np.ndarray, p: np.ndarray | None) -> np.ndarray:
@@ -302,12 +320,12 @@ class NumpyEngine:
         ``(1+N, 8)`` (its state matrix normalised by ``state_matrix_config``), plus the
         decoded ``x, y`` ``(N, H, 2)`` with ``decode``: the same functions as the traced
         ``decide`` / ``decide_and_decode`` graphs."""
-        p, ref = self.predictor(hist, mask)
+        p, ref, u = self._predict(hist, mask)
         state = state_matrix(table, state_matrix_config)[None]
         p_in = None
         if self.use_intentions:
             p_in = np.where(table[1:, PRESENCE : PRESENCE + 1] > 0.5, p, _F32(0.0))[None]
         logits = self.actor_net(state, p_in)
         if decode:
-            return p, logits, self.decode_xy(p, ref)
+            return p, logits, self._decode_xy(p, ref, u)
         return p, logits

@@ -7,8 +7,9 @@ once with :func:`torch.jit.trace` and then runs the recorded graph:
 * ``predictor(hist (K, H, 6), mask (K, H)) -> (P (K, D), ref (K, 2))``: normalisation,
   STFT, spectrum attention net and the no-history masking (:meth:`SpectrumAttentionNet.\
 from_history`);
-* ``decoder(P (K, D), ref (K, 2)) -> (K, H, 2)``: trajectory decoder + ISTFT, world frame
-  (display and the ``decode_at_inference`` benchmark only);
+* ``decoder(P (K, D), ref (K, 2), last (K, 6)) -> (K, H, 2)``: trajectory decoder +
+  ISTFT, world frame (display and the ``decode_at_inference`` benchmark only; ``last``,
+  the latest normalised history sample, is used by ``residual_cv`` decoders only);
 * ``decide(hist (N, H, 6), mask (N, H), table (1+N, 8)) -> (P (N, D), logits (1, 5))``:
   state matrix, predictor and actor in one graph (one decision of
   :class:`~intent_decision.models.agent.IntentAgentPolicy`; the same ops as
@@ -39,10 +40,15 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
-from intent_decision.features.spectral import denormalize_future
+from intent_decision.features.spectral import denormalize_future, normalize_history
 from intent_decision.features.state_matrix import StateMatrixConfig, state_matrix_torch
 from intent_decision.features.vehicle_table import N_COLUMNS, PRESENCE
-from intent_decision.models.networks import STATE_DIM, IntentModel, prediction_loss
+from intent_decision.models.networks import (
+    STATE_DIM,
+    IntentModel,
+    TrajectoryDecoder,
+    prediction_loss,
+)
 
 
 class _Predictor(nn.Module):
@@ -60,8 +66,8 @@ class _Decoder(nn.Module):
         self.decoder = model.decoder
         self.spectral = model.config.spectral
 
-    def forward(self, p: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
-        return denormalize_future(self.decoder(p), ref, self.spectral)[..., :2]
+    def forward(self, p: torch.Tensor, ref: torch.Tensor, last: torch.Tensor) -> torch.Tensor:
+        return denormalize_future(self.decoder(p, last), ref, self.spectral)[..., :2]
 
 
 class _Actor(nn.Module):
@@ -99,7 +105,17 @@ class _Decide(nn.Module):
         logits = self.actor(state, torch.where(present, p, 0.0)[None])
         if self.decode is None:
             return p, logits
-        return p, logits, self.decode(p, ref)
+        return p, logits, self.decode(p, ref, latest_sample(self.decode.decoder, hist, mask))
+
+
+def latest_sample(
+    decoder: TrajectoryDecoder, hist: torch.Tensor, mask: torch.Tensor
+) -> torch.Tensor:
+    """The decoder's ``last`` input: the latest normalised (gap-filled) history sample
+    ``(K, 6)`` for a ``residual_cv`` decoder, zeros (unused) otherwise."""
+    if decoder.residual_cv:
+        return normalize_history(hist, mask, decoder.spectral)[0][:, -1]
+    return hist.new_zeros(hist.shape[0], hist.shape[-1])
 
 
 class _Act(nn.Module):
@@ -225,7 +241,7 @@ class TracedGraphs:
             "predictor": (lambda: _Predictor(m), (hist, mask)),
             "decoder": (
                 lambda: _Decoder(m),
-                (torch.zeros(self.rows, D), torch.zeros(self.rows, 2)),
+                (torch.zeros(self.rows, D), torch.zeros(self.rows, 2), torch.zeros(self.rows, 6)),
             ),
             "actor": (lambda: _Actor(m), (state, p)),
             "actor_critic": (lambda: _ActorCritic(m), (state, p)),
@@ -287,9 +303,10 @@ class TracedGraphs:
         """:meth:`decide` plus the decoded future ``x, y`` ``(N, H, 2)`` of every row."""
         return self._run("decide_and_decode", self._one_ego(hist), hist, mask, table)
 
-    def decode_xy(self, p: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
-        """Predicted world-frame future ``x, y`` ``(K, H, 2)``."""
-        return self._run("decoder", p.shape[0] == self.rows, p, ref)
+    def decode_xy(self, p: torch.Tensor, ref: torch.Tensor, last: torch.Tensor) -> torch.Tensor:
+        """Predicted world-frame future ``x, y`` ``(K, H, 2)`` (``last``: see
+        :func:`latest_sample`)."""
+        return self._run("decoder", p.shape[0] == self.rows, p, ref, last)
 
     def act(
         self, hist: torch.Tensor, mask: torch.Tensor, state: torch.Tensor, u: torch.Tensor

@@ -1,0 +1,2 @@
+# Side experiment: the trajectory decoder predicts the residual over constant velocity.
+residual_cv: true
