@@ -9,6 +9,7 @@ at every episode start.
 
 * ``random``: uniform over the 5 maneuvers (seeded per episode);
 * ``idle``: always maneuver 1 (keep lane and speed);
+* ``gap``: :class:`GapAcceptancePolicy`, a rule for the intersections;
 * a path ending in ``.pt``: a checkpoint of our method (or its ablation);
 * a path ending in ``.zip``: a Stable-Baselines3 baseline (DQN, A2C, PPO).
 """
@@ -22,7 +23,7 @@ import numpy as np
 
 #: The paper's five maneuvers, in highway-env DiscreteMetaAction order.
 MANEUVERS: tuple[str, ...] = ("LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")
-IDLE = 1
+IDLE, FASTER, SLOWER = 1, 3, 4
 
 
 @runtime_checkable
@@ -67,6 +68,52 @@ class ConstantPolicy:
         return self.action
 
 
+class GapAcceptancePolicy:
+    """A gap-acceptance rule for the two intersections (a reference, not learned).
+
+    The intersection's centre is the origin of the world frame. While the ego has not
+    reached the centre, it compares the time it would need to get there at ``go_speed``
+    with each approaching SV's time to the centre at its current speed: if any of the
+    two differ by less than ``window``, and the ego is within ``stop_distance`` of the
+    centre, it slows down (SLOWER: towards a stop); otherwise, and once inside the
+    centre or past it, it goes (FASTER). It ignores lanes, routes and turn signals, so
+    it also waits for SVs that would not have crossed its path.
+
+    :param window: time gap accepted between ego and SV arrivals [s].
+    :param go_speed: speed the ego would cross at [m/s] (the top target speed).
+    :param stop_distance: distance from the centre within which the ego may wait [m].
+    :param inside: distance from the centre under which the ego never stops [m].
+    """
+
+    name = "gap"
+
+    def __init__(
+        self,
+        window: float = 1.0,
+        go_speed: float = 9.0,
+        stop_distance: float = 30.0,
+        inside: float = 8.0,
+    ) -> None:
+        self.window, self.go_speed = float(window), float(go_speed)
+        self.stop_distance, self.inside = float(stop_distance), float(inside)
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    def act(self, table: np.ndarray) -> int:
+        table = np.asarray(table, dtype=np.float64)
+        pos, vel = table[:, 2:4], table[:, 4:6]  # [m], [m/s]
+        dist = np.hypot(pos[:, 0], pos[:, 1])  # to the centre [m]
+        radial = (pos * vel).sum(-1)  # < 0: moving towards the centre, > 0: away
+        if dist[0] < self.inside or radial[0] > 0 or dist[0] > self.stop_distance:
+            return FASTER  # inside, past the centre, or not near it yet
+        t_ego = dist[0] / self.go_speed  # [s]
+        speed = np.maximum(np.hypot(vel[1:, 0], vel[1:, 1]), 0.1)
+        t_sv = dist[1:] / speed  # [s]
+        conflict = (table[1:, 0] > 0.5) & (radial[1:] < 0) & (np.abs(t_sv - t_ego) < self.window)
+        return SLOWER if conflict.any() else FASTER
+
+
 class PolicySpecError(ValueError):
     """A policy spec that names nothing loadable."""
 
@@ -86,6 +133,10 @@ def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
         return RandomPolicy()
     if spec == "idle":
         return ConstantPolicy(IDLE)
+    if spec == "gap":
+        if not scenario.startswith("intersection"):
+            raise PolicySpecError(f"policy 'gap' is a rule for the intersections, not {scenario}")
+        return GapAcceptancePolicy()
     path = Path(spec)
     if path.suffix in (".pt", ".zip") and not path.is_file():
         raise PolicySpecError(f"policy file not found: {spec}")
@@ -98,5 +149,5 @@ def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
 
         return SB3Policy.from_checkpoint(path, scenario)
     raise PolicySpecError(
-        f"unknown policy {spec!r}: use 'random', 'idle', a .pt checkpoint or an SB3 .zip"
+        f"unknown policy {spec!r}: use 'random', 'idle', 'gap', a .pt checkpoint or an SB3 .zip"
     )

@@ -119,6 +119,28 @@ def test_simple_policies_and_specs():
         load_policy("/nonexistent/model.pt", "straight_road")
 
 
+def test_gap_acceptance_rule_waits_for_a_conflicting_arrival():
+    from intent_decision.policies import FASTER, SLOWER
+
+    pol = load_policy("gap", "intersection_v0")
+    table = np.zeros((3, 8), np.float32)
+    table[:, 0], table[:, 1], table[:, 7] = 1.0, [0, 1, 2], 1.0
+    table[0, 2:6] = [2.0, 27.0, 0.0, -9.0]  # ego 27 m south of the centre, heading north
+    table[1, 2:6] = [-40.0, -2.0, 13.0, 0.0]  # SV from the west: at the centre in ~3.1 s
+    table[2, 0] = 0.0  # padding row
+    assert pol.act(table) == SLOWER  # the ego would arrive in 3.0 s: too close
+    table[1, 4] = 6.0  # the same SV at 6 m/s: there in 6.7 s, a gap
+    assert pol.act(table) == FASTER
+    table[1, 4] = -13.0  # driving away from the centre
+    assert pol.act(table) == FASTER
+    table[1, 4], table[0, 5] = 13.0, 0.0  # the ego stopped before the centre: still waits
+    assert pol.act(table) == SLOWER
+    table[0, 3] = 5.0  # ego inside the centre: never stops there
+    assert pol.act(table) == FASTER
+    with pytest.raises(PolicySpecError, match="intersections"):
+        load_policy("gap", "roundabout")
+
+
 def test_state_matrix_torch_same_bits_as_numpy():
     """The traced decision graph's state matrix (torch) equals the numpy one bit for bit:
     absolute ego row, relative SV rows, clipping, padding rows, a batch dimension."""

@@ -10,7 +10,8 @@ import numpy as np
 from intent_decision.scenarios import scenario_names
 
 _POLICY_HELP = (
-    "policy to run: 'random', 'idle', a .pt checkpoint of our method or an SB3 .zip baseline"
+    "policy to run: 'random', 'idle', 'gap' (a gap-acceptance rule, intersections only), "
+    "a .pt checkpoint of our method or an SB3 .zip baseline"
 )
 
 

@@ -18,7 +18,9 @@ that does not depend on the input composed ahead of time:
 * **Ego attention's output.** The policy's head-combining linear layer and the first
   layer of its output head are composed into one matrix on the pooled vector.
 * **Trajectory decoder.** Its last linear layer, the ISTFT (a fixed matrix) and the
-  de-normalisation of ``x, y`` compose into one ``hidden -> (2·H)`` matrix.
+  de-normalisation of ``x, y`` compose into one ``hidden -> (2·H)`` matrix (a
+  ``residual_cv`` decoder adds the constant-velocity extrapolation of the latest
+  gap-filled sample, in metres).
 
 Everything else (gap filling, softmax, layer norm, exact erf GELU, tanh) is the same
 arithmetic as the torch modules, in float32. The results agree with the traced graphs
