@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Side experiment residual_cv, prediction error: the residual-over-constant-velocity
 # predictor (trained by `scripts/experiment.sh ours S 1 N residual_cv ""
-# config/experiments/residual_cv.yaml`) scored on the same traffic as the shipped seed-1
+# config/experiments/residual_cv.yaml`; its final.pt copied to
+# results/experiments/residual_cv/checkpoints/S_ours_s1.pt) scored on the same traffic as the shipped seed-1
 # row of results/prediction.md: the shipped ours_seed1 policy drives the first 30 Table II
 # evaluation episodes (seeds 10000..10029) and `--predictor` scores the residual model's
 # predictor on them. Then a table beside the shipped predictor and constant velocity.
@@ -10,7 +11,7 @@ cd "$(dirname "$0")/.."
 out=results/experiments/residual_cv
 for s in straight_road intersection_v0 intersection_v1 roundabout; do
   .venv/bin/intent-decision evaluate --scenario "$s" --policy "checkpoints/$s/ours_seed1.pt" \
-    --predictor "runs/experiments/residual_cv/$s/ours_s1/final.pt" --method ours \
+    --predictor "$out/checkpoints/${s}_ours_s1.pt" --method ours \
     --episodes 30 --seed 10000 --no-progress --out "$out/${s}_prediction.json" || exit 1
 done
 .venv/bin/python - "$out" > "$out/prediction.md" <<'PY'

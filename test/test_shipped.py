@@ -41,3 +41,29 @@ def test_shipped_checkpoint_loads_acts_and_refuses_other_scenarios(path):
     with pytest.raises(CheckpointMismatchError):
         load_policy(str(path), other)
     assert np.isfinite(table).all()
+
+
+RESIDUAL = sorted((ROOT / "results" / "experiments" / "residual_cv" / "checkpoints").glob("*.pt"))
+
+
+@pytest.mark.parametrize("path", RESIDUAL, ids=lambda p: p.stem)
+def test_residual_cv_experiment_checkpoints_decode_alike_in_both_backends(path):
+    """The side experiment's checkpoints (used by scripts/residual_cv_prediction.sh)."""
+    from intent_decision.models.agent import IntentAgentPolicy
+
+    scenario = path.stem.rsplit("_ours", 1)[0]
+    pols = [IntentAgentPolicy.from_checkpoint(path, scenario, b) for b in ("numpy", "torch")]
+    assert pols[0].agent.model.config.residual_cv
+    env = make_env(scenario)
+    try:
+        table, _ = env.reset(seed=123)
+        for pol in pols:
+            pol.reset(123)
+            pol.decode_at_inference = True
+        for _ in range(20):
+            actions = [pol.act(table) for pol in pols]
+            assert actions[0] == actions[1]
+            table, *_ = env.step(actions[0])
+    finally:
+        env.close()
+    np.testing.assert_allclose(pols[0].last_trajectories, pols[1].last_trajectories, atol=2e-3)

@@ -9,7 +9,7 @@ Backends (``backend``, from the checkpoint's ``inference.backend`` unless given)
 
 * ``numpy`` (default): :class:`~.numpy_engine.NumpyEngine`, the inference paths in numpy
   with every input-independent linear map composed ahead of time (STFT and token
-  embedding in one matrix, and so on). About 3x faster per decision than ``torch`` at 8
+  embedding in one matrix, and so on). About 2.5x faster per decision than ``torch`` at 8
   SVs (``bench/bench_decision.py``); agrees with it to float32 rounding, not bit for bit.
 * ``torch``: the TorchScript traces of the modules themselves
   (:class:`~.traced.TracedGraphs`, built once per agent for ``N`` rows; they share the
