@@ -169,3 +169,41 @@ def test_evaluate_prediction_error_keeps_decisions():
     idle = evaluate("straight_road", "idle", **kw)
     on_idle = evaluate("straight_road", "idle", predictor=ckpt, **kw)
     assert on_idle["episodes"] == idle["episodes"] and on_idle["prediction"]["predictor"]["samples"]
+
+
+def test_render_draws_another_predictor_beside_any_policy(tmp_path, monkeypatch, capsys):
+    """`render --predictor CKPT`: that checkpoint predicts from its own buffer while
+    another policy (here idle) drives; the same futures as the agent decodes itself."""
+    from intent_decision.evaluation.commands import PredictionRecorder
+    from intent_decision.features.trajectory_buffer import TrajectoryBuffer
+    from intent_decision.models.agent import IntentAgent
+    from intent_decision.policies import ConstantPolicy
+    from intent_decision.ros.stack import make_untrained_checkpoint
+    from intent_decision.scenarios import make_env
+
+    ckpt = make_untrained_checkpoint(tmp_path / "a.pt", "straight_road", seed=1)
+    agent = IntentAgent.load(ckpt, "straight_road")
+    assert PredictionRecorder.wrap(ConstantPolicy()) is None  # idle has no predictor
+    rec = PredictionRecorder.wrap(ConstantPolicy(), agent)
+    env = make_env("straight_road")
+    buf = TrajectoryBuffer(agent.horizon)
+    try:
+        table, _ = env.reset(seed=10000)
+        rec.reset(10000)
+        for _ in range(3):
+            assert rec.act(table) == 1
+            buf.push(table)
+            own = agent.decode_trajectories(*agent.sv_histories(buf, table))
+            drawn = rec.predicted(env, 0)
+            present = table[1:, 0] > 0.5
+            assert len(drawn) == present.sum() > 0
+            assert np.array_equal(np.stack(drawn), own[present])
+            table, *_ = env.step(1)
+    finally:
+        env.close()
+    monkeypatch.setattr(cli, "COMMAND_MODULES", ("intent_decision.evaluation.commands",))
+    args = ["render", "--scenario", "straight_road", "--policy", "idle", "--predictor", str(ckpt)]
+    out = tmp_path / "ep.gif"
+    assert cli.main([*args, "--max-steps", "2", "--out", str(out)]) == 0 and out.is_file()
+    assert cli.main([*args, "--no-predictions"]) == 2
+    assert "exclude each other" in capsys.readouterr().err

@@ -78,6 +78,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="do not draw our predictor's decoded trajectories (drawn by default for .pt)",
     )
+    rd.add_argument(
+        "--predictor",
+        default=None,
+        metavar="CKPT",
+        help=(
+            "draw this .pt checkpoint's predicted trajectories instead of the policy's own, "
+            "on the episode POLICY drives (any policy, e.g. idle)"
+        ),
+    )
     _add_backend(rd)
     rd.set_defaults(func=_render)
 
@@ -133,7 +142,14 @@ def _render(args: argparse.Namespace) -> int:
 
     check_eval_seeds(args.seed, 1)
     policy = load_policy(args.policy, args.scenario, args.backend)
-    recorder = None if args.no_predictions else PredictionRecorder.wrap(policy)
+    predictor = None
+    if args.predictor is not None:
+        if args.no_predictions:
+            raise ValueError("--predictor and --no-predictions exclude each other")
+        from intent_decision.models.agent import IntentAgent
+
+        predictor = IntentAgent.load(args.predictor, args.scenario, args.backend)
+    recorder = None if args.no_predictions else PredictionRecorder.wrap(policy, predictor)
     if recorder is not None:
         policy = recorder
     result = render_episode(
@@ -149,42 +165,62 @@ def _render(args: argparse.Namespace) -> int:
 
 
 class PredictionRecorder:
-    """Wraps our policy to expose its decoded SV trajectories to the renderer.
+    """Wraps a policy to expose decoded SV trajectories to the renderer.
 
-    The wrapped policy decodes at inference (display only: its actions are unchanged);
-    after each decision :meth:`predicted` returns the predicted future (x, y) over
-    [t+1, t+H] of every SV present in the table it decided on.
+    Without ``predictor`` the wrapped policy (ours) decodes at inference (display only:
+    its actions are unchanged); with ``predictor`` (an
+    :class:`~intent_decision.models.agent.IntentAgent`) that agent predicts from its own
+    trajectory buffer beside any policy. After each decision :meth:`predicted` returns
+    the predicted future (x, y) over [t+1, t+H] of every SV present in the table.
     """
 
-    def __init__(self, policy) -> None:
+    def __init__(self, policy, predictor=None) -> None:
+        from intent_decision.features.trajectory_buffer import TrajectoryBuffer
+
         self.policy = policy
         self.name = policy.name
         self._present = None
-        policy.decode_at_inference = True
+        self._trajectories = None
+        if predictor is None:
+            self.agent, self._buffer = policy.agent, None
+            policy.decode_at_inference = True
+        else:
+            if not predictor.use_intentions:
+                raise ValueError("--predictor: this checkpoint has no predictor (PPO ablation)")
+            self.agent, self._buffer = predictor, TrajectoryBuffer(predictor.horizon)
 
     @classmethod
-    def wrap(cls, policy):
-        """A recorder around ``policy``, or ``None`` for a policy without a predictor."""
+    def wrap(cls, policy, predictor=None):
+        """A recorder around ``policy``, or ``None`` for a policy without a predictor
+        when no ``predictor`` is given."""
         from intent_decision.models.agent import IntentAgentPolicy
 
+        if predictor is not None:
+            return cls(policy, predictor)
         if isinstance(policy, IntentAgentPolicy) and policy.agent.use_intentions:
             return cls(policy)
         return None
 
     def reset(self, seed=None) -> None:
-        self._present = None
+        self._present = self._trajectories = None
+        if self._buffer is not None:
+            self._buffer.reset()
         self.policy.reset(seed)
 
     def act(self, table) -> int:
+        from intent_decision.evaluation.prediction import decode_next
         from intent_decision.features.vehicle_table import PRESENCE
 
         action = self.policy.act(table)
-        rows = np.asarray(table)[1 : 1 + self.policy.agent.n_svs]
+        rows = np.asarray(table)[1 : 1 + self.agent.n_svs]
         self._present = rows[:, PRESENCE] > 0.5
+        if self._buffer is None:
+            self._trajectories = self.policy.last_trajectories
+        else:
+            self._trajectories = decode_next(self.agent, self._buffer, table)
         return action
 
     def predicted(self, env, step) -> list:
-        trajectories = self.policy.last_trajectories
-        if trajectories is None or self._present is None:
+        if self._trajectories is None or self._present is None:
             return []
-        return [t for t, ok in zip(trajectories, self._present, strict=False) if ok]
+        return [t for t, ok in zip(self._trajectories, self._present, strict=False) if ok]

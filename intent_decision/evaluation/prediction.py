@@ -106,6 +106,16 @@ def summarize_errors(err: np.ndarray) -> dict:
     }
 
 
+def decode_next(agent, buffer, table: np.ndarray) -> np.ndarray:
+    """Push ``table`` into ``buffer`` (a predictor's own trajectory buffer, beside any
+    policy) and return ``agent``'s decoded futures ``(N, H, 2)`` of its rows 1..N."""
+    from intent_decision.models.agent import fit_rows
+
+    tab = fit_rows(table, agent.n_svs)
+    buffer.push(tab)
+    return agent.decode_trajectories(*agent.sv_histories(buffer, tab))
+
+
 class PredictionScorer:
     """Wraps a policy for :func:`~intent_decision.evaluation.evaluate.evaluate`: it acts
     exactly as the wrapped policy and scores a predictor's decoded futures per episode.
@@ -159,11 +169,7 @@ class PredictionScorer:
         """Decoded futures ``(N, H, 2)`` of rows 1..N of the step just decided on."""
         if self._buffer is None:
             return self.policy.last_trajectories
-        from intent_decision.models.agent import fit_rows
-
-        tab = fit_rows(table, self.agent.n_svs)
-        self._buffer.push(tab)
-        return self.agent.decode_trajectories(*self.agent.sv_histories(self._buffer, tab))
+        return decode_next(self.agent, self._buffer, table)
 
     def act(self, table: np.ndarray) -> int:
         action = self.policy.act(table)
