@@ -283,6 +283,12 @@ def _frame_validity_matrix(config: SpectralConfig) -> torch.Tensor:
     return frame_validity(torch.eye(config.horizon, dtype=torch.float32), config).contiguous()
 
 
+def frame_validity_matrix(config: SpectralConfig) -> torch.Tensor:
+    """``(H, M)`` float32 ``V`` with ``mask.float() @ V == frame_validity(mask)`` (cached:
+    treat it as read-only)."""
+    return _frame_validity_matrix(config)
+
+
 def stft_matrix(config: SpectralConfig, device: torch.device | None = None) -> torch.Tensor:
     """``(H, Ω·M·2)`` float32 ``A`` with ``x @ A == view_as_real(stft(x)).flatten()`` for one
     feature signal ``x (H,)`` (cached: treat it as read-only)."""

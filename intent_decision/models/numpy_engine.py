@@ -48,7 +48,7 @@ from intent_decision.features.spectral import (
     HX,
     HY,
     SpectralConfig,
-    _frame_validity_matrix,
+    frame_validity_matrix,
     istft_matrix,
     stft_matrix,
 )
@@ -212,7 +212,7 @@ class NumpyEngine:
         scale[HVX : HVX + 2] = 1.0 / sc.velocity_scale
         w_samples = w_samples * scale[None, :, None, None]
         self.w_samples = _f32(w_samples.reshape(H * N_KIN, W * d))
-        fv = _np(_frame_validity_matrix(sc))  # (H, M)
+        fv = _np(frame_validity_matrix(sc))  # (H, M)
         w_mask = fv @ we[:, N_KIN * M * 2 :].T  # (H, d), the same for every token
         self.w_mask = _f32(np.tile(w_mask, (1, W)))
         tok_bias = _np(pred.embed.bias)[None] + _np(pred.freq_emb)[0]  # (Ω, d)
