@@ -10,6 +10,8 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=71
 { echo "# $(date -Is) $(nproc) cores, load: $(cut -d' ' -f1-3 /proc/loadavg)"
   for i in 1 2 3; do $PY bench/bench_decision.py --decisions 1000; done; } | tee "$out/decision.txt"
 { echo "# $(date -Is) load: $(cut -d' ' -f1-3 /proc/loadavg)"
+  $PY bench/bench_ops.py; } | tee "$out/ops.txt"
+{ echo "# $(date -Is) load: $(cut -d' ' -f1-3 /proc/loadavg)"
   $PY bench/bench_throughput.py --scenario straight_road --steps 4096 --repeats 5; } | tee "$out/throughput.txt"
 { echo "# $(date -Is) load: $(cut -d" " -f1-3 /proc/loadavg)"
   $PY bench/bench_throughput.py --scenario straight_road --steps 4096 --env-layout collectors hybrid subprocess --repeats 3; } | tee "$out/throughput_env_layouts.txt"

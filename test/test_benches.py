@@ -101,3 +101,13 @@ def test_profile_collection_script_splits_the_step():
     assert set(per) == {"env_step", "act_graph", "whole_step", "rest"}
     assert per["env_step"] > 0 and per["act_graph"] > 0
     assert per["whole_step"] >= per["env_step"] + per["act_graph"]
+
+
+def test_bench_ops_runs_and_rejects_bad_arguments(capsys):
+    bench = _bench("bench_ops")
+    assert bench.main(["--calls", "20"]) == 0
+    out = capsys.readouterr().out
+    assert "TorchScript trace, per ATen add" in out and "numpy mean as matmul" in out
+    with pytest.raises(SystemExit) as exc:
+        bench.main(["--calls", "0"])
+    assert exc.value.code == 2

@@ -1,11 +1,12 @@
 """The inference paths of :class:`~.networks.IntentModel` in numpy, with fused weights.
 
 At 8 SVs a decision is about a hundred tiny tensor operations, and their cost is the
-per-operation overhead, not the arithmetic: the traced TorchScript graphs
-(:class:`~.traced.TracedGraphs`) spend 2-3 µs per ATen call, numpy about 1 µs per ufunc
-or matmul on arrays this small. :class:`NumpyEngine` computes the same functions as the
-traced inference graphs from a *snapshot* of the model's weights, with every linear map
-that does not depend on the input composed ahead of time:
+per-operation overhead, not the arithmetic: inside the traced TorchScript graphs
+(:class:`~.traced.TracedGraphs`) an ATen call costs ~1.5 µs even for an add, a numpy
+elementwise op on arrays this small ~0.6 µs (``python bench/bench_ops.py``).
+:class:`NumpyEngine` computes the same functions as the traced inference graphs from
+a *snapshot* of the model's weights, with every linear map that does not depend on the
+input composed ahead of time:
 
 * **STFT + token embedding.** The centred STFT of the normalised history, the token
   layout (each frequency component's trend over the time frames of all features), the
@@ -74,7 +75,8 @@ def gelu(x: np.ndarray) -> np.ndarray:
 
 
 def _mean_last(x: np.ndarray) -> np.ndarray:
-    # a matmul with a constant vector: ~1 µs, against ~4 µs for ``mean`` at these sizes
+    # a matmul with a constant vector: ~0.7 µs, against ~3.4 µs for ``mean`` at these
+    # sizes (bench/bench_ops.py)
     return x @ np.full((x.shape[-1], 1), 1.0 / x.shape[-1], dtype=_F32)
 
 
