@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# Side experiment (session 4): pred_max_svs 256 (the default) vs 64, seeds 1-3, all four
-# scenarios at their Table II budgets. Seed 1 of both settings was trained in session 3
-# (results/experiments/README.md); this script trains seeds 2 and 3 one after another:
+# Side experiment: pred_max_svs 256 (the default) vs 64, seeds 1-3, all four scenarios at
+# their Table II budgets. Seed 1 of both settings comes from the single-seed runs of
+# results/experiments/README.md (tags subprocess_layout and pred_max_svs64); this script
+# trains seeds 2 and 3 one after another:
 #   nohup scripts/pred_max_svs_study.sh train > runs/logs/pred_max_svs_study.log 2>&1 &
 # then scores every run, seeds 1-3, on the 100 validation episodes (seeds 900000..900099,
 # neither training nor Table II seeds), with the predictor's held-out ADE/FDE:
@@ -9,7 +10,8 @@
 # and, paired (every predictor on the same traffic: 30 validation episodes driven by
 # `idle`, so the driving policy does not differ between the rows):
 #   scripts/pred_max_svs_study.sh paired
-# Run dirs: runs/experiments/{session3_code,pred_max_svs64}/SCENARIO/ours_sSEED;
+# Run dirs: runs/experiments/{subprocess_layout,pred_max_svs64}/SCENARIO/ours_sSEED (the
+# 256 runs of seeds 2-3 share seed 1's tag, whatever env layout trained them);
 # results: results/experiments/pred_max_svs_study/.
 cd "$(dirname "$0")/.."
 jobs=("straight_road 60000" "intersection_v0 30000" "intersection_v1 20000" "roundabout 20000")
@@ -18,7 +20,7 @@ phase=${1:?usage: $0 train|evaluate|paired}
 if [[ $phase == train ]]; then
   for k in 2 3; do
     for job in "${jobs[@]}"; do set -- $job
-      for tag in session3_code pred_max_svs64; do
+      for tag in subprocess_layout pred_max_svs64; do
         d=$(run_dir $tag "$1" $k)
         [[ -f $d/final.pt ]] && continue
         cfg=(); [[ $tag == pred_max_svs64 ]] && cfg=(--config results/experiments/pred_max_svs64/config.yaml)
@@ -37,9 +39,9 @@ elif [[ $phase == evaluate || $phase == paired ]]; then
   mkdir -p "$out"
   for k in 1 2 3; do
     for job in "${jobs[@]}"; do set -- $job
-      for tag in session3_code pred_max_svs64; do
+      for tag in subprocess_layout pred_max_svs64; do
         d=$(run_dir $tag "$1" $k)
-        name=${tag/session3_code/pred_max_svs256}
+        name=${tag/subprocess_layout/pred_max_svs256}
         [[ -f $out/${1}_${name}_s$k.json ]] && continue
         [[ -f $d/final.pt ]] || { echo "not trained yet: $d"; continue; }
         if [[ $phase == paired ]]; then

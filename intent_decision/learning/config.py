@@ -49,7 +49,7 @@ class JointPPOConfig:
     torch_threads: int = 1
     """``torch.set_num_threads`` of the learner during updates (0: all cores, split between
     the predictor's subprocess and the policy's update). Collection always uses 1 thread
-    (the env subprocesses need the other cores); on the shared 2-core machine 2 intra-op
+    (the env subprocesses need the other cores); on a shared 2 vCPU VM 2 intra-op
     threads were 12x *slower* (oversubscription), hence 1 per update thread. Checkpoints
     always record 1 thread for inference."""
     # --- rollout ---

@@ -6,7 +6,7 @@ holds an in-process :class:`EnvWorkers` in each of its collector processes.
 A gymnasium vector env steps all its sub-envs together, so the learner's inference for
 the next step waits for the slowest env and the envs wait for the inference. Here each
 env has its own pipe: the collector sends env ``e`` its action as soon as it is
-computed and then works on env ``e + 1`` while ``e`` simulates, so on a 2-core machine
+computed and then works on env ``e + 1`` while ``e`` simulates, so with two cores
 the predictor and policy run while the other env steps (see
 :meth:`~intent_decision.learning.rollout.RolloutCollector.collect`).
 
