@@ -1,7 +1,9 @@
 """The four evaluation scenarios (highway-env 1.12.1), the ground truth of every number.
 
 ``make_env(name)`` builds a scenario; each is also a gymnasium id
-``intent_decision/<name>-v0``. Observation: the vehicle table ``(1 + 8, 8)`` float32
+``intent_decision/<name>-v0`` (registered by ``import intent_decision``, with the time limit
+``max_episode_steps = duration * policy_frequency``: see
+:func:`intent_decision.register_envs`). Observation: the vehicle table ``(1 + 8, 8)`` float32
 (see :mod:`intent_decision.features.vehicle_table`). Action: ``Discrete(5)`` in the
 paper's order 0 LANE_LEFT, 1 IDLE, 2 LANE_RIGHT, 3 FASTER, 4 SLOWER. ``info`` carries
 ``outcome`` (None/"success"/"collision"/"offroad"/"timeout"), ``time`` [s],
@@ -65,18 +67,3 @@ def make_env(name: str, render_mode: str | None = None, **overrides: Any) -> gym
 
     scenario = get_scenario(name).with_overrides(**overrides)
     return ENV_CLASSES[name](scenario=scenario, render_mode=render_mode)
-
-
-def _register() -> None:
-    for name in SCENARIOS:
-        env_id = f"intent_decision/{name}-v0"
-        if env_id not in gymnasium.registry:
-            gymnasium.register(
-                id=env_id,
-                entry_point="intent_decision.scenarios:make_env",
-                kwargs={"name": name},
-                disable_env_checker=True,
-            )
-
-
-_register()
