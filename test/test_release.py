@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import intent_decision
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -84,3 +86,76 @@ def test_time_limit_truncates_with_the_timeout_outcome():
     if truncated:  # the env's own time limit and gymnasium's agree on the step
         assert steps == 5
         assert info["outcome"] == "timeout"
+
+
+# --------------------------------------------------------------------------- baselines
+
+
+def test_shipped_baseline_acts_on_the_wrapped_env():
+    import gymnasium as gym
+    import numpy as np
+
+    from intent_decision.learning.baselines import SB3Policy, load_baseline
+
+    class KeepTable(gym.ObservationWrapper):
+        def observation(self, observation):
+            self.table = observation
+            return observation
+
+    path = ROOT / "checkpoints" / "straight_road" / "sb3_ppo_seed1.zip"
+    model, wrap_env = load_baseline(path)
+    raw = KeepTable(gym.make("intent_decision/straight_road-v0"))
+    env = wrap_env(raw)
+    assert env.observation_space.shape == (9, 7)
+    reference = SB3Policy.from_checkpoint(path, "straight_road")
+    obs, _ = env.reset(seed=7)
+    for _ in range(5):
+        assert obs.shape == (9, 7) and np.all(np.abs(obs) <= 1.0)
+        assert raw.table.shape == (9, 8)
+        action, _ = model.predict(obs, deterministic=True)
+        # the action the evaluation harness's policy takes on the env's own vehicle table
+        assert int(action) == reference.act(raw.table)
+        obs, _reward, terminated, truncated, _info = env.step(int(action))
+        if terminated or truncated:
+            break
+    env.close()
+
+
+def test_baseline_loader_finds_shipped_files_and_refuses_mismatches(tmp_path, monkeypatch):
+    import gymnasium as gym
+
+    from intent_decision.learning.baselines import BaselineCheckpointMismatchError, load_baseline
+
+    monkeypatch.chdir(tmp_path)  # relative path: looked up among the shipped files
+    model, wrap_env = load_baseline("checkpoints/roundabout/sb3_dqn_seed1.zip")
+    env = wrap_env()  # a new intent_decision/roundabout-v0
+    assert env.spec.id == "intent_decision/roundabout-v0"
+    assert env.observation_space.shape == model.observation_space.shape == (9, 7)
+    env.close()
+    with pytest.raises(BaselineCheckpointMismatchError):
+        load_baseline("checkpoints/roundabout/sb3_dqn_seed1.zip", scenario="straight_road")
+    with pytest.raises(BaselineCheckpointMismatchError):
+        wrap_env(gym.make("CartPole-v1"))
+    with pytest.raises(FileNotFoundError):
+        load_baseline("checkpoints/roundabout/nope.zip")
+
+
+def _python_blocks(markdown: Path) -> list[str]:
+    blocks, current = [], None
+    for line in markdown.read_text().splitlines():
+        if current is None and line.strip() == "```python":
+            current = []
+        elif current is not None and line.strip() == "```":
+            blocks.append("\n".join(current))
+            current = None
+        elif current is not None:
+            current.append(line)
+    return blocks
+
+
+def test_usage_doc_examples_run(tmp_path):
+    blocks = _python_blocks(ROOT / "docs" / "usage.md")
+    assert any("load_baseline" in b for b in blocks)
+    for block in blocks:
+        ran = _python(block, tmp_path)
+        assert ran.returncode == 0, block + "\n" + ran.stderr[-3000:]

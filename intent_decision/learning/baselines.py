@@ -22,15 +22,17 @@ A run directory holds (same layout as our learner's, see :mod:`intent_decision.l
 
 :class:`SB3Policy` wraps a saved model in the :class:`intent_decision.policies.Policy`
 protocol; :meth:`SB3Policy.from_checkpoint` refuses a model trained on another scenario or
-observation shape.
+observation shape. :func:`load_baseline` is the user-facing loader: the model plus the
+wrapper that turns a scenario env's observations into its state matrices.
 """
 
 from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -41,6 +43,7 @@ from intent_decision.features.state_matrix import (
     StateMatrixConfig,
     state_matrix,
 )
+from intent_decision.features.vehicle_table import N_COLUMNS as N_TABLE_COLUMNS
 from intent_decision.seeding import TrainingSeeds
 
 try:  # our checkpoints' mismatch error, so callers catch one exception for both kinds
@@ -461,3 +464,74 @@ class SB3Policy:
         obs = state_matrix(table, self._sm_config)
         action, _ = self.model.predict(obs, deterministic=True)
         return int(np.asarray(action).reshape(-1)[0])
+
+
+# --------------------------------------------------------------------------- loader
+
+
+class LoadedBaseline(NamedTuple):
+    """What :func:`load_baseline` returns; unpack it as ``model, wrap_env``.
+
+    * ``model``: the SB3 model (``DQN``, ``A2C`` or ``PPO``), on the CPU;
+    * ``wrap_env(env=None)``: ``env`` (default: ``gymnasium.make`` of the checkpoint's
+      scenario id) wrapped in :class:`StateMatrixObservation`, so its observations are the
+      ``(1 + N, 7)`` state matrices the model takes.
+    """
+
+    model: Any
+    wrap_env: Callable[..., gym.Env]
+
+
+def load_baseline(path: str | Path, scenario: str | None = None) -> LoadedBaseline:
+    """Load an SB3 baseline checkpoint (``.zip`` + ``.json`` sidecar) ready to act.
+
+    The baselines see the scenario's state matrix ``(1 + N, 7)``, the scenarios give the
+    vehicle table ``(1 + N, 8)``; ``wrap_env`` puts the same transform
+    (:class:`StateMatrixObservation`, the scenario's config) between them::
+
+        model, wrap_env = load_baseline("checkpoints/straight_road/sb3_ppo_seed1.zip")
+        env = wrap_env(gymnasium.make("intent_decision/straight_road-v0"))
+        action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
+
+    :param path: the ``.zip``; a relative path that does not exist is looked up among the
+        shipped files (source tree, then ``share/intent_decision``), so
+        ``checkpoints/<scenario>/sb3_*.zip`` works from any directory once installed.
+    :param scenario: the scenario to act on (default: the sidecar's); refused when the
+        checkpoint was trained on another one.
+    :raises FileNotFoundError: no such checkpoint, or no sidecar.
+    :raises BaselineCheckpointMismatchError: other scenario or observation shape; also
+        raised by ``wrap_env`` for an env whose observation is not the scenario's table.
+    """
+    path = Path(path)
+    if not path.is_file() and not path.is_absolute():
+        from intent_decision.resources import package_file
+
+        path = package_file(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no SB3 checkpoint {path}")
+    if scenario is None:
+        sidecar = path.with_suffix(".json")
+        if not sidecar.is_file():
+            raise FileNotFoundError(f"{path}: missing sidecar {sidecar.name}")
+        scenario = json.loads(sidecar.read_text()).get("scenario")
+        if not isinstance(scenario, str):
+            raise BaselineCheckpointMismatchError(f"{sidecar}: no scenario recorded")
+    policy = SB3Policy.from_checkpoint(path, scenario)
+    rows = expected_obs_shape(scenario)[0]
+    config = _state_matrix_config(scenario)
+
+    def wrap_env(env: gym.Env | None = None) -> gym.Env:
+        """``env`` (default: a new ``intent_decision/<scenario>-v0``) -> state matrices."""
+        if env is None:
+            from intent_decision.scenarios import gym_id
+
+            env = gym.make(gym_id(scenario))
+        shape = tuple(env.observation_space.shape or ())
+        if shape != (rows, N_TABLE_COLUMNS):
+            raise BaselineCheckpointMismatchError(
+                f"{path} acts on the {scenario} vehicle table {(rows, N_TABLE_COLUMNS)}, "
+                f"the env observes {shape}"
+            )
+        return StateMatrixObservation(env, config)
+
+    return LoadedBaseline(policy.model, wrap_env)
