@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from collections import Counter
@@ -70,6 +71,10 @@ class Throttle:
         return False
 
 
+class ParameterError(ValueError):
+    """A node parameter of the wrong type or outside its range (one line; exit status 2)."""
+
+
 def declare(
     node: Node,
     name: str,
@@ -80,7 +85,14 @@ def declare(
     hi: float | None = None,
     read_only: bool = False,
 ):
-    """Declare a parameter with a descriptor (and a range for numbers); returns its value."""
+    """Declare a parameter with a descriptor (and a range for numbers); returns its value.
+
+    :raises ParameterError: when an override (``-p name:=value``, a ``--params-file``) has
+        the wrong type or lies outside ``[lo, hi]``; one line naming the parameter, the
+        value given and the type/range allowed (``run_node`` prints it and exits 2).
+    """
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+
     kwargs: dict = {"description": description, "read_only": read_only}
     if lo is not None and hi is not None:
         if isinstance(default, bool):
@@ -91,8 +103,229 @@ def declare(
             kwargs["floating_point_range"] = [
                 FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)
             ]
-    node.declare_parameter(name, default, ParameterDescriptor(**kwargs))
+    descriptor = ParameterDescriptor(**kwargs)
+    if not isinstance(node, _DeclarationProbe) and _help_requested_for(node):
+        # a node main not built on run_node (sim_bridge_node's): answer --help here, before
+        # the node creates anything; run_node answers it before rclpy.init
+        print(node_help(type(node)), flush=True)
+        raise SystemExit(0)
+    try:
+        node.declare_parameter(name, default, descriptor)
+    except (InvalidParameterTypeException, InvalidParameterValueException):
+        raise ParameterError(_bad_parameter(node, name, default, descriptor)) from None
     return node.get_parameter(name).value
+
+
+def _type_name(value) -> str:
+    """ROS parameter type of ``value``: ``bool``, ``integer``, ``double``, ``string``, ..."""
+    from rclpy.parameter import Parameter
+
+    try:
+        return Parameter.Type.from_parameter_value(value).name.lower()
+    except TypeError:
+        return type(value).__name__
+
+
+def _range_text(descriptor: ParameterDescriptor) -> str:
+    """``[lo, hi]`` of a descriptor's integer/floating point range ('' without one)."""
+    for ranges in (descriptor.floating_point_range, descriptor.integer_range):
+        if ranges:
+            return f"[{ranges[0].from_value}, {ranges[0].to_value}]"
+    return ""
+
+
+def _value_text(value) -> str:
+    """A parameter value the way it is written after ``-p name:=`` (YAML)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return repr(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_value_text(v) for v in value) + "]"
+    return str(value)
+
+
+def _allowed_text(default, descriptor: ParameterDescriptor) -> str:
+    kind = _type_name(default)
+    text = f"{'an' if kind[0] in 'aeiou' else 'a'} {kind}"
+    if kind == "bool":
+        text += " (true | false)"
+    bounds = _range_text(descriptor)
+    return f"{text} in {bounds}" if bounds else text
+
+
+def _bad_parameter(node, name: str, default, descriptor: ParameterDescriptor) -> str:
+    """The one-line message of a rejected override of parameter ``name``."""
+    overrides = getattr(node, "_parameter_overrides", {}) or {}
+    given = overrides[name].value if name in overrides else default
+    node_name = node.get_name() if hasattr(node, "get_name") else "node"
+    given_type = _type_name(given)
+    problem = (
+        "is out of range"
+        if given_type == _type_name(default)
+        else f"is {'an' if given_type[0] in 'aeiou' else 'a'} {given_type}"
+    )
+    message = (
+        f"{node_name}: parameter {name}:={_value_text(given)} {problem}: "
+        f"expected {_allowed_text(default, descriptor)}"
+    )
+    if isinstance(default, float) and isinstance(given, int) and not isinstance(given, bool):
+        message += f" (write {float(given)})"
+    return f"{message} ({descriptor.description})"
+
+
+# --------------------------------------------------------------------------- --help
+
+HELP_FLAGS: tuple[str, ...] = ("-h", "--help")
+
+
+def help_requested(argv: list[str]) -> bool:
+    """``-h``/``--help`` among a node program's own arguments (outside ``--ros-args ... --``)."""
+    in_ros = False
+    for arg in argv[1:]:
+        if arg == "--ros-args":
+            in_ros = True
+        elif arg == "--" and in_ros:
+            in_ros = False
+        elif not in_ros and arg in HELP_FLAGS:
+            return True
+    return False
+
+
+def _help_requested_for(node) -> bool:
+    """This process was started as ``node``'s own program (its console script, ``ros2 run``
+    or ``python -m``) with ``--help``: only then does :func:`declare` answer it."""
+    import os
+
+    if not help_requested(sys.argv) or not sys.argv[0]:
+        return False
+    module = sys.modules.get(type(node).__module__)
+    source = getattr(module, "__file__", None)
+    if not source:
+        return False
+    stem = os.path.splitext(os.path.basename(sys.argv[0]))[0]
+    return stem == os.path.splitext(os.path.basename(source))[0]
+
+
+class _ProbeStopError(Exception):
+    """The probed node class did something other than declaring parameters."""
+
+
+class _DeclarationProbe:
+    """Stands in for rclpy's ``Node``/``LifecycleNode`` under a node class (see
+    :func:`node_parameters`): records ``declare_parameter`` calls, answers ``get_parameter``
+    with the default and stops (:class:`_ProbeStopError`) at any other use of the rclpy base, so
+    no context, DDS participant, publisher or thread is ever made."""
+
+    _PROBE_API = frozenset({"declare_parameter", "get_parameter", "get_name", "has_parameter"})
+
+    def __init__(self, node_name: str, *args, **kwargs) -> None:
+        object.__setattr__(self, "_probe_name", node_name)
+        object.__setattr__(self, "_probe_params", {})
+
+    def declare_parameter(self, name, value=None, descriptor=None, ignore_override=False):
+        from rclpy.parameter import Parameter
+
+        self._probe_params[name] = (value, descriptor or ParameterDescriptor())
+        return Parameter(name, value=value)
+
+    def get_parameter(self, name):
+        from rclpy.parameter import Parameter
+
+        return Parameter(name, value=self._probe_params[name][0])
+
+    def has_parameter(self, name) -> bool:
+        return name in self._probe_params
+
+    def get_name(self) -> str:
+        return self._probe_name
+
+    def __getattribute__(self, attr: str):
+        if attr.startswith("__") or attr.startswith("_probe") or attr in ("_PROBE_API",):
+            return object.__getattribute__(self, attr)
+        if attr in object.__getattribute__(self, "_PROBE_API"):
+            return object.__getattribute__(self, attr)
+        if attr in object.__getattribute__(self, "__dict__"):
+            return object.__getattribute__(self, "__dict__")[attr]
+        for klass in type(self).__mro__:
+            if attr in vars(klass):
+                if klass.__module__.startswith("rclpy"):
+                    raise _ProbeStopError(attr)
+                break
+        return object.__getattribute__(self, attr)
+
+
+def node_parameters(node_class: type) -> tuple[str, dict[str, tuple[object, ParameterDescriptor]]]:
+    """``(node name, {parameter: (default, descriptor)})`` declared by ``node_class``.
+
+    Runs the class's ``__init__`` over :class:`_DeclarationProbe` instead of the rclpy
+    base (no ``rclpy.init``, no DDS) up to the first thing that is not a declaration; the
+    nodes declare everything first.
+    """
+    base = next((k for k in node_class.__mro__ if k.__module__.startswith("rclpy")), None)
+    if base is None:
+        raise TypeError(f"{node_class!r} is not an rclpy node class")
+    probe_base = type("_ProbeBase", (_DeclarationProbe, base), {})
+    probe_class = type(node_class.__name__, (node_class, probe_base), {})
+    probe = probe_class.__new__(probe_class)
+    # _ProbeStopError, or a failure after the declarations: list what was declared
+    with contextlib.suppress(Exception):
+        probe_class.__init__(probe)
+    name = object.__getattribute__(probe, "__dict__").get("_probe_name", node_class.__name__)
+    params = object.__getattribute__(probe, "__dict__").get("_probe_params", {})
+    return name, dict(params)
+
+
+def _program_name(node_class: type) -> str:
+    import os
+
+    argv0 = sys.argv[0] if sys.argv and sys.argv[0] else ""
+    if argv0.endswith(".py"):
+        module = node_class.__module__
+        if module == "__main__":
+            spec = getattr(sys.modules["__main__"], "__spec__", None)
+            module = spec.name if spec is not None else os.path.basename(argv0)[:-3]
+        return f"python -m {module}"
+    return os.path.basename(argv0) or node_class.__name__
+
+
+def node_help(node_class: type, prog: str | None = None) -> str:
+    """The ``--help`` text of a node: its docstring's first line and a table of its
+    parameters (name, type, default, range, description) from its own declarations."""
+    name, params = node_parameters(node_class)
+    prog = prog or _program_name(node_class)
+    module = sys.modules.get(node_class.__module__)
+    doc = getattr(module, "__doc__", None) or node_class.__doc__ or ""
+    summary = doc.strip().split("\n")[0]
+    rows = [("parameter", "type", "default", "range", "description")]
+    for pname, (default, descriptor) in params.items():
+        description = descriptor.description + (" (read-only)" if descriptor.read_only else "")
+        rows.append(
+            (
+                pname,
+                _type_name(default),
+                _value_text(default),
+                _range_text(descriptor) or "-",
+                description,
+            )
+        )
+    widths = [max(len(row[i]) for row in rows) for i in range(4)]
+    table = [
+        "  " + "  ".join(cell.ljust(w) for cell, w in zip(row[:4], widths)) + "  " + row[4]
+        for row in rows
+    ]
+    lines = [
+        f"usage: {prog} [-h] [--ros-args [-p NAME:=VALUE]... [--params-file FILE]]",
+        "",
+        summary,
+        "",
+        f"ROS parameters of node '{name}' (set with -p NAME:=VALUE or a --params-file;",
+        "a wrong type or a value out of range exits with status 2):",
+        *table,
+        "",
+        "Standard ROS arguments (remapping, use_sim_time, logging) work as for any rclpy node.",
+    ]
+    return "\n".join(line.rstrip() for line in lines)
 
 
 def resolve_checkpoint(checkpoint: str, scenario: str) -> str:
@@ -241,8 +474,24 @@ def executor_kind() -> str:
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None, threads: int = 2) -> int:
-    """The demo_nodes_py main: init, spin, clean shutdown on Ctrl-C or external shutdown."""
-    rclpy.init(args=args if args is not None else sys.argv)
+    """The demo_nodes_py main: init, spin, clean shutdown on Ctrl-C or external shutdown.
+
+    ``-h``/``--help`` prints the node's parameters (:func:`node_help`, read from the
+    node class's declarations without ``rclpy.init``) and returns 0. A bad parameter
+    (:class:`ParameterError` and the other ``ValueError`` of a node's setup), a parameter
+    rclpy refuses, or unparsable ``--ros-args`` print one line on stderr and return 2.
+    """
+    from rclpy.exceptions import ParameterException
+
+    argv = list(args if args is not None else sys.argv)
+    if help_requested(argv) and isinstance(factory, type):
+        print(node_help(factory), flush=True)
+        return 0
+    try:
+        _init_quietly(argv)
+    except RuntimeError as exc:  # rclpy's RCLError: --ros-args rclpy cannot parse
+        print(f"bad ROS arguments: {_rcl_reason(exc)}", file=sys.stderr)
+        return 2
     node = None
     rc = 0
     try:
@@ -252,11 +501,50 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, threads
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as exc:  # bad parameters / checkpoint: one line, exit 2
-        print(f"{exc}".splitlines()[0] if str(exc) else type(exc).__name__, file=sys.stderr)
+    except ValueError as exc:  # bad parameters (ParameterError) / checkpoint: exit 2
+        print(_first_line(exc), file=sys.stderr)
+        rc = 2
+    except ParameterException as exc:  # one rclpy refused outside declare()
+        print(f"bad parameter: {_first_line(exc)}", file=sys.stderr)
         rc = 2
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
     return rc
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _init_quietly(argv: list[str]) -> None:
+    """``rclpy.init(args=argv)`` with rcl's own stderr lines held back: replayed when the
+    init succeeds, dropped when it fails (the caller prints one line for it instead)."""
+    import os
+    import tempfile
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as held:
+        os.dup2(held.fileno(), 2)
+        ok = False
+        try:
+            rclpy.init(args=argv)
+            ok = True
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            if ok:
+                held.seek(0)
+                text = held.read()
+                if text:
+                    sys.stderr.buffer.write(text)
+                    sys.stderr.flush()
+
+
+def _rcl_reason(exc: BaseException) -> str:
+    """An RCLError's message without rcl's prefix and source locations."""
+    text = _first_line(exc).removeprefix("failed to initialize rcl: ")
+    return text.split(", at /")[0]
