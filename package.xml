@@ -17,6 +17,20 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+
+  <!-- Python dependencies with an apt-backed rosdep key (rosdep/python.yaml). The others
+       (torch, gymnasium, highway-env, stable-baselines3, rosbags, tensorboard) have no
+       apt-backed key (stable-baselines3's is a -pip key, which rosdep cannot install on Ubuntu
+       24.04's externally managed Python) and come from pip: requirements-ros.txt, see
+       docs/install.md. -->
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-imageio</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

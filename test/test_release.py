@@ -159,3 +159,88 @@ def test_usage_doc_examples_run(tmp_path):
     for block in blocks:
         ran = _python(block, tmp_path)
         assert ran.returncode == 0, block + "\n" + ran.stderr[-3000:]
+
+
+# --------------------------------------------------------------------------- install recipe
+
+#: requirement -> the apt-backed rosdep key package.xml lists for it (None: pip-only). A new
+#: line in requirements.txt must be classified here (and in package.xml / docs/install.md).
+ROSDEP_KEYS: dict[str, str | None] = {
+    "torch": None,
+    "highway-env": None,
+    "gymnasium": None,
+    "stable-baselines3": None,
+    "rosbags": None,
+    "tensorboard": None,
+    "numpy": "python3-numpy",
+    "scipy": "python3-scipy",
+    "matplotlib": "python3-matplotlib",
+    "imageio": "python3-imageio",
+    "tqdm": "python3-tqdm",
+    "pyyaml": "python3-yaml",
+}
+
+
+def _requirement_lines(path: Path) -> list[str]:
+    return [
+        line.strip()
+        for line in path.read_text().splitlines()
+        if line.strip() and not line.lstrip().startswith("#")
+    ]
+
+
+def _name(requirement: str) -> str:
+    import re
+
+    return re.split(r"[\[<>=!~; ]", requirement, maxsplit=1)[0].lower()
+
+
+def test_requirements_ros_is_requirements_without_ros_wheels():
+    full = _requirement_lines(ROOT / "requirements.txt")
+    ros = _requirement_lines(ROOT / "requirements-ros.txt")
+    assert any(line.startswith("ros-jazzy-") for line in full)
+    assert ros == [line for line in full if not line.startswith("ros-jazzy-")], (
+        "requirements-ros.txt is generated: regenerate it with the command in its header"
+    )
+
+
+def _package_xml():
+    import xml.etree.ElementTree as ET
+
+    return ET.parse(ROOT / "package.xml").getroot()
+
+
+def test_package_xml_lists_the_rosdep_keys_and_the_doc_the_pip_only_rest():
+    names = {_name(line) for line in _requirement_lines(ROOT / "requirements-ros.txt")}
+    assert names == set(ROSDEP_KEYS), "classify each requirement in ROSDEP_KEYS"
+    deps = {e.text for e in _package_xml().findall("exec_depend")}
+    keys = {key for key in ROSDEP_KEYS.values() if key}
+    assert keys <= deps
+    assert not {d for d in deps if d.startswith("python3-")} - keys, "unclassified key"
+    doc = (ROOT / "docs" / "install.md").read_text()
+    for name, key in ROSDEP_KEYS.items():
+        assert f"`{key or name}`" in doc, name
+
+
+def test_install_doc_recipe():
+    import re
+
+    doc = (ROOT / "docs" / "install.md").read_text()
+    for step in (
+        "~/ws/src/intent_decision",
+        "rosdep install --from-paths src -y --ignore-src",
+        "python3 -m venv --system-site-packages venv",
+        "pip install -r src/intent_decision/requirements-ros.txt",
+        "colcon build",
+        "source install/setup.bash",
+        "ros2 run intent_decision predictor_node --ros-args",
+        "--params-file install/intent_decision/share/intent_decision/config/predictor.yaml",
+    ):
+        assert step in doc, step
+    assert (ROOT / "config" / "predictor.yaml").is_file()
+    torch_pin = next(
+        line for line in _requirement_lines(ROOT / "requirements.txt") if _name(line) == "torch"
+    )
+    assert f"pip install {torch_pin} --index-url" in doc, "torch line != requirements.txt pin"
+    hosts = set(re.findall(r"https?://([^/\s)]+)", doc))
+    assert hosts <= {"download.pytorch.org"}, hosts
