@@ -1,11 +1,24 @@
 """ament_python package definition for intent_decision (also pip-installable)."""
 
 import os
+import re
 from glob import glob
 
 from setuptools import find_packages, setup
 
 package_name = "intent_decision"
+
+
+def version() -> str:
+    """``__version__`` of intent_decision/__init__.py, the one place the version is written
+    (package.xml repeats it; test/test_release.py checks they agree)."""
+    with open(
+        os.path.join(os.path.dirname(os.path.abspath(__file__)), package_name, "__init__.py")
+    ) as f:
+        match = re.search(r'^__version__ = "([^"]+)"', f.read(), re.MULTILINE)
+    if match is None:
+        raise RuntimeError(f"no __version__ in {package_name}/__init__.py")
+    return match.group(1)
 
 
 def tree(folder: str) -> list[tuple[str, list[str]]]:
@@ -20,12 +33,15 @@ def tree(folder: str) -> list[tuple[str, list[str]]]:
 
 setup(
     name=package_name,
-    version="0.1.0",
+    version=version(),
     packages=find_packages(exclude=["test", "test.*", "bench", "bench.*"]),
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
-        ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/config", glob("config/*.yaml")),
+        ("share/" + package_name, ["package.xml", "LICENSE"]),
+        (
+            "share/" + package_name + "/config",
+            sorted(glob("config/*.yaml") + glob("config/*.rviz")),
+        ),
         ("share/" + package_name + "/msg_docs", glob("msg_docs/*.md")),
         ("share/" + package_name + "/results", glob("results/paper_table2.csv")),
         *tree("checkpoints"),

@@ -10,6 +10,8 @@ import argparse
 import importlib
 import sys
 
+from intent_decision import __version__
+
 #: Modules that contribute sub-commands (each defines ``register(subparsers)``).
 COMMAND_MODULES: tuple[str, ...] = (
     "intent_decision.evaluation.commands",  # evaluate, render
@@ -26,12 +28,15 @@ class CliError(Exception):
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser with every sub-command registered."""
     parser = argparse.ArgumentParser(
-        prog="intent-decision",
+        prog="intent-decision",  # also under ``python -m intent_decision``
         description=(
             "Integrated intention prediction (spectrum attention net) and decision-making "
             "(PPO) for autonomous driving: train, evaluate, render, reproduce the paper's "
             "table, and run the ROS 2 stack."
         ),
+    )
+    parser.add_argument(
+        "--version", action="version", version=f"%(prog)s {__version__}", help="print the version"
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMAND_MODULES:
@@ -41,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Parse ``argv`` and run the chosen sub-command; returns the exit status."""
+    if (sys.argv[1:] if argv is None else list(argv)) == ["--version"]:
+        print(f"intent-decision {__version__}")  # without importing the sub-commands
+        return 0
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -244,3 +244,102 @@ def test_install_doc_recipe():
     assert f"pip install {torch_pin} --index-url" in doc, "torch line != requirements.txt pin"
     hosts = set(re.findall(r"https?://([^/\s)]+)", doc))
     assert hosts <= {"download.pytorch.org"}, hosts
+
+
+# --------------------------------------------------------------------------- release hygiene
+
+
+def _setup_kwargs(monkeypatch) -> dict:
+    """The keyword arguments setup.py passes to ``setuptools.setup`` (nothing is built)."""
+    import runpy
+
+    import setuptools
+
+    captured: dict = {}
+    monkeypatch.setattr(setuptools, "setup", lambda **kwargs: captured.update(kwargs))
+    monkeypatch.chdir(ROOT)
+    runpy.run_path(str(ROOT / "setup.py"), run_name="__main__")
+    return captured
+
+
+def test_one_version_everywhere(monkeypatch):
+    assert _package_xml().findtext("version") == intent_decision.__version__
+    assert _setup_kwargs(monkeypatch)["version"] == intent_decision.__version__
+
+
+def test_license_is_apache_2_everywhere(monkeypatch):
+    text = (ROOT / "LICENSE").read_text()
+    assert text.lstrip().startswith("Apache License")
+    assert "Version 2.0, January 2004" in text and "END OF TERMS AND CONDITIONS" in text
+    assert "APPENDIX: How to apply the Apache License to your work." in text
+    assert _package_xml().findtext("license") == "Apache-2.0"
+    kwargs = _setup_kwargs(monkeypatch)
+    assert kwargs["license"] == "Apache-2.0"
+    import yaml
+
+    assert yaml.safe_load((ROOT / "CITATION.cff").read_text())["license"] == "Apache-2.0"
+
+
+@pytest.mark.parametrize("how", ["console_script", "python_m"])
+def test_version_flag(tmp_path, how):
+    exe = Path(sys.executable).parent / "intent-decision"
+    if how == "console_script" and not exe.is_file():
+        pytest.skip(f"{exe} not installed (pip install -e .)")
+    cmd = [str(exe)] if how == "console_script" else [sys.executable, "-m", "intent_decision"]
+    ran = subprocess.run(
+        [*cmd, "--version"], cwd=tmp_path, capture_output=True, text=True, timeout=120
+    )
+    assert ran.returncode == 0, ran.stderr
+    assert ran.stdout.strip() == f"intent-decision {intent_decision.__version__}"
+
+
+def test_python_m_runs_the_cli(tmp_path):
+    ran = subprocess.run(
+        [sys.executable, "-m", "intent_decision", "--help"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert ran.returncode == 0, ran.stderr
+    assert ran.stdout.startswith("usage: intent-decision") and "--version" in ran.stdout
+
+
+def test_citation_names_the_paper_and_its_authors():
+    import re
+
+    import yaml
+
+    cff = yaml.safe_load((ROOT / "CITATION.cff").read_text())
+    assert cff["cff-version"] == "1.2.0" and cff["message"]
+    paper = cff["preferred-citation"]
+    assert paper["title"] == (
+        "Integrated Intention Prediction and Decision-Making with Spectrum Attention Net "
+        "and Proximal Policy Optimization"
+    )
+    names = [f"{a['given-names']} {a['family-names']}" for a in paper["authors"]]
+    assert names[0] == "Xiao Zhou"
+    tex = ROOT.parent / "shared" / "paper" / "spectrum_attention_ppo.tex"
+    if not tex.is_file():
+        pytest.skip("the paper source is not next to this checkout")
+    match = re.search(r"\\author\{([^\\]+)", tex.read_text())
+    assert match is not None
+    from_tex = [n.strip() for n in re.split(r",\s*(?:and\s+)?|\s+and\s+", match.group(1))]
+    assert names == [n for n in from_tex if n]
+
+
+def test_rviz_config_matches_the_contracts_and_is_installed(monkeypatch):
+    import yaml
+
+    from intent_decision.ros import contracts
+
+    rviz = yaml.safe_load((ROOT / "config" / "intent_decision.rviz").read_text())
+    manager = rviz["Visualization Manager"]
+    assert manager["Global Options"]["Fixed Frame"] == contracts.WORLD_FRAME == "world"
+    displays = {d["Class"]: d for d in manager["Displays"]}
+    markers = displays["rviz_default_plugins/MarkerArray"]
+    assert markers["Topic"]["Value"] == contracts.TOPIC_TRAJECTORIES and markers["Enabled"]
+    assert displays["rviz_default_plugins/Image"]["Topic"]["Value"] == contracts.TOPIC_FRAMES
+    installed = dict(_setup_kwargs(monkeypatch)["data_files"])
+    assert "config/intent_decision.rviz" in installed["share/intent_decision/config"]
+    assert "LICENSE" in installed["share/intent_decision"]
