@@ -172,6 +172,8 @@ ROSDEP_KEYS: dict[str, str | None] = {
     "stable-baselines3": None,
     "rosbags": None,
     "tensorboard": None,
+    "onnx": None,
+    "onnxruntime": None,
     "numpy": "python3-numpy",
     "scipy": "python3-scipy",
     "matplotlib": "python3-matplotlib",
@@ -343,3 +345,110 @@ def test_rviz_config_matches_the_contracts_and_is_installed(monkeypatch):
     installed = dict(_setup_kwargs(monkeypatch)["data_files"])
     assert "config/intent_decision.rviz" in installed["share/intent_decision/config"]
     assert "LICENSE" in installed["share/intent_decision"]
+
+
+# --------------------------------------------------------------------------- ONNX export
+
+
+def _onnx_vs_engine_on_an_episode(path, model, sm_config, scenario, steps, decode, seed=0):
+    """Drive ``scenario`` with the ONNX graph's maneuvers; at each step compare with the
+    numpy engine's decision on the same inputs. Returns the maneuvers taken."""
+    import numpy as np
+
+    from intent_decision.export import run_onnx
+    from intent_decision.features.trajectory_buffer import TrajectoryBuffer
+    from intent_decision.models.numpy_engine import NumpyEngine
+    from intent_decision.scenarios import make_env
+
+    engine = NumpyEngine(model)
+    env = make_env(scenario)
+    table, _ = env.reset(seed=seed)
+    buffer = TrajectoryBuffer(model.config.horizon)
+    actions = []
+    for _ in range(steps):
+        buffer.push(table)
+        hist, mask = buffer.sv_histories(table)
+        got = run_onnx(path, hist, mask, table)
+        want = engine.decide(hist, mask, table, sm_config, decode=decode)
+        assert len(got) == len(want) == (3 if decode else 2)
+        action = int(np.argmax(got[1][0]))
+        assert action == int(np.argmax(want[1][0]))
+        np.testing.assert_allclose(got[0], want[0], rtol=1e-4, atol=1e-4)  # intentions
+        np.testing.assert_allclose(got[1], want[1], rtol=1e-4, atol=1e-4)  # logits
+        if decode:  # x, y [m] of the SVs with an observed sample (see check_onnx)
+            seen = mask.any(-1)
+            np.testing.assert_allclose(got[2][seen], want[2][seen], rtol=1e-4, atol=1e-3)
+        actions.append(action)
+        table, _r, terminated, truncated, _info = env.step(action)
+        if terminated or truncated:
+            table, _ = env.reset(seed=seed + 1)
+            buffer.reset()
+    env.close()
+    return actions
+
+
+@pytest.mark.parametrize(
+    ("scenario", "method", "decode"),
+    [("intersection_v0", "ours", True), ("roundabout", "ppo_ablation", False)],
+)
+def test_onnx_export_matches_the_numpy_engine(tmp_path, scenario, method, decode):
+    pytest.importorskip("onnxruntime")
+    from intent_decision.export import export_onnx
+    from intent_decision.models.checkpoint import load_checkpoint
+    from intent_decision.resources import default_checkpoint
+
+    ckpt_path = default_checkpoint(scenario, method)
+    out = export_onnx(ckpt_path, tmp_path / "planner.onnx", scenario=scenario, decode=decode)
+    ckpt = load_checkpoint(ckpt_path, scenario)
+    actions = _onnx_vs_engine_on_an_episode(
+        out, ckpt.model, ckpt.state_matrix, scenario, steps=40, decode=decode
+    )
+    assert len(set(actions)) >= 2, "the episode exercised a single maneuver only"
+
+
+def test_onnx_export_of_a_residual_cv_model(tmp_path):
+    pytest.importorskip("onnxruntime")
+    import torch
+
+    from intent_decision.export import export_model
+    from intent_decision.models.networks import IntentModel, ModelConfig
+    from intent_decision.scenarios import get_scenario
+
+    torch.manual_seed(0)
+    model = IntentModel(ModelConfig(residual_cv=True))
+    with torch.no_grad():  # a non-zero residual, so the decoder's own output counts too
+        model.decoder.mlp[2].weight.normal_(std=0.05)
+    sm = get_scenario("straight_road").state_matrix
+    out = export_model(model, sm, tmp_path / "cv.onnx")  # checks against numpy itself
+    _onnx_vs_engine_on_an_episode(out, model, sm, "straight_road", steps=12, decode=True)
+
+
+def test_export_cli(tmp_path):
+    pytest.importorskip("onnxruntime")
+    exe = Path(sys.executable).parent / "intent-decision"
+    cmd = [str(exe)] if exe.is_file() else [sys.executable, "-m", "intent_decision"]
+    ckpt = ROOT / "checkpoints" / "straight_road" / "ours_seed1.pt"
+    ran = subprocess.run(
+        [*cmd, "export", str(ckpt), "--out", str(tmp_path / "planner.onnx")],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert ran.returncode == 0, ran.stderr[-3000:]
+    assert "checked against the numpy engine" in ran.stdout
+    import onnx
+
+    graph = onnx.load(str(tmp_path / "planner.onnx")).graph
+    assert [i.name for i in graph.input] == ["hist", "mask", "table"]
+    assert [o.name for o in graph.output] == ["intentions", "logits", "trajectories"]
+    dims = [[d.dim_value for d in i.type.tensor_type.shape.dim] for i in graph.input]
+    assert dims == [[8, 16, 6], [8, 16], [9, 8]]
+    bad = subprocess.run(
+        [*cmd, "export", str(ckpt), "--out", str(tmp_path / "x.onnx"), "--scenario", "roundabout"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
