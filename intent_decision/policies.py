@@ -10,6 +10,12 @@ at every episode start.
 * ``random``: uniform over the 5 maneuvers (seeded per episode);
 * ``idle``: always maneuver 1 (keep lane and speed);
 * ``gap``: :class:`GapAcceptancePolicy`, a rule for the intersections;
+* ``lookahead`` / ``lookahead_cv`` (``lookahead:horizon=10,svs=cv,candidates=FASTER+IDLE``):
+  :class:`~intent_decision.planning.lookahead.LookaheadPolicy`, the privileged ceiling
+  that plans on copies of the simulator (evaluation and rendering only);
+* ``shield:CKPT[,horizon_s=2.0,margin=0.5,predictions=cv]``: the checkpoint's policy with
+  the prediction-based safety check
+  (:class:`~intent_decision.planning.shield.ShieldedPolicy`, row ``ours_shield``);
 * a path ending in ``.pt``: a checkpoint of our method (or its ablation);
 * a path ending in ``.zip``: a Stable-Baselines3 baseline (DQN, A2C, PPO).
 """
@@ -37,6 +43,15 @@ class Policy(Protocol):
 
     def act(self, table: np.ndarray) -> int:
         """The maneuver (0..4) for the current vehicle table ``(1 + N, 8)``."""
+
+
+def start_episode(policy: Policy, env: object, seed: int) -> None:
+    """Reset ``policy`` for an episode of ``env`` just reset with ``seed``; a privileged
+    policy (one with ``attach_env``, e.g. the lookahead) is handed the env as well."""
+    policy.reset(int(seed))
+    attach = getattr(policy, "attach_env", None)
+    if attach is not None:
+        attach(env)
 
 
 class RandomPolicy:
@@ -137,6 +152,28 @@ def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
         if not scenario.startswith("intersection"):
             raise PolicySpecError(f"policy 'gap' is a rule for the intersections, not {scenario}")
         return GapAcceptancePolicy()
+    if spec.split(":", 1)[0] in ("lookahead", "lookahead_cv"):
+        from intent_decision.planning.lookahead import LookaheadConfig, LookaheadPolicy
+
+        try:
+            return LookaheadPolicy(scenario, LookaheadConfig.from_spec(spec))
+        except ValueError as exc:
+            raise PolicySpecError(str(exc)) from None
+    if spec.startswith("shield:"):
+        from intent_decision.models.agent import IntentAgentPolicy
+        from intent_decision.planning.shield import ShieldedPolicy, parse_shield_spec
+
+        try:
+            ckpt, config = parse_shield_spec(spec)
+        except ValueError as exc:
+            raise PolicySpecError(str(exc)) from None
+        if not Path(ckpt).is_file():
+            raise PolicySpecError(f"policy file not found: {ckpt}")
+        inner = IntentAgentPolicy.from_checkpoint(ckpt, scenario, backend)
+        try:
+            return ShieldedPolicy(inner, config)
+        except ValueError as exc:
+            raise PolicySpecError(str(exc)) from None
     path = Path(spec)
     if path.suffix in (".pt", ".zip") and not path.is_file():
         raise PolicySpecError(f"policy file not found: {spec}")
@@ -149,5 +186,6 @@ def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
 
         return SB3Policy.from_checkpoint(path, scenario)
     raise PolicySpecError(
-        f"unknown policy {spec!r}: use 'random', 'idle', 'gap', a .pt checkpoint or an SB3 .zip"
+        f"unknown policy {spec!r}: use 'random', 'idle', 'gap', 'lookahead[_cv]', "
+        "a .pt checkpoint or an SB3 .zip"
     )

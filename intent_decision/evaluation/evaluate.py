@@ -22,7 +22,7 @@ from intent_decision.evaluation.metrics import (
     table_row,
 )
 from intent_decision.evaluation.prediction import PredictionScorer
-from intent_decision.policies import Policy, load_policy
+from intent_decision.policies import Policy, load_policy, start_episode
 from intent_decision.scenarios import get_scenario, make_env
 from intent_decision.seeding import check_eval_seeds
 
@@ -30,7 +30,7 @@ from intent_decision.seeding import check_eval_seeds
 def run_episode(env: gymnasium.Env, policy: Policy, seed: int) -> EpisodeResult:
     """Run one episode of ``env`` reset with ``seed`` (policy reset with it too)."""
     table, info = env.reset(seed=int(seed))
-    policy.reset(int(seed))
+    start_episode(policy, env, seed)
     total, steps = 0.0, 0
     while True:
         table, reward, terminated, truncated, info = env.step(int(policy.act(table)))
@@ -89,14 +89,23 @@ def evaluate(
         agent = IntentAgent.load(predictor, scenario, backend) if predictor else None
         scorer = PredictionScorer(pol, agent)
     runner = scorer or pol
+    # episodes finished by an interrupted run of the same evaluation (none with a scorer:
+    # the prediction error needs every episode's traffic)
+    partial = (
+        _Partial(out, scenario, str(spec), seeds, env_overrides) if out and not scorer else None
+    )
+    results: list[EpisodeResult] = partial.load() if partial else []
     env = make_env(scenario, **env_overrides)
-    results: list[EpisodeResult] = []
     started = _time.perf_counter()
     try:
-        for s in tqdm(seeds, desc=f"{scenario}/{method}", disable=not progress, unit="ep"):
+        todo = seeds[len(results) :]
+        bar = tqdm(todo, desc=f"{scenario}/{method}", disable=not progress, unit="ep")
+        for s in bar:
             results.append(run_episode(env, runner, s))
             if scorer is not None:
                 scorer.end_episode()
+            if partial is not None:
+                partial.append(results[-1])
     finally:
         env.close()
     wall = _time.perf_counter() - started
@@ -117,8 +126,55 @@ def evaluate(
             report["prediction"]["predictor_checkpoint"] = str(predictor)
     if out is not None:
         write_report(report, out)
+    if partial is not None:
+        partial.remove()
     report["wall_s"] = wall  # not written: keeps the JSON identical between runs
     return report
+
+
+class _Partial:
+    """The finished episodes of an evaluation in progress, one JSON line each, beside
+    ``out`` (``<out>.partial.jsonl``): a rerun of the same evaluation (same scenario,
+    policy spec, seeds and overrides) continues after them; removed when it completes."""
+
+    def __init__(self, out, scenario, policy, seeds, overrides) -> None:
+        self.path = Path(str(out) + ".partial.jsonl")
+        self.header = {
+            "scenario": scenario,
+            "policy": policy,
+            "seeds": [int(seeds[0]), len(seeds)],
+            "overrides": {k: _jsonable(v) for k, v in overrides.items()},
+        }
+
+    def load(self) -> list[EpisodeResult]:
+        """The episodes a matching earlier run finished (else start the file afresh)."""
+        done: list[EpisodeResult] = []
+        if self.path.is_file():
+            lines = self.path.read_text().splitlines()
+            if lines and json.loads(lines[0]) == self.header:
+                for line in lines[1:]:
+                    try:
+                        d = json.loads(line)
+                    except json.JSONDecodeError:
+                        break  # a line cut by the interruption
+                    done.append(
+                        EpisodeResult.from_outcome(
+                            d["seed"], d["outcome"], d["time"], d["return"], d["steps"]
+                        )
+                    )
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with self.path.open("w") as f:  # rewrite: drops a cut line or another run's file
+            f.write(json.dumps(self.header) + "\n")
+            for r in done:
+                f.write(json.dumps(r.to_dict()) + "\n")
+        return done
+
+    def append(self, result: EpisodeResult) -> None:
+        with self.path.open("a") as f:
+            f.write(json.dumps(result.to_dict()) + "\n")
+
+    def remove(self) -> None:
+        self.path.unlink(missing_ok=True)
 
 
 def write_report(report: dict[str, Any], out: str | Path) -> Path:

@@ -27,7 +27,7 @@ import gymnasium
 import numpy as np
 from PIL import Image, ImageDraw
 
-from intent_decision.policies import Policy, load_policy
+from intent_decision.policies import Policy, load_policy, start_episode
 from intent_decision.scenarios import get_scenario, make_env
 from intent_decision.scenarios.envs import ID_ATTR
 
@@ -122,7 +122,7 @@ def render_episode(
 
     try:
         table, info = env.reset(seed=int(seed))
-        pol.reset(int(seed))
+        start_episode(pol, env, seed)
         record()
         frame(0)
         step = 0

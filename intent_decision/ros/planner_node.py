@@ -55,7 +55,20 @@ class PlannerNode(LifecycleNode):
         self.intention_timeout_s = declare(
             self, "intention_timeout_s", 1.0, "wait for intentions [s]", lo=0.0, hi=60.0
         )
+        declare(
+            self,
+            "shield",
+            False,
+            "prediction-based safety check (ours_shield): veto maneuvers whose ~2 s "
+            "kinematic rollout collides with the SVs' decoded futures",
+        )
+        declare(self, "shield_horizon_s", 2.0, "shield rollout length [s]", lo=0.2, hi=3.2)
+        declare(self, "shield_margin_m", 0.5, "shield collision clearance [m]", lo=0.0, hi=5.0)
+        declare(self, "shield_predictions", "both", "shield SV futures: decoded | cv | both")
         self.agent = None
+        self.shield = None  # PredictionShield while configured with shield:=true
+        self._buffer = None  # the shield's SV histories (its own, one per episode)
+        self._episode = None
         self._lock = threading.RLock()
         self._active = False
         self._pending: dict[int, tuple[float, object]] = {}  # stamp -> (arrival, StateMessage)
@@ -79,6 +92,12 @@ class PlannerNode(LifecycleNode):
             )
         except (ValueError, OSError) as exc:
             self.get_logger().error(f"cannot load checkpoint {self.checkpoint!r}: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        try:
+            self._configure_shield()
+        except ValueError as exc:
+            self.get_logger().error(f"cannot configure the shield: {exc}")
+            self.agent = None
             return TransitionCallbackReturn.FAILURE
         qos = contracts.stream_qos(self.stream_qos)
         if self.drops is None:
@@ -111,6 +130,30 @@ class PlannerNode(LifecycleNode):
         finish_agent_configure(self, self.checkpoint, graphs=("actor",))
         return TransitionCallbackReturn.SUCCESS
 
+    def _configure_shield(self) -> None:
+        """Build the shield from the ``shield*`` parameters (read here, so a cleanup ->
+        configure picks up new values); None with ``shield:=false``."""
+        self.shield = self._buffer = None
+        if not self.get_parameter("shield").value:
+            return
+        from intent_decision.features.trajectory_buffer import TrajectoryBuffer
+        from intent_decision.planning.shield import PredictionShield, ShieldConfig
+
+        config = ShieldConfig(
+            horizon_s=float(self.get_parameter("shield_horizon_s").value),
+            margin=float(self.get_parameter("shield_margin_m").value),
+            predictions=str(self.get_parameter("shield_predictions").value),
+        )
+        agent = self.agent
+        if config.predictions != "cv" and not agent.use_intentions:
+            raise ValueError("the checkpoint has no predictor: use shield_predictions:=cv")
+        dt = float(agent.model.config.spectral.dt)
+        self.shield = PredictionShield(agent.scenario, config, dt=dt)
+        if self.shield.steps > agent.horizon:
+            raise ValueError(f"shield_horizon_s exceeds the predictor's {agent.horizon * dt} s")
+        self._buffer = TrajectoryBuffer(agent.horizon)
+        self._episode = None
+
     def on_activate(self, state: State) -> TransitionCallbackReturn:
         self._active = True
         return super().on_activate(state)
@@ -130,7 +173,7 @@ class PlannerNode(LifecycleNode):
         self.destroy_timer(self._timer)
         self.destroy_service(self._srv)
         self.destroy_publisher(self.pub)
-        self.agent = None
+        self.agent = self.shield = self._buffer = None
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: State) -> TransitionCallbackReturn:
@@ -210,11 +253,36 @@ class PlannerNode(LifecycleNode):
         table = sm.padded(agent.n_svs)
         intentions = None if im is None else im.for_table(table)
         action = agent.act(table, intentions, deterministic=True)
+        if self.shield is not None:
+            action = self._shielded(sm, table, action)
         self.pub.publish(contracts.maneuver_to_msg(action, sm.stamp_ns))
         self.decisions += 1
         self._decided.add(sm.stamp_ns)
         if len(self._decided) > 200:
             self._decided = set(sorted(self._decided)[-100:])
+
+    def _shielded(self, sm, table, proposal: int) -> int:
+        """The shield's maneuver for ``proposal``: the SVs' futures decoded from the
+        planner's own histories (the same numbers as ``evaluate --policy shield:CKPT``)."""
+        if sm.episode != self._episode:  # a new episode: new histories, new tracking
+            self._episode = sm.episode
+            self._buffer.reset()
+            self.shield.reset()
+        self._buffer.push(table)
+        futures = None
+        if self.shield.config.predictions != "cv":
+            hist, mask = self.agent.sv_histories(self._buffer, table)
+            futures = self.agent.decode_trajectories(hist, mask)
+        vetoes = self.shield.stats.vetoes
+        action = self.shield.choose(table, futures, proposal)
+        self.drops.extra["shield_vetoes"] = self.shield.stats.vetoes
+        if self.shield.stats.vetoes > vetoes and self._warn():
+            last = self.shield.stats.last
+            self.get_logger().info(
+                f"shield: {last['proposal']} vetoed for {last['action']} "
+                f"({self.shield.stats.vetoes} of {self.shield.stats.decisions} so far)"
+            )
+        return action
 
 
 def main(args: list[str] | None = None) -> int:

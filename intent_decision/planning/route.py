@@ -1,0 +1,177 @@
+"""The ego's reference paths on a scenario's road: lane centre lines along its route.
+
+This is the map a real planner has: static geometry, built once per scenario from the
+scenario's road network (no vehicle, no simulator state). :class:`EgoRoute` answers, for
+the ego's position and heading, the centre line it will follow when keeping its lane or
+changing to a neighbouring one: the current lane from the ego's position to its end, then
+the route's next lanes to the scenario's destination (the geometric continuation of each
+lane; straight on where the scenario has no destination), sampled every ``step`` metres.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from highway_env.road.lane import StraightLane
+
+from intent_decision.scenarios import get_scenario
+
+
+@dataclass(frozen=True)
+class Path:
+    """A centre line sampled along its arc length, starting at the start of a lane."""
+
+    s: np.ndarray
+    """Arc length of each sample ``(M,)`` [m]."""
+    xy: np.ndarray
+    """World-frame position of each sample ``(M, 2)`` [m]."""
+    heading: np.ndarray
+    """Heading of each sample ``(M,)``, unwrapped (continuous) [rad]."""
+
+    def at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions ``(..., 2)`` and headings ``(...)`` at arc lengths ``s`` (clamped to
+        the path)."""
+        x = np.interp(s, self.s, self.xy[:, 0])
+        y = np.interp(s, self.s, self.xy[:, 1])
+        return np.stack([x, y], axis=-1), np.interp(s, self.s, self.heading)
+
+
+@lru_cache(maxsize=8)
+def road_network(scenario: str) -> Any:
+    """The highway-env road network of ``scenario`` (static: built once per process)."""
+    from intent_decision.scenarios import make_env
+
+    env = make_env(scenario)
+    try:
+        env.reset(seed=0)
+        return env.unwrapped.road.network
+    finally:
+        env.close()
+
+
+class EgoRoute:
+    """Reference paths of the ego on ``scenario``'s road (see the module docstring).
+
+    :param step: spacing of the path samples [m].
+    :param length: how far ahead a path reaches at most [m].
+    """
+
+    BACK = 20.0
+    """How far a path reaches back before the start of its first lane [m]."""
+
+    def __init__(self, scenario: str, step: float = 1.0, length: float = 250.0) -> None:
+        self.scenario = get_scenario(scenario)
+        self.network = road_network(scenario)
+        self.destination = self.scenario.destination
+        self.step, self.length = float(step), float(length)
+        self._lane_index: tuple | None = None
+        self._paths: dict[tuple, Path] = {}
+
+    def lane_of(self, position: np.ndarray, heading: float) -> tuple:
+        """The lane index ``(from, to, id)`` the ego is on: the last one while the ego is
+        on it, else the route's next one once the ego is past its end, else (first call,
+        or off every expected lane) the network's closest lane, a scan of every lane."""
+        # the ego follows its route: a lane once found is kept while the ego is roughly
+        # on it (lanes of the roundabout's ring and its exits overlap at the junctions)
+        index, slack = self._lane_index, 3.0
+        for _ in range(4):
+            if index is None:
+                break
+            lane = self.network.get_lane(index)
+            s, lat = lane.local_coordinates(position)
+            if s > lane.length:
+                following = self._next_lanes(index)
+                index = following[0] if following else None
+                continue
+            if s >= -10.0 and abs(lat) <= lane.width_at(s) / 2 + slack:
+                self._lane_index = index
+                return index
+            break
+        self._lane_index = tuple(self.network.get_closest_lane_index(position, heading))
+        return self._lane_index
+
+    def neighbour(self, lane_index: tuple, offset: int) -> tuple | None:
+        """The lane ``offset`` lanes to the right (+) or left (-) of ``lane_index`` on the
+        same road, or None where there is none."""
+        _from, _to, _id = lane_index
+        k = int(_id) + int(offset)
+        if 0 <= k < len(self.network.graph[_from][_to]):
+            return (_from, _to, k)
+        return None
+
+    def local(self, lane_index: tuple, position: np.ndarray) -> tuple[float, float]:
+        """Arc length along and lateral offset from ``lane_index``'s centre [m]."""
+        s, lat = self.network.get_lane(lane_index).local_coordinates(position)
+        return float(s), float(lat)
+
+    def path(self, lane_index: tuple) -> Path:
+        """The centre line from the start of ``lane_index`` along the route (cached)."""
+        key = tuple(lane_index)
+        if key not in self._paths:
+            self._paths[key] = self._build(key)
+        return self._paths[key]
+
+    def _next_lanes(self, lane_index: tuple) -> list[tuple]:
+        """The lanes after ``lane_index`` to the destination, each the geometric
+        continuation of the previous one."""
+        net = self.network
+        _from, _to, _ = lane_index
+        if self.destination is not None:
+            nodes = net.shortest_path(_to, self.destination) or [_to]
+        else:
+            nodes = [_to]
+            while len(nodes) < 20 and net.graph.get(nodes[-1]):
+                nodes.append(next(iter(net.graph[nodes[-1]])))
+        lanes, prev_index = [], tuple(lane_index)
+        for a, b in itertools.pairwise(nodes):
+            # highway-env's rule (RoadNetwork.next_lane): the same lane id where the next
+            # road has as many lanes, else its lane closest to the end of this one
+            _f, _t, _id = prev_index
+            prev = net.get_lane(prev_index)
+            if len(net.graph[_f][_t]) == len(net.graph[a][b]):
+                k = int(_id)
+            else:
+                end = prev.position(prev.length, 0.0)
+                k = min(
+                    range(len(net.graph[a][b])), key=lambda i: net.get_lane((a, b, i)).distance(end)
+                )
+            prev_index = (a, b, k)
+            lanes.append(prev_index)
+        return lanes
+
+    def _build(self, lane_index: tuple) -> Path:
+        net = self.network
+        s_all, xy_all, h_all = [], [], []
+        offset, start, end = 0.0, 0.0, None
+        for index in [lane_index, *self._next_lanes(lane_index)]:
+            lane = net.get_lane(index)
+            if end is not None:
+                # joins are not always continuous (the roundabout's entries end metres
+                # from the ring): join where the next lane is nearest, straight across
+                start = float(np.clip(lane.local_coordinates(end)[0], 0.0, lane.length))
+                offset += float(np.linalg.norm(lane.position(start, 0.0) - end)) - start
+            # a straight lane is exact with its two ends (np.interp is linear)
+            span = lane.length - start
+            n = 2 if isinstance(lane, StraightLane) else int(np.ceil(span / self.step)) + 1
+            s = np.linspace(start, lane.length, max(n, 2))
+            if s_all and offset + s[0] <= s_all[-1][-1] + 1e-6:
+                s = s[1:]  # the join is the previous lane's last sample
+            s_all.append(offset + s)
+            xy_all.append(np.array([lane.position(float(v), 0.0) for v in s]))
+            h_all.append(np.array([lane.heading_at(float(v)) for v in s]))
+            offset += lane.length
+            end = lane.position(lane.length, 0.0)
+            if offset >= self.length:
+                break
+        # straight back from the start, for an ego not quite on its lane yet
+        h0 = h_all[0][0]
+        back = xy_all[0][0] - self.BACK * np.array([np.cos(h0), np.sin(h0)])
+        s_all.insert(0, np.array([-self.BACK]))
+        xy_all.insert(0, back[None])
+        h_all.insert(0, np.array([h0]))
+        heading = np.unwrap(np.concatenate(h_all))
+        return Path(np.concatenate(s_all), np.concatenate(xy_all), heading)

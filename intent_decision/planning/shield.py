@@ -1,0 +1,399 @@
+"""The prediction-based safety check of ``ours_shield`` (no simulator involved).
+
+At each decision the learned policy proposes a maneuver; the shield rolls every candidate
+maneuver out for ``horizon_s`` on the ego's own motion model against the surrounding
+vehicles' (SVs') futures decoded by our predictor, and vetoes a proposal whose rollout
+collides. It runs the same in ``intent-decision evaluate`` (policy spec ``shield:CKPT``)
+and in ``planner_node`` (parameter ``shield``).
+
+**Ego model** (highway-env's ``MDPVehicle``, which the scenarios drive): FASTER / SLOWER set
+the target speed one step above / below the target speed nearest the current speed, IDLE
+keeps it, a lane change moves the target lane by one; the speed follows the target with
+a first-order lag (``TAU_ACC`` = 0.6 s, integrated at the simulation frequency) along the
+centre line of the target lane on the ego's route (:class:`~.route.EgoRoute`, the static
+map), the initial lateral offset decaying with ``tau_lateral``. Each candidate is held
+for the whole rollout (a lane change applies once). The shield tracks the ego's target
+speed and lane from the maneuvers it sends, as the vehicle does.
+
+**Collision test**: at every future step (the predictor's sampling, ``dt``), the SV's
+predicted centre is compared with the ego's in the ego's frame; the two collide when
+their rectangles (``LENGTH`` x ``WIDTH``, the SV's heading from its predicted motion) come
+closer than ``margin``. An SV that follows the ego in its lane (behind it, heading the
+same way) is left out: it is its own driver's job not to run into the ego.
+
+**Veto**: if the proposal's rollout is collision-free it is sent unchanged. Otherwise the
+shield sends the collision-free candidate whose target speed is nearest the one the policy
+asked for (keeping the lane on ties), and where every candidate collides, the one that
+collides last (the larger clearance on ties). After a veto the ego's target speed differs
+from what the policy's maneuvers asked for; as long as it does, a proposal is read as the
+target speed it asks for and sent as FASTER / SLOWER / IDLE towards it (a policy that
+keeps asking IDLE at 9 m/s gets back to 9 m/s once it is safe).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from intent_decision.features.vehicle_table import COS, PRESENCE, SIN, VX, VY, X, Y
+from intent_decision.planning.route import EgoRoute
+from intent_decision.policies import FASTER, IDLE, MANEUVERS, SLOWER
+from intent_decision.scenarios import get_scenario
+
+LANE_LEFT, LANE_RIGHT = 0, 2
+TAU_ACC = 0.6  # [s] highway-env ControlledVehicle speed lag
+LENGTH, WIDTH = 5.0, 2.0  # [m] highway-env vehicle size
+PREDICTIONS: tuple[str, ...] = ("decoded", "cv", "both")
+"""Where the SVs' futures come from: our predictor's decoder, constant velocity, or both
+(a maneuver must clear each SV on both futures)."""
+
+
+@dataclass(frozen=True)
+class ShieldConfig:
+    """Parameters of :class:`PredictionShield` (checkpoint-independent; YAML ``shield:``)."""
+
+    horizon_s: float = 2.0
+    """Rollout length [s] (at most the predictor's horizon H * dt)."""
+    margin: float = 0.5
+    """Extra clearance between the two rectangles that still counts as a collision [m]."""
+    tau_lateral: float = 0.8
+    """Time constant of the ego's lateral offset decay onto the target lane [s]."""
+    predictions: str = "both"
+    """SV futures: ``decoded`` (the trajectory decoder), ``cv`` (constant velocity) or
+    ``both`` (a maneuver must clear each SV on both)."""
+
+    def __post_init__(self) -> None:
+        if not self.horizon_s > 0:
+            raise ValueError(f"shield horizon_s must be > 0 s, got {self.horizon_s}")
+        if self.margin < 0:
+            raise ValueError(f"shield margin must be >= 0 m, got {self.margin}")
+        if not self.tau_lateral > 0:
+            raise ValueError(f"shield tau_lateral must be > 0 s, got {self.tau_lateral}")
+        if self.predictions not in PREDICTIONS:
+            raise ValueError(
+                f"shield predictions must be one of {', '.join(PREDICTIONS)}, "
+                f"got {self.predictions!r}"
+            )
+
+
+@dataclass
+class ShieldStats:
+    """What the shield did so far (per object, across episodes)."""
+
+    decisions: int = 0
+    vetoes: int = 0
+    """Proposals replaced because their rollout collided."""
+    restorations: int = 0
+    """Proposals re-read towards the target speed the policy asked for (after a veto)."""
+    all_unsafe: int = 0
+    """Decisions where every candidate's rollout collided."""
+    last: dict = field(default_factory=dict)
+    """The last decision: proposal, command, action, first colliding step per candidate."""
+
+
+def rectangle_gap(d: np.ndarray, heading_a: np.ndarray, heading_b: np.ndarray) -> np.ndarray:
+    """Separation [m] of two ``LENGTH`` x ``WIDTH`` rectangles (negative: they overlap),
+    by the separating axis theorem over the four edge normals; ``d`` ``(..., 2)`` is the
+    centre of b minus the centre of a, the headings broadcast against ``d[..., 0]``."""
+    half_l, half_w = LENGTH / 2, WIDTH / 2
+    rel = heading_b - heading_a
+    cr, sr = np.abs(np.cos(rel)), np.abs(np.sin(rel))
+    reach_l = half_l + half_l * cr + half_w * sr  # both rectangles along a long axis
+    reach_w = half_w + half_l * sr + half_w * cr  # both along a short axis
+    gaps = []
+    for h in (heading_a, heading_b):
+        c, s = np.cos(h), np.sin(h)
+        along = np.abs(d[..., 0] * c + d[..., 1] * s)
+        across = np.abs(-d[..., 0] * s + d[..., 1] * c)
+        gaps.append(np.maximum(along - reach_l, across - reach_w))
+    return np.maximum(gaps[0], gaps[1])
+
+
+class PredictionShield:
+    """See the module docstring.
+
+    :param scenario: scenario name (its road, target speeds and frequencies).
+    :param dt: time step of the SV futures [s] (the predictor's sampling; the decision
+        period by default).
+    """
+
+    def __init__(
+        self, scenario: str, config: ShieldConfig = ShieldConfig(), dt: float | None = None
+    ) -> None:
+        sc = get_scenario(scenario)
+        self.config = config
+        self.scenario = scenario
+        self.route = EgoRoute(scenario)
+        self.target_speeds = np.asarray(sc.target_speeds, dtype=np.float64)  # [m/s]
+        self.dt = float(dt if dt is not None else 1.0 / sc.policy_frequency)  # [s]
+        self.frames = round(self.dt * sc.simulation_frequency)  # per step
+        self.frame_dt = self.dt / self.frames  # [s]
+        self.steps = max(1, round(config.horizon_s / self.dt))
+        self.candidates = (FASTER, IDLE, SLOWER, LANE_LEFT, LANE_RIGHT)
+        self.stats = ShieldStats()
+        self.reset()
+
+    # ------------------------------------------------------------------ tracking
+    def reset(self) -> None:
+        """Forget the tracked target speed and lane (call at every episode start)."""
+        self._actual: int | None = None  # target speed index the ego drives to
+        self._intended: int | None = None  # target speed index the policy asked for
+        self._segment: tuple | None = None  # (from, to) of the tracked lane
+        self._lane_id = 0
+
+    def _track(self, pos: np.ndarray, heading: float, v: float) -> tuple:
+        """The lane the ego drives to, ``(from, to, id)``; starts the tracking at the first
+        decision of an episode (target speed: the one nearest the ego's speed)."""
+        lane = self.route.lane_of(pos, heading)
+        if self._actual is None:
+            self._actual = self._intended = int(self._speed_index(v))
+        if lane[:2] != self._segment:  # a new road: the vehicle picked its lane on it
+            self._segment, self._lane_id = lane[:2], int(lane[2])
+        n_lanes = len(self.route.network.graph[lane[0]][lane[1]])
+        self._lane_id = min(max(self._lane_id, 0), n_lanes - 1)
+        return (*lane[:2], self._lane_id)
+
+    def _speed_index(self, v: np.ndarray | float) -> np.ndarray:
+        ts = self.target_speeds
+        x = (np.asarray(v) - ts[0]) / max(ts[-1] - ts[0], 1e-9)
+        return np.clip(np.round(x * (ts.size - 1)), 0, ts.size - 1).astype(np.int64)
+
+    def _apply_speed(self, index: int, action: int, v: float) -> int:
+        """The target speed index after ``action`` (MDPVehicle semantics)."""
+        n = self.target_speeds.size
+        if action == FASTER:
+            return int(min(self._speed_index(v) + 1, n - 1))
+        if action == SLOWER:
+            return int(max(self._speed_index(v) - 1, 0))
+        return int(index)
+
+    def _lane_target(self, lane_index: tuple, action: int) -> tuple:
+        if action in (LANE_LEFT, LANE_RIGHT):
+            other = self.route.neighbour(lane_index, -1 if action == LANE_LEFT else 1)
+            if other is not None:
+                return other
+        return lane_index
+
+    # ------------------------------------------------------------------ decision
+    def choose(self, table: np.ndarray, futures: np.ndarray | None, proposal: int) -> int:
+        """The maneuver to send for vehicle table ``table`` ``(1+N, 8)`` when the policy
+        proposes ``proposal``; ``futures`` ``(N, >=steps, 2)``: each SV row's predicted
+        world-frame positions at ``dt, 2 dt, ...`` (None or ``predictions: cv``: constant
+        velocity). Updates the tracked target speed and lane."""
+        table = np.asarray(table, dtype=np.float64)
+        ego = table[0]
+        pos = ego[X : Y + 1].copy()
+        v = float(np.hypot(ego[VX], ego[VY]))  # [m/s]
+        heading = float(np.arctan2(ego[SIN], ego[COS]))
+        current = self._track(pos, heading, v)
+
+        # the proposal, read against what the policy asked for so far
+        command = int(proposal)
+        diverged = self._actual != self._intended
+        self._intended = self._apply_speed(self._intended, command, v)
+        if diverged:  # the speed command whose target is nearest the one asked for
+            self.stats.restorations += 1
+            lane_change = command if command in (LANE_LEFT, LANE_RIGHT) else IDLE
+            command = min(
+                (lane_change, FASTER, SLOWER),
+                key=lambda c: abs(self._apply_speed(self._actual, c, v) - self._intended),
+            )
+
+        order = [command, *[c for c in self.candidates if c != command]]
+        first, clearance, targets, lanes = self._evaluate(table, futures, current, v, order)
+        safe = [i for i in range(len(order)) if first[i] >= self.steps]
+        if 0 in safe:
+            pick = 0
+        elif safe:
+            self.stats.vetoes += 1
+            pick = min(
+                safe, key=lambda i: (abs(targets[i] - self._intended), lanes[i] != current, i)
+            )
+        else:
+            self.stats.vetoes += 1
+            self.stats.all_unsafe += 1
+            pick = max(range(len(order)), key=lambda i: (first[i], clearance[i], -i))
+        action = order[pick]
+        self._actual = self._apply_speed(self._actual, action, v)
+        self._lane_id = int(lanes[pick][2])
+        self.stats.decisions += 1
+        self.stats.last = {
+            "proposal": MANEUVERS[int(proposal)],
+            "command": MANEUVERS[command],
+            "action": MANEUVERS[action],
+            "first_collision_step": {
+                MANEUVERS[c]: int(f) for c, f in zip(order, first, strict=True)
+            },
+        }
+        return int(action)
+
+    # ------------------------------------------------------------------ rollouts
+    def _evaluate(
+        self, table: np.ndarray, futures: np.ndarray | None, lane: tuple, v: float, order: list
+    ) -> tuple[np.ndarray, np.ndarray, list[int], list[tuple]]:
+        """First colliding step (``steps`` = none) and minimum clearance [m] per candidate
+        of ``order``, with each candidate's target speed index and lane."""
+        lanes = [self._lane_target(lane, a) for a in order]
+        targets = [self._apply_speed(self._actual, a, v) for a in order]
+        xy, hd = self._rollout(table[0, X : Y + 1], v, order, lanes)
+        sv_xy, sv_h, relevant = self._sv_futures(table, futures)
+        if not relevant.any():
+            return np.full(len(order), self.steps), np.full(len(order), np.inf), targets, lanes
+        sv_xy, sv_h = sv_xy[relevant], sv_h[relevant]
+        d = sv_xy[None] - xy[:, None]  # (C, K, T, 2)
+        gap = rectangle_gap(d, hd[:, None], sv_h[None]).min(axis=1)  # (C, T) [m]
+        hit = gap < self.config.margin
+        first = np.where(hit.any(axis=1), hit.argmax(axis=1), self.steps)
+        return first, gap.min(axis=1), targets, lanes
+
+    def ego_rollout(self, table: np.ndarray, actions: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """The ego's predicted positions ``(C, T, 2)`` [m] and headings ``(C, T)`` [rad]
+        at ``dt, 2 dt, ...`` with each of ``actions`` held, from the tracked state (what
+        the veto compares with the SVs' futures; leaves the tracking unchanged)."""
+        table = np.asarray(table, dtype=np.float64)
+        ego = table[0]
+        v = float(np.hypot(ego[VX], ego[VY]))
+        current = self._track(ego[X : Y + 1], float(np.arctan2(ego[SIN], ego[COS])), v)
+        lanes = [self._lane_target(current, a) for a in actions]
+        return self._rollout(ego[X : Y + 1], v, list(actions), lanes)
+
+    def _rollout(
+        self, pos0: np.ndarray, v: float, order: list, lanes: list
+    ) -> tuple[np.ndarray, np.ndarray]:
+        dist = self._longitudinal(v, order)  # (C, T) distance travelled [m]
+        t = self.dt * np.arange(1, self.steps + 1)  # [s]
+        xy = np.empty((len(order), self.steps, 2))
+        hd = np.empty((len(order), self.steps))
+        decay = np.exp(-t / self.config.tau_lateral)
+        for i, li in enumerate(lanes):
+            s0, lat0 = self.route.local(li, pos0)
+            p, h = self.route.path(li).at(s0 + dist[i])
+            normal = np.stack([-np.sin(h), np.cos(h)], axis=-1)
+            xy[i] = p + (lat0 * decay)[:, None] * normal
+            hd[i] = h
+        return xy, hd
+
+    def _longitudinal(self, v0: float, order: list) -> np.ndarray:
+        """Distance travelled ``(C, T)`` [m] with each candidate held, first-order speed."""
+        v = np.full(len(order), v0)
+        s = np.zeros(len(order))
+        fixed = np.array([self._apply_speed(self._actual, a, v0) for a in order])
+        faster = np.array([a == FASTER for a in order])
+        slower = np.array([a == SLOWER for a in order])
+        n = self.target_speeds.size
+        out = np.empty((len(order), self.steps))
+        k_a = self.frame_dt / TAU_ACC
+        for k in range(self.steps):
+            idx = self._speed_index(v)
+            idx = np.where(
+                faster, np.minimum(idx + 1, n - 1), np.where(slower, np.maximum(idx - 1, 0), fixed)
+            )
+            target = self.target_speeds[idx]
+            for _ in range(self.frames):
+                s = s + v * self.frame_dt
+                v = v + k_a * (target - v)
+            out[:, k] = s
+        return out
+
+    def _sv_futures(
+        self, table: np.ndarray, futures: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """SV positions ``(N, T, 2)``, headings ``(N, T)`` and which SVs count ``(N,)``."""
+        svs = table[1:]
+        n = svs.shape[0]
+        pos = svs[:, X : Y + 1]
+        vel = svs[:, VX : VY + 1]
+        head0 = np.arctan2(svs[:, SIN], svs[:, COS])
+        t = self.dt * np.arange(1, self.steps + 1)
+        cv = pos[:, None, :] + t[None, :, None] * vel[:, None, :]
+        mode = self.config.predictions
+        if futures is None or mode == "cv":
+            xy = cv
+        else:
+            f = np.asarray(futures, dtype=np.float64)
+            if f.shape[0] < n or f.shape[1] < self.steps:
+                raise ValueError(
+                    f"futures must be (>= {n}, >= {self.steps}, 2), got {tuple(f.shape)}"
+                )
+            xy = f[:n, : self.steps]
+        reps = 2 if mode == "both" and futures is not None else 1
+        if reps == 2:
+            xy = np.concatenate([xy, cv])
+        pos, head0 = np.tile(pos, (reps, 1)), np.tile(head0, reps)
+        prev = np.concatenate([pos[:, None, :], xy[:, :-1]], axis=1)
+        step = xy - prev
+        moving = np.hypot(step[..., 0], step[..., 1]) > 0.05
+        heading = np.where(moving, np.arctan2(step[..., 1], step[..., 0]), head0[:, None])
+        # followers in the ego's lane: behind it, heading the same way
+        ego = table[0]
+        rel = svs[:, X : Y + 1] - ego[X : Y + 1]
+        fwd = rel[:, 0] * ego[COS] + rel[:, 1] * ego[SIN]
+        lat = -rel[:, 0] * ego[SIN] + rel[:, 1] * ego[COS]
+        same_way = svs[:, COS] * ego[COS] + svs[:, SIN] * ego[SIN] > np.cos(np.radians(30))
+        follower = (fwd < -LENGTH / 2) & (np.abs(lat) < WIDTH) & same_way
+        relevant = (svs[:, PRESENCE] > 0.5) & ~follower
+        return xy, heading, np.tile(relevant, reps)
+
+
+def parse_shield_spec(spec: str) -> tuple[str, ShieldConfig]:
+    """``shield:CKPT[,key=value...]`` -> (checkpoint path, config); keys are the
+    :class:`ShieldConfig` fields. :raises ValueError: for a bad key or value."""
+    body = spec.split(":", 1)[1] if ":" in spec else ""
+    path, *items = body.split(",")
+    if not path:
+        raise ValueError("policy 'shield:CKPT' needs a .pt checkpoint after 'shield:'")
+    kwargs: dict[str, object] = {}
+    types = {"horizon_s": float, "margin": float, "tau_lateral": float, "predictions": str}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in types:
+            raise ValueError(
+                f"shield option {item!r}: use key=value with key in {', '.join(types)}"
+            )
+        try:
+            kwargs[key] = types[key](value)
+        except ValueError:
+            raise ValueError(f"shield option {key} must be a number, got {value!r}") from None
+    return path, ShieldConfig(**kwargs)  # type: ignore[arg-type]
+
+
+class ShieldedPolicy:
+    """``ours_shield``: a checkpoint's policy with the :class:`PredictionShield` on top.
+
+    The agent decodes the SVs' futures at every decision (its trajectory decoder, run in
+    the same pass as the intentions and the maneuver); the shield vets the maneuver.
+    """
+
+    def __init__(self, inner, config: ShieldConfig = ShieldConfig()) -> None:
+        agent = inner.agent
+        if config.predictions != "cv" and not agent.use_intentions:
+            raise ValueError(
+                "this checkpoint has no predictor (PPO ablation): use the shield option "
+                "predictions=cv"
+            )
+        self.inner = inner
+        self.inner.decode_at_inference = config.predictions != "cv"
+        dt = float(agent.model.config.spectral.dt)
+        self.shield = PredictionShield(agent.scenario, config, dt=dt)
+        if self.shield.steps > agent.horizon:
+            raise ValueError(
+                f"shield horizon_s {config.horizon_s} s exceeds the predictor's horizon "
+                f"({agent.horizon} steps of {dt} s)"
+            )
+        self.name = f"{inner.name}_shield"
+
+    @property
+    def last_trajectories(self):
+        return self.inner.last_trajectories
+
+    def reset(self, seed: int | None = None) -> None:
+        self.inner.reset(seed)
+        self.shield.reset()
+
+    def act(self, table: np.ndarray) -> int:
+        from intent_decision.models.agent import fit_rows
+
+        proposal = self.inner.act(table)
+        tab = fit_rows(table, self.inner.agent.n_svs)
+        return self.shield.choose(tab, self.inner.last_trajectories, proposal)

@@ -1,0 +1,196 @@
+"""The lookahead reference, the prediction shield and resumable evaluations."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from intent_decision.evaluation.evaluate import evaluate
+from intent_decision.features.vehicle_table import empty_table
+from intent_decision.planning.lookahead import LookaheadConfig, LookaheadPolicy
+from intent_decision.planning.shield import (
+    PredictionShield,
+    ShieldConfig,
+    parse_shield_spec,
+    rectangle_gap,
+)
+from intent_decision.policies import FASTER, IDLE, SLOWER, PolicySpecError, load_policy
+from intent_decision.scenarios import make_env
+
+
+# ----------------------------------------------------------------------------- lookahead
+def test_lookahead_spec_parsing_and_errors():
+    cfg = LookaheadConfig.from_spec("lookahead:horizon=4,candidates=FASTER+SLOWER,svs=cv")
+    assert (cfg.horizon, cfg.candidates, cfg.svs) == (4, (FASTER, SLOWER), "cv")
+    assert LookaheadConfig.from_spec("lookahead_cv").svs == "cv"
+    assert LookaheadConfig.from_spec("lookahead") == LookaheadConfig()
+    for bad in (
+        "lookahead:horizon=0",
+        "lookahead:depth=3",
+        "lookahead:candidates=UP",
+        "lookahead:x",
+    ):
+        with pytest.raises(PolicySpecError):
+            load_policy(bad, "intersection_v0")
+    with pytest.raises(RuntimeError, match="reads the simulator"):
+        LookaheadPolicy("intersection_v0").act(empty_table(8))
+
+
+def test_lookahead_solves_an_episode_idle_crashes():
+    """Seed 10000 of intersection_v0: `idle` collides (results/reference), the lookahead
+    waits for its gap and reaches the exit."""
+    idle = evaluate("intersection_v0", "idle", episodes=1, seed=10000, progress=False)
+    assert idle["episodes"][0]["outcome"] == "collision"
+    la = evaluate("intersection_v0", "lookahead", episodes=1, seed=10000, progress=False)
+    assert la["episodes"][0]["outcome"] == "success"
+    assert la["method"] == "lookahead"
+
+
+# ----------------------------------------------------------------------------- geometry
+def test_rectangle_gap():
+    d = np.array([[7.0, 0.0], [0.0, 3.0], [4.0, 0.0], [2.9, 2.9]])
+    same = np.zeros(4)
+    gap = rectangle_gap(d, same, same)
+    assert gap[:3] == pytest.approx([2.0, 1.0, -1.0])  # ahead, beside, overlapping
+    assert gap[3] > 0  # diagonal: apart
+    # crossing at right angles: the SV's length lies across the ego
+    cross = rectangle_gap(np.array([[0.0, 3.0]]), np.zeros(1), np.full(1, np.pi / 2))
+    assert cross[0] == pytest.approx(3.0 - 1.0 - 2.5)
+    # turned -45 deg off the ego's corner: apart along its own axis, though its extent
+    # along both of the ego's axes overlaps the ego's (a bounding-box test would say hit)
+    d = np.array([[3.2, 3.2]])
+    diag = rectangle_gap(d, np.zeros(1), np.full(1, -np.pi / 4))
+    assert diag[0] == pytest.approx(3.2 * np.sqrt(2) - (1.0 + 3.5 * np.sqrt(0.5)))
+
+
+# ----------------------------------------------------------------------------- shield
+@pytest.mark.parametrize("scenario", ["intersection_v0", "roundabout", "straight_road"])
+def test_ego_rollout_follows_the_simulated_ego(scenario):
+    """FASTER held for 2 s: the kinematic rollout stays within 1 m of the simulator's ego."""
+    shield = PredictionShield(scenario)
+    env = make_env(scenario)
+    errors = []
+    for seed in (900000, 900001):
+        table, _ = env.reset(seed=seed)
+        shield.reset()
+        predicted, actual = [], []
+        for _ in range(25):
+            predicted.append(shield.ego_rollout(table, [FASTER])[0][0])
+            shield.choose(table, None, FASTER)  # track what the ego is told
+            table, _, term, trunc, _ = env.step(FASTER)
+            actual.append(table[0, 2:4].astype(float))
+            if term or trunc:
+                break
+        actual = np.array(actual)
+        for k, p in enumerate(predicted):
+            n = min(len(actual) - k, len(p))
+            errors.append(np.linalg.norm(p[:n] - actual[k : k + n], axis=1).max())
+    env.close()
+    assert np.median(errors) < 1.0, errors
+
+
+def _road_table(svs: list[tuple[float, float, float]]) -> np.ndarray:
+    """Straight road: ego on lane 1 (y = 4 m) at x = 100 m, 25 m/s; SVs (x, y, speed)."""
+    table = empty_table(8)
+    rows = [(100.0, 4.0, 25.0), *svs]
+    for i, (x, y, v) in enumerate(rows):
+        table[i, :8] = (1.0, i, x, y, v, 0.0, 0.0, 1.0)
+    return table
+
+
+def test_shield_keeps_a_safe_proposal_and_vetoes_a_collision():
+    free = PredictionShield("straight_road")
+    assert free.choose(_road_table([]), None, FASTER) == FASTER
+    assert free.stats.vetoes == 0
+    blocked = PredictionShield("straight_road", ShieldConfig(predictions="cv"))
+    table = _road_table([(125.0, 4.0, 5.0)])  # a slow SV 25 m ahead in the ego's lane
+    action = blocked.choose(table, None, FASTER)
+    assert action != FASTER and blocked.stats.vetoes == 1
+    first = blocked.stats.last["first_collision_step"]
+    assert first["FASTER"] < blocked.steps and first[blocked.stats.last["action"]] == blocked.steps
+
+
+def test_shield_uses_the_decoded_futures():
+    """The same table: an SV whose decoded future stops in front of the ego is a threat
+    only with the decoded futures (its constant-velocity future drives away)."""
+    table = _road_table([(130.0, 4.0, 25.0)])
+    futures = np.zeros((8, 16, 2))
+    futures[0] = (130.0, 4.0)  # the decoder says: it stops where it is
+    decoded = PredictionShield("straight_road", ShieldConfig(predictions="decoded"))
+    cv = PredictionShield("straight_road", ShieldConfig(predictions="cv"))
+    assert cv.choose(table, futures, FASTER) == FASTER
+    assert decoded.choose(table, futures, FASTER) != FASTER
+
+
+def test_shield_restores_the_speed_the_policy_asked_for():
+    shield = PredictionShield("straight_road", ShieldConfig(predictions="cv"))
+    # a slower SV 35 m ahead, both neighbouring lanes taken beside the ego: only SLOWER
+    blocked = _road_table([(135.0, 4.0, 10.0), (100.0, 0.0, 25.0), (100.0, 8.0, 25.0)])
+    assert shield.choose(blocked, None, IDLE) == SLOWER  # vetoed
+    assert shield._actual < shield._intended
+    speed = 25.0
+    for _ in range(4):  # the lane ahead is clear again, the policy still says IDLE
+        table = _road_table([])
+        table[0, 4] = speed
+        shield.choose(table, None, IDLE)
+        speed = float(shield.target_speeds[shield._actual])  # the ego reaches its target
+    assert shield.stats.restorations >= 1
+    assert shield._actual == shield._intended and speed == 25.0
+
+
+def test_shield_spec_and_config_errors():
+    path, cfg = parse_shield_spec("shield:ckpt.pt,horizon_s=3.0,predictions=cv")
+    assert path == "ckpt.pt" and cfg == ShieldConfig(horizon_s=3.0, predictions="cv")
+    for bad in ("shield:", "shield:x.pt,depth=1", "shield:x.pt,margin=wide"):
+        with pytest.raises((ValueError, PolicySpecError)):
+            load_policy(bad, "straight_road")
+    with pytest.raises(ValueError, match="predictions"):
+        ShieldConfig(predictions="oracle")
+    with pytest.raises(ValueError, match="horizon"):
+        load_policy("shield:checkpoints/straight_road/ours_seed1.pt,horizon_s=9", "straight_road")
+
+
+def test_shielded_checkpoint_evaluates_and_vetoes():
+    spec = "shield:checkpoints/intersection_v0/ours_seed1.pt"
+    pol = load_policy(spec, "intersection_v0")
+    rep = evaluate("intersection_v0", pol, episodes=2, seed=900000, progress=False)
+    assert rep["method"] == "ours_shield"
+    assert pol.shield.stats.decisions == sum(e["steps"] for e in rep["episodes"])
+    assert pol.shield.stats.vetoes > 0
+
+
+# ----------------------------------------------------------------------------- resume
+class _Interrupting:
+    """idle, interrupted (KeyboardInterrupt) at the start of its ``stop``-th episode."""
+
+    name = "idle"
+
+    def __init__(self, stop: int) -> None:
+        self.stop, self.episodes = stop, 0
+
+    def reset(self, seed=None) -> None:
+        self.episodes += 1
+        if self.episodes == self.stop:
+            raise KeyboardInterrupt
+
+    def act(self, table) -> int:
+        return IDLE
+
+
+def test_interrupted_evaluation_resumes_where_it_stopped(tmp_path):
+    out = tmp_path / "idle.json"
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(
+            "intersection_v0", _Interrupting(3), episodes=4, seed=10000, progress=False, out=out
+        )
+    partial = tmp_path / "idle.json.partial.jsonl"
+    assert len(partial.read_text().splitlines()) == 1 + 2  # header + 2 finished episodes
+    resumed = _Interrupting(99)
+    rep = evaluate("intersection_v0", resumed, episodes=4, seed=10000, progress=False, out=out)
+    assert resumed.episodes == 2  # only the two unfinished episodes ran
+    assert not partial.exists()
+    whole = evaluate("intersection_v0", "idle", episodes=4, seed=10000, progress=False)
+    assert rep["episodes"] == whole["episodes"] and rep["summary"] == whole["summary"]
+    assert json.loads(out.read_text())["episodes"] == whole["episodes"]
