@@ -295,3 +295,39 @@ def test_bridge_deadline_falls_back_to_idle():
         node.destroy_node()
     finally:
         rclpy.try_shutdown()
+
+
+def test_shielded_planner_over_ros_matches_evaluate(tmp_path):
+    """planner_node with shield:=true drives the same episodes as ``evaluate`` with the
+    policy spec shield:CKPT (its own SV histories, decoded futures and tracking)."""
+    from intent_decision.evaluation.evaluate import evaluate
+
+    scenario, ckpt, overrides = (
+        "intersection_v0",
+        "checkpoints/intersection_v0/ours_seed1.pt",
+        {"duration": 6.0},
+    )
+    config = tmp_path / "stack.yaml"
+    config.write_text(
+        "planner:\n  ros__parameters:\n    shield: true\n    intention_timeout_s: 5.0\n"
+        "sim_bridge:\n  ros__parameters:\n    mode: lockstep\n"
+    )
+    out = run_stack(
+        config_path=str(config),
+        scenario=scenario,
+        checkpoint=ckpt,
+        episodes=2,
+        seed=0,
+        bag=str(tmp_path / "bag"),
+        processes=True,
+        domain_id=62,
+        bridge_overrides=overrides,
+        quiet=True,
+        timeout_s=150,
+    )
+    rep = evaluate(scenario, f"shield:{ckpt}", episodes=2, seed=0, progress=False, **overrides)
+    got = [(r["seed"], r["outcome"], r["steps"], r["return"]) for r in out["results"]]
+    want = [(r["seed"], r["outcome"], r["steps"], r["return"]) for r in rep["episodes"]]
+    assert got == want
+    plain = evaluate(scenario, ckpt, episodes=2, seed=0, progress=False, **overrides)
+    assert [r["return"] for r in plain["episodes"]] != [r[3] for r in want]  # it vetoed
