@@ -16,7 +16,6 @@ from functools import lru_cache
 from typing import Any
 
 import numpy as np
-from highway_env.road.lane import StraightLane
 
 from intent_decision.scenarios import get_scenario
 
@@ -144,6 +143,8 @@ class EgoRoute:
         return lanes
 
     def _build(self, lane_index: tuple) -> Path:
+        from highway_env.road.lane import StraightLane
+
         net = self.network
         s_all, xy_all, h_all = [], [], []
         offset, start, end = 0.0, 0.0, None

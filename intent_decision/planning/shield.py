@@ -44,21 +44,42 @@ from intent_decision.scenarios import get_scenario
 LANE_LEFT, LANE_RIGHT = 0, 2
 TAU_ACC = 0.6  # [s] highway-env ControlledVehicle speed lag
 LENGTH, WIDTH = 5.0, 2.0  # [m] highway-env vehicle size
+STOPPED = 0.5  # [m/s] below this the ego counts as standing still
 PREDICTIONS: tuple[str, ...] = ("decoded", "cv", "both")
 """Where the SVs' futures come from: our predictor's decoder, constant velocity, or both
 (a maneuver must clear each SV on both futures)."""
+
+
+PROGRESS_BY_SCENARIO: dict[str, bool] = {
+    "straight_road": False,
+    "intersection_v0": True,
+    "intersection_v1": True,
+    "roundabout": True,
+}
+"""``progress`` where the config leaves it None, chosen on validation episodes (seeds
+900000..900049, shipped seed-1 checkpoints): on the straight road the policy's own speeds
+were safe (30 of 30) and ``progress`` collided in 3 of 30 lane changes; elsewhere it turned
+the learned policies' waiting into crossing (intersection_v0 76 -> 82 % success)."""
 
 
 @dataclass(frozen=True)
 class ShieldConfig:
     """Parameters of :class:`PredictionShield` (checkpoint-independent; YAML ``shield:``)."""
 
-    horizon_s: float = 2.0
+    horizon_s: float = 3.2
     """Rollout length [s] (at most the predictor's horizon H * dt)."""
     margin: float = 0.5
     """Extra clearance between the two rectangles that still counts as a collision [m]."""
     tau_lateral: float = 0.8
     """Time constant of the ego's lateral offset decay onto the target lane [s]."""
+    max_wait_s: float = 0.0
+    """Standing still longer than this [s], the ego moves off (FASTER) as soon as that
+    rollout is collision-free, whatever the policy proposes (a policy that rarely saw the
+    ego stand may keep asking to stay); ``inf``: never."""
+    progress: bool | None = None
+    """Where the policy asks for less than the top target speed, send FASTER whenever its
+    rollout is collision-free (the shield then also chooses the speed: the policy's lane
+    choices stand, its hesitation does not). None: :data:`PROGRESS_BY_SCENARIO`."""
     predictions: str = "both"
     """SV futures: ``decoded`` (the trajectory decoder), ``cv`` (constant velocity) or
     ``both`` (a maneuver must clear each SV on both)."""
@@ -70,6 +91,8 @@ class ShieldConfig:
             raise ValueError(f"shield margin must be >= 0 m, got {self.margin}")
         if not self.tau_lateral > 0:
             raise ValueError(f"shield tau_lateral must be > 0 s, got {self.tau_lateral}")
+        if not self.max_wait_s >= 0:
+            raise ValueError(f"shield max_wait_s must be >= 0 s, got {self.max_wait_s}")
         if self.predictions not in PREDICTIONS:
             raise ValueError(
                 f"shield predictions must be one of {', '.join(PREDICTIONS)}, "
@@ -88,6 +111,8 @@ class ShieldStats:
     """Proposals re-read towards the target speed the policy asked for (after a veto)."""
     all_unsafe: int = 0
     """Decisions where every candidate's rollout collided."""
+    move_offs: int = 0
+    """Stops ended by ``max_wait_s`` (FASTER sent where the policy asked otherwise)."""
     last: dict = field(default_factory=dict)
     """The last decision: proposal, command, action, first colliding step per candidate."""
 
@@ -131,6 +156,11 @@ class PredictionShield:
         self.frame_dt = self.dt / self.frames  # [s]
         self.steps = max(1, round(config.horizon_s / self.dt))
         self.candidates = (FASTER, IDLE, SLOWER, LANE_LEFT, LANE_RIGHT)
+        self.progress = (
+            PROGRESS_BY_SCENARIO.get(scenario, False)
+            if config.progress is None
+            else config.progress
+        )
         self.stats = ShieldStats()
         self.reset()
 
@@ -141,6 +171,7 @@ class PredictionShield:
         self._intended: int | None = None  # target speed index the policy asked for
         self._segment: tuple | None = None  # (from, to) of the tracked lane
         self._lane_id = 0
+        self._stopped_s = 0.0  # how long the ego has stood still [s]
 
     def _track(self, pos: np.ndarray, heading: float, v: float) -> tuple:
         """The lane the ego drives to, ``(from, to, id)``; starts the tracking at the first
@@ -215,6 +246,18 @@ class PredictionShield:
             self.stats.all_unsafe += 1
             pick = max(range(len(order)), key=lambda i: (first[i], clearance[i], -i))
         action = order[pick]
+        self._stopped_s = self._stopped_s + self.dt if v < STOPPED else 0.0
+        go = order.index(FASTER)
+        top = self.target_speeds.size - 1
+        slow = self.progress and self._apply_speed(self._actual, action, v) < top
+        if (
+            (slow or self._stopped_s > self.config.max_wait_s)
+            and action != FASTER
+            and first[go] >= self.steps
+        ):
+            self.stats.move_offs += 1
+            action, pick = FASTER, go
+            self._intended = max(self._intended, targets[go])
         self._actual = self._apply_speed(self._actual, action, v)
         self._lane_id = int(lanes[pick][2])
         self.stats.decisions += 1
@@ -336,6 +379,12 @@ class PredictionShield:
         return xy, heading, np.tile(relevant, reps)
 
 
+def _boolean(value: str) -> bool:
+    if value.lower() not in ("true", "false", "1", "0"):
+        raise ValueError(f"expected true or false, got {value!r}")
+    return value.lower() in ("true", "1")
+
+
 def parse_shield_spec(spec: str) -> tuple[str, ShieldConfig]:
     """``shield:CKPT[,key=value...]`` -> (checkpoint path, config); keys are the
     :class:`ShieldConfig` fields. :raises ValueError: for a bad key or value."""
@@ -344,7 +393,14 @@ def parse_shield_spec(spec: str) -> tuple[str, ShieldConfig]:
     if not path:
         raise ValueError("policy 'shield:CKPT' needs a .pt checkpoint after 'shield:'")
     kwargs: dict[str, object] = {}
-    types = {"horizon_s": float, "margin": float, "tau_lateral": float, "predictions": str}
+    types = {
+        "horizon_s": float,
+        "margin": float,
+        "tau_lateral": float,
+        "max_wait_s": float,
+        "progress": _boolean,
+        "predictions": str,
+    }
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or key not in types:
@@ -354,7 +410,7 @@ def parse_shield_spec(spec: str) -> tuple[str, ShieldConfig]:
         try:
             kwargs[key] = types[key](value)
         except ValueError:
-            raise ValueError(f"shield option {key} must be a number, got {value!r}") from None
+            raise ValueError(f"shield option {key}: bad value {value!r}") from None
     return path, ShieldConfig(**kwargs)  # type: ignore[arg-type]
 
 
