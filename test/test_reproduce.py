@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 
 import pytest
 
@@ -66,7 +67,7 @@ def test_plan_is_what_the_repository_ships():
     plan = rp.load_plan()
     root = rp.default_paper_table().parents[1] / "checkpoints"
     for scenario, budget in plan.timesteps.items():
-        found = rp.find_checkpoints(root, scenario)
+        found = rp.find_checkpoints(root, scenario, rp.TRAINED)
         assert {m: sorted(s for s, _ in runs) for m, runs in found.items()} == plan.seeds
         for runs in found.values():
             for _, path in runs:
@@ -243,3 +244,33 @@ def test_reproduce_reuses_evaluations_of_unchanged_checkpoints(checkpoints, tmp_
     )
     rp.evaluate_checkpoints(checkpoints, [SCENARIO], 4, 10000, out, progress=False)
     assert [p.rsplit("/", 1)[-1] for p in calls] == ["sb3_dqn_seed1.zip"]
+
+
+def test_paired_differences_and_reference_rows(tmp_path):
+    """ours - ppo_ablation paired over (seed, episode): discordant counts and McNemar p."""
+    folder = tmp_path / "eval" / "intersection_v0"
+    folder.mkdir(parents=True)
+
+    def report(successes):
+        return {"episodes": [{"seed": 10000 + i, "success": s} for i, s in enumerate(successes)]}
+
+    # seed 1: ours solves episodes 0-5, the ablation 0-1 and 6; seed 2: both all but one
+    (folder / "ours_seed1.json").write_text(json.dumps(report([True] * 6 + [False] * 4)))
+    (folder / "ppo_ablation_seed1.json").write_text(
+        json.dumps(report([True, True, False, False, False, False, True, False, False, False]))
+    )
+    (folder / "ours_seed2.json").write_text(json.dumps(report([True] * 9 + [False])))
+    (folder / "ppo_ablation_seed2.json").write_text(json.dumps(report([True] * 9 + [False])))
+    (d,) = rp.paired_differences(tmp_path, ["intersection_v0"], [("ours", "ppo_ablation")])
+    assert (d["episodes"], d["only_a"], d["only_b"]) == (20, 4, 1)
+    assert d["diff"] == pytest.approx(15.0)
+    assert d["p"] == pytest.approx(0.375)  # 2 * P(X <= 1), X ~ Bin(5, 1/2)
+    ref = tmp_path / "reference"
+    ref.mkdir()
+    summary = {"success_rate": 0.9, "efficiency": 0.8, "safety": 0.95, "episodes": 100}
+    (ref / "intersection_v0_lookahead.json").write_text(json.dumps({"summary": summary}))
+    (row,) = rp.reference_rows(tmp_path, ["intersection_v0"])
+    assert row["policy"] == "lookahead" and row["success_rate"] == 0.9
+    text = "\n".join(rp._extra_sections(tmp_path, ["intersection_v0"]))
+    assert "| ours - ppo_ablation | intersection_v0 | 20 | +15.0 | 4 | 1 | 0.375 |" in text
+    assert "| lookahead | intersection_v0 | 100 | 90.0 | 80.0 | 95.0 |" in text

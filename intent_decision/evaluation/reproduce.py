@@ -48,7 +48,16 @@ from typing import Any
 from scipy import stats
 
 #: Table II methods, in the order of the output table.
-METHODS: tuple[str, ...] = ("sb3_a2c", "sb3_dqn", "sb3_ppo", "ppo_ablation", "ours")
+METHODS: tuple[str, ...] = ("sb3_a2c", "sb3_dqn", "sb3_ppo", "ppo_ablation", "ours", "ours_shield")
+#: Methods evaluated from another method's checkpoints, not trained: method ->
+#: (base method, policy-spec prefix). ``ours_shield`` is ours with the prediction shield.
+DERIVED: dict[str, tuple[str, str]] = {"ours_shield": ("ours", "shield:")}
+#: Methods that are trained (the plan's).
+TRAINED: tuple[str, ...] = tuple(m for m in METHODS if m not in DERIVED)
+#: Paired comparisons of the table (over the same evaluation episodes): (a, b) -> a - b.
+PAIRS: tuple[tuple[str, str], ...] = (("ours", "ppo_ablation"), ("ours_shield", "ours"))
+#: Reference policies shown beside the learned rows (``results/reference/``).
+REFERENCES: tuple[str, ...] = ("idle", "gap", "lookahead", "lookahead_cv")
 SB3_METHODS: tuple[str, ...] = ("sb3_dqn", "sb3_a2c", "sb3_ppo")
 #: Checkpoint suffix per method.
 SUFFIX: dict[str, str] = {m: (".zip" if m in SB3_METHODS else ".pt") for m in METHODS}
@@ -59,6 +68,7 @@ PAPER_ROW: dict[str, str] = {
     "sb3_ppo": "PPO",
     "ppo_ablation": "PPO",
     "ours": "Ours",
+    "ours_shield": "Ours",
 }
 METRICS: tuple[str, ...] = ("success", "efficiency", "safety")
 _SUMMARY_KEY = {"success": "success_rate", "efficiency": "efficiency", "safety": "safety"}
@@ -238,6 +248,12 @@ def find_checkpoints(
             continue
         seed = int(m["seed"]) if m["seed"] is not None else None
         found.setdefault(m["method"], []).append((seed, path))
+    for method, (base, _) in DERIVED.items():
+        found.pop(method, None)
+        if method in methods:
+            base_found = find_checkpoints(checkpoints_dir, scenario, (base,)).get(base)
+            if base_found:
+                found[method] = list(base_found)
     for runs in found.values():
         runs.sort(key=lambda r: -1 if r[0] is None else r[0])
     return found
@@ -332,16 +348,26 @@ def evaluate_checkpoints(
         )
     reports: dict[tuple[str, str], list[dict[str, Any]]] = {}
     results: dict[int, dict[str, Any]] = {}
-    for i, (scenario, _method, _, path) in enumerate(jobs):
-        cached = _cached_report(out_dir / "eval" / scenario / f"{path.stem}.json", path)
-        if cached is not None and cached.get("seeds") == {"first": int(seed), "count": episodes}:
+    for i, (scenario, method, train_seed, path) in enumerate(jobs):
+        report_path = out_dir / "eval" / scenario / report_name(method, train_seed)
+        cached = _cached_report(report_path, path)
+        if (
+            cached is not None
+            and cached.get("seeds") == {"first": int(seed), "count": episodes}
+            and cached.get("policy") == policy_spec(method, path)
+        ):
             results[i] = cached
     todo = [(i, job) for i, job in enumerate(jobs) if i not in results]
     bar = tqdm(total=len(todo), desc="evaluate", unit="ckpt", disable=not progress)
+
+    def out_of(i: int) -> str:
+        scenario, method, train_seed, _ = jobs[i]
+        return str(out_dir / "eval" / scenario / report_name(method, train_seed))
+
     if jobs_n <= 1:
         for i, (scenario, method, _, path) in todo:
             bar.set_postfix_str(f"{scenario}/{path.name}")
-            results[i] = _evaluate_one(scenario, method, str(path), episodes, seed)
+            results[i] = _evaluate_one(scenario, method, str(path), episodes, seed, out_of(i))
             bar.update()
     else:
         import multiprocessing
@@ -350,7 +376,7 @@ def evaluate_checkpoints(
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=jobs_n, mp_context=ctx) as pool:
             futures = {
-                pool.submit(_evaluate_one, sc, m, str(p), episodes, seed): i
+                pool.submit(_evaluate_one, sc, m, str(p), episodes, seed, out_of(i)): i
                 for i, (sc, m, _, p) in todo
             }
             for fut in as_completed(futures):
@@ -359,7 +385,7 @@ def evaluate_checkpoints(
     bar.close()
     for i, (scenario, method, train_seed, path) in enumerate(jobs):
         report = results[i]
-        write_report(report, out_dir / "eval" / scenario / f"{path.stem}.json")
+        write_report(report, out_dir / "eval" / scenario / report_name(method, train_seed))
         report["train_seed"] = train_seed
         report["train_timesteps"] = train_budget(path)
         reports.setdefault((scenario, method), []).append(report)
@@ -372,17 +398,34 @@ def evaluate_checkpoints(
 
 
 def _evaluate_one(
-    scenario: str, method: str, path: str, episodes: int, seed: int
+    scenario: str, method: str, path: str, episodes: int, seed: int, out: str
 ) -> dict[str, Any]:
-    """One checkpoint's evaluation report (top level: runs in worker processes)."""
+    """One checkpoint's evaluation report, written to ``out`` as soon as it is done (an
+    interrupted evaluation continues after its last finished episode; top level: runs in
+    worker processes)."""
     import torch
 
-    from intent_decision.evaluation.evaluate import evaluate
+    from intent_decision.evaluation.evaluate import evaluate, write_report
 
     torch.set_num_threads(1)
-    report = evaluate(scenario, path, episodes=episodes, seed=seed, progress=False, method=method)
+    spec = policy_spec(method, Path(path))
+    report = evaluate(
+        scenario, spec, episodes=episodes, seed=seed, progress=False, method=method, out=out
+    )
     report["checkpoint_sha256"] = file_sha256(Path(path))
+    write_report(report, out)
     return report
+
+
+def policy_spec(method: str, path: Path) -> str:
+    """The ``evaluate`` policy spec of ``method``'s checkpoint ``path``."""
+    prefix = DERIVED[method][1] if method in DERIVED else ""
+    return f"{prefix}{path}"
+
+
+def report_name(method: str, train_seed: int | None) -> str:
+    """``<method>_seed<K>.json`` (``<method>.json`` without a seed)."""
+    return f"{method}_seed{train_seed}.json" if train_seed is not None else f"{method}.json"
 
 
 def file_sha256(path: Path) -> str:
@@ -446,6 +489,7 @@ def render_markdown(
     paper: dict[tuple[str, str], dict[str, float]],
     mode: str,
     wall_s: float | None = None,
+    out_dir: Path | None = None,
 ) -> str:
     """``table2.md``: per scenario, ours next to the paper's Table II."""
     lines = [
@@ -484,9 +528,107 @@ def render_markdown(
                 + " |"
             )
         lines.append("")
+    if out_dir is not None:
+        lines += _extra_sections(out_dir, list(dict.fromkeys(r["scenario"] for r in rows)))
     if wall_s is not None:
         lines += [f"Wall time: {wall_s:.0f} s.", ""]
     return "\n".join(lines)
+
+
+def paired_differences(
+    out_dir: Path, scenarios: Sequence[str], pairs: Sequence[tuple[str, str]] = PAIRS
+) -> list[dict[str, Any]]:
+    """Success of method a minus method b, paired over the same evaluation episodes of the
+    same training seeds (``<out>/eval/<scenario>/<method>_seed<K>.json``), with the exact
+    McNemar test on the discordant episodes (two-sided p)."""
+    from scipy.stats import binomtest
+
+    rows = []
+    for a, b in pairs:
+        for scenario in scenarios:
+            folder = Path(out_dir) / "eval" / scenario
+            pairs_ab = []
+            for path_a in sorted(folder.glob(f"{a}_seed*.json")):
+                path_b = folder / path_a.name.replace(f"{a}_seed", f"{b}_seed", 1)
+                if not path_b.is_file():
+                    continue
+                ea = {e["seed"]: e["success"] for e in json.loads(path_a.read_text())["episodes"]}
+                eb = {e["seed"]: e["success"] for e in json.loads(path_b.read_text())["episodes"]}
+                pairs_ab += [(ea[k], eb[k]) for k in sorted(ea.keys() & eb.keys())]
+            if not pairs_ab:
+                continue
+            only_a = sum(1 for x, y in pairs_ab if x and not y)
+            only_b = sum(1 for x, y in pairs_ab if y and not x)
+            n = len(pairs_ab)
+            p_value = binomtest(only_a, only_a + only_b, 0.5).pvalue if only_a + only_b else 1.0
+            rows.append(
+                {
+                    "a": a,
+                    "b": b,
+                    "scenario": scenario,
+                    "episodes": n,
+                    "diff": 100.0 * (only_a - only_b) / n,
+                    "only_a": only_a,
+                    "only_b": only_b,
+                    "p": float(p_value),
+                }
+            )
+    return rows
+
+
+def reference_rows(out_dir: Path, scenarios: Sequence[str]) -> list[dict[str, Any]]:
+    """Summaries of the reference policies evaluated on the same seeds
+    (``<out>/reference/<scenario>_<policy>.json``, ``scripts/evaluate_references.sh``)."""
+    rows = []
+    for ref in REFERENCES:
+        for scenario in scenarios:
+            path = Path(out_dir) / "reference" / f"{scenario}_{ref}.json"
+            if path.is_file():
+                report = json.loads(path.read_text())
+                rows.append({"policy": ref, "scenario": scenario, **report["summary"]})
+    return rows
+
+
+def _extra_sections(out_dir: Path, scenarios: Sequence[str]) -> list[str]:
+    lines: list[str] = []
+    diffs = paired_differences(out_dir, scenarios)
+    if diffs:
+        lines += [
+            "## Paired differences in success (same episodes, same training seeds)",
+            "",
+            "a - b in percentage points over every (training seed, evaluation episode) "
+            "pair; episodes only a / only b solved; p: exact McNemar test (two-sided).",
+            "",
+            "| a - b | scenario | pairs | diff. (pp) | only a | only b | p |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        lines += [
+            f"| {d['a']} - {d['b']} | {d['scenario']} | {d['episodes']} | {d['diff']:+.1f} "
+            f"| {d['only_a']} | {d['only_b']} | {d['p']:.3g} |"
+            for d in diffs
+        ]
+        lines.append("")
+    refs = reference_rows(out_dir, scenarios)
+    if refs:
+        lines += [
+            "## Reference policies (same evaluation seeds)",
+            "",
+            "`lookahead` / `lookahead_cv` read the simulator (privileged; see "
+            "intent_decision/planning/lookahead.py): the ceiling the learned rows are read "
+            "against, not a method.",
+            "",
+            "| policy | scenario | episodes | succ. | eff. | safety |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in refs:
+            eff = r.get("efficiency")
+            lines.append(
+                f"| {r['policy']} | {r['scenario']} | {r['episodes']} | "
+                f"{100 * r['success_rate']:.1f} | "
+                f"{'-' if eff is None else f'{100 * eff:.1f}'} | {100 * r['safety']:.1f} |"
+            )
+        lines.append("")
+    return lines
 
 
 def overview_table(
@@ -542,7 +684,8 @@ def plot_curves(
     written = []
     for scenario in scenarios:
         runs: dict[str, list[Path]] = {}
-        for method, found in find_checkpoints(checkpoints_dir, scenario, methods).items():
+        trained = [m for m in methods if m in TRAINED]
+        for method, found in find_checkpoints(checkpoints_dir, scenario, trained).items():
             csvs = [p.with_suffix(".metrics.csv") for _, p in found]
             csvs = [c for c in csvs if c.is_file()]
             if csvs:
@@ -594,7 +737,11 @@ def reproduce(
     table_md = out_dir / "table2.md"
     table_md.write_text(
         render_markdown(
-            rows, load_paper_table(paper_table), "quick" if quick else "full", wall_s=wall
+            rows,
+            load_paper_table(paper_table),
+            "quick" if quick else "full",
+            wall_s=wall,
+            out_dir=out_dir,
         )
     )
     return {
