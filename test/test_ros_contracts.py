@@ -83,3 +83,45 @@ def test_bad_maneuver_and_backwards_stamp():
     with pytest.raises(c.ContractError) as err:
         mono.check(4)
     assert err.value.reason == "stamp_backwards"
+
+
+def test_every_drop_reason_is_documented():
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "msg_docs" / "diagnostics.md").read_text()
+    for reason in c.DROP_REASONS:
+        assert f"`{reason}`" in doc, reason
+    assert "`shield_vetoes`" in doc and "`superseded`" in doc and "`svs_beyond_capacity`" in doc
+
+
+def test_keep_nearest_svs_beyond_capacity():
+    t = _table(n=12, present=13)
+    t[:, 2] = [0.0, 90, 5, 80, 10, 70, 15, 60, 20, 50, 25, 40, 30]  # x; y random
+    t[:, 3] = 0.0
+    msg = c.states_to_table(c.table_to_states(t, 10, 0, 0))
+    assert msg.beyond(8) == 4 and msg.beyond(12) == 0
+    kept = msg.kept(8)
+    assert kept.shape == (9, 8)
+    np.testing.assert_array_equal(kept[0], msg.table[0])
+    assert sorted(kept[1:, 2].tolist()) == [5, 10, 15, 20, 25, 30, 40, 50]
+    assert kept[1:, 2].tolist() == [5, 10, 15, 20, 50, 25, 40, 30]  # message order kept
+    assert msg.padded(8).shape == (9, 8)
+    np.testing.assert_array_equal(msg.kept(12), msg.table)  # within capacity: unchanged
+
+
+def test_sequence_gaps_per_publisher():
+    from intent_decision.ros.common import SequenceGaps
+
+    g = SequenceGaps()
+    assert [g.see(s) for s in (1, 2, 3, 5, 6, 9)] == [0, 0, 0, 1, 0, 2]
+    assert (g.missing, g.before_first) == (3, 0)
+    g = SequenceGaps()  # two publishers interleaved, one restarted at 1, one first seen at 4
+    for s in (1, 1, 2, 2, 3, 4, 3, 1, 2, 4, 5):
+        g.see({"publication_sequence_number": s})
+    assert (g.missing, g.before_first) == (0, 0)
+    g.see({"publication_sequence_number": 8})
+    assert g.missing == 2
+    g = SequenceGaps()
+    g.see(4)
+    assert (g.missing, g.before_first) == (0, 3)
+    assert g.see({"publication_sequence_number": None}) == 0  # RMW without numbers

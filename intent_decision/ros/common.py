@@ -1,4 +1,6 @@
-"""Pieces shared by the four nodes: drop counting + /diagnostics, parameters, main()."""
+"""Pieces shared by the nodes: drop counting + /diagnostics, publisher sequence gaps,
+parameters (the shipped config/<node>.yaml as defaults, ``autostart``), the prediction
+shield stage of planner_node and decision_node, main()."""
 
 from __future__ import annotations
 
@@ -22,12 +24,18 @@ from intent_decision.ros import contracts
 
 
 class DropCounter:
-    """Counts dropped messages per reason, logs them throttled, publishes /diagnostics."""
+    """Counts dropped messages per reason, logs them throttled, publishes /diagnostics.
 
-    def __init__(self, node: Node, period_s: float = 1.0) -> None:
+    Every reason of :data:`contracts.DROP_REASONS` and every key of ``extra`` (the node's
+    own counters) is in the first report already, at 0.
+    """
+
+    def __init__(
+        self, node: Node, period_s: float = 1.0, extra: dict[str, object] | None = None
+    ) -> None:
         self.node = node
-        self.counts: Counter[str] = Counter()
-        self.extra: dict[str, object] = {}
+        self.counts: Counter[str] = Counter({reason: 0 for reason in contracts.DROP_REASONS})
+        self.extra: dict[str, object] = dict(extra or {})
         self._pub = node.create_publisher(
             contracts.DiagnosticArray, contracts.TOPIC_DIAGNOSTICS, contracts.QOS_DIAGNOSTICS
         )
@@ -49,11 +57,59 @@ class DropCounter:
         self.publish()
 
     def publish(self) -> None:
+        if self._pub.get_subscription_count() == 0:
+            # nobody would get it; publishing before a subscriber (a recorder) is matched
+            # would only show as a hole in this publisher's sequence numbers there
+            return
         stamp = self.node.get_clock().now().nanoseconds
         self._pub.publish(
             contracts.diagnostics_msg(self.node.get_name(), stamp, dict(self.counts), self.extra)
         )
         self._dirty = False
+
+
+class SequenceGaps:
+    """Messages a subscription never got, from the publishers' sequence numbers.
+
+    DDS numbers the samples of each publisher 1, 2, 3, ... (rclpy's ``MessageInfo``
+    ``publication_sequence_number``). A hole between two numbers taken from one
+    subscription is a message that was lost or overwritten in a queue before it was
+    taken. Several publishers on a topic are followed as separate runs of numbers (a
+    restarted publisher starts a new run at 1). ``missing`` counts the holes;
+    ``before_first`` counts what a publisher had sent before this subscription first
+    heard of it (a run first seen at number n > 1).
+    """
+
+    MAX_RUNS = 64
+
+    def __init__(self) -> None:
+        self.runs: list[int] = []
+        self.missing = 0
+        self.before_first = 0
+
+    def see(self, info) -> int:
+        """Account for one taken message (its ``MessageInfo`` dict or the number itself);
+        returns how many messages were missing right before it."""
+        seq = info.get("publication_sequence_number") if isinstance(info, dict) else info
+        if seq is None or seq <= 0 or seq >= 2**63:  # the RMW does not number samples
+            return 0
+        runs = self.runs
+        for i, last in enumerate(runs):
+            if last == seq - 1:
+                runs[i] = seq
+                return 0
+        older = [i for i, last in enumerate(runs) if last < seq - 1]
+        if seq > 1 and older:
+            i = max(older, key=runs.__getitem__)
+            gap = seq - 1 - runs[i]
+            runs[i] = seq
+            self.missing += gap
+            return gap
+        if len(runs) >= self.MAX_RUNS:
+            runs.remove(min(runs))
+        runs.append(seq)
+        self.before_first += seq - 1
+        return 0
 
 
 class Throttle:
@@ -476,6 +532,10 @@ def executor_kind() -> str:
 def run_node(factory: Callable[[], Node], args: list[str] | None = None, threads: int = 2) -> int:
     """The demo_nodes_py main: init, spin, clean shutdown on Ctrl-C or external shutdown.
 
+    The node's shipped ``config/<node>.yaml`` is loaded first (:func:`with_default_params`;
+    the command line's ``--params-file``/``-p`` override it), and a lifecycle node with
+    ``autostart:=true`` is configured and activated before spinning.
+
     ``-h``/``--help`` prints the node's parameters (:func:`node_help`, read from the
     node class's declarations without ``rclpy.init``) and returns 0. A bad parameter
     (:class:`ParameterError` and the other ``ValueError`` of a node's setup), a parameter
@@ -487,6 +547,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, threads
     if help_requested(argv) and isinstance(factory, type):
         print(node_help(factory), flush=True)
         return 0
+    if isinstance(factory, type):
+        argv = with_default_params(argv, factory)
     try:
         _init_quietly(argv)
     except RuntimeError as exc:  # rclpy's RCLError: --ros-args rclpy cannot parse
@@ -498,6 +560,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, threads
         node = factory()
         executor = make_executor(executor_kind(), threads)
         executor.add_node(node)
+        autostart(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -548,3 +611,221 @@ def _rcl_reason(exc: BaseException) -> str:
     """An RCLError's message without rcl's prefix and source locations."""
     text = _first_line(exc).removeprefix("failed to initialize rcl: ")
     return text.split(", at /")[0]
+
+
+# --------------------------------------------------------------------------- shipped defaults
+def default_params_file(node_name: str, sections: tuple[str, ...]) -> str | None:
+    """A params file giving node ``node_name`` the shipped defaults: the ``ros__parameters``
+    of ``config/<section>.yaml`` for each of ``sections``, merged in order (later wins).
+
+    The file is found in the source tree or the installed ``share/intent_decision/config``
+    (:func:`intent_decision.resources.package_file`); None when none of them is there.
+    The merged copy is written to a temporary file removed at exit.
+    """
+    import atexit
+    import os
+    import tempfile
+
+    import yaml
+
+    from intent_decision.resources import package_file
+
+    merged: dict = {}
+    found = False
+    for section in sections:
+        path = package_file(f"config/{section}.yaml")
+        if not path.is_file():
+            continue
+        data = yaml.safe_load(path.read_text()) or {}
+        params = (data.get(section) or {}).get("ros__parameters") or {}
+        merged.update(params)
+        found = True
+    if not found:
+        return None
+    fd, name = tempfile.mkstemp(prefix=f"{node_name}_defaults_", suffix=".yaml")
+    with os.fdopen(fd, "w") as f:
+        yaml.safe_dump({node_name: {"ros__parameters": merged}}, f)
+    atexit.register(lambda: os.path.exists(name) and os.unlink(name))
+    return name
+
+
+def with_default_params(argv: list[str], node_class) -> list[str]:
+    """``argv`` with the node's shipped defaults (:func:`default_params_file` of the class's
+    ``CONFIG_NAME`` and ``CONFIG_SECTIONS``) put before every other ROS argument, so a
+    ``--params-file`` or ``-p`` of the command line overrides them."""
+    name = getattr(node_class, "CONFIG_NAME", None)
+    if not name:
+        return argv
+    path = default_params_file(name, tuple(getattr(node_class, "CONFIG_SECTIONS", (name,))))
+    if path is None:
+        return argv
+    return [*argv[:1], "--ros-args", "--params-file", path, "--", *argv[1:]]
+
+
+def declare_autostart(node) -> bool:
+    return declare(
+        node,
+        "autostart",
+        False,
+        "configure and activate this lifecycle node at start (as nav2's lifecycle manager "
+        "does); false: wait for lifecycle_msgs/srv/ChangeState on ~/change_state",
+    )
+
+
+def autostart(node) -> None:
+    """Configure, then activate ``node`` when its ``autostart`` parameter is true."""
+    from lifecycle_msgs.msg import State
+
+    if not node.has_parameter("autostart") or not node.get_parameter("autostart").value:
+        return
+    node.trigger_configure()
+    if node._state_machine.current_state[0] != State.PRIMARY_STATE_INACTIVE:
+        node.get_logger().error("autostart: configure failed; the node stays unconfigured")
+        return
+    node.trigger_activate()
+    node.get_logger().info("autostart: configured and active")
+
+
+# --------------------------------------------------------------------------- shield stage
+def declare_shield(node) -> None:
+    """The ``shield*`` parameters of planner_node and decision_node (defaults: those of
+    :class:`~intent_decision.planning.shield.ShieldConfig`)."""
+    from intent_decision.planning.shield import ShieldConfig as C
+
+    declare(
+        node,
+        "shield",
+        False,
+        "prediction-based safety check (ours_shield): veto maneuvers whose kinematic "
+        "rollout collides with the SVs' predicted futures",
+    )
+    declare(node, "shield_horizon_s", C.horizon_s, "shield rollout length [s]", lo=0.2, hi=3.2)
+    declare(node, "shield_margin_m", C.margin, "shield collision clearance [m]", lo=0.0, hi=5.0)
+    declare(
+        node,
+        "shield_max_wait_s",
+        C.max_wait_s,
+        "standing longer, move off when safe [s]",
+        lo=0.0,
+        hi=1e9,
+    )
+    declare(
+        node, "shield_progress", "auto", "FASTER whenever safe: auto (per scenario) | true | false"
+    )
+    declare(node, "shield_predictions", C.predictions, "shield SV futures: decoded | cv | both")
+
+
+def _progress(value: str) -> bool | None:
+    """``shield_progress``: ``auto`` -> None (the scenario's default), ``true``/``false``."""
+    if value not in ("auto", "true", "false"):
+        raise ValueError(f"shield_progress must be auto, true or false, got {value!r}")
+    return None if value == "auto" else value == "true"
+
+
+class ShieldStage:
+    """The prediction shield between a node's policy and its maneuver (``shield:=true``).
+
+    It keeps its own SV histories (one per episode, reset when ``episode`` changes) and
+    decodes the SVs' futures from them, so a node gives the same maneuvers as ``evaluate
+    --policy shield:CKPT``; vetoes are counted on /diagnostics (``shield_vetoes``).
+    """
+
+    def __init__(self, node, agent) -> None:
+        from intent_decision.features.trajectory_buffer import TrajectoryBuffer
+        from intent_decision.planning.shield import PredictionShield, ShieldConfig
+
+        config = ShieldConfig(
+            horizon_s=float(node.get_parameter("shield_horizon_s").value),
+            margin=float(node.get_parameter("shield_margin_m").value),
+            max_wait_s=float(node.get_parameter("shield_max_wait_s").value),
+            progress=_progress(str(node.get_parameter("shield_progress").value)),
+            predictions=str(node.get_parameter("shield_predictions").value),
+        )
+        if config.predictions != "cv" and not agent.use_intentions:
+            raise ValueError("the checkpoint has no predictor: use shield_predictions:=cv")
+        dt = float(agent.model.config.spectral.dt)
+        self.shield = PredictionShield(agent.scenario, config, dt=dt)
+        if self.shield.steps > agent.horizon:
+            raise ValueError(f"shield_horizon_s exceeds the predictor's {agent.horizon * dt} s")
+        self.node, self.agent = node, agent
+        self.buffer = TrajectoryBuffer(agent.horizon)
+        self.episode: int | None = None
+        self._warn = Throttle(2.0)
+
+    @classmethod
+    def from_parameters(cls, node, agent) -> ShieldStage | None:
+        """The stage for the node's ``shield*`` parameters (read now, so a cleanup ->
+        configure picks up new values); None with ``shield:=false``.
+
+        :raises ValueError: parameters that do not fit the checkpoint.
+        """
+        if not node.get_parameter("shield").value:
+            return None
+        return cls(node, agent)
+
+    @property
+    def vetoes(self) -> int:
+        return self.shield.stats.vetoes
+
+    def choose(self, sm, table, proposal: int) -> int:
+        """The shield's maneuver for the policy's ``proposal`` on state ``sm`` (``table``:
+        its padded table)."""
+        if sm.episode != self.episode:  # a new episode: new histories, new tracking
+            self.episode = sm.episode
+            self.buffer.reset()
+            self.shield.reset()
+        self.buffer.push(table)
+        futures = None
+        if self.shield.config.predictions != "cv":
+            hist, mask = self.agent.sv_histories(self.buffer, table)
+            futures = self.agent.decode_trajectories(hist, mask)
+        vetoes = self.vetoes
+        action = self.shield.choose(table, futures, proposal)
+        if self.vetoes > vetoes and self._warn():
+            last = self.shield.stats.last
+            self.node.get_logger().info(
+                f"shield: {last['proposal']} vetoed for {last['action']} "
+                f"({self.vetoes} of {self.shield.stats.decisions} so far)"
+            )
+        return action
+
+
+# --------------------------------------------------------------------------- prediction stage
+class PredictionStage:
+    """SV histories and one batched forward pass per state (predictor_node, decision_node).
+
+    One :class:`TrajectoryBuffer` keyed by vehicle id, reset when a state starts a new
+    episode (its ``episode`` changes or its ``step`` does not increase). The model sees ego
+    and at most ``n_svs`` SVs (the nearest to ego beyond capacity, see
+    :meth:`contracts.StateMessage.kept`).
+    """
+
+    def __init__(self, agent) -> None:
+        from intent_decision.features.trajectory_buffer import TrajectoryBuffer
+
+        self.agent = agent
+        self.buffer = TrajectoryBuffer(agent.horizon)
+        self._episode: int | None = None
+        self._last_step = -1
+
+    def histories(self, sm):
+        """``(table, ids, hist, mask)`` of state ``sm`` after pushing it into the buffer:
+        the padded table, the ids of its present SVs and the model's ``(N, H, 6)``
+        histories with their masks."""
+        if sm.episode != self._episode or sm.step <= self._last_step:
+            self.buffer.reset()
+            self._episode = sm.episode
+        self._last_step = sm.step
+        agent = self.agent
+        kept = sm.kept(agent.n_svs)
+        table = contracts.pad_table(kept, agent.n_svs)
+        self.buffer.push(table)
+        hist, mask = agent.sv_histories(self.buffer, table)
+        return table, kept[1:, contracts.ID].astype("int64"), hist, mask
+
+    def __call__(self, sm):
+        """``(table, ids, intentions, hist, mask)``: :meth:`histories` and the ``(k, D)``
+        intentions of the k present SVs."""
+        table, ids, hist, mask = self.histories(sm)
+        intentions = self.agent.predict_intentions(hist, mask)
+        return table, ids, intentions[: len(ids)], hist, mask

@@ -86,6 +86,24 @@ QOS_DIAGNOSTICS = QoSProfile(
 
 STREAM_QOS_CHOICES = ("reliable", "sensor_data")
 
+#: Every reason a received message can be dropped for (``dropped/<reason>`` on /diagnostics,
+#: each present from a node's first report, at 0). ``field_layout`` covers every problem of
+#: a PointCloud2's layout: other fields, big-endian data, a ``point_step`` other than the
+#: record size, ``width``/``row_step``/data size that disagree (truncated data).
+DROP_REASONS = (
+    "field_layout",
+    "non_finite",
+    "duplicate_ids",
+    "zero_vehicles",
+    "no_ego",
+    "frame_id",
+    "invalid_table",
+    "episode_step",
+    "stamp_backwards",
+    "bad_maneuver",
+    "bad_event",
+)
+
 
 def stream_qos(name: str) -> QoSProfile:
     """QoS of the state/intention streams: ``reliable`` (lockstep) or ``sensor_data``."""
@@ -232,9 +250,29 @@ class StateMessage:
     table: np.ndarray
     """Vehicle table ``(K, 8)`` of the K present vehicles (ego first), float32."""
 
+    def kept(self, n_svs: int) -> np.ndarray:
+        """The rows a model with capacity ``n_svs`` sees: ego and every SV when there are at
+        most ``n_svs``, else ego and the ``n_svs`` SVs nearest to ego (distance in x, y; ties
+        by message order), in message order."""
+        return keep_nearest(self.table, n_svs)
+
+    def beyond(self, n_svs: int) -> int:
+        """SVs of this message left out by :meth:`kept` (0 within capacity)."""
+        return max(0, len(self.table) - 1 - int(n_svs))
+
     def padded(self, n_svs: int) -> np.ndarray:
-        """The table padded (or truncated) to ``1 + n_svs`` rows as the scenarios emit it."""
-        return pad_table(self.table, n_svs)
+        """:meth:`kept` padded to ``1 + n_svs`` rows as the scenarios emit them."""
+        return pad_table(self.kept(n_svs), n_svs)
+
+
+def keep_nearest(table: np.ndarray, n_svs: int) -> np.ndarray:
+    """Ego and at most ``n_svs`` SV rows of a present-rows table ``(K, 8)``: all of them
+    within capacity (unchanged), else the ``n_svs`` nearest to ego, in their table order."""
+    if len(table) - 1 <= n_svs:
+        return table
+    d2 = (table[1:, X] - table[0, X]) ** 2 + (table[1:, Y] - table[0, Y]) ** 2
+    nearest = np.sort(np.argsort(d2, kind="stable")[: int(n_svs)]) + 1
+    return np.concatenate([table[:1], table[nearest]])
 
 
 def pad_table(table: np.ndarray, n_svs: int) -> np.ndarray:

@@ -6,12 +6,24 @@ arrives second; intentions may arrive first). Nothing polls. If the intentions f
 state do not arrive within ``intention_timeout_s`` of wall time (the predictor is slow or
 silent) a one-shot steady-clock timer (re-armed per waiting state, cancelled when the
 pair completes) decides from the states alone (intentions ``None``) with a throttled
-warning, so the planner never hangs. A newer state supersedes an older one of the *same
-episode* still waiting (a stale answer is useless); the terminal state of an episode
-(published right before the next episode's first state) is not superseded, so every
-state the bridge publishes, terminal ones included, gets its maneuver (bags, trainer).
-With two states waiting, the time-out is re-armed for the second, so the first may wait
-up to twice ``intention_timeout_s``.
+warning, counted (``fallbacks_without_intentions``), so the planner never hangs.
+
+Bursts: the newest state wins. A newer state supersedes an older one of the *same
+episode* still waiting for its intentions (a stale answer is useless), and a state that
+never reached the planner because newer ones overwrote it in the subscription's queue
+(reliable depth 50) is skipped too; both are counted on /diagnostics as ``superseded``
+(the holes are found from the publisher's sequence numbers), so answered + superseded =
+published. A superseding state takes over the wait of the states it superseded (its
+time-out counts from the oldest of them), so without intentions a maneuver still comes at
+least every ``intention_timeout_s`` however fast states arrive. The terminal state of an
+episode (published right before the next episode's first state) is not superseded, so at
+the bridge's pace every state, terminal ones included, gets its maneuver (bags,
+trainer). With two states of different episodes waiting, the time-out is re-armed for
+the second, so it may wait up to twice ``intention_timeout_s``.
+
+Capacity: the checkpoint's ``n_svs`` SVs (8 for the shipped ones). A state with more SVs
+is decided on ego and the ``n_svs`` SVs nearest to ego; the SVs left out are counted
+(``svs_beyond_capacity``).
 The maneuver is stamped with the state's stamp so the bridge can pair it in lockstep.
 
 ``~/reload`` (std_srvs/Trigger) re-reads the ``checkpoint`` parameter and swaps the
@@ -34,9 +46,13 @@ from sensor_msgs.msg import Joy, PointCloud2
 from intent_decision.ros import contracts
 from intent_decision.ros.common import (
     DropCounter,
+    SequenceGaps,
+    ShieldStage,
     Throttle,
     accept_states,
     declare,
+    declare_autostart,
+    declare_shield,
     finish_agent_configure,
     resolve_checkpoint,
     run_node,
@@ -44,6 +60,8 @@ from intent_decision.ros.common import (
 
 
 class PlannerNode(LifecycleNode):
+    CONFIG_NAME = "planner"  # defaults: config/planner.yaml
+
     def __init__(self, **kwargs) -> None:
         super().__init__("planner", **kwargs)
         self.checkpoint = declare(self, "checkpoint", "", "agent checkpoint (.pt)")
@@ -55,20 +73,10 @@ class PlannerNode(LifecycleNode):
         self.intention_timeout_s = declare(
             self, "intention_timeout_s", 1.0, "wait for intentions [s]", lo=0.0, hi=60.0
         )
-        declare(
-            self,
-            "shield",
-            False,
-            "prediction-based safety check (ours_shield): veto maneuvers whose ~2 s "
-            "kinematic rollout collides with the SVs' decoded futures",
-        )
-        declare(self, "shield_horizon_s", 2.0, "shield rollout length [s]", lo=0.2, hi=3.2)
-        declare(self, "shield_margin_m", 0.5, "shield collision clearance [m]", lo=0.0, hi=5.0)
-        declare(self, "shield_predictions", "both", "shield SV futures: decoded | cv | both")
+        declare_shield(self)
+        declare_autostart(self)
         self.agent = None
-        self.shield = None  # PredictionShield while configured with shield:=true
-        self._buffer = None  # the shield's SV histories (its own, one per episode)
-        self._episode = None
+        self.shield: ShieldStage | None = None  # while configured with shield:=true
         self._lock = threading.RLock()
         self._active = False
         self._pending: dict[int, tuple[float, object]] = {}  # stamp -> (arrival, StateMessage)
@@ -78,6 +86,9 @@ class PlannerNode(LifecycleNode):
         self._warn = Throttle(2.0)
         self.fallbacks = 0
         self.decisions = 0
+        self.superseded = 0
+        self.svs_beyond = 0
+        self._gaps = SequenceGaps()
         self.drops: DropCounter | None = None
         self._handles = []
 
@@ -94,7 +105,7 @@ class PlannerNode(LifecycleNode):
             self.get_logger().error(f"cannot load checkpoint {self.checkpoint!r}: {exc}")
             return TransitionCallbackReturn.FAILURE
         try:
-            self._configure_shield()
+            self.shield = ShieldStage.from_parameters(self, self.agent)
         except ValueError as exc:
             self.get_logger().error(f"cannot configure the shield: {exc}")
             self.agent = None
@@ -102,6 +113,15 @@ class PlannerNode(LifecycleNode):
         qos = contracts.stream_qos(self.stream_qos)
         if self.drops is None:
             self.drops = DropCounter(self)
+        self.drops.extra.update(
+            fallbacks_without_intentions=self.fallbacks,
+            superseded=self.superseded,
+            svs_beyond_capacity=self.svs_beyond,
+        )
+        if self.shield is not None:
+            self.drops.extra["shield_vetoes"] = self.shield.vetoes
+        else:
+            self.drops.extra.pop("shield_vetoes", None)
         self.pub = self.create_lifecycle_publisher(
             Joy, contracts.TOPIC_MANEUVER, contracts.QOS_COMMAND
         )
@@ -130,30 +150,6 @@ class PlannerNode(LifecycleNode):
         finish_agent_configure(self, self.checkpoint, graphs=("actor",))
         return TransitionCallbackReturn.SUCCESS
 
-    def _configure_shield(self) -> None:
-        """Build the shield from the ``shield*`` parameters (read here, so a cleanup ->
-        configure picks up new values); None with ``shield:=false``."""
-        self.shield = self._buffer = None
-        if not self.get_parameter("shield").value:
-            return
-        from intent_decision.features.trajectory_buffer import TrajectoryBuffer
-        from intent_decision.planning.shield import PredictionShield, ShieldConfig
-
-        config = ShieldConfig(
-            horizon_s=float(self.get_parameter("shield_horizon_s").value),
-            margin=float(self.get_parameter("shield_margin_m").value),
-            predictions=str(self.get_parameter("shield_predictions").value),
-        )
-        agent = self.agent
-        if config.predictions != "cv" and not agent.use_intentions:
-            raise ValueError("the checkpoint has no predictor: use shield_predictions:=cv")
-        dt = float(agent.model.config.spectral.dt)
-        self.shield = PredictionShield(agent.scenario, config, dt=dt)
-        if self.shield.steps > agent.horizon:
-            raise ValueError(f"shield_horizon_s exceeds the predictor's {agent.horizon * dt} s")
-        self._buffer = TrajectoryBuffer(agent.horizon)
-        self._episode = None
-
     def on_activate(self, state: State) -> TransitionCallbackReturn:
         self._active = True
         return super().on_activate(state)
@@ -173,7 +169,7 @@ class PlannerNode(LifecycleNode):
         self.destroy_timer(self._timer)
         self.destroy_service(self._srv)
         self.destroy_publisher(self.pub)
-        self.agent = self.shield = self._buffer = None
+        self.agent = self.shield = None
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: State) -> TransitionCallbackReturn:
@@ -181,17 +177,30 @@ class PlannerNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     # ------------------------------------------------------------------ callbacks
-    def _on_states(self, msg: PointCloud2) -> None:
+    def _on_states(self, msg: PointCloud2, info: dict) -> None:
+        skipped = self._gaps.see(info)  # also while inactive: those were taken, not lost
         if not self._active:
             return
+        if skipped:
+            self._supersede(skipped)  # overwritten in the queue before they were taken
         sm = accept_states(msg, self._mono, self.drops)
         if sm is None:
             return
+        beyond = sm.beyond(self.agent.n_svs)
+        if beyond:
+            self.svs_beyond += beyond
+            self.drops.extra["svs_beyond_capacity"] = self.svs_beyond
         with self._lock:
-            for stamp in [k for k, (_, old) in self._pending.items() if old.episode == sm.episode]:
-                del self._pending[stamp]  # superseded by a newer state of the same episode
+            now = time.monotonic()
+            since = now  # when the planner began waiting for this episode's answer
+            stale = [k for k, (_, old) in self._pending.items() if old.episode == sm.episode]
+            for stamp in stale:
+                since = min(since, self._pending.pop(stamp)[0])  # superseded by this state
             while len(self._pending) > 8:
                 del self._pending[min(self._pending)]
+                stale.append(None)
+            if stale:
+                self._supersede(len(stale))
             if not self.agent.use_intentions or sm.stamp_ns in self._intentions:
                 if not self._pending:
                     self._timer.cancel()
@@ -199,10 +208,22 @@ class PlannerNode(LifecycleNode):
             elif self.intention_timeout_s <= 0.0:
                 self._fallback(sm)
             else:
-                self._pending[sm.stamp_ns] = (time.monotonic(), sm)
-                self._timer.reset()  # (re)arm the one-shot time-out for this state
+                # the newest state takes over the wait of the ones it superseded, so
+                # without intentions a maneuver still comes every intention_timeout_s
+                self._pending[sm.stamp_ns] = (since, sm)
+                if since == now or self._timer.is_canceled():
+                    self._timer.reset()  # (re)arm the one-shot time-out
             for s in [s for s in self._intentions if s < sm.stamp_ns]:
                 del self._intentions[s]
+
+    def _supersede(self, n: int) -> None:
+        self.superseded += n
+        self.drops.extra["superseded"] = self.superseded
+        if self._warn():
+            self.get_logger().warning(
+                f"{n} states superseded by newer ones ({self.superseded} so far): "
+                "states come faster than the planner answers"
+            )
 
     def _on_intentions(self, msg: PointCloud2) -> None:
         if not self._active:
@@ -254,35 +275,13 @@ class PlannerNode(LifecycleNode):
         intentions = None if im is None else im.for_table(table)
         action = agent.act(table, intentions, deterministic=True)
         if self.shield is not None:
-            action = self._shielded(sm, table, action)
+            action = self.shield.choose(sm, table, action)
+            self.drops.extra["shield_vetoes"] = self.shield.vetoes
         self.pub.publish(contracts.maneuver_to_msg(action, sm.stamp_ns))
         self.decisions += 1
         self._decided.add(sm.stamp_ns)
         if len(self._decided) > 200:
             self._decided = set(sorted(self._decided)[-100:])
-
-    def _shielded(self, sm, table, proposal: int) -> int:
-        """The shield's maneuver for ``proposal``: the SVs' futures decoded from the
-        planner's own histories (the same numbers as ``evaluate --policy shield:CKPT``)."""
-        if sm.episode != self._episode:  # a new episode: new histories, new tracking
-            self._episode = sm.episode
-            self._buffer.reset()
-            self.shield.reset()
-        self._buffer.push(table)
-        futures = None
-        if self.shield.config.predictions != "cv":
-            hist, mask = self.agent.sv_histories(self._buffer, table)
-            futures = self.agent.decode_trajectories(hist, mask)
-        vetoes = self.shield.stats.vetoes
-        action = self.shield.choose(table, futures, proposal)
-        self.drops.extra["shield_vetoes"] = self.shield.stats.vetoes
-        if self.shield.stats.vetoes > vetoes and self._warn():
-            last = self.shield.stats.last
-            self.get_logger().info(
-                f"shield: {last['proposal']} vetoed for {last['action']} "
-                f"({self.shield.stats.vetoes} of {self.shield.stats.decisions} so far)"
-            )
-        return action
 
 
 def main(args: list[str] | None = None) -> int:

@@ -2,9 +2,14 @@
 
 * ``on_configure`` loads the checkpoint; ``on_activate`` starts processing.
 * One :class:`TrajectoryBuffer` keyed by vehicle id, reset when a states message starts a
-  new episode (its ``episode`` field changes or ``step`` is 0).
+  new episode (its ``episode`` field changes or ``step`` does not increase).
 * One batched forward pass per message (all N SV rows, as in-process), intentions of the
-  present SVs published stamped with the state's stamp.
+  present SVs published stamped with the state's stamp. Capacity: the checkpoint's
+  ``n_svs`` SVs (8 shipped); beyond it the ``n_svs`` nearest to ego are kept and the rest
+  counted (``svs_beyond_capacity``).
+* Bursts: every state taken from the subscription (reliable depth 50) is answered; states
+  overwritten in that queue by newer ones before they were taken get no intentions and
+  are counted (``superseded``, from the publisher's sequence numbers).
 * Decoded trajectories on ``predicted_trajectories`` only while someone subscribes.
 * ``~/reload`` (std_srvs/Trigger) re-reads the ``checkpoint`` parameter and swaps the
   weights in place (the trainer sets that parameter to its new checkpoint, then calls the
@@ -24,12 +29,14 @@ from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
-from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.ros import contracts
 from intent_decision.ros.common import (
     DropCounter,
+    PredictionStage,
+    SequenceGaps,
     accept_states,
     declare,
+    declare_autostart,
     finish_agent_configure,
     resolve_checkpoint,
     run_node,
@@ -37,6 +44,8 @@ from intent_decision.ros.common import (
 
 
 class PredictorNode(LifecycleNode):
+    CONFIG_NAME = "predictor"  # defaults: config/predictor.yaml
+
     def __init__(self, **kwargs) -> None:
         super().__init__("predictor", **kwargs)
         self.checkpoint = declare(self, "checkpoint", "", "agent checkpoint (.pt)")
@@ -45,14 +54,16 @@ class PredictorNode(LifecycleNode):
         self.backend = declare(
             self, "backend", "", "inference backend: numpy | torch ('' = the checkpoint's: numpy)"
         )
+        declare_autostart(self)
         self.agent = None
-        self.buffer: TrajectoryBuffer | None = None
+        self.stage: PredictionStage | None = None
         self._lock = threading.Lock()
         self._active = False
-        self._episode: int | None = None
-        self._last_step = -1
         self._mono = contracts.StampMonotonicity()
+        self._gaps = SequenceGaps()
         self.processed = 0
+        self.superseded = 0
+        self.svs_beyond = 0
         self._subs = []
         self.drops: DropCounter | None = None
 
@@ -69,7 +80,7 @@ class PredictorNode(LifecycleNode):
         except (ValueError, OSError) as exc:
             self.get_logger().error(f"cannot load checkpoint {self.checkpoint!r}: {exc}")
             return TransitionCallbackReturn.FAILURE
-        self.buffer = TrajectoryBuffer(self.agent.horizon)
+        self.stage = PredictionStage(self.agent)
         qos = contracts.stream_qos(self.stream_qos)
         self.pub_int = self.create_lifecycle_publisher(PointCloud2, contracts.TOPIC_INTENTIONS, qos)
         self.pub_markers = self.create_lifecycle_publisher(
@@ -77,6 +88,7 @@ class PredictorNode(LifecycleNode):
         )
         if self.drops is None:
             self.drops = DropCounter(self)
+        self.drops.extra.update(superseded=self.superseded, svs_beyond_capacity=self.svs_beyond)
         self._subs.append(
             self.create_subscription(
                 PointCloud2,
@@ -109,7 +121,7 @@ class PredictorNode(LifecycleNode):
         self.destroy_service(self._srv)
         self.destroy_publisher(self.pub_int)
         self.destroy_publisher(self.pub_markers)
-        self.agent = None
+        self.agent = self.stage = None
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: State) -> TransitionCallbackReturn:
@@ -117,26 +129,26 @@ class PredictorNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     # ------------------------------------------------------------------ callbacks
-    def _on_states(self, msg: PointCloud2) -> None:
+    def _on_states(self, msg: PointCloud2, info: dict) -> None:
+        skipped = self._gaps.see(info)  # also while inactive: those were taken, not lost
         if not self._active:
             return
+        if skipped:
+            self.superseded += skipped
+            self.drops.extra["superseded"] = self.superseded
         sm = accept_states(msg, self._mono, self.drops)
         if sm is None:
             return
-        if sm.episode != self._episode or sm.step <= self._last_step:
-            self.buffer.reset()
-            self._episode = sm.episode
-        self._last_step = sm.step
         with self._lock:
             agent = self.agent
-            table = sm.padded(agent.n_svs)
-            self.buffer.push(table)
-            hist, mask = agent.sv_histories(self.buffer, table)
-            intentions = agent.predict_intentions(hist, mask)
-            k = min(len(sm.table), 1 + agent.n_svs) - 1
-            ids = sm.table[1 : 1 + k, 1].astype("int64")
-            self.pub_int.publish(contracts.intentions_to_msg(ids, intentions[:k], sm.stamp_ns))
+            beyond = sm.beyond(agent.n_svs)
+            if beyond:
+                self.svs_beyond += beyond
+                self.drops.extra["svs_beyond_capacity"] = self.svs_beyond
+            _, ids, intentions, hist, mask = self.stage(sm)
+            self.pub_int.publish(contracts.intentions_to_msg(ids, intentions, sm.stamp_ns))
             if self.pub_markers.get_subscription_count() > 0:
+                k = len(ids)
                 traj = agent.decode_trajectories(hist[:k], mask[:k])
                 self.pub_markers.publish(contracts.trajectories_to_markers(ids, traj, sm.stamp_ns))
         self.processed += 1

@@ -146,15 +146,16 @@ def prediction_errors(states: list, checkpoint: str, scenario: str) -> dict:
             table = sm.padded(agent.n_svs)
             buf.push(table)
             positions.append(positions_of(sm.table))
-            n = min(len(sm.table), 1 + agent.n_svs) - 1
+            kept = sm.kept(agent.n_svs)  # the SVs the predictor sees (nearest beyond capacity)
+            n = len(kept) - 1
             if n == 0:
                 predictions.append(None)
                 cv.append(None)
                 continue
             hist, mask = agent.sv_histories(buf, table)
-            ids = sm.table[1 : 1 + n, 1]
+            ids = kept[1:, 1]
             predictions.append((ids, agent.decode_trajectories(hist[:n], mask[:n])))
-            cv.append((ids, constant_velocity(sm.table, np.arange(1, 1 + n), H, dt)))
+            cv.append((ids, constant_velocity(kept, np.arange(1, 1 + n), H, dt)))
         for preds, prefix in ((predictions, ""), (cv, "cv_")):
             ade, fde = episode_errors(positions, preds)
             errors[prefix + "ade_m"].extend(ade.tolist())

@@ -31,10 +31,18 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from intent_decision.ros import contracts
-from intent_decision.ros.common import DropCounter, declare, resolve_checkpoint, run_node
+from intent_decision.ros.common import (
+    DropCounter,
+    declare,
+    declare_autostart,
+    resolve_checkpoint,
+    run_node,
+)
 
 
 class TrainerNode(LifecycleNode):
+    CONFIG_NAME = "trainer"  # defaults: config/trainer.yaml
+
     def __init__(self, **kwargs) -> None:
         super().__init__("trainer", **kwargs)
         self.checkpoint = declare(self, "checkpoint", "", "initial agent checkpoint (.pt)")
@@ -46,6 +54,7 @@ class TrainerNode(LifecycleNode):
         self.output_dir = declare(self, "output_dir", "runs/trainer", "where checkpoints go")
         self.bags = self._declare_bags()
         self.reload_nodes = declare(self, "reload_nodes", "predictor,planner", "nodes to reload")
+        declare_autostart(self)
         self._lock = threading.Lock()
         self._active = False
         self.transitions: list[dict] = []
@@ -76,7 +85,7 @@ class TrainerNode(LifecycleNode):
             self.get_logger().error(f"cannot load checkpoint {self.checkpoint!r}: {exc}")
             return TransitionCallbackReturn.FAILURE
         if self.drops is None:
-            self.drops = DropCounter(self)
+            self.drops = DropCounter(self, extra={"updates": 0, "last_checkpoint": ""})
         qos = contracts.stream_qos(self.stream_qos)
         group = MutuallyExclusiveCallbackGroup()
         self._handles = [
@@ -107,6 +116,8 @@ class TrainerNode(LifecycleNode):
             for n in self.reload_nodes.split(",")
             if n
         }
+        for name in self._reload_clients:  # '' until that node's first reload answer
+            self.drops.extra.setdefault(f"reload/{name}", "")
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
