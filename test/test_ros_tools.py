@@ -1,11 +1,15 @@
 """The CLI tools and the bridge's real-time mode over real DDS.
 
 * ``intent-decision record OUT`` (a subprocess, stopped with Ctrl-C) writes what the
-  contract topics carried into a complete bag.
+  contract topics carried into a complete bag, a fast burst of 1000 /clock messages
+  included (keep-all queues), and reports nothing missing.
 * ``intent-decision replay BAG --republish`` (a subprocess) republishes a bag's messages;
   they arrive at a subscriber with their recorded relative timing.
 * sim_bridge ``mode: realtime`` steps at the policy frequency, applying the maneuver that
   answers the current state; with no planner it applies IDLE and counts each miss.
+* Fault: in real time, the predictor process killed with SIGKILL mid-run: the planner
+  falls back and counts, the bridge keeps stepping, and a restarted predictor is used
+  again without restarting the planner.
 """
 
 from __future__ import annotations
@@ -93,8 +97,11 @@ def ros_node():
 
 def test_record_cli_writes_complete_bag(ros_node, tmp_path):
     out = tmp_path / "rec"
+    from rosgraph_msgs.msg import Clock
+
     pub_states = ros_node.create_publisher(PointCloud2, c.TOPIC_STATES, c.QOS_RELIABLE)
     pub_events = ros_node.create_publisher(String, c.TOPIC_EPISODE_EVENTS, c.QOS_EVENTS)
+    pub_clock = ros_node.create_publisher(Clock, c.TOPIC_CLOCK, c.QOS_CLOCK)
     proc = subprocess.Popen(
         [CLI, "record", str(out)],
         env=_env(),
@@ -115,7 +122,12 @@ def test_record_cli_writes_complete_bag(ros_node, tmp_path):
             pub_states.publish(c.table_to_states(_table(i), 1_000_000_000 + i, 0, i))
             pub_events.publish(c.event_to_msg(_event(i)))
             time.sleep(0.01)
-        time.sleep(0.5)
+        assert wait_for(lambda: pub_clock.get_subscription_count() >= 1, 30.0)
+        for i in range(1000):  # far more than the publisher's depth of 10, back to back
+            pub_clock.publish(Clock(clock=c.ns_to_stamp(1_000_000_000 + i)))
+            if i % 10 == 9:
+                time.sleep(0.001)
+        time.sleep(0.2)
     finally:
         proc.send_signal(signal.SIGINT)  # Ctrl-C: the recorder closes the bag
         stdout, _ = proc.communicate(timeout=20)
@@ -131,6 +143,13 @@ def test_record_cli_writes_complete_bag(ros_node, tmp_path):
     np.testing.assert_array_equal(states[3].padded(8), _table(3))
     events = [c.msg_to_event(bags.deserialize(r)) for r in by_topic[c.TOPIC_EPISODE_EVENTS]]
     assert events == [_event(i) for i in range(10)]
+    clock = [c.stamp_to_ns(bags.deserialize(r).clock) for r in by_topic[c.TOPIC_CLOCK]]
+    assert clock == [1_000_000_000 + i for i in range(1000)]
+    assert "missing" not in stdout, stdout
+    diag = [bags.deserialize(r) for r in by_topic.get(c.TOPIC_DIAGNOSTICS, [])]
+    last = c.diagnostics_counts(diag[-1])["bag_recorder: recorder"]
+    assert last[f"recorded/{c.TOPIC_CLOCK}"] in ("1000", "999", "998")  # before its own
+    assert all(last[f"missing/{t}"] == "0" for t in bags.CONTRACT_TOPICS), last
 
 
 def test_replay_republish_keeps_relative_timing(ros_node, tmp_path):
@@ -253,3 +272,107 @@ def test_realtime_bridge_without_planner_applies_idle_and_counts():
     assert bridge.deadline_misses == n == bridge.results[0]["deadline_misses"]
     gaps = np.diff([t for t, _ in steps])
     assert abs(float(np.median(gaps)) - 0.2) < 0.03, gaps  # waits one period, not deadline_s
+
+
+FAULT_DOMAIN = 69
+
+
+def _node_process(module: str, params: dict, log) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", f"intent_decision.ros.{module}", "--ros-args"]
+    for name, value in params.items():
+        cmd += ["-p", f"{name}:={value}"]
+    env = dict(_env(), ROS_DOMAIN_ID=str(FAULT_DOMAIN))
+    return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
+
+
+def test_predictor_killed_mid_run_planner_falls_back_and_uses_a_restarted_one(tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from intent_decision.resources import default_checkpoint
+    from intent_decision.ros.stack import stop_processes
+
+    ckpt = str(default_checkpoint("straight_road"))
+    agent = {"checkpoint": ckpt, "scenario": "straight_road", "use_sim_time": "true"}
+    logs = {n: open(tmp_path / f"{n}.log", "w") for n in ("pred1", "pred2", "plan", "bridge")}  # noqa: SIM115
+    os.environ["ROS_DOMAIN_ID"] = str(FAULT_DOMAIN)
+    rclpy.init()
+    node = rclpy.create_node("fault_probe")
+    steps: list[float] = []
+    intentions: list[float] = []
+    diag: dict[str, dict[str, str]] = {}
+    node.create_subscription(
+        String,
+        c.TOPIC_EPISODE_EVENTS,
+        lambda m: c.msg_to_event(m)["event"] == "step" and steps.append(time.monotonic()),
+        c.QOS_EVENTS,
+    )
+    node.create_subscription(
+        PointCloud2, c.TOPIC_INTENTIONS, lambda m: intentions.append(time.monotonic()), 10
+    )
+    node.create_subscription(
+        DiagnosticArray,
+        c.TOPIC_DIAGNOSTICS,
+        lambda m: diag.update(c.diagnostics_counts(m)),
+        c.QOS_DIAGNOSTICS,
+    )
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    stop = threading.Event()
+
+    def spin():
+        while not stop.is_set():
+            ex.spin_once(timeout_sec=0.02)
+
+    spinner = threading.Thread(target=spin, daemon=True)
+    spinner.start()
+
+    def fallbacks() -> int:
+        return int(diag.get("planner: contracts", {}).get("fallbacks_without_intentions", -1))
+
+    procs: list[subprocess.Popen] = []
+    try:
+        pred = _node_process("predictor_node", {**agent, "autostart": "true"}, logs["pred1"])
+        plan = _node_process("planner_node", {**agent, "intention_timeout_s": 0.12}, logs["plan"])
+        procs += [pred, plan]
+        assert wait_for(
+            lambda: "predictor: contracts" in diag and "planner: contracts" in diag, 180.0
+        ), "predictor/planner did not configure themselves (autostart)"
+        bridge = _node_process(
+            "sim_bridge_node",
+            {
+                "mode": "realtime",
+                "episodes": 20,
+                "wait_for_subscribers": 2,
+                "overrides": "'{\"duration\": 40.0}'",
+            },
+            logs["bridge"],
+        )
+        procs.append(bridge)
+        assert wait_for(lambda: len(steps) >= 10 and len(intentions) >= 10, 120.0)
+        assert wait_for(lambda: fallbacks() >= 0, 10.0)
+        fb_before = fallbacks()
+        pred.kill()  # SIGKILL mid-run
+        pred.wait(timeout=10)
+        n_kill = len(steps)
+        assert wait_for(lambda: len(steps) >= n_kill + 15, 30.0), "bridge stopped stepping"
+        assert wait_for(lambda: fallbacks() >= fb_before + 10, 30.0), diag.get("planner: contracts")
+        # restart the predictor alone: the planner (never restarted) pairs its intentions
+        n_int = len(intentions)
+        pred2 = _node_process("predictor_node", {**agent, "autostart": "true"}, logs["pred2"])
+        procs.append(pred2)
+        assert wait_for(lambda: len(intentions) >= n_int + 10, 180.0), "no intentions again"
+        time.sleep(1.5)  # one diagnostics period
+        fb0, s0 = fallbacks(), len(steps)
+        assert wait_for(lambda: len(steps) >= s0 + 20, 60.0), "bridge stopped stepping"
+        time.sleep(1.5)
+        fb1, s1 = fallbacks(), len(steps)
+        assert fb1 - fb0 < (s1 - s0) / 2, (fb0, fb1, s0, s1)  # decided with intentions again
+        assert plan.poll() is None and bridge.poll() is None  # neither was restarted
+    finally:
+        stop_processes(list(reversed(procs)))
+        stop.set()
+        spinner.join(timeout=5)
+        node.destroy_node()
+        rclpy.try_shutdown()
+        for f in logs.values():
+            f.close()

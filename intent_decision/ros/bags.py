@@ -412,14 +412,136 @@ def deserialize(record: BagRecord):
     return deserialize_message(record.raw, msg_class(record.type_name))
 
 
-def record_contract_topics(node, writer, on_message) -> None:
-    """Add every contract topic to ``writer`` and subscribe ``node`` to it as raw CDR.
+def recording_qos(topic: str, stream_qos: str = "reliable") -> QoSProfile:
+    """The QoS a recorder subscribes to ``topic`` with: the offered reliability and
+    durability (a transient-local reader also gets what was sent before it matched), and
+    **keep all** history, so a recorder that falls behind queues messages instead of losing
+    the oldest (a keep-last reader of depth 10 keeps only the newest 10 of a burst).
+    ``stream_qos`` ``sensor_data``: states and intentions best effort, as offered then."""
+    offered = CONTRACT_TOPICS[topic][1]
+    best_effort = stream_qos == "sensor_data" and topic in (
+        contracts.TOPIC_STATES,
+        contracts.TOPIC_INTENTIONS,
+    )
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_ALL,
+        depth=max(int(offered.depth), 1),
+        reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else offered.reliability,
+        durability=offered.durability,
+    )
 
-    ``on_message(topic, raw)`` is called for each message (typically ``writer.write``,
-    possibly under a lock); the subscriptions use the topic's contract QoS.
+
+class Recorder:
+    """Records every contract topic into a :class:`BagWriter`, counting what it missed.
+
+    Subscriptions take raw CDR with :func:`recording_qos` (keep all) in one callback group
+    of their own. Every message taken is written at once (under ``lock`` when given);
+    holes in the publishers' sequence numbers are counted per topic
+    (:class:`~intent_decision.ros.common.SequenceGaps`: ``missing`` = lost or overwritten
+    before being taken + sent before the recorder matched). The counts go to /diagnostics
+    (status ``<node>: recorder``, ``recorded/<topic>`` and ``missing/<topic>`` for every
+    contract topic from the first report, at 0; level WARN once anything is missing) once a
+    second of wall time and at :meth:`close`.
     """
-    for topic, (type_name, qos) in CONTRACT_TOPICS.items():
-        writer.add_topic(topic, type_name, qos)
-        node.create_subscription(
-            msg_class(type_name), topic, lambda raw, t=topic: on_message(t, raw), qos, raw=True
+
+    def __init__(
+        self, node, writer: BagWriter, stream_qos: str = "reliable", on_message=None, lock=None
+    ) -> None:
+        import threading
+
+        from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+        from rclpy.clock import Clock, ClockType
+
+        from intent_decision.ros.common import SequenceGaps
+
+        self.node, self.writer = node, writer
+        self.on_message = on_message
+        self.lock = lock if lock is not None else threading.Lock()
+        self.recorded: dict[str, int] = {t: 0 for t in CONTRACT_TOPICS}
+        self.gaps = {t: SequenceGaps() for t in CONTRACT_TOPICS}
+        self.expected: dict[str, int] = {}  # topic -> messages known to have been published
+        self.last_message = time.monotonic()
+        group = MutuallyExclusiveCallbackGroup()
+        for topic, (type_name, qos) in CONTRACT_TOPICS.items():
+            writer.add_topic(topic, type_name, qos)
+            node.create_subscription(
+                msg_class(type_name),
+                topic,
+                lambda raw, info, t=topic: self._on(t, raw, info),
+                recording_qos(topic, stream_qos),
+                raw=True,
+                callback_group=group,
+            )
+        self._pub = node.create_publisher(
+            contracts.DiagnosticArray, contracts.TOPIC_DIAGNOSTICS, contracts.QOS_DIAGNOSTICS
         )
+        self._timer = node.create_timer(
+            1.0, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
+
+    def _on(self, topic: str, raw: bytes, info: dict) -> None:
+        with self.lock:
+            self.gaps[topic].see(info)
+            if self.writer is None:
+                return
+            self.writer.write(topic, raw)
+            self.recorded[topic] += 1
+            self.last_message = time.monotonic()
+            if self.on_message is not None:
+                self.on_message(topic, raw)
+
+    def missing(self) -> dict[str, int]:
+        """Per contract topic: messages published that the recorder did not get (the
+        sequence holes, or what :attr:`expected` says was published beyond what was
+        recorded, whichever is larger: a loss at the very end leaves no hole)."""
+        return {
+            t: max(g.missing + g.before_first, self.expected.get(t, 0) - self.recorded[t])
+            for t, g in self.gaps.items()
+        }
+
+    def wait_idle(self, idle_s: float = 0.3, timeout: float = 10.0) -> bool:
+        """Wait until no message arrived for ``idle_s`` (the queues are drained)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if time.monotonic() - self.last_message >= idle_s:
+                return True
+            time.sleep(0.02)
+        return False
+
+    def publish(self) -> None:
+        with self.lock:
+            recorded, missing = dict(self.recorded), self.missing()
+        values = {f"recorded/{t}": n for t, n in recorded.items()}
+        values.update({f"missing/{t}": n for t, n in missing.items()})
+        total = sum(missing.values())
+        msg = contracts.diagnostics_msg(
+            self.node.get_name(), self.node.get_clock().now().nanoseconds, {}, values
+        )
+        status = msg.status[0]
+        status.name = f"{self.node.get_name()}: recorder"
+        status.level = status.OK if total == 0 else status.WARN
+        status.message = "ok" if total == 0 else f"{total} messages missing from the bag"
+        status.values = [kv for kv in status.values if kv.key != "dropped_total"]
+        self._pub.publish(msg)
+
+    def close(self) -> dict:
+        """Publish the last counts, close the bag; returns :meth:`report`."""
+        import contextlib
+
+        with contextlib.suppress(Exception):  # the context may be shut down already
+            self.publish()
+        with self.lock:
+            if self.writer is not None:
+                self.writer.close()
+                self.writer = None
+        return self.report()
+
+    def report(self) -> dict:
+        """``{"recorded": {topic: n}, "missing": {topic: n}}``."""
+        with self.lock:
+            return {"recorded": dict(self.recorded), "missing": self.missing()}
+
+
+def record_contract_topics(node, writer, on_message=None, stream_qos: str = "reliable"):
+    """A :class:`Recorder` of every contract topic on ``node`` into ``writer``."""
+    return Recorder(node, writer, stream_qos, on_message)

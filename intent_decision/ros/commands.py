@@ -7,7 +7,7 @@ import json
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("stack", help="run the 4-node ROS 2 stack in lockstep")
+    p = subparsers.add_parser("stack", help="run the ROS 2 stack in lockstep")
     p.add_argument("--config", default=None, help="stack YAML (e.g. config/demo.yaml)")
     p.add_argument("--scenario", default=None)
     p.add_argument(
@@ -18,6 +18,13 @@ def register(subparsers) -> None:
     p.add_argument("--episodes", type=int, default=None)
     p.add_argument("--seed", type=int, default=None, help="first evaluation seed")
     p.add_argument("--bag", default=None, help="bag directory to record ('' = none)")
+    p.add_argument(
+        "--layout",
+        choices=("split", "fused"),
+        default=None,
+        help="split: predictor_node + planner_node (default); fused: decision_node "
+        "(both in one process and callback); default: the config's stack: layout:",
+    )
     g = p.add_mutually_exclusive_group()
     g.add_argument(
         "--processes",
@@ -38,6 +45,12 @@ def register(subparsers) -> None:
     r.add_argument("out", help="bag directory to create")
     r.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
     r.add_argument("--duration", type=float, default=0.0, help="seconds (0 = until Ctrl-C)")
+    r.add_argument(
+        "--stream-qos",
+        choices=("reliable", "sensor_data"),
+        default="reliable",
+        help="the publishers' stream_qos of states/intentions (sensor_data: best effort)",
+    )
     r.set_defaults(func=_record)
 
     q = subparsers.add_parser("replay", help="evaluate (and republish) a recorded bag")
@@ -61,41 +74,75 @@ def _stack(args: argparse.Namespace) -> int:
         seed=args.seed,
         bag=args.bag,
         processes=args.processes,
+        layout=args.layout,
     )
     return 0
 
 
-def record(out: str, storage: str = "mcap", duration: float = 0.0, stop=None) -> dict:
-    """Subscribe to every contract topic and write a bag; returns message counts."""
+def record(
+    out: str, storage: str = "mcap", duration: float = 0.0, stop=None, stream_qos="reliable"
+) -> dict:
+    """Subscribe to every contract topic and write a bag (:class:`bags.Recorder`: keep-all
+    queues, misses counted per topic); returns ``{"recorded": ..., "missing": ...}``."""
+    import signal
+    import threading
     import time
 
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
     from intent_decision.ros import bags
 
     writer = bags.BagWriter(out, storage)
-    rclpy.init()
+    # Ctrl-C / SIGTERM end the loop, not the ROS context: what is queued is written first
+    interrupted = threading.Event()
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda *_: interrupted.set())
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node("bag_recorder")
-    bags.record_contract_topics(node, writer, writer.write)
+    recorder = bags.Recorder(node, writer, stream_qos)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     end = time.monotonic() + duration if duration > 0 else float("inf")
     try:
-        while rclpy.ok() and time.monotonic() < end and not (stop and stop.is_set()):
+        while (
+            rclpy.ok()
+            and time.monotonic() < end
+            and not interrupted.is_set()
+            and not (stop and stop.is_set())
+        ):
             executor.spin_once(timeout_sec=0.05)
+        # Ctrl-C / the end: write what is still queued before closing
+        drain_end = time.monotonic() + 2.0
+        while rclpy.ok() and time.monotonic() < drain_end:
+            executor.spin_once(timeout_sec=0.05)
+            if time.monotonic() - recorder.last_message > 0.2:
+                break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        writer.close()
+        report = recorder.close()
         node.destroy_node()
         rclpy.try_shutdown()
-    return dict(writer.counts)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return report
 
 
 def _record(args: argparse.Namespace) -> int:
-    counts = record(args.out, args.storage, args.duration)
-    print(f"wrote {args.out}: " + ", ".join(f"{t}={n}" for t, n in counts.items()))
+    import sys
+
+    report = record(args.out, args.storage, args.duration, stream_qos=args.stream_qos)
+    print(f"wrote {args.out}: " + ", ".join(f"{t}={n}" for t, n in report["recorded"].items()))
+    missing = {t: n for t, n in report["missing"].items() if n}
+    if missing:
+        print(
+            "warning: missing from the bag: " + ", ".join(f"{t}={n}" for t, n in missing.items()),
+            file=sys.stderr,
+        )
     return 0
 
 

@@ -34,6 +34,8 @@ MODES = ("lockstep", "realtime")
 
 
 class SimBridgeNode(Node):
+    CONFIG_NAME = "sim_bridge"  # defaults: config/sim_bridge.yaml
+
     def __init__(self, **kwargs) -> None:
         super().__init__("sim_bridge", **kwargs)
         self.scenario = declare(self, "scenario", "straight_road", "scenario name (make_env)")
@@ -68,7 +70,7 @@ class SimBridgeNode(Node):
             if self.publish_frames
             else None
         )
-        self.drops = DropCounter(self)
+        self.drops = DropCounter(self, extra={"deadline_misses": 0})
         self._cv = threading.Condition()
         self._answers: dict[int, int] = {}
         self._awaited: int | None = None
@@ -148,8 +150,10 @@ class SimBridgeNode(Node):
         env = make_env(
             self.scenario, render_mode="rgb_array" if self.publish_frames else None, **overrides
         )
-        self.pub_clock.publish(Clock(clock=contracts.ns_to_stamp(START_NS - period_ns)))
         self._wait_for_subscribers()
+        # sim time one period before the first state, once the subscribers are matched
+        # (published before, it would reach nobody and be missing from every bag)
+        self.pub_clock.publish(Clock(clock=contracts.ns_to_stamp(START_NS - period_ns)))
         stamp = START_NS - period_ns
         period_s = period_ns / 1e9
         try:
@@ -229,16 +233,29 @@ class SimBridgeNode(Node):
             self._event(event="end", episode=-1, outcome="run_complete", episodes=len(self.seeds))
         finally:
             env.close()
-        time.sleep(0.5)  # let reliable events drain before shutdown
+        self._drain()
+
+    def _drain(self, timeout_s: float = 5.0) -> None:
+        """Wait until every reliable subscriber (a recorder too) has acknowledged what was
+        published, so exiting right after loses nothing in flight."""
+        from rclpy.duration import Duration
+
+        end = time.monotonic() + timeout_s
+        for pub in (self.pub_states, self.pub_clock, self.pub_events):
+            left = max(0.0, end - time.monotonic())
+            pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
 
 
 def main(args: list[str] | None = None) -> int:
+    import sys
+
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from intent_decision.ros.common import executor_kind, make_executor
+    from intent_decision.ros.common import executor_kind, make_executor, with_default_params
 
-    rclpy.init(args=args)
+    argv = list(args if args is not None else sys.argv)
+    rclpy.init(args=with_default_params(argv, SimBridgeNode))
     node = None
     try:
         node = SimBridgeNode()

@@ -1,13 +1,21 @@
-"""Bring-up of the four nodes (no ros2 launch): processes by default, or one executor.
+"""Bring-up of the nodes (no ros2 launch): processes by default, or one executor.
 
-The supervisor (this process) drives the predictor/planner/trainer through their lifecycle
-(configure -> activate over ``lifecycle_msgs/srv/ChangeState``), records the contract
-topics into a bag, starts the bridge last, prints each episode's outcome and the summary,
-and shuts everything down.
+Layouts: ``split`` (default) runs predictor_node and planner_node, ``fused`` runs
+decision_node (both in one process and one callback) instead; sim_bridge and trainer in
+both. The supervisor (this process) drives the lifecycle nodes through configure ->
+activate (``lifecycle_msgs/srv/ChangeState``; they run with ``autostart:=false``), records
+the contract topics into a bag (:class:`bags.Recorder`, a node and executor thread of its
+own), starts the bridge last, prints each episode's outcome and the summary, and shuts
+down in an order that loses nothing: the bridge exits once its reliable messages are
+acknowledged, the recorder drains its queues and waits for every recorded state's
+answers, then the other nodes stop, the recorder drains again and the bag is closed.
+What the bag still misses is counted per topic (sequence holes, and the messages the end
+events say were published) and reported in the summary and on /diagnostics.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -23,11 +31,20 @@ from intent_decision.resources import default_checkpoint
 from intent_decision.ros import contracts
 
 NODES = ("predictor", "planner", "trainer")
+LAYOUTS = {"split": NODES, "fused": ("decision", "trainer")}
 CONSOLE = {
     "sim_bridge": "intent_decision.ros.sim_bridge_node",
     "predictor": "intent_decision.ros.predictor_node",
     "planner": "intent_decision.ros.planner_node",
+    "decision": "intent_decision.ros.decision_node",
     "trainer": "intent_decision.ros.trainer_node",
+}
+CLASSES = {
+    "sim_bridge": "SimBridgeNode",
+    "predictor": "PredictorNode",
+    "planner": "PlannerNode",
+    "decision": "DecisionNode",
+    "trainer": "TrainerNode",
 }
 
 
@@ -73,11 +90,19 @@ def load_stack_config(path: str | None) -> dict:
     return data
 
 
-def _params_file(config: dict, overrides: dict[str, dict], out: Path) -> Path:
-    """Write a ROS params YAML (node: ros__parameters) merging config and overrides."""
+def _params_file(
+    config: dict, overrides: dict[str, dict], out: Path, nodes: tuple[str, ...] = NODES
+) -> Path:
+    """Write a ROS params YAML (node: ros__parameters) merging config and overrides.
+
+    decision_node takes the predictor's, then the planner's, then its own section (the
+    fused node runs with the settings of the pair it replaces)."""
+    sections = {"decision": ("predictor", "planner", "decision")}
     params: dict[str, dict] = {}
-    for node in ("sim_bridge", *NODES):
-        p = dict((config.get(node) or {}).get("ros__parameters", {}))
+    for node in ("sim_bridge", *nodes):
+        p: dict = {}
+        for section in sections.get(node, (node,)):
+            p.update((config.get(section) or {}).get("ros__parameters", {}))
         p.update(overrides.get(node, {}))
         params[node] = {"ros__parameters": p}
     out.write_text(yaml.safe_dump(params))
@@ -85,66 +110,74 @@ def _params_file(config: dict, overrides: dict[str, dict], out: Path) -> Path:
 
 
 class Supervisor:
-    """Lifecycle client + recorder + event listener, in its own node."""
+    """Lifecycle client + event listener in its own node; the bag's recorder in another."""
 
-    def __init__(self, node, bag_writer=None) -> None:
+    def __init__(self, node, recorder=None, nodes: tuple[str, ...] = NODES) -> None:
         from lifecycle_msgs.srv import ChangeState
         from std_msgs.msg import String
-
-        from intent_decision.ros import bags
 
         self.node = node
         self.results: list[dict] = []
         self.run_complete = threading.Event()
-        self.bag = bag_writer
-        self._bag_lock = threading.Lock()
+        self.recorder = recorder
         self._recorded: dict[str, set[int]] = {
             t: set()
             for t in (contracts.TOPIC_STATES, contracts.TOPIC_INTENTIONS, contracts.TOPIC_MANEUVER)
         }
-        self._clients = {n: node.create_client(ChangeState, f"/{n}/change_state") for n in NODES}
+        self._clients = {n: node.create_client(ChangeState, f"/{n}/change_state") for n in nodes}
         node.create_subscription(
             String, contracts.TOPIC_EPISODE_EVENTS, self._on_event, contracts.QOS_EVENTS
         )
-        if bag_writer is not None:
-            bags.record_contract_topics(node, bag_writer, self._record)
+        if recorder is not None:
+            recorder.on_message = self._record
 
     def _record(self, topic: str, raw: bytes) -> None:
-        with self._bag_lock:
-            if self.bag is not None:
-                self.bag.write(topic, raw)
-                if topic in self._recorded:
-                    stamp = _cdr_header_stamp_ns(raw)
-                    if stamp is not None:
-                        self._recorded[topic].add(stamp)
+        """Called by the recorder (under its lock) for every message it wrote."""
+        if topic in self._recorded:
+            stamp = _cdr_header_stamp_ns(raw)
+            if stamp is not None:
+                self._recorded[topic].add(stamp)
 
     def unanswered(self) -> int:
         """Recorded states still lacking their recorded intentions or maneuver."""
-        with self._bag_lock:
+        if self.recorder is None:
+            return 0
+        with self.recorder.lock:
             states = self._recorded[contracts.TOPIC_STATES]
             return len(states - self._recorded[contracts.TOPIC_INTENTIONS]) + len(
                 states - self._recorded[contracts.TOPIC_MANEUVER]
             )
 
     def flush(self, timeout: float = 5.0) -> bool:
-        """Wait until every recorded state has its intentions and maneuver in the bag.
+        """Wait until the recorder's queues are drained and every recorded state has its
+        intentions and maneuver in the bag.
 
         The planner also answers each episode's terminal state (the bridge ignores it), and
         those last answers are still in flight when ``run_complete`` arrives; shutting the
         nodes down before they are recorded would cut them from the bag.
         """
-        if self.bag is None:
+        if self.recorder is None:
             return True
         end = time.monotonic() + timeout
+        self.recorder.wait_idle(0.3, timeout)
         while self.unanswered() and time.monotonic() < end:
             time.sleep(0.02)
+        self.recorder.wait_idle(0.3, max(0.0, end - time.monotonic()))
         return self.unanswered() == 0
 
-    def close_bag(self) -> None:
-        with self._bag_lock:
-            if self.bag is not None:
-                self.bag.close()
-                self.bag = None
+    def expected_counts(self) -> dict[str, int]:
+        """What the bridge published and the answers it asked for, from the end events:
+        per episode ``steps + 1`` states (the terminal one included), one ``/clock`` per
+        state + the one before the first, ``steps + 2`` events + ``run_complete``; one
+        intentions and one maneuver message per state."""
+        states = sum(int(r["steps"]) + 1 for r in self.results)
+        return {
+            contracts.TOPIC_STATES: states,
+            contracts.TOPIC_CLOCK: states + 1,
+            contracts.TOPIC_EPISODE_EVENTS: sum(int(r["steps"]) + 2 for r in self.results) + 1,
+            contracts.TOPIC_INTENTIONS: states,
+            contracts.TOPIC_MANEUVER: states,
+        }
 
     def _on_event(self, msg) -> None:
         try:
@@ -204,6 +237,19 @@ def summarize_results(results: list[dict], scenario: str) -> dict:
     return summary_of(episode_results(results), scenario)
 
 
+def _new_run_dir(base: Path) -> Path:
+    """``base``, or ``base-1``, ``base-2``, ... when a stack started in the same second."""
+    base.parent.mkdir(parents=True, exist_ok=True)
+    for k in range(1000):
+        path = base if k == 0 else base.with_name(f"{base.name}-{k}")
+        try:
+            path.mkdir()
+            return path
+        except FileExistsError:
+            continue
+    raise RuntimeError(f"cannot create a run directory next to {base}")
+
+
 def run_stack(
     *,
     config_path: str | None = None,
@@ -217,10 +263,16 @@ def run_stack(
     bridge_overrides: dict | None = None,
     quiet: bool = False,
     timeout_s: float = 3600.0,
+    layout: str | None = None,
 ) -> dict:
-    """Run the closed loop; returns ``{"results": [...], "summary": {...}, "bag": path}``."""
+    """Run the closed loop; returns ``{"results": [...], "summary": {...}, "bag": path,
+    "bag_report": {"recorded": {topic: n}, "missing": {topic: n}}, "run_dir": ...}``.
+
+    ``layout``: ``split`` (predictor_node + planner_node, the default) or ``fused``
+    (decision_node); default: the config's ``stack: layout:``, else ``split``.
+    """
     import rclpy
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 
     from intent_decision.ros import bags
 
@@ -230,6 +282,10 @@ def run_stack(
     episodes = int(episodes if episodes is not None else stack_cfg.get("episodes", 3))
     seed = int(seed if seed is not None else stack_cfg.get("seed", 0))
     bag = bag if bag is not None else stack_cfg.get("bag")
+    layout = layout or stack_cfg.get("layout", "split")
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout must be one of {sorted(LAYOUTS)}, got {layout!r}")
+    nodes = LAYOUTS[layout]
     ckpt = checkpoint or stack_cfg.get("checkpoint") or str(default_checkpoint(scenario))
     ckpt_path = Path(ckpt)
     if not ckpt_path.is_file():
@@ -240,29 +296,41 @@ def run_stack(
     from intent_decision.models.checkpoint import load_checkpoint
 
     load_checkpoint(ckpt_path, scenario)  # fail early with a one-line mismatch error
-    run_dir = Path("runs") / "stack" / time.strftime("%Y%m%d-%H%M%S")
-    run_dir.mkdir(parents=True, exist_ok=True)
+    run_dir = _new_run_dir(Path("runs") / "stack" / time.strftime("%Y%m%d-%H%M%S"))
     if bag is None:
         bag = str(run_dir / "bag")
+    agent_params = {
+        "checkpoint": str(ckpt_path),
+        "scenario": scenario,
+        "use_sim_time": True,
+        "autostart": False,  # the supervisor brings them up
+    }
     overrides = {
         "sim_bridge": {
             "scenario": scenario,
             "episodes": episodes,
             "seed": seed,
             "mode": "lockstep",
-            "wait_for_subscribers": len(NODES) + (1 if bag else 0),
+            "wait_for_subscribers": len(nodes) + (1 if bag else 0),
             "overrides": json.dumps(bridge_overrides or {}),
         },
-        "predictor": {"checkpoint": str(ckpt_path), "scenario": scenario, "use_sim_time": True},
-        "planner": {"checkpoint": str(ckpt_path), "scenario": scenario, "use_sim_time": True},
+        "predictor": dict(agent_params),
+        "planner": dict(agent_params),
+        "decision": dict(agent_params),
         "trainer": {
-            "checkpoint": str(ckpt_path),
-            "scenario": scenario,
-            "use_sim_time": True,
+            **agent_params,
             "output_dir": str(run_dir / "trainer"),
+            "reload_nodes": ",".join(n for n in nodes if n != "trainer"),
         },
     }
-    params = _params_file(config, overrides, run_dir / "params.yaml")
+    if "reload_nodes" in ((config.get("trainer") or {}).get("ros__parameters") or {}):
+        del overrides["trainer"]["reload_nodes"]  # the config's own choice
+    params = _params_file(config, overrides, run_dir / "params.yaml", nodes)
+    stream_qos = str(
+        ((config.get("sim_bridge") or {}).get("ros__parameters") or {}).get(
+            "stream_qos", "reliable"
+        )
+    )
     env = dict(os.environ)
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(domain_id)
@@ -270,78 +338,95 @@ def run_stack(
     os.environ.update(
         {k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE") if k in env}
     )
-    if bag is None:
-        bag = str(run_dir / "bag")
     bag_writer = bags.BagWriter(bag) if bag else None
-    procs: list[subprocess.Popen] = []
+    procs: dict[str, subprocess.Popen] = {}
     rclpy.init(args=["--ros-args", "--params-file", str(params)])
     sup_node = rclpy.create_node("stack_supervisor")
-    sup = Supervisor(sup_node, bag_writer)
+    recorder = rec_node = rec_executor = None
+    if bag_writer is not None:
+        rec_node = rclpy.create_node("stack_recorder")
+        recorder = bags.Recorder(rec_node, bag_writer, stream_qos)
+        rec_executor = SingleThreadedExecutor()
+        rec_executor.add_node(rec_node)
+    sup = Supervisor(sup_node, recorder, nodes)
     executor = MultiThreadedExecutor(num_threads=4)
     executor.add_node(sup_node)
     in_proc = []
     spin = threading.Thread(target=executor.spin, daemon=True)
+    rec_spin = threading.Thread(
+        target=rec_executor.spin if rec_executor is not None else (lambda: None), daemon=True
+    )
 
     def start(name: str) -> None:
         if processes:
             cmd = [sys.executable, "-m", CONSOLE[name], "--ros-args", "--params-file", str(params)]
             log = open(run_dir / f"{name}.log", "w")  # noqa: SIM115
-            procs.append(subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT))
+            procs[name] = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
         else:
             import importlib
 
-            mod = importlib.import_module(CONSOLE[name])
-            cls = {
-                "sim_bridge": "SimBridgeNode",
-                "predictor": "PredictorNode",
-                "planner": "PlannerNode",
-                "trainer": "TrainerNode",
-            }[name]
-            node = getattr(mod, cls)()
+            node = getattr(importlib.import_module(CONSOLE[name]), CLASSES[name])()
             in_proc.append(node)
             executor.add_node(node)
 
     t_start = time.monotonic()
+    bag_report: dict = {}
     try:
         spin.start()
-        for name in NODES:
+        rec_spin.start()
+        for name in nodes:
             start(name)
-        for name in NODES:
+        for name in nodes:
             for label in ("configure", "activate"):
                 if not sup.transition(name, label):
                     raise RuntimeError(f"{name}: lifecycle {label} failed (see {run_dir})")
         if not quiet:
             print(
                 f"stack: {scenario}, {episodes} episodes from seed {seed}, "
-                f"checkpoint {ckpt_path}, lockstep",
+                f"checkpoint {ckpt_path}, lockstep, layout {layout}",
                 flush=True,
             )
         start("sim_bridge")
         end = time.monotonic() + timeout_s
         while not sup.run_complete.is_set() and time.monotonic() < end:
-            if processes and procs[-1].poll() is not None and not sup.run_complete.wait(2.0):
+            bridge = procs.get("sim_bridge")
+            if bridge is not None and bridge.poll() is not None and not sup.run_complete.wait(2.0):
                 raise RuntimeError(f"sim_bridge exited early (see {run_dir}/sim_bridge.log)")
             time.sleep(0.05)
         if not sup.run_complete.is_set():
             raise RuntimeError(f"stack timed out after {timeout_s} s")
-        if not sup.flush(timeout=10.0):
-            print(
-                f"warning: {sup.unanswered()} answers missing from the bag at shutdown",
-                file=sys.stderr,
-                flush=True,
-            )
+        if "sim_bridge" in procs:  # it exits once its reliable messages are acknowledged
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                procs["sim_bridge"].wait(timeout=15.0)
+        sup.flush(timeout=15.0)
     finally:
-        stop_processes(list(reversed(procs)))
-        sup.close_bag()
+        stop_processes(list(reversed(list(procs.values()))))
+        if recorder is not None:
+            recorder.wait_idle(0.3, 5.0)  # what the nodes sent while stopping
+            recorder.expected = sup.expected_counts() if sup.run_complete.is_set() else {}
+            bag_report = recorder.close()
         executor.shutdown(timeout_sec=1.0)
+        if rec_executor is not None:
+            rec_executor.shutdown(timeout_sec=1.0)
         for node in in_proc:
             if hasattr(node, "done"):
                 node.done.set()
             node.destroy_node()
+        if rec_node is not None:
+            rec_node.destroy_node()
         sup_node.destroy_node()
         rclpy.try_shutdown()
     results = sorted(sup.results, key=lambda r: r["episode"])
     summary = summarize_results(results, scenario)
+    missing = {t: n for t, n in bag_report.get("missing", {}).items() if n}
+    if missing:
+        print(
+            "warning: messages missing from the bag: "
+            + ", ".join(f"{t} {n}" for t, n in missing.items())
+            + f" (recorded: {bag_report['recorded']})",
+            file=sys.stderr,
+            flush=True,
+        )
     if not quiet:
         from intent_decision.evaluation.metrics import format_summary
 
@@ -349,10 +434,22 @@ def run_stack(
             f"summary ({time.monotonic() - t_start:.1f} s wall): {format_summary(summary)}",
             flush=True,
         )
-        print(f"bag: {bag}", flush=True)
+        if bag_report:
+            counts = ", ".join(f"{t} {n}" for t, n in bag_report["recorded"].items())
+            print(
+                f"bag: {bag} ({counts}; missing {sum(bag_report['missing'].values())})",
+                flush=True,
+            )
         print(
             f"same numbers in process: intent-decision evaluate --scenario {scenario} "
             f"--policy {ckpt_path} --episodes {episodes} --seed {seed}",
             flush=True,
         )
-    return {"results": results, "summary": summary, "bag": bag, "run_dir": str(run_dir)}
+    return {
+        "results": results,
+        "summary": summary,
+        "bag": bag,
+        "bag_report": bag_report,
+        "layout": layout,
+        "run_dir": str(run_dir),
+    }
