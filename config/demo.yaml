@@ -3,6 +3,7 @@ stack:
   scenario: straight_road
   episodes: 3
   seed: 0
+  layout: split   # split: predictor_node + planner_node; fused: decision_node (one process, one callback)
   # checkpoint: path/to/ours.pt   (default: the shipped checkpoints/<scenario>/ours_seed<K>.pt)
 sim_bridge:
   ros__parameters:

@@ -6,3 +6,10 @@ planner:
     stream_qos: reliable
     backend: ""      # inference backend: numpy | torch ("" = the checkpoint's: numpy)
     intention_timeout_s: 1.0   # [s] wall time to wait for intentions before deciding without
+    autostart: true   # configure + activate at start (false: bring-up by ros2 lifecycle set / a lifecycle manager)
+    shield: false     # prediction shield (ours_shield): veto maneuvers whose rollout collides with the SVs' futures
+    shield_horizon_s: 3.2     # [s] rollout length
+    shield_margin_m: 0.5      # [m] clearance that still counts as a collision
+    shield_max_wait_s: 0.0    # [s] standing longer, move off as soon as FASTER is safe
+    shield_progress: auto     # FASTER whenever safe: auto (per scenario) | true | false
+    shield_predictions: both  # decoded | cv | both

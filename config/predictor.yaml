@@ -5,3 +5,4 @@ predictor:
     scenario: straight_road
     stream_qos: reliable
     backend: ""      # inference backend: numpy | torch ("" = the checkpoint's: numpy)
+    autostart: false  # true: configure + activate at start (else: ros2 lifecycle set / a lifecycle manager)

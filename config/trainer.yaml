@@ -8,3 +8,4 @@ trainer:
     output_dir: runs/trainer
     bags: [""]
     reload_nodes: predictor,planner  # set each node's `checkpoint` to the new file, then call its ~/reload
+    autostart: false

@@ -1,4 +1,5 @@
-"""Node parameters from the command line: one-line errors (exit 2) and ``--help`` (exit 0).
+"""Node parameters from the command line: one-line errors (exit 2), ``--help`` (exit 0),
+the shipped config/<node>.yaml loaded by default and ``autostart``.
 
 Every case runs a node program in a fresh process, the way ``ros2 run`` and the stack
 start them (``python -m intent_decision.ros.<node>`` and the console scripts).
@@ -15,7 +16,7 @@ import pytest
 
 BIN = Path(sys.executable).parent
 ENV = dict(os.environ, ROS_DOMAIN_ID="68", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-NODES = ("sim_bridge_node", "predictor_node", "planner_node", "trainer_node")
+NODES = ("sim_bridge_node", "predictor_node", "planner_node", "decision_node", "trainer_node")
 
 
 def _run(cmd: list[str], cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
@@ -85,6 +86,7 @@ EXPECTED = {
     "sim_bridge_node": ("episodes", "integer", "[1, 100000]"),
     "predictor_node": ("checkpoint", "string", "''"),
     "planner_node": ("intention_timeout_s", "double", "[0.0, 60.0]"),
+    "decision_node": ("shield_horizon_s", "double", "[0.2, 3.2]"),
     "trainer_node": ("bags", "string_array", "['']"),
 }
 
@@ -100,3 +102,89 @@ def test_console_script_help(tmp_path, name):
     parameter, kind, cell = EXPECTED[name]
     row = next(line for line in ran.stdout.splitlines() if line.split()[:1] == [parameter])
     assert kind in row and cell in row, row
+
+
+def test_python_m_decision_node_help(tmp_path):
+    ran = _run([sys.executable, "-m", "intent_decision.ros.decision_node", "--help"], tmp_path)
+    assert ran.returncode == 0, ran.stderr
+    assert "usage: python -m intent_decision.ros.decision_node" in ran.stdout
+    for name in ("checkpoint", "shield", "shield_predictions", "autostart", "backend"):
+        assert any(line.split()[:1] == [name] for line in ran.stdout.splitlines()), name
+
+
+@pytest.mark.parametrize("module", ["planner_node", "decision_node"])
+def test_plug_in_command_runs_with_sim_time_and_autostart(tmp_path, module):
+    """The documented plug-in command, as written (only checkpoint and scenario given):
+    the node loads the shipped config (use_sim_time, autostart), configures and activates
+    itself and answers a state with a maneuver."""
+    import threading
+    import time
+
+    import rclpy
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.executors import SingleThreadedExecutor
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import Joy, PointCloud2
+
+    from intent_decision.features.vehicle_table import empty_table
+    from intent_decision.resources import default_checkpoint
+    from intent_decision.ros import contracts as c
+
+    ckpt = default_checkpoint("straight_road")
+    cmd = [sys.executable, "-m", f"intent_decision.ros.{module}", "--ros-args"]
+    cmd += ["-p", f"checkpoint:={ckpt}", "-p", "scenario:=straight_road"]
+    proc = subprocess.Popen(
+        cmd, cwd=tmp_path, env=ENV, stdout=subprocess.PIPE, text=True, stderr=subprocess.STDOUT
+    )
+    os.environ.update(ROS_DOMAIN_ID="68", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    rclpy.init()
+    node = rclpy.create_node("plug_in_probe")
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    stop = threading.Event()
+
+    def spin_until_stopped():
+        while not stop.is_set():
+            ex.spin_once(timeout_sec=0.02)
+
+    spin = threading.Thread(target=spin_until_stopped, daemon=True)
+    spin.start()
+    got: dict[int, int] = {}
+    try:
+        pub = node.create_publisher(PointCloud2, c.TOPIC_STATES, c.QOS_RELIABLE)
+        clock = node.create_publisher(Clock, c.TOPIC_CLOCK, c.QOS_CLOCK)
+        node.create_subscription(
+            Joy, c.TOPIC_MANEUVER, lambda m: got.update([c.msg_to_maneuver(m)]), c.QOS_COMMAND
+        )
+        end = time.monotonic() + 120
+        while pub.get_subscription_count() < 1 and time.monotonic() < end:
+            time.sleep(0.05)  # the subscription exists once the node has configured itself
+        assert pub.get_subscription_count() >= 1, "the node did not configure itself"
+        t = empty_table(8)
+        t[:3, 0], t[:3, 1], t[:3, 2], t[:3, 4], t[:3, 7] = 1.0, [0, 1, 2], [0, 20, 40], 25, 1
+        stamp = 1_000_000_000
+        for _ in range(100):  # until the activation has happened too
+            stamp += 200_000_000
+            clock.publish(Clock(clock=c.ns_to_stamp(stamp)))
+            pub.publish(c.table_to_states(t, stamp, 0, (stamp - 1_200_000_000) // 200_000_000))
+            if got:
+                break
+            time.sleep(0.5)
+        assert got, "no maneuver"
+        name = "planner" if module == "planner_node" else "decision"
+        client = node.create_client(GetParameters, f"/{name}/get_parameters")
+        assert client.wait_for_service(timeout_sec=30.0)
+        future = client.call_async(GetParameters.Request(names=["use_sim_time", "autostart"]))
+        end = time.monotonic() + 30
+        while not future.done() and time.monotonic() < end:
+            time.sleep(0.05)
+        values = [v.bool_value for v in future.result().values]
+        assert values == [True, True]
+    finally:
+        stop.set()
+        spin.join(timeout=5)
+        node.destroy_node()
+        rclpy.try_shutdown()
+        proc.send_signal(2)
+        out, _ = proc.communicate(timeout=30)
+    assert "autostart: configured and active" in out, out
