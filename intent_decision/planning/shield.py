@@ -318,25 +318,37 @@ class PredictionShield:
         return xy, hd
 
     def _longitudinal(self, v0: float, order: list) -> np.ndarray:
-        """Distance travelled ``(C, T)`` [m] with each candidate held, first-order speed."""
-        v = np.full(len(order), v0)
-        s = np.zeros(len(order))
-        fixed = np.array([self._apply_speed(self._actual, a, v0) for a in order])
-        faster = np.array([a == FASTER for a in order])
-        slower = np.array([a == SLOWER for a in order])
-        n = self.target_speeds.size
+        """Distance travelled ``(C, T)`` [m] with each candidate held, first-order speed.
+
+        Plain float arithmetic (the numpy version of these few hundred scalar steps cost
+        five times as much), once per distinct speed rule: FASTER, SLOWER, or a fixed
+        target (IDLE and the lane changes)."""
+        ts = [float(x) for x in self.target_speeds]
+        n, lo, span = len(ts), ts[0], max(ts[-1] - ts[0], 1e-9)
+        fdt, k_a = self.frame_dt, self.frame_dt / TAU_ACC
+        rows: dict[tuple[int, int], list[float]] = {}
         out = np.empty((len(order), self.steps))
-        k_a = self.frame_dt / TAU_ACC
-        for k in range(self.steps):
-            idx = self._speed_index(v)
-            idx = np.where(
-                faster, np.minimum(idx + 1, n - 1), np.where(slower, np.maximum(idx - 1, 0), fixed)
+        for c, a in enumerate(order):
+            rule = (
+                1 if a == FASTER else -1 if a == SLOWER else 0,
+                self._apply_speed(self._actual, a, v0),
             )
-            target = self.target_speeds[idx]
-            for _ in range(self.frames):
-                s = s + v * self.frame_dt
-                v = v + k_a * (target - v)
-            out[:, k] = s
+            if rule not in rows:
+                step, fixed = rule
+                v, dist, row = float(v0), 0.0, []
+                for _ in range(self.steps):
+                    if step:
+                        idx = min(max(round((v - lo) / span * (n - 1)), 0), n - 1)
+                        idx = min(max(idx + step, 0), n - 1)
+                    else:
+                        idx = fixed
+                    target = ts[idx]
+                    for _ in range(self.frames):
+                        dist = dist + v * fdt
+                        v = v + k_a * (target - v)
+                    row.append(dist)
+                rows[rule] = row
+            out[c] = rows[rule]
         return out
 
     def _sv_futures(
