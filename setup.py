@@ -60,6 +60,7 @@ setup(
             "sim_bridge_node = intent_decision.ros.sim_bridge_node:main",
             "predictor_node = intent_decision.ros.predictor_node:main",
             "planner_node = intent_decision.ros.planner_node:main",
+            "decision_node = intent_decision.ros.decision_node:main",
             "trainer_node = intent_decision.ros.trainer_node:main",
         ],
     },

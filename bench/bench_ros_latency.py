@@ -1,22 +1,37 @@
-"""State publish -> maneuver received latency over DDS (predictor + planner, 8 SVs).
+"""State publish -> maneuver received latency over DDS (8 SVs), against the bare round trip.
 
-The real predictor and planner nodes run in their own process(es) (``--layout one``: both
-in one process and executor; ``separate``: one process each, as ``intent-decision stack``
-runs them), the probe in this process: it publishes a vehicle table with ego + 8 SVs and
-spins its own single-threaded executor until the maneuver answering it arrives, ``--steps``
-times after 20 warm-up steps, ``--repeats`` times. Prints median / p99 / max [ms] per
-repeat and the medians over repeats. Target: p99 <= 5 ms on loopback.
+Layouts (``--layout``, a comma-separated list; default ``bare,separate,fused``, all in one
+run so that the ratios compare like with like):
+
+* ``bare``: an rclpy echo node in its own process returns the 9-record PointCloud2 it
+  receives (the same message type and QoS as vehicle_states): the 2-hop round trip of
+  rclpy + DDS with no work, the floor every layout pays.
+* ``separate``: predictor_node and planner_node, one process each, as
+  ``intent-decision stack`` runs them (states -> predictor -> intentions -> planner ->
+  maneuver: 3 hops).
+* ``fused``: decision_node (predictor and planner in one process and one callback, 2 hops).
+* ``one``: predictor_node and planner_node in one process and executor (still 3 hops).
+
+Every layout's servers run at once, each on its own topics (remapped under
+``/bench/<layout>/``); the probe in this process sends one state to each layout in turn,
+step by step (so a load change hits all layouts alike), spinning its own single-threaded
+executor until the answer arrives, ``--steps`` times after 20 warm-up steps, ``--repeats``
+times. Prints median / p99 / max [ms] per layout and repeat, the medians over repeats, and
+the ratios to the bare round trip of the same run against the targets: fused median
+<= 1.3x and p99 <= 1.5x bare, separate median <= 2x bare.
 
     source .venv/bin/activate
     ROS_DOMAIN_ID=71 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \\
-        python bench/bench_ros_latency.py --steps 1000 --repeats 3 --layout separate \\
-        --executor single [--rt-priority 10]
+        python bench/bench_ros_latency.py --steps 1000 --repeats 3 \\
+        [--layout bare,separate,fused] [--executor single] [--rt-priority 10] \\
+        [--note "measured with two other processes busy"]
 
 ``--executor multi`` hosts the nodes in a MultiThreadedExecutor(2) instead (compare).
 
-Measured (2-core VM shared with a running training job and other benches, load average
-7-8; medians of 3 repeats x 1000 steps). Before: planner polling at 2 ms, probe and both
-nodes in one MultiThreadedExecutor(4): median 9.4 ms, p99 94 ms. Now:
+Measured before the fused layout and the bare reference (2-core VM shared with a running
+training job and other benches, load average 7-8; medians of 3 repeats x 1000 steps).
+Before: planner polling at 2 ms, probe and both nodes in one MultiThreadedExecutor(4):
+median 9.4 ms, p99 94 ms. Then:
 
 =========  ========  ===========  ===========  ========
 layout     executor  rt-priority  median [ms]  p99 [ms]
@@ -35,7 +50,8 @@ the trainer's on 2 cores); with ``--rt-priority 10`` (SCHED_FIFO, as a robot wou
 the decision nodes) p99 <= 5 ms holds on loopback. The 0.1 s outliers seen before were
 full GC collections of torch's ~250k objects: nodes and probe ``gc.freeze()`` after
 setup. The single-threaded executor is the default of every node process
-(``INTENT_DECISION_EXECUTOR=multi`` to compare).
+(``INTENT_DECISION_EXECUTOR=multi`` to compare). Newer runs, with the bare reference and
+the fused layout: results/bench/ros_latency.txt.
 """
 
 from __future__ import annotations
@@ -58,8 +74,43 @@ def _realtime(priority: int) -> None:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 
 
+LAYOUTS = ("bare", "separate", "fused", "one")
+#: the processes of each layout (comma: nodes sharing one process)
+GROUPS = {
+    "bare": ["echo"],
+    "separate": ["predictor", "planner"],
+    "fused": ["decision"],
+    "one": ["predictor,planner"],
+}
+#: states subscribers each layout must have matched before the probe starts
+SUBSCRIBERS = {"bare": 1, "separate": 2, "fused": 1, "one": 2}
+
+
+def _topics(layout: str) -> tuple[str, str]:
+    """(request, answer) topics of a layout."""
+    prefix = f"/bench/{layout}"
+    if layout == "bare":
+        return f"{prefix}/ping", f"{prefix}/pong"
+    return f"{prefix}/vehicle_states", f"{prefix}/maneuver"
+
+
+def _remaps(layout: str) -> list[str]:
+    from intent_decision.ros import contracts as c
+
+    prefix = f"/bench/{layout}"
+    args = []
+    for topic in (c.TOPIC_STATES, c.TOPIC_INTENTIONS, c.TOPIC_MANEUVER, c.TOPIC_TRAJECTORIES):
+        args += ["-r", f"{topic}:={prefix}/{topic.rsplit('/', 1)[1]}"]
+    return args
+
+
 def _serve(
-    names: list[str], ckpt: str, executor_kind: str, priority: int = 0, backend: str = ""
+    names: list[str],
+    ckpt: str,
+    executor_kind: str,
+    priority: int = 0,
+    backend: str = "",
+    layout: str = "separate",
 ) -> None:
     """Host the given nodes (configured + active) until SIGINT."""
     _realtime(priority)
@@ -68,21 +119,27 @@ def _serve(
     from rclpy.parameter import Parameter
 
     from intent_decision.ros.common import make_executor
-    from intent_decision.ros.planner_node import PlannerNode
-    from intent_decision.ros.predictor_node import PredictorNode
 
-    rclpy.init()
-    params = [
-        Parameter("checkpoint", value=ckpt),
-        Parameter("scenario", value=SCENARIO),
-        Parameter("backend", value=backend),
-    ]
-    cls = {"predictor": PredictorNode, "planner": PlannerNode}
-    nodes = [cls[n](parameter_overrides=params) for n in names]
+    rclpy.init(args=["--ros-args", *_remaps(layout)])
+    if names == ["echo"]:
+        nodes = [_echo_node(layout)]
+    else:
+        from intent_decision.ros.decision_node import DecisionNode
+        from intent_decision.ros.planner_node import PlannerNode
+        from intent_decision.ros.predictor_node import PredictorNode
+
+        params = [
+            Parameter("checkpoint", value=ckpt),
+            Parameter("scenario", value=SCENARIO),
+            Parameter("backend", value=backend),
+        ]
+        cls = {"predictor": PredictorNode, "planner": PlannerNode, "decision": DecisionNode}
+        nodes = [cls[n](parameter_overrides=params) for n in names]
+        for n in nodes:
+            n.trigger_configure()
+            n.trigger_activate()
     ex = make_executor(executor_kind, 2)
     for n in nodes:
-        n.trigger_configure()
-        n.trigger_activate()
         ex.add_node(n)
     try:
         ex.spin()
@@ -92,6 +149,24 @@ def _serve(
         for n in nodes:
             n.destroy_node()
         rclpy.try_shutdown()
+
+
+def _echo_node(layout: str):
+    """The bare reference: a node that publishes back every PointCloud2 it receives."""
+    import gc
+
+    import rclpy
+    from sensor_msgs.msg import PointCloud2
+
+    from intent_decision.ros import contracts as c
+
+    node = rclpy.create_node("bench_echo")
+    ping, pong = _topics(layout)
+    pub = node.create_publisher(PointCloud2, pong, c.QOS_RELIABLE)
+    node.create_subscription(PointCloud2, ping, pub.publish, c.QOS_RELIABLE)
+    gc.collect()
+    gc.freeze()  # as the nodes do after configure
+    return node
 
 
 def _table(k: int) -> np.ndarray:
@@ -107,8 +182,13 @@ def _table(k: int) -> np.ndarray:
     return t
 
 
-def _probe(steps: int, repeats: int, priority: int = 0) -> list[np.ndarray]:
+def _probe(
+    layouts: list[str], steps: int, repeats: int, priority: int = 0
+) -> dict[str, list[np.ndarray]]:
+    """``{layout: [latencies [ms] of each repeat]}``, the layouts interleaved step by step."""
     _realtime(priority)
+    import gc
+
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import Joy, PointCloud2
@@ -117,45 +197,72 @@ def _probe(steps: int, repeats: int, priority: int = 0) -> list[np.ndarray]:
 
     rclpy.init()
     probe = rclpy.create_node("latency_probe")
-    got: dict[int, float] = {}
-
-    def on_man(msg):
-        got[c.msg_to_maneuver(msg)[0]] = time.perf_counter()
-
-    pub = probe.create_publisher(PointCloud2, c.TOPIC_STATES, c.QOS_RELIABLE)
-    probe.create_subscription(Joy, c.TOPIC_MANEUVER, on_man, c.QOS_COMMAND)
+    got: dict[tuple[str, int], float] = {}
+    pubs = {}
+    for layout in layouts:
+        request, answer = _topics(layout)
+        pubs[layout] = probe.create_publisher(PointCloud2, request, c.QOS_RELIABLE)
+        if layout == "bare":
+            probe.create_subscription(
+                PointCloud2,
+                answer,
+                lambda m, lay=layout: got.__setitem__(
+                    (lay, c.stamp_to_ns(m.header.stamp)), time.perf_counter()
+                ),
+                c.QOS_RELIABLE,
+            )
+        else:
+            probe.create_subscription(
+                Joy,
+                answer,
+                lambda m, lay=layout: got.__setitem__(
+                    (lay, c.msg_to_maneuver(m)[0]), time.perf_counter()
+                ),
+                c.QOS_COMMAND,
+            )
     ex = SingleThreadedExecutor()
     ex.add_node(probe)
-    end = time.monotonic() + 120.0
-    while (
-        pub.get_subscription_count() < 2 or probe.count_publishers(c.TOPIC_MANEUVER) < 1
-    ) and time.monotonic() < end:
-        ex.spin_once(timeout_sec=0.05)
-    import gc
+    end = time.monotonic() + 180.0
 
+    def ready() -> bool:
+        return all(
+            pubs[lay].get_subscription_count() >= SUBSCRIBERS[lay]
+            and probe.count_publishers(_topics(lay)[1]) >= 1
+            for lay in layouts
+        )
+
+    while not ready() and time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.05)
+    if not ready():
+        raise RuntimeError("the servers did not come up within 180 s")
     gc.collect()
     gc.freeze()  # as the nodes do after configure: no 0.1 s full collections mid-run
     t_settle = time.monotonic() + 1.0
     while time.monotonic() < t_settle:
         ex.spin_once(timeout_sec=0.05)
-    out = []
+    out: dict[str, list[np.ndarray]] = {lay: [] for lay in layouts}
     stamp, k = 1_000_000_000, 0
     for _ in range(repeats):
-        lat = []
+        lat: dict[str, list[float]] = {lay: [] for lay in layouts}
         for i in range(steps + 20):
             stamp += 200_000_000
-            msg = c.table_to_states(_table(k), stamp, 0, k)
+            for layout in layouts:
+                msg = c.table_to_states(_table(k), stamp, 0, k)
+                t0 = time.perf_counter()
+                pubs[layout].publish(msg)
+                deadline = t0 + 5.0
+                key = (layout, stamp)
+                while key not in got and time.perf_counter() < deadline:
+                    ex.spin_once(timeout_sec=0.1)
+                if key not in got:
+                    raise RuntimeError(f"{layout}: no answer for stamp {stamp} within 5 s")
+                if i >= 20:  # warm-up
+                    lat[layout].append((got.pop(key) - t0) * 1e3)
+                else:
+                    got.pop(key)
             k += 1
-            t0 = time.perf_counter()
-            pub.publish(msg)
-            deadline = t0 + 5.0
-            while stamp not in got and time.perf_counter() < deadline:
-                ex.spin_once(timeout_sec=0.1)
-            if stamp not in got:
-                raise RuntimeError(f"no maneuver for stamp {stamp} within 5 s")
-            if i >= 20:  # warm-up
-                lat.append((got.pop(stamp) - t0) * 1e3)
-        out.append(np.array(lat))
+        for layout in layouts:
+            out[layout].append(np.array(lat[layout]))
     probe.destroy_node()
     rclpy.try_shutdown()
     return out
@@ -166,7 +273,11 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--checkpoint", default=None)
-    ap.add_argument("--layout", choices=("one", "separate"), default="separate")
+    ap.add_argument(
+        "--layout",
+        default="bare,separate,fused",
+        help=f"comma-separated, of {', '.join(LAYOUTS)} (default: bare,separate,fused)",
+    )
     ap.add_argument("--executor", choices=("single", "multi"), default="single")
     ap.add_argument(
         "--rt-priority",
@@ -180,40 +291,84 @@ def main() -> None:
         default="numpy",
         help="the nodes' inference backend (parameter backend)",
     )
+    ap.add_argument("--note", default="", help="appended to the header line (e.g. the load)")
     ap.add_argument("--serve", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--serve-layout", default="separate", help=argparse.SUPPRESS)
     args = ap.parse_args()
     os.environ.setdefault("ROS_DOMAIN_ID", "71")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     if args.serve:
         _serve(
-            args.serve.split(","), args.checkpoint, args.executor, args.rt_priority, args.backend
+            args.serve.split(","),
+            args.checkpoint,
+            args.executor,
+            args.rt_priority,
+            args.backend,
+            args.serve_layout,
         )
         return
-    from intent_decision.ros.stack import make_untrained_checkpoint
+    layouts = [lay for lay in args.layout.split(",") if lay]
+    bad = [lay for lay in layouts if lay not in LAYOUTS]
+    if bad or not layouts:
+        ap.error(f"--layout: unknown {bad}; choose from {', '.join(LAYOUTS)}")
+    from intent_decision.ros.stack import make_untrained_checkpoint, stop_processes
 
     ckpt = args.checkpoint or str(make_untrained_checkpoint(tempfile.mkdtemp() + "/a.pt", SCENARIO))
-    groups = ["predictor,planner"] if args.layout == "one" else ["predictor", "planner"]
     serve = [sys.executable, __file__, "--checkpoint", ckpt, "--executor", args.executor]
     serve += ["--rt-priority", str(args.rt_priority), "--backend", args.backend]
-    from intent_decision.ros.stack import stop_processes
-
-    procs = [subprocess.Popen([*serve, "--serve", g]) for g in groups]
+    load = " ".join(f"{x:.2f}" for x in os.getloadavg())
+    print(
+        f"# {time.strftime('%Y-%m-%dT%H:%M:%S%z')} load: {load}"
+        + (f" ({args.note})" if args.note else ""),
+        flush=True,
+    )
+    procs = [
+        subprocess.Popen([*serve, "--serve", group, "--serve-layout", layout])
+        for layout in layouts
+        for group in GROUPS[layout]
+    ]
     try:
-        runs = _probe(args.steps, args.repeats, args.rt_priority)
+        runs = _probe(layouts, args.steps, args.repeats, args.rt_priority)
     finally:
         stop_processes(procs)
-    med, p99 = [], []
-    for r, lat in enumerate(runs):
-        med.append(float(np.median(lat)))
-        p99.append(float(np.percentile(lat, 99)))
-        print(f"repeat {r}: median {med[-1]:.2f} ms, p99 {p99[-1]:.2f} ms, max {lat.max():.2f} ms")
-    print(
-        f"state -> maneuver over DDS, 8 SVs, {args.steps} steps x {args.repeats}, layout "
-        f"{args.layout}, executor {args.executor}, rt priority {args.rt_priority}, "
-        f"backend {args.backend}: "
-        f"median {np.median(med):.2f} ms, "
-        f"p99 {np.median(p99):.2f} ms (medians over repeats)"
-    )
+    summary: dict[str, tuple[float, float]] = {}
+    for layout in layouts:
+        med, p99 = [], []
+        for r, lat in enumerate(runs[layout]):
+            med.append(float(np.median(lat)))
+            p99.append(float(np.percentile(lat, 99)))
+            print(
+                f"{layout} repeat {r}: median {med[-1]:.2f} ms, p99 {p99[-1]:.2f} ms, "
+                f"max {lat.max():.2f} ms"
+            )
+        summary[layout] = (float(np.median(med)), float(np.median(p99)))
+        print(
+            f"state -> maneuver over DDS, 8 SVs, {args.steps} steps x {args.repeats}, layout "
+            f"{layout}, executor {args.executor}, rt priority {args.rt_priority}, "
+            f"backend {args.backend}: median {summary[layout][0]:.2f} ms, "
+            f"p99 {summary[layout][1]:.2f} ms (medians over repeats)"
+        )
+    if "bare" in summary:
+        bm, bp = summary["bare"]
+        targets = {
+            "fused": (("median", 0, 1.3), ("p99", 1, 1.5)),
+            "separate": (("median", 0, 2.0),),
+            "one": (("median", 0, 2.0),),
+        }
+        for layout in layouts:
+            if layout == "bare":
+                continue
+            m, p = summary[layout]
+            checks = []
+            for what, i, limit in targets.get(layout, ()):
+                ratio = summary[layout][i] / (bm, bp)[i]
+                checks.append(
+                    f"{what} {ratio:.2f}x <= {limit}x: {'met' if ratio <= limit else 'missed'}"
+                )
+            print(
+                f"ratio to bare ({bm:.2f} / {bp:.2f} ms): {layout} median {m / bm:.2f}x, "
+                f"p99 {p / bp:.2f}x; " + "; ".join(checks)
+            )
 
 
 if __name__ == "__main__":

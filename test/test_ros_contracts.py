@@ -125,3 +125,55 @@ def test_sequence_gaps_per_publisher():
     g.see(4)
     assert (g.missing, g.before_first) == (0, 3)
     assert g.see({"publication_sequence_number": None}) == 0  # RMW without numbers
+
+
+def _serialized(msg) -> bytes:
+    from rclpy.serialization import serialize_message
+
+    return serialize_message(msg)
+
+
+def _scribble_padding(raw: bytes, layout) -> bytes:
+    """The same message with its padding bytes set to garbage (Fast CDR leaves them)."""
+    out = bytearray(raw)
+    for i in range(len(layout.mask)):
+        if layout.mask[i] == 0 and not layout.width_at - 12 <= i < layout.width_at - 8:
+            out[12 + i] = 0xAB
+    return bytes(out)
+
+
+@pytest.mark.parametrize("present", [1, 5, 9])
+def test_serialized_fast_path_decodes_as_rclpy(present):
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import PointCloud2
+
+    msg = c.table_to_states(_table(present=present), 1_234_567_891, episode=3, step=7)
+    raw = _scribble_padding(_serialized(msg), c._STATE_CDR)
+    assert c._STATE_CDR.parse(raw) is not None  # the fast path, garbage padding and all
+    a, b = c.states_to_table(msg), c.states_from_cdr(raw)
+    assert (a.stamp_ns, a.episode, a.step) == (b.stamp_ns, b.episode, b.step)
+    np.testing.assert_array_equal(a.table, b.table)
+    ids, vec = np.array([4, 9, 2]), np.arange(48, dtype=np.float32).reshape(3, 16) / 7
+    raw = c.intentions_cdr(ids, vec, 5)
+    assert deserialize_message(raw, PointCloud2) == c.intentions_to_msg(ids, vec, 5)
+    im = c.intentions_from_cdr(_scribble_padding(raw, c._intention_layout(16)), 16)
+    assert im.stamp_ns == 5 and im.ids.tolist() == [4, 9, 2]
+    np.testing.assert_array_equal(im.intentions, vec)
+    empty = c.intentions_from_cdr(c.intentions_cdr([], np.zeros((0, 16)), 5), 16)
+    assert empty.intentions.shape == (0, 16)
+
+
+def test_serialized_maneuver_is_the_message():
+    from rclpy.serialization import deserialize_message
+
+    for a in range(5):
+        assert deserialize_message(c.maneuver_cdr(a, 77), Joy) == c.maneuver_to_msg(a, 77)
+    with pytest.raises(c.ContractError):
+        c.maneuver_cdr(5, 77)
+
+
+@pytest.mark.parametrize("kind", ["field_layout", "non_finite", "duplicate_ids", "zero_vehicles"])
+def test_serialized_malformed_states_give_the_same_reason(kind):
+    with pytest.raises(c.ContractError) as err:
+        c.states_from_cdr(_serialized(_bad(kind)))
+    assert err.value.reason == kind

@@ -1,8 +1,10 @@
 """Predictor and planner alone over real DDS, against a test node written from msg_docs.
 
 Covers lifecycle transitions, the reload service, stamp pairing, every malformed input
-(dropped + counted on /diagnostics + node alive) and the planner's fallback when the
-predictor is silent.
+(dropped + counted on /diagnostics + node alive), every documented counter present at 0
+from the first report, a burst of 500 states (newest wins, the rest counted), a state
+with 200 SVs (the nearest 8 kept, the rest counted), the fused decision_node, and the
+planner's fallback when the predictor is silent.
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ class Probe:
         self.intentions: dict[int, object] = {}
         self.maneuvers: dict[int, int] = {}
         self.diag: dict[str, dict[str, str]] = {}
+        self.first_diag: dict[str, dict[str, str]] = {}
         node.create_subscription(PointCloud2, c.TOPIC_INTENTIONS, self._on_int, c.QOS_RELIABLE)
         node.create_subscription(Joy, c.TOPIC_MANEUVER, self._on_man, c.QOS_COMMAND)
         node.create_subscription(
@@ -67,7 +70,10 @@ class Probe:
         self.maneuvers[stamp] = action
 
     def _on_diag(self, msg):
-        self.diag.update(c.diagnostics_counts(msg))
+        counts = c.diagnostics_counts(msg)
+        for name, values in counts.items():
+            self.first_diag.setdefault(name, values)
+        self.diag.update(counts)
 
 
 @pytest.fixture(scope="module")
@@ -94,6 +100,7 @@ def ros(tmp_path_factory):
     spin = threading.Thread(target=executor.spin, daemon=True)
     spin.start()
     yield {
+        "executor": executor,
         "predictor": predictor,
         "planner": planner,
         "probe": probe,
@@ -147,6 +154,85 @@ def test_intentions_stamped_and_maneuver_paired(ros):
         assert list(im.ids) == [1, 2, 3]
         assert im.intentions.shape == (3, pred.agent.intention_dim)
     assert ros["planner"].fallbacks == 0
+
+
+def test_every_documented_counter_is_in_the_first_report_at_zero(ros):
+    probe = ros["probe"]
+    assert wait_for(
+        lambda: all(f"{n}: contracts" in probe.first_diag for n in ("predictor", "planner")),
+        10.0,
+    ), probe.first_diag
+    own = {
+        "planner": ("fallbacks_without_intentions", "superseded", "svs_beyond_capacity"),
+        "predictor": ("superseded", "svs_beyond_capacity"),
+    }
+    for name, extra in own.items():
+        first = probe.first_diag[f"{name}: contracts"]
+        assert first["dropped_total"] == "0", first
+        for key in [f"dropped/{r}" for r in c.DROP_REASONS] + list(extra):
+            assert first.get(key) == "0", (name, key, first)
+        assert "checkpoint" in first and len(first["weights_crc32"]) == 8
+        assert "shield_vetoes" not in first  # only with shield:=true
+
+
+def test_burst_newest_state_wins_and_every_skipped_state_is_counted(ros):
+    """500 states of one episode as fast as they can be published: the planner answers
+    the newest and counts every other one as superseded (answered + superseded = 500);
+    the predictor's intentions + its superseded = 500 too."""
+    probe, plan, pred = ros["probe"], ros["planner"], ros["predictor"]
+    n = 500
+    sup0, psup0 = plan.superseded, pred.superseded
+    stamps = [Stamps.next() for _ in range(n)]
+    msgs = [c.table_to_states(_table(k), s, 40, k) for k, s in enumerate(stamps)]
+    for msg in msgs:
+        probe.pub_states.publish(msg)
+
+    def settled():
+        answered = sum(s in probe.maneuvers for s in stamps)
+        predicted = sum(s in probe.intentions for s in stamps)
+        return answered + plan.superseded - sup0 == n and predicted + pred.superseded - psup0 == n
+
+    assert wait_for(settled, 60.0), (
+        sum(s in probe.maneuvers for s in stamps),
+        plan.superseded - sup0,
+        sum(s in probe.intentions for s in stamps),
+        pred.superseded - psup0,
+    )
+    assert stamps[-1] in probe.maneuvers  # the newest state is answered
+    answered = sum(s in probe.maneuvers for s in stamps)
+    assert answered <= n // 2  # stale states were skipped, not answered late
+    assert wait_for(
+        lambda: int(probe.diag["planner: contracts"]["superseded"]) == plan.superseded, 5.0
+    )
+    assert answered + plan.superseded - sup0 == n
+
+
+def test_more_svs_than_capacity_keeps_the_nearest_and_counts_the_rest(ros):
+    probe, plan, pred = ros["probe"], ros["planner"], ros["predictor"]
+    rng = np.random.default_rng(3)
+    k = 200
+    t = np.zeros((1 + k, 8), np.float32)
+    t[:, 0] = 1.0
+    t[:, 1] = np.arange(1 + k)
+    t[1:, 2] = rng.uniform(-400, 400, k)  # SVs in random order, not nearest first
+    t[1:, 3] = rng.uniform(-8, 8, k)
+    t[:, 4] = 25.0
+    t[:, 7] = 1.0
+    d = np.hypot(t[1:, 2] - t[0, 2], t[1:, 3] - t[0, 3])
+    nearest = sorted(int(i) for i in t[1:, 1][np.argsort(d)[:8]])
+    b_plan, b_pred = plan.svs_beyond, pred.svs_beyond
+    stamp = Stamps.next()
+    probe.pub_states.publish(c.table_to_states(t, stamp, 41, 0))
+    assert wait_for(lambda: stamp in probe.maneuvers and stamp in probe.intentions, 10.0)
+    im = probe.intentions[stamp]
+    assert sorted(im.ids.tolist()) == nearest
+    assert list(im.ids) == [i for i in t[1:, 1].astype(int) if i in nearest]  # message order
+    assert plan.svs_beyond - b_plan == pred.svs_beyond - b_pred == k - 8
+    for name in ("planner", "predictor"):
+        assert wait_for(
+            lambda n=name: int(probe.diag[f"{n}: contracts"]["svs_beyond_capacity"]) >= k - 8,
+            5.0,
+        )
 
 
 def test_planner_event_driven_pairs_either_order_and_answers_terminal_state(ros):
@@ -217,6 +303,68 @@ def test_bad_inputs_dropped_counted_and_nodes_alive(ros):
     alive = Stamps.next()
     probe.pub_states.publish(c.table_to_states(_table(12), alive, 1, 12))
     assert wait_for(lambda: alive in probe.maneuvers and alive in probe.intentions, 5.0)
+
+
+def test_fused_decision_node_answers_as_the_split_pair(ros):
+    """decision_node (predictor + planner in one callback) gives the same intentions and
+    maneuvers as predictor_node + planner_node on the same states, counts a burst, and
+    reports its counters from the first report."""
+    from rclpy.parameter import Parameter
+
+    from intent_decision.ros.decision_node import DecisionNode
+
+    probe, pred, plan = ros["probe"], ros["predictor"], ros["planner"]
+    params = [
+        Parameter("checkpoint", value=str(pred.checkpoint)),
+        Parameter("scenario", value=SCENARIO),
+    ]
+    node = DecisionNode(parameter_overrides=params)
+    ros["executor"].add_node(node)
+    tables = [_table(k, n_present=3 + k % 3) for k in range(8)]
+
+    def run(episode: int) -> list:
+        stamps = []
+        for k, t in enumerate(tables):
+            stamp = Stamps.next()
+            stamps.append(stamp)
+            probe.pub_states.publish(c.table_to_states(t, stamp, episode, k))
+            assert wait_for(lambda s=stamp: s in probe.maneuvers and s in probe.intentions, 10.0)
+        return [(probe.maneuvers[s], probe.intentions[s]) for s in stamps]
+
+    try:
+        split = run(50)
+        pred.trigger_deactivate()
+        plan.trigger_deactivate()
+        node.trigger_configure()
+        node.trigger_activate()
+        assert wait_for(lambda: "decision: contracts" in probe.first_diag, 10.0)
+        first = probe.first_diag["decision: contracts"]
+        for key in [f"dropped/{r}" for r in c.DROP_REASONS] + [
+            "superseded",
+            "svs_beyond_capacity",
+        ]:
+            assert first.get(key) == "0", (key, first)
+        fused = run(51)
+        assert [a for a, _ in fused] == [a for a, _ in split]
+        for (_, f), (_, p) in zip(fused, split, strict=True):
+            assert list(f.ids) == list(p.ids)
+            np.testing.assert_array_equal(f.intentions, p.intentions)
+        n, sup0 = 300, node.superseded
+        stamps = [Stamps.next() for _ in range(n)]
+        for k, stamp in enumerate(stamps):
+            probe.pub_states.publish(c.table_to_states(_table(k), stamp, 52, k))
+        assert wait_for(
+            lambda: sum(s in probe.maneuvers for s in stamps) + node.superseded - sup0 == n,
+            60.0,
+        ), (sum(s in probe.maneuvers for s in stamps), node.superseded - sup0)
+        assert stamps[-1] in probe.maneuvers
+    finally:
+        if node._state_machine.current_state[1] == "active":
+            node.trigger_deactivate()
+        ros["executor"].remove_node(node)
+        node.destroy_node()
+        pred.trigger_activate()
+        plan.trigger_activate()
 
 
 def test_reload_swaps_weights_and_service_answers(ros):

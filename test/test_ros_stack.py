@@ -1,9 +1,11 @@
 """The key test: the 4-process closed loop over DDS gives the same metrics as ``evaluate``.
 
 Also: bag write -> read -> replay round trip (outcomes, ADE/FDE, planner agreement), every
-answer flushed into the bag, a bag cut in half (tolerant mcap reader, uncompressed, zstd
-and lz4 chunks), sqlite3 storage, the trainer learning from the stack's bag and the
-predictor/planner reloading its checkpoint, and the bridge's deadline fallback.
+message published on the contract topics in the bag over three stacks (split and fused
+layouts), the fused layout and its shield giving the same episodes as ``evaluate``, a bag
+cut in half (tolerant mcap reader, uncompressed, zstd and lz4 chunks), sqlite3 storage,
+the trainer learning from the stack's bag and the predictor/planner reloading its
+checkpoint, and the bridge's deadline fallback.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ def closed_loop(tmp_path_factory):
         seed=0,
         bag=str(tmp / "bag"),
         processes=True,
-        domain_id=62,
+        domain_id=73,
         bridge_overrides=OVERRIDES,
         quiet=True,
         timeout_s=150,
@@ -72,6 +74,61 @@ def test_bag_replay_round_trip(closed_loop):
     pred = rep["prediction"]
     assert pred["samples"] > 0 and pred["ade_m"] >= 0.0 and 0.0 < pred["cv_ade_m"] < 5.0
     assert rep["counts"][contracts.TOPIC_INTENTIONS] == rep["states"]
+
+
+def _published(results: list[dict]) -> dict[str, int]:
+    """What a lockstep run publishes per topic, from its end events (the contracts)."""
+    states = sum(r["steps"] + 1 for r in results)  # + one terminal state per episode
+    return {
+        contracts.TOPIC_STATES: states,
+        contracts.TOPIC_CLOCK: states + 1,  # + sim time one period before the first state
+        contracts.TOPIC_EPISODE_EVENTS: sum(r["steps"] + 2 for r in results) + 1,
+        contracts.TOPIC_INTENTIONS: states,
+        contracts.TOPIC_MANEUVER: states,
+    }
+
+
+def _assert_bag_complete(out: dict) -> None:
+    report = out["bag_report"]
+    assert report["missing"] == {t: 0 for t in bags.CONTRACT_TOPICS}, report
+    counts: dict[str, int] = {}
+    for rec in bags.read_bag(out["bag"]).records:
+        counts[rec.topic] = counts.get(rec.topic, 0) + 1
+    assert counts == report["recorded"]
+    for topic, n in _published(out["results"]).items():
+        assert counts[topic] == n, (topic, counts[topic], n)
+    assert counts[contracts.TOPIC_DIAGNOSTICS] > 0
+
+
+def test_every_published_message_is_in_the_bag_over_repeated_runs(closed_loop, tmp_path):
+    """Three stacks (the module's, a split one and a fused one): per topic the bag holds
+    exactly what was published, and the recorder counted nothing missing. The fused run
+    also gives the in-process evaluate's episodes."""
+    from intent_decision.evaluation.evaluate import evaluate
+
+    out, ckpt, _ = closed_loop
+    _assert_bag_complete(out)
+    for k, layout in enumerate(("split", "fused")):
+        run = run_stack(
+            scenario=SCENARIO,
+            checkpoint=str(ckpt),
+            episodes=2,
+            seed=3,
+            bag=str(tmp_path / f"bag_{layout}"),
+            processes=True,
+            bridge_overrides=OVERRIDES,
+            quiet=True,
+            timeout_s=150,
+            layout=layout,
+            domain_id=74,
+        )
+        assert run["layout"] == layout
+        _assert_bag_complete(run)
+        if k == 1:
+            rep = evaluate(SCENARIO, str(ckpt), episodes=2, seed=3, progress=False, **OVERRIDES)
+            got = [(r["seed"], r["outcome"], r["steps"], r["return"]) for r in run["results"]]
+            want = [(r["seed"], r["outcome"], r["steps"], r["return"]) for r in rep["episodes"]]
+            assert got == want
 
 
 def _cut_in_half(src, dst):
@@ -297,37 +354,77 @@ def test_bridge_deadline_falls_back_to_idle():
         rclpy.try_shutdown()
 
 
-def test_shielded_planner_over_ros_matches_evaluate(tmp_path):
-    """planner_node with shield:=true drives the same episodes as ``evaluate`` with the
-    policy spec shield:CKPT (its own SV histories, decoded futures and tracking)."""
-    from intent_decision.evaluation.evaluate import evaluate
+SHIELD_RUN = ("intersection_v0", "checkpoints/intersection_v0/ours_seed1.pt", {"duration": 6.0})
 
-    scenario, ckpt, overrides = (
-        "intersection_v0",
-        "checkpoints/intersection_v0/ours_seed1.pt",
-        {"duration": 6.0},
-    )
-    config = tmp_path / "stack.yaml"
+
+def _shield_stack(tmp, layout: str, domain_id: int) -> dict:
+    scenario, ckpt, overrides = SHIELD_RUN
+    config = tmp / f"stack_{layout}.yaml"
     config.write_text(
+        f"stack:\n  layout: {layout}\n"
         "planner:\n  ros__parameters:\n    shield: true\n    intention_timeout_s: 5.0\n"
         "sim_bridge:\n  ros__parameters:\n    mode: lockstep\n"
     )
-    out = run_stack(
+    return run_stack(
         config_path=str(config),
         scenario=scenario,
         checkpoint=ckpt,
         episodes=2,
         seed=0,
-        bag=str(tmp_path / "bag"),
+        bag=str(tmp / f"bag_{layout}"),
         processes=True,
-        domain_id=62,
+        domain_id=domain_id,
         bridge_overrides=overrides,
         quiet=True,
         timeout_s=150,
     )
+
+
+@pytest.fixture(scope="module")
+def shielded_split(tmp_path_factory):
+    """The split stack with the planner's shield parameters (shield:=true)."""
+    return _shield_stack(tmp_path_factory.mktemp("shield"), "split", 76)
+
+
+def _episodes(out: dict) -> list[tuple]:
+    return [(r["seed"], r["outcome"], r["steps"], r["return"]) for r in out["results"]]
+
+
+def test_shielded_planner_over_ros_matches_evaluate(shielded_split):
+    """planner_node with shield:=true drives the same episodes as ``evaluate`` with the
+    policy spec shield:CKPT (its own SV histories, decoded futures and tracking)."""
+    from intent_decision.evaluation.evaluate import evaluate
+
+    scenario, ckpt, overrides = SHIELD_RUN
+    out = shielded_split
     rep = evaluate(scenario, f"shield:{ckpt}", episodes=2, seed=0, progress=False, **overrides)
-    got = [(r["seed"], r["outcome"], r["steps"], r["return"]) for r in out["results"]]
+    got = _episodes(out)
     want = [(r["seed"], r["outcome"], r["steps"], r["return"]) for r in rep["episodes"]]
     assert got == want
     plain = evaluate(scenario, ckpt, episodes=2, seed=0, progress=False, **overrides)
     assert [r["return"] for r in plain["episodes"]] != [r[3] for r in want]  # it vetoed
+
+
+def _vetoes(out: dict, status: str) -> list[int]:
+    return [
+        int(d[status]["shield_vetoes"])
+        for r in bags.read_bag(out["bag"]).records
+        if r.topic == contracts.TOPIC_DIAGNOSTICS
+        and status in (d := contracts.diagnostics_counts(bags.deserialize(r)))
+    ]
+
+
+def test_fused_decision_node_honours_the_shield_as_planner_node(shielded_split, tmp_path):
+    """--layout fused with the planner's shield parameters: decision_node (the shield stage
+    shared with planner_node) drives the same episodes as the split stack, vetoes the same
+    number of maneuvers, and loses nothing from the bag."""
+    out = _shield_stack(tmp_path, "fused", 75)
+    assert out["layout"] == "fused" and shielded_split["layout"] == "split"
+    assert _episodes(out) == _episodes(shielded_split)
+    _assert_bag_complete(out)
+    fused, split = (
+        _vetoes(out, "decision: contracts"),
+        _vetoes(shielded_split, "planner: contracts"),
+    )
+    assert fused and fused[0] == 0 and fused[-1] > 0
+    assert fused[-1] == split[-1]

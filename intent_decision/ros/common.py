@@ -433,13 +433,17 @@ def reload_agent(agent, path: str, lock) -> str:
 
 
 def accept_states(msg, monotonic, drops):
-    """Decode a ``vehicle_states`` message, or drop and count it (``None``).
+    """Decode a ``vehicle_states`` message (or its serialized CDR bytes), or drop and count
+    it (``None``).
 
     Checks the contract (:func:`contracts.states_to_table`) and that stamps increase
     (``monotonic``); episode 0 step 0 starts a new run, so the stamp order restarts there.
     """
     try:
-        states = contracts.states_to_table(msg)
+        if isinstance(msg, bytes | bytearray | memoryview):  # a raw subscription's CDR
+            states = contracts.states_from_cdr(msg)
+        else:
+            states = contracts.states_to_table(msg)
         if states.episode == 0 and states.step == 0:
             monotonic.reset()
         monotonic.check(states.stamp_ns)

@@ -127,15 +127,21 @@ class PlannerNode(LifecycleNode):
         )
         group = MutuallyExclusiveCallbackGroup()
         self._handles = [
-            self.create_subscription(
-                PointCloud2, contracts.TOPIC_STATES, self._on_states, qos, callback_group=group
+            self.create_subscription(  # serialized: contracts.states_from_cdr
+                PointCloud2,
+                contracts.TOPIC_STATES,
+                self._on_states,
+                qos,
+                callback_group=group,
+                raw=True,
             ),
-            self.create_subscription(
+            self.create_subscription(  # serialized: contracts.intentions_from_cdr
                 PointCloud2,
                 contracts.TOPIC_INTENTIONS,
                 self._on_intentions,
                 qos,
                 callback_group=group,
+                raw=True,
             ),
         ]
         # one-shot intention time-out: armed (reset) when a state starts waiting,
@@ -177,7 +183,7 @@ class PlannerNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     # ------------------------------------------------------------------ callbacks
-    def _on_states(self, msg: PointCloud2, info: dict) -> None:
+    def _on_states(self, msg: bytes, info: dict) -> None:
         skipped = self._gaps.see(info)  # also while inactive: those were taken, not lost
         if not self._active:
             return
@@ -225,11 +231,11 @@ class PlannerNode(LifecycleNode):
                 "states come faster than the planner answers"
             )
 
-    def _on_intentions(self, msg: PointCloud2) -> None:
+    def _on_intentions(self, msg: bytes) -> None:
         if not self._active:
             return
         try:
-            im = contracts.msg_to_intentions(msg, self.agent.intention_dim)
+            im = contracts.intentions_from_cdr(msg, self.agent.intention_dim)
         except contracts.ContractError as exc:
             self.drops.drop(exc.reason, str(exc))
             return
@@ -277,7 +283,7 @@ class PlannerNode(LifecycleNode):
         if self.shield is not None:
             action = self.shield.choose(sm, table, action)
             self.drops.extra["shield_vetoes"] = self.shield.vetoes
-        self.pub.publish(contracts.maneuver_to_msg(action, sm.stamp_ns))
+        self.pub.publish(contracts.maneuver_cdr(action, sm.stamp_ns))
         self.decisions += 1
         self._decided.add(sm.stamp_ns)
         if len(self._decided) > 200:

@@ -96,6 +96,7 @@ class PredictorNode(LifecycleNode):
                 self._on_states,
                 qos,
                 callback_group=MutuallyExclusiveCallbackGroup(),
+                raw=True,  # decoded by contracts.states_from_cdr
             )
         )
         finish_agent_configure(
@@ -129,7 +130,7 @@ class PredictorNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     # ------------------------------------------------------------------ callbacks
-    def _on_states(self, msg: PointCloud2, info: dict) -> None:
+    def _on_states(self, msg: bytes, info: dict) -> None:
         skipped = self._gaps.see(info)  # also while inactive: those were taken, not lost
         if not self._active:
             return
@@ -146,7 +147,7 @@ class PredictorNode(LifecycleNode):
                 self.svs_beyond += beyond
                 self.drops.extra["svs_beyond_capacity"] = self.svs_beyond
             _, ids, intentions, hist, mask = self.stage(sm)
-            self.pub_int.publish(contracts.intentions_to_msg(ids, intentions, sm.stamp_ns))
+            self.pub_int.publish(contracts.intentions_cdr(ids, intentions, sm.stamp_ns))
             if self.pub_markers.get_subscription_count() > 0:
                 k = len(ids)
                 traj = agent.decode_trajectories(hist[:k], mask[:k])
