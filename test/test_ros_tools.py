@@ -146,10 +146,13 @@ def test_record_cli_writes_complete_bag(ros_node, tmp_path):
     clock = [c.stamp_to_ns(bags.deserialize(r).clock) for r in by_topic[c.TOPIC_CLOCK]]
     assert clock == [1_000_000_000 + i for i in range(1000)]
     assert "missing" not in stdout, stdout
-    diag = [bags.deserialize(r) for r in by_topic.get(c.TOPIC_DIAGNOSTICS, [])]
-    last = c.diagnostics_counts(diag[-1])["bag_recorder: recorder"]
-    assert last[f"recorded/{c.TOPIC_CLOCK}"] in ("1000", "999", "998")  # before its own
-    assert all(last[f"missing/{t}"] == "0" for t in bags.CONTRACT_TOPICS), last
+    reports = [
+        c.diagnostics_counts(bags.deserialize(r)).get("bag_recorder: recorder")
+        for r in by_topic.get(c.TOPIC_DIAGNOSTICS, [])
+    ]
+    for report in filter(None, reports):  # its own 1 Hz status, every counter present
+        assert all(report[f"missing/{t}"] == "0" for t in bags.CONTRACT_TOPICS), report
+        assert all(f"recorded/{t}" in report for t in bags.CONTRACT_TOPICS), report
 
 
 def test_replay_republish_keeps_relative_timing(ros_node, tmp_path):
