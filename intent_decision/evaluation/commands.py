@@ -11,7 +11,10 @@ from intent_decision.scenarios import scenario_names
 
 _POLICY_HELP = (
     "policy to run: 'random', 'idle', 'gap' (a gap-acceptance rule, intersections only), "
-    "a .pt checkpoint of our method or an SB3 .zip baseline"
+    "'lookahead' / 'lookahead_cv' (the privileged simulator-copy lookahead; options "
+    "'lookahead:horizon=10,svs=cv,candidates=FASTER+IDLE'), a .pt checkpoint of our "
+    "method, 'shield:CKPT.pt[,horizon_s=3.2,margin=0.5,predictions=both]' (the checkpoint "
+    "with the prediction shield, row ours_shield) or an SB3 .zip baseline"
 )
 
 
