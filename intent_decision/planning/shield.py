@@ -279,16 +279,25 @@ class PredictionShield:
         of ``order``, with each candidate's target speed index and lane."""
         lanes = [self._lane_target(lane, a) for a in order]
         targets = [self._apply_speed(self._actual, a, v) for a in order]
-        xy, hd = self._rollout(table[0, X : Y + 1], v, order, lanes)
         sv_xy, sv_h, relevant = self._sv_futures(table, futures)
         if not relevant.any():
             return np.full(len(order), self.steps), np.full(len(order), np.inf), targets, lanes
+        # candidates that drive the same rollout (a lane change where there is no lane is
+        # IDLE) are rolled out and checked once
+        keys = [
+            (FASTER if a == FASTER else SLOWER if a == SLOWER else -1, t, ln)
+            for a, t, ln in zip(order, targets, lanes, strict=True)
+        ]
+        unique = list(dict.fromkeys(keys))
+        rep = [order[keys.index(k)] for k in unique]
+        xy, hd = self._rollout(table[0, X : Y + 1], v, rep, [k[2] for k in unique])
         sv_xy, sv_h = sv_xy[relevant], sv_h[relevant]
-        d = sv_xy[None] - xy[:, None]  # (C, K, T, 2)
-        gap = rectangle_gap(d, hd[:, None], sv_h[None]).min(axis=1)  # (C, T) [m]
+        d = sv_xy[None] - xy[:, None]  # (U, K, T, 2)
+        gap = rectangle_gap(d, hd[:, None], sv_h[None]).min(axis=1)  # (U, T) [m]
         hit = gap < self.config.margin
         first = np.where(hit.any(axis=1), hit.argmax(axis=1), self.steps)
-        return first, gap.min(axis=1), targets, lanes
+        back = [unique.index(k) for k in keys]
+        return first[back], gap.min(axis=1)[back], targets, lanes
 
     def ego_rollout(self, table: np.ndarray, actions: list[int]) -> tuple[np.ndarray, np.ndarray]:
         """The ego's predicted positions ``(C, T, 2)`` [m] and headings ``(C, T)`` [rad]
