@@ -18,6 +18,11 @@ planner:
   ros__parameters:
     stream_qos: reliable
     intention_timeout_s: 2.0
+    shield: true   # ours_shield, the best row of Table II (docs/planning.md)
+decision:          # the fused layout's node (stack: layout: fused)
+  ros__parameters:
+    stream_qos: reliable
+    shield: true
 trainer:
   ros__parameters:
     stream_qos: reliable

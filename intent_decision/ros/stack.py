@@ -440,9 +440,13 @@ def run_stack(
                 f"bag: {bag} ({counts}; missing {sum(bag_report['missing'].values())})",
                 flush=True,
             )
+        deciding = (config.get("planner" if layout == "split" else "decision") or {}).get(
+            "ros__parameters"
+        ) or {}
+        policy = f"shield:{ckpt_path}" if deciding.get("shield") else str(ckpt_path)
         print(
             f"same numbers in process: intent-decision evaluate --scenario {scenario} "
-            f"--policy {ckpt_path} --episodes {episodes} --seed {seed}",
+            f"--policy {policy} --episodes {episodes} --seed {seed}",
             flush=True,
         )
     return {
