@@ -833,3 +833,52 @@ class PredictionStage:
         table, ids, hist, mask = self.histories(sm)
         intentions = self.agent.predict_intentions(hist, mask)
         return table, ids, intentions[: len(ids)], hist, mask
+
+
+# --------------------------------------------------------------------------- agent nodes
+class AgentNode:
+    """What predictor_node, planner_node and decision_node share (a mixin before
+    ``LifecycleNode``): loading the agent at configure and taking in a state message.
+
+    Expects the attributes the nodes set in ``__init__``: ``checkpoint``, ``scenario``,
+    ``_gaps``, ``_active``, ``_mono``, ``drops``, ``superseded``, ``svs_beyond``.
+    """
+
+    def _load_agent(self) -> bool:
+        """Re-read ``backend``, resolve and load the checkpoint into ``self.agent``;
+        False (logged) when it cannot, so ``on_configure`` fails and a retry may work."""
+        from intent_decision.models.agent import IntentAgent
+
+        self.backend = self.get_parameter("backend").value  # may change between configures
+        try:
+            self.checkpoint = resolve_checkpoint(self.checkpoint, self.scenario)
+            self.agent = IntentAgent.load(
+                self.checkpoint, self.scenario or None, self.backend or None
+            )
+        except (ValueError, OSError) as exc:
+            self.get_logger().error(f"cannot load checkpoint {self.checkpoint!r}: {exc}")
+            return False
+        return True
+
+    def _supersede(self, n: int) -> None:
+        """Count ``n`` states that get no answer because a newer one came."""
+        self.superseded += n
+        self.drops.extra["superseded"] = self.superseded
+
+    def _intake(self, msg: bytes, info: dict):
+        """The state message ``msg`` (serialized), checked, or None when inactive or
+        dropped; states DDS overwrote in the queue are counted as superseded, SVs beyond
+        the agent's capacity as ``svs_beyond_capacity``."""
+        skipped = self._gaps.see(info)  # also while inactive: those were taken, not lost
+        if not self._active:
+            return None
+        if skipped:
+            self._supersede(skipped)  # overwritten in the queue before they were taken
+        sm = accept_states(msg, self._mono, self.drops)
+        if sm is None:
+            return None
+        beyond = sm.beyond(self.agent.n_svs)
+        if beyond:
+            self.svs_beyond += beyond
+            self.drops.extra["svs_beyond_capacity"] = self.svs_beyond
+        return sm

@@ -29,21 +29,20 @@ from visualization_msgs.msg import MarkerArray
 
 from intent_decision.ros import contracts
 from intent_decision.ros.common import (
+    AgentNode,
     DropCounter,
     PredictionStage,
     SequenceGaps,
     ShieldStage,
-    accept_states,
     declare,
     declare_autostart,
     declare_shield,
     finish_agent_configure,
-    resolve_checkpoint,
     run_node,
 )
 
 
-class DecisionNode(LifecycleNode):
+class DecisionNode(AgentNode, LifecycleNode):
     CONFIG_NAME = "decision"
     CONFIG_SECTIONS = ("predictor", "planner")  # defaults: the split pair's files
 
@@ -72,16 +71,7 @@ class DecisionNode(LifecycleNode):
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: State) -> TransitionCallbackReturn:
-        from intent_decision.models.agent import IntentAgent
-
-        self.backend = self.get_parameter("backend").value  # may change between configures
-        try:
-            self.checkpoint = resolve_checkpoint(self.checkpoint, self.scenario)
-            self.agent = IntentAgent.load(
-                self.checkpoint, self.scenario or None, self.backend or None
-            )
-        except (ValueError, OSError) as exc:
-            self.get_logger().error(f"cannot load checkpoint {self.checkpoint!r}: {exc}")
+        if not self._load_agent():
             return TransitionCallbackReturn.FAILURE
         try:
             self.shield = ShieldStage.from_parameters(self, self.agent)
@@ -148,21 +138,11 @@ class DecisionNode(LifecycleNode):
 
     # ------------------------------------------------------------------ the callback
     def _on_states(self, msg: bytes, info: dict) -> None:
-        skipped = self._gaps.see(info)  # also while inactive: those were taken, not lost
-        if not self._active:
-            return
-        if skipped:
-            self.superseded += skipped
-            self.drops.extra["superseded"] = self.superseded
-        sm = accept_states(msg, self._mono, self.drops)
+        sm = self._intake(msg, info)
         if sm is None:
             return
         with self._lock:
             agent = self.agent
-            beyond = sm.beyond(agent.n_svs)
-            if beyond:
-                self.svs_beyond += beyond
-                self.drops.extra["svs_beyond_capacity"] = self.svs_beyond
             if agent.use_intentions:
                 table, ids, hist, mask = self.stage.histories(sm)
                 intentions, action = agent.decide(table, hist, mask)

@@ -45,21 +45,20 @@ from sensor_msgs.msg import Joy, PointCloud2
 
 from intent_decision.ros import contracts
 from intent_decision.ros.common import (
+    AgentNode,
     DropCounter,
     SequenceGaps,
     ShieldStage,
     Throttle,
-    accept_states,
     declare,
     declare_autostart,
     declare_shield,
     finish_agent_configure,
-    resolve_checkpoint,
     run_node,
 )
 
 
-class PlannerNode(LifecycleNode):
+class PlannerNode(AgentNode, LifecycleNode):
     CONFIG_NAME = "planner"  # defaults: config/planner.yaml
 
     def __init__(self, **kwargs) -> None:
@@ -93,16 +92,7 @@ class PlannerNode(LifecycleNode):
         self._handles = []
 
     def on_configure(self, state: State) -> TransitionCallbackReturn:
-        from intent_decision.models.agent import IntentAgent
-
-        self.backend = self.get_parameter("backend").value  # may change between configures
-        try:
-            self.checkpoint = resolve_checkpoint(self.checkpoint, self.scenario)
-            self.agent = IntentAgent.load(
-                self.checkpoint, self.scenario or None, self.backend or None
-            )
-        except (ValueError, OSError) as exc:
-            self.get_logger().error(f"cannot load checkpoint {self.checkpoint!r}: {exc}")
+        if not self._load_agent():
             return TransitionCallbackReturn.FAILURE
         try:
             self.shield = ShieldStage.from_parameters(self, self.agent)
@@ -184,18 +174,9 @@ class PlannerNode(LifecycleNode):
 
     # ------------------------------------------------------------------ callbacks
     def _on_states(self, msg: bytes, info: dict) -> None:
-        skipped = self._gaps.see(info)  # also while inactive: those were taken, not lost
-        if not self._active:
-            return
-        if skipped:
-            self._supersede(skipped)  # overwritten in the queue before they were taken
-        sm = accept_states(msg, self._mono, self.drops)
+        sm = self._intake(msg, info)
         if sm is None:
             return
-        beyond = sm.beyond(self.agent.n_svs)
-        if beyond:
-            self.svs_beyond += beyond
-            self.drops.extra["svs_beyond_capacity"] = self.svs_beyond
         with self._lock:
             now = time.monotonic()
             since = now  # when the planner began waiting for this episode's answer
@@ -223,8 +204,7 @@ class PlannerNode(LifecycleNode):
                 del self._intentions[s]
 
     def _supersede(self, n: int) -> None:
-        self.superseded += n
-        self.drops.extra["superseded"] = self.superseded
+        super()._supersede(n)
         if self._warn():
             self.get_logger().warning(
                 f"{n} states superseded by newer ones ({self.superseded} so far): "

@@ -31,19 +31,18 @@ from visualization_msgs.msg import MarkerArray
 
 from intent_decision.ros import contracts
 from intent_decision.ros.common import (
+    AgentNode,
     DropCounter,
     PredictionStage,
     SequenceGaps,
-    accept_states,
     declare,
     declare_autostart,
     finish_agent_configure,
-    resolve_checkpoint,
     run_node,
 )
 
 
-class PredictorNode(LifecycleNode):
+class PredictorNode(AgentNode, LifecycleNode):
     CONFIG_NAME = "predictor"  # defaults: config/predictor.yaml
 
     def __init__(self, **kwargs) -> None:
@@ -69,16 +68,7 @@ class PredictorNode(LifecycleNode):
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: State) -> TransitionCallbackReturn:
-        from intent_decision.models.agent import IntentAgent
-
-        self.backend = self.get_parameter("backend").value  # may change between configures
-        try:
-            self.checkpoint = resolve_checkpoint(self.checkpoint, self.scenario)
-            self.agent = IntentAgent.load(
-                self.checkpoint, self.scenario or None, self.backend or None
-            )
-        except (ValueError, OSError) as exc:
-            self.get_logger().error(f"cannot load checkpoint {self.checkpoint!r}: {exc}")
+        if not self._load_agent():
             return TransitionCallbackReturn.FAILURE
         self.stage = PredictionStage(self.agent)
         qos = contracts.stream_qos(self.stream_qos)
@@ -131,21 +121,11 @@ class PredictorNode(LifecycleNode):
 
     # ------------------------------------------------------------------ callbacks
     def _on_states(self, msg: bytes, info: dict) -> None:
-        skipped = self._gaps.see(info)  # also while inactive: those were taken, not lost
-        if not self._active:
-            return
-        if skipped:
-            self.superseded += skipped
-            self.drops.extra["superseded"] = self.superseded
-        sm = accept_states(msg, self._mono, self.drops)
+        sm = self._intake(msg, info)
         if sm is None:
             return
         with self._lock:
             agent = self.agent
-            beyond = sm.beyond(agent.n_svs)
-            if beyond:
-                self.svs_beyond += beyond
-                self.drops.extra["svs_beyond_capacity"] = self.svs_beyond
             _, ids, intentions, hist, mask = self.stage(sm)
             self.pub_int.publish(contracts.intentions_cdr(ids, intentions, sm.stamp_ns))
             if self.pub_markers.get_subscription_count() > 0:
