@@ -63,6 +63,47 @@ def test_gae_truncation_vs_termination_hand_case():
     np.testing.assert_allclose(ret, expect + values, atol=1e-5)
 
 
+def test_gae_all_decisions_equals_plain_gae():
+    rng = np.random.default_rng(0)
+    T, E = 12, 3
+    rewards, values = rng.normal(size=(T, E)), rng.normal(size=(T, E))
+    term, trunc = rng.random((T, E)) < 0.1, rng.random((T, E)) < 0.1
+    trunc &= ~term
+    final, last = rng.normal(size=(T, E)), rng.normal(size=E)
+    args = (rewards, values, term, trunc, final, last, 0.9, 0.8)
+    a1, r1 = compute_gae(*args)
+    a2, r2 = compute_gae(*args, np.ones((T, E), bool))
+    np.testing.assert_array_equal(a1, a2)
+    np.testing.assert_array_equal(r1, r2)
+
+
+def test_gae_held_maneuvers_hand_case():
+    # one env, decisions at t = 0, 2 (held for 2 steps), 4 (the rollout ends at t = 5);
+    # a second env whose episode terminates at t = 2, mid-hold, then decides at t = 3
+    g, lam = 0.9, 0.5
+    rewards = np.array([[1, 1], [2, 2], [3, 3], [4, 4], [5, 5], [6, 6]], np.float64)
+    values = np.array([[10, 10], [0, 0], [20, 0], [0, 30], [40, 0], [0, 50]], np.float64)
+    decision = np.array([[1, 1], [0, 0], [1, 0], [0, 1], [1, 0], [0, 1]], bool)
+    term = np.zeros((6, 2), bool)
+    term[2, 1] = True
+    trunc = np.zeros((6, 2), bool)
+    zero = np.zeros((6, 2))
+    last = np.array([60.0, 70.0])
+    adv, ret = compute_gae(rewards, values, term, trunc, zero, last, g, lam, decision)
+    # env 0
+    a4 = 5 + g * 6 + g**2 * 60 - 40
+    a2 = 3 + g * 4 + g**2 * 40 - 20 + g**2 * lam * a4
+    a0 = 1 + g * 2 + g**2 * 20 - 10 + g**2 * lam * a2
+    np.testing.assert_allclose(adv[[0, 2, 4], 0], [a0, a2, a4])
+    # env 1: the decision at 0 holds through the terminal step 2 (no bootstrap)
+    b5 = 6 + g * 70 - 50
+    b3 = 4 + g * 5 + g**2 * 50 - 30 + g**2 * lam * b5
+    b0 = 1 + g * 2 + g**2 * 3 - 10
+    np.testing.assert_allclose(adv[[0, 3, 5], 1], [b0, b3, b5])
+    assert (adv[~decision] == 0).all()
+    np.testing.assert_allclose(ret, adv + values)
+
+
 def test_prediction_targets_hand_case():
     T, N, H = 4, 2, 3
     nxt = np.zeros((T, 1, 1 + N, 8), np.float32)
@@ -100,6 +141,33 @@ def test_config_yaml_merge_and_unknown_keys(tmp_path):
         load_config(tmp_path / "b.yaml")
     with pytest.raises(ValueError):
         JointPPOConfig(method="dqn")
+
+
+def test_rollout_holds_maneuvers_between_decisions():
+    torch.manual_seed(0)
+    cfg = JointPPOConfig(**SMALL, decision_period=3)
+    model = IntentModel(cfg.model_config(8, 0.2)).eval()
+    assert model.config.decision_period == 3
+    factory = scenario_env_factory("straight_road", duration=2.0)  # 10 decisions
+    envs = make_env_workers(factory, 1, asynchronous=False)
+    from intent_decision.scenarios import get_scenario
+
+    col = RolloutCollector(envs, model, get_scenario("straight_road").state_matrix, run_seed=3)
+    buf, _ = col.collect(25)
+    envs.close()
+    done = buf.terminated[:, 0] | buf.truncated[:, 0]
+    starts = [0] + [t + 1 for t in np.flatnonzero(done) if t + 1 < 25]
+    expect = np.zeros(25, bool)
+    for a, b in zip(starts, [*starts[1:], 25], strict=True):
+        expect[a:b:3] = True  # every episode's first step, then every third
+    assert (buf.decision[:, 0] == expect).all()
+    acts = buf.actions[:, 0]
+    for t in range(25):
+        if not expect[t]:
+            assert acts[t] == acts[t - 1]
+    assert len(set(acts[expect].tolist())) > 1  # the decisions themselves vary
+    buf.finalize(0.99, 0.95)
+    assert (buf.advantages[~expect, 0] == 0).all()
 
 
 def test_rollout_autoreset_seeds_and_bootstrap():

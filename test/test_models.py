@@ -436,3 +436,18 @@ def test_act_graph_samples_by_inverse_cdf_and_matches_eager():
             torch.testing.assert_close(p1, p_ref[:8], rtol=1e-5, atol=1e-6)
             assert int(a1[0]) == expected[0]
             torch.testing.assert_close(lp1[0], lp[0], rtol=1e-5, atol=1e-6)
+
+
+def test_maneuver_hold_decides_by_episode_and_step():
+    from intent_decision.models.agent import ManeuverHold
+
+    hold = ManeuverHold(3)
+    assert [hold.hold(0, t, 10 + t) for t in range(7)] == [10, 10, 10, 13, 13, 13, 16]
+    assert hold.hold(1, 0, 4) == 4  # a new episode decides at once
+    assert hold.hold(1, 2, 9) == 4
+    assert hold.hold(1, 4, 7) == 7  # step 3 missed: step 4 is past the hold, decides
+    assert hold.hold(1, 5, 8) == 7
+    every = ManeuverHold(1)
+    assert [every.hold(0, t, t) for t in range(3)] == [0, 1, 2]
+    with pytest.raises(ValueError, match="decision period"):
+        ManeuverHold(0)

@@ -428,3 +428,43 @@ def test_fused_decision_node_honours_the_shield_as_planner_node(shielded_split, 
     )
     assert fused and fused[0] == 0 and fused[-1] > 0
     assert fused[-1] == split[-1]
+
+
+def test_held_maneuvers_over_ros_match_evaluate(tmp_path):
+    """A checkpoint with decision_period 3: planner_node holds each decision for 3 states
+    of an episode (by the states' episode/step indices) exactly as ``evaluate`` does."""
+    import dataclasses
+
+    from intent_decision.evaluation.evaluate import evaluate
+    from intent_decision.models.checkpoint import load_checkpoint, save_checkpoint
+
+    scenario, overrides = "straight_road", {"duration": 6.0}
+    src = load_checkpoint(f"checkpoints/{scenario}/ours_seed1.pt", scenario)
+    src.model.config = dataclasses.replace(src.model.config, decision_period=3)
+    ckpt = str(tmp_path / "held3.pt")
+    save_checkpoint(
+        ckpt, src.model, scenario=scenario, method=src.method, state_matrix=src.state_matrix
+    )
+    out = run_stack(
+        scenario=scenario,
+        checkpoint=ckpt,
+        episodes=2,
+        seed=0,
+        processes=True,
+        domain_id=77,
+        bridge_overrides=overrides,
+        quiet=True,
+        timeout_s=150,
+    )
+    rep = evaluate(scenario, ckpt, episodes=2, seed=0, progress=False, **overrides)
+    want = [(r["seed"], r["outcome"], r["steps"], r["return"]) for r in rep["episodes"]]
+    assert _episodes(out) == want
+    every_step = evaluate(
+        scenario,
+        f"checkpoints/{scenario}/ours_seed1.pt",
+        episodes=2,
+        seed=0,
+        progress=False,
+        **overrides,
+    )
+    assert [r["return"] for r in every_step["episodes"]] != [r[3] for r in want]

@@ -124,6 +124,12 @@ class JointPPOConfig:
     """Per-vehicle encoder / ego-attention width of actor and critic."""
     policy_heads: int = 4
     """Ego-attention heads of actor and critic."""
+    decision_period: int = 1
+    """Env steps each maneuver is held for (1: the paper's decision at every 0.2 s step;
+    5: a decision every 1 s). The trajectory buffer and the predictor keep the env's
+    5 Hz; PPO's transitions are the decisions, with the rewards of the held steps
+    discounted by ``gamma`` per env step into one, and ``gamma ** decision_period``
+    between decisions. Saved in the model config: evaluation and the nodes hold alike."""
     residual_cv: bool = False
     """Trajectory decoder = constant-velocity extrapolation + learned residual (see
     :class:`~intent_decision.models.networks.ModelConfig`); False: the paper's decoder."""
@@ -142,7 +148,14 @@ class JointPPOConfig:
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
-        for name in ("n_envs", "n_steps", "batch_size", "n_epochs", "total_timesteps"):
+        for name in (
+            "n_envs",
+            "n_steps",
+            "batch_size",
+            "n_epochs",
+            "total_timesteps",
+            "decision_period",
+        ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         check_env_layout(self.env_layout)
@@ -182,6 +195,7 @@ class JointPPOConfig:
             policy_heads=self.policy_heads,
             use_intentions=self.use_intentions,
             residual_cv=self.residual_cv,
+            decision_period=self.decision_period,
         )
 
     def to_dict(self) -> dict[str, Any]:

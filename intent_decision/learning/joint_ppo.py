@@ -266,6 +266,7 @@ class JointPPO:
         S, P = flat(buf.states), flat(buf.intentions)
         A, old_logp = flat(buf.actions), flat(buf.logprobs)
         adv_all, ret_all = flat(buf.advantages), flat(buf.returns)
+        decided = None if buf.decision is None or buf.decision.all() else flat(buf.decision)
         model = self.model
         actor_params, critic_params = (
             list(model.actor.parameters()),
@@ -302,9 +303,11 @@ class JointPPO:
             # (b) policy by PPO-clip on the stored (detached) intentions, (c) value by MSE
             for perm in perms:
                 stop = False
+                if decided is not None:  # held steps are no transitions of the policy's
+                    perm = perm[decided[perm]]
                 # the epoch's order gathered once; a minibatch is then a contiguous slice
                 epoch = [x.index_select(0, perm) for x in (S, P, A, old_logp, adv_all, ret_all)]
-                for start in range(0, n, cfg.batch_size):
+                for start in range(0, len(perm), cfg.batch_size):
                     loss, mb_stats = policy_loss(
                         *(x[start : start + cfg.batch_size] for x in epoch)
                     )
@@ -447,22 +450,28 @@ def buffer_from_transitions(
     "truncated"}``; they are ordered by (episode, step). Histories and intentions are
     rebuilt with a fresh trajectory buffer per episode, log-probabilities and values are
     the *current* model's (the recorded actions came from this policy, so the PPO ratio
-    starts at 1). A change of episode id without a done flag counts as a truncation.
+    starts at 1). With a ``decision_period`` > 1 the decisions are the steps at which
+    the nodes' :class:`~intent_decision.models.agent.ManeuverHold` decided. A change of
+    episode id without a done flag counts as a truncation.
     Recordings carry no final observation: the last table of an episode stands in for
     it (targets/bootstrap of that step use it).
     """
     from intent_decision.features.state_matrix import state_matrix
     from intent_decision.features.trajectory_buffer import TrajectoryBuffer
+    from intent_decision.models.agent import ManeuverHold
 
     items = sorted(batch, key=lambda d: (d["episode"], d["step"]))
     cfg = model.config
     T = len(items)
     buf = RolloutBuffer.allocate(T, 1, cfg.n_svs, cfg.horizon, cfg.intention_dim)
     traj = TrajectoryBuffer(cfg.horizon)
+    hold = ManeuverHold(cfg.decision_period)  # the steps the nodes decided at
     n_rows = 1 + cfg.n_svs
     for t, item in enumerate(items):
         if t == 0 or item["episode"] != items[t - 1]["episode"]:
             traj.reset()
+        buf.decision[t, 0] = hold.due(item["episode"], item["step"])
+        hold.hold(item["episode"], item["step"], int(item["action"]))
         table = np.zeros((n_rows, 8), np.float32)
         src = np.asarray(item["table"], np.float32)[:n_rows]
         table[: len(src)] = src

@@ -88,6 +88,7 @@ class RolloutBuffer:
     terminated: np.ndarray  # (T, E) bool
     truncated: np.ndarray  # (T, E) bool
     final_values: np.ndarray  # (T, E) V(final obs) where truncated, else 0
+    decision: np.ndarray | None = None  # (T, E) bool: the policy decided at t (else held)
     last_values: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))  # (E,)
     advantages: np.ndarray | None = None
     returns: np.ndarray | None = None
@@ -121,6 +122,7 @@ class RolloutBuffer:
             terminated=np.zeros((T, E), bool),
             truncated=np.zeros((T, E), bool),
             final_values=np.zeros((T, E), f32),
+            decision=np.ones((T, E), bool),
             last_values=np.zeros(E, f32),
         )
 
@@ -152,6 +154,7 @@ class RolloutBuffer:
             self.last_values,
             gamma,
             gae_lambda,
+            self.decision,
         )
         self.future, self.future_mask = prediction_targets(
             self.next_tables,
@@ -171,28 +174,53 @@ def compute_gae(
     last_values: np.ndarray,
     gamma: float,
     gae_lambda: float,
+    decision: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """GAE(λ) over ``(T, E)`` arrays with correct episode ends.
+    """GAE(λ) over ``(T, E)`` arrays with correct episode ends, over the steps where the
+    policy decided (``decision``; default every step).
 
-    ``V_next(t)`` is ``values[t+1]`` (``last_values`` after the last step) inside an
-    episode, ``final_values[t]`` (V of the final obs) where step t truncated, and 0 where
-    it terminated; the λ-recursion is cut at every episode end::
+    With a decision at every step, ``V_next(t)`` is ``values[t+1]`` (``last_values``
+    after the last step) inside an episode, ``final_values[t]`` (V of the final obs)
+    where step t truncated, and 0 where it terminated; the λ-recursion is cut at every
+    episode end::
 
         δ_t = r_t + γ V_next(t) − V(s_t)
         A_t = δ_t + γ λ (1 − done_t) A_{t+1}
+
+    With held maneuvers (a semi-MDP), a decision at ``t`` whose maneuver runs for the
+    ``Δ`` steps ``t .. t+Δ-1`` (up to the next decision, the episode's end or the
+    rollout's) gets ``R_t = Σ_j γ^j r_{t+j}``, ``δ_t = R_t + γ^Δ V_next − V(s_t)`` and
+    ``A_t = δ_t + γ^Δ λ A_{t+Δ}`` (0 across an episode end); ``V_next`` is the next
+    decision's value, or as above at an episode's or the rollout's end. Steps without a
+    decision get advantage 0 and return ``values``: PPO does not train on them.
 
     :return: ``(advantages, returns = advantages + values)`` float32.
     """
     T = rewards.shape[0]
     done = terminated | truncated
+    if decision is None:
+        decision = np.ones(rewards.shape, bool)
     adv = np.zeros_like(rewards, dtype=np.float64)
-    last = np.zeros(rewards.shape[1:], dtype=np.float64)
+    # carried backwards from the next decision: discounted reward sum, its discount,
+    # the value and advantage it bootstraps from
+    acc = np.zeros(rewards.shape[1:], dtype=np.float64)
+    disc = np.ones(rewards.shape[1:], dtype=np.float64)
+    v_next = last_values.astype(np.float64)
+    a_next = np.zeros(rewards.shape[1:], dtype=np.float64)
     for t in reversed(range(T)):
-        nxt = last_values if t == T - 1 else values[t + 1]
-        v_next = np.where(terminated[t], 0.0, np.where(truncated[t], final_values[t], nxt))
-        delta = rewards[t] + gamma * v_next - values[t]
-        last = delta + gamma * gae_lambda * (~done[t]) * last
-        adv[t] = last
+        v_end = np.where(terminated[t], 0.0, final_values[t])
+        v_next = np.where(done[t], v_end, v_next)
+        a_next = np.where(done[t], 0.0, a_next)
+        acc = rewards[t] + gamma * np.where(done[t], 0.0, acc)
+        disc = gamma * np.where(done[t], 1.0, disc)
+        delta = acc + disc * v_next - values[t]
+        here = delta + disc * gae_lambda * a_next
+        d = decision[t]
+        adv[t] = np.where(d, here, 0.0)
+        acc = np.where(d, 0.0, acc)
+        disc = np.where(d, 1.0, disc)
+        v_next = np.where(d, values[t], v_next)
+        a_next = np.where(d, here, a_next)
     adv32 = adv.astype(np.float32)
     return adv32, (adv + values).astype(np.float32)
 
@@ -289,6 +317,9 @@ class RolloutCollector:
         self.ep_return = np.zeros(self.n_envs)
         self.ep_length = np.zeros(self.n_envs, np.int64)
         self.obs: np.ndarray | None = None
+        self.decision_period = int(cfg.decision_period)
+        self.phase = [0] * self.n_envs  # steps since env e's last decision
+        self.held = [0] * self.n_envs  # the maneuver env e holds
 
     def _reset(self, e: int) -> None:
         """Reset env ``e`` with the next seed of its training-seed stream."""
@@ -303,6 +334,7 @@ class RolloutCollector:
         self.buffers[e].push(obs)
         self.ep_return[e] = 0.0
         self.ep_length[e] = 0
+        self.phase[e] = 0
 
     def _inputs(self, e: int, table: np.ndarray) -> tuple[np.ndarray, ...]:
         """``(state (1+N, 7), hist (N, H, 6), mask (N, H), P (N, D))`` of env ``e``'s table
@@ -343,6 +375,13 @@ class RolloutCollector:
             u[sl],
         )
         actions = action.tolist()
+        for i, e in enumerate(envs):  # held maneuvers (decision_period > 1)
+            buf.decision[t, e] = self.phase[e] == 0
+            if self.phase[e] == 0:
+                self.held[e] = actions[i]
+            else:
+                actions[i] = self.held[e]
+            self.phase[e] = (self.phase[e] + 1) % self.decision_period
         for i in reversed(range(k)):
             self.envs.step_async(envs[i], actions[i])
         buf.tables[t, sl], buf.states[t, sl] = tables, states

@@ -118,6 +118,7 @@ class IntentAgent:
         self.intention_dim = cfg.intention_dim
         self.n_svs = cfg.n_svs
         self.use_intentions = cfg.use_intentions
+        self.decision_period = int(cfg.decision_period)
 
     @classmethod
     def load(
@@ -279,6 +280,42 @@ class IntentAgent:
         return int(rng.choice(len(probs), p=probs / probs.sum()))
 
 
+class ManeuverHold:
+    """Holds a decision for ``period`` steps of an episode (``decision_period``).
+
+    ``hold(episode, step, proposal)`` returns ``proposal`` when a decision is due (a new
+    episode, the first step, or ``period`` steps since the last decision) and the held
+    maneuver otherwise. Keyed by the episode and step *indices*, so a consumer that
+    misses a message (a ROS node under load) still decides on the same steps.
+    """
+
+    def __init__(self, period: int) -> None:
+        if int(period) < 1:
+            raise ValueError(f"decision period must be >= 1, got {period}")
+        self.period = int(period)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the held decision (the next call decides)."""
+        self._episode: int | None = None
+        self._step = 0  # step of the last decision
+        self._action = 0
+
+    def due(self, episode: int, step: int) -> bool:
+        """Whether a decision is due at ``step`` of ``episode``."""
+        return (
+            self.period == 1
+            or episode != self._episode
+            or not self._step <= step < self._step + self.period
+        )
+
+    def hold(self, episode: int, step: int, proposal: int) -> int:
+        """The maneuver to apply at ``step`` of ``episode``, given the policy's ``proposal``."""
+        if self.due(episode, step):
+            self._episode, self._step, self._action = episode, int(step), int(proposal)
+        return self._action
+
+
 class IntentAgentPolicy:
     """The evaluation :class:`~intent_decision.policies.Policy` of our method (or ablation).
 
@@ -297,6 +334,8 @@ class IntentAgentPolicy:
         )
         self.last_intentions: np.ndarray | None = None
         self.last_trajectories: np.ndarray | None = None
+        self._steps = 0  # tables seen since reset
+        self.hold = ManeuverHold(agent.decision_period)
 
     @classmethod
     def from_checkpoint(
@@ -308,6 +347,8 @@ class IntentAgentPolicy:
         self.buffer.reset()
         self.last_intentions = None
         self.last_trajectories = None
+        self._steps = 0
+        self.hold.reset()
 
     def act(self, table: np.ndarray) -> int:
         table = np.asarray(table, dtype=np.float32)
@@ -320,4 +361,7 @@ class IntentAgentPolicy:
         self.last_intentions, action = out[0], out[1]
         if self.decode_at_inference:
             self.last_trajectories = out[2]
-        return action
+        # a held maneuver (decision_period > 1) repeats the last decision; the predictor
+        # still runs at every step (its intentions and trajectories stay current)
+        self._steps += 1
+        return self.hold.hold(0, self._steps - 1, action)

@@ -75,11 +75,20 @@ class ModelConfig:
     """Ego-attention heads of actor and critic."""
     use_intentions: bool = True
     """Feed the predicted intentions to the policy (False: the PPO ablation)."""
+    decision_period: int = 1
+    """Env steps each maneuver is held for: the policy decides at the first step of an
+    episode and every ``decision_period`` steps after it, and repeats its maneuver in
+    between (1: a decision at every step, the paper's 5 Hz). The trajectory buffer and
+    the predictor keep the env's rate."""
     residual_cv: bool = False
     """The trajectory decoder predicts the future as constant-velocity extrapolation of
     the history's latest sample plus a learned residual (its last layer starts at zero,
     so an untrained predictor predicts constant velocity). False: the paper's decoder,
     the whole future from ``P``."""
+
+    def __post_init__(self) -> None:
+        if int(self.decision_period) < 1:
+            raise ValueError(f"decision_period must be >= 1, got {self.decision_period}")
 
     @property
     def horizon(self) -> int:

@@ -847,7 +847,7 @@ class AgentNode:
     def _load_agent(self) -> bool:
         """Re-read ``backend``, resolve and load the checkpoint into ``self.agent``;
         False (logged) when it cannot, so ``on_configure`` fails and a retry may work."""
-        from intent_decision.models.agent import IntentAgent
+        from intent_decision.models.agent import IntentAgent, ManeuverHold
 
         self.backend = self.get_parameter("backend").value  # may change between configures
         try:
@@ -858,7 +858,13 @@ class AgentNode:
         except (ValueError, OSError) as exc:
             self.get_logger().error(f"cannot load checkpoint {self.checkpoint!r}: {exc}")
             return False
+        self.hold = ManeuverHold(self.agent.decision_period)
         return True
+
+    def _held(self, sm, proposal: int) -> int:
+        """The maneuver for state ``sm``: ``proposal`` where the checkpoint's
+        ``decision_period`` makes a decision due, else the held one."""
+        return self.hold.hold(sm.episode, sm.step, proposal)
 
     def _supersede(self, n: int) -> None:
         """Count ``n`` states that get no answer because a newer one came."""

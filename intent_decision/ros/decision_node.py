@@ -150,6 +150,7 @@ class DecisionNode(AgentNode, LifecycleNode):
                 table = sm.padded(agent.n_svs)
                 ids, intentions, hist, mask = None, None, None, None
                 action = agent.act(table, None, deterministic=True)
+            action = self._held(sm, action)
             if self.shield is not None:
                 action = self.shield.choose(sm, table, action)
                 self.drops.extra["shield_vetoes"] = self.shield.vetoes

@@ -259,7 +259,7 @@ class PlannerNode(AgentNode, LifecycleNode):
         agent = self.agent
         table = sm.padded(agent.n_svs)
         intentions = None if im is None else im.for_table(table)
-        action = agent.act(table, intentions, deterministic=True)
+        action = self._held(sm, agent.act(table, intentions, deterministic=True))
         if self.shield is not None:
             action = self.shield.choose(sm, table, action)
             self.drops.extra["shield_vetoes"] = self.shield.vetoes
