@@ -22,7 +22,7 @@
 
   <!-- Python dependencies with an apt-backed rosdep key (rosdep/python.yaml). The others
        (torch, gymnasium, highway-env, stable-baselines3, rosbags, tensorboard, onnx,
-       onnxruntime) have no apt-backed key (stable-baselines3's and onnxruntime's are -pip
+       onnxruntime, ray) have no apt-backed key (stable-baselines3's and onnxruntime's are -pip
        keys, which rosdep cannot install on Ubuntu 24.04's externally managed Python) and come from pip: requirements-ros.txt, see
        docs/install.md. -->
   <exec_depend>python3-numpy</exec_depend>

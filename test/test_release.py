@@ -174,6 +174,7 @@ ROSDEP_KEYS: dict[str, str | None] = {
     "tensorboard": None,
     "onnx": None,
     "onnxruntime": None,
+    "ray": None,
     "numpy": "python3-numpy",
     "scipy": "python3-scipy",
     "matplotlib": "python3-matplotlib",

@@ -25,7 +25,7 @@ import functools
 import multiprocessing as mp
 import os
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -40,6 +40,9 @@ from intent_decision.learning.rollout import (
 )
 from intent_decision.learning.workers import EnvFactory, EnvWorkers, ForkedWorker, Handler
 from intent_decision.models.networks import IntentModel
+
+if TYPE_CHECKING:
+    from intent_decision.learning.ray_collectors import RayCollector
 
 
 def env_slices(n_envs: int, processes: int) -> list[range]:
@@ -174,12 +177,16 @@ def make_collector(
     run_seed: int,
     seeds_used: list[int] | None = None,
     layout: str = "collectors",
-) -> RolloutCollector | ParallelCollector:
+) -> RolloutCollector | ParallelCollector | RayCollector:
     """The training envs and their collector in the env layout ``layout`` (see
     :data:`~intent_decision.learning.config.ENV_LAYOUTS`); close it with ``close()``.
     Fork before any thread starts (the learner does it before its logger's)."""
     if check_env_layout(layout) == "collectors":
         return ParallelCollector(factory, n_envs, model, state_matrix_config, run_seed, seeds_used)
+    if layout == "ray":  # Ray is imported there only
+        from intent_decision.learning.ray_collectors import RayCollector
+
+        return RayCollector(factory, n_envs, model, state_matrix_config, run_seed, seeds_used)
     envs = make_env_workers(factory, n_envs, layout=layout)
     try:
         return RolloutCollector(envs, model, state_matrix_config, run_seed, seeds_used)

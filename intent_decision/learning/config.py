@@ -22,7 +22,7 @@ from intent_decision.models.networks import ModelConfig
 METHODS = ("ours", "ppo_ablation")
 #: Where the training envs and their inference run
 #: (:func:`~intent_decision.learning.collectors.make_collector`).
-ENV_LAYOUTS = ("collectors", "hybrid", "subprocess")
+ENV_LAYOUTS = ("collectors", "hybrid", "subprocess", "ray")
 
 
 def check_env_layout(layout: str) -> str:
@@ -97,7 +97,9 @@ class JointPPOConfig:
     with the shared, current weights; the fastest on 2 cores), ``hybrid`` (inference in
     the learner's process, the first env there too and the others in subprocesses;
     lockstep, one batched act per step) or ``subprocess`` (inference in the learner's
-    process, every env in a subprocess, pipelined). The same rollouts to float32
+    process, every env in a subprocess, pipelined) or ``ray`` (as ``collectors``, the
+    slices beyond the learner's stepped by Ray actors, on any node of a Ray cluster:
+    :mod:`~intent_decision.learning.ray_collectors`). The same rollouts to float32
     rounding."""
     horizon: int = 16
     """History / prediction horizon H [steps] (3.2 s at 5 Hz)."""

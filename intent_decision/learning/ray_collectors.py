@@ -1,0 +1,202 @@
+"""Rollout collection by Ray actors (the ``ray`` env layout): one training run's envs
+stepped on the cores of several machines.
+
+The run's envs are split into contiguous slices as in the ``collectors`` layout
+(:func:`~intent_decision.learning.collectors.env_slices`): the learner's process collects
+the first slice with a :class:`~intent_decision.learning.rollout.RolloutCollector` of its
+own, and each other slice is collected by a Ray actor holding its envs (in-process), a
+copy of the model and a :class:`~intent_decision.learning.rollout.RolloutCollector` over
+them. Before every rollout the learner sends the model's ``state_dict`` (one object in
+Ray's object store, read by every actor) and each actor loads it into its copy in place,
+so every slice acts with the current weights, as Algorithm 1 wants.
+
+Same rollout as the ``collectors`` layout: each env keeps its seed stream and
+``env_index`` (``env_offset``), and the action-sampling uniforms are drawn in the learner
+for all envs and the whole rollout (``torch.rand(n_steps, n_envs)``, as
+:class:`~intent_decision.learning.collectors.ParallelCollector` draws them), then handed
+to each slice. Only float32 rounding of batched matmuls can differ from another split.
+
+Ray is imported here only, when the layout is used. Without a running Ray, the collector
+starts one (``ray.init()``: the cluster of ``RAY_ADDRESS`` if set, else a local one) and
+shuts it down on :meth:`RayCollector.close`. The number of slices is
+``min(n_envs, 1 + free CPUs of the cluster)`` unless ``actors`` says otherwise; every actor
+declares one CPU.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from typing import Any
+
+import numpy as np
+import torch
+
+from intent_decision.features.state_matrix import StateMatrixConfig
+from intent_decision.learning.collectors import env_slices
+from intent_decision.learning.rollout import EpisodeRecord, RolloutBuffer, RolloutCollector
+from intent_decision.learning.workers import EnvFactory, EnvWorkers
+from intent_decision.models.networks import IntentModel, ModelConfig
+
+
+class SliceCollector:
+    """What one Ray actor runs: its slice of the envs (in-process), a copy of the model and
+    a :class:`~intent_decision.learning.rollout.RolloutCollector` over them.
+
+    :param factory: builds one env (picklable).
+    :param model_config: the learner's model config (the copy is built from it).
+    :param envs: the slice: indices of this actor's envs among the run's.
+    """
+
+    def __init__(
+        self,
+        factory: EnvFactory,
+        model_config: ModelConfig,
+        state_matrix_config: StateMatrixConfig,
+        run_seed: int,
+        seeds_used: list[int],
+        envs: range,
+    ) -> None:
+        torch.set_num_threads(1)
+        self.model = IntentModel(model_config).eval()
+        self.envs = EnvWorkers(factory, len(envs), asynchronous=False)
+        try:
+            self.collector = RolloutCollector(
+                self.envs, self.model, state_matrix_config, run_seed, seeds_used, envs.start
+            )
+            self.collector.prepare()
+        except BaseException:
+            self.envs.close()
+            raise
+
+    def ready(self) -> bool:
+        """True once the envs are built and the graphs traced (a call to wait on)."""
+        return True
+
+    def collect(
+        self, state: dict[str, torch.Tensor], n_steps: int, uniforms: np.ndarray
+    ) -> tuple[RolloutBuffer, list[EpisodeRecord], list[int]]:
+        """Load the learner's weights in place, then collect ``n_steps`` of the slice."""
+        with torch.no_grad():
+            self.model.load_state_dict(state)
+        buf, episodes = self.collector.collect(n_steps, torch.from_numpy(uniforms))
+        return buf, episodes, list(self.collector.seeds_used)
+
+    def close(self) -> None:
+        """Close the envs."""
+        self.collector.close()
+
+
+def free_cpus() -> int:
+    """CPUs of the running Ray cluster not held by a task or actor now."""
+    import ray
+
+    return int(ray.available_resources().get("CPU", 0))
+
+
+class RayCollector:
+    """The run's ``n_envs`` envs collected by the learner (the first slice) and Ray actors
+    (the others), each stepping its slice with the current weights (see module doc).
+
+    Same interface as :class:`~intent_decision.learning.rollout.RolloutCollector`:
+    :meth:`collect`, :attr:`seeds_used`, :meth:`close`.
+
+    :param actors: how many actors (default: one per free CPU of the cluster, at most one
+        per env beyond the learner's); with 0, everything runs in this process.
+    """
+
+    def __init__(
+        self,
+        factory: EnvFactory,
+        n_envs: int,
+        model: IntentModel,
+        state_matrix_config: StateMatrixConfig,
+        run_seed: int,
+        seeds_used: list[int] | None = None,
+        actors: int | None = None,
+    ) -> None:
+        import ray
+
+        self.n_envs = int(n_envs)
+        self.model = model
+        self._own_ray = False
+        if not ray.is_initialized():
+            os.environ.setdefault("RAY_AUTH_MODE", "disabled")
+            ray.init(include_dashboard=False, log_to_driver=False)
+            self._own_ray = True
+        if actors is None:
+            actors = free_cpus()
+        self.slices = env_slices(self.n_envs, 1 + max(0, int(actors)))
+        seeds = (list(seeds_used or []) + [0] * self.n_envs)[: self.n_envs]
+        self.seeds_used = seeds
+        """Per env of the run, training seeds consumed so far (for ``--resume``)."""
+        self._actors: list[Any] = []
+        self._local: RolloutCollector | None = None
+        try:
+            remote = ray.remote(num_cpus=1, max_restarts=0)(SliceCollector)
+            self._actors = [
+                remote.remote(
+                    factory,
+                    model.config,
+                    state_matrix_config,
+                    run_seed,
+                    seeds[sl.start : sl.stop],
+                    sl,
+                )
+                for sl in self.slices[1:]
+            ]
+            first = self.slices[0]
+            self._local = RolloutCollector(
+                EnvWorkers(factory, len(first), asynchronous=False),
+                model,
+                state_matrix_config,
+                run_seed,
+                seeds[first.start : first.stop],
+            )
+            self._local.prepare()
+            ray.get([actor.ready.remote() for actor in self._actors])  # or the error raised
+        except BaseException:
+            self.close()
+            raise
+
+    def collect(self, n_steps: int) -> tuple[RolloutBuffer, list[EpisodeRecord]]:
+        """``n_steps`` steps of every env: the slices' rollouts as one buffer, and the
+        episodes that ended (the learner's slice first)."""
+        import ray
+
+        uniforms = torch.rand(n_steps, self.n_envs)
+        pending = []
+        if self._actors:
+            state = ray.put(self.model.state_dict())
+            pending = [
+                actor.collect.remote(state, n_steps, uniforms[:, sl.start : sl.stop].numpy().copy())
+                for actor, sl in zip(self._actors, self.slices[1:], strict=True)
+            ]
+        first = self.slices[0]
+        assert self._local is not None
+        buf, episodes = self._local.collect(n_steps, uniforms[:, first.start : first.stop])
+        parts, seeds = [buf], list(self._local.seeds_used)
+        for part, part_episodes, part_seeds in ray.get(pending):
+            parts.append(part)
+            episodes.extend(part_episodes)
+            seeds.extend(part_seeds)
+        self.seeds_used = seeds
+        return RolloutBuffer.concat_envs(parts), episodes
+
+    def close(self) -> None:
+        """Close every slice's envs, end the actors (and the Ray this collector started)."""
+        import ray
+
+        if self._local is not None:
+            self._local.close()
+            self._local = None
+        if self._actors:
+            # an actor that died has nothing left to close
+            with contextlib.suppress(Exception):
+                ray.get([actor.close.remote() for actor in self._actors], timeout=30)
+            for actor in self._actors:
+                ray.kill(actor)
+            self._actors = []
+        if self._own_ray:
+            ray.shutdown()
+            self._own_ray = False
