@@ -150,16 +150,24 @@ def test_paper_table_shipped_in_repo():
     assert rp.default_paper_table().parts[-2:] == ("results", "paper_table2.csv")
 
 
-def test_train_command_matches_cli(tmp_path):
-    args = rp.train_command("sb3_dqn", SCENARIO, 5000, 1, tmp_path / "r")
-    assert args[:2] == ["train", "--method"] and "--resume" not in args
-    (tmp_path / "o" / "checkpoints").mkdir(parents=True)
-    (tmp_path / "o" / "checkpoints" / "latest.pt").write_text("x")
-    assert rp.train_command("ours", SCENARIO, 5000, 1, tmp_path / "o")[-1] == "--resume"
-    from intent_decision.cli import build_parser
-
-    ns = build_parser().parse_args(args)
-    assert (ns.method, ns.scenario, ns.timesteps, ns.seed) == ("sb3_dqn", SCENARIO, 5000, 1)
+def test_plan_runs_are_the_plan(tmp_path):
+    """One run spec per trained method x scenario x seed of the plan (derived methods are
+    evaluated, never trained), in the train CLI's run-dir layout, absolute."""
+    plan = rp.Plan(
+        seeds={"ours": [1, 2], "sb3_dqn": [4]},
+        timesteps={SCENARIO: 5000},
+        config={"ours": {"n_steps": 64}},
+    )
+    specs = rp.plan_runs(plan, [SCENARIO], tmp_path / "runs", ("sb3_dqn", "ours", "ours_shield"))
+    assert [(s.method, s.seed, s.timesteps) for s in specs] == [
+        ("sb3_dqn", 4, 5000),
+        ("ours", 1, 5000),
+        ("ours", 2, 5000),
+    ]
+    assert specs[1].run_dir == str(rp.run_dir_of(tmp_path / "runs", SCENARIO, "ours", 1))
+    assert specs[1].config == {"n_steps": 64} and specs[0].config == {}
+    with pytest.raises(ValueError, match="no timesteps for scenario 'roundabout'"):
+        rp.plan_runs(plan, ["roundabout"], tmp_path / "runs", ("ours",))
 
 
 def test_reproduce_quick_parallel_is_identical(checkpoints, tmp_path):

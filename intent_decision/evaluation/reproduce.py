@@ -7,13 +7,15 @@ Two modes:
   sidecar; an optional ``<method>_seed<K>.metrics.csv`` next to it feeds the learning
   curves);
 * **full** (default): train every method x scenario x seed of the plan (the ``reproduce``
-  section of ``config/baselines.yaml``: ours, ppo_ablation and sb3_ppo with 3 seeds,
-  sb3_dqn and sb3_a2c with 1, a budget per scenario) through the same entry points as
-  ``intent-decision train`` into its default ``<runs>/<scenario>/<method>_s<K>/`` (a run whose
-  final checkpoint exists is not retrained, so ``scripts/train_all.sh`` runs are reused; an
-  interrupted run of ours resumes), collect
-  the final checkpoints under ``<runs>/checkpoints/`` in the quick-mode layout, then
-  evaluate them exactly as quick mode does.
+  section of ``config/baselines.yaml``, the one list of the runs: ours, ppo_ablation and
+  sb3_ppo with 3 seeds, sb3_dqn and sb3_a2c with 1, a budget per scenario), each run a Ray
+  task (:mod:`intent_decision.distributed`: a local Ray by default, ``--address`` to join
+  a cluster) training through the same Python API as ``intent-decision train`` into its
+  default ``<runs>/<scenario>/<method>_s<K>/`` (a finished run is not retrained, an
+  interrupted one resumes from its last checkpoint, a failed one is retried
+  ``--max-retries`` times and then reported), collect the final checkpoints under
+  ``<runs>/checkpoints/`` in the quick-mode layout, then evaluate them exactly as quick
+  mode does. ``<runs>/jobs.log`` gets a start and an end line per run.
 
 Every checkpoint is evaluated on the same episodes (``--seed`` .. ``--seed + --episodes -
 1``, evaluation range only). Per method and scenario, the per-seed success rate,
@@ -39,13 +41,18 @@ import math
 import re
 import shutil
 import statistics
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from scipy import stats
+
+if TYPE_CHECKING:
+    from intent_decision.distributed.executor import ClusterOptions
+    from intent_decision.distributed.runs import RunSpec
 
 #: Table II methods, in the order of the output table.
 METHODS: tuple[str, ...] = ("sb3_a2c", "sb3_dqn", "sb3_ppo", "ppo_ablation", "ours", "ours_shield")
@@ -97,9 +104,16 @@ class Plan:
     """What full mode trains, and the evaluation protocol (``reproduce`` of the YAML)."""
 
     seeds: dict[str, list[int]] = field(default_factory=dict)
+    """Training seeds per method (each seed is one run)."""
     timesteps: dict[str, int] = field(default_factory=dict)
+    """Environment steps per run, per scenario."""
     eval_episodes: int = 100
+    """Evaluation episodes per checkpoint."""
     eval_seed: int = 10000
+    """First evaluation seed."""
+    config: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Per method, overrides of its training config (``JointPPOConfig`` fields, or the
+    SB3 parameters); empty: the defaults, as the shipped runs were trained."""
 
 
 def load_plan(path: str | Path | None = None) -> Plan:
@@ -112,8 +126,9 @@ def load_plan(path: str | Path | None = None) -> Plan:
         timesteps={str(k): int(v) for k, v in (data.get("timesteps") or {}).items()},
         eval_episodes=int(data.get("eval_episodes", 100)),
         eval_seed=int(data.get("eval_seed", 10000)),
+        config={str(k): dict(v or {}) for k, v in (data.get("config") or {}).items()},
     )
-    unknown = sorted(set(plan.seeds) - set(METHODS))
+    unknown = sorted((set(plan.seeds) | set(plan.config)) - set(TRAINED))
     if unknown:
         raise ValueError(f"reproduce plan: unknown method(s) {', '.join(unknown)}")
     return plan
@@ -146,38 +161,6 @@ def load_paper_table(path: str | Path | None = None) -> dict[tuple[str, str], di
 # --------------------------------------------------------------------------- training
 
 
-def train_command(
-    method: str, scenario: str, timesteps: int, seed: int, run_dir: Path
-) -> list[str]:
-    """The ``intent-decision train`` arguments of one run (as in ``scripts/train_all.sh``)."""
-    args = [
-        "train",
-        "--method",
-        method,
-        "--scenario",
-        scenario,
-        "--timesteps",
-        str(int(timesteps)),
-        "--seed",
-        str(int(seed)),
-        "--run-dir",
-        str(run_dir),
-    ]
-    if method not in SB3_METHODS and (Path(run_dir) / "checkpoints" / "latest.pt").is_file():
-        args.append("--resume")  # an interrupted run of ours continues
-    return args
-
-
-def train_run(method: str, scenario: str, timesteps: int, seed: int, run_dir: str | Path) -> Path:
-    """Train one run through ``intent-decision train`` itself; its final checkpoint."""
-    from intent_decision.cli import main
-
-    run_dir = Path(run_dir)
-    if main(train_command(method, scenario, timesteps, seed, run_dir)) != 0:
-        raise RuntimeError(f"training {scenario}/{method}/seed {seed} failed (see above)")
-    return final_checkpoint(run_dir, method)
-
-
 def run_dir_of(runs_dir: Path, scenario: str, method: str, seed: int) -> Path:
     """``<runs>/<scenario>/<method>_s<seed>``: ``intent-decision train``'s default layout."""
     return Path(runs_dir) / scenario / f"{method}_s{seed}"
@@ -201,33 +184,57 @@ def export_checkpoint(run_dir: Path, method: str, seed: int, dest_dir: Path) -> 
     return dest
 
 
+def plan_runs(
+    plan: Plan, scenarios: Sequence[str], runs_dir: Path, methods: Sequence[str] = METHODS
+) -> list[RunSpec]:
+    """Every training run of the plan for ``scenarios`` x ``methods``, in the plan's order
+    (scenario, then method, then seed), each in ``<runs>/<scenario>/<method>_s<seed>``."""
+    from intent_decision.distributed.runs import RunSpec
+
+    specs = []
+    for scenario in scenarios:
+        for method in methods:
+            seeds = plan.seeds.get(method, []) if method in TRAINED else []
+            if seeds and scenario not in plan.timesteps:
+                raise ValueError(f"reproduce plan: no timesteps for scenario {scenario!r}")
+            for seed in seeds:
+                specs.append(
+                    RunSpec(
+                        method=method,
+                        scenario=scenario,
+                        seed=int(seed),
+                        timesteps=int(plan.timesteps[scenario]),
+                        run_dir=str(run_dir_of(runs_dir, scenario, method, seed).resolve()),
+                        config=dict(plan.config.get(method, {})),
+                    )
+                )
+    return specs
+
+
 def train_plan(
     plan: Plan,
     scenarios: Sequence[str],
     runs_dir: Path,
     methods: Sequence[str] = METHODS,
     progress: bool = True,
+    cluster: ClusterOptions | None = None,
 ) -> Path:
-    # each run shows its own tqdm bar (train's); this outer bar counts runs
-    """Train (or reuse) every run of the plan; returns the collected checkpoints dir."""
-    from tqdm import tqdm
+    """Train every run of the plan not finished yet, each as a Ray task
+    (:func:`~intent_decision.distributed.executor.execute_runs`: local by default,
+    ``cluster.address`` to join a cluster; interrupted runs resume, failed ones are
+    retried), then collect the final checkpoints in the quick layout; returns that dir.
+    Raises :class:`~intent_decision.distributed.executor.RunsFailedError` if a run
+    still failed (the finished ones stay on disk for the next attempt)."""
+    from intent_decision.distributed.executor import RunsFailedError, execute_runs
 
-    jobs = [
-        (scenario, method, seed)
-        for scenario in scenarios
-        for method in methods
-        for seed in plan.seeds.get(method, [])
-    ]
+    runs_dir = Path(runs_dir)
+    specs = plan_runs(plan, scenarios, runs_dir, methods)
+    reports = execute_runs(specs, cluster, progress=progress, jobs_log=runs_dir / "jobs.log")
+    if any(r.status == "failed" for r in reports):
+        raise RunsFailedError(reports)
     ckpt_dir = runs_dir / "checkpoints"
-    bar = tqdm(jobs, desc="train", unit="run", disable=not progress)
-    for scenario, method, seed in bar:
-        if scenario not in plan.timesteps:
-            raise ValueError(f"reproduce plan: no timesteps for scenario {scenario!r}")
-        run_dir = run_dir_of(runs_dir, scenario, method, seed)
-        bar.set_postfix_str(f"{scenario}/{method}/seed{seed}")
-        if not final_checkpoint(run_dir, method).is_file():
-            train_run(method, scenario, plan.timesteps[scenario], seed, run_dir)
-        export_checkpoint(run_dir, method, seed, ckpt_dir / scenario)
+    for spec in specs:
+        export_checkpoint(Path(spec.run_dir), spec.method, spec.seed, ckpt_dir / spec.scenario)
     return ckpt_dir
 
 
@@ -714,8 +721,11 @@ def reproduce(
     paper_table: str | Path | None = None,
     progress: bool = True,
     jobs: int = 1,
+    cluster: ClusterOptions | None = None,
 ) -> dict[str, Any]:
-    """Run the whole pipeline; returns ``{"rows", "table_csv", "table_md", "curves"}``."""
+    """Run the whole pipeline; returns ``{"rows", "table_csv", "table_md", "curves"}``.
+    Full mode trains on Ray (``cluster``: where; default a local Ray, see
+    :class:`~intent_decision.distributed.executor.ClusterOptions`)."""
     from intent_decision.scenarios import scenario_names
 
     started = time.perf_counter()
@@ -727,7 +737,7 @@ def reproduce(
     if quick:
         ckpt_dir = Path(checkpoints)
     else:
-        ckpt_dir = train_plan(plan, scenarios, Path(runs), methods, progress)
+        ckpt_dir = train_plan(plan, scenarios, Path(runs), methods, progress, cluster)
     rows = evaluate_checkpoints(
         ckpt_dir, scenarios, episodes, seed, out_dir, methods, progress, jobs_n=jobs
     )
@@ -762,8 +772,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="train and evaluate every method (Table II), or re-evaluate checkpoints (--quick)",
         description=(
             "Reproduce the paper's Table II. Full mode trains every method x scenario x seed "
-            "of the plan in config/baselines.yaml (finished runs are reused) and evaluates "
-            "the final checkpoints; --quick only re-evaluates the checkpoints under "
+            "of the plan in config/baselines.yaml, each run a Ray task (a local Ray, or "
+            "--address to join a cluster; finished runs are reused, interrupted ones resume "
+            "from their last checkpoint) and evaluates the final checkpoints; --quick only "
+            "re-evaluates the checkpoints under "
             "--checkpoints. Writes <out>/table2.csv, <out>/table2.md (next to the paper's "
             "numbers) and learning curves."
         ),
@@ -781,7 +793,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         nargs="+",
         choices=METHODS,
         default=list(METHODS),
-        help="methods (default: all five)",
+        help="methods (default: all six)",
     )
     p.add_argument(
         "--episodes",
@@ -811,11 +823,80 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="checkpoints evaluated in parallel processes (default 1)",
     )
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    add_cluster_arguments(p)
     p.set_defaults(func=_main)
 
 
+def add_cluster_arguments(p: argparse.ArgumentParser) -> None:
+    """The Ray options of the commands that train many runs (``reproduce``, ``sweep``)."""
+    g = p.add_argument_group("training on Ray (full mode)")
+    g.add_argument(
+        "--address",
+        default=None,
+        help="Ray cluster to join (HOST:6379 from `ray start --head`, or auto); "
+        "default: a local Ray with one CPU per core",
+    )
+    g.add_argument(
+        "--num-cpus", type=int, default=None, help="CPUs of the local Ray (default: the cores)"
+    )
+    g.add_argument(
+        "--cpus-per-run",
+        type=float,
+        default=1.0,
+        help="CPUs each training run declares (default 1: one run per core at once)",
+    )
+    g.add_argument(
+        "--max-concurrent",
+        type=int,
+        default=None,
+        help="at most this many runs at once (default: as the CPUs allow)",
+    )
+    g.add_argument(
+        "--max-retries",
+        type=int,
+        default=2,
+        help="a failed run is retried this many times from its last checkpoint (default 2)",
+    )
+
+
+def cluster_options(args: argparse.Namespace) -> ClusterOptions:
+    """:class:`~intent_decision.distributed.executor.ClusterOptions` from the arguments of
+    :func:`add_cluster_arguments` (a bad value: one-line ``ValueError``)."""
+    from intent_decision.distributed.executor import ClusterOptions
+
+    if args.cpus_per_run <= 0:
+        raise ValueError(f"--cpus-per-run must be > 0, got {args.cpus_per_run}")
+    for name in ("num_cpus", "max_concurrent"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+    if args.max_retries < 0:
+        raise ValueError(f"--max-retries must be >= 0, got {args.max_retries}")
+    return ClusterOptions(
+        address=args.address,
+        num_cpus=args.num_cpus,
+        cpus_per_run=args.cpus_per_run,
+        max_concurrent=args.max_concurrent,
+        max_retries=args.max_retries,
+    )
+
+
 def _main(args: argparse.Namespace) -> int:
-    result = reproduce(
+    from intent_decision.distributed.executor import RunsFailedError, summary
+
+    try:
+        result = _reproduce(args)
+    except RunsFailedError as exc:
+        print(summary(exc.reports), file=sys.stderr)
+        print(f"intent-decision reproduce: {exc}", file=sys.stderr)
+        return 1
+    print(result["table_md"].read_text())
+    print(f"wrote {result['table_csv']} and {result['table_md']} ({result['wall_s']:.0f} s)")
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> dict[str, Any]:
+    return reproduce(
         quick=args.quick,
         scenarios=args.scenarios,
         episodes=args.episodes,
@@ -827,7 +908,5 @@ def _main(args: argparse.Namespace) -> int:
         config=args.config,
         progress=not args.no_progress,
         jobs=args.jobs,
+        cluster=cluster_options(args),
     )
-    print(result["table_md"].read_text())
-    print(f"wrote {result['table_csv']} and {result['table_md']} ({result['wall_s']:.0f} s)")
-    return 0

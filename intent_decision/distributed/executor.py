@@ -1,0 +1,274 @@
+"""Run a list of training runs as Ray tasks: :func:`execute_runs`.
+
+Local by default: ``ray.init()`` starts a Ray on this machine with one CPU per core (no
+dashboard; its logs and sockets under Ray's temp dir, ``/tmp/ray``), so as many runs go at
+once as there are cores at one CPU per run. ``ClusterOptions.address`` joins a running
+cluster instead (``ray start --head`` on one machine, ``ray start --address HEAD:6379`` on
+the others; every node needs this package installed, and a filesystem shared at the same
+path for the run dirs if interrupted runs are to resume on another node).
+
+Each run is a task that declares ``cpus_per_run`` CPUs and trains through
+:func:`~intent_decision.distributed.runs.train_run`. Runs already finished on disk are
+skipped without starting Ray at all; an interrupted run resumes from its last
+checkpoint. A run that fails (an exception, or its worker dying) is submitted again up to
+``max_retries`` times, each time resuming from its last checkpoint, and is then reported
+as failed; the other runs go on. A task sends the files of its finished run back (final
+checkpoint, sidecar, ``metrics.csv``, ``config.yaml``, evaluation report), and they are
+written where they are missing, so the results land on this machine's disk even without
+a shared filesystem. Progress: runs done / running / failed and env steps (from the
+running runs' ``metrics.csv``).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from intent_decision.distributed.runs import (
+    RunSpec,
+    check_spec,
+    error_line,
+    output_files,
+    run_state,
+    steps_done,
+    train_run,
+    write_output_files,
+)
+
+
+@dataclass
+class ClusterOptions:
+    """Where and how the runs execute."""
+
+    address: str | None = None
+    """Ray cluster to join (``HOST:6379`` as ``ray start --head`` prints it, ``auto`` for
+    the one started on this machine); None: start a local Ray here (unless one is
+    already running in this process)."""
+    num_cpus: int | None = None
+    """CPUs of the local Ray (default: this machine's cores); not used with ``address``."""
+    cpus_per_run: float = 1.0
+    """CPUs each run declares (its task's ``num_cpus``): the cluster runs at most
+    ``CPUs // cpus_per_run`` at once."""
+    max_retries: int = 2
+    """A failed run is submitted again this many times (resuming from its last
+    checkpoint), then reported as failed."""
+    max_concurrent: int | None = None
+    """At most this many runs at once (default: as the declared CPUs allow)."""
+    poll_s: float = 1.0
+    """Seconds between progress updates."""
+
+
+@dataclass
+class RunReport:
+    """What happened to one run of :func:`execute_runs`."""
+
+    spec: RunSpec
+    """The run."""
+    status: str
+    """``skipped`` (finished before), ``done`` (trained now), ``failed`` or, while the
+    runs go on, ``pending``."""
+    attempts: int = 0
+    """Tasks started for it (0 when skipped)."""
+    wall_s: float = 0.0
+    """Wall time of its last attempt [s]."""
+    resumed_from: int | None = None
+    """The env step it resumed from (an interrupted run), else None."""
+    error: str | None = None
+    """The last attempt's error (one line) if it failed."""
+
+
+class RunsFailedError(RuntimeError):
+    """Some runs failed after their retries; ``reports`` holds every run's report."""
+
+    def __init__(self, reports: list[RunReport]) -> None:
+        self.reports = reports
+        failed = [r for r in reports if r.status == "failed"]
+        names = "; ".join(f"{r.spec.name}: {r.error}" for r in failed)
+        super().__init__(f"{len(failed)} of {len(reports)} run(s) failed: {names}")
+
+
+def run_task(spec: dict[str, Any]) -> dict[str, Any]:
+    """The body of one run's Ray task: train it, send its files back."""
+    run = RunSpec(**spec)
+    result = train_run(run)
+    result["files"] = output_files(run)
+    return result
+
+
+def start_ray(options: ClusterOptions) -> bool:
+    """Connect to the cluster of ``options`` (or start a local Ray); True if this call
+    started it (and so should shut it down)."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    # the accelerator-env warning of Ray 2.x: this code declares CPUs only
+    os.environ.setdefault("RAY_ACCEL_ENV_VAR_OVERRIDE_ON_ZERO", "0")
+    kwargs: dict[str, Any] = {
+        "include_dashboard": False,
+        "log_to_driver": False,  # each run writes <run_dir>/train.log
+        "logging_level": logging.WARNING,
+    }
+    if options.address:
+        ray.init(address=options.address, **kwargs)
+    else:
+        # a private single-machine instance: no token to set up
+        os.environ.setdefault("RAY_AUTH_MODE", "disabled")
+        ray.init(num_cpus=options.num_cpus or os.cpu_count() or 1, **kwargs)
+    return True
+
+
+def _concurrency(options: ClusterOptions) -> int:
+    import ray
+
+    cpus = float(ray.cluster_resources().get("CPU", 1.0))
+    limit = max(1, int(cpus // max(options.cpus_per_run, 1e-9)))
+    return min(limit, options.max_concurrent) if options.max_concurrent else limit
+
+
+def execute_runs(
+    specs: Sequence[RunSpec],
+    options: ClusterOptions | None = None,
+    progress: bool = True,
+    jobs_log: str | Path | None = None,
+    on_poll: Callable[[dict[str, Any]], None] | None = None,
+) -> list[RunReport]:
+    """Train every run of ``specs`` that is not finished, as Ray tasks (module doc).
+
+    :param jobs_log: append ``start`` / ``end rc=.. wall_s=..`` lines per run here
+        (``scripts/summarize_jobs.py`` reads them).
+    :param on_poll: called after every progress update with ``{"done", "running",
+        "failed", "steps"}`` (run names and env steps).
+    :return: one report per spec, in order; failed runs are reported, not raised.
+    """
+    options = options or ClusterOptions()
+    specs = list(specs)
+    names = [s.name for s in specs]
+    if len(set(names)) != len(names):
+        raise ValueError("two runs of the plan have the same name")
+    for spec in specs:
+        check_spec(spec)
+    reports = [RunReport(spec, "skipped") for spec in specs]
+    todo = deque(i for i, spec in enumerate(specs) if run_state(spec) != "finished")
+    for i in todo:
+        reports[i].status = "pending"
+    if not todo:
+        return reports
+    import ray
+    from tqdm import tqdm
+
+    started_ray = start_ray(options)
+    task = ray.remote(max_retries=0)(run_task)
+    inflight: dict[Any, int] = {}
+    begun: dict[int, float] = {}
+    failed: list[int] = []
+    done_now: list[int] = []
+    total_steps = sum(int(s.timesteps) for s in specs)
+    bar = tqdm(
+        total=len(specs),
+        initial=len(specs) - len(todo),
+        desc="runs",
+        unit="run",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
+
+    def log(line: str) -> None:
+        if jobs_log is not None:
+            Path(jobs_log).parent.mkdir(parents=True, exist_ok=True)
+            with Path(jobs_log).open("a") as fh:
+                fh.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S%z')} {line}\n")
+
+    def tag(spec: RunSpec) -> str:
+        return f"{spec.method} {spec.scenario} s{spec.seed} {spec.timesteps}"
+
+    def end(rc: int, spec: RunSpec, wall_s: float, error: str | None = None) -> None:
+        extra = "".join(f" {x}" for x in (spec.label, error) if x)
+        log(f"end rc={rc} {tag(spec)} wall_s={wall_s:.0f}{extra}")
+
+    try:
+        while todo or inflight:
+            limit = _concurrency(options)
+            while todo and len(inflight) < limit:
+                i = todo.popleft()
+                spec = specs[i]
+                reports[i].attempts += 1
+                ref = task.options(num_cpus=options.cpus_per_run, name=spec.name).remote(
+                    spec.to_dict()
+                )
+                inflight[ref] = i
+                begun[i] = time.time()
+                log(f"start {tag(spec)}{' ' + spec.label if spec.label else ''}")
+            ready, _ = ray.wait(list(inflight), num_returns=1, timeout=options.poll_s)
+            for ref in ready:
+                i = inflight.pop(ref)
+                spec, report = specs[i], reports[i]
+                report.wall_s = time.time() - begun[i]
+                try:
+                    result = ray.get(ref)
+                except Exception as exc:  # the run's error, or its worker's death
+                    report.error = error_line(exc)
+                    end(1, spec, report.wall_s, report.error)
+                    if report.attempts <= options.max_retries:
+                        todo.appendleft(i)  # again, from its last checkpoint
+                    else:
+                        report.status = "failed"
+                        failed.append(i)
+                        bar.update()
+                    continue
+                write_output_files(result.pop("files", {}))
+                report.status, report.error = "done", None
+                report.resumed_from = result.get("resumed_from")
+                done_now.append(i)
+                end(0, spec, report.wall_s)
+                bar.update()
+            steps = sum(
+                min(int(s.timesteps), steps_done(s)) if r.status == "pending" else int(s.timesteps)
+                for s, r in zip(specs, reports, strict=True)
+                if r.status != "failed"
+            )
+            running = [specs[i].name for i in inflight.values()]
+            bar.set_postfix_str(
+                f"running {len(running)}, failed {len(failed)}, "
+                f"steps {steps / 1000:.1f}k/{total_steps / 1000:.1f}k"
+            )
+            if on_poll is not None:
+                on_poll(
+                    {
+                        "done": [specs[i].name for i in done_now],
+                        "running": running,
+                        "failed": [specs[i].name for i in failed],
+                        "steps": steps,
+                    }
+                )
+    except BaseException:
+        for ref in inflight:  # the runs keep their last checkpoints: a rerun resumes
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        bar.close()
+        if started_ray:
+            ray.shutdown()
+    return reports
+
+
+def summary(reports: Sequence[RunReport]) -> str:
+    """One line per run: status, attempts, wall time, resume step, error."""
+    lines = []
+    for r in reports:
+        text = f"{r.status:8s} {r.spec.name}"
+        if r.attempts:
+            text += f" ({r.attempts} attempt{'s' if r.attempts > 1 else ''}, {r.wall_s:.0f} s"
+            if r.resumed_from is not None:
+                text += f", resumed at step {r.resumed_from}"
+            text += ")"
+        if r.error:
+            text += f": {r.error}"
+        lines.append(text)
+    return "\n".join(lines)
