@@ -7,8 +7,8 @@
 # choice (SB3 default unless stated otherwise).
 #
 # The top-level `reproduce` section (not a method) is the plan of `intent-decision
-# reproduce` and scripts/train_all.sh: seeds per method, training budget per scenario and
-# the evaluation protocol.
+# reproduce`, the one list of the Table II runs: seeds per method, training budget per
+# scenario and the evaluation protocol.
 
 common: &common
   gamma: 0.99            # [T1] discount factor
@@ -53,8 +53,9 @@ sb3_ppo:
   max_grad_norm: 0.5              # SB3 default
 
 reproduce:
-  # The plan of `intent-decision reproduce` (full mode) and scripts/train_all.sh: exactly the
+  # The plan of `intent-decision reproduce` (full mode; each run a Ray task): exactly the
   # runs behind the shipped results/table2.md (results/training_runs.md lists them).
+  # Optional `config: {method: {field: value}}` overrides a method's training config.
   # seeds trained per method (each seed is one run; Table II aggregates over them)
   seeds:
     ours: [1, 2, 3]

@@ -1,4 +1,6 @@
-"""Write results/training_runs.md from runs/logs/jobs.log (written by scripts/run_job.sh).
+"""Write results/training_runs.md from a jobs log (``<runs>/jobs.log``, which
+``intent-decision reproduce`` appends a start and an end line per run to; the shipped
+runs' log, ``runs/logs/jobs.log``, was written by the shell queue of version 0.2.0).
 
 One row per finished training run: method, scenario, seed, budget, wall time and the
 exact command. Usage: ``python scripts/summarize_jobs.py [runs/logs/jobs.log] [out.md]``.
@@ -27,8 +29,8 @@ def main(log: str = "runs/logs/jobs.log", out: str = "results/training_runs.md")
         "# Training runs behind results/table2.md",
         "",
         "Each run: `intent-decision train --method M --scenario S --timesteps N --seed K` "
-        "(`scripts/run_job.sh M S K N`, queued by `scripts/queue.sh scripts/table_jobs.txt`, "
-        "two runs at a time on a 2 vCPU x86 VM, so wall times include sharing the CPU). "
+        "(a shell queue of version 0.2.0, since replaced by `intent-decision reproduce` on "
+        "Ray, two runs at a time on a 2 vCPU x86 VM, so wall times include sharing the CPU). "
         "A2C/PPO and our learner round the budget up to whole rollouts of 2048 steps.",
         "",
         "Seeds 1-2 of `ours` and `sb3_ppo` and seed 1 of the others were trained first; "
