@@ -1,6 +1,6 @@
 """Run a list of training runs as Ray tasks: :func:`execute_runs`.
 
-Local by default: ``ray.init()`` starts a Ray on this machine with one CPU per core (no
+Local by default: ``ray.init()`` starts a private Ray on this machine with one CPU per core (no
 dashboard; its logs and sockets under Ray's temp dir, ``/tmp/ray``), so as many runs go at
 once as there are cores at one CPU per run. ``ClusterOptions.address`` joins a running
 cluster instead (``ray start --head`` on one machine, ``ray start --address HEAD:6379`` on
@@ -48,8 +48,8 @@ class ClusterOptions:
 
     address: str | None = None
     """Ray cluster to join (``HOST:6379`` as ``ray start --head`` prints it, ``auto`` for
-    the one started on this machine); None: start a local Ray here (unless one is
-    already running in this process)."""
+    the one started on this machine); None: the cluster of ``RAY_ADDRESS`` if set, else
+    a private local Ray started here (unless this process is connected already)."""
     num_cpus: int | None = None
     """CPUs of the local Ray (default: this machine's cores); not used with ``address``."""
     cpus_per_run: float = 1.0
@@ -115,12 +115,13 @@ def start_ray(options: ClusterOptions) -> bool:
         "log_to_driver": False,  # each run writes <run_dir>/train.log
         "logging_level": logging.WARNING,
     }
-    if options.address:
-        ray.init(address=options.address, **kwargs)
+    address = options.address or os.environ.get("RAY_ADDRESS") or None
+    if address:
+        ray.init(address=address, **kwargs)
     else:
-        # a private single-machine instance: no token to set up
+        # a private single-machine instance (not a `ray start` one): no token to set up
         os.environ.setdefault("RAY_AUTH_MODE", "disabled")
-        ray.init(num_cpus=options.num_cpus or os.cpu_count() or 1, **kwargs)
+        ray.init(address="local", num_cpus=options.num_cpus or os.cpu_count() or 1, **kwargs)
     return True
 
 

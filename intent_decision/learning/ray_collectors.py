@@ -16,9 +16,10 @@ for all envs and the whole rollout (``torch.rand(n_steps, n_envs)``, as
 :class:`~intent_decision.learning.collectors.ParallelCollector` draws them), then handed
 to each slice. Only float32 rounding of batched matmuls can differ from another split.
 
-Ray is imported here only, when the layout is used. Without a running Ray, the collector
-starts one (``ray.init()``: the cluster of ``RAY_ADDRESS`` if set, else a local one) and
-shuts it down on :meth:`RayCollector.close`. The number of slices is
+Ray is imported here only, when the layout is used. Outside a Ray task or driver, the
+collector connects (``ray.init()``: the cluster of ``RAY_ADDRESS`` if set, else one
+started on this machine by ``ray start``, else a new local one) and disconnects on
+:meth:`RayCollector.close`. The number of slices is
 ``min(n_envs, 1 + free CPUs of the cluster)`` unless ``actors`` says otherwise; every actor
 declares one CPU.
 """
@@ -121,7 +122,8 @@ class RayCollector:
         self.model = model
         self._own_ray = False
         if not ray.is_initialized():
-            os.environ.setdefault("RAY_AUTH_MODE", "disabled")
+            if not os.environ.get("RAY_ADDRESS"):
+                os.environ.setdefault("RAY_AUTH_MODE", "disabled")
             ray.init(include_dashboard=False, log_to_driver=False)
             self._own_ray = True
         if actors is None:
