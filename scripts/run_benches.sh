@@ -21,6 +21,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=71
   done; } | tee "$out/throughput_other_scenarios.txt"
 { echo "# $(date -Is) load: $(cut -d' ' -f1-3 /proc/loadavg)"
   $PY bench/bench_env_step.py --steps 1000; } | tee "$out/env_step.txt"
+$PY bench/bench_ray.py --out "$out/ray.txt"
 { echo "# $(date -Is) load: $(cut -d' ' -f1-3 /proc/loadavg)"
   $PY scripts/profile_collection.py; } | tee "$out/collection_profile.txt"
 { echo "# $(date -Is) load: $(cut -d' ' -f1-3 /proc/loadavg)"

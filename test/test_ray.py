@@ -220,3 +220,15 @@ print(sorted(m for m in sys.modules if m == "ray" or m.startswith("ray.")))
     )
     assert ran.returncode == 0, ran.stderr[-3000:]
     assert ran.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_bench_ray_rejects_bad_arguments():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "bench" / "bench_ray.py"
+    spec = importlib.util.spec_from_file_location("bench_ray", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    with pytest.raises(SystemExit):
+        bench.main(["--steps", "0"])

@@ -1,0 +1,192 @@
+"""Training on Ray: a two-run plan's wall time as Ray tasks against the same runs started
+directly, and the ``ray`` env layout's training throughput beside ``collectors``.
+
+1. **Plan**: two runs of ours (Table I settings, ``--steps`` env steps each, seeds 1 and
+   2, ``--scenario``). *Direct*: both started at once as two local processes calling
+   :func:`~intent_decision.distributed.runs.train_run` (the concurrency a 2-core machine
+   gives, and what the shell queue did); *Ray*:
+   :func:`~intent_decision.distributed.executor.execute_runs` with a local Ray of
+   ``--cpus`` CPUs (one per run), Ray's start and shutdown included. Fresh run dirs for
+   each. Prints both wall times, ``ray / direct`` (target <= 1.10) and whether both
+   ways ended with the same weights.
+2. **Env layouts**: one run of ours per layout (``collectors``, then ``ray`` with a
+   local Ray started beforehand, not timed), ``--layout-steps`` env steps each: env
+   steps/s over the whole run and each rollout's collection and update time.
+
+Usage: ``python bench/bench_ray.py [--scenario straight_road] [--steps 8192]
+[--layout-steps 4096] [--cpus 2] [--out results/bench/ray.txt] [--note TEXT]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import platform
+import shlex
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from intent_decision.distributed.runs import RunSpec, train_run
+
+#: Settings of every run (Table I, as a plan run of ours): no periodic checkpoints but the
+#: resume point, no progress bar.
+RUN_CONFIG = {"checkpoint_every": 0}
+
+
+def plan_specs(root: Path, scenario: str, steps: int) -> list[RunSpec]:
+    """The two runs of the plan, in fresh dirs under ``root``."""
+    return [
+        RunSpec(
+            "ours",
+            scenario,
+            seed,
+            steps,
+            str((root / scenario / f"ours_s{seed}").resolve()),
+            config=dict(RUN_CONFIG),
+        )
+        for seed in (1, 2)
+    ]
+
+
+def direct_wall(specs: list[RunSpec]) -> float:
+    """Wall time of the runs started at once as local processes (spawned: fresh
+    interpreters, as Ray's workers are)."""
+    ctx = mp.get_context("spawn")
+    t0 = time.perf_counter()
+    procs = [ctx.Process(target=train_run, args=(spec,)) for spec in specs]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join()
+    wall = time.perf_counter() - t0
+    if any(p.exitcode != 0 for p in procs):
+        raise RuntimeError("a direct run failed (see its train.log)")
+    return wall
+
+
+def ray_wall(specs: list[RunSpec], cpus: int) -> float:
+    """Wall time of the runs as Ray tasks on a local Ray of ``cpus`` CPUs, its start and
+    shutdown included."""
+    from intent_decision.distributed.executor import ClusterOptions, execute_runs
+
+    t0 = time.perf_counter()
+    reports = execute_runs(specs, ClusterOptions(num_cpus=cpus), progress=False)
+    wall = time.perf_counter() - t0
+    if any(r.status != "done" for r in reports):
+        raise RuntimeError(f"a Ray run did not finish: {[r.error for r in reports]}")
+    return wall
+
+
+def same_weights(a: list[RunSpec], b: list[RunSpec]) -> bool:
+    """Whether the runs of ``a`` and ``b`` ended with the same weights, run by run."""
+    import torch
+
+    for x, y in zip(a, b, strict=True):
+        wx = torch.load(x.final_checkpoint, map_location="cpu", weights_only=False)["state_dict"]
+        wy = torch.load(y.final_checkpoint, map_location="cpu", weights_only=False)["state_dict"]
+        if wx.keys() != wy.keys() or any(not torch.equal(wx[k], wy[k]) for k in wx):
+            return False
+    return True
+
+
+def layout_run(scenario: str, steps: int, layout: str, run_dir: Path) -> dict[str, object]:
+    """One run of ours in ``layout``: env steps/s and the per-rollout times."""
+    from intent_decision.learning.config import JointPPOConfig
+    from intent_decision.learning.joint_ppo import JointPPO
+
+    cfg = JointPPOConfig(
+        scenario=scenario,
+        total_timesteps=steps,
+        seed=1,
+        progress_bar=False,
+        checkpoint_every=0,
+        env_layout=layout,
+    )
+    t0 = time.perf_counter()
+    learner = JointPPO(cfg, run_dir, tensorboard=False)
+    learner.train()
+    wall = time.perf_counter() - t0
+    return {
+        "sps": steps / wall,
+        "collect": [h["perf/collect_s"] for h in learner.history],
+        "update": [h["perf/update_s"] for h in learner.history],
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--scenario", default="straight_road")
+    p.add_argument("--steps", type=int, default=8192, help="env steps per plan run (default 8192)")
+    p.add_argument(
+        "--layout-steps",
+        type=int,
+        default=4096,
+        help="env steps per env-layout run (default 4096)",
+    )
+    p.add_argument("--cpus", type=int, default=2, help="CPUs of the local Ray (default 2)")
+    p.add_argument("--out", default=None, help="also write the output here")
+    p.add_argument("--note", default="", help="a line about the machine (e.g. shared)")
+    args = p.parse_args(argv)
+    if min(args.steps, args.layout_steps, args.cpus) < 1:
+        p.error("--steps, --layout-steps and --cpus must be >= 1")
+    lines: list[str] = []
+
+    def say(text: str) -> None:
+        print(text, flush=True)
+        lines.append(text)
+
+    command = " ".join(shlex.quote(x) for x in [os.path.relpath(sys.executable), *sys.argv] if x)
+    load = " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    say(f"# {time.strftime('%Y-%m-%dT%H:%M:%S%z')} load: {load}")
+    say(f"# command: {command}")
+    say(f"# hardware: 2 vCPU x86 VM ({os.cpu_count()} cores seen, {platform.machine()})")
+    if args.note:
+        say(f"# {args.note}")
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        say(f"plan: 2 runs of ours, {args.scenario}, {args.steps} env steps each")
+        direct_specs = plan_specs(root / "direct", args.scenario, args.steps)
+        direct = direct_wall(direct_specs)
+        say(f"  direct (2 local processes at once): {direct:.1f} s")
+        ray_specs = plan_specs(root / "ray", args.scenario, args.steps)
+        ray_s = ray_wall(ray_specs, args.cpus)
+        say(f"  ray (local Ray, {args.cpus} CPUs, 1 per run; start included): {ray_s:.1f} s")
+        say(f"  ray / direct = {ray_s / direct:.3f} (target <= 1.10)")
+        same = "yes" if same_weights(direct_specs, ray_specs) else "no"
+        say(f"  same final weights, direct and ray, run by run: {same}")
+
+        from intent_decision.distributed.executor import ClusterOptions, start_ray
+
+        steps = args.layout_steps
+        say(f"env layouts: one run of ours each, {args.scenario}, {steps} env steps")
+        results = {"collectors": layout_run(args.scenario, steps, "collectors", root / "c")}
+        import ray
+
+        started = start_ray(ClusterOptions(num_cpus=args.cpus))
+        try:
+            results["ray"] = layout_run(args.scenario, steps, "ray", root / "r")
+        finally:
+            if started:
+                ray.shutdown()
+        for layout, r in results.items():
+            collect = ", ".join(f"{c:.2f}" for c in r["collect"])
+            update = ", ".join(f"{u:.2f}" for u in r["update"])
+            say(
+                f"  {layout:10s} {r['sps']:6.1f} env steps/s; per rollout: collect {collect} s;"
+                f" update {update} s"
+            )
+        c, r = results["collectors"], results["ray"]
+        say(f"  ray / collectors = {r['sps'] / c['sps']:.3f} (whole runs)")
+        ratio = sum(c["collect"]) / max(sum(r["collect"]), 1e-9)
+        say(f"  collection: collectors / ray time = {ratio:.3f}")
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text("\n".join(lines) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
