@@ -1,6 +1,7 @@
 """Joint PPO: clip loss, GAE, prediction targets, rollout autoreset, a short training run."""
 
 import argparse
+import dataclasses
 
 import numpy as np
 import pytest
@@ -602,3 +603,33 @@ def test_collectors_resume_each_env_seed_stream():
         assert len(seeds) >= 2
         assert seeds == training_episode_seeds(3, e, first + len(seeds))[first:]
         assert used[e] == first + 1 + len(seeds)  # the episodes that ended, and the current one
+
+
+def test_teacher_warm_start_learns_the_labels_resumes_and_inits_ppo(tmp_path):
+    from intent_decision.learning.teacher import TeacherConfig, class_weights, warm_start
+    from intent_decision.models.checkpoint import load_checkpoint
+
+    w = class_weights(np.array([3, 3, 3, 0]), 1.0)
+    assert w[0] == pytest.approx(3 * w[3]) and (w[[1, 2, 4]] == 0).all()
+    cfg = JointPPOConfig(**SMALL, scenario="straight_road", seed=2, decision_period=2)
+    teach = TeacherConfig(teacher="idle", rounds=1, episodes_per_round=1, epochs=40)
+    out = tmp_path / "teach.pt"
+    overrides = {"duration": 3.0}
+    warm_start(cfg, teach, out, progress=False, env_overrides=overrides)
+    rounds = load_checkpoint(out, "straight_road").training["teacher"]["rounds"]
+    assert [r["round"] for r in rounds] == [0]
+    assert rounds[0]["label_counts"] == [0, 8, 0, 0, 0]  # 15 steps, a decision every 2
+    assert rounds[0]["teacher/accuracy"] == 1.0  # the student learned "always IDLE"
+    # one more round continues from the saved state (round 0 is not collected again)
+    more = dataclasses.replace(teach, rounds=2)
+    warm_start(cfg, more, out, progress=False, env_overrides=overrides)
+    ckpt = load_checkpoint(out, "straight_road")
+    rounds = ckpt.training["teacher"]["rounds"]
+    assert [r["round"] for r in rounds] == [0, 1] and rounds[1]["decisions"] == 16
+    agent = IntentAgent(
+        ckpt.model, scenario="straight_road", state_matrix_config=ckpt.state_matrix
+    )
+    # PPO starts from the student's weights
+    run = JointPPO(dataclasses.replace(cfg, init_checkpoint=str(out)), tmp_path / "run")
+    for a, b in zip(run.model.state_dict().values(), agent.model.state_dict().values()):
+        assert torch.equal(a, b)

@@ -83,6 +83,26 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _teach(args: argparse.Namespace) -> int:
+    from intent_decision.learning.config import load_config
+    from intent_decision.learning.teacher import TeacherConfig, warm_start
+    from intent_decision.scenarios import get_scenario
+
+    config = load_config(
+        args.config, {"scenario": args.scenario, "seed": args.seed, "method": "ours"}
+    )
+    get_scenario(config.scenario)  # unknown scenario -> ValueError
+    teach = TeacherConfig(
+        teacher=args.teacher,
+        rounds=args.rounds,
+        episodes_per_round=args.episodes,
+        class_weight_power=args.class_weight_power,
+    )
+    path = warm_start(config, teach, args.out, progress=not args.no_progress)
+    print(f"saved {path} (train from it with init_checkpoint: {path})")
+    return 0
+
+
 def _plot(args: argparse.Namespace) -> int:
     from intent_decision.learning.plot import plot_runs
 
@@ -92,7 +112,7 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
-    """Add ``train`` and ``plot``."""
+    """Add ``train``, ``teach`` and ``plot``."""
     p = subparsers.add_parser(
         "train",
         help="train our method (joint spectrum attention + PPO), its ablation or an SB3 baseline",
@@ -130,6 +150,33 @@ def register(subparsers) -> None:
         "w_offroad, w_timeout). Evaluation metrics do not use the reward.",
     )
     p.set_defaults(func=_train)
+
+    t = subparsers.add_parser(
+        "teach",
+        help="teacher warm start of ours_teacher: DAgger from the lookahead",
+        description="Collect training episodes driven by the lookahead teacher and then "
+        "more and more by the student, label every decision with the teacher's maneuver "
+        "and fit our model to them (predictor by L_pred, actor by weighted cross-entropy, "
+        "critic by the returns); writes a checkpoint that `train` starts from with "
+        "init_checkpoint: PATH in its --config.",
+    )
+    t.add_argument("--scenario", required=True, help="scenario name, e.g. intersection_v0")
+    t.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
+    t.add_argument("--config", default=None, help="YAML file of JointPPOConfig fields")
+    t.add_argument("--out", required=True, help="checkpoint to write, e.g. runs/teach.pt")
+    t.add_argument("--teacher", default="lookahead", help="teacher policy spec")
+    t.add_argument("--rounds", type=int, default=4, help="DAgger rounds (default 4)")
+    t.add_argument(
+        "--episodes", type=int, default=40, help="training episodes per round (default 40)"
+    )
+    t.add_argument(
+        "--class-weight-power",
+        type=float,
+        default=0.5,
+        help="label weights (1/frequency)**power (default 0.5)",
+    )
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.set_defaults(func=_teach)
 
     q = subparsers.add_parser(
         "plot",

@@ -139,6 +139,9 @@ class JointPPOConfig:
     """Training-only overrides of the scenario's reward weights, e.g. ``{w_col: -20}``
     (keys from :data:`~intent_decision.scenarios.config.REWARD_FIELDS`; evaluation metrics
     do not use the reward). Empty: the scenario's own weights."""
+    init_checkpoint: str | None = None
+    """Checkpoint whose weights the run starts from (same model config), e.g. the
+    teacher warm start of ``intent-decision teach``; None: a fresh initialisation."""
     decode_at_inference: bool = False
     """Saved in the checkpoint: the evaluation policy also decodes trajectories (display)."""
     # --- logging / checkpoints ---

@@ -200,6 +200,13 @@ class JointPPO:
         self._pred_worker: PredictorWorker | None = None
         if resume:
             self._load_resume()
+        elif config.init_checkpoint:
+            init = load_checkpoint(config.init_checkpoint, config.scenario)
+            if init.model_config != self.model.config:
+                raise ValueError(
+                    f"init_checkpoint {config.init_checkpoint} has another model config"
+                )
+            self.model.load_state_dict(init.model.state_dict())
 
     # ------------------------------------------------------------------ checkpoints
     def _optimizers(self) -> dict[str, Any]:
