@@ -626,9 +626,7 @@ def test_teacher_warm_start_learns_the_labels_resumes_and_inits_ppo(tmp_path):
     ckpt = load_checkpoint(out, "straight_road")
     rounds = ckpt.training["teacher"]["rounds"]
     assert [r["round"] for r in rounds] == [0, 1] and rounds[1]["decisions"] == 16
-    agent = IntentAgent(
-        ckpt.model, scenario="straight_road", state_matrix_config=ckpt.state_matrix
-    )
+    agent = IntentAgent(ckpt.model, scenario="straight_road", state_matrix_config=ckpt.state_matrix)
     # PPO starts from the student's weights
     run = JointPPO(dataclasses.replace(cfg, init_checkpoint=str(out)), tmp_path / "run")
     for a, b in zip(run.model.state_dict().values(), agent.model.state_dict().values()):
