@@ -5,15 +5,19 @@ step: push the vehicle table into the trajectory buffer, build the 8 SV historie
 spectrogram + spectrum attention net -> intentions, state matrix + actor -> maneuver;
 with ``decode_at_inference`` also the trajectory decoder + ISTFT. Prints median and p99
 over 1000 decisions per mode, for each inference backend (``numpy``, the default: fused
-weights in numpy; ``torch``: the traced TorchScript graphs), and the ratios (targets:
-p99 <= 1 ms for intentions-only with the default backend; decoding >= 1.5x slower,
-i.e. what skipping the decoder saves). The modes take turns in blocks of 50 decisions
-(each backend on its own drive), after 100 warm-up decisions each.
+weights in numpy; ``torch``: the traced TorchScript graphs; ``onnx``: the checkpoint
+exported by :func:`intent_decision.export.export_onnx`, one graph per mode, run in
+onnxruntime on one thread, sequentially, with the inputs built from the trajectory buffer
+as the other backends build them, plus the arg-max of the logits), and the ratios
+(targets: p99 <= 1 ms for intentions-only with the default backend; decoding >= 1.5x
+slower, i.e. what skipping the decoder saves). The modes take turns in blocks of 50
+decisions (each backend on its own drive), after 100 warm-up decisions each.
 
 Usage: ``python bench/bench_decision.py [CHECKPOINT.pt] [--decisions 1000]
-[--backends numpy torch] [--split]`` (``--split``: the median cost of each stage of a
-numpy-backend decision, each timed alone) (without a checkpoint a randomly initialised default-size
-model is used; latency does not depend on the weights).
+[--backends numpy torch onnx] [--split]`` (``--split``: the median cost of each stage of
+a numpy-backend decision, each timed alone) (without a checkpoint a randomly initialised
+default-size model is used; latency does not depend on the weights). ``onnx`` is among
+the default backends when onnxruntime and onnx are installed.
 """
 
 from __future__ import annotations
@@ -29,7 +33,16 @@ import torch
 from intent_decision.features.state_matrix import StateMatrixConfig
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.models import IntentModel, ModelConfig, save_checkpoint
-from intent_decision.models.agent import BACKENDS, IntentAgentPolicy
+from intent_decision.models.agent import BACKENDS, IntentAgentPolicy, fit_rows
+
+#: Backends this bench measures: the agent's, and the exported graph in onnxruntime.
+BENCH_BACKENDS: tuple[str, ...] = (*BACKENDS, "onnx")
+
+
+def _onnx_available() -> bool:
+    import importlib.util
+
+    return all(importlib.util.find_spec(m) is not None for m in ("onnx", "onnxruntime"))
 
 
 def synthetic_tables(n: int, n_svs: int = 8, seed: int = 0) -> list[np.ndarray]:
@@ -52,11 +65,63 @@ def synthetic_tables(n: int, n_svs: int = 8, seed: int = 0) -> list[np.ndarray]:
     return tables
 
 
+class OnnxPolicy:
+    """:meth:`IntentAgentPolicy.act` with the decision in onnxruntime.
+
+    Pushes the table into its own trajectory buffer, builds the SV histories and masks
+    with the agent's code (as the other backends do), runs the exported graph of the
+    current mode (``decode_at_inference``: the graph with the decoded trajectories) and
+    takes the arg-max of the logits.
+    """
+
+    def __init__(self, policy: IntentAgentPolicy, graphs: dict[bool, Path]) -> None:
+        import onnxruntime as ort
+
+        self.agent = policy.agent
+        self.buffer = TrajectoryBuffer(self.agent.horizon)
+        self.decode_at_inference = False
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = 1
+        options.inter_op_num_threads = 1
+        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        self.sessions = {
+            decode: ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+            for decode, path in graphs.items()
+        }
+
+    def reset(self, seed: int | None = None) -> None:
+        self.buffer.reset()
+
+    def act(self, table: np.ndarray) -> int:
+        table = np.asarray(table, dtype=np.float32)
+        self.buffer.push(table)
+        tab = fit_rows(table, self.agent.n_svs)
+        hist, mask = self.agent.sv_histories(self.buffer, tab)
+        out = self.sessions[self.decode_at_inference].run(
+            None, {"hist": hist, "mask": mask, "table": tab}
+        )
+        return int(np.argmax(out[1][0]))
+
+
+def onnx_policy(checkpoint: str | Path, tmp: str | Path) -> OnnxPolicy:
+    """An :class:`OnnxPolicy` of ``checkpoint``: both graphs exported under ``tmp`` (and
+    checked against the numpy engine by the export)."""
+    from intent_decision.export import export_onnx
+
+    graphs = {
+        decode: export_onnx(
+            checkpoint, Path(tmp) / f"decision_decode{int(decode)}.onnx", decode=decode
+        )
+        for decode in (False, True)
+    }
+    return OnnxPolicy(IntentAgentPolicy.from_checkpoint(checkpoint, None, "numpy"), graphs)
+
+
 Mode = tuple[str, bool]  # (backend, decode_at_inference)
 
 
 def measure(
-    policies: dict[str, IntentAgentPolicy],
+    policies: dict[str, IntentAgentPolicy | OnnxPolicy],
     tables: list[np.ndarray],
     modes: tuple[Mode, ...] | None = None,
     block: int = 50,
@@ -148,9 +213,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--backends",
         nargs="+",
-        choices=BACKENDS,
-        default=list(BACKENDS),
-        help="inference backends to measure (each in both modes)",
+        choices=BENCH_BACKENDS,
+        default=None,
+        help="inference backends to measure (each in both modes; default: numpy torch, "
+        "and onnx when onnxruntime is installed)",
     )
     parser.add_argument(
         "--split",
@@ -160,6 +226,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.decisions < 1:
         parser.error("--decisions must be >= 1")
+    if args.backends is None:
+        args.backends = [b for b in BENCH_BACKENDS if b != "onnx" or _onnx_available()]
     backends = list(dict.fromkeys(args.backends))
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
@@ -173,7 +241,12 @@ def main(argv: list[str] | None = None) -> int:
                 method="ours",
                 state_matrix=StateMatrixConfig(),
             )
-        policies = {b: IntentAgentPolicy.from_checkpoint(path, None, b) for b in backends}
+        policies: dict[str, IntentAgentPolicy | OnnxPolicy] = {
+            b: onnx_policy(path, tmp)
+            if b == "onnx"
+            else IntentAgentPolicy.from_checkpoint(path, None, b)
+            for b in backends
+        }
     block = 50
     decisions = -(-args.decisions // block) * block  # whole blocks per mode
     n_svs = next(iter(policies.values())).agent.n_svs
@@ -194,12 +267,11 @@ def main(argv: list[str] | None = None) -> int:
         print("  numpy decision, each stage alone (median of 2000 calls):")
         for name, us in split(policies["numpy"], tables[:200]).items():
             print(f"    {name:24s} {us:6.1f} us")
-    if len(backends) == 2:
-        (m0, q0), (m1, q1) = (_stats(results[b, False]) for b in backends[::-1])
-        print(
-            f"  intentions only, {backends[1]} / {backends[0]}: median x{m0 / m1:.2f}, "
-            f"p99 x{q0 / q1:.2f}"
-        )
+    base = backends[0]  # the others against the first (numpy unless left out)
+    m0, q0 = _stats(results[base, False])
+    for other in backends[1:]:
+        m1, q1 = _stats(results[other, False])
+        print(f"  intentions only, {other} / {base}: median x{m1 / m0:.2f}, p99 x{q1 / q0:.2f}")
     return 0
 
 

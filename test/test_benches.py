@@ -59,9 +59,35 @@ def test_bench_decision_warms_every_mode_then_alternates_blocks(capsys):
     assert "spectrum attention net" in printed and "whole decision (act)" in printed
     assert "numpy intentions only" in printed and "torch decode at inference" in printed
     assert "intentions only, torch / numpy: median x" in printed
+    # the exported graph in onnxruntime, in the same run (a default backend when installed)
+    assert "onnx  intentions only" in printed and "onnx  decode at inference" in printed
+    assert "intentions only, onnx / numpy: median x" in printed
     with pytest.raises(SystemExit) as exc:
-        bench.main(["--backends", "onnx"])
+        bench.main(["--backends", "tensorrt"])
     assert exc.value.code == 2
+
+
+def test_bench_decision_onnx_backend_takes_the_numpy_engines_maneuvers(tmp_path):
+    import torch
+
+    from intent_decision.models import save_checkpoint
+
+    bench = _bench("bench_decision")
+    torch.manual_seed(0)
+    path = save_checkpoint(
+        tmp_path / "bench.pt",
+        IntentModel(ModelConfig()),
+        scenario="straight_road",
+        method="ours",
+        state_matrix=StateMatrixConfig(),
+    )
+    onnx = bench.onnx_policy(path, tmp_path)
+    ref = IntentAgentPolicy.from_checkpoint(path, None, "numpy")
+    onnx.reset(0)
+    ref.reset(0)
+    for i, table in enumerate(bench.synthetic_tables(40)):
+        onnx.decode_at_inference = ref.decode_at_inference = bool(i % 2)
+        assert onnx.act(table) == ref.act(table)
 
 
 def test_bench_env_step_runs_and_rejects_bad_arguments(capsys):
