@@ -7,13 +7,15 @@ directly, and the ``ray`` env layout's training throughput beside ``collectors``
    gives, and what the shell queue did); *Ray*:
    :func:`~intent_decision.distributed.executor.execute_runs` with a local Ray of
    ``--cpus`` CPUs (one per run), Ray's start and shutdown included. Fresh run dirs for
-   each. Prints both wall times, ``ray / direct`` (target <= 1.10) and whether both
-   ways ended with the same weights.
+   each; ``--rounds`` rounds, the order alternating (direct, ray, ray, direct, ...) so
+   that a drifting background load falls on both. Prints the wall times, ``ray /
+   direct`` per round and over all (target <= 1.10) and whether both ways ended with
+   the same weights.
 2. **Env layouts**: one run of ours per layout (``collectors``, then ``ray`` with a
    local Ray started beforehand, not timed), ``--layout-steps`` env steps each: env
    steps/s over the whole run and each rollout's collection and update time.
 
-Usage: ``python bench/bench_ray.py [--scenario straight_road] [--steps 8192]
+Usage: ``python bench/bench_ray.py [--scenario straight_road] [--steps 8192] [--rounds 2]
 [--layout-steps 4096] [--cpus 2] [--out results/bench/ray.txt] [--note TEXT]``
 """
 
@@ -127,18 +129,26 @@ def main(argv: list[str] | None = None) -> int:
         help="env steps per env-layout run (default 4096)",
     )
     p.add_argument("--cpus", type=int, default=2, help="CPUs of the local Ray (default 2)")
+    p.add_argument(
+        "--rounds",
+        type=int,
+        default=2,
+        help="plan rounds, the order alternating (default 2: direct, ray, ray, direct)",
+    )
     p.add_argument("--out", default=None, help="also write the output here")
     p.add_argument("--note", default="", help="a line about the machine (e.g. shared)")
     args = p.parse_args(argv)
-    if min(args.steps, args.layout_steps, args.cpus) < 1:
-        p.error("--steps, --layout-steps and --cpus must be >= 1")
+    if min(args.steps, args.layout_steps, args.cpus, args.rounds) < 1:
+        p.error("--steps, --layout-steps, --cpus and --rounds must be >= 1")
     lines: list[str] = []
 
     def say(text: str) -> None:
         print(text, flush=True)
         lines.append(text)
 
-    command = " ".join(shlex.quote(x) for x in [os.path.relpath(sys.executable), *sys.argv] if x)
+    nice = os.nice(0)
+    argv0 = [*(["nice", "-n", str(nice)] if nice else []), os.path.relpath(sys.executable)]
+    command = " ".join(shlex.quote(x) for x in [*argv0, *sys.argv] if x)
     load = " ".join(Path("/proc/loadavg").read_text().split()[:3])
     say(f"# {time.strftime('%Y-%m-%dT%H:%M:%S%z')} load: {load}")
     say(f"# command: {command}")
@@ -148,15 +158,25 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         say(f"plan: 2 runs of ours, {args.scenario}, {args.steps} env steps each")
-        direct_specs = plan_specs(root / "direct", args.scenario, args.steps)
-        direct = direct_wall(direct_specs)
-        say(f"  direct (2 local processes at once): {direct:.1f} s")
-        ray_specs = plan_specs(root / "ray", args.scenario, args.steps)
-        ray_s = ray_wall(ray_specs, args.cpus)
-        say(f"  ray (local Ray, {args.cpus} CPUs, 1 per run; start included): {ray_s:.1f} s")
-        say(f"  ray / direct = {ray_s / direct:.3f} (target <= 1.10)")
-        same = "yes" if same_weights(direct_specs, ray_specs) else "no"
-        say(f"  same final weights, direct and ray, run by run: {same}")
+        walls: dict[str, list[float]] = {"direct": [], "ray": []}
+        for k in range(args.rounds):
+            order = ("direct", "ray") if k % 2 == 0 else ("ray", "direct")  # ABBA: drift
+            specs = {}
+            for how in order:
+                specs[how] = plan_specs(root / f"{how}{k}", args.scenario, args.steps)
+                if how == "direct":
+                    walls[how].append(direct_wall(specs[how]))
+                else:
+                    walls[how].append(ray_wall(specs[how], args.cpus))
+            same = "yes" if same_weights(specs["direct"], specs["ray"]) else "no"
+            d, r = walls["direct"][-1], walls["ray"][-1]
+            say(
+                f"  round {k + 1} ({' then '.join(order)}): direct (2 local processes at once) "
+                f"{d:.1f} s; ray (local Ray, {args.cpus} CPUs, 1 per run, its start "
+                f"included) {r:.1f} s; ray / direct = {r / d:.3f}; same final weights: {same}"
+            )
+        ratio = sum(walls["ray"]) / sum(walls["direct"])
+        say(f"  ray / direct over {args.rounds} round(s) = {ratio:.3f} (target <= 1.10)")
 
         from intent_decision.distributed.executor import ClusterOptions, start_ray
 

@@ -98,13 +98,24 @@ def test_plan_interrupted_resumes_without_retraining_the_finished_run(local_ray,
     assert log.count("end rc=0 ours straight_road s2 384") == 1
 
 
-def test_a_failing_run_is_retried_then_reported(local_ray, tmp_path):
+def test_a_failing_run_is_retried_then_reported(local_ray, tmp_path, capsys):
     blocked = tmp_path / "blocked"
     blocked.write_text("a file where the run dir should be")
     spec = RunSpec("sb3_dqn", SCENARIO, 1, 96, str(blocked))
     (report,) = execute_runs([spec], ClusterOptions(max_retries=1, poll_s=0.1), progress=False)
     assert (report.status, report.attempts) == ("failed", 2)
     assert "FileExistsError" in report.error or "exists" in report.error
+    # reproduce: reported, not evaluated, exit status 1
+    plan = tmp_path / "plan.yaml"
+    plan.write_text(f"reproduce:\n  seeds: {{sb3_dqn: [1]}}\n  timesteps: {{{SCENARIO}: 96}}\n")
+    (tmp_path / "runs" / SCENARIO).mkdir(parents=True)
+    (tmp_path / "runs" / SCENARIO / "sb3_dqn_s1").write_text("in the way")
+    argv = ["reproduce", "--scenarios", SCENARIO, "--methods", "sb3_dqn", "--config", str(plan)]
+    argv += ["--runs", str(tmp_path / "runs"), "--out", str(tmp_path / "out"), "--no-progress"]
+    assert main([*argv, "--max-retries", "0"]) == 1
+    err = capsys.readouterr().err
+    assert "failed   straight_road/sb3_dqn_s1 (1 attempt" in err and "1 of 1 run(s) failed" in err
+    assert not (tmp_path / "out" / "table2.csv").exists()
 
 
 def test_ray_layout_collects_the_collectors_rollout(local_ray):

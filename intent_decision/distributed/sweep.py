@@ -36,11 +36,14 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
 from intent_decision.distributed.runs import RUN_METHODS, RunSpec
+
+if TYPE_CHECKING:
+    from intent_decision.distributed.executor import ClusterOptions
 
 #: Keys a grid file may hold.
 GRID_KEYS: tuple[str, ...] = (
@@ -130,7 +133,9 @@ class Grid:
                                 config=dict(config),
                                 reward=dict(reward),
                                 config_file=(
-                                    self.config_file if method in ("ours", "ppo_ablation") else None
+                                    str(Path(self.config_file).resolve())
+                                    if self.config_file and method in ("ours", "ppo_ablation")
+                                    else None
                                 ),
                                 label="" if label == "base" else label,
                                 eval_episodes=int(self.episodes),
@@ -392,7 +397,7 @@ def sweep(
     grid: Grid,
     runs_dir: str | Path = "runs/sweeps",
     out_dir: str | Path = "results/experiments",
-    cluster: Any = None,
+    cluster: ClusterOptions | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run the sweep; ``{"reports", "rows", "csv", "md"}`` (failed runs in the reports)."""
