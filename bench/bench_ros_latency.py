@@ -99,7 +99,13 @@ def _remaps(layout: str) -> list[str]:
 
     prefix = f"/bench/{layout}"
     args = []
-    for topic in (c.TOPIC_STATES, c.TOPIC_INTENTIONS, c.TOPIC_MANEUVER, c.TOPIC_TRAJECTORIES):
+    for topic in (
+        c.TOPIC_STATES,
+        c.TOPIC_INTENTIONS,
+        c.TOPIC_MANEUVER,
+        c.TOPIC_TRAJECTORIES,
+        c.TOPIC_MANEUVER_MARKER,
+    ):
         args += ["-r", f"{topic}:={prefix}/{topic.rsplit('/', 1)[1]}"]
     return args
 

@@ -342,6 +342,10 @@ def test_rviz_config_matches_the_contracts_and_is_installed(monkeypatch):
     displays = {d["Class"]: d for d in manager["Displays"]}
     markers = displays["rviz_default_plugins/MarkerArray"]
     assert markers["Topic"]["Value"] == contracts.TOPIC_TRAJECTORIES and markers["Enabled"]
+    assert markers["Namespaces"] == {"predicted": True, "vehicles": True}
+    maneuver = displays["rviz_default_plugins/Marker"]
+    assert maneuver["Topic"]["Value"] == contracts.TOPIC_MANEUVER_MARKER and maneuver["Enabled"]
+    assert maneuver["Namespaces"] == {"maneuver": True}
     assert displays["rviz_default_plugins/Image"]["Topic"]["Value"] == contracts.TOPIC_FRAMES
     installed = dict(_setup_kwargs(monkeypatch)["data_files"])
     assert "config/intent_decision.rviz" in installed["share/intent_decision/config"]

@@ -177,3 +177,38 @@ def test_serialized_malformed_states_give_the_same_reason(kind):
     with pytest.raises(c.ContractError) as err:
         c.states_from_cdr(_serialized(_bad(kind)))
     assert err.value.reason == kind
+
+
+def _yaw(q) -> float:
+    """Heading about z of a quaternion with x = y = 0."""
+    assert q.x == 0.0 and q.y == 0.0
+    return 2.0 * np.arctan2(q.z, q.w)
+
+
+def test_markers_show_vehicles_trajectories_and_the_maneuver():
+    from visualization_msgs.msg import Marker
+
+    t = _table(present=4)
+    ids = t[1:4, 1].astype(np.int64)
+    traj = np.arange(3 * 5 * 2, dtype=np.float32).reshape(3, 5, 2)
+    arr = c.trajectories_to_markers(ids, traj, 123, vehicles=t)
+    assert arr.markers[0].action == Marker.DELETEALL
+    lines = [m for m in arr.markers[1:] if m.ns == "predicted"]
+    cubes = [m for m in arr.markers[1:] if m.ns == "vehicles"]
+    assert [m.id for m in lines] == list(ids) and len(lines[0].points) == 5
+    assert [m.id for m in cubes] == list(t[:4, 1].astype(int))  # ego first, padding skipped
+    for m, row in zip(cubes, t[:4], strict=True):
+        assert m.type == Marker.CUBE and m.header.frame_id == c.WORLD_FRAME == "world"
+        assert (m.pose.position.x, m.pose.position.y) == pytest.approx((row[2], row[3]))
+        assert np.isclose(np.sin(_yaw(m.pose.orientation)), row[6], atol=1e-6)
+        assert np.isclose(np.cos(_yaw(m.pose.orientation)), row[7], atol=1e-6)
+        assert (m.scale.x, m.scale.y) == (5.0, 2.0)
+    assert cubes[0].color != cubes[1].color == cubes[2].color  # ego in its own colour
+    assert all(m.ns != "vehicles" for m in c.trajectories_to_markers(ids, traj, 1).markers)
+    for action, name in enumerate(("LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")):
+        m = c.maneuver_marker(action, t, 456)
+        assert (m.type, m.ns, m.text) == (Marker.TEXT_VIEW_FACING, "maneuver", name)
+        assert (m.pose.position.x, m.pose.position.y) == pytest.approx((t[0, 2], t[0, 3]))
+        assert m.pose.position.z > 0 and m.header.stamp == c.ns_to_stamp(456)
+    with pytest.raises(c.ContractError, match="maneuver 5"):
+        c.maneuver_marker(5, t, 0)

@@ -3,8 +3,9 @@
 Covers lifecycle transitions, the reload service, stamp pairing, every malformed input
 (dropped + counted on /diagnostics + node alive), every documented counter present at 0
 from the first report, a burst of 500 states (newest wins, the rest counted), a state
-with 200 SVs (the nearest 8 kept, the rest counted), the fused decision_node, and the
-planner's fallback when the predictor is silent.
+with 200 SVs (the nearest 8 kept, the rest counted), the fused decision_node, the
+planner's fallback when the predictor is silent, and the RViz markers (vehicle cubes,
+trajectories, the chosen maneuver's name).
 """
 
 from __future__ import annotations
@@ -434,3 +435,111 @@ def test_bad_backend_parameter_fails_configure_and_the_node_can_retry(ros):
         assert node.agent.backend == "torch"
     finally:
         node.destroy_node()
+
+
+def _heading_table(step: int) -> np.ndarray:
+    """:func:`_table` with a different heading per vehicle."""
+    t = _table(step)
+    psi = np.array([0.0, 0.3, -0.5, 2.0], dtype=np.float32)
+    t[:4, 6], t[:4, 7] = np.sin(psi), np.cos(psi)
+    return t
+
+
+def _check_display(got: dict, stamp: int, table: np.ndarray, action: int) -> None:
+    """The trajectories topic's vehicle cubes sit at the state's poses; the maneuver
+    marker's text is the maneuver's name."""
+    from visualization_msgs.msg import Marker
+
+    from intent_decision.policies import MANEUVERS
+
+    arr, text = got["markers"][stamp], got["maneuver"][stamp]
+    cubes = {m.id: m for m in arr.markers if m.ns == "vehicles"}
+    assert sorted(cubes) == [0, 1, 2, 3]
+    assert sorted(m.id for m in arr.markers if m.ns == "predicted") == [1, 2, 3]
+    for row in table[:4]:
+        m = cubes[int(row[1])]
+        assert m.type == Marker.CUBE and m.header.frame_id == "world"
+        assert (m.pose.position.x, m.pose.position.y) == pytest.approx((row[2], row[3]))
+        q = m.pose.orientation
+        psi = 2.0 * np.arctan2(q.z, q.w)
+        assert (np.sin(psi), np.cos(psi)) == pytest.approx((row[6], row[7]), abs=1e-6)
+    assert cubes[0].color != cubes[1].color
+    assert text.type == Marker.TEXT_VIEW_FACING and text.ns == "maneuver"
+    assert text.text == MANEUVERS[action]
+    assert (text.pose.position.x, text.pose.position.y) == pytest.approx(tuple(table[0, 2:4]))
+
+
+def test_rviz_markers_show_vehicles_and_the_chosen_maneuver(ros, monkeypatch):
+    """With a subscriber, the predictor (decision_node) adds a cube per vehicle to the
+    trajectories' MarkerArray and the planner (decision_node) publishes the maneuver's
+    name as a text marker; without one, they publish neither."""
+    from rclpy.parameter import Parameter
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from intent_decision.ros.decision_node import DecisionNode
+
+    probe, pred, plan, node = ros["probe"], ros["predictor"], ros["planner"], ros["node"]
+    got: dict[str, dict] = {"markers": {}, "maneuver": {}}
+    subs = [
+        node.create_subscription(
+            MarkerArray,
+            c.TOPIC_TRAJECTORIES,
+            lambda m: got["markers"].__setitem__(c.stamp_to_ns(m.markers[0].header.stamp), m),
+            c.QOS_RELIABLE,
+        ),
+        node.create_subscription(
+            Marker,
+            c.TOPIC_MANEUVER_MARKER,
+            lambda m: got["maneuver"].__setitem__(c.stamp_to_ns(m.header.stamp), m),
+            c.QOS_RELIABLE,
+        ),
+    ]
+    decision = None
+    try:
+        assert wait_for(lambda: pred.pub_markers.get_subscription_count() >= 1, 20.0)
+        assert wait_for(lambda: plan.pub_maneuver_marker.get_subscription_count() >= 1, 20.0)
+        for k in range(3):
+            stamp, table = Stamps.next(), _heading_table(k)
+            probe.pub_states.publish(c.table_to_states(table, stamp, 70, k))
+            assert wait_for(lambda s=stamp: s in got["markers"] and s in got["maneuver"], 20.0)
+            assert wait_for(lambda s=stamp: s in probe.maneuvers, 10.0)
+            _check_display(got, stamp, table, probe.maneuvers[stamp])
+        pred.trigger_deactivate()
+        plan.trigger_deactivate()
+        decision = DecisionNode(
+            parameter_overrides=[
+                Parameter("checkpoint", value=str(pred.checkpoint)),
+                Parameter("scenario", value=SCENARIO),
+            ]
+        )
+        ros["executor"].add_node(decision)
+        decision.trigger_configure()
+        decision.trigger_activate()
+        assert wait_for(lambda: decision.pub_markers.get_subscription_count() >= 1, 20.0)
+        assert wait_for(lambda: decision.pub_maneuver_marker.get_subscription_count() >= 1, 20.0)
+        for k in range(3):
+            stamp, table = Stamps.next(), _heading_table(k)
+            probe.pub_states.publish(c.table_to_states(table, stamp, 71, k))
+            assert wait_for(lambda s=stamp: s in got["markers"] and s in got["maneuver"], 20.0)
+            assert wait_for(lambda s=stamp: s in probe.maneuvers, 10.0)
+            _check_display(got, stamp, table, probe.maneuvers[stamp])
+    finally:
+        for sub in subs:
+            node.destroy_subscription(sub)
+        if decision is not None:
+            if decision._state_machine.current_state[1] == "active":
+                decision.trigger_deactivate()
+            ros["executor"].remove_node(decision)
+            decision.destroy_node()
+        pred.trigger_activate()
+        plan.trigger_activate()
+    # nobody subscribes any more: the nodes answer and build no markers
+    assert wait_for(lambda: pred.pub_markers.get_subscription_count() == 0, 20.0)
+    assert wait_for(lambda: plan.pub_maneuver_marker.get_subscription_count() == 0, 20.0)
+    built = []
+    for name in ("trajectories_to_markers", "maneuver_marker", "vehicle_markers"):
+        monkeypatch.setattr(c, name, lambda *a, name=name: built.append(name))
+    stamp = Stamps.next()
+    probe.pub_states.publish(c.table_to_states(_heading_table(3), stamp, 72, 0))
+    assert wait_for(lambda: stamp in probe.maneuvers and stamp in probe.intentions, 5.0)
+    assert built == []

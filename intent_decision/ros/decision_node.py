@@ -4,8 +4,9 @@ predictor_node and planner_node fused: one process, one subscription callback pe
 (SV histories, then predictor and planner in one pass of the model, the same numbers as
 ``evaluate`` computes in-process), one DDS hop fewer than the split pair. It still
 publishes ``intentions`` (stamped with the state's stamp) for other consumers, after the
-maneuver, and ``predicted_trajectories`` while someone subscribes. The intentions are
-never missing, so there is no ``intention_timeout_s`` and no fallback.
+maneuver, and while someone subscribes (RViz) ``predicted_trajectories`` with a cube per
+vehicle of the state and ``maneuver_marker`` (the maneuver's name above the ego). The
+intentions are never missing, so there is no ``intention_timeout_s`` and no fallback.
 
 * Parameters: those of the predictor and the planner it replaces (``checkpoint``,
   ``scenario``, ``stream_qos``, ``backend``, the ``shield*`` parameters, which act as in
@@ -25,7 +26,7 @@ import threading
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
 from sensor_msgs.msg import Joy, PointCloud2
-from visualization_msgs.msg import MarkerArray
+from visualization_msgs.msg import Marker, MarkerArray
 
 from intent_decision.ros import contracts
 from intent_decision.ros.common import (
@@ -95,6 +96,9 @@ class DecisionNode(AgentNode, LifecycleNode):
         self.pub_markers = self.create_lifecycle_publisher(
             MarkerArray, contracts.TOPIC_TRAJECTORIES, contracts.QOS_RELIABLE
         )
+        self.pub_maneuver_marker = self.create_lifecycle_publisher(
+            Marker, contracts.TOPIC_MANEUVER_MARKER, contracts.QOS_RELIABLE
+        )
         self._subs.append(
             self.create_subscription(
                 PointCloud2,
@@ -127,7 +131,7 @@ class DecisionNode(AgentNode, LifecycleNode):
             self.destroy_subscription(sub)
         self._subs.clear()
         self.destroy_service(self._srv)
-        for pub in (self.pub, self.pub_int, self.pub_markers):
+        for pub in (self.pub, self.pub_int, self.pub_markers, self.pub_maneuver_marker):
             self.destroy_publisher(pub)
         self.agent = self.stage = self.shield = None
         return TransitionCallbackReturn.SUCCESS
@@ -159,11 +163,19 @@ class DecisionNode(AgentNode, LifecycleNode):
             if ids is not None:
                 k = len(ids)
                 self.pub_int.publish(contracts.intentions_cdr(ids, intentions[:k], sm.stamp_ns))
-                if self.pub_markers.get_subscription_count() > 0:
+            # display only, after the answer and only while someone subscribes
+            if self.pub_markers.get_subscription_count() > 0:
+                if ids is None:  # no predictor: the vehicles alone
+                    ids, traj = (), ()
+                else:
                     traj = agent.decode_trajectories(hist[:k], mask[:k])
-                    self.pub_markers.publish(
-                        contracts.trajectories_to_markers(ids, traj, sm.stamp_ns)
-                    )
+                self.pub_markers.publish(
+                    contracts.trajectories_to_markers(ids, traj, sm.stamp_ns, sm.table)
+                )
+            if self.pub_maneuver_marker.get_subscription_count() > 0:
+                self.pub_maneuver_marker.publish(
+                    contracts.maneuver_marker(action, sm.table, sm.stamp_ns)
+                )
 
 
 def main(args: list[str] | None = None) -> int:

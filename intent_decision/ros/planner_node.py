@@ -25,6 +25,8 @@ Capacity: the checkpoint's ``n_svs`` SVs (8 for the shipped ones). A state with 
 is decided on ego and the ``n_svs`` SVs nearest to ego; the SVs left out are counted
 (``svs_beyond_capacity``).
 The maneuver is stamped with the state's stamp so the bridge can pair it in lockstep.
+While someone subscribes to ``maneuver_marker`` (RViz), the maneuver's name is also
+published there as a text marker above the ego, after the maneuver itself.
 
 ``~/reload`` (std_srvs/Trigger) re-reads the ``checkpoint`` parameter and swaps the
 weights in place (the trainer sets that parameter to its new checkpoint first, then calls
@@ -42,6 +44,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
 from sensor_msgs.msg import Joy, PointCloud2
+from visualization_msgs.msg import Marker
 
 from intent_decision.ros import contracts
 from intent_decision.ros.common import (
@@ -115,6 +118,9 @@ class PlannerNode(AgentNode, LifecycleNode):
         self.pub = self.create_lifecycle_publisher(
             Joy, contracts.TOPIC_MANEUVER, contracts.QOS_COMMAND
         )
+        self.pub_maneuver_marker = self.create_lifecycle_publisher(
+            Marker, contracts.TOPIC_MANEUVER_MARKER, contracts.QOS_RELIABLE
+        )
         group = MutuallyExclusiveCallbackGroup()
         self._handles = [
             self.create_subscription(  # serialized: contracts.states_from_cdr
@@ -165,6 +171,7 @@ class PlannerNode(AgentNode, LifecycleNode):
         self.destroy_timer(self._timer)
         self.destroy_service(self._srv)
         self.destroy_publisher(self.pub)
+        self.destroy_publisher(self.pub_maneuver_marker)
         self.agent = self.shield = None
         return TransitionCallbackReturn.SUCCESS
 
@@ -265,6 +272,10 @@ class PlannerNode(AgentNode, LifecycleNode):
             self.drops.extra["shield_vetoes"] = self.shield.vetoes
         self.pub.publish(contracts.maneuver_cdr(action, sm.stamp_ns))
         self.decisions += 1
+        if self.pub_maneuver_marker.get_subscription_count() > 0:
+            self.pub_maneuver_marker.publish(
+                contracts.maneuver_marker(action, sm.table, sm.stamp_ns)
+            )
         self._decided.add(sm.stamp_ns)
         if len(self._decided) > 200:
             self._decided = set(sorted(self._decided)[-100:])

@@ -10,7 +10,8 @@
 * Bursts: every state taken from the subscription (reliable depth 50) is answered; states
   overwritten in that queue by newer ones before they were taken get no intentions and
   are counted (``superseded``, from the publisher's sequence numbers).
-* Decoded trajectories on ``predicted_trajectories`` only while someone subscribes.
+* Decoded trajectories on ``predicted_trajectories``, with a cube per vehicle of the
+  state, only while someone subscribes (e.g. RViz with ``config/intent_decision.rviz``).
 * ``~/reload`` (std_srvs/Trigger) re-reads the ``checkpoint`` parameter and swaps the
   weights in place (the trainer sets that parameter to its new checkpoint, then calls the
   service). The file is read outside the prediction lock, which is held only for the
@@ -131,7 +132,9 @@ class PredictorNode(AgentNode, LifecycleNode):
             if self.pub_markers.get_subscription_count() > 0:
                 k = len(ids)
                 traj = agent.decode_trajectories(hist[:k], mask[:k])
-                self.pub_markers.publish(contracts.trajectories_to_markers(ids, traj, sm.stamp_ns))
+                self.pub_markers.publish(
+                    contracts.trajectories_to_markers(ids, traj, sm.stamp_ns, sm.table)
+                )
         self.processed += 1
 
 
