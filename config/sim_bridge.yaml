@@ -10,3 +10,4 @@ sim_bridge:
     wait_for_subscribers: 3
     start_timeout_s: 30.0
     overrides: "{}"
+    autostart: true       # configure + activate at start, run the episodes, exit

@@ -105,6 +105,7 @@ def ros(tmp_path_factory):
         "predictor": predictor,
         "planner": planner,
         "probe": probe,
+        "ckpt": ckpt,
         "ckpt2": ckpt2,
         "node": probe_node,
     }
@@ -306,6 +307,17 @@ def test_bad_inputs_dropped_counted_and_nodes_alive(ros):
     assert wait_for(lambda: alive in probe.maneuvers and alive in probe.intentions, 5.0)
 
 
+def _remove_decision_node(ros, node) -> None:
+    """Take a test's decision_node out of the executor; the split pair answers again."""
+    if node is not None:
+        if node._state_machine.current_state[1] == "active":
+            node.trigger_deactivate()
+        ros["executor"].remove_node(node)
+        node.destroy_node()
+    ros["predictor"].trigger_activate()
+    ros["planner"].trigger_activate()
+
+
 def test_fused_decision_node_answers_as_the_split_pair(ros):
     """decision_node (predictor + planner in one callback) gives the same intentions and
     maneuvers as predictor_node + planner_node on the same states, counts a burst, and
@@ -360,12 +372,7 @@ def test_fused_decision_node_answers_as_the_split_pair(ros):
         ), (sum(s in probe.maneuvers for s in stamps), node.superseded - sup0)
         assert stamps[-1] in probe.maneuvers
     finally:
-        if node._state_machine.current_state[1] == "active":
-            node.trigger_deactivate()
-        ros["executor"].remove_node(node)
-        node.destroy_node()
-        pred.trigger_activate()
-        plan.trigger_activate()
+        _remove_decision_node(ros, node)
 
 
 def test_reload_swaps_weights_and_service_answers(ros):
@@ -495,15 +502,19 @@ def test_rviz_markers_show_vehicles_and_the_chosen_maneuver(ros, monkeypatch):
         ),
     ]
     decision = None
-    try:
-        assert wait_for(lambda: pred.pub_markers.get_subscription_count() >= 1, 20.0)
-        assert wait_for(lambda: plan.pub_maneuver_marker.get_subscription_count() >= 1, 20.0)
+
+    def drive(episode: int) -> None:
         for k in range(3):
             stamp, table = Stamps.next(), _heading_table(k)
-            probe.pub_states.publish(c.table_to_states(table, stamp, 70, k))
+            probe.pub_states.publish(c.table_to_states(table, stamp, episode, k))
             assert wait_for(lambda s=stamp: s in got["markers"] and s in got["maneuver"], 20.0)
             assert wait_for(lambda s=stamp: s in probe.maneuvers, 10.0)
             _check_display(got, stamp, table, probe.maneuvers[stamp])
+
+    try:
+        assert wait_for(lambda: pred.pub_markers.get_subscription_count() >= 1, 20.0)
+        assert wait_for(lambda: plan.pub_maneuver_marker.get_subscription_count() >= 1, 20.0)
+        drive(70)
         pred.trigger_deactivate()
         plan.trigger_deactivate()
         decision = DecisionNode(
@@ -517,22 +528,11 @@ def test_rviz_markers_show_vehicles_and_the_chosen_maneuver(ros, monkeypatch):
         decision.trigger_activate()
         assert wait_for(lambda: decision.pub_markers.get_subscription_count() >= 1, 20.0)
         assert wait_for(lambda: decision.pub_maneuver_marker.get_subscription_count() >= 1, 20.0)
-        for k in range(3):
-            stamp, table = Stamps.next(), _heading_table(k)
-            probe.pub_states.publish(c.table_to_states(table, stamp, 71, k))
-            assert wait_for(lambda s=stamp: s in got["markers"] and s in got["maneuver"], 20.0)
-            assert wait_for(lambda s=stamp: s in probe.maneuvers, 10.0)
-            _check_display(got, stamp, table, probe.maneuvers[stamp])
+        drive(71)
     finally:
         for sub in subs:
             node.destroy_subscription(sub)
-        if decision is not None:
-            if decision._state_machine.current_state[1] == "active":
-                decision.trigger_deactivate()
-            ros["executor"].remove_node(decision)
-            decision.destroy_node()
-        pred.trigger_activate()
-        plan.trigger_activate()
+        _remove_decision_node(ros, decision)
     # nobody subscribes any more: the nodes answer and build no markers
     assert wait_for(lambda: pred.pub_markers.get_subscription_count() == 0, 20.0)
     assert wait_for(lambda: plan.pub_maneuver_marker.get_subscription_count() == 0, 20.0)
@@ -543,3 +543,121 @@ def test_rviz_markers_show_vehicles_and_the_chosen_maneuver(ros, monkeypatch):
     probe.pub_states.publish(c.table_to_states(_heading_table(3), stamp, 72, 0))
     assert wait_for(lambda: stamp in probe.maneuvers and stamp in probe.intentions, 5.0)
     assert built == []
+
+
+def _entities(node) -> tuple[int, ...]:
+    """How many publishers, subscriptions, services, clients and timers ``node`` has."""
+    return tuple(
+        len(x)
+        for x in (
+            node._publishers,
+            node._subscriptions,
+            node._services,
+            node._clients,
+            node._timers,
+        )
+    )
+
+
+@pytest.mark.parametrize("kind", ["predictor", "planner", "decision", "trainer"])
+def test_cleanup_then_configure_reads_a_new_checkpoint_and_shutdown_releases(ros, kind):
+    """on_configure reads every parameter (cleanup -> configure with another checkpoint
+    runs the new weights), on_cleanup and on_shutdown release what configure made."""
+    import importlib
+
+    from lifecycle_msgs.msg import State
+    from rclpy.parameter import Parameter
+
+    from intent_decision.models.checkpoint import load_checkpoint
+    from intent_decision.ros.common import weights_checksum
+
+    module = importlib.import_module(f"intent_decision.ros.{kind}_node")
+    cls = getattr(module, f"{kind.capitalize()}Node")
+    ckpt, ckpt2 = str(ros["ckpt"]), str(ros["ckpt2"])
+    node = cls(
+        parameter_overrides=[
+            Parameter("checkpoint", value=ckpt),
+            Parameter("scenario", value=SCENARIO),
+            *([Parameter("reload_nodes", value="")] if kind == "trainer" else []),
+        ]
+    )
+
+    def crc() -> str:
+        model = node.ckpt.model if kind == "trainer" else node.agent.model
+        return weights_checksum(model)
+
+    def crc_of(path: str) -> str:
+        return weights_checksum(load_checkpoint(path, SCENARIO).model)
+
+    try:
+        bare = _entities(node)
+        node.trigger_configure()
+        assert node._state_machine.current_state[0] == State.PRIMARY_STATE_INACTIVE
+        assert node.checkpoint == ckpt and crc() == crc_of(ckpt)
+        made = _entities(node)
+        assert made != bare and all(m >= b for m, b in zip(made, bare, strict=True))
+        node.trigger_cleanup()
+        assert node._state_machine.current_state[0] == State.PRIMARY_STATE_UNCONFIGURED
+        assert _entities(node) == bare
+        assert (node.ckpt if kind == "trainer" else node.agent) is None
+        new = [Parameter("checkpoint", value=ckpt2)]
+        if kind == "planner":
+            new.append(Parameter("intention_timeout_s", value=0.25))
+        if kind == "trainer":
+            new.append(Parameter("batch_steps", value=7))
+        node.set_parameters(new)
+        node.trigger_configure()
+        assert node.checkpoint == ckpt2 and crc() == crc_of(ckpt2) != crc_of(ckpt)
+        if kind == "planner":
+            assert node.intention_timeout_s == 0.25
+            assert node._timer.timer_period_ns == 250_000_000
+        if kind == "trainer":
+            assert node.batch_steps == 7
+        else:
+            assert node.drops.extra["checkpoint"] == ckpt2
+            assert node.drops.extra["weights_crc32"] == crc_of(ckpt2)
+        assert _entities(node) == made
+        node.trigger_activate()
+        node.trigger_shutdown()  # from active
+        assert node._state_machine.current_state[0] == State.PRIMARY_STATE_FINALIZED
+        assert _entities(node) == bare
+        assert (node.ckpt if kind == "trainer" else node.agent) is None
+    finally:
+        node.destroy_node()
+
+
+def test_bridge_starts_its_run_at_activate_and_releases_at_cleanup(ros):
+    """The bridge makes nothing in __init__, its publishers at configure, starts the run's
+    thread at activate, stops it at deactivate and releases everything at cleanup."""
+    from rclpy.parameter import Parameter
+
+    from intent_decision.ros.sim_bridge_node import SimBridgeNode
+
+    bridge = SimBridgeNode(
+        parameter_overrides=[
+            Parameter("wait_for_subscribers", value=100),  # waits: the run never steps
+            Parameter("start_timeout_s", value=60.0),
+        ]
+    )
+    try:
+        bare = _entities(bridge)
+        assert bridge._thread is None
+        bridge.set_parameters([Parameter("mode", value="sometimes")])
+        bridge.trigger_configure()
+        assert bridge._state_machine.current_state[1] == "unconfigured"
+        assert "mode must be one of" in bridge.error and _entities(bridge) == bare
+        bridge.set_parameters([Parameter("mode", value="realtime")])
+        bridge.trigger_configure()
+        assert bridge._state_machine.current_state[1] == "inactive"
+        assert bridge.mode == "realtime" and bridge._thread is None
+        made = _entities(bridge)
+        assert made != bare
+        bridge.trigger_activate()
+        thread = bridge._thread
+        assert thread is not None and thread.is_alive() and not bridge.done.is_set()
+        bridge.trigger_deactivate()
+        assert not thread.is_alive() and bridge._thread is None and bridge.done.is_set()
+        bridge.trigger_cleanup()
+        assert _entities(bridge) == bare
+    finally:
+        bridge.destroy_node()

@@ -294,10 +294,15 @@ def test_trainer_updates_from_stack_bag_and_nodes_reload(closed_loop, tmp_path):
             ),
             15.0,
         ), diag
+        readers = []  # the threads that read the bag
+        ingest = trainer.ingest_bag
+        trainer.ingest_bag = lambda path: (readers.append(threading.current_thread()), ingest(path))
         trainer.trigger_configure()
         trainer.trigger_activate()  # ingests the bag -> batch full -> update thread
         new = tmp_path / "trainer" / "update_0.pt"
         assert wait_for(lambda: trainer.drops.extra.get("reload/planner"), 120.0), diag
+        assert trainer.bags_read.wait(60.0)  # read off the activate callback, in a thread
+        assert readers and threading.current_thread() not in readers
         assert trainer.updates == 1 and new.is_file()
         assert len(trainer.transitions) == n_transitions - batch
         crc1 = weights_checksum(load_checkpoint(new, SCENARIO).model)
@@ -343,6 +348,8 @@ def test_bridge_deadline_falls_back_to_idle():
         )
         ex = SingleThreadedExecutor()
         ex.add_node(node)
+        node.trigger_configure()
+        node.trigger_activate()
         done = threading.Event()
         while not node.done.is_set():
             ex.spin_once(timeout_sec=0.05)

@@ -227,6 +227,9 @@ def _run_bridge(extra_params: list, node=None):
     ex.add_node(bridge)
     if node is not None:
         ex.add_node(node)
+    assert bridge._thread is None  # the run starts at activate, not in __init__
+    bridge.trigger_configure()
+    bridge.trigger_activate()
     t_start = time.monotonic()
     while not bridge.done.is_set() and time.monotonic() - t_start < 60:
         ex.spin_once(timeout_sec=0.01)

@@ -1,6 +1,7 @@
 """Pieces shared by the nodes: drop counting + /diagnostics, publisher sequence gaps,
-parameters (the shipped config/<node>.yaml as defaults, ``autostart``), the prediction
-shield stage of planner_node and decision_node, main()."""
+parameters (the shipped config/<node>.yaml as defaults, ``autostart``), main() with the
+shutdown transition at exit, the prediction and shield stages, and :class:`AgentNode`,
+the lifecycle shell of predictor_node, planner_node and decision_node."""
 
 from __future__ import annotations
 
@@ -31,10 +32,15 @@ class DropCounter:
     """
 
     def __init__(
-        self, node: Node, period_s: float = 1.0, extra: dict[str, object] | None = None
+        self,
+        node: Node,
+        period_s: float = 1.0,
+        extra: dict[str, object] | None = None,
+        counts: Counter[str] | None = None,
     ) -> None:
         self.node = node
         self.counts: Counter[str] = Counter({reason: 0 for reason in contracts.DROP_REASONS})
+        self.counts.update(counts or {})  # those of an earlier configure of the node
         self.extra: dict[str, object] = dict(extra or {})
         self._pub = node.create_publisher(
             contracts.DiagnosticArray, contracts.TOPIC_DIAGNOSTICS, contracts.QOS_DIAGNOSTICS
@@ -56,7 +62,26 @@ class DropCounter:
             )
         self.publish()
 
+    @classmethod
+    def reopen(cls, node: Node, old: DropCounter | None, **extra) -> DropCounter:
+        """A counter for a node's (re)configure: ``old``'s counts and extra values kept
+        (updated with ``extra``), so /diagnostics counts over the node's whole life."""
+        if old is None:
+            return cls(node, extra=extra)
+        old.close()
+        return cls(node, extra={**old.extra, **extra}, counts=old.counts)
+
+    def close(self) -> None:
+        """Destroy the publisher and the timer (the counts stay readable)."""
+        if self._pub is None:
+            return
+        self.node.destroy_timer(self._timer)
+        self.node.destroy_publisher(self._pub)
+        self._pub = self._timer = None
+
     def publish(self) -> None:
+        if self._pub is None:  # closed: the node was cleaned up or shut down
+            return
         if self._pub.get_subscription_count() == 0:
             # nobody would get it; publishing before a subscriber (a recorder) is matched
             # would only show as a hole in this publisher's sequence numbers there
@@ -453,51 +478,6 @@ def accept_states(msg, monotonic, drops):
     return states
 
 
-def finish_agent_configure(node, description: str, graphs: tuple[str, ...] = ()) -> None:
-    """End of ``on_configure`` of the predictor and the planner (model just loaded).
-
-    Prepares the inference ``graphs`` the node runs (traces them with the ``torch``
-    backend, so the first message does not wait for it), serves ``~/reload`` in its own
-    callback group (answered while a decision runs), names the running weights on
-    /diagnostics, logs ``configured: <description>`` and freezes the objects allocated
-    so far out of the garbage collector's reach.
-    """
-    if graphs:
-        node.agent.prepare(*graphs)
-    from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-    from std_srvs.srv import Trigger
-
-    node._srv = node.create_service(
-        Trigger,
-        "~/reload",
-        lambda request, response: answer_reload(node, response),
-        callback_group=MutuallyExclusiveCallbackGroup(),
-    )
-    node.drops.extra["checkpoint"] = node.checkpoint
-    node.drops.extra["weights_crc32"] = weights_checksum(node.agent.model)
-    node.get_logger().info(f"configured: {description}")
-    freeze_gc()
-
-
-def answer_reload(node, response):
-    """The ``~/reload`` service (std_srvs/Trigger) of the predictor and the planner.
-
-    Re-reads the node's ``checkpoint`` parameter (the trainer sets it before calling),
-    swaps the weights in place, publishes the new checksum on /diagnostics and answers
-    with success and a one-line message; a bad checkpoint leaves the old weights running.
-    """
-    path = resolve_checkpoint(node.get_parameter("checkpoint").value, node.scenario)
-    try:
-        crc = reload_agent(node.agent, path, node._lock)
-        response.success, response.message = True, f"reloaded {path} (weights crc32 {crc})"
-        node.drops.extra.update(checkpoint=path, weights_crc32=crc)
-        node.drops.publish()
-    except (ValueError, OSError, AttributeError) as exc:
-        response.success, response.message = False, str(exc).splitlines()[0]
-    node.get_logger().info(f"reload: {response.message}")
-    return response
-
-
 def freeze_gc() -> None:
     """Move everything allocated so far (torch, the model) out of the cyclic GC's reach.
 
@@ -576,6 +556,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, threads
         rc = 2
     finally:
         if node is not None:
+            shutdown_lifecycle(node)
             node.destroy_node()
         rclpy.try_shutdown()
     return rc
@@ -688,6 +669,22 @@ def autostart(node) -> None:
         return
     node.trigger_activate()
     node.get_logger().info("autostart: configured and active")
+
+
+def shutdown_lifecycle(node) -> None:
+    """Take a lifecycle node through its shutdown transition at exit (its
+    ``on_shutdown`` releases what configure made), unless it is finalized already."""
+    from rclpy.lifecycle import LifecycleNode
+
+    if not isinstance(node, LifecycleNode):
+        return
+    if node._state_machine.current_state[1] == "finalized":
+        return
+    try:
+        node.trigger_shutdown()
+    except Exception:  # the context is gone (Ctrl-C): release without the state machine
+        with contextlib.suppress(Exception):
+            node.on_shutdown(None)
 
 
 # --------------------------------------------------------------------------- shield stage
@@ -835,15 +832,180 @@ class PredictionStage:
         return table, ids, intentions[: len(ids)], hist, mask
 
 
-# --------------------------------------------------------------------------- agent nodes
-class AgentNode:
-    """What predictor_node, planner_node and decision_node share (a mixin before
-    ``LifecycleNode``): loading the agent at configure and taking in a state message.
+# --------------------------------------------------------------------------- node shells
+def destroy_entities(node, entities: list) -> None:
+    """Destroy what a node made (lifecycle and plain publishers, subscriptions, services,
+    clients, timers), newest first, and empty ``entities``."""
+    from rclpy.client import Client
+    from rclpy.lifecycle.publisher import LifecyclePublisher
+    from rclpy.publisher import Publisher
+    from rclpy.service import Service
+    from rclpy.subscription import Subscription
+    from rclpy.timer import Timer
 
-    Expects the attributes the nodes set in ``__init__``: ``checkpoint``, ``scenario``,
-    ``_gaps``, ``_active``, ``_mono``, ``drops``, ``superseded``, ``svs_beyond``.
+    destroyers = (  # a LifecyclePublisher is a Publisher: it comes first
+        (LifecyclePublisher, node.destroy_lifecycle_publisher),
+        (Publisher, node.destroy_publisher),
+        (Subscription, node.destroy_subscription),
+        (Service, node.destroy_service),
+        (Client, node.destroy_client),
+        (Timer, node.destroy_timer),
+    )
+    while entities:
+        entity = entities.pop()
+        destroy = next((d for kind, d in destroyers if isinstance(entity, kind)), None)
+        if destroy is None:
+            raise TypeError(f"cannot destroy {entity!r}")
+        destroy(entity)
+
+
+class LifecycleShell:
+    """``on_cleanup`` and ``on_shutdown`` of every node (a mixin before ``LifecycleNode``):
+    both release what ``on_configure`` made, through the node's ``_release()``."""
+
+    def _release(self) -> None:
+        raise NotImplementedError
+
+    def on_cleanup(self, state):
+        from rclpy.lifecycle import TransitionCallbackReturn
+
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state):
+        from rclpy.lifecycle import TransitionCallbackReturn
+
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+
+def declare_agent_parameters(node) -> None:
+    """``checkpoint``, ``scenario``, ``stream_qos`` and ``backend`` (predictor, planner,
+    decision_node)."""
+    declare(node, "checkpoint", "", "agent checkpoint (.pt)")
+    declare(node, "scenario", "", "expected scenario ('' = any)")
+    declare(node, "stream_qos", "reliable", "reliable | sensor_data")
+    declare(node, "backend", "", "inference backend: numpy | torch ('' = the checkpoint's: numpy)")
+
+
+class AgentNode(LifecycleShell):
+    """The lifecycle shell of predictor_node, planner_node and decision_node (a mixin
+    before ``LifecycleNode``), as ros2/demos' lifecycle_py talker:
+
+    * ``__init__`` declares the parameters (:func:`declare_agent_parameters`, the node's
+      own) and calls :meth:`_init_shell`; nothing is made there.
+    * ``on_configure`` reads every parameter, loads the agent (:meth:`_load_agent`), opens
+      the /diagnostics counter, calls the node's :meth:`_configure` (its parameters,
+      stages, publishers, subscriptions and timers, each made through :meth:`_own`) and
+      serves ``~/reload``. A failure is logged and releases what was made (FAILURE; a
+      retry may work). So cleanup -> configure re-reads everything, a new ``checkpoint``
+      included.
+    * ``on_activate`` / ``on_deactivate`` start and stop processing (``_active``; the
+      lifecycle publishers follow).
+    * ``on_cleanup`` / ``on_shutdown`` release what configure made (:meth:`_release`):
+      publishers, subscriptions, the service, timers, the /diagnostics publisher and the
+      loaded model.
+
+    A node defines :meth:`_configure`, and optionally :meth:`_forget` (drop its own
+    state at release), :meth:`_description` and :meth:`_graphs`; its callbacks take
+    ``self._lock`` and return when ``self.agent`` is None (released meanwhile).
     """
 
+    agent = None
+    hold = None
+    drops: DropCounter | None = None
+
+    def _init_shell(self) -> None:
+        """State kept over the node's life (counters, stamp checks); called in ``__init__``."""
+        self.agent = None
+        self.hold = None
+        self.drops = None
+        self._active = False
+        self._entities: list = []
+        self._mono = contracts.StampMonotonicity()
+        self._gaps = SequenceGaps()
+        self.superseded = 0
+        self.svs_beyond = 0
+
+    # ------------------------------------------------------------------ to define
+    def _configure(self) -> None:
+        """The node's part of ``on_configure`` (the agent is loaded); raise ValueError."""
+        raise NotImplementedError
+
+    def _forget(self) -> None:
+        """Drop the node's own configured state (stages, queues) at release."""
+
+    def _description(self) -> str:
+        return str(self.checkpoint)
+
+    def _graphs(self) -> tuple[str, ...]:
+        """Inference graphs to prepare at configure (traced with the torch backend, so the
+        first message does not wait for it)."""
+        return ()
+
+    # ------------------------------------------------------------------ lifecycle
+    def on_configure(self, state):
+        from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+        from rclpy.lifecycle import TransitionCallbackReturn
+        from std_srvs.srv import Trigger
+
+        self.checkpoint = str(self.get_parameter("checkpoint").value)
+        self.scenario = str(self.get_parameter("scenario").value)
+        self.stream_qos = str(self.get_parameter("stream_qos").value)
+        if not self._load_agent():  # also re-reads backend
+            return TransitionCallbackReturn.FAILURE
+        self.drops = DropCounter.reopen(
+            self, self.drops, superseded=self.superseded, svs_beyond_capacity=self.svs_beyond
+        )
+        try:
+            self._configure()
+            graphs = self._graphs()
+            if graphs:
+                self.agent.prepare(*graphs)
+        except ValueError as exc:
+            self.get_logger().error(f"cannot configure: {exc}")
+            self._release()
+            return TransitionCallbackReturn.FAILURE
+        # its own callback group: answered while a decision runs
+        self._own(
+            self.create_service(
+                Trigger,
+                "~/reload",
+                self._answer_reload,
+                callback_group=MutuallyExclusiveCallbackGroup(),
+            )
+        )
+        self.drops.extra["checkpoint"] = self.checkpoint
+        self.drops.extra["weights_crc32"] = weights_checksum(self.agent.model)
+        self.get_logger().info(f"configured: {self._description()}")
+        freeze_gc()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state):
+        self._active = True
+        return super().on_activate(state)
+
+    def on_deactivate(self, state):
+        self._active = False
+        return super().on_deactivate(state)
+
+    def _own(self, entity):
+        """Keep ``entity`` (a publisher, subscription, service or timer made at configure)
+        for :meth:`_release`; returns it."""
+        self._entities.append(entity)
+        return entity
+
+    def _release(self) -> None:
+        """Stop processing and destroy what configure made (after a running callback)."""
+        self._active = False
+        with self._lock:
+            destroy_entities(self, self._entities)
+            if self.drops is not None:
+                self.drops.close()
+            self.agent = self.hold = None
+            self._forget()
+
+    # ------------------------------------------------------------------ the agent
     def _load_agent(self) -> bool:
         """Re-read ``backend``, resolve and load the checkpoint into ``self.agent``;
         False (logged) when it cannot, so ``on_configure`` fails and a retry may work."""
@@ -860,6 +1022,23 @@ class AgentNode:
             return False
         self.hold = ManeuverHold(self.agent.decision_period)
         return True
+
+    def _answer_reload(self, request, response):
+        """``~/reload`` (std_srvs/Trigger): re-read the ``checkpoint`` parameter (the
+        trainer sets it before calling) and swap the weights in place; the new checksum
+        goes to /diagnostics, the answer is success and one line. A bad checkpoint leaves
+        the old weights running."""
+        path = resolve_checkpoint(self.get_parameter("checkpoint").value, self.scenario)
+        try:
+            crc = reload_agent(self.agent, path, self._lock)
+            response.success, response.message = True, f"reloaded {path} (weights crc32 {crc})"
+            self.checkpoint = path
+            self.drops.extra.update(checkpoint=path, weights_crc32=crc)
+            self.drops.publish()
+        except (ValueError, OSError, AttributeError) as exc:
+            response.success, response.message = False, str(exc).splitlines()[0]
+        self.get_logger().info(f"reload: {response.message}")
+        return response
 
     def _held(self, sm, proposal: int) -> int:
         """The maneuver for state ``sm``: ``proposal`` where the checkpoint's
@@ -881,9 +1060,10 @@ class AgentNode:
         if skipped:
             self._supersede(skipped)  # overwritten in the queue before they were taken
         sm = accept_states(msg, self._mono, self.drops)
-        if sm is None:
+        agent = self.agent
+        if sm is None or agent is None:  # dropped, or released meanwhile
             return None
-        beyond = sm.beyond(self.agent.n_svs)
+        beyond = sm.beyond(agent.n_svs)
         if beyond:
             self.svs_beyond += beyond
             self.drops.extra["svs_beyond_capacity"] = self.svs_beyond

@@ -16,7 +16,9 @@ intentions are never missing, so there is no ``intention_timeout_s`` and no fall
   rest counted (``svs_beyond_capacity``).
 * Bursts: every state taken from the subscription (reliable depth 50) is answered; states
   overwritten in that queue before they were taken are counted (``superseded``).
-* ``~/reload`` as the predictor's and the planner's.
+* ``~/reload`` as the predictor's and the planner's; the lifecycle shell (parameters read
+  at configure, everything made there released at cleanup and shutdown) is theirs:
+  :class:`~intent_decision.ros.common.AgentNode`.
 """
 
 from __future__ import annotations
@@ -24,21 +26,18 @@ from __future__ import annotations
 import threading
 
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
+from rclpy.lifecycle import LifecycleNode
 from sensor_msgs.msg import Joy, PointCloud2
 from visualization_msgs.msg import Marker, MarkerArray
 
 from intent_decision.ros import contracts
 from intent_decision.ros.common import (
     AgentNode,
-    DropCounter,
     PredictionStage,
-    SequenceGaps,
     ShieldStage,
-    declare,
+    declare_agent_parameters,
     declare_autostart,
     declare_shield,
-    finish_agent_configure,
     run_node,
 )
 
@@ -49,57 +48,44 @@ class DecisionNode(AgentNode, LifecycleNode):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("decision", **kwargs)
-        self.checkpoint = declare(self, "checkpoint", "", "agent checkpoint (.pt)")
-        self.scenario = declare(self, "scenario", "", "expected scenario ('' = any)")
-        self.stream_qos = declare(self, "stream_qos", "reliable", "reliable | sensor_data")
-        self.backend = declare(
-            self, "backend", "", "inference backend: numpy | torch ('' = the checkpoint's: numpy)"
-        )
+        declare_agent_parameters(self)
         declare_shield(self)
         declare_autostart(self)
-        self.agent = None
+        self._init_shell()
         self.stage: PredictionStage | None = None
         self.shield: ShieldStage | None = None
         self._lock = threading.Lock()
-        self._active = False
-        self._mono = contracts.StampMonotonicity()
-        self._gaps = SequenceGaps()
         self.decisions = 0
-        self.superseded = 0
-        self.svs_beyond = 0
-        self.drops: DropCounter | None = None
-        self._subs: list = []
 
     # ------------------------------------------------------------------ lifecycle
-    def on_configure(self, state: State) -> TransitionCallbackReturn:
-        if not self._load_agent():
-            return TransitionCallbackReturn.FAILURE
+    def _configure(self) -> None:
         try:
             self.shield = ShieldStage.from_parameters(self, self.agent)
         except ValueError as exc:
-            self.get_logger().error(f"cannot configure the shield: {exc}")
-            self.agent = None
-            return TransitionCallbackReturn.FAILURE
+            raise ValueError(f"the shield: {exc}") from None
         self.stage = PredictionStage(self.agent)
         qos = contracts.stream_qos(self.stream_qos)
-        if self.drops is None:
-            self.drops = DropCounter(self)
-        self.drops.extra.update(superseded=self.superseded, svs_beyond_capacity=self.svs_beyond)
         if self.shield is not None:
             self.drops.extra["shield_vetoes"] = self.shield.vetoes
         else:
             self.drops.extra.pop("shield_vetoes", None)
-        self.pub = self.create_lifecycle_publisher(
-            Joy, contracts.TOPIC_MANEUVER, contracts.QOS_COMMAND
+        self.pub = self._own(
+            self.create_lifecycle_publisher(Joy, contracts.TOPIC_MANEUVER, contracts.QOS_COMMAND)
         )
-        self.pub_int = self.create_lifecycle_publisher(PointCloud2, contracts.TOPIC_INTENTIONS, qos)
-        self.pub_markers = self.create_lifecycle_publisher(
-            MarkerArray, contracts.TOPIC_TRAJECTORIES, contracts.QOS_RELIABLE
+        self.pub_int = self._own(
+            self.create_lifecycle_publisher(PointCloud2, contracts.TOPIC_INTENTIONS, qos)
         )
-        self.pub_maneuver_marker = self.create_lifecycle_publisher(
-            Marker, contracts.TOPIC_MANEUVER_MARKER, contracts.QOS_RELIABLE
+        self.pub_markers = self._own(
+            self.create_lifecycle_publisher(
+                MarkerArray, contracts.TOPIC_TRAJECTORIES, contracts.QOS_RELIABLE
+            )
         )
-        self._subs.append(
+        self.pub_maneuver_marker = self._own(
+            self.create_lifecycle_publisher(
+                Marker, contracts.TOPIC_MANEUVER_MARKER, contracts.QOS_RELIABLE
+            )
+        )
+        self._own(
             self.create_subscription(
                 PointCloud2,
                 contracts.TOPIC_STATES,
@@ -109,36 +95,16 @@ class DecisionNode(AgentNode, LifecycleNode):
                 raw=True,  # decoded by contracts.states_from_cdr
             )
         )
-        graphs = ("decide",) if self.agent.use_intentions else ("actor",)
-        finish_agent_configure(
-            self,
-            f"{self.checkpoint} (H={self.agent.horizon}, D={self.agent.intention_dim}, fused)",
-            graphs=graphs,
-        )
-        return TransitionCallbackReturn.SUCCESS
 
-    def on_activate(self, state: State) -> TransitionCallbackReturn:
-        self._active = True
-        return super().on_activate(state)
+    def _forget(self) -> None:
+        self.stage = self.shield = None
 
-    def on_deactivate(self, state: State) -> TransitionCallbackReturn:
-        self._active = False
-        return super().on_deactivate(state)
+    def _description(self) -> str:
+        agent = self.agent
+        return f"{self.checkpoint} (H={agent.horizon}, D={agent.intention_dim}, fused)"
 
-    def on_cleanup(self, state: State) -> TransitionCallbackReturn:
-        self._active = False
-        for sub in self._subs:
-            self.destroy_subscription(sub)
-        self._subs.clear()
-        self.destroy_service(self._srv)
-        for pub in (self.pub, self.pub_int, self.pub_markers, self.pub_maneuver_marker):
-            self.destroy_publisher(pub)
-        self.agent = self.stage = self.shield = None
-        return TransitionCallbackReturn.SUCCESS
-
-    def on_shutdown(self, state: State) -> TransitionCallbackReturn:
-        self._active = False
-        return TransitionCallbackReturn.SUCCESS
+    def _graphs(self) -> tuple[str, ...]:
+        return ("decide",) if self.agent.use_intentions else ("actor",)
 
     # ------------------------------------------------------------------ the callback
     def _on_states(self, msg: bytes, info: dict) -> None:
@@ -147,6 +113,8 @@ class DecisionNode(AgentNode, LifecycleNode):
             return
         with self._lock:
             agent = self.agent
+            if agent is None:  # released meanwhile
+                return
             if agent.use_intentions:
                 table, ids, hist, mask = self.stage.histories(sm)
                 intentions, action = agent.decide(table, hist, mask)

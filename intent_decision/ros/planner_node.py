@@ -28,6 +28,12 @@ The maneuver is stamped with the state's stamp so the bridge can pair it in lock
 While someone subscribes to ``maneuver_marker`` (RViz), the maneuver's name is also
 published there as a text marker above the ego, after the maneuver itself.
 
+Lifecycle (:class:`~intent_decision.ros.common.AgentNode`): ``on_configure`` reads every
+parameter (a cleanup -> configure picks up a new ``checkpoint``, ``backend``,
+``intention_timeout_s`` or ``shield*``), loads the model and makes the publishers,
+subscriptions, the time-out timer and ``~/reload``; ``on_cleanup`` / ``on_shutdown``
+release them and the model.
+
 ``~/reload`` (std_srvs/Trigger) re-reads the ``checkpoint`` parameter and swaps the
 weights in place (the trainer sets that parameter to its new checkpoint first, then calls
 the service); the answer and /diagnostics (``checkpoint``, ``weights_crc32``) name the
@@ -42,21 +48,19 @@ import time
 
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
-from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
+from rclpy.lifecycle import LifecycleNode
 from sensor_msgs.msg import Joy, PointCloud2
 from visualization_msgs.msg import Marker
 
 from intent_decision.ros import contracts
 from intent_decision.ros.common import (
     AgentNode,
-    DropCounter,
-    SequenceGaps,
     ShieldStage,
     Throttle,
     declare,
+    declare_agent_parameters,
     declare_autostart,
     declare_shield,
-    finish_agent_configure,
     run_node,
 )
 
@@ -66,63 +70,43 @@ class PlannerNode(AgentNode, LifecycleNode):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("planner", **kwargs)
-        self.checkpoint = declare(self, "checkpoint", "", "agent checkpoint (.pt)")
-        self.scenario = declare(self, "scenario", "", "expected scenario ('' = any)")
-        self.stream_qos = declare(self, "stream_qos", "reliable", "reliable | sensor_data")
-        self.backend = declare(
-            self, "backend", "", "inference backend: numpy | torch ('' = the checkpoint's: numpy)"
-        )
-        self.intention_timeout_s = declare(
-            self, "intention_timeout_s", 1.0, "wait for intentions [s]", lo=0.0, hi=60.0
-        )
+        declare_agent_parameters(self)
+        declare(self, "intention_timeout_s", 1.0, "wait for intentions [s]", lo=0.0, hi=60.0)
         declare_shield(self)
         declare_autostart(self)
-        self.agent = None
+        self._init_shell()
+        self.intention_timeout_s = 1.0  # read at configure
         self.shield: ShieldStage | None = None  # while configured with shield:=true
         self._lock = threading.RLock()
-        self._active = False
         self._pending: dict[int, tuple[float, object]] = {}  # stamp -> (arrival, StateMessage)
         self._intentions: dict[int, object] = {}  # stamp -> IntentionMessage
         self._decided: set[int] = set()
-        self._mono = contracts.StampMonotonicity()
         self._warn = Throttle(2.0)
         self.fallbacks = 0
         self.decisions = 0
-        self.superseded = 0
-        self.svs_beyond = 0
-        self._gaps = SequenceGaps()
-        self.drops: DropCounter | None = None
-        self._handles = []
 
-    def on_configure(self, state: State) -> TransitionCallbackReturn:
-        if not self._load_agent():
-            return TransitionCallbackReturn.FAILURE
+    def _configure(self) -> None:
+        self.intention_timeout_s = float(self.get_parameter("intention_timeout_s").value)
         try:
             self.shield = ShieldStage.from_parameters(self, self.agent)
         except ValueError as exc:
-            self.get_logger().error(f"cannot configure the shield: {exc}")
-            self.agent = None
-            return TransitionCallbackReturn.FAILURE
+            raise ValueError(f"the shield: {exc}") from None
         qos = contracts.stream_qos(self.stream_qos)
-        if self.drops is None:
-            self.drops = DropCounter(self)
-        self.drops.extra.update(
-            fallbacks_without_intentions=self.fallbacks,
-            superseded=self.superseded,
-            svs_beyond_capacity=self.svs_beyond,
-        )
+        self.drops.extra["fallbacks_without_intentions"] = self.fallbacks
         if self.shield is not None:
             self.drops.extra["shield_vetoes"] = self.shield.vetoes
         else:
             self.drops.extra.pop("shield_vetoes", None)
-        self.pub = self.create_lifecycle_publisher(
-            Joy, contracts.TOPIC_MANEUVER, contracts.QOS_COMMAND
+        self.pub = self._own(
+            self.create_lifecycle_publisher(Joy, contracts.TOPIC_MANEUVER, contracts.QOS_COMMAND)
         )
-        self.pub_maneuver_marker = self.create_lifecycle_publisher(
-            Marker, contracts.TOPIC_MANEUVER_MARKER, contracts.QOS_RELIABLE
+        self.pub_maneuver_marker = self._own(
+            self.create_lifecycle_publisher(
+                Marker, contracts.TOPIC_MANEUVER_MARKER, contracts.QOS_RELIABLE
+            )
         )
         group = MutuallyExclusiveCallbackGroup()
-        self._handles = [
+        self._own(
             self.create_subscription(  # serialized: contracts.states_from_cdr
                 PointCloud2,
                 contracts.TOPIC_STATES,
@@ -130,7 +114,9 @@ class PlannerNode(AgentNode, LifecycleNode):
                 qos,
                 callback_group=group,
                 raw=True,
-            ),
+            )
+        )
+        self._own(
             self.create_subscription(  # serialized: contracts.intentions_from_cdr
                 PointCloud2,
                 contracts.TOPIC_INTENTIONS,
@@ -138,46 +124,34 @@ class PlannerNode(AgentNode, LifecycleNode):
                 qos,
                 callback_group=group,
                 raw=True,
-            ),
-        ]
+            )
+        )
         # one-shot intention time-out: armed (reset) when a state starts waiting,
         # cancelled when its intentions complete the pair; never fires otherwise
-        self._timer = self.create_timer(
-            max(self.intention_timeout_s, 1e-3),
-            self._on_timeout,
-            callback_group=group,
-            clock=Clock(clock_type=ClockType.STEADY_TIME),
-            autostart=False,
+        self._timer = self._own(
+            self.create_timer(
+                max(self.intention_timeout_s, 1e-3),
+                self._on_timeout,
+                callback_group=group,
+                clock=Clock(clock_type=ClockType.STEADY_TIME),
+                autostart=False,
+            )
         )
-        finish_agent_configure(self, self.checkpoint, graphs=("actor",))
-        return TransitionCallbackReturn.SUCCESS
 
-    def on_activate(self, state: State) -> TransitionCallbackReturn:
-        self._active = True
-        return super().on_activate(state)
+    def _forget(self) -> None:
+        self.shield = None
+        self._pending.clear()
+        self._intentions.clear()
 
-    def on_deactivate(self, state: State) -> TransitionCallbackReturn:
+    def _graphs(self) -> tuple[str, ...]:
+        return ("actor",)
+
+    def on_deactivate(self, state):
         self._active = False
         with self._lock:
             self._timer.cancel()
             self._pending.clear()
         return super().on_deactivate(state)
-
-    def on_cleanup(self, state: State) -> TransitionCallbackReturn:
-        self._active = False
-        for h in self._handles:
-            self.destroy_subscription(h)
-        self._handles = []
-        self.destroy_timer(self._timer)
-        self.destroy_service(self._srv)
-        self.destroy_publisher(self.pub)
-        self.destroy_publisher(self.pub_maneuver_marker)
-        self.agent = self.shield = None
-        return TransitionCallbackReturn.SUCCESS
-
-    def on_shutdown(self, state: State) -> TransitionCallbackReturn:
-        self._active = False
-        return TransitionCallbackReturn.SUCCESS
 
     # ------------------------------------------------------------------ callbacks
     def _on_states(self, msg: bytes, info: dict) -> None:
@@ -185,6 +159,8 @@ class PlannerNode(AgentNode, LifecycleNode):
         if sm is None:
             return
         with self._lock:
+            if self.agent is None:  # released meanwhile
+                return
             now = time.monotonic()
             since = now  # when the planner began waiting for this episode's answer
             stale = [k for k, (_, old) in self._pending.items() if old.episode == sm.episode]
@@ -219,14 +195,17 @@ class PlannerNode(AgentNode, LifecycleNode):
             )
 
     def _on_intentions(self, msg: bytes) -> None:
-        if not self._active:
+        agent = self.agent
+        if not self._active or agent is None:
             return
         try:
-            im = contracts.intentions_from_cdr(msg, self.agent.intention_dim)
+            im = contracts.intentions_from_cdr(msg, agent.intention_dim)
         except contracts.ContractError as exc:
             self.drops.drop(exc.reason, str(exc))
             return
         with self._lock:
+            if self.agent is None:  # released meanwhile
+                return
             entry = self._pending.pop(im.stamp_ns, None)
             if entry is not None:
                 if not self._pending:
@@ -240,7 +219,7 @@ class PlannerNode(AgentNode, LifecycleNode):
     def _on_timeout(self) -> None:
         with self._lock:
             self._timer.cancel()  # one-shot
-            if not self._active:
+            if not self._active or self.agent is None:
                 self._pending.clear()
                 return
             now = time.monotonic()

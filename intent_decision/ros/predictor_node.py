@@ -1,6 +1,8 @@
 """predictor_node (lifecycle): vehicle states -> SV intentions (spectrum attention net).
 
-* ``on_configure`` loads the checkpoint; ``on_activate`` starts processing.
+* ``on_configure`` reads the parameters, loads the checkpoint and makes the publishers,
+  the subscription and ``~/reload``; ``on_activate`` starts processing; ``on_cleanup`` /
+  ``on_shutdown`` release them and the model (:class:`~intent_decision.ros.common.AgentNode`).
 * One :class:`TrajectoryBuffer` keyed by vehicle id, reset when a states message starts a
   new episode (its ``episode`` field changes or ``step`` does not increase).
 * One batched forward pass per message (all N SV rows, as in-process), intentions of the
@@ -26,19 +28,16 @@ from __future__ import annotations
 import threading
 
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
+from rclpy.lifecycle import LifecycleNode
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from intent_decision.ros import contracts
 from intent_decision.ros.common import (
     AgentNode,
-    DropCounter,
     PredictionStage,
-    SequenceGaps,
-    declare,
+    declare_agent_parameters,
     declare_autostart,
-    finish_agent_configure,
     run_node,
 )
 
@@ -48,39 +47,26 @@ class PredictorNode(AgentNode, LifecycleNode):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("predictor", **kwargs)
-        self.checkpoint = declare(self, "checkpoint", "", "agent checkpoint (.pt)")
-        self.scenario = declare(self, "scenario", "", "expected scenario ('' = any)")
-        self.stream_qos = declare(self, "stream_qos", "reliable", "reliable | sensor_data")
-        self.backend = declare(
-            self, "backend", "", "inference backend: numpy | torch ('' = the checkpoint's: numpy)"
-        )
+        declare_agent_parameters(self)
         declare_autostart(self)
-        self.agent = None
+        self._init_shell()
         self.stage: PredictionStage | None = None
         self._lock = threading.Lock()
-        self._active = False
-        self._mono = contracts.StampMonotonicity()
-        self._gaps = SequenceGaps()
         self.processed = 0
-        self.superseded = 0
-        self.svs_beyond = 0
-        self._subs = []
-        self.drops: DropCounter | None = None
 
     # ------------------------------------------------------------------ lifecycle
-    def on_configure(self, state: State) -> TransitionCallbackReturn:
-        if not self._load_agent():
-            return TransitionCallbackReturn.FAILURE
+    def _configure(self) -> None:
         self.stage = PredictionStage(self.agent)
         qos = contracts.stream_qos(self.stream_qos)
-        self.pub_int = self.create_lifecycle_publisher(PointCloud2, contracts.TOPIC_INTENTIONS, qos)
-        self.pub_markers = self.create_lifecycle_publisher(
-            MarkerArray, contracts.TOPIC_TRAJECTORIES, contracts.QOS_RELIABLE
+        self.pub_int = self._own(
+            self.create_lifecycle_publisher(PointCloud2, contracts.TOPIC_INTENTIONS, qos)
         )
-        if self.drops is None:
-            self.drops = DropCounter(self)
-        self.drops.extra.update(superseded=self.superseded, svs_beyond_capacity=self.svs_beyond)
-        self._subs.append(
+        self.pub_markers = self._own(
+            self.create_lifecycle_publisher(
+                MarkerArray, contracts.TOPIC_TRAJECTORIES, contracts.QOS_RELIABLE
+            )
+        )
+        self._own(
             self.create_subscription(
                 PointCloud2,
                 contracts.TOPIC_STATES,
@@ -90,35 +76,15 @@ class PredictorNode(AgentNode, LifecycleNode):
                 raw=True,  # decoded by contracts.states_from_cdr
             )
         )
-        finish_agent_configure(
-            self,
-            f"{self.checkpoint} (H={self.agent.horizon}, D={self.agent.intention_dim})",
-            graphs=("predictor",),
-        )
-        return TransitionCallbackReturn.SUCCESS
 
-    def on_activate(self, state: State) -> TransitionCallbackReturn:
-        self._active = True
-        return super().on_activate(state)
+    def _forget(self) -> None:
+        self.stage = None
 
-    def on_deactivate(self, state: State) -> TransitionCallbackReturn:
-        self._active = False
-        return super().on_deactivate(state)
+    def _description(self) -> str:
+        return f"{self.checkpoint} (H={self.agent.horizon}, D={self.agent.intention_dim})"
 
-    def on_cleanup(self, state: State) -> TransitionCallbackReturn:
-        self._active = False
-        for sub in self._subs:
-            self.destroy_subscription(sub)
-        self._subs.clear()
-        self.destroy_service(self._srv)
-        self.destroy_publisher(self.pub_int)
-        self.destroy_publisher(self.pub_markers)
-        self.agent = self.stage = None
-        return TransitionCallbackReturn.SUCCESS
-
-    def on_shutdown(self, state: State) -> TransitionCallbackReturn:
-        self._active = False
-        return TransitionCallbackReturn.SUCCESS
+    def _graphs(self) -> tuple[str, ...]:
+        return ("predictor",)
 
     # ------------------------------------------------------------------ callbacks
     def _on_states(self, msg: bytes, info: dict) -> None:
@@ -127,6 +93,8 @@ class PredictorNode(AgentNode, LifecycleNode):
             return
         with self._lock:
             agent = self.agent
+            if agent is None:  # released meanwhile
+                return
             _, ids, intentions, hist, mask = self.stage(sm)
             self.pub_int.publish(contracts.intentions_cdr(ids, intentions, sm.stamp_ns))
             if self.pub_markers.get_subscription_count() > 0:

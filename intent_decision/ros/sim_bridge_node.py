@@ -11,6 +11,14 @@ Modes:
 Sim time: ``/clock`` starts at 1 s and advances by exactly ``1 / policy_frequency`` per
 published state over the whole run (never reset between episodes), so stamps are unique
 and increasing and every node can pair messages by stamp.
+
+Lifecycle (as ros2/demos' lifecycle_py talker): ``on_configure`` reads every parameter and
+makes the publishers, the maneuver subscription and the /diagnostics counter;
+``on_activate`` starts the run's thread (the episodes, from the first seed again on every
+activation); ``on_deactivate`` stops it; ``on_cleanup`` / ``on_shutdown`` stop it and
+release what configure made. ``autostart`` is true by default: the program configures and
+activates the node at start and exits when the run is over (``done``); with
+``autostart:=false`` it waits for a lifecycle manager.
 """
 
 from __future__ import annotations
@@ -20,73 +28,142 @@ import time
 
 import numpy as np
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, Joy, PointCloud2
 from std_msgs.msg import String
 
 from intent_decision.policies import IDLE
 from intent_decision.ros import contracts
-from intent_decision.ros.common import DropCounter, declare
+from intent_decision.ros.common import DropCounter, LifecycleShell, declare, destroy_entities
 
 START_NS = 1_000_000_000
 MODES = ("lockstep", "realtime")
 
 
-class SimBridgeNode(Node):
+class SimBridgeNode(LifecycleShell, LifecycleNode):
     CONFIG_NAME = "sim_bridge"  # defaults: config/sim_bridge.yaml
 
     def __init__(self, **kwargs) -> None:
         super().__init__("sim_bridge", **kwargs)
-        self.scenario = declare(self, "scenario", "straight_road", "scenario name (make_env)")
-        self.episodes = declare(self, "episodes", 3, "episodes to run", lo=1, hi=100000)
-        self.seed = declare(self, "seed", 0, "first evaluation seed", lo=0, hi=999999)
-        self.mode = declare(self, "mode", "lockstep", "lockstep | realtime")
-        self.deadline_s = declare(
-            self, "deadline_s", 5.0, "wait for a maneuver before IDLE [s]", lo=0.001, hi=3600.0
+        declare(self, "scenario", "straight_road", "scenario name (make_env)")
+        declare(self, "episodes", 3, "episodes to run", lo=1, hi=100000)
+        declare(self, "seed", 0, "first evaluation seed", lo=0, hi=999999)
+        declare(self, "mode", "lockstep", "lockstep | realtime")
+        declare(self, "deadline_s", 5.0, "wait for a maneuver before IDLE [s]", lo=0.001, hi=3600.0)
+        declare(self, "publish_frames", False, "publish rendered frames")
+        declare(self, "stream_qos", "reliable", "reliable | sensor_data")
+        declare(self, "wait_for_subscribers", 1, "states subscribers to wait for", lo=0, hi=100)
+        declare(self, "start_timeout_s", 30.0, "max wait for subscribers [s]", lo=0.0, hi=3600.0)
+        declare(self, "overrides", "{}", "JSON ScenarioConfig overrides")
+        declare(
+            self,
+            "autostart",
+            True,
+            "configure and activate at start, run the episodes and exit; false: wait for "
+            "lifecycle_msgs/srv/ChangeState on ~/change_state",
         )
-        self.publish_frames = declare(self, "publish_frames", False, "publish rendered frames")
-        self.stream_qos = declare(self, "stream_qos", "reliable", "reliable | sensor_data")
-        self.wait_subscribers = declare(
-            self, "wait_for_subscribers", 1, "states subscribers to wait for", lo=0, hi=100
-        )
-        self.start_timeout_s = declare(
-            self, "start_timeout_s", 30.0, "max wait for subscribers [s]", lo=0.0, hi=3600.0
-        )
-        self.overrides = declare(self, "overrides", "{}", "JSON ScenarioConfig overrides")
-        if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        from intent_decision.seeding import check_eval_seeds
-
-        self.seeds = check_eval_seeds(int(self.seed), int(self.episodes))
-        qos = contracts.stream_qos(self.stream_qos)
-        self.pub_states = self.create_publisher(PointCloud2, contracts.TOPIC_STATES, qos)
-        self.pub_clock = self.create_publisher(Clock, contracts.TOPIC_CLOCK, contracts.QOS_CLOCK)
-        self.pub_events = self.create_publisher(
-            String, contracts.TOPIC_EPISODE_EVENTS, contracts.QOS_EVENTS
-        )
-        self.pub_frames = (
-            self.create_publisher(Image, contracts.TOPIC_FRAMES, contracts.QOS_SENSOR)
-            if self.publish_frames
-            else None
-        )
-        self.drops = DropCounter(self, extra={"deadline_misses": 0})
         self._cv = threading.Condition()
         self._answers: dict[int, int] = {}
         self._awaited: int | None = None
         self.deadline_misses = 0
         self.unmatched = 0
         self.results: list[dict] = []
-        self.done = threading.Event()
-        self.create_subscription(
-            Joy,
-            contracts.TOPIC_MANEUVER,
-            self._on_maneuver,
-            contracts.QOS_COMMAND,
-            callback_group=MutuallyExclusiveCallbackGroup(),
+        self.done = threading.Event()  # the run is over (or asked to stop)
+        self.error = ""  # why the last configure failed
+        self.drops: DropCounter | None = None
+        self.pub_frames = None
+        self._entities: list = []
+        self._thread: threading.Thread | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    def read_parameters(self) -> None:
+        """Every parameter into its attribute (at each configure).
+
+        :raises ValueError: a ``mode``, ``seed`` + ``episodes`` or ``stream_qos`` that
+            cannot run (one line).
+        """
+        from intent_decision.seeding import check_eval_seeds
+
+        get = lambda name: self.get_parameter(name).value  # noqa: E731
+        self.scenario = str(get("scenario"))
+        self.episodes, self.seed = int(get("episodes")), int(get("seed"))
+        self.mode = str(get("mode"))
+        self.deadline_s = float(get("deadline_s"))
+        self.publish_frames = bool(get("publish_frames"))
+        self.stream_qos = str(get("stream_qos"))
+        self.wait_subscribers = int(get("wait_for_subscribers"))
+        self.start_timeout_s = float(get("start_timeout_s"))
+        self.overrides = str(get("overrides"))
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        self.seeds = check_eval_seeds(self.seed, self.episodes)
+        contracts.stream_qos(self.stream_qos)
+
+    def on_configure(self, state: State) -> TransitionCallbackReturn:
+        try:
+            self.read_parameters()
+        except ValueError as exc:
+            self.error = str(exc).splitlines()[0]
+            self.get_logger().error(f"cannot configure: {self.error}")
+            return TransitionCallbackReturn.FAILURE
+        qos = contracts.stream_qos(self.stream_qos)
+        self.error = ""
+        own = self._entities.append
+        self.pub_states = self.create_lifecycle_publisher(PointCloud2, contracts.TOPIC_STATES, qos)
+        self.pub_clock = self.create_lifecycle_publisher(
+            Clock, contracts.TOPIC_CLOCK, contracts.QOS_CLOCK
         )
+        self.pub_events = self.create_lifecycle_publisher(
+            String, contracts.TOPIC_EPISODE_EVENTS, contracts.QOS_EVENTS
+        )
+        for pub in (self.pub_states, self.pub_clock, self.pub_events):
+            own(pub)
+        if self.publish_frames:
+            self.pub_frames = self.create_lifecycle_publisher(
+                Image, contracts.TOPIC_FRAMES, contracts.QOS_SENSOR
+            )
+            own(self.pub_frames)
+        self.drops = DropCounter.reopen(self, self.drops, deadline_misses=self.deadline_misses)
+        own(
+            self.create_subscription(
+                Joy,
+                contracts.TOPIC_MANEUVER,
+                self._on_maneuver,
+                contracts.QOS_COMMAND,
+                callback_group=MutuallyExclusiveCallbackGroup(),
+            )
+        )
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: State) -> TransitionCallbackReturn:
+        ret = super().on_activate(state)  # the lifecycle publishers first
+        self.done.clear()
+        self.results, self.deadline_misses, self.unmatched = [], 0, 0
+        self.drops.extra["deadline_misses"] = 0
         self._thread = threading.Thread(target=self._run_safe, daemon=True)
         self._thread.start()
+        return ret
+
+    def on_deactivate(self, state: State) -> TransitionCallbackReturn:
+        self._stop()
+        return super().on_deactivate(state)
+
+    def _stop(self, timeout_s: float = 10.0) -> None:
+        """End the run's thread (at its next wait) and wait for it."""
+        with self._cv:
+            self.done.set()
+            self._cv.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            self._thread = None
+
+    def _release(self) -> None:
+        self._stop()
+        destroy_entities(self, self._entities)
+        self.pub_frames = None
+        if self.drops is not None:
+            self.drops.close()
 
     # ------------------------------------------------------------------ maneuvers
     def _on_maneuver(self, msg: Joy) -> None:
@@ -252,7 +329,13 @@ def main(args: list[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from intent_decision.ros.common import executor_kind, make_executor, with_default_params
+    from intent_decision.ros.common import (
+        autostart,
+        executor_kind,
+        make_executor,
+        shutdown_lifecycle,
+        with_default_params,
+    )
 
     argv = list(args if args is not None else sys.argv)
     rclpy.init(args=with_default_params(argv, SimBridgeNode))
@@ -261,6 +344,8 @@ def main(args: list[str] | None = None) -> int:
         node = SimBridgeNode()
         executor = make_executor(executor_kind(), 2)
         executor.add_node(node)
+        node.read_parameters()  # a bad value: ValueError, one line and status 2 below
+        autostart(node)
         while rclpy.ok() and not node.done.is_set():
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -270,7 +355,7 @@ def main(args: list[str] | None = None) -> int:
         return 2
     finally:
         if node is not None:
-            node.done.set()
+            shutdown_lifecycle(node)
             node.destroy_node()
         rclpy.try_shutdown()
     return 0

@@ -365,9 +365,12 @@ def run_stack(
         else:
             import importlib
 
+            from intent_decision.ros.common import autostart
+
             node = getattr(importlib.import_module(CONSOLE[name]), CLASSES[name])()
             in_proc.append(node)
             executor.add_node(node)
+            autostart(node)  # the bridge (autostart true); the others wait for configure
 
     t_start = time.monotonic()
     bag_report: dict = {}
@@ -408,9 +411,10 @@ def run_stack(
         executor.shutdown(timeout_sec=1.0)
         if rec_executor is not None:
             rec_executor.shutdown(timeout_sec=1.0)
+        from intent_decision.ros.common import shutdown_lifecycle
+
         for node in in_proc:
-            if hasattr(node, "done"):
-                node.done.set()
+            shutdown_lifecycle(node)  # on_shutdown releases what configure made
             node.destroy_node()
         if rec_node is not None:
             rec_node.destroy_node()

@@ -15,6 +15,14 @@ parameters, not from the trainer's latest file). The reload answers (``reloaded 
 (weights crc32 <crc>)``) are logged and published on /diagnostics (``reload/<node>``),
 next to ``updates`` and ``last_checkpoint``; predictor and planner publish
 ``weights_crc32`` of the weights they run.
+
+Lifecycle (as ros2/demos' lifecycle_py talker): ``on_configure`` reads every parameter,
+loads the checkpoint and makes the subscriptions and the reload clients;
+``on_activate`` starts processing and reads the ``bags`` in a thread of their own (the
+activate callback returns at once; :attr:`bags_read` is set when they are all read);
+``on_deactivate`` stops that reading at the next record; ``on_cleanup`` /
+``on_shutdown`` stop it, wait for a running update and release the subscriptions,
+clients, the /diagnostics publisher and the checkpoint.
 """
 
 from __future__ import annotations
@@ -33,39 +41,46 @@ from std_srvs.srv import Trigger
 from intent_decision.ros import contracts
 from intent_decision.ros.common import (
     DropCounter,
+    LifecycleShell,
     declare,
     declare_autostart,
+    destroy_entities,
     resolve_checkpoint,
     run_node,
 )
 
 
-class TrainerNode(LifecycleNode):
+class TrainerNode(LifecycleShell, LifecycleNode):
     CONFIG_NAME = "trainer"  # defaults: config/trainer.yaml
 
     def __init__(self, **kwargs) -> None:
         super().__init__("trainer", **kwargs)
-        self.checkpoint = declare(self, "checkpoint", "", "initial agent checkpoint (.pt)")
-        self.scenario = declare(self, "scenario", "", "scenario ('' = the checkpoint's)")
-        self.stream_qos = declare(self, "stream_qos", "reliable", "reliable | sensor_data")
-        self.batch_steps = declare(
-            self, "batch_steps", 1024, "transitions per update", lo=1, hi=10_000_000
-        )
-        self.output_dir = declare(self, "output_dir", "runs/trainer", "where checkpoints go")
-        self.bags = self._declare_bags()
-        self.reload_nodes = declare(self, "reload_nodes", "predictor,planner", "nodes to reload")
+        declare(self, "checkpoint", "", "initial agent checkpoint (.pt)")
+        declare(self, "scenario", "", "scenario ('' = the checkpoint's)")
+        declare(self, "stream_qos", "reliable", "reliable | sensor_data")
+        declare(self, "batch_steps", 1024, "transitions per update", lo=1, hi=10_000_000)
+        declare(self, "output_dir", "runs/trainer", "where checkpoints go")
+        self._declare_bags()
+        declare(self, "reload_nodes", "predictor,planner", "nodes to reload")
         declare_autostart(self)
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # one update at a time
+        self._data = threading.Lock()  # transitions, states: callbacks and the bag reader
         self._active = False
+        self.ckpt = None
         self.transitions: list[dict] = []
         self._states: dict[int, object] = {}
         self._actions: dict[int, int] = {}
         self.updates = 0
         self.last_checkpoint = ""
         self.drops: DropCounter | None = None
-        self._handles: list = []
+        self._entities: list = []
+        self._reload_clients: dict[str, tuple] = {}
+        self._reader: threading.Thread | None = None
+        self._updater: threading.Thread | None = None
+        self._stop_reading = threading.Event()
+        self.bags_read = threading.Event()
 
-    def _declare_bags(self) -> list[str]:
+    def _declare_bags(self) -> None:
         from rcl_interfaces.msg import ParameterDescriptor
 
         self.declare_parameter(
@@ -73,22 +88,30 @@ class TrainerNode(LifecycleNode):
             [""],
             ParameterDescriptor(description="bag directories to train from ([''] = live)"),
         )
-        return [b for b in self.get_parameter("bags").value if b]
 
+    # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: State) -> TransitionCallbackReturn:
         from intent_decision.models.checkpoint import load_checkpoint
 
+        self.checkpoint = str(self.get_parameter("checkpoint").value)
+        self.scenario = str(self.get_parameter("scenario").value)
+        self.stream_qos = str(self.get_parameter("stream_qos").value)
+        self.batch_steps = int(self.get_parameter("batch_steps").value)
+        self.output_dir = str(self.get_parameter("output_dir").value)
+        self.bags = [b for b in self.get_parameter("bags").value if b]
+        self.reload_nodes = str(self.get_parameter("reload_nodes").value)
         try:
+            qos = contracts.stream_qos(self.stream_qos)
             self.checkpoint = resolve_checkpoint(self.checkpoint, self.scenario)
             self.ckpt = load_checkpoint(self.checkpoint, self.scenario or None)
         except (ValueError, OSError) as exc:
             self.get_logger().error(f"cannot load checkpoint {self.checkpoint!r}: {exc}")
             return TransitionCallbackReturn.FAILURE
-        if self.drops is None:
-            self.drops = DropCounter(self, extra={"updates": 0, "last_checkpoint": ""})
-        qos = contracts.stream_qos(self.stream_qos)
+        self.drops = DropCounter.reopen(
+            self, self.drops, updates=self.updates, last_checkpoint=self.last_checkpoint
+        )
         group = MutuallyExclusiveCallbackGroup()
-        self._handles = [
+        self._entities = [
             self.create_subscription(
                 PointCloud2, contracts.TOPIC_STATES, self._on_states, qos, callback_group=group
             ),
@@ -116,19 +139,54 @@ class TrainerNode(LifecycleNode):
             for n in self.reload_nodes.split(",")
             if n
         }
+        for clients in self._reload_clients.values():
+            self._entities.extend(clients)
         for name in self._reload_clients:  # '' until that node's first reload answer
             self.drops.extra.setdefault(f"reload/{name}", "")
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
         self._active = True
-        for path in self.bags:
-            self.ingest_bag(path)
+        if self.bags:  # read off this callback: the transition returns at once
+            self.bags_read.clear()
+            self._stop_reading.clear()
+            self._reader = threading.Thread(
+                target=self._read_bags, args=(list(self.bags),), daemon=True
+            )
+            self._reader.start()
+        else:
+            self.bags_read.set()
         return super().on_activate(state)
 
     def on_deactivate(self, state: State) -> TransitionCallbackReturn:
         self._active = False
+        self._stop_reader()
         return super().on_deactivate(state)
+
+    def _stop_reader(self) -> None:
+        self._stop_reading.set()
+        if self._reader is not None:
+            self._reader.join()
+            self._reader = None
+
+    def _release(self, update_timeout_s: float = 300.0) -> None:
+        """Stop the bag reader, wait for a running update (it calls the reload clients),
+        destroy the subscriptions and clients, close /diagnostics, drop the checkpoint."""
+        self._active = False
+        self._stop_reader()
+        if self._updater is not None:
+            self._updater.join(update_timeout_s)
+            if self._updater.is_alive():
+                self.get_logger().warning("an update is still running; releasing anyway")
+            self._updater = None
+        destroy_entities(self, self._entities)
+        self._reload_clients = {}
+        if self.drops is not None:
+            self.drops.close()
+        with self._data:
+            self._states.clear()
+            self._actions.clear()
+        self.ckpt = None
 
     # ------------------------------------------------------------------ transitions
     def _on_states(self, msg) -> None:
@@ -139,7 +197,8 @@ class TrainerNode(LifecycleNode):
         except contracts.ContractError as exc:
             self.drops.drop(exc.reason, str(exc))
             return
-        self._states[sm.stamp_ns] = sm
+        with self._data:
+            self._states[sm.stamp_ns] = sm
 
     def _on_maneuver(self, msg) -> None:
         if not self._active:
@@ -149,7 +208,8 @@ class TrainerNode(LifecycleNode):
         except contracts.ContractError as exc:
             self.drops.drop(exc.reason, str(exc))
             return
-        self._actions[stamp] = action
+        with self._data:
+            self._actions[stamp] = action
 
     def _on_event(self, msg) -> None:
         if not self._active:
@@ -165,6 +225,10 @@ class TrainerNode(LifecycleNode):
         """A ``step`` event closes one transition (state, action, reward, done)."""
         if ev["event"] != "step":
             return
+        with self._data:
+            self._add_step(ev)
+
+    def _add_step(self, ev: dict) -> None:
         sm = self._states.pop(ev["stamp_ns"], None)
         if sm is None:
             return
@@ -183,27 +247,51 @@ class TrainerNode(LifecycleNode):
             del self._states[s]
         if len(self.transitions) >= self.batch_steps:
             batch, self.transitions = self.transitions, []
-            threading.Thread(target=self._update, args=(batch,), daemon=True).start()
+            previous = self._updater
+            self._updater = threading.Thread(
+                target=self._update, args=(batch, previous), daemon=True
+            )
+            self._updater.start()
+
+    def _read_bags(self, paths: list[str]) -> None:
+        """The bag reader thread (started by ``on_activate``)."""
+        try:
+            for path in paths:
+                if self._stop_reading.is_set():
+                    return
+                self.ingest_bag(path)
+        except Exception as exc:
+            self.get_logger().error(f"reading bags failed: {type(exc).__name__}: {exc}")
+        finally:
+            self.bags_read.set()
 
     def ingest_bag(self, path: str) -> None:
+        """Take the states and step events of the bag at ``path`` as transitions (until
+        the node is deactivated)."""
         from intent_decision.ros import bags
 
         contents = bags.read_bag(path)
         for p in contents.problems:
             self.get_logger().warning(f"{path}: {p}")
         for rec in contents.records:
+            if self._stop_reading.is_set():
+                return
             try:
                 msg = bags.deserialize(rec)
                 if rec.topic == contracts.TOPIC_STATES:
                     sm = contracts.states_to_table(msg)
-                    self._states[sm.stamp_ns] = sm
+                    with self._data:
+                        self._states[sm.stamp_ns] = sm
                 elif rec.topic == contracts.TOPIC_EPISODE_EVENTS:
                     self.add_event(contracts.msg_to_event(msg))
             except contracts.ContractError as exc:
                 self.drops.drop(exc.reason, str(exc))
 
-    def _update(self, batch: list[dict]) -> None:
-        """Hand the batch to the learner, save, point the other nodes at it, reload them."""
+    def _update(self, batch: list[dict], previous: threading.Thread | None = None) -> None:
+        """Hand the batch to the learner, save, point the other nodes at it, reload them
+        (after the ``previous`` update)."""
+        if previous is not None:
+            previous.join()
         with self._lock:
             try:
                 from intent_decision.learning import joint_ppo
