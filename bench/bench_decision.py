@@ -84,7 +84,7 @@ class OnnxPolicy:
         options.intra_op_num_threads = 1
         options.inter_op_num_threads = 1
         options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-        self.sessions = {
+        self.runs = {
             decode: ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
             for decode, path in graphs.items()
         }
@@ -97,7 +97,7 @@ class OnnxPolicy:
         self.buffer.push(table)
         tab = fit_rows(table, self.agent.n_svs)
         hist, mask = self.agent.sv_histories(self.buffer, tab)
-        out = self.sessions[self.decode_at_inference].run(
+        out = self.runs[self.decode_at_inference].run(
             None, {"hist": hist, "mask": mask, "table": tab}
         )
         return int(np.argmax(out[1][0]))
