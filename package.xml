@@ -21,7 +21,7 @@
   <exec_depend>builtin_interfaces</exec_depend>
 
   <!-- Python dependencies with an apt-backed rosdep key (rosdep/python.yaml). The others
-       (torch, gymnasium, highway-env, stable-baselines3, rosbags, tensorboard, onnx,
+       (torch, gymnasium, highway-env, stable-baselines3, rosbags, mcap, tensorboard, onnx,
        onnxruntime, ray) have no apt-backed key (stable-baselines3's and onnxruntime's are -pip
        keys, which rosdep cannot install on Ubuntu 24.04's externally managed Python) and come from pip: requirements-ros.txt, see
        docs/install.md. -->

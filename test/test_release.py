@@ -171,6 +171,7 @@ ROSDEP_KEYS: dict[str, str | None] = {
     "gymnasium": None,
     "stable-baselines3": None,
     "rosbags": None,
+    "mcap": None,
     "tensorboard": None,
     "onnx": None,
     "onnxruntime": None,

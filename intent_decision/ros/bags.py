@@ -3,17 +3,26 @@
 Bags are rosbag2 version 9 (mcap storage by default, sqlite3 on request) with explicit
 offered QoS profiles per topic, so ``ros2 bag info/play`` on a real install reads them.
 Messages are stored as the CDR bytes received from DDS (rclpy ``raw=True`` subscriptions)
-and decoded with ``rclpy.serialization`` + :mod:`intent_decision.ros.contracts`.
+and decoded with ``rclpy.serialization`` + :mod:`intent_decision.ros.contracts`. A
+damaged mcap file (cut off, no summary) is read as far as it goes with the ``mcap``
+library's stream reader.
 """
 
 from __future__ import annotations
 
 import contextlib
+import io
+import struct
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import EndOfFile, InvalidMagic, McapError, UnsupportedCompressionError
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk, read_magic
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import (
     Qos,
@@ -159,44 +168,6 @@ class BagContents:
 
 
 # --------------------------------------------------------------------------- tolerant mcap
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
-_OP_FOOTER, _OP_DATA_END = 0x02, 0x0F
-
-
-class _TruncatedError(Exception):
-    pass
-
-
-class _Buf:
-    """Little-endian cursor over bytes; raises :class:`_TruncatedError` past the end."""
-
-    def __init__(self, data: bytes | memoryview, pos: int = 0) -> None:
-        self.data, self.pos = memoryview(data), pos
-
-    def take(self, n: int) -> memoryview:
-        if n < 0 or self.pos + n > len(self.data):
-            raise _TruncatedError
-        out = self.data[self.pos : self.pos + n]
-        self.pos += n
-        return out
-
-    def u16(self) -> int:
-        return int.from_bytes(self.take(2), "little")
-
-    def u32(self) -> int:
-        return int.from_bytes(self.take(4), "little")
-
-    def u64(self) -> int:
-        return int.from_bytes(self.take(8), "little")
-
-    def string(self) -> str:
-        return bytes(self.take(self.u32())).decode("utf-8", "replace")
-
-    def left(self) -> int:
-        return len(self.data) - self.pos
-
-
 def _partial_decompress(data: bytes, compression: str) -> bytes:
     """As much of a (possibly cut) compressed chunk body as can be decoded."""
     if compression == "":
@@ -209,31 +180,67 @@ def _partial_decompress(data: bytes, compression: str) -> bytes:
         except RuntimeError:
             return b""
     if compression == "zstd":
+        import zstandard
+
         try:
-            from compression import zstd  # Python >= 3.14
-        except ImportError:
-            from backports import zstd
-        try:
-            return zstd.ZstdDecompressor().decompress(bytes(data))
-        except zstd.ZstdError:
+            return zstandard.ZstdDecompressor().decompressobj().decompress(bytes(data))
+        except zstandard.ZstdError:
             return b""
-    raise ValueError(f"unsupported mcap chunk compression {compression!r}")
+    raise UnsupportedCompressionError(compression)
+
+
+def _whole_records(data: bytes) -> bytes:
+    """The longest prefix of ``data`` made of complete mcap records (opcode, length, body)."""
+    end = 0
+    while end + 9 <= len(data):
+        length = int.from_bytes(data[end + 1 : end + 9], "little")
+        if end + 9 + length > len(data):
+            break
+        end += 9 + length
+    return data[:end]
+
+
+def _cut_chunk_records(data: bytes) -> list:
+    """The records of the complete part of a Chunk record that the end of ``data`` cuts
+    (``[]`` for a cut record of another kind, or one cut before its chunk body)."""
+    stream = ReadDataStream(io.BytesIO(data))
+    try:
+        if stream.read1() != Opcode.CHUNK:
+            return []
+        stream.read8()
+        chunk = Chunk.read(stream)  # its data: what the file still holds of the body
+    except (EndOfFile, struct.error):
+        return []
+    raw = _partial_decompress(chunk.data, chunk.compression)[: chunk.uncompressed_size]
+    whole = _whole_records(raw)
+    return breakup_chunk(
+        Chunk(
+            compression="",
+            data=whole,
+            message_end_time=chunk.message_end_time,
+            message_start_time=chunk.message_start_time,
+            uncompressed_crc=0,
+            uncompressed_size=len(whole),
+        )
+    )
 
 
 def read_mcap_tolerant(path: str | Path, out: BagContents | None = None) -> BagContents:
     """Read the messages of an mcap file up to the first damage (e.g. a cut-off file).
 
-    Needs no summary section, footer or metadata.yaml: the data section is scanned record
-    by record (magic, Schema, Channel, Message, Chunk with ``''``/``lz4``/``zstd``
-    compression; rosbags writes uncompressed 1 MiB chunks, or zstd with storage
-    compression). A cut chunk is decompressed as far as possible and its complete
-    records are used. Reports ``"bag truncated after N messages ..."`` in ``problems``.
+    Needs no summary section, footer or metadata.yaml: the data section is read record by
+    record with the ``mcap`` library's :class:`~mcap.stream_reader.StreamReader` (Schema,
+    Channel, Message, Chunk with ``''``/``lz4``/``zstd`` compression and its CRC checked;
+    rosbags writes uncompressed 1 MiB chunks, or zstd with storage compression). A chunk
+    cut by the end of the file is decompressed as far as possible and its complete records
+    are used. Reports ``"bag truncated after N messages ..."`` in ``problems``.
     """
-    import zlib
-
     out = out if out is not None else BagContents()
     data = Path(path).read_bytes()
-    if not data.startswith(MCAP_MAGIC):
+    stream = io.BytesIO(data)
+    try:
+        read_magic(ReadDataStream(stream))
+    except (InvalidMagic, EndOfFile, struct.error):
         out.problems.append(f"{Path(path).name}: not an mcap file (bad magic)")
         return out
     schemas: dict[int, str] = {}
@@ -241,79 +248,48 @@ def read_mcap_tolerant(path: str | Path, out: BagContents | None = None) -> BagC
     n_before = len(out.records)
     problem: str | None = None
 
-    def records(buf: _Buf, top: bool) -> Iterator[tuple[int, _Buf]]:
-        while buf.left():
-            op = buf.take(1)[0]
-            length = buf.u64()
-            if length > buf.left():
-                # a cut record: a chunk is still partly usable, anything else is lost
-                if top and op == _OP_CHUNK:
-                    yield op, _Buf(buf.take(buf.left()))
-                raise _TruncatedError
-            yield op, _Buf(buf.take(length))
-
-    def handle(op: int, rec: _Buf, top: bool) -> bool:
-        """Decode one record; False at the end of the data section."""
-        nonlocal problem
-        if op == _OP_SCHEMA:
-            sid = rec.u16()
-            schemas[sid] = rec.string()
-        elif op == _OP_CHANNEL:
-            cid, sid = rec.u16(), rec.u16()
-            topic, _encoding = rec.string(), rec.string()
-            meta = _Buf(rec.take(rec.u32()))
-            type_name = schemas.get(sid, "")
-            channels[cid] = (topic, type_name)
-            out.types.setdefault(topic, type_name)
+    def use(record) -> None:
+        if isinstance(record, Schema):
+            schemas[record.id] = record.name
+        elif isinstance(record, Channel):
+            type_name = schemas.get(record.schema_id, "")
+            channels[record.id] = (record.topic, type_name)
+            out.types.setdefault(record.topic, type_name)
             profiles: list = []
-            while meta.left():
-                key, value = meta.string(), meta.string()
-                if key == "offered_qos_profiles":
-                    with contextlib.suppress(Exception):
-                        profiles = _parse_qos_yaml(value)
-            out.qos.setdefault(topic, from_bag_qos(profiles))
-            if topic not in CONTRACT_TOPICS and topic not in out.unknown_topics:
-                out.unknown_topics.append(topic)
-        elif op == _OP_MESSAGE:
-            cid, _seq, log_time, _pub = rec.u16(), rec.u32(), rec.u64(), rec.u64()
-            payload = bytes(rec.take(rec.left()))
-            if cid in channels:
-                topic, type_name = channels[cid]
-                out.records.append(BagRecord(topic, type_name, int(log_time), payload))
-        elif op == _OP_CHUNK and top:
-            rec.u64(), rec.u64()  # message start/end time
-            size, crc = rec.u64(), rec.u32()
-            compression = rec.string()
-            clen = rec.u64()
-            body = rec.take(min(clen, rec.left()))
-            cut = len(body) < clen
-            raw = _partial_decompress(body, compression)
-            if not cut and crc and len(raw) == size and zlib.crc32(raw) != crc:
-                problem = "chunk CRC mismatch"
-                return False
-            inner = _Buf(raw[:size])
-            try:
-                for iop, irec in records(inner, False):
-                    handle(iop, irec, False)
-            except _TruncatedError:
-                if not cut:
-                    raise
-            if cut:
-                raise _TruncatedError
-        elif op in (_OP_DATA_END, _OP_FOOTER) and top:
-            return False
-        return True
+            if "offered_qos_profiles" in record.metadata:
+                with contextlib.suppress(Exception):
+                    profiles = _parse_qos_yaml(record.metadata["offered_qos_profiles"])
+            out.qos.setdefault(record.topic, from_bag_qos(profiles))
+            if record.topic not in CONTRACT_TOPICS and record.topic not in out.unknown_topics:
+                out.unknown_topics.append(record.topic)
+        elif isinstance(record, Message) and record.channel_id in channels:
+            topic, type_name = channels[record.channel_id]
+            out.records.append(BagRecord(topic, type_name, int(record.log_time), record.data))
 
-    buf = _Buf(data, len(MCAP_MAGIC))
+    records = StreamReader(stream, skip_magic=True, emit_chunks=True).records
+    start = stream.tell()  # where the next record begins
     try:
-        for op, rec in records(buf, True):
-            if not handle(op, rec, True):
+        while True:
+            try:
+                record = next(records)
+            except (EndOfFile, struct.error):  # the file ends in the record at ``start``
+                if start == len(data):
+                    problem = "no data end / footer (file cut at a record boundary)"
+                else:
+                    for inner in _cut_chunk_records(data[start:]):
+                        use(inner)
+                    problem = "cut inside a record"
                 break
-        else:
-            problem = "no data end / footer (file cut at a record boundary)"
-    except _TruncatedError:
-        problem = "cut inside a record"
-    except (ValueError, UnicodeDecodeError) as exc:
+            if isinstance(record, (DataEnd, Footer)):
+                break
+            for inner in (
+                breakup_chunk(record, validate_crc=True) if isinstance(record, Chunk) else [record]
+            ):
+                use(inner)
+            start = stream.tell()
+    except CRCValidationError:
+        problem = "chunk CRC mismatch"
+    except (McapError, ValueError, struct.error) as exc:
         problem = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
     if problem is not None:
         out.problems.append(
@@ -342,8 +318,8 @@ def read_bag(path: str | Path) -> BagContents:
     A truncated file, a missing/garbled metadata.yaml or unknown topics are listed in
     ``problems`` / ``unknown_topics`` and the readable part is returned. rosbags needs an
     intact mcap (summary + footer); when it cannot open or read one, the bag's ``.mcap``
-    is read again with :func:`read_mcap_tolerant` (problem ``bag truncated after N
-    messages``).
+    is read again with :func:`read_mcap_tolerant`, the ``mcap`` library's stream reader
+    (problem ``bag truncated after N messages``).
     """
     path = Path(path)
     if not path.exists():
