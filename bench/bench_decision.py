@@ -165,11 +165,13 @@ def split(policy: IntentAgentPolicy, tables: list[np.ndarray], n: int = 2000) ->
     in a loop of ``n`` calls on the state reached after driving through ``tables``."""
     from intent_decision.features.state_matrix import state_matrix
     from intent_decision.models.agent import fit_rows
+    from intent_decision.models.backends import NumpyBackend
     from intent_decision.models.numpy_engine import fill_history
 
-    agent, engine = policy.agent, policy.agent.engine
-    if engine is None:
+    agent = policy.agent
+    if not isinstance(agent.runtime, NumpyBackend):
         raise ValueError("the split is of the numpy backend")
+    engine = agent.runtime.engine
     policy.reset(0)
     for table in tables:
         policy.act(table)

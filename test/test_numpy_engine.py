@@ -11,6 +11,7 @@ from intent_decision.features.state_matrix import StateMatrixConfig, state_matri
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.models import IntentModel, ModelConfig, save_checkpoint
 from intent_decision.models.agent import IntentAgent, IntentAgentPolicy, fit_rows
+from intent_decision.models.backends import NumpyBackend, TorchBackend
 from intent_decision.models.numpy_engine import NumpyEngine, fill_history, softmax
 
 SM = StateMatrixConfig()
@@ -155,7 +156,8 @@ def test_backends_make_the_same_decisions(tmp_path):
     pols = {b: IntentAgentPolicy(IntentAgent.load(path, backend=b)) for b in ("numpy", "torch")}
     separate = IntentAgent.load(path)
     buf = TrajectoryBuffer(16)
-    assert pols["numpy"].agent.engine is not None and pols["torch"].agent.engine is None
+    assert isinstance(pols["numpy"].agent.runtime, NumpyBackend)
+    assert isinstance(pols["torch"].agent.runtime, TorchBackend)
     actions = {b: [] for b in pols}
     for t in range(60):
         table = _table(seed=t, n_present=2 + t % 7)

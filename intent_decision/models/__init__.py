@@ -6,7 +6,9 @@
 * :mod:`intent_decision.models.checkpoint`: :func:`save_checkpoint`, :func:`load_checkpoint`,
   :class:`CheckpointMismatchError`;
 * :mod:`intent_decision.models.agent`: :class:`IntentAgent` (ROS nodes) and
-  :class:`IntentAgentPolicy` (evaluation harness).
+  :class:`IntentAgentPolicy` (evaluation harness);
+* :mod:`intent_decision.models.backends`: the :class:`InferenceBackend` protocol the agent
+  runs the networks through, its ``numpy`` and ``torch`` implementations, ``BACKENDS``.
 """
 
 from intent_decision.models.checkpoint import (

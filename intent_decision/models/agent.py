@@ -5,17 +5,11 @@ Used by the evaluation harness (:class:`IntentAgentPolicy`, through
 the predictor node calls :meth:`IntentAgent.intentions_for_table`, the planner node
 :meth:`IntentAgent.act`).
 
-Backends (``backend``, from the checkpoint's ``inference.backend`` unless given):
-
-* ``numpy`` (default): :class:`~.numpy_engine.NumpyEngine`, the inference paths in numpy
-  with every input-independent linear map composed ahead of time (STFT and token
-  embedding in one matrix, and so on). About 2.5x faster per decision than ``torch`` at 8
-  SVs (``bench/bench_decision.py``); agrees with it to float32 rounding, not bit for bit.
-* ``torch``: the TorchScript traces of the modules themselves
-  (:class:`~.traced.TracedGraphs`, built once per agent for ``N`` rows; they share the
-  model's parameters, so a reload needs no re-trace): the graphs that collect the
-  training rollouts, so an agent with this backend replays a training rollout's
-  decisions bit for bit.
+The agent fits tables and intentions to the model's ``N`` rows, builds state matrices and
+takes the maneuver from the logits; the networks run in one
+:class:`~.backends.InferenceBackend` (``backend``: a name of
+:data:`~.backends.BACKENDS`, ``numpy`` by default, or ``torch``; from the checkpoint's
+``inference.backend`` unless given).
 
 Determinism: every path is float32, no op is nondeterministic, each call runs with a
 fixed batch shape (always all ``N`` rows, padding masked out), and
@@ -34,13 +28,9 @@ import torch
 from intent_decision.features.state_matrix import StateMatrixConfig, state_matrix
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.features.vehicle_table import N_COLUMNS, PRESENCE
+from intent_decision.models.backends import BACKENDS, InferenceBackend, make_backend
 from intent_decision.models.checkpoint import Checkpoint, CheckpointMismatchError, load_checkpoint
 from intent_decision.models.networks import IntentModel
-from intent_decision.models.numpy_engine import NumpyEngine
-from intent_decision.models.traced import TracedGraphs, latest_sample
-
-#: Inference backends of :class:`IntentAgent` (the first is the default).
-BACKENDS: tuple[str, ...] = ("numpy", "torch")
 
 
 def fit_rows(table: np.ndarray, n_svs: int) -> np.ndarray:
@@ -80,7 +70,8 @@ class IntentAgent:
     :ivar n_svs: N, SV rows the planner expects.
     :ivar use_intentions: False for the PPO ablation (intentions are ignored by :meth:`act`).
     :ivar decode_at_inference: whether :class:`IntentAgentPolicy` also decodes trajectories.
-    :ivar backend: ``numpy`` or ``torch`` (see the module docstring).
+    :ivar backend: the backend's name, ``numpy`` or ``torch`` (:data:`~.backends.BACKENDS`).
+    :ivar runtime: the :class:`~.backends.InferenceBackend` that runs the networks.
     """
 
     def __init__(
@@ -95,10 +86,9 @@ class IntentAgent:
         path: Path | None = None,
         backend: str = BACKENDS[0],
     ) -> None:
-        if backend not in BACKENDS:
-            raise ValueError(
-                f"unknown inference backend {backend!r} (valid: {', '.join(BACKENDS)})"
-            )
+        # first: an unknown backend name raises ValueError before anything is set
+        self.runtime: InferenceBackend = make_backend(backend, model, state_matrix_config)
+        self.backend = self.runtime.name
         torch.set_num_threads(max(1, int(torch_threads)))
         self.model = model.eval()
         self.scenario = scenario
@@ -107,10 +97,7 @@ class IntentAgent:
         self.decode_at_inference = bool(decode_at_inference)
         self.torch_threads = int(torch_threads)
         self.path = path
-        self.backend = backend
         self._refresh_attributes()
-        self.graphs = TracedGraphs(self.model, self.n_svs, 1, self.state_matrix_config)
-        self.engine = NumpyEngine(self.model) if backend == "numpy" else None
 
     def _refresh_attributes(self) -> None:
         cfg = self.model.config
@@ -142,8 +129,7 @@ class IntentAgent:
         """Build what the backend needs before the first call: the named traced graphs
         (:meth:`~.traced.TracedGraphs.prepare`) for ``torch``; nothing for ``numpy``
         (its fused weights are built with the agent)."""
-        if self.backend == "torch":
-            self.graphs.prepare(*graphs)
+        self.runtime.prepare(*graphs)
 
     def reload(self, path: str | Path) -> None:
         """Swap in the weights of another checkpoint of the same config, in place."""
@@ -157,11 +143,8 @@ class IntentAgent:
                 f"{path}: model config differs from the loaded agent's; load it instead"
             )
         self.model.load_state_dict(ckpt.model.state_dict())
-        if ckpt.state_matrix != self.state_matrix_config:  # baked into the decide graphs
-            self.graphs = TracedGraphs(self.model, self.n_svs, 1, ckpt.state_matrix)
         self.state_matrix_config = ckpt.state_matrix
-        if self.engine is not None:
-            self.engine.refresh()
+        self.runtime.refresh(ckpt.state_matrix)
         self.path = Path(path)
 
     # ----------------------------------------------------------------- predictor
@@ -175,36 +158,19 @@ class IntentAgent:
             )
         return hist, mask
 
-    def _predict(self, hist: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self.engine is not None:
-            return self.engine.predictor(hist, mask)
-        with torch.inference_mode():
-            p, ref = self.graphs.predictor(torch.from_numpy(hist), torch.from_numpy(mask))
-        return p.numpy(), ref.numpy()
-
-    def _decode(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        if self.engine is not None:
-            return self.engine.predict_and_decode(hist, mask)[2]
-        h, m = torch.from_numpy(hist), torch.from_numpy(mask)
-        with torch.inference_mode():
-            p, ref = self.graphs.predictor(h, m)
-            last = latest_sample(self.model.decoder, h, m)
-            xy = self.graphs.decode_xy(p, ref, last)
-        return xy.numpy().astype(np.float32, copy=False)
-
     def predict_intentions(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Intentions ``(K, D)`` float32 of K histories ``(K, H, 6)`` with mask ``(K, H)``."""
         hist, mask = self._check_hist(hist, mask)
         if hist.shape[0] == 0:
             return np.zeros((0, self.intention_dim), dtype=np.float32)
-        return self._predict(hist, mask)[0].astype(np.float32, copy=False)
+        return self.runtime.predict(hist, mask)
 
     def decode_trajectories(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Predicted future world-frame ``x, y`` over ``[t+1, t+H]``, ``(K, H, 2)`` float32."""
         hist, mask = self._check_hist(hist, mask)
         if hist.shape[0] == 0:
             return np.zeros((0, self.horizon, 2), dtype=np.float32)
-        return self._decode(hist, mask)
+        return self.runtime.decode(hist, mask)
 
     def intentions_for_table(self, buffer: TrajectoryBuffer, table: np.ndarray) -> np.ndarray:
         """Intentions ``(N, D)`` of table rows 1..N from ``buffer`` (zeros for padding rows).
@@ -230,34 +196,21 @@ class IntentAgent:
         one pass, plus the decoded trajectories ``(N, H, 2)`` with ``decode``: the same
         numbers as :meth:`predict_intentions`, :meth:`decode_trajectories` and :meth:`act`."""
         hist, mask = self._check_hist(hist, mask)
-        table = fit_rows(table, self.n_svs)
-        if self.engine is not None:
-            out = self.engine.decide(hist, mask, table, self.state_matrix_config, decode)
-            return (out[0], int(np.argmax(out[1][0])), *out[2:])
-        tab = torch.from_numpy(table)
-        h, m = torch.from_numpy(hist), torch.from_numpy(mask)
-        with torch.inference_mode():
-            if decode:
-                p, logits, xy = self.graphs.decide_and_decode(h, m, tab)
-                return p.numpy(), int(torch.argmax(logits[0])), xy.numpy()
-            p, logits = self.graphs.decide(h, m, tab)
-            return p.numpy(), int(torch.argmax(logits[0]))
+        p, logits, *xy = self.runtime.decide(hist, mask, fit_rows(table, self.n_svs), decode)
+        return (p, int(np.argmax(logits)), *xy)
 
     # ------------------------------------------------------------------- planner
-    def _logits(self, table: np.ndarray, intentions: np.ndarray | None) -> torch.Tensor:
+    def _logits(self, table: np.ndarray, intentions: np.ndarray | None) -> np.ndarray:
         """Maneuver logits ``(5,)`` of a table and intentions (padding rows get P = 0)."""
         tab = fit_rows(table, self.n_svs)
         s = state_matrix(tab, self.state_matrix_config)[None]
         p = fit_intentions(intentions, self.n_svs, self.intention_dim)
         p[tab[1:, PRESENCE] <= 0.5] = 0.0
-        if self.engine is not None:
-            return torch.from_numpy(self.engine.actor(s, p[None])[0])
-        with torch.inference_mode():
-            return self.graphs.actor(torch.from_numpy(s), torch.from_numpy(p)[None])[0]
+        return self.runtime.actor(s, p[None])[0]
 
     def action_probabilities(self, table: np.ndarray, intentions: np.ndarray | None) -> np.ndarray:
         """Probabilities of the 5 maneuvers ``(5,)`` float32."""
-        return torch.softmax(self._logits(table, intentions), dim=-1).numpy()
+        return torch.softmax(torch.from_numpy(self._logits(table, intentions)), dim=-1).numpy()
 
     def act(
         self,
@@ -274,8 +227,8 @@ class IntentAgent:
         """
         logits = self._logits(table, intentions)
         if deterministic:
-            return int(torch.argmax(logits).item())
-        probs = torch.softmax(logits.double(), dim=-1).numpy()
+            return int(np.argmax(logits))
+        probs = torch.softmax(torch.from_numpy(logits).double(), dim=-1).numpy()
         rng = rng if rng is not None else np.random.default_rng(0)
         return int(rng.choice(len(probs), p=probs / probs.sum()))
 

@@ -1,0 +1,176 @@
+"""Inference backends: one protocol, run by :class:`~.agent.IntentAgent`.
+
+An :class:`InferenceBackend` computes the model's inference paths on float32 numpy
+arrays, for one ego with ``N`` SV rows:
+
+* :meth:`~InferenceBackend.predict`: intentions ``(K, D)`` of K histories;
+* :meth:`~InferenceBackend.decode`: their predicted world-frame future ``x, y``
+  ``(K, H, 2)``;
+* :meth:`~InferenceBackend.decide`: predictor and actor in one pass on a ``(1+N, 8)``
+  vehicle table, ``(intentions (N, D), logits (5,))``, plus the decoded trajectories
+  ``(N, H, 2)`` with ``decode``;
+* :meth:`~InferenceBackend.actor`: maneuver logits ``(B, 5)`` of state matrices and
+  intentions.
+
+Backends, by name (:data:`BACKENDS`, the first is the default; :func:`make_backend`):
+
+* ``numpy`` (:class:`NumpyBackend`): :class:`~.numpy_engine.NumpyEngine`, the inference
+  paths in numpy with every input-independent linear map composed ahead of time (STFT
+  and token embedding in one matrix, and so on). About 2.5x faster per decision than
+  ``torch`` at 8 SVs (``bench/bench_decision.py``); agrees with it to float32 rounding,
+  not bit for bit.
+* ``torch`` (:class:`TorchBackend`): the TorchScript traces of the modules themselves
+  (:class:`~.traced.TracedGraphs`, built once for ``N`` rows; they share the model's
+  parameters, so new weights need no re-trace): the graphs that collect the training
+  rollouts, so an agent with this backend replays a training rollout's decisions bit
+  for bit.
+
+A backend holds the model (shared, not copied) and the scenario's state-matrix
+normalisation; :meth:`~InferenceBackend.refresh` follows new weights loaded into the
+model in place and a new state-matrix config.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar, Protocol
+
+import numpy as np
+import torch
+
+from intent_decision.features.state_matrix import StateMatrixConfig
+from intent_decision.models.networks import IntentModel
+from intent_decision.models.numpy_engine import NumpyEngine
+from intent_decision.models.traced import TracedGraphs, latest_sample
+
+
+class InferenceBackend(Protocol):
+    """The inference paths of an :class:`~.networks.IntentModel` on float32 arrays."""
+
+    #: The backend's name in :data:`BACKENDS`.
+    name: ClassVar[str]
+
+    def prepare(self, *graphs: str) -> None:
+        """Build ahead of the first call what a call would build on first use (the named
+        :attr:`~.traced.TracedGraphs.NAMES`, all without arguments)."""
+        ...
+
+    def refresh(self, state_matrix: StateMatrixConfig) -> None:
+        """Follow the model's weights after an in-place load, and ``state_matrix``."""
+        ...
+
+    def predict(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Intentions ``(K, D)`` of histories ``(K, H, 6)`` with masks ``(K, H)``, K > 0."""
+        ...
+
+    def decode(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Predicted world-frame future ``x, y`` over ``[t+1, t+H]``, ``(K, H, 2)``."""
+        ...
+
+    def decide(
+        self, hist: np.ndarray, mask: np.ndarray, table: np.ndarray, decode: bool = False
+    ) -> tuple[np.ndarray, ...]:
+        """``(intentions (N, D), logits (5,))`` of one ego's SV histories ``(N, H, 6)``
+        and vehicle table ``(1+N, 8)`` (padding rows' intentions zeroed for the actor),
+        plus the decoded ``x, y`` ``(N, H, 2)`` with ``decode``: the same functions as
+        :meth:`predict`, :meth:`decode` and :meth:`actor` in one pass."""
+        ...
+
+    def actor(self, state: np.ndarray, intentions: np.ndarray) -> np.ndarray:
+        """Maneuver logits ``(B, 5)`` of states ``(B, 1+N, 7)`` and intentions
+        ``(B, N, D)``."""
+        ...
+
+
+class NumpyBackend:
+    """The ``numpy`` backend: :class:`~.numpy_engine.NumpyEngine` (fused weights)."""
+
+    name: ClassVar[str] = "numpy"
+
+    def __init__(self, model: IntentModel, state_matrix: StateMatrixConfig) -> None:
+        self.engine = NumpyEngine(model)
+        self.state_matrix = state_matrix
+
+    def prepare(self, *graphs: str) -> None:
+        """Nothing: the fused weights are built with the backend."""
+
+    def refresh(self, state_matrix: StateMatrixConfig) -> None:
+        self.engine.refresh()
+        self.state_matrix = state_matrix
+
+    def predict(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        return self.engine.predictor(hist, mask)[0]
+
+    def decode(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        return self.engine.predict_and_decode(hist, mask)[2]
+
+    def decide(
+        self, hist: np.ndarray, mask: np.ndarray, table: np.ndarray, decode: bool = False
+    ) -> tuple[np.ndarray, ...]:
+        p, logits, *xy = self.engine.decide(hist, mask, table, self.state_matrix, decode)
+        return (p, logits[0], *xy)
+
+    def actor(self, state: np.ndarray, intentions: np.ndarray) -> np.ndarray:
+        return self.engine.actor(state, intentions)
+
+
+class TorchBackend:
+    """The ``torch`` backend: the TorchScript traces of :class:`~.traced.TracedGraphs`."""
+
+    name: ClassVar[str] = "torch"
+
+    def __init__(self, model: IntentModel, state_matrix: StateMatrixConfig) -> None:
+        self.model = model
+        self.state_matrix = state_matrix
+        self.graphs = TracedGraphs(model, model.config.n_svs, 1, state_matrix)
+
+    def prepare(self, *graphs: str) -> None:
+        self.graphs.prepare(*graphs)
+
+    def refresh(self, state_matrix: StateMatrixConfig) -> None:
+        """The traces share the parameters; only a new state matrix (baked into the
+        ``decide`` graphs) needs new ones."""
+        if state_matrix != self.state_matrix:
+            self.graphs = TracedGraphs(self.model, self.model.config.n_svs, 1, state_matrix)
+        self.state_matrix = state_matrix
+
+    def predict(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            p, _ref = self.graphs.predictor(torch.from_numpy(hist), torch.from_numpy(mask))
+        return p.numpy().astype(np.float32, copy=False)
+
+    def decode(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        h, m = torch.from_numpy(hist), torch.from_numpy(mask)
+        with torch.inference_mode():
+            p, ref = self.graphs.predictor(h, m)
+            xy = self.graphs.decode_xy(p, ref, latest_sample(self.model.decoder, h, m))
+        return xy.numpy().astype(np.float32, copy=False)
+
+    def decide(
+        self, hist: np.ndarray, mask: np.ndarray, table: np.ndarray, decode: bool = False
+    ) -> tuple[np.ndarray, ...]:
+        args = (torch.from_numpy(hist), torch.from_numpy(mask), torch.from_numpy(table))
+        with torch.inference_mode():
+            graph = self.graphs.decide_and_decode if decode else self.graphs.decide
+            p, logits, *xy = graph(*args)
+        return (p.numpy(), logits[0].numpy(), *(x.numpy() for x in xy))
+
+    def actor(self, state: np.ndarray, intentions: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            return self.graphs.actor(torch.from_numpy(state), torch.from_numpy(intentions)).numpy()
+
+
+_TYPES: dict[str, type[NumpyBackend] | type[TorchBackend]] = {
+    b.name: b for b in (NumpyBackend, TorchBackend)
+}
+
+#: Inference backends by name (the first is the default).
+BACKENDS: tuple[str, ...] = tuple(_TYPES)
+
+
+def make_backend(
+    name: str, model: IntentModel, state_matrix: StateMatrixConfig
+) -> InferenceBackend:
+    """The backend ``name`` (one of :data:`BACKENDS`) of ``model``."""
+    if name not in _TYPES:
+        raise ValueError(f"unknown inference backend {name!r} (valid: {', '.join(BACKENDS)})")
+    return _TYPES[name](model, state_matrix)
