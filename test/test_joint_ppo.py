@@ -631,3 +631,23 @@ def test_teacher_warm_start_learns_the_labels_resumes_and_inits_ppo(tmp_path):
     run = JointPPO(dataclasses.replace(cfg, init_checkpoint=str(out)), tmp_path / "run")
     for a, b in zip(run.model.state_dict().values(), agent.model.state_dict().values()):
         assert torch.equal(a, b)
+
+
+def test_teacher_workers_collect_the_same_data(tmp_path):
+    from intent_decision.learning.teacher import TeacherConfig, warm_start
+    from intent_decision.models.checkpoint import load_checkpoint
+
+    cfg = JointPPOConfig(**SMALL, scenario="straight_road", seed=3, decision_period=3)
+    teach = TeacherConfig(teacher="random", rounds=2, episodes_per_round=2, epochs=2)
+    got = []
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}.pt"
+        warm_start(
+            cfg, teach, out, progress=False, env_overrides={"duration": 3.0}, workers=workers
+        )
+        got.append(load_checkpoint(out, "straight_road"))
+    (a, b) = (g.training["teacher"]["rounds"] for g in got)
+    assert [r["label_counts"] for r in a] == [r["label_counts"] for r in b]
+    assert sum(a[-1]["label_counts"]) == a[-1]["decisions"] > 0
+    for x, y in zip(got[0].model.state_dict().values(), got[1].model.state_dict().values()):
+        assert torch.equal(x, y)

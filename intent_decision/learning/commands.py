@@ -98,7 +98,9 @@ def _teach(args: argparse.Namespace) -> int:
         episodes_per_round=args.episodes,
         class_weight_power=args.class_weight_power,
     )
-    path = warm_start(config, teach, args.out, progress=not args.no_progress)
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    path = warm_start(config, teach, args.out, progress=not args.no_progress, workers=args.workers)
     print(f"saved {path} (train from it with init_checkpoint: {path})")
     return 0
 
@@ -174,6 +176,9 @@ def register(subparsers) -> None:
         type=float,
         default=0.5,
         help="label weights (1/frequency)**power (default 0.5)",
+    )
+    t.add_argument(
+        "--workers", type=int, default=1, help="processes collecting episodes (default 1)"
     )
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=_teach)

@@ -125,7 +125,8 @@ def collect_episode(
     rng: np.random.Generator,
 ) -> dict[str, Any]:
     """One episode reset with ``seed``: the teacher labels every decision, and drives it
-    with probability ``beta`` (else the student's arg-max). Returns its arrays."""
+    with probability ``beta`` (drawn from ``rng``; else the student's arg-max). Returns
+    its arrays."""
     from intent_decision.policies import start_episode
 
     model_cfg = graphs.model.config
@@ -186,6 +187,29 @@ def collect_episode(
         "returns": returns,
         "outcome": outcome,
     }
+
+
+_WORKER: tuple | None = None
+"""``(env, teacher, graphs, config, state-matrix config)`` of the round being collected
+(forked workers inherit it, the student's current weights included)."""
+
+
+def _episode(job: tuple) -> dict[str, Any]:
+    seed, beta, key = job
+    env, teacher, graphs, config, sm = _WORKER
+    return collect_episode(env, teacher, graphs, config, sm, seed, beta, np.random.default_rng(key))
+
+
+def _episodes(jobs: list[tuple], workers: int):
+    """The episodes of ``jobs`` in order, collected here or by ``workers`` forked
+    processes (each episode draws from its own random stream: the same data either way)."""
+    import multiprocessing as mp
+
+    if workers <= 1 or "fork" not in mp.get_all_start_methods():
+        yield from map(_episode, jobs)
+        return
+    with mp.get_context("fork").Pool(workers, torch.set_num_threads, (1,)) as pool:
+        yield from pool.imap(_episode, jobs)
 
 
 def class_weights(labels: np.ndarray, power: float, n_actions: int = 5) -> np.ndarray:
@@ -261,6 +285,7 @@ def warm_start(
     out: str | Path,
     progress: bool = True,
     env_overrides: dict[str, Any] | None = None,
+    workers: int = 1,
 ) -> Path:
     """Run the DAgger warm start for ``config`` (its scenario, model, decision period and
     seed) and save the student as a checkpoint at ``out`` (what ``init_checkpoint``
@@ -270,6 +295,7 @@ def warm_start(
     from intent_decision.policies import load_policy
     from intent_decision.scenarios import make_env
 
+    global _WORKER
     seed_everything(config.seed)
     n_svs, dt, sm = _scenario_info(config.scenario)
     model = IntentModel(config.model_config(n_svs, dt))
@@ -279,7 +305,6 @@ def warm_start(
     graphs = TracedGraphs(model, n_svs, 1)
     env = make_env(config.scenario, None, **config.reward, **(env_overrides or {}))
     teacher = load_policy(teach.teacher, config.scenario)
-    rng = np.random.default_rng(config.seed)
     generator = torch.Generator().manual_seed(config.seed)
     data = Dataset()
     history: list[dict[str, Any]] = []
@@ -296,7 +321,6 @@ def warm_start(
                 opt.load_state_dict(saved["optimizers"][key])
             data = Dataset(**saved["data"])
             history = saved["history"]
-            rng.bit_generator.state = saved["rng"]
             generator.set_state(saved["generator"])
             first_round = len(history)
     total = teach.rounds * teach.episodes_per_round
@@ -311,10 +335,13 @@ def warm_start(
         for r in range(first_round, teach.rounds):
             beta = teach.beta_decay**r
             seeds = TrainingSeeds(config.seed, TEACHER_STREAM + r)
+            jobs = [
+                (seeds.next(), beta, (config.seed, r, k)) for k in range(teach.episodes_per_round)
+            ]
             outcomes: list[str] = []
             model.eval()
-            for _ in range(teach.episodes_per_round):
-                ep = collect_episode(env, teacher, graphs, config, sm, seeds.next(), beta, rng)
+            _WORKER = (env, teacher, graphs, config, sm)  # what forked workers inherit
+            for ep in _episodes(jobs, workers):
                 outcomes.append(str(ep.pop("outcome")))
                 for key, value in ep.items():
                     getattr(data, key).append(value)
@@ -364,7 +391,6 @@ def warm_start(
                     },
                     "data": dataclasses.asdict(data),
                     "history": history,
-                    "rng": rng.bit_generator.state,
                     "generator": generator.get_state(),
                 },
                 state_path,
