@@ -12,7 +12,7 @@ imports the package first (Gymnasium 1.x's ``module:id`` form; Gymnasium 1.0 dro
 gymnasium (and numpy) are imported here, highway-env and torch on the first ``make``.
 """
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 """The one version string: ``setup.py`` reads it, ``package.xml`` repeats it (tested)."""
 
 #: The registered scenarios and their ``max_episode_steps`` (``duration`` x

@@ -84,7 +84,12 @@ def test_engine_matches_the_torch_modules(config):
     assert np.array_equal(ref, ref_ref.numpy())
     assert np.all(p[1] == 0) and np.any(p[2] != 0)  # no history -> P = 0
     np.testing.assert_allclose(
-        engine.predict_and_decode(hist, mask)[2], xy_ref.numpy(), rtol=1e-5, atol=1e-3
+        # world-frame positions up to ~1 km (random weights): float32 rounding differs
+        # by ~1e-3 m between CPUs' BLAS kernels
+        engine.predict_and_decode(hist, mask)[2],
+        xy_ref.numpy(),
+        rtol=1e-5,
+        atol=5e-3,
     )
     states = np.stack([state_matrix(_table(s, n), SM) for s, n in ((0, 2), (1, 8))])
     pp = np.stack([p, p[::-1]])
