@@ -80,12 +80,72 @@ def _setup(
     return handle, collector.close
 
 
-class ParallelCollector:
-    """The run's ``n_envs`` envs collected by ``processes`` processes (this one included),
-    each stepping its slice of envs and computing their actions (see module doc).
+class SlicedCollector:
+    """What the multi-process collectors share: the run's envs in contiguous
+    :attr:`slices`, the first collected here by a
+    :class:`~intent_decision.learning.rollout.RolloutCollector` of this process's own,
+    each other one elsewhere (a forked process, a Ray actor: :meth:`_send` starts its
+    rollout, :meth:`_receive` returns every remote slice's ``(buffer, episodes,
+    seeds_used)`` in slice order).
 
     Same interface as :class:`~intent_decision.learning.rollout.RolloutCollector`:
     :meth:`collect`, :attr:`seeds_used`, :meth:`close`.
+    """
+
+    n_envs: int
+    slices: list[range]
+    seeds_used: list[int]
+    _local: RolloutCollector | None = None
+
+    def _start_local(
+        self,
+        factory: EnvFactory,
+        model: IntentModel,
+        state_matrix_config: StateMatrixConfig,
+        run_seed: int,
+    ) -> None:
+        """The collector of the first slice, in this process, its graphs traced."""
+        first = self.slices[0]
+        self._local = RolloutCollector(
+            EnvWorkers(factory, len(first), asynchronous=False),
+            model,
+            state_matrix_config,
+            run_seed,
+            self.seeds_used[first.start : first.stop],
+        )
+        self._local.prepare()
+
+    def _send(self, n_steps: int, uniforms: torch.Tensor) -> None:
+        raise NotImplementedError
+
+    def _receive(self) -> list[tuple[RolloutBuffer, list[EpisodeRecord], list[int]]]:
+        raise NotImplementedError
+
+    def collect(self, n_steps: int) -> tuple[RolloutBuffer, list[EpisodeRecord]]:
+        """``n_steps`` steps of every env: the slices' rollouts as one buffer, and the
+        episodes that ended (the learner's slice first)."""
+        uniforms = torch.rand(n_steps, self.n_envs)
+        self._send(n_steps, uniforms)
+        first = self.slices[0]
+        assert self._local is not None
+        buf, episodes = self._local.collect(n_steps, uniforms[:, first.start : first.stop])
+        parts, seeds = [buf], list(self._local.seeds_used)
+        for part, part_episodes, part_seeds in self._receive():
+            parts.append(part)
+            episodes.extend(part_episodes)
+            seeds.extend(part_seeds)
+        self.seeds_used = seeds
+        return RolloutBuffer.concat_envs(parts), episodes
+
+    def _close_local(self) -> None:
+        if self._local is not None:
+            self._local.close()
+            self._local = None
+
+
+class ParallelCollector(SlicedCollector):
+    """The run's ``n_envs`` envs collected by ``processes`` processes (this one included),
+    each stepping its slice of envs and computing their actions (see module doc).
 
     :param processes: how many (default: one per core, at most one per env); with 1,
         everything runs in this process.
@@ -126,44 +186,24 @@ class ParallelCollector:
                 self._workers.append(
                     ForkedWorker(f"the collector of envs {list(sl)}", setup, start_method="fork")
                 )
-            first = self.slices[0]
-            self._local = RolloutCollector(
-                EnvWorkers(factory, len(first), asynchronous=False),
-                model,
-                state_matrix_config,
-                run_seed,
-                seeds[first.start : first.stop],
-            )
-            self._local.prepare()
+            self._start_local(factory, model, state_matrix_config, run_seed)
             for worker in self._workers:
                 worker.receive()  # envs built, graphs traced (or the error raised)
         except BaseException:
             self.close()
             raise
 
-    def collect(self, n_steps: int) -> tuple[RolloutBuffer, list[EpisodeRecord]]:
-        """``n_steps`` steps of every env: the slices' rollouts as one buffer, and the
-        episodes that ended (the learner's slice first)."""
-        uniforms = torch.rand(n_steps, self.n_envs)
+    def _send(self, n_steps: int, uniforms: torch.Tensor) -> None:
         for worker, sl in zip(self._workers, self.slices[1:], strict=True):
             # as numpy: a pickled tensor would travel as a shared-memory handle
             worker.send("collect", (n_steps, uniforms[:, sl.start : sl.stop].numpy().copy()))
-        first = self.slices[0]
-        buf, episodes = self._local.collect(n_steps, uniforms[:, first.start : first.stop])
-        parts, seeds = [buf], list(self._local.seeds_used)
-        for worker in self._workers:
-            part, part_episodes, part_seeds = worker.receive()
-            parts.append(part)
-            episodes.extend(part_episodes)
-            seeds.extend(part_seeds)
-        self.seeds_used = seeds
-        return RolloutBuffer.concat_envs(parts), episodes
+
+    def _receive(self) -> list[tuple[RolloutBuffer, list[EpisodeRecord], list[int]]]:
+        return [worker.receive() for worker in self._workers]
 
     def close(self) -> None:
         """Close every process's envs and end the collector processes."""
-        local = getattr(self, "_local", None)
-        if local is not None:
-            local.close()
+        self._close_local()
         for worker in self._workers:
             worker.close()
         self._workers = []

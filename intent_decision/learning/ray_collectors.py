@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from intent_decision.features.state_matrix import StateMatrixConfig
-from intent_decision.learning.collectors import env_slices
+from intent_decision.learning.collectors import SlicedCollector, env_slices
 from intent_decision.learning.rollout import EpisodeRecord, RolloutBuffer, RolloutCollector
 from intent_decision.learning.workers import EnvFactory, EnvWorkers
 from intent_decision.models.networks import IntentModel, ModelConfig
@@ -95,12 +95,9 @@ def free_cpus() -> int:
     return int(ray.available_resources().get("CPU", 0))
 
 
-class RayCollector:
+class RayCollector(SlicedCollector):
     """The run's ``n_envs`` envs collected by the learner (the first slice) and Ray actors
     (the others), each stepping its slice with the current weights (see module doc).
-
-    Same interface as :class:`~intent_decision.learning.rollout.RolloutCollector`:
-    :meth:`collect`, :attr:`seeds_used`, :meth:`close`.
 
     :param actors: how many actors (default: one per free CPU of the cluster, at most one
         per env beyond the learner's); with 0, everything runs in this process.
@@ -133,7 +130,7 @@ class RayCollector:
         self.seeds_used = seeds
         """Per env of the run, training seeds consumed so far (for ``--resume``)."""
         self._actors: list[Any] = []
-        self._local: RolloutCollector | None = None
+        self._pending: list[Any] = []
         try:
             remote = ray.remote(num_cpus=1, max_restarts=0)(SliceCollector)
             self._actors = [
@@ -147,51 +144,34 @@ class RayCollector:
                 )
                 for sl in self.slices[1:]
             ]
-            first = self.slices[0]
-            self._local = RolloutCollector(
-                EnvWorkers(factory, len(first), asynchronous=False),
-                model,
-                state_matrix_config,
-                run_seed,
-                seeds[first.start : first.stop],
-            )
-            self._local.prepare()
+            self._start_local(factory, model, state_matrix_config, run_seed)
             ray.get([actor.ready.remote() for actor in self._actors])  # or the error raised
         except BaseException:
             self.close()
             raise
 
-    def collect(self, n_steps: int) -> tuple[RolloutBuffer, list[EpisodeRecord]]:
-        """``n_steps`` steps of every env: the slices' rollouts as one buffer, and the
-        episodes that ended (the learner's slice first)."""
+    def _send(self, n_steps: int, uniforms: torch.Tensor) -> None:
         import ray
 
-        uniforms = torch.rand(n_steps, self.n_envs)
-        pending = []
+        self._pending = []
         if self._actors:
             state = ray.put(self.model.state_dict())
-            pending = [
+            self._pending = [
                 actor.collect.remote(state, n_steps, uniforms[:, sl.start : sl.stop].numpy().copy())
                 for actor, sl in zip(self._actors, self.slices[1:], strict=True)
             ]
-        first = self.slices[0]
-        assert self._local is not None
-        buf, episodes = self._local.collect(n_steps, uniforms[:, first.start : first.stop])
-        parts, seeds = [buf], list(self._local.seeds_used)
-        for part, part_episodes, part_seeds in ray.get(pending):
-            parts.append(part)
-            episodes.extend(part_episodes)
-            seeds.extend(part_seeds)
-        self.seeds_used = seeds
-        return RolloutBuffer.concat_envs(parts), episodes
+
+    def _receive(self) -> list[tuple[RolloutBuffer, list[EpisodeRecord], list[int]]]:
+        import ray
+
+        pending, self._pending = self._pending, []
+        return ray.get(pending)
 
     def close(self) -> None:
         """Close every slice's envs, end the actors (and the Ray this collector started)."""
         import ray
 
-        if self._local is not None:
-            self._local.close()
-            self._local = None
+        self._close_local()
         if self._actors:
             # an actor that died has nothing left to close
             with contextlib.suppress(Exception):
