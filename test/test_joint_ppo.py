@@ -6,6 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from model_sizes import SMALL
 
 from intent_decision.learning import CSV_COLUMNS, read_metrics
 from intent_decision.learning.config import JointPPOConfig, load_config
@@ -25,15 +26,6 @@ from intent_decision.learning.rollout import (
 from intent_decision.models import IntentModel, ModelConfig
 from intent_decision.models.agent import IntentAgent
 from intent_decision.seeding import TRAIN_SEED_BASE
-
-SMALL = {
-    "d_model": 16,
-    "n_heads": 2,
-    "intention_dim": 8,
-    "pred_hidden": 32,
-    "policy_hidden": 32,
-    "policy_heads": 2,
-}
 
 
 def test_ppo_clip_loss_hand_case():

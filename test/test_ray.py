@@ -12,6 +12,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+from model_sizes import SMALL
 
 from intent_decision.cli import main
 from intent_decision.distributed import sweep as sw
@@ -20,14 +21,6 @@ from intent_decision.distributed.runs import RunSpec, run_state
 from intent_decision.evaluation import reproduce as rp
 
 SCENARIO = "straight_road"
-SMALL = {
-    "d_model": 16,
-    "n_heads": 2,
-    "intention_dim": 8,
-    "pred_hidden": 32,
-    "policy_hidden": 32,
-    "policy_heads": 2,
-}
 #: ours with 64-step rollouts (2 envs x 32 steps), one epoch, a checkpoint per rollout
 TINY_OURS = {**SMALL, "n_steps": 32, "n_epochs": 1, "checkpoint_every": 1}
 
