@@ -17,7 +17,7 @@ only within one invocation.
 
 Usage: ``python bench/bench_throughput.py [--scenario straight_road] [--steps 4096]
 [--method ours|ppo_ablation] [--repeats N] [--sb3 default table2]
-[--env-layout subprocess hybrid]``
+[--env-layout collectors ray]``
 """
 
 from __future__ import annotations

@@ -1,12 +1,12 @@
-"""Where one rollout's collection time goes, per env layout (an instrumented run).
+"""Where one rollout's collection time goes in the learner's process (an instrumented run).
 
-Collects ``--steps`` steps per env of the straight road with an untrained default model
-and times, per lockstep step: the whole step, the in-process env's ``env.step``, the
-traced act call (predictor + actor + sampling of every env of the process) and the rest
-(trajectory buffers, state matrices, storing, pipes). Timing wrappers add a few
-microseconds per call; compare layouts within one run.
+Collects ``--steps`` steps per env of the straight road (2 envs) with an untrained
+default model and times, per step of the learner's collector: the whole step, its envs'
+``env.step``, the traced act call (predictor + actor + sampling of every env of the
+process) and the rest (trajectory buffers, state matrices, storing). Timing wrappers add
+a few microseconds per call; compare layouts within one run.
 
-Usage: ``python scripts/profile_collection.py [--steps 1024] [--layout hybrid collectors]``
+Usage: ``python scripts/profile_collection.py [--steps 1024] [--layout collectors ray]``
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import torch
 
 from intent_decision.learning import workers
 from intent_decision.learning.collectors import make_collector
-from intent_decision.learning.config import JointPPOConfig
+from intent_decision.learning.config import ENV_LAYOUTS, JointPPOConfig
 from intent_decision.learning.joint_ppo import _scenario_info
 from intent_decision.learning.rollout import RolloutCollector, scenario_env_factory
 from intent_decision.models import IntentModel
@@ -71,7 +71,7 @@ def profile(layout: str, steps: int) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=1024)
-    parser.add_argument("--layout", nargs="+", default=["hybrid", "collectors"])
+    parser.add_argument("--layout", nargs="+", default=["collectors"], choices=ENV_LAYOUTS)
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error("--steps must be >= 1")

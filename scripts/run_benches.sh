@@ -13,11 +13,9 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=71
   $PY bench/bench_ops.py; } | tee "$out/ops.txt"
 { echo "# $(date -Is) load: $(cut -d' ' -f1-3 /proc/loadavg)"
   $PY bench/bench_throughput.py --scenario straight_road --steps 4096 --repeats 5; } | tee "$out/throughput.txt"
-{ echo "# $(date -Is) load: $(cut -d" " -f1-3 /proc/loadavg)"
-  $PY bench/bench_throughput.py --scenario straight_road --steps 4096 --env-layout collectors hybrid subprocess --repeats 3; } | tee "$out/throughput_env_layouts.txt"
 { echo "# $(date -Is) load: $(cut -d' ' -f1-3 /proc/loadavg)"
   for s in intersection_v1 roundabout; do
-    $PY bench/bench_throughput.py --scenario $s --steps 4096 --env-layout collectors subprocess --sb3 table2
+    $PY bench/bench_throughput.py --scenario $s --steps 4096 --sb3 table2
   done; } | tee "$out/throughput_other_scenarios.txt"
 { echo "# $(date -Is) load: $(cut -d' ' -f1-3 /proc/loadavg)"
   $PY bench/bench_env_step.py --steps 1000; } | tee "$out/env_step.txt"

@@ -19,10 +19,10 @@ from intent_decision.learning.predictor_worker import (
 from intent_decision.learning.rollout import (
     RolloutCollector,
     compute_gae,
-    make_env_workers,
     prediction_targets,
     scenario_env_factory,
 )
+from intent_decision.learning.workers import EnvWorkers
 from intent_decision.models import IntentModel, ModelConfig
 from intent_decision.models.agent import IntentAgent
 from intent_decision.seeding import TRAIN_SEED_BASE
@@ -142,7 +142,7 @@ def test_rollout_holds_maneuvers_between_decisions():
     model = IntentModel(cfg.model_config(8, 0.2)).eval()
     assert model.config.decision_period == 3
     factory = scenario_env_factory("straight_road", duration=2.0)  # 10 decisions
-    envs = make_env_workers(factory, 1, asynchronous=False)
+    envs = EnvWorkers(factory, 1)
     from intent_decision.scenarios import get_scenario
 
     col = RolloutCollector(envs, model, get_scenario("straight_road").state_matrix, run_seed=3)
@@ -168,7 +168,7 @@ def test_rollout_autoreset_seeds_and_bootstrap():
     cfg = JointPPOConfig(**SMALL)
     model = IntentModel(cfg.model_config(8, 0.2)).eval()
     factory = scenario_env_factory("straight_road", duration=2.0)  # 10 decisions
-    envs = make_env_workers(factory, 1, asynchronous=False)
+    envs = EnvWorkers(factory, 1)
     from intent_decision.scenarios import get_scenario
 
     col = RolloutCollector(envs, model, get_scenario("straight_road").state_matrix, run_seed=3)
@@ -344,7 +344,7 @@ def test_summed_backward_equals_separate_losses():
 def _small_rollout(model, steps=40):
     from intent_decision.scenarios import get_scenario
 
-    envs = make_env_workers(scenario_env_factory("straight_road", duration=2.0), 1, False)
+    envs = EnvWorkers(scenario_env_factory("straight_road", duration=2.0), 1)
     col = RolloutCollector(envs, model, get_scenario("straight_road").state_matrix, run_seed=4)
     buf, _ = col.collect(steps)
     envs.close()
@@ -442,36 +442,30 @@ def _broken_env_factory():
 
 
 def test_env_workers_step_independently_and_report_errors():
-    """Subprocess envs match in-process ones step for step (same seeds, same actions), and
-    an env that fails in its subprocess raises in the learner with the env's error."""
-    from intent_decision.learning.workers import EnvWorkers
-
+    """Each env steps on its own: two envs stepped in any order match one-env workers step
+    for step (same seeds, same actions); a step is received once; an env factory's error
+    is raised as it is."""
     factory = scenario_env_factory("straight_road", duration=2.0)
-    sub, local = EnvWorkers(factory, 2), EnvWorkers(factory, 2, asynchronous=False)
-    hybrid = EnvWorkers(factory, 2, in_process=1)  # env 0 here, env 1 in a subprocess
-    assert (sub.in_process, local.in_process, hybrid.in_process) == (0, 2, 1)
+    both, alone = EnvWorkers(factory, 2), [EnvWorkers(factory, 1) for _ in range(2)]
     try:
-        for workers in (sub, local, hybrid):
-            for e in range(2):
-                workers.reset(e, TRAIN_SEED_BASE + e)
+        for e in range(2):
+            a, b = both.reset(e, TRAIN_SEED_BASE + e), alone[e].reset(0, TRAIN_SEED_BASE + e)
+            assert np.array_equal(a, b)
         for action in (1, 3, 0, 4):
-            for e in (1, 0):  # any order: each env has its own pipe
-                for workers in (sub, local, hybrid):
-                    workers.step_async(e, action)
+            for e in (1, 0):  # any order: the envs share nothing
+                both.step_async(e, action)
+                alone[e].step_async(0, action)
             for e in (0, 1):
-                a, b, c = sub.step_wait(e), local.step_wait(e), hybrid.step_wait(e)
+                a, b = both.step_wait(e), alone[e].step_wait(0)
                 assert np.array_equal(a[0], b[0]) and a[1:] == b[1:]
-                assert np.array_equal(a[0], c[0]) and a[1:] == c[1:]
+        with pytest.raises(RuntimeError, match="step_wait without step_async"):
+            both.step_wait(0)
     finally:
-        sub.close()
-        local.close()
-        hybrid.close()
-    with pytest.raises(ValueError, match="in_process"):
-        EnvWorkers(factory, 2, in_process=3)
+        both.close()
+        for workers in alone:
+            workers.close()
     with pytest.raises(RuntimeError, match="no road network"):
         EnvWorkers(_broken_env_factory, 1)
-    with pytest.raises(RuntimeError, match="no road network"):
-        EnvWorkers(_broken_env_factory, 2, asynchronous=True)
 
 
 def _small_model(seed: int = 0) -> IntentModel:
@@ -479,12 +473,12 @@ def _small_model(seed: int = 0) -> IntentModel:
     return IntentModel(JointPPOConfig(**SMALL).model_config(8, 0.2)).eval()
 
 
-def test_env_layouts_collect_the_same_rollout():
-    """The pipelined all-subprocess layout, the hybrid one (env 0 in the learner's
-    process, one batched act) and the collectors (env 1's steps and inference in a
-    forked process, the buffers joined): the same actions, rewards, episode ends, seeds
-    and episode records; intentions, log-probabilities and values to float32 rounding
-    (batched matmuls may round differently)."""
+def test_collector_splits_collect_the_same_rollout():
+    """One collector over both envs in one process (one batched act per step) and the
+    ``collectors`` layout (env 1's steps and inference in a forked process, the buffers
+    joined): the same actions, rewards, episode ends, seeds and episode records;
+    intentions, log-probabilities and values to float32 rounding (batched matmuls may
+    round differently). The removed layouts are refused."""
     from intent_decision.learning.collectors import ParallelCollector, make_collector
     from intent_decision.scenarios import get_scenario
 
@@ -492,10 +486,13 @@ def test_env_layouts_collect_the_same_rollout():
     model = _small_model()
     sm = get_scenario("straight_road").state_matrix
     bufs, episodes, seeds = [], [], []
-    for layout in ("subprocess", "hybrid", "collectors"):
-        collector = make_collector(factory, 2, model, sm, run_seed=3, layout=layout)
+    for split in ("one process", "collectors"):
+        if split == "collectors":
+            collector = make_collector(factory, 2, model, sm, run_seed=3, layout=split)
+        else:
+            collector = RolloutCollector(EnvWorkers(factory, 2), model, sm, run_seed=3)
         try:
-            if layout == "collectors":
+            if split == "collectors":
                 assert isinstance(collector, ParallelCollector)
                 assert collector.slices == [range(0, 1), range(1, 2)]
             torch.manual_seed(5)
@@ -515,10 +512,11 @@ def test_env_layouts_collect_the_same_rollout():
         np.testing.assert_allclose(a.logprobs, b.logprobs, atol=1e-6)
         np.testing.assert_allclose(a.values, b.values, atol=1e-5)
         np.testing.assert_allclose(a.last_values, b.last_values, atol=1e-5)
-    with pytest.raises(ValueError, match="env_layout"):
-        make_env_workers(factory, 2, layout="threads")
-    with pytest.raises(ValueError, match="env_layout"):
-        JointPPOConfig(env_layout="threads")
+    for layout in ("hybrid", "subprocess", "threads"):
+        with pytest.raises(ValueError, match="env_layout"):
+            make_collector(factory, 2, model, sm, run_seed=3, layout=layout)
+        with pytest.raises(ValueError, match="env_layout"):
+            JointPPOConfig(env_layout=layout)
 
 
 def test_collector_processes_act_with_the_current_weights():

@@ -1,17 +1,15 @@
 """Rollout collection in several processes, each stepping its envs *and* running their
 inference (the ``collectors`` env layout, the default).
 
-The other layouts keep the predictor and policy in the learner's process, so on two
-cores one env subprocess idles while the learner computes every env's action: 2048
-steps took 6.1-6.8 s in the ``hybrid`` layout. Here the run's envs are split into
-contiguous slices, one per process (``min(n_envs, cores)`` processes): the learner's
-process collects the first slice with a :class:`~intent_decision.learning.rollout.RolloutCollector`
-of its own, and each forked collector process (a
-:class:`~intent_decision.learning.workers.ForkedWorker`) collects another slice with
-another. The model's parameters are moved to shared memory (in place) before the fork,
-so every process acts with the current predictor and policy: the optimizers' in-place
-steps in the learner (and in the predictor's subprocess) are what the next rollout's
-inference reads, as Algorithm 1 wants. Nothing is updated while collecting.
+The run's envs are split into contiguous slices, one per process (``min(n_envs, cores)``
+processes): the learner's process collects the first slice with a
+:class:`~intent_decision.learning.rollout.RolloutCollector` of its own, and each forked
+collector process (a :class:`~intent_decision.learning.workers.ForkedWorker`) collects
+another slice with another. The model's parameters are moved to shared memory (in
+place) before the fork, so every process acts with the current predictor and policy:
+the optimizers' in-place steps in the learner (and in the predictor's subprocess) are
+what the next rollout's inference reads, as Algorithm 1 wants. Nothing is updated while
+collecting.
 
 Same rollout as one process would collect: each env keeps its seed stream and
 ``env_index`` (``env_offset``), and the action-sampling uniforms are drawn in the
@@ -32,12 +30,7 @@ import torch
 
 from intent_decision.features.state_matrix import StateMatrixConfig
 from intent_decision.learning.config import check_env_layout
-from intent_decision.learning.rollout import (
-    EpisodeRecord,
-    RolloutBuffer,
-    RolloutCollector,
-    make_env_workers,
-)
+from intent_decision.learning.rollout import EpisodeRecord, RolloutBuffer, RolloutCollector
 from intent_decision.learning.workers import EnvFactory, EnvWorkers, ForkedWorker, Handler
 from intent_decision.models.networks import IntentModel
 
@@ -66,7 +59,7 @@ def _setup(
     """A collector process: its envs (in-process) and a RolloutCollector over them."""
     torch.set_num_threads(1)
     model.eval()
-    local = EnvWorkers(factory, len(envs), asynchronous=False)
+    local = EnvWorkers(factory, len(envs))
     collector = RolloutCollector(local, model, sm_config, run_seed, seeds_used, envs.start)
     collector.prepare()
 
@@ -107,7 +100,7 @@ class SlicedCollector:
         """The collector of the first slice, in this process, its graphs traced."""
         first = self.slices[0]
         self._local = RolloutCollector(
-            EnvWorkers(factory, len(first), asynchronous=False),
+            EnvWorkers(factory, len(first)),
             model,
             state_matrix_config,
             run_seed,
@@ -217,19 +210,12 @@ def make_collector(
     run_seed: int,
     seeds_used: list[int] | None = None,
     layout: str = "collectors",
-) -> RolloutCollector | ParallelCollector | RayCollector:
+) -> ParallelCollector | RayCollector:
     """The training envs and their collector in the env layout ``layout`` (see
     :data:`~intent_decision.learning.config.ENV_LAYOUTS`); close it with ``close()``.
     Fork before any thread starts (the learner does it before its logger's)."""
     if check_env_layout(layout) == "collectors":
         return ParallelCollector(factory, n_envs, model, state_matrix_config, run_seed, seeds_used)
-    if layout == "ray":  # Ray is imported there only
-        from intent_decision.learning.ray_collectors import RayCollector
+    from intent_decision.learning.ray_collectors import RayCollector  # Ray: imported here only
 
-        return RayCollector(factory, n_envs, model, state_matrix_config, run_seed, seeds_used)
-    envs = make_env_workers(factory, n_envs, layout=layout)
-    try:
-        return RolloutCollector(envs, model, state_matrix_config, run_seed, seeds_used)
-    except BaseException:
-        envs.close()
-        raise
+    return RayCollector(factory, n_envs, model, state_matrix_config, run_seed, seeds_used)

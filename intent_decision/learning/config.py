@@ -22,7 +22,7 @@ from intent_decision.models.networks import ModelConfig
 METHODS = ("ours", "ppo_ablation")
 #: Where the training envs and their inference run
 #: (:func:`~intent_decision.learning.collectors.make_collector`).
-ENV_LAYOUTS = ("collectors", "hybrid", "subprocess", "ray")
+ENV_LAYOUTS = ("collectors", "ray")
 
 
 def check_env_layout(layout: str) -> str:
@@ -49,7 +49,7 @@ class JointPPOConfig:
     torch_threads: int = 1
     """``torch.set_num_threads`` of the learner during updates (0: all cores, split between
     the predictor's subprocess and the policy's update). Collection always uses 1 thread
-    (the env subprocesses need the other cores); on a shared 2 vCPU VM 2 intra-op
+    (the other collector processes need the other cores); on a shared 2 vCPU VM 2 intra-op
     threads were 12x *slower* (oversubscription), hence 1 per update thread. Checkpoints
     always record 1 thread for inference."""
     # --- rollout ---
@@ -93,11 +93,9 @@ class JointPPOConfig:
     Same minibatches and random numbers either way."""
     env_layout: str = "collectors"
     """Where the training envs and their inference run: ``collectors`` (the envs split
-    between one process per core, each stepping its envs and computing their actions
-    with the shared, current weights; the fastest on 2 cores), ``hybrid`` (inference in
-    the learner's process, the first env there too and the others in subprocesses;
-    lockstep, one batched act per step) or ``subprocess`` (inference in the learner's
-    process, every env in a subprocess, pipelined) or ``ray`` (as ``collectors``, the
+    between one process per core, the learner's and forked ones, each stepping its envs
+    and computing their actions with the shared, current weights:
+    :mod:`~intent_decision.learning.collectors`) or ``ray`` (as ``collectors``, the
     slices beyond the learner's stepped by Ray actors, on any node of a Ray cluster:
     :mod:`~intent_decision.learning.ray_collectors`). The same rollouts to float32
     rounding."""

@@ -60,7 +60,7 @@ class SliceCollector:
     ) -> None:
         torch.set_num_threads(1)
         self.model = IntentModel(model_config).eval()
-        self.envs = EnvWorkers(factory, len(envs), asynchronous=False)
+        self.envs = EnvWorkers(factory, len(envs))
         try:
             self.collector = RolloutCollector(
                 self.envs, self.model, state_matrix_config, run_seed, seeds_used, envs.start

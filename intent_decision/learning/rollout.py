@@ -1,9 +1,9 @@
 """Rollout collection for joint PPO: vectorised envs, storage, GAE, prediction targets.
 
 Envs and autoreset. A :class:`RolloutCollector` steps its envs
-(:class:`~intent_decision.learning.workers.EnvWorkers`: in its process or in
-subprocesses; by default each process of a
-:class:`~intent_decision.learning.collectors.ParallelCollector` runs one
+(:class:`~intent_decision.learning.workers.EnvWorkers`, in its own process; each process
+of a :class:`~intent_decision.learning.collectors.ParallelCollector` or
+:class:`~intent_decision.learning.ray_collectors.RayCollector` runs one
 :class:`RolloutCollector` over its slice of the envs) each on its own, with
 no autoreset of any kind: when an env ends (terminated or truncated) its ``step``
 returns the *final* observation and the collector resets just that env with the next
@@ -40,7 +40,6 @@ import torch
 from intent_decision.features.state_matrix import StateMatrixConfig, state_matrix
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.features.vehicle_table import ID, KINEMATICS, PRESENCE
-from intent_decision.learning.config import check_env_layout
 from intent_decision.learning.workers import EnvFactory, EnvWorkers
 from intent_decision.models.networks import IntentModel
 from intent_decision.models.traced import TracedGraphs
@@ -54,19 +53,6 @@ def scenario_env_factory(scenario: str, **overrides: Any) -> EnvFactory:
     from intent_decision.scenarios import make_env
 
     return functools.partial(make_env, scenario, None, **overrides)
-
-
-def make_env_workers(
-    factory: EnvFactory, n_envs: int, asynchronous: bool = True, layout: str = "hybrid"
-) -> EnvWorkers:
-    """The training envs: one subprocess per env (``subprocess``), or the first env in
-    this process and the others in subprocesses (``hybrid``); all in-process if
-    ``asynchronous`` is False or there is only one env. See :class:`RolloutCollector`."""
-    check_env_layout(layout)
-    asynchronous = asynchronous and n_envs > 1
-    return EnvWorkers(
-        factory, n_envs, asynchronous=asynchronous, in_process=int(layout == "hybrid")
-    )
 
 
 @dataclass
@@ -272,8 +258,8 @@ class EpisodeRecord:
 class RolloutCollector:
     """Steps the training envs with the current model and fills :class:`RolloutBuffer` s.
 
-    :param envs: :class:`~intent_decision.learning.workers.EnvWorkers` (from
-        :func:`make_env_workers`).
+    :param envs: the :class:`~intent_decision.learning.workers.EnvWorkers` it steps (in
+        this process; closed by :meth:`close`).
     :param model: the :class:`IntentModel` (read only here).
     :param state_matrix_config: the scenario's state-matrix normalisation.
     :param run_seed: the run's seed (episode seeds from ``TrainingSeeds(run_seed, e)``).
@@ -302,7 +288,7 @@ class RolloutCollector:
         self.use_intentions = cfg.use_intentions
         # traced per-env inference (shares the model's parameters: sees every update)
         self.graphs = TracedGraphs(model, self.n_svs, 1)
-        # all envs' steps in one call (lockstep collection)
+        # all envs' steps in one call
         self.graphs_all = TracedGraphs(model, self.n_svs * self.n_envs, self.n_envs)
         self.seed_streams = [
             TrainingSeeds(run_seed, self.env_offset + e) for e in range(self.n_envs)
@@ -354,16 +340,14 @@ class RolloutCollector:
         )
         return float(value[0])
 
-    def _act(self, buf: RolloutBuffer, t: int, envs: range, u: torch.Tensor) -> None:
-        """Record ``S_t, P_t`` of the envs ``envs`` (one, or all of them in the ``hybrid``
-        layout), sample their ``a_t ~ π(·|S_t, P_t)`` by the inverse CDF at ``u`` (this
-        step's uniforms of all envs; predictor, actor and sampling in one traced call)
-        and start their steps, the subprocess envs' first (an
-        in-process env steps at once). (``V(S_t)`` is computed for the whole rollout at
+    def _act(self, buf: RolloutBuffer, t: int, u: torch.Tensor) -> None:
+        """Record ``S_t, P_t`` of every env, sample their ``a_t ~ π(·|S_t, P_t)`` by the
+        inverse CDF at ``u`` (this step's uniforms; predictor, actor and sampling in one
+        traced call) and step the envs. (``V(S_t)`` is computed for the whole rollout at
         once at its end.)"""
-        sl = slice(envs.start, envs.stop)
-        k = len(envs)
-        tables = self.obs[sl].copy()
+        envs = range(self.n_envs)
+        k = self.n_envs
+        tables = self.obs.copy()
         hm = [self.buffers[e].sv_histories(tables[i]) for i, e in enumerate(envs)]
         hist = np.stack([h for h, _ in hm])
         mask = np.stack([m for _, m in hm])
@@ -372,7 +356,7 @@ class RolloutCollector:
             torch.from_numpy(hist.reshape(-1, *hist.shape[2:])),
             torch.from_numpy(mask.reshape(-1, mask.shape[-1])),
             torch.from_numpy(states),
-            u[sl],
+            u,
         )
         actions = action.tolist()
         for i, e in enumerate(envs):  # held maneuvers (decision_period > 1)
@@ -382,14 +366,14 @@ class RolloutCollector:
             else:
                 actions[i] = self.held[e]
             self.phase[e] = (self.phase[e] + 1) % self.decision_period
-        for i in reversed(range(k)):
-            self.envs.step_async(envs[i], actions[i])
-        buf.tables[t, sl], buf.states[t, sl] = tables, states
-        buf.hist[t, sl], buf.hist_mask[t, sl] = hist, mask
-        buf.intentions[t, sl] = p.numpy().reshape(k, self.n_svs, -1)
-        buf.ids[t, sl] = tables[:, 1:, ID].astype(np.int64)
-        buf.sv_present[t, sl] = tables[:, 1:, PRESENCE] > 0.5
-        buf.actions[t, sl], buf.logprobs[t, sl] = actions, logp.numpy()
+        for e, action in enumerate(actions):
+            self.envs.step_async(e, action)
+        buf.tables[t], buf.states[t] = tables, states
+        buf.hist[t], buf.hist_mask[t] = hist, mask
+        buf.intentions[t] = p.numpy().reshape(k, self.n_svs, -1)
+        buf.ids[t] = tables[:, 1:, ID].astype(np.int64)
+        buf.sv_present[t] = tables[:, 1:, PRESENCE] > 0.5
+        buf.actions[t], buf.logprobs[t] = actions, logp.numpy()
 
     def _receive(self, buf: RolloutBuffer, t: int, e: int, episodes: list[EpisodeRecord]) -> None:
         """Store the result of env ``e``'s step ``t``; reset it if the episode ended."""
@@ -423,8 +407,7 @@ class RolloutCollector:
 
     def prepare(self) -> None:
         """Trace the inference graphs :meth:`collect` uses now, not in its first steps."""
-        lockstep = self.envs.in_process > 0
-        self._act_graphs(self.n_envs if lockstep else 1).prepare("act")
+        self._act_graphs(self.n_envs).prepare("act")
         self.graphs.prepare("actor_critic")  # V(final obs), one env at a time
 
     def close(self) -> None:
@@ -440,23 +423,15 @@ class RolloutCollector:
 
         :param uniforms: ``(n_steps, n_envs)`` ``U(0, 1)`` draws that sample the actions
             (inverse CDF); drawn here from torch's global generator if not given. Drawn
-            for the whole rollout at once, so every layout, and every split of the envs
-            between processes, samples the same actions from the same probabilities.
+            for the whole rollout at once, so every split of the envs between processes
+            samples the same actions from the same probabilities.
 
-        With an env in this process (``hybrid`` layout, or all envs here), lockstep: one
-        traced call gives every env's action, the subprocess envs' steps start, the
-        in-process envs step here meanwhile, then all results are stored. Two processes
-        for two cores instead of three: on the 2-core VM the pipes' wake-ups kept the
-        all-subprocess pipeline from overlapping well (2048 steps in 7.3-8.3 s, against
-        6.1-6.8 s this way, in the same bench rounds).
-
-        ``subprocess`` layout, pipelined: env ``e``'s step ``t`` is started as soon as its
-        action is known, and while it runs the collector stores env ``e - 1``'s previous
-        step and computes its next action, so inference overlaps simulation.
-
-        All layouts give the same actions, rewards and episode ends; intentions and
-        log-probabilities agree to float32 rounding (batched matmuls may round
-        differently).
+        Every step, one traced call gives all the envs' actions, then the envs step and
+        their results are stored. (Parallelism comes from several collectors in
+        several processes, each over its slice of the run's envs: see
+        :mod:`~intent_decision.learning.collectors`.) Every split gives the same actions,
+        rewards and episode ends; intentions and log-probabilities agree to float32
+        rounding (batched matmuls may round differently).
         """
         if uniforms is None:
             uniforms = torch.rand(n_steps, self.n_envs)
@@ -467,18 +442,11 @@ class RolloutCollector:
                 self._reset(e)
         buf = RolloutBuffer.allocate(n_steps, self.n_envs, self.n_svs, self.horizon, self.dim)
         episodes: list[EpisodeRecord] = []
-        lockstep = self.envs.in_process > 0  # (else every env is in a subprocess)
         for t in range(n_steps):
-            if lockstep:
-                if t > 0:
-                    for e in range(self.n_envs):
-                        self._receive(buf, t - 1, e, episodes)
-                self._act(buf, t, range(self.n_envs), uniforms[t])
-                continue
-            for e in range(self.n_envs):
-                if t > 0:
+            if t > 0:
+                for e in range(self.n_envs):
                     self._receive(buf, t - 1, e, episodes)
-                self._act(buf, t, range(e, e + 1), uniforms[t])
+            self._act(buf, t, uniforms[t])
         for e in range(self.n_envs):
             self._receive(buf, n_steps - 1, e, episodes)
         # V(S_t) of every step in one batched critic pass (same parameters as during

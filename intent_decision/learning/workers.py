@@ -1,18 +1,13 @@
-"""Training environments, one per subprocess (or in the caller's process), stepped
-independently of each other. The ``subprocess`` and ``hybrid`` env layouts use them as
-below; the default ``collectors`` layout (:mod:`~intent_decision.learning.collectors`)
-holds an in-process :class:`EnvWorkers` in each of its collector processes.
+"""Training environments, stepped independently of each other in the process of the
+:class:`~intent_decision.learning.rollout.RolloutCollector` that holds them, and the
+forked child processes of the training (:class:`ForkedWorker`).
 
-A gymnasium vector env steps all its sub-envs together, so the learner's inference for
-the next step waits for the slowest env and the envs wait for the inference. Here each
-env has its own pipe: the collector sends env ``e`` its action as soon as it is
-computed and then works on env ``e + 1`` while ``e`` simulates, so with two cores
-the predictor and policy run while the other env steps (see
-:meth:`~intent_decision.learning.rollout.RolloutCollector.collect`).
-
-With ``in_process`` the first envs run in the learner's own process instead (the
-``hybrid`` layout: one env here and one in a subprocess keep two cores busy with two
-processes, where the pipes' wake-ups between three processes cost more than they hid).
+Every collector process of the ``collectors`` env layout
+(:mod:`~intent_decision.learning.collectors`: the learner's and the forked ones), and
+every Ray actor of the ``ray`` layout, holds an :class:`EnvWorkers` with its slice of
+the run's envs. A :class:`ForkedWorker` is a child process serving commands over its
+own pipe: the forked collector processes and the predictor's subprocess
+(:mod:`~intent_decision.learning.predictor_worker`).
 
 There is no autoreset: a finished env returns its final observation and stays there
 until the collector resets it with the next training seed, so Gymnasium's autoreset
@@ -22,7 +17,6 @@ modes do not come into it at all.
 from __future__ import annotations
 
 import contextlib
-import functools
 import multiprocessing as mp
 import traceback
 from collections.abc import Callable
@@ -139,85 +133,43 @@ class ForkedWorker:
         self._conn.close()
 
 
-def _env_setup(factory: EnvFactory) -> tuple[Handler, Callable[[], None]]:
-    env = factory()
-
-    def handle(cmd: str, arg: Any) -> Any:
-        if cmd == "step":
-            return _step(env, arg)
-        if cmd == "reset":
-            return _reset(env, arg)
-        raise ValueError(f"unknown command {cmd!r}")
-
-    return handle, env.close
-
-
 class EnvWorkers:
-    """``n_envs`` environments from ``factory``, each stepped on its own.
+    """``n_envs`` environments from ``factory``, in this process, each stepped on its own
+    (:meth:`step_async` steps at once, :meth:`step_wait` returns its result).
 
-    :param factory: picklable env constructor (e.g.
-        :func:`~intent_decision.learning.rollout.scenario_env_factory`).
+    :param factory: env constructor (picklable for the ``ray`` layout, e.g.
+        :func:`~intent_decision.learning.rollout.scenario_env_factory`). An error in it
+        propagates, after the envs built so far are closed.
     :param n_envs: number of environments.
-    :param asynchronous: one subprocess per env (default); ``False`` runs them in this
-        process (tests, debugging).
-    :param in_process: with ``asynchronous``, how many of the envs (the first ones) run
-        in this process anyway: their :meth:`step_async` steps at once, so start the
-        subprocess envs' steps first (``hybrid`` collection, see
-        :class:`~intent_decision.learning.rollout.RolloutCollector`).
     """
 
-    def __init__(
-        self,
-        factory: EnvFactory,
-        n_envs: int,
-        asynchronous: bool = True,
-        in_process: int = 0,
-    ) -> None:
+    def __init__(self, factory: EnvFactory, n_envs: int) -> None:
         self.num_envs = int(n_envs)
-        self.asynchronous = bool(asynchronous)
-        self.in_process = self.num_envs if not self.asynchronous else int(in_process)
-        if not 0 <= self.in_process <= self.num_envs:
-            raise ValueError(f"in_process must be in [0, {self.num_envs}], got {in_process}")
-        self._envs: list[gymnasium.Env] = [factory() for _ in range(self.in_process)]
+        self._envs: list[gymnasium.Env] = []
         self._pending: list[StepResult | None] = [None] * self.num_envs
-        # fork (as gymnasium's AsyncVectorEnv): works from scripts without a main guard;
-        # the children only simulate (numpy), they never touch torch's thread pools
-        self._workers = [
-            ForkedWorker(f"training env {e}", functools.partial(_env_setup, factory))
-            for e in range(self.in_process, self.num_envs)
-        ]
         try:
-            for worker in self._workers:
-                worker.receive()  # each env built (or its error reported)
+            for _ in range(self.num_envs):
+                self._envs.append(factory())
         except BaseException:
             self.close()
             raise
 
     def reset(self, e: int, seed: int | None) -> np.ndarray:
-        """Reset env ``e`` with ``seed``; returns its first observation (blocking)."""
-        if e < self.in_process:
-            return _reset(self._envs[e], seed)
-        return self._workers[e - self.in_process].call("reset", seed)
+        """Reset env ``e`` with ``seed``; returns its first observation."""
+        return _reset(self._envs[e], seed)
 
     def step_async(self, e: int, action: int) -> None:
-        """Start one step of env ``e``; collect it with :meth:`step_wait`."""
-        if e < self.in_process:
-            self._pending[e] = _step(self._envs[e], int(action))
-            return
-        self._workers[e - self.in_process].send("step", int(action))
+        """Step env ``e``; :meth:`step_wait` returns the result."""
+        self._pending[e] = _step(self._envs[e], int(action))
 
     def step_wait(self, e: int) -> StepResult:
         """The result of env ``e``'s pending step."""
-        if e < self.in_process:
-            result, self._pending[e] = self._pending[e], None
-            if result is None:
-                raise RuntimeError(f"env {e}: step_wait without step_async")
-            return result
-        return self._workers[e - self.in_process].receive()
+        result, self._pending[e] = self._pending[e], None
+        if result is None:
+            raise RuntimeError(f"env {e}: step_wait without step_async")
+        return result
 
     def close(self) -> None:
         for env in self._envs:
             env.close()
-        for worker in self._workers:
-            worker.close()
-        self._envs, self._workers = [], []
+        self._envs = []
