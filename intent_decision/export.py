@@ -169,6 +169,11 @@ def export_model(model, state_matrix_config, out: str | Path, *, decode=True, ch
     import torch
 
     cfg = model.config
+    if cfg.plan_features:  # the candidates' check runs on the road map, outside the graph
+        raise ValueError(
+            "ONNX export covers the paper's decision graph; a plan_features checkpoint "
+            "also needs the candidates' check (PredictionShield.clearances) at each decision"
+        )
     module = decision_module(model, state_matrix_config, decode)
     hist, mask, table = example_inputs(cfg.n_svs, cfg.horizon)
     out = Path(out)

@@ -194,3 +194,116 @@ def test_interrupted_evaluation_resumes_where_it_stopped(tmp_path):
     whole = evaluate("intersection_v0", "idle", episodes=4, seed=10000, progress=False)
     assert rep["episodes"] == whole["episodes"] and rep["summary"] == whole["summary"]
     assert json.loads(out.read_text())["episodes"] == whole["episodes"]
+
+
+# ----------------------------------------------------------------------------- plan features
+def test_clearances_rank_the_candidates_and_follow_tracks_the_applied_maneuver():
+    check = PredictionShield("straight_road", ShieldConfig(predictions="cv"))
+    free = check.clearances(_road_table([]), None)
+    assert free.dtype == np.float32 and np.array_equal(free, np.ones(5, np.float32))
+    check.reset()
+    blocked = _road_table([(125.0, 4.0, 5.0)])  # a slow SV 25 m ahead in the ego's lane
+    c = check.clearances(blocked, None)
+    assert ((c >= 0.0) & (c <= 1.0)).all()
+    assert c[FASTER] <= c[IDLE] < c[SLOWER] < 1.0  # braking meets it latest
+    ahead = _road_table([(140.0, 4.0, 15.0)])  # 40 m ahead at 15 m/s, the ego at 20 m/s
+    ahead[0, 4] = 20.0
+    check.reset()
+    c_ahead = check.clearances(ahead, None)
+    assert c_ahead[FASTER] < 1.0 and c_ahead[IDLE] == c_ahead[SLOWER] == 1.0
+    check.reset()
+    c = check.clearances(blocked, None)
+    assert c[0] == 1.0 and c[2] == 1.0  # both neighbouring lanes are free
+    # the same numbers as the veto's first colliding steps
+    veto = PredictionShield("straight_road", ShieldConfig(predictions="cv"))
+    veto.choose(blocked, None, IDLE)
+    first = veto.stats.last["first_collision_step"]
+    assert c[FASTER] == first["FASTER"] / veto.steps and c[IDLE] == first["IDLE"] / veto.steps
+    before = check._actual
+    check.follow(SLOWER)
+    assert check._actual == before - 1  # the target speed follows what was applied
+
+
+def test_plan_rows_in_the_policy_input():
+    """(B, N, D) intentions equal (B, 1+N, D) with a zero ego row, in torch and numpy;
+    a non-zero ego row changes the output."""
+    import torch
+
+    from intent_decision.models.networks import IntentModel, ModelConfig, with_plan
+    from intent_decision.models.numpy_engine import NumpyEngine
+
+    torch.manual_seed(0)
+    model = IntentModel(ModelConfig(intention_dim=8, plan_features=True)).eval()
+    rng = np.random.default_rng(0)
+    state = rng.uniform(-1, 1, (3, 9, 7)).astype(np.float32)
+    state[..., 0] = 1.0
+    p = rng.normal(size=(3, 8, 8)).astype(np.float32)
+    zero = with_plan(p, np.zeros((3, 5)))
+    plan = with_plan(p, rng.uniform(0, 1, (3, 5)))
+    assert zero.shape == (3, 9, 8) and np.array_equal(zero[:, 1:], p)
+    with torch.no_grad():
+        out = [
+            model.actor(torch.from_numpy(state), torch.from_numpy(x)).numpy()
+            for x in (p, zero, plan)
+        ]
+    assert np.array_equal(out[0], out[1]) and not np.allclose(out[0], out[2])
+    engine = NumpyEngine(model)
+    for x, ref in zip((p, zero, plan), out, strict=True):
+        np.testing.assert_allclose(engine.actor(state, x), ref, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="use_intentions"):
+        ModelConfig(use_intentions=False, plan_features=True)
+
+
+def test_plan_features_train_and_evaluate(tmp_path):
+    """A short ours_plan run: the buffer's ego rows hold the candidates' checks, the stored
+    log-probabilities are the policy's on the stored inputs, and the checkpoint evaluates
+    with the checks (an agent without them refuses)."""
+    import sys
+
+    import torch
+
+    from intent_decision.learning.config import JointPPOConfig
+    from intent_decision.learning.joint_ppo import JointPPO
+    from intent_decision.learning.rollout import RolloutCollector
+    from intent_decision.learning.workers import EnvWorkers
+    from intent_decision.models.agent import IntentAgent
+    from intent_decision.models.networks import IntentModel
+    from intent_decision.scenarios import get_scenario
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+    from model_sizes import SMALL
+
+    with pytest.raises(ValueError, match="plan_features"):
+        JointPPOConfig(method="ppo_ablation", plan_features=True)
+    cfg = JointPPOConfig(
+        scenario="intersection_v0", plan_features=True, progress_bar=False, **SMALL
+    )
+    sc = get_scenario("intersection_v0")
+    model = IntentModel(cfg.model_config(sc.n_svs, 1.0 / sc.policy_frequency)).eval()
+    envs = EnvWorkers(lambda: make_env("intersection_v0"), 2)
+    col = RolloutCollector(envs, model, sc.state_matrix, run_seed=5)
+    buf, _ = col.collect(40)
+    col.close()
+    ego = buf.intentions[:, :, 0]
+    assert buf.intentions.shape[2] == 1 + sc.n_svs
+    assert ((ego[..., :5] >= 0) & (ego[..., :5] <= 1)).all() and not ego[..., 5:].any()
+    assert (ego[..., :5] < 1).any()  # some candidate is predicted to collide somewhere
+    with torch.no_grad():
+        logits = model.actor(
+            torch.from_numpy(buf.states.reshape(-1, 1 + sc.n_svs, 7)),
+            torch.from_numpy(buf.intentions.reshape(-1, 1 + sc.n_svs, SMALL["intention_dim"])),
+        )
+    logp = torch.log_softmax(logits, -1).gather(1, torch.from_numpy(buf.actions.reshape(-1, 1)))
+    np.testing.assert_allclose(logp[:, 0].numpy(), buf.logprobs.reshape(-1), atol=1e-5)
+
+    run = tmp_path / "run"
+    cfg.total_timesteps, cfg.n_steps, cfg.n_envs, cfg.n_epochs = 128, 64, 2, 1
+    final = JointPPO(cfg, run).train()
+    agent = IntentAgent.load(final)
+    assert agent.plan_features
+    with pytest.raises(ValueError, match="plan features"):
+        agent.act(np.asarray(make_env("intersection_v0").reset(seed=900000)[0]))
+    pol = load_policy(str(final), "intersection_v0")
+    rep = evaluate("intersection_v0", pol, episodes=1, seed=900000, progress=False)
+    assert rep["episodes"][0]["steps"] > 0 and pol.check is not None
+    assert pol.last_trajectories is not None  # decoded for the checks

@@ -475,3 +475,51 @@ def test_held_maneuvers_over_ros_match_evaluate(tmp_path):
         **overrides,
     )
     assert [r["return"] for r in every_step["episodes"]] != [r[3] for r in want]
+
+
+@pytest.mark.parametrize("layout", ["split", "fused"])
+def test_plan_features_over_ros_match_evaluate(tmp_path, layout):
+    """A plan_features checkpoint: planner_node (its own histories and decoded futures)
+    and decision_node (its one pass) feed the policy the candidates' checks as
+    ``evaluate`` does, tracking the maneuvers they published: the same episodes."""
+    import dataclasses
+
+    import torch
+
+    from intent_decision.evaluation.evaluate import evaluate
+    from intent_decision.models.checkpoint import load_checkpoint, save_checkpoint
+
+    scenario, overrides = "intersection_v0", {"duration": 6.0}
+    src = load_checkpoint(f"checkpoints/{scenario}/ours_seed1.pt", scenario)
+    with torch.no_grad():  # make the intention slot (where the ego row's plan goes) count
+        src.model.actor.encoder[0].weight[:, 7:12] *= 30.0
+    paths = {}
+    for plan in (True, False):
+        src.model.config = dataclasses.replace(src.model.config, plan_features=plan)
+        paths[plan] = str(tmp_path / f"plan_{plan}.pt")
+        save_checkpoint(
+            paths[plan],
+            src.model,
+            scenario=scenario,
+            method=src.method,
+            state_matrix=src.state_matrix,
+        )
+    ckpt = paths[True]
+    out = run_stack(
+        scenario=scenario,
+        checkpoint=ckpt,
+        episodes=2,
+        seed=3,
+        processes=True,
+        domain_id=78 if layout == "split" else 79,
+        bridge_overrides=overrides,
+        quiet=True,
+        timeout_s=150,
+        layout=layout,
+    )
+    rep = evaluate(scenario, ckpt, episodes=2, seed=3, progress=False, **overrides)
+    want = [(r["seed"], r["outcome"], r["steps"], r["return"]) for r in rep["episodes"]]
+    assert _episodes(out) == want
+    # the same weights without the checks drive otherwise
+    paper = evaluate(scenario, paths[False], episodes=2, seed=3, progress=False, **overrides)
+    assert [r["return"] for r in paper["episodes"]] != [r[3] for r in want]

@@ -133,6 +133,11 @@ class JointPPOConfig:
     residual_cv: bool = False
     """Trajectory decoder = constant-velocity extrapolation + learned residual (see
     :class:`~intent_decision.models.networks.ModelConfig`); False: the paper's decoder."""
+    plan_features: bool = False
+    """Beyond the paper (row ``ours_plan``): actor and critic also get each candidate
+    maneuver's prediction-based check, the time to its first predicted collision
+    against the decoded SV futures (see
+    :class:`~intent_decision.models.networks.ModelConfig`)."""
     reward: dict[str, float] = dataclasses.field(default_factory=dict)
     """Training-only overrides of the scenario's reward weights, e.g. ``{w_col: -20}``
     (keys from :data:`~intent_decision.scenarios.config.REWARD_FIELDS`; evaluation metrics
@@ -162,6 +167,8 @@ class JointPPOConfig:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         check_env_layout(self.env_layout)
+        if self.plan_features and not self.use_intentions:
+            raise ValueError("plan_features needs the predictor: method ours")
         self.spectral_config().validate()
         from intent_decision.scenarios.config import check_reward_overrides
 
@@ -199,6 +206,7 @@ class JointPPOConfig:
             use_intentions=self.use_intentions,
             residual_cv=self.residual_cv,
             decision_period=self.decision_period,
+            plan_features=self.plan_features,
         )
 
     def to_dict(self) -> dict[str, Any]:

@@ -59,7 +59,8 @@ from intent_decision.learning.rollout import (
     scenario_env_factory,
 )
 from intent_decision.models.checkpoint import load_checkpoint, save_checkpoint
-from intent_decision.models.networks import IntentModel
+from intent_decision.models.networks import N_PLAN, IntentModel, with_plan
+from intent_decision.models.traced import TracedGraphs, latest_sample
 
 
 def seed_everything(seed: int) -> None:
@@ -449,7 +450,10 @@ def train_joint_ppo(
 
 
 def buffer_from_transitions(
-    model: IntentModel, state_matrix_config: StateMatrixConfig, batch: list[dict[str, Any]]
+    model: IntentModel,
+    state_matrix_config: StateMatrixConfig,
+    batch: list[dict[str, Any]],
+    scenario: str | None = None,
 ) -> RolloutBuffer:
     """A one-env :class:`RolloutBuffer` from recorded transitions (ROS trainer node / bags).
 
@@ -461,7 +465,9 @@ def buffer_from_transitions(
     the nodes' :class:`~intent_decision.models.agent.ManeuverHold` decided. A change of
     episode id without a done flag counts as a truncation.
     Recordings carry no final observation: the last table of an episode stands in for
-    it (targets/bootstrap of that step use it).
+    it (targets/bootstrap of that step use it). A ``plan_features`` model's checks are
+    recomputed on the current predictor's decoded futures, tracking the recorded
+    maneuvers (as the nodes computed them); they need the ``scenario``.
     """
     from intent_decision.features.state_matrix import state_matrix
     from intent_decision.features.trajectory_buffer import TrajectoryBuffer
@@ -470,7 +476,9 @@ def buffer_from_transitions(
     items = sorted(batch, key=lambda d: (d["episode"], d["step"]))
     cfg = model.config
     T = len(items)
-    buf = RolloutBuffer.allocate(T, 1, cfg.n_svs, cfg.horizon, cfg.intention_dim)
+    if cfg.plan_features and scenario is None:
+        raise ValueError("a plan_features model's transitions need the scenario")
+    buf = RolloutBuffer.allocate(T, 1, cfg.n_svs, cfg.horizon, cfg.intention_dim, cfg.plan_features)
     traj = TrajectoryBuffer(cfg.horizon)
     hold = ManeuverHold(cfg.decision_period)  # the steps the nodes decided at
     n_rows = 1 + cfg.n_svs
@@ -505,7 +513,10 @@ def buffer_from_transitions(
                 torch.from_numpy(buf.hist[:, 0].reshape(-1, cfg.horizon, 6)),
                 torch.from_numpy(buf.hist_mask[:, 0].reshape(-1, cfg.horizon)),
             )
-            buf.intentions[:, 0] = p.reshape(T, cfg.n_svs, cfg.intention_dim).numpy()
+            p = p.reshape(T, cfg.n_svs, cfg.intention_dim).numpy()
+            if cfg.plan_features:
+                p = with_plan(p, _recorded_plans(model, buf, items, str(scenario)))
+            buf.intentions[:, 0] = p
         P = torch.from_numpy(buf.intentions[:, 0])
         logits = model.logits(S, P)
         buf.logprobs[:, 0] = (
@@ -517,6 +528,29 @@ def buffer_from_transitions(
     done_last = buf.terminated[-1, 0] or buf.truncated[-1, 0]
     buf.last_values[0] = 0.0 if done_last else values[-1]
     return buf
+
+
+def _recorded_plans(
+    model: IntentModel, buf: RolloutBuffer, items: list[dict[str, Any]], scenario: str
+) -> np.ndarray:
+    """The plan features ``(T, N_PLAN)`` of a one-env buffer of recorded transitions: per
+    episode, the candidates' checks on the decoded futures, tracking the recorded maneuvers."""
+    from intent_decision.planning.shield import PredictionShield, ShieldConfig
+
+    cfg = model.config
+    graphs = TracedGraphs(model, cfg.n_svs)
+    check = PredictionShield(scenario, ShieldConfig(), dt=cfg.spectral.dt)
+    plans = np.zeros((len(items), N_PLAN), np.float32)
+    for t, item in enumerate(items):
+        if t == 0 or item["episode"] != items[t - 1]["episode"]:
+            check.reset()
+        else:
+            check.follow(int(items[t - 1]["action"]))
+        h, m = torch.from_numpy(buf.hist[t, 0]), torch.from_numpy(buf.hist_mask[t, 0])
+        p, ref = graphs.predictor(h, m)
+        xy = graphs.decode_xy(p, ref, latest_sample(model.decoder, h, m)).numpy()
+        plans[t] = check.clearances(buf.tables[t, 0], xy)
+    return plans
 
 
 def update_from_transitions(
@@ -545,7 +579,7 @@ def update_from_transitions(
     learner.n_updates = int(ckpt.training.get("n_updates", 0)) + 1
     learner.n_episodes = int(ckpt.training.get("episodes", 0))
     learner.seeds_used = list(ckpt.training.get("seeds_used", []))
-    buf = buffer_from_transitions(ckpt.model, ckpt.state_matrix, batch)
+    buf = buffer_from_transitions(ckpt.model, ckpt.state_matrix, batch, ckpt.scenario)
     buf.finalize(config.gamma, config.gae_lambda)
     ckpt.model.train()
     learner.update(buf)

@@ -41,8 +41,9 @@ from intent_decision.features.state_matrix import StateMatrixConfig, state_matri
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.features.vehicle_table import ID, KINEMATICS, PRESENCE
 from intent_decision.learning.workers import EnvFactory, EnvWorkers
-from intent_decision.models.networks import IntentModel
-from intent_decision.models.traced import TracedGraphs
+from intent_decision.models.networks import IntentModel, with_plan
+from intent_decision.models.traced import TracedGraphs, latest_sample, sample_maneuver
+from intent_decision.planning.shield import PredictionShield, ShieldConfig
 from intent_decision.seeding import TrainingSeeds
 
 
@@ -64,7 +65,8 @@ class RolloutBuffer:
     states: np.ndarray  # (T, E, 1+N, 7) state matrix S_t
     hist: np.ndarray  # (T, E, N, H, 6) SV histories (world frame) at t
     hist_mask: np.ndarray  # (T, E, N, H) bool
-    intentions: np.ndarray  # (T, E, N, D) P_t used by the policy (detached)
+    intentions: np.ndarray  # (T, E, N, D) P_t used by the policy (detached; plan_features:
+    # (T, E, 1+N, D), the ego's row with the plan features in front)
     ids: np.ndarray  # (T, E, N) int64 SV ids (rows 1..N)
     sv_present: np.ndarray  # (T, E, N) bool
     actions: np.ndarray  # (T, E) int64
@@ -90,7 +92,11 @@ class RolloutBuffer:
         return self.actions.shape[1]
 
     @classmethod
-    def allocate(cls, T: int, E: int, n_svs: int, horizon: int, dim: int) -> RolloutBuffer:
+    def allocate(
+        cls, T: int, E: int, n_svs: int, horizon: int, dim: int, plan: bool = False
+    ) -> RolloutBuffer:
+        """Zeroed storage; with ``plan`` the intentions get the ego's row in front
+        (``(T, E, 1+N, D)``, :func:`~intent_decision.models.networks.with_plan`)."""
         f32 = np.float32
         return cls(
             tables=np.zeros((T, E, 1 + n_svs, 8), f32),
@@ -98,7 +104,7 @@ class RolloutBuffer:
             states=np.zeros((T, E, 1 + n_svs, 7), f32),
             hist=np.zeros((T, E, n_svs, horizon, 6), f32),
             hist_mask=np.zeros((T, E, n_svs, horizon), bool),
-            intentions=np.zeros((T, E, n_svs, dim), f32),
+            intentions=np.zeros((T, E, int(plan) + n_svs, dim), f32),
             ids=np.zeros((T, E, n_svs), np.int64),
             sv_present=np.zeros((T, E, n_svs), bool),
             actions=np.zeros((T, E), np.int64),
@@ -306,6 +312,14 @@ class RolloutCollector:
         self.decision_period = int(cfg.decision_period)
         self.phase = [0] * self.n_envs  # steps since env e's last decision
         self.held = [0] * self.n_envs  # the maneuver env e holds
+        # plan_features: each env's prediction-based check of the candidate maneuvers
+        self.checks: list[PredictionShield] | None = None
+        if cfg.plan_features:
+            scenario = envs.scenario_name()
+            self.checks = [
+                PredictionShield(scenario, ShieldConfig(), dt=cfg.spectral.dt)
+                for _ in range(self.n_envs)
+            ]
 
     def _reset(self, e: int) -> None:
         """Reset env ``e`` with the next seed of its training-seed stream."""
@@ -318,6 +332,8 @@ class RolloutCollector:
         self.obs[e] = obs
         self.buffers[e].reset()
         self.buffers[e].push(obs)
+        if self.checks is not None:
+            self.checks[e].reset()
         self.ep_return[e] = 0.0
         self.ep_length[e] = 0
         self.phase[e] = 0
@@ -326,12 +342,33 @@ class RolloutCollector:
         """``(state (1+N, 7), hist (N, H, 6), mask (N, H), P (N, D))`` of env ``e``'s table
         (``buffers[e]`` must already hold it)."""
         hist, mask = self.buffers[e].sv_histories(table)
+        state = state_matrix(table, self.sm_config)
+        if self.checks is not None:
+            p, plan = self._planned(range(e, e + 1), table[None], hist, mask)
+            return state, hist, mask, with_plan(p[0], plan[0])
         if self.use_intentions:
             p, _ = self.graphs.predictor(torch.from_numpy(hist), torch.from_numpy(mask))
             p = p.numpy()
         else:
             p = np.zeros((self.n_svs, self.dim), np.float32)
-        return state_matrix(table, self.sm_config), hist, mask, p
+        return state, hist, mask, p
+
+    def _planned(
+        self, envs: range, tables: np.ndarray, hist: np.ndarray, mask: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(P (k, N, D), plan features (k, N_PLAN))`` of the envs ``envs``: their SVs'
+        intentions and decoded futures, and each env's check of the candidate maneuvers
+        against those futures (``plan_features``)."""
+        k = len(envs)
+        graphs = self._act_graphs(k)
+        h = torch.from_numpy(hist.reshape(-1, self.horizon, 6))
+        m = torch.from_numpy(mask.reshape(-1, self.horizon))
+        p, ref = graphs.predictor(h, m)
+        xy = graphs.decode_xy(p, ref, latest_sample(self.model.decoder, h, m))
+        xy = xy.numpy().reshape(k, self.n_svs, self.horizon, 2)
+        assert self.checks is not None
+        plan = np.stack([self.checks[e].clearances(tables[i], xy[i]) for i, e in enumerate(envs)])
+        return p.numpy().reshape(k, self.n_svs, self.dim), plan
 
     def _value(self, e: int, table: np.ndarray) -> float:
         state, _, _, p = self._inputs(e, table)
@@ -352,12 +389,17 @@ class RolloutCollector:
         hist = np.stack([h for h, _ in hm])
         mask = np.stack([m for _, m in hm])
         states = state_matrix(tables, self.sm_config)
-        p, action, logp = self._act_graphs(k).act(
-            torch.from_numpy(hist.reshape(-1, *hist.shape[2:])),
-            torch.from_numpy(mask.reshape(-1, mask.shape[-1])),
-            torch.from_numpy(states),
-            u,
-        )
+        if self.checks is not None:  # predictor and decoder, the checks, then the actor
+            p_sv, plan = self._planned(envs, tables, hist, mask)
+            p = torch.from_numpy(with_plan(p_sv, plan))
+            action, logp = sample_maneuver(self.model.actor(torch.from_numpy(states), p), u)
+        else:
+            p, action, logp = self._act_graphs(k).act(
+                torch.from_numpy(hist.reshape(-1, *hist.shape[2:])),
+                torch.from_numpy(mask.reshape(-1, mask.shape[-1])),
+                torch.from_numpy(states),
+                u,
+            )
         actions = action.tolist()
         for i, e in enumerate(envs):  # held maneuvers (decision_period > 1)
             buf.decision[t, e] = self.phase[e] == 0
@@ -366,11 +408,13 @@ class RolloutCollector:
             else:
                 actions[i] = self.held[e]
             self.phase[e] = (self.phase[e] + 1) % self.decision_period
+            if self.checks is not None:
+                self.checks[e].follow(actions[i])
         for e, action in enumerate(actions):
             self.envs.step_async(e, action)
         buf.tables[t], buf.states[t] = tables, states
         buf.hist[t], buf.hist_mask[t] = hist, mask
-        buf.intentions[t] = p.numpy().reshape(k, self.n_svs, -1)
+        buf.intentions[t] = p.numpy().reshape(k, buf.intentions.shape[2], -1)
         buf.ids[t] = tables[:, 1:, ID].astype(np.int64)
         buf.sv_present[t] = tables[:, 1:, PRESENCE] > 0.5
         buf.actions[t], buf.logprobs[t] = actions, logp.numpy()
@@ -440,7 +484,9 @@ class RolloutCollector:
         if self.obs is None:
             for e in range(self.n_envs):
                 self._reset(e)
-        buf = RolloutBuffer.allocate(n_steps, self.n_envs, self.n_svs, self.horizon, self.dim)
+        buf = RolloutBuffer.allocate(
+            n_steps, self.n_envs, self.n_svs, self.horizon, self.dim, self.checks is not None
+        )
         episodes: list[EpisodeRecord] = []
         for t in range(n_steps):
             if t > 0:

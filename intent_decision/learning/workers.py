@@ -154,6 +154,10 @@ class EnvWorkers:
             self.close()
             raise
 
+    def scenario_name(self) -> str:
+        """The name of the scenario the envs run."""
+        return str(self._envs[0].unwrapped.scenario.name)
+
     def reset(self, e: int, seed: int | None) -> np.ndarray:
         """Reset env ``e`` with ``seed``; returns its first observation."""
         return _reset(self._envs[e], seed)

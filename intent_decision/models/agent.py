@@ -30,7 +30,7 @@ from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.features.vehicle_table import N_COLUMNS, PRESENCE
 from intent_decision.models.backends import BACKENDS, InferenceBackend, make_backend
 from intent_decision.models.checkpoint import Checkpoint, CheckpointMismatchError, load_checkpoint
-from intent_decision.models.networks import IntentModel
+from intent_decision.models.networks import IntentModel, with_plan
 
 
 def fit_rows(table: np.ndarray, n_svs: int) -> np.ndarray:
@@ -69,6 +69,8 @@ class IntentAgent:
     :ivar intention_dim: D, width of one SV's intention vector.
     :ivar n_svs: N, SV rows the planner expects.
     :ivar use_intentions: False for the PPO ablation (intentions are ignored by :meth:`act`).
+    :ivar plan_features: the policy also takes the candidate maneuvers' prediction-based
+        check (:meth:`act`'s ``plan``; ``ours_plan``).
     :ivar decode_at_inference: whether :class:`IntentAgentPolicy` also decodes trajectories.
     :ivar backend: the backend's name, ``numpy`` or ``torch`` (:data:`~.backends.BACKENDS`).
     :ivar runtime: the :class:`~.backends.InferenceBackend` that runs the networks.
@@ -106,6 +108,7 @@ class IntentAgent:
         self.n_svs = cfg.n_svs
         self.use_intentions = cfg.use_intentions
         self.decision_period = int(cfg.decision_period)
+        self.plan_features = bool(cfg.plan_features)
 
     @classmethod
     def load(
@@ -200,17 +203,29 @@ class IntentAgent:
         return (p, int(np.argmax(logits)), *xy)
 
     # ------------------------------------------------------------------- planner
-    def _logits(self, table: np.ndarray, intentions: np.ndarray | None) -> np.ndarray:
+    def _logits(
+        self, table: np.ndarray, intentions: np.ndarray | None, plan: np.ndarray | None = None
+    ) -> np.ndarray:
         """Maneuver logits ``(5,)`` of a table and intentions (padding rows get P = 0)."""
         tab = fit_rows(table, self.n_svs)
         s = state_matrix(tab, self.state_matrix_config)[None]
         p = fit_intentions(intentions, self.n_svs, self.intention_dim)
         p[tab[1:, PRESENCE] <= 0.5] = 0.0
+        if self.plan_features:
+            if plan is None:
+                raise ValueError(
+                    "this checkpoint's policy takes plan features (plan_features): pass "
+                    "plan, the candidates' PredictionShield.clearances"
+                )
+            p = with_plan(p, np.asarray(plan, dtype=np.float32))
         return self.runtime.actor(s, p[None])[0]
 
-    def action_probabilities(self, table: np.ndarray, intentions: np.ndarray | None) -> np.ndarray:
+    def action_probabilities(
+        self, table: np.ndarray, intentions: np.ndarray | None, plan: np.ndarray | None = None
+    ) -> np.ndarray:
         """Probabilities of the 5 maneuvers ``(5,)`` float32."""
-        return torch.softmax(torch.from_numpy(self._logits(table, intentions)), dim=-1).numpy()
+        logits = self._logits(table, intentions, plan)
+        return torch.softmax(torch.from_numpy(logits), dim=-1).numpy()
 
     def act(
         self,
@@ -218,14 +233,17 @@ class IntentAgent:
         intentions: np.ndarray | None = None,
         deterministic: bool = True,
         rng: np.random.Generator | None = None,
+        plan: np.ndarray | None = None,
     ) -> int:
         """The maneuver (0..4) for a vehicle table ``(1+N, 8)`` and intentions ``(N, D)``.
 
         Rows of ``intentions`` correspond to table rows 1..N (padding rows are zeroed);
         ``None`` means no prediction is available (zeros). ``deterministic`` takes the
         arg-max; otherwise a sample is drawn with ``rng`` (default: a fresh seeded 0).
+        ``plan`` ``(5,)``: the candidates' check, required by ``plan_features`` checkpoints
+        (:meth:`~intent_decision.planning.shield.PredictionShield.clearances`).
         """
-        logits = self._logits(table, intentions)
+        logits = self._logits(table, intentions, plan)
         if deterministic:
             return int(np.argmax(logits))
         probs = torch.softmax(torch.from_numpy(logits).double(), dim=-1).numpy()
@@ -280,7 +298,11 @@ class IntentAgentPolicy:
 
     def __init__(self, agent: IntentAgent, decode_at_inference: bool | None = None) -> None:
         self.agent = agent
-        self.name = "ours" if agent.use_intentions else "ppo_ablation"
+        self.name = (
+            ("ours_plan" if agent.plan_features else "ours")
+            if agent.use_intentions
+            else "ppo_ablation"
+        )
         self.buffer = TrajectoryBuffer(agent.horizon)
         self.decode_at_inference = (
             agent.decode_at_inference if decode_at_inference is None else decode_at_inference
@@ -289,6 +311,15 @@ class IntentAgentPolicy:
         self.last_trajectories: np.ndarray | None = None
         self._steps = 0  # tables seen since reset
         self.hold = ManeuverHold(agent.decision_period)
+        # plan_features: the candidates' check on the decoded futures, tracking the
+        # maneuvers applied (as in training)
+        self.check = None
+        if agent.plan_features:
+            from intent_decision.planning.shield import PredictionShield, ShieldConfig
+
+            dt = float(agent.model.config.spectral.dt)
+            self.check = PredictionShield(agent.scenario, ShieldConfig(), dt=dt)
+        self._applied: int | None = None  # the maneuver applied after the last act
 
     @classmethod
     def from_checkpoint(
@@ -302,6 +333,14 @@ class IntentAgentPolicy:
         self.last_trajectories = None
         self._steps = 0
         self.hold.reset()
+        self._applied = None
+        if self.check is not None:
+            self.check.reset()
+
+    def applied(self, action: int) -> None:
+        """Tell the policy that ``action`` was applied instead of what :meth:`act`
+        returned (a shield on top; ``plan_features`` track the maneuvers applied)."""
+        self._applied = int(action)
 
     def act(self, table: np.ndarray) -> int:
         table = np.asarray(table, dtype=np.float32)
@@ -310,11 +349,18 @@ class IntentAgentPolicy:
         hist, mask = self.agent.sv_histories(self.buffer, tab)
         # predictor + planner (+ decoder) in one traced graph: the same numbers as
         # predict_intentions (decode_trajectories) and act, one dispatch
-        out = self.agent.decide(tab, hist, mask, decode=self.decode_at_inference)
+        decode = self.decode_at_inference or self.check is not None
+        out = self.agent.decide(tab, hist, mask, decode=decode)
         self.last_intentions, action = out[0], out[1]
-        if self.decode_at_inference:
+        if decode:
             self.last_trajectories = out[2]
+        if self.check is not None:  # the candidates' check, then the policy on it
+            if self._applied is not None:
+                self.check.follow(self._applied)
+            plan = self.check.clearances(tab, out[2])
+            action = self.agent.act(tab, out[0], plan=plan)
         # a held maneuver (decision_period > 1) repeats the last decision; the predictor
         # still runs at every step (its intentions and trajectories stay current)
         self._steps += 1
-        return self.hold.hold(0, self._steps - 1, action)
+        self._applied = self.hold.hold(0, self._steps - 1, action)
+        return self._applied

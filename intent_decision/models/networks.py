@@ -51,6 +51,18 @@ from intent_decision.features.spectral import (
 N_ACTIONS = 5
 STATE_DIM = 7
 N_KIN = 6
+N_PLAN = N_ACTIONS
+"""Plan features per decision (``plan_features``): one per candidate maneuver."""
+
+
+def with_plan(intentions: np.ndarray, plan: np.ndarray) -> np.ndarray:
+    """Intentions ``(..., N, D)`` with the ego's row ``(..., 1 + N, D)`` in front: the
+    plan features ``(..., N_PLAN)`` in its first entries, zeros after them (the policy
+    input of ``plan_features`` models; :meth:`EgoAttentionNet.prepare`)."""
+    intentions = np.asarray(intentions, dtype=np.float32)
+    ego = np.zeros((*intentions.shape[:-2], 1, intentions.shape[-1]), np.float32)
+    ego[..., 0, :N_PLAN] = plan
+    return np.concatenate([ego, intentions], axis=-2)
 
 
 @dataclass(frozen=True)
@@ -86,9 +98,20 @@ class ModelConfig:
     so an untrained predictor predicts constant velocity). False: the paper's decoder,
     the whole future from ``P``."""
 
+    plan_features: bool = False
+    """Beyond the paper: the actor and critic also get the prediction-based check of
+    each candidate maneuver (:meth:`~intent_decision.planning.shield.PredictionShield.clearances`:
+    the time to its first predicted collision on the ego's motion model against the
+    decoded SV futures), in the ego row's intention slot (its first
+    :data:`N_PLAN` entries; the other rows keep ``P``). Needs ``use_intentions``."""
+
     def __post_init__(self) -> None:
         if int(self.decision_period) < 1:
             raise ValueError(f"decision_period must be >= 1, got {self.decision_period}")
+        if self.plan_features and not self.use_intentions:
+            raise ValueError("plan_features needs the predictor (use_intentions)")
+        if self.plan_features and self.intention_dim < N_PLAN:
+            raise ValueError(f"plan_features needs intention_dim >= {N_PLAN}")
 
     @property
     def horizon(self) -> int:
@@ -317,14 +340,17 @@ class EgoAttentionNet(nn.Module):
         if self.use_intentions:
             if intentions is None:
                 intentions = state.new_zeros(B, R - 1, self.intention_dim)
-            pad = state.new_zeros(B, 1, self.intention_dim)
-            x = torch.cat([state, torch.cat([pad, intentions.detach()], dim=1)], dim=-1)
+            if intentions.shape[1] == R - 1:  # the ego row gets P = 0
+                pad = state.new_zeros(B, 1, self.intention_dim)
+                intentions = torch.cat([pad, intentions], dim=1)
+            x = torch.cat([state, intentions.detach()], dim=-1)
         absent = ~(state[..., 0] > 0.5)
         absent[:, 0] = False  # the ego always attends to itself
         return x, absent[:, None, :]
 
     def forward(self, state: torch.Tensor, intentions: torch.Tensor | None) -> torch.Tensor:
-        """:param state: ``(B, 1+N, 7)``; :param intentions: ``(B, N, D)`` (detached) or None."""
+        """:param state: ``(B, 1+N, 7)``; :param intentions: ``(B, N, D)`` (detached) or
+        None; ``(B, 1+N, D)``: the ego row's own input in front (:func:`with_plan`)."""
         return self.forward_prepared(*self.prepare(state, intentions))
 
     def forward_prepared(self, x: torch.Tensor, absent: torch.Tensor) -> torch.Tensor:

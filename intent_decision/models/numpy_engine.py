@@ -157,15 +157,16 @@ class _Policy:
         self.w2, self.b2 = _f32(_np(head2.weight).T), _f32(_np(head2.bias))
 
     def __call__(self, state: np.ndarray, intentions: np.ndarray | None) -> np.ndarray:
-        """``(B, 1+N, 7)`` states and ``(B, N, D)`` intentions -> outputs ``(B, out)``."""
+        """``(B, 1+N, 7)`` states and ``(B, N, D)`` intentions (or ``(B, 1+N, D)``, the
+        ego's row in front) -> outputs ``(B, out)``."""
         B, R, _ = state.shape
         x = state
         if self.use_intentions:
             d = self.w0.shape[0] - state.shape[-1]
             x = np.zeros((B, R, self.w0.shape[0]), dtype=_F32)
             x[..., : state.shape[-1]] = state
-            if intentions is not None:
-                x[:, 1:, state.shape[-1] : state.shape[-1] + d] = intentions
+            if intentions is not None:  # (B, N, D), or (B, 1+N, D) with the ego's row
+                x[:, R - intentions.shape[1] :, state.shape[-1] : state.shape[-1] + d] = intentions
         e = np.tanh(x @ self.w0 + self.b0)
         e = np.tanh(e @ self.w1 + self.b1)  # (B, R, h)
         nh, dk = self.n_heads, self.d_k

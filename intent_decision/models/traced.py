@@ -130,11 +130,17 @@ class _Act(nn.Module):
         else:
             p = hist.new_zeros(hist.shape[0], self.model.config.intention_dim)
         logits = self.model.actor(state, p.reshape(batch, n_svs, -1))
-        logp_all = torch.log_softmax(logits, dim=-1)
-        # inverse-CDF sample: the first action whose cumulative probability reaches u
-        cdf = torch.cumsum(logp_all.exp(), dim=-1)
-        action = (cdf < u[:, None]).sum(-1).clamp(max=logits.shape[-1] - 1)
-        return p, action, logp_all.gather(1, action[:, None])[:, 0]
+        return (p, *sample_maneuver(logits, u))
+
+
+def sample_maneuver(logits: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(action (B,), log π(action) (B,))`` drawn from the logits ``(B, 5)`` by the
+    inverse CDF at ``u ~ U(0, 1)`` ``(B,)``: the first action whose cumulative probability
+    reaches ``u``."""
+    logp_all = torch.log_softmax(logits, dim=-1)
+    cdf = torch.cumsum(logp_all.exp(), dim=-1)
+    action = (cdf < u[:, None]).sum(-1).clamp(max=logits.shape[-1] - 1)
+    return action, logp_all.gather(1, action[:, None])[:, 0]
 
 
 class _PredictionLoss(nn.Module):
@@ -282,7 +288,9 @@ class TracedGraphs:
         return self.batch == 1 and hist.shape[0] == self.rows == self.model.config.n_svs
 
     def _batch(self, state: torch.Tensor, p: torch.Tensor) -> bool:
-        return state.shape[0] == p.shape[0] == self.batch
+        # (intentions with the ego's row in front run eagerly)
+        n = self.model.config.n_svs
+        return state.shape[0] == p.shape[0] == self.batch and p.shape[1] == n
 
     def predictor(
         self, hist: torch.Tensor, mask: torch.Tensor

@@ -172,6 +172,7 @@ class PredictionShield:
         self._segment: tuple | None = None  # (from, to) of the tracked lane
         self._lane_id = 0
         self._stopped_s = 0.0  # how long the ego has stood still [s]
+        self._followed: tuple = ([], 0.0)  # lanes and speed of the last clearances()
 
     def _track(self, pos: np.ndarray, heading: float, v: float) -> tuple:
         """The lane the ego drives to, ``(from, to, id)``; starts the tracking at the first
@@ -270,6 +271,30 @@ class PredictionShield:
             },
         }
         return int(action)
+
+    # ------------------------------------------------------------------ features
+    def clearances(self, table: np.ndarray, futures: np.ndarray | None) -> np.ndarray:
+        """The check of the veto as an input (``plan_features`` policies): for each of the
+        five maneuvers (:data:`~intent_decision.policies.MANEUVERS` order), the time to its
+        rollout's first predicted collision as a fraction of ``horizon_s``, ``(5,)``
+        float32 in ``[0, 1]`` (1: none within the horizon). Arguments as in
+        :meth:`choose`; the tracked lane is updated as there, the target speed only by
+        :meth:`follow` (call it with the maneuver applied)."""
+        table = np.asarray(table, dtype=np.float64)
+        ego = table[0]
+        v = float(np.hypot(ego[VX], ego[VY]))  # [m/s]
+        current = self._track(ego[X : Y + 1].copy(), float(np.arctan2(ego[SIN], ego[COS])), v)
+        order = list(range(len(MANEUVERS)))
+        first, _, _, lanes = self._evaluate(table, futures, current, v, order)
+        self._followed = (lanes, v)
+        return (np.minimum(first, self.steps) / self.steps).astype(np.float32)
+
+    def follow(self, action: int) -> None:
+        """Track ``action`` as the maneuver applied after the last :meth:`clearances`
+        (its target speed and lane, as :meth:`choose` tracks what it sends)."""
+        lanes, v = self._followed
+        self._actual = self._intended = self._apply_speed(self._actual, int(action), v)
+        self._lane_id = int(lanes[int(action)][2])
 
     # ------------------------------------------------------------------ rollouts
     def _evaluate(
@@ -473,4 +498,6 @@ class ShieldedPolicy:
 
         proposal = self.inner.act(table)
         tab = fit_rows(table, self.inner.agent.n_svs)
-        return self.shield.choose(tab, self.inner.last_trajectories, proposal)
+        action = self.shield.choose(tab, self.inner.last_trajectories, proposal)
+        self.inner.applied(action)
+        return action

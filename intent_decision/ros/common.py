@@ -791,6 +791,51 @@ class ShieldStage:
         return action
 
 
+class PlanStage:
+    """The candidates' check of a ``plan_features`` checkpoint (``ours_plan``) in a node.
+
+    Per episode (reset when ``episode`` changes) it keeps the SV histories, decodes the
+    SVs' futures from them (or takes the node's own), runs
+    :meth:`~intent_decision.planning.shield.PredictionShield.clearances` and tracks the
+    maneuver the node applied (:meth:`applied`): the numbers ``evaluate`` feeds the policy.
+    """
+
+    def __init__(self, agent) -> None:
+        from intent_decision.features.trajectory_buffer import TrajectoryBuffer
+        from intent_decision.planning.shield import PredictionShield, ShieldConfig
+
+        dt = float(agent.model.config.spectral.dt)
+        self.check = PredictionShield(agent.scenario, ShieldConfig(), dt=dt)
+        self.agent = agent
+        self.buffer = TrajectoryBuffer(agent.horizon)
+        self.episode: int | None = None
+        self._applied: int | None = None
+
+    @classmethod
+    def for_agent(cls, agent) -> PlanStage | None:
+        """The stage of a ``plan_features`` checkpoint; None for any other."""
+        return cls(agent) if agent.plan_features else None
+
+    def plan(self, sm, table, futures=None):
+        """The plan features ``(5,)`` of state ``sm`` (``table``: its padded table);
+        ``futures``: the SVs' decoded futures if the node has them (else decoded here)."""
+        if sm.episode != self.episode:  # a new episode: new histories, new tracking
+            self.episode, self._applied = sm.episode, None
+            self.buffer.reset()
+            self.check.reset()
+        elif self._applied is not None:
+            self.check.follow(self._applied)
+        if futures is None:
+            self.buffer.push(table)
+            hist, mask = self.agent.sv_histories(self.buffer, table)
+            futures = self.agent.decode_trajectories(hist, mask)
+        return self.check.clearances(table, futures)
+
+    def applied(self, action: int) -> None:
+        """The maneuver the node published for the state of the last :meth:`plan`."""
+        self._applied = int(action)
+
+
 # --------------------------------------------------------------------------- prediction stage
 class PredictionStage:
     """SV histories and one batched forward pass per state (predictor_node, decision_node).

@@ -33,6 +33,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from intent_decision.ros import contracts
 from intent_decision.ros.common import (
     AgentNode,
+    PlanStage,
     PredictionStage,
     ShieldStage,
     declare_agent_parameters,
@@ -54,6 +55,7 @@ class DecisionNode(AgentNode, LifecycleNode):
         self._init_shell()
         self.stage: PredictionStage | None = None
         self.shield: ShieldStage | None = None
+        self.plan: PlanStage | None = None  # with a plan_features checkpoint
         self._lock = threading.Lock()
         self.decisions = 0
 
@@ -64,6 +66,7 @@ class DecisionNode(AgentNode, LifecycleNode):
         except ValueError as exc:
             raise ValueError(f"the shield: {exc}") from None
         self.stage = PredictionStage(self.agent)
+        self.plan = PlanStage.for_agent(self.agent)
         qos = contracts.stream_qos(self.stream_qos)
         if self.shield is not None:
             self.drops.extra["shield_vetoes"] = self.shield.vetoes
@@ -97,13 +100,15 @@ class DecisionNode(AgentNode, LifecycleNode):
         )
 
     def _forget(self) -> None:
-        self.stage = self.shield = None
+        self.stage = self.shield = self.plan = None
 
     def _description(self) -> str:
         agent = self.agent
         return f"{self.checkpoint} (H={agent.horizon}, D={agent.intention_dim}, fused)"
 
     def _graphs(self) -> tuple[str, ...]:
+        if self.agent.plan_features:
+            return ("decide_and_decode",)
         return ("decide",) if self.agent.use_intentions else ("actor",)
 
     # ------------------------------------------------------------------ the callback
@@ -117,7 +122,12 @@ class DecisionNode(AgentNode, LifecycleNode):
                 return
             if agent.use_intentions:
                 table, ids, hist, mask = self.stage.histories(sm)
-                intentions, action = agent.decide(table, hist, mask)
+                if self.plan is None:
+                    intentions, action = agent.decide(table, hist, mask)
+                else:  # the candidates' check on the decoded futures, then the policy
+                    intentions, _, futures = agent.decide(table, hist, mask, decode=True)
+                    plan = self.plan.plan(sm, table, futures)
+                    action = agent.act(table, intentions, plan=plan)
             else:
                 table = sm.padded(agent.n_svs)
                 ids, intentions, hist, mask = None, None, None, None
@@ -126,6 +136,8 @@ class DecisionNode(AgentNode, LifecycleNode):
             if self.shield is not None:
                 action = self.shield.choose(sm, table, action)
                 self.drops.extra["shield_vetoes"] = self.shield.vetoes
+            if self.plan is not None:
+                self.plan.applied(action)
             self.pub.publish(contracts.maneuver_cdr(action, sm.stamp_ns))
             self.decisions += 1
             if ids is not None:

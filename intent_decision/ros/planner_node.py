@@ -55,6 +55,7 @@ from visualization_msgs.msg import Marker
 from intent_decision.ros import contracts
 from intent_decision.ros.common import (
     AgentNode,
+    PlanStage,
     ShieldStage,
     Throttle,
     declare,
@@ -77,6 +78,7 @@ class PlannerNode(AgentNode, LifecycleNode):
         self._init_shell()
         self.intention_timeout_s = 1.0  # read at configure
         self.shield: ShieldStage | None = None  # while configured with shield:=true
+        self.plan: PlanStage | None = None  # while configured with a plan_features checkpoint
         self._lock = threading.RLock()
         self._pending: dict[int, tuple[float, object]] = {}  # stamp -> (arrival, StateMessage)
         self._intentions: dict[int, object] = {}  # stamp -> IntentionMessage
@@ -91,6 +93,7 @@ class PlannerNode(AgentNode, LifecycleNode):
             self.shield = ShieldStage.from_parameters(self, self.agent)
         except ValueError as exc:
             raise ValueError(f"the shield: {exc}") from None
+        self.plan = PlanStage.for_agent(self.agent)
         qos = contracts.stream_qos(self.stream_qos)
         self.drops.extra["fallbacks_without_intentions"] = self.fallbacks
         if self.shield is not None:
@@ -139,7 +142,7 @@ class PlannerNode(AgentNode, LifecycleNode):
         )
 
     def _forget(self) -> None:
-        self.shield = None
+        self.shield = self.plan = None
         self._pending.clear()
         self._intentions.clear()
 
@@ -245,10 +248,13 @@ class PlannerNode(AgentNode, LifecycleNode):
         agent = self.agent
         table = sm.padded(agent.n_svs)
         intentions = None if im is None else im.for_table(table)
-        action = self._held(sm, agent.act(table, intentions, deterministic=True))
+        plan = None if self.plan is None else self.plan.plan(sm, table)
+        action = self._held(sm, agent.act(table, intentions, deterministic=True, plan=plan))
         if self.shield is not None:
             action = self.shield.choose(sm, table, action)
             self.drops.extra["shield_vetoes"] = self.shield.vetoes
+        if self.plan is not None:
+            self.plan.applied(action)
         self.pub.publish(contracts.maneuver_cdr(action, sm.stamp_ns))
         self.decisions += 1
         if self.pub_maneuver_marker.get_subscription_count() > 0:
