@@ -22,10 +22,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-OUR_METHODS: tuple[str, ...] = ("ours", "ppo_ablation")
-SB3_METHODS: tuple[str, ...] = ("sb3_dqn", "sb3_a2c", "sb3_ppo")
-#: Every method a run can train.
-RUN_METHODS: tuple[str, ...] = (*OUR_METHODS, *SB3_METHODS)
+from intent_decision.methods import JOINT, REGISTRY, SB3, TRAINED, get_method
+
+#: Every method a run can train (:data:`~intent_decision.methods.REGISTRY`).
+RUN_METHODS: tuple[str, ...] = TRAINED
 #: What a run dir holds once training is done (besides the final checkpoint).
 FINISHED_FILES: tuple[str, ...] = ("metrics.csv",)
 #: Training outputs removed before a partial run that cannot resume starts over.
@@ -46,7 +46,8 @@ class RunSpec:
     """One training run (and, for sweeps, the evaluation of its final checkpoint)."""
 
     method: str
-    """``ours``, ``ppo_ablation``, ``sb3_dqn``, ``sb3_a2c`` or ``sb3_ppo``."""
+    """A trained method of :data:`~intent_decision.methods.REGISTRY` (``ours``,
+    ``ours_plan``, ``ppo_ablation``, ``sb3_dqn``, ``sb3_a2c``, ``sb3_ppo``)."""
     scenario: str
     """Scenario name (see :mod:`intent_decision.scenarios`)."""
     seed: int
@@ -81,8 +82,7 @@ class RunSpec:
     @property
     def final_checkpoint(self) -> Path:
         """``<run_dir>/final.pt`` (SB3: ``final.zip``)."""
-        suffix = ".zip" if self.method in SB3_METHODS else ".pt"
-        return Path(self.run_dir) / f"final{suffix}"
+        return Path(self.run_dir) / f"final{REGISTRY[self.method].suffix}"
 
     @property
     def latest_checkpoint(self) -> Path:
@@ -100,7 +100,7 @@ def run_state(spec: RunSpec) -> str:
         if spec.eval_episodes <= 0 or (spec.eval_out and Path(spec.eval_out).is_file()):
             return "finished"
         return "resumable"  # trained, not yet evaluated
-    if spec.method in OUR_METHODS and spec.latest_checkpoint.is_file():
+    if spec.method in JOINT and spec.latest_checkpoint.is_file():
         return "resumable"
     return "new"
 
@@ -123,12 +123,14 @@ def joint_config(spec: RunSpec, progress: bool = False) -> Any:
     the ablation (``ValueError`` on an unknown field or value)."""
     from intent_decision.learning.config import load_config
 
+    method = get_method(spec.method)
     overrides: dict[str, Any] = {
+        **method.config,
         **spec.config,
         "scenario": spec.scenario,
         "total_timesteps": int(spec.timesteps),
         "seed": int(spec.seed),
-        "method": spec.method,
+        "method": method.learner,
         "progress_bar": progress,
     }
     if spec.reward:
@@ -155,7 +157,7 @@ def check_spec(spec: RunSpec) -> None:
     if int(spec.timesteps) < 1:
         raise ValueError(f"{spec.name}: timesteps must be >= 1, got {spec.timesteps}")
     check_reward_overrides(dict(spec.reward))
-    if spec.method in OUR_METHODS:
+    if spec.method in JOINT:
         joint_config(spec)
         return
     if spec.config_file:
@@ -214,10 +216,10 @@ def train_run(spec: RunSpec, progress: bool = False) -> dict[str, Any]:
 
 def _train(spec: RunSpec, run_dir: Path, progress: bool) -> int | None:
     """Train (or resume) one run; the env step it resumed from, or None."""
-    resume = spec.method in OUR_METHODS and spec.latest_checkpoint.is_file()
+    resume = spec.method in JOINT and spec.latest_checkpoint.is_file()
     if not resume:
         _clear_training_outputs(run_dir)
-    if spec.method in SB3_METHODS:
+    if spec.method in SB3:
         from intent_decision.learning.baselines import train_baseline
 
         path = train_baseline(

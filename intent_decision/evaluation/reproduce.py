@@ -50,33 +50,25 @@ from typing import TYPE_CHECKING, Any
 
 from scipy import stats
 
+from intent_decision.methods import DERIVED, METHODS, REGISTRY, TRAINED
+
 if TYPE_CHECKING:
     from intent_decision.distributed.executor import ClusterOptions
     from intent_decision.distributed.runs import RunSpec
 
-#: Table II methods, in the order of the output table.
-METHODS: tuple[str, ...] = ("sb3_a2c", "sb3_dqn", "sb3_ppo", "ppo_ablation", "ours", "ours_shield")
-#: Methods evaluated from another method's checkpoints, not trained: method ->
-#: (base method, policy-spec prefix). ``ours_shield`` is ours with the prediction shield.
-DERIVED: dict[str, tuple[str, str]] = {"ours_shield": ("ours", "shield:")}
-#: Methods that are trained (the plan's).
-TRAINED: tuple[str, ...] = tuple(m for m in METHODS if m not in DERIVED)
 #: Paired comparisons of the table (over the same evaluation episodes): (a, b) -> a - b.
-PAIRS: tuple[tuple[str, str], ...] = (("ours", "ppo_ablation"), ("ours_shield", "ours"))
+PAIRS: tuple[tuple[str, str], ...] = (
+    ("ours", "ppo_ablation"),
+    ("ours_shield", "ours"),
+    ("ours_plan", "ours"),
+    ("ours_plan_shield", "ours_plan"),
+)
 #: Reference policies shown beside the learned rows (``results/reference/``).
 REFERENCES: tuple[str, ...] = ("idle", "gap", "lookahead", "lookahead_cv")
-SB3_METHODS: tuple[str, ...] = ("sb3_dqn", "sb3_a2c", "sb3_ppo")
 #: Checkpoint suffix per method.
-SUFFIX: dict[str, str] = {m: (".zip" if m in SB3_METHODS else ".pt") for m in METHODS}
+SUFFIX: dict[str, str] = {name: m.suffix for name, m in REGISTRY.items()}
 #: Paper Table II row compared against each of our methods.
-PAPER_ROW: dict[str, str] = {
-    "sb3_a2c": "A2C",
-    "sb3_dqn": "DQN",
-    "sb3_ppo": "PPO",
-    "ppo_ablation": "PPO",
-    "ours": "Ours",
-    "ours_shield": "Ours",
-}
+PAPER_ROW: dict[str, str] = {name: m.paper_row for name, m in REGISTRY.items()}
 METRICS: tuple[str, ...] = ("success", "efficiency", "safety")
 _SUMMARY_KEY = {"success": "success_rate", "efficiency": "efficiency", "safety": "safety"}
 _SUMMARY_CI = {"success": "success_ci", "efficiency": "efficiency_ci", "safety": "safety_ci"}
@@ -255,7 +247,8 @@ def find_checkpoints(
             continue
         seed = int(m["seed"]) if m["seed"] is not None else None
         found.setdefault(m["method"], []).append((seed, path))
-    for method, (base, _) in DERIVED.items():
+    for method in DERIVED:
+        base = REGISTRY[method].base
         found.pop(method, None)
         if method in methods:
             base_found = find_checkpoints(checkpoints_dir, scenario, (base,)).get(base)
@@ -426,7 +419,7 @@ def _evaluate_one(
 
 def policy_spec(method: str, path: Path) -> str:
     """The ``evaluate`` policy spec of ``method``'s checkpoint ``path``."""
-    prefix = DERIVED[method][1] if method in DERIVED else ""
+    prefix = REGISTRY[method].policy_prefix
     return f"{prefix}{path}"
 
 

@@ -2,8 +2,9 @@
 
 ``train --scenario S --timesteps N --seed K [--config file.yaml] [--method M]
 [--run-dir DIR] [--no-intention] [--decode-at-inference] [--resume]
-[--reward WEIGHT=VALUE ...]``: ``ours`` and
-``ppo_ablation`` run :class:`~intent_decision.learning.joint_ppo.JointPPO`; ``sb3_dqn``,
+[--reward WEIGHT=VALUE ...]``: the ``joint`` methods of
+:data:`~intent_decision.methods.REGISTRY` (``ours``, ``ours_plan``, ``ppo_ablation``) run
+:class:`~intent_decision.learning.joint_ppo.JointPPO`; ``sb3_dqn``,
 ``sb3_a2c``, ``sb3_ppo`` dispatch to
 ``intent_decision.learning.baselines.train_baseline(method, scenario, timesteps, seed,
 run_dir)``. ``plot RUN_DIR... --out fig.png`` draws the learning curves of the runs.
@@ -14,8 +15,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-OUR_METHODS = ("ours", "ppo_ablation")
-SB3_METHODS = ("sb3_dqn", "sb3_a2c", "sb3_ppo")
+from intent_decision.methods import SB3, TRAINED, get_method
 
 
 def default_run_dir(scenario: str, method: str, seed: int) -> Path:
@@ -39,12 +39,12 @@ def parse_reward_overrides(items: list[str]) -> dict[str, float]:
 def _train(args: argparse.Namespace) -> int:
     method = "ppo_ablation" if args.no_intention and args.method == "ours" else args.method
     reward = parse_reward_overrides(args.reward)
-    if args.no_intention and method not in OUR_METHODS:
+    if args.no_intention and method != "ppo_ablation":
         raise ValueError("--no-intention only applies to --method ours")
     run_dir = (
         Path(args.run_dir) if args.run_dir else default_run_dir(args.scenario, method, args.seed)
     )
-    if method in SB3_METHODS:
+    if method in SB3:
         if args.resume or args.config or args.decode_at_inference:
             raise ValueError(f"--resume/--config/--decode-at-inference do not apply to {method}")
         from intent_decision.learning.baselines import train_baseline
@@ -63,10 +63,11 @@ def _train(args: argparse.Namespace) -> int:
     from intent_decision.learning.joint_ppo import JointPPO
 
     overrides = {
+        **get_method(method).config,
         "scenario": args.scenario,
         "total_timesteps": args.timesteps,
         "seed": args.seed,
-        "method": method,
+        "method": get_method(method).learner,
     }
     if args.decode_at_inference:
         overrides["decode_at_inference"] = True
@@ -125,9 +126,7 @@ def register(subparsers) -> None:
     p.add_argument("--timesteps", type=int, required=True, help="environment steps to train")
     p.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
     p.add_argument("--config", default=None, help="YAML file of JointPPOConfig fields")
-    p.add_argument(
-        "--method", default="ours", choices=(*OUR_METHODS, *SB3_METHODS), help="default: ours"
-    )
+    p.add_argument("--method", default="ours", choices=TRAINED, help="default: ours")
     p.add_argument("--run-dir", default=None, help="default: runs/<scenario>/<method>_s<seed>")
     p.add_argument(
         "--no-intention",

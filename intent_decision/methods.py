@@ -1,0 +1,114 @@
+"""The registry of the methods the project trains and evaluates: the rows of Table II.
+
+Every list of method names (the ``train --method`` choices, the runs ``reproduce`` and
+``sweep`` can train, the rows and paper rows of the tables, the checkpoint suffixes) is
+derived from :data:`REGISTRY`; nothing else names the methods.
+
+Families:
+
+* ``joint``: :class:`~intent_decision.learning.joint_ppo.JointPPO` (Algorithm 1), with the
+  learner's ``method`` (``ours`` or ``ppo_ablation``) and config overrides;
+* ``sb3``: a Stable-Baselines3 baseline (its section of ``config/baselines.yaml``);
+* ``derived``: evaluated from another method's checkpoints with a policy-spec prefix
+  (e.g. ``shield:``), not trained.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+FAMILIES: tuple[str, ...] = ("joint", "sb3", "derived")
+
+
+@dataclass(frozen=True)
+class Method:
+    """One method (a Table II row)."""
+
+    name: str
+    """Row and checkpoint name (``checkpoints/<scenario>/<name>_seed<k>.pt``)."""
+    family: str
+    """``joint``, ``sb3`` or ``derived`` (see the module docstring)."""
+    paper_row: str
+    """The paper's Table II row it is read against (``""``: none)."""
+    learner: str = ""
+    """``joint``: ``JointPPOConfig.method`` (``ours`` or ``ppo_ablation``)."""
+    config: dict[str, Any] = field(default_factory=dict)
+    """``joint``: ``JointPPOConfig`` fields set for this method (under the run's own)."""
+    base: str = ""
+    """``derived``: the trained method whose checkpoints it evaluates."""
+    policy_prefix: str = ""
+    """``derived``: the policy-spec prefix put before the base checkpoint's path."""
+    beyond_paper: bool = False
+    """A row of ours beyond the paper's method (labelled so in the tables)."""
+    summary: str = ""
+    """One line for tables and ``--help``."""
+
+    @property
+    def trained(self) -> bool:
+        return self.family != "derived"
+
+    @property
+    def suffix(self) -> str:
+        """The checkpoint file suffix: ``.zip`` for SB3, ``.pt`` otherwise."""
+        return ".zip" if self.family == "sb3" else ".pt"
+
+
+REGISTRY: dict[str, Method] = {
+    m.name: m
+    for m in (
+        Method("sb3_a2c", "sb3", "A2C", summary="SB3 A2C on the flat state matrix"),
+        Method("sb3_dqn", "sb3", "DQN", summary="SB3 DQN on the flat state matrix"),
+        Method("sb3_ppo", "sb3", "PPO", summary="SB3 PPO on the flat state matrix"),
+        Method(
+            "ppo_ablation",
+            "joint",
+            "PPO",
+            learner="ppo_ablation",
+            summary="our planner without the intentions",
+        ),
+        Method("ours", "joint", "Ours", learner="ours", summary="the paper's method"),
+        Method(
+            "ours_shield",
+            "derived",
+            "Ours",
+            base="ours",
+            policy_prefix="shield:",
+            beyond_paper=True,
+            summary="ours with the prediction-based veto at inference",
+        ),
+        Method(
+            "ours_plan",
+            "joint",
+            "Ours",
+            learner="ours",
+            config={"plan_features": True},
+            beyond_paper=True,
+            summary="ours, the policy also given each maneuver's predicted time to collision",
+        ),
+        Method(
+            "ours_plan_shield",
+            "derived",
+            "Ours",
+            base="ours_plan",
+            policy_prefix="shield:",
+            beyond_paper=True,
+            summary="ours_plan with the prediction-based veto at inference",
+        ),
+    )
+}
+"""Every method, in the order of the tables."""
+
+METHODS: tuple[str, ...] = tuple(REGISTRY)
+TRAINED: tuple[str, ...] = tuple(n for n, m in REGISTRY.items() if m.trained)
+JOINT: tuple[str, ...] = tuple(n for n, m in REGISTRY.items() if m.family == "joint")
+SB3: tuple[str, ...] = tuple(n for n, m in REGISTRY.items() if m.family == "sb3")
+DERIVED: tuple[str, ...] = tuple(n for n, m in REGISTRY.items() if m.family == "derived")
+
+
+def get_method(name: str) -> Method:
+    """The registered method ``name``; a one-line ``ValueError`` naming the known ones."""
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"unknown method {name!r} (one of {', '.join(METHODS)})") from None
