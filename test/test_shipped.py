@@ -48,7 +48,7 @@ RESIDUAL = sorted((ROOT / "results" / "experiments" / "residual_cv" / "checkpoin
 
 @pytest.mark.parametrize("path", RESIDUAL, ids=lambda p: p.stem)
 def test_residual_cv_experiment_checkpoints_decode_alike_in_both_backends(path):
-    """The side experiment's checkpoints (used by scripts/residual_cv_prediction.sh)."""
+    """The side experiment's checkpoints (used by scripts/experiments/residual_cv_prediction.sh)."""
     from intent_decision.models.agent import IntentAgentPolicy
 
     scenario = path.stem.rsplit("_ours", 1)[0]

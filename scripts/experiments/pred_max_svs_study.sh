@@ -1,19 +1,19 @@
 #!/usr/bin/env bash
 # Side experiment: pred_max_svs 256 (the default) vs 64, seeds 1-3, all four scenarios at
 # their Table II budgets. Seed 1 of both settings comes from the single-seed runs of
-# results/experiments/README.md (tags subprocess_layout and pred_max_svs64); this script
+# results/experiments/pred_max_svs64/README.md (tags subprocess_layout and pred_max_svs64); this script
 # trains seeds 2 and 3 one after another:
-#   nohup scripts/pred_max_svs_study.sh train > runs/logs/pred_max_svs_study.log 2>&1 &
+#   nohup scripts/experiments/pred_max_svs_study.sh train > runs/logs/pred_max_svs_study.log 2>&1 &
 # then scores every run, seeds 1-3, on the 100 validation episodes (seeds 900000..900099,
 # neither training nor Table II seeds), with the predictor's held-out ADE/FDE:
-#   scripts/pred_max_svs_study.sh evaluate
+#   scripts/experiments/pred_max_svs_study.sh evaluate
 # and, paired (every predictor on the same traffic: 30 validation episodes driven by
 # `idle`, so the driving policy does not differ between the rows):
-#   scripts/pred_max_svs_study.sh paired
+#   scripts/experiments/pred_max_svs_study.sh paired
 # Run dirs: runs/experiments/{subprocess_layout,pred_max_svs64}/SCENARIO/ours_sSEED (the
 # 256 runs of seeds 2-3 share seed 1's tag, whatever env layout trained them);
 # results: results/experiments/pred_max_svs_study/.
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 jobs=("straight_road 60000" "intersection_v0 30000" "intersection_v1 20000" "roundabout 20000")
 run_dir() { echo "runs/experiments/$1/$2/ours_s$3"; }  # TAG SCENARIO SEED
 phase=${1:?usage: $0 train|evaluate|paired}

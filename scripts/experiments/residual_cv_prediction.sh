@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
 # Side experiment residual_cv, prediction error: the residual-over-constant-velocity
-# predictor (trained by `scripts/experiment.sh ours S 1 N residual_cv ""
+# predictor (trained by `scripts/experiments/experiment.sh ours S 1 N residual_cv ""
 # config/experiments/residual_cv.yaml`; its final.pt copied to
 # results/experiments/residual_cv/checkpoints/S_ours_s1.pt) scored on the same traffic as the shipped seed-1
 # row of results/prediction.md: the shipped ours_seed1 policy drives the first 30 Table II
 # evaluation episodes (seeds 10000..10029) and `--predictor` scores the residual model's
 # predictor on them. Then a table beside the shipped predictor and constant velocity.
-#   scripts/residual_cv_prediction.sh   -> results/experiments/residual_cv/prediction.md
-cd "$(dirname "$0")/.."
+#   scripts/experiments/residual_cv_prediction.sh   -> results/experiments/residual_cv/prediction.md
+cd "$(dirname "$0")/../.."
 out=results/experiments/residual_cv
 for s in straight_road intersection_v0 intersection_v1 roundabout; do
   .venv/bin/intent-decision evaluate --scenario "$s" --policy "checkpoints/$s/ours_seed1.pt" \
@@ -19,7 +19,7 @@ import json, sys
 from pathlib import Path
 out = Path(sys.argv[1])
 print("Prediction error [m] on the traffic of the shipped ours_seed1 policy, seeds 10000..10029 "
-      "(command: `scripts/residual_cv_prediction.sh`). Shipped: results/prediction/S_ours_seed1.json.\n")
+      "(command: `scripts/experiments/residual_cv_prediction.sh`). Shipped: results/prediction/S_ours_seed1.json.\n")
 print("| scenario | samples | shipped ADE | FDE | residual_cv ADE | FDE | CV ADE | FDE | error at 0.2 s: shipped / residual_cv / CV |")
 print("|---|---|---|---|---|---|---|---|---|")
 for s in ("straight_road", "intersection_v0", "intersection_v1", "roundabout"):

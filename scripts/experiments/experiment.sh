@@ -4,9 +4,9 @@
 # optional YAML of JointPPOConfig fields (e.g. config/experiments/n_steps_256.yaml), then
 # evaluate the final checkpoint on 100 *validation* episodes (seeds 900000..900099:
 # neither training nor Table II evaluation seeds).
-#   scripts/experiment.sh METHOD SCENARIO SEED STEPS TAG "w_col=-20 [w_rel=10 ...]" [CONFIG]
+#   scripts/experiments/experiment.sh METHOD SCENARIO SEED STEPS TAG "w_col=-20 [w_rel=10 ...]" [CONFIG]
 # Writes runs/experiments/TAG/SCENARIO/METHOD_sSEED/ and results/experiments/TAG/.
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 m=$1; s=$2; k=$3; n=$4; tag=$5; rewards=$6; config=${7:-}
 d=runs/experiments/$tag/$s/${m}_s$k
 out=results/experiments/$tag

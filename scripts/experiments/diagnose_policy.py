@@ -12,8 +12,8 @@ probabilities and its critic's mean value, and how each episode ended. A policy 
 learned when to wait puts more probability on SLOWER in conflict states than in free ones,
 and its critic values conflict states lower.
 
-Usage: ``python scripts/diagnose_policy.py CKPT --scenario intersection_v0 --episodes 50
-[--out results/experiments/diagnosis/intersection_v0_ours_seed1.json]``
+Usage: ``python scripts/experiments/diagnose_policy.py CKPT --scenario intersection_v0
+--episodes 50 [--out results/experiments/diagnosis/intersection_v0_ours_seed1.json]``
 """
 
 from __future__ import annotations
