@@ -786,7 +786,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         nargs="+",
         choices=METHODS,
         default=list(METHODS),
-        help="methods (default: all six)",
+        help="methods (default: all of them)",
     )
     p.add_argument(
         "--episodes",
