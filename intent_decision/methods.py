@@ -34,7 +34,8 @@ class Method:
     learner: str = ""
     """``joint``: ``JointPPOConfig.method`` (``ours`` or ``ppo_ablation``)."""
     config: dict[str, Any] = field(default_factory=dict)
-    """``joint``: ``JointPPOConfig`` fields set for this method (under the run's own)."""
+    """``joint``: ``JointPPOConfig`` fields set for this method (under the run's own;
+    nested as in a YAML config, e.g. ``{"model": {"plan_features": True}}``)."""
     base: str = ""
     """``derived``: the trained method whose checkpoints it evaluates."""
     policy_prefix: str = ""
@@ -82,7 +83,7 @@ REGISTRY: dict[str, Method] = {
             "joint",
             "Ours",
             learner="ours",
-            config={"plan_features": True},
+            config={"model": {"plan_features": True}},
             beyond_paper=True,
             summary="ours, the policy also given each maneuver's predicted time to collision",
         ),

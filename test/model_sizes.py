@@ -1,6 +1,7 @@
 """Model sizes shared by the training tests."""
 
-#: A small model (JointPPOConfig architecture fields): fast to trace, train and compare.
+#: A small model (fields of ModelConfig, the ``model`` section of JointPPOConfig): fast
+#: to trace, train and compare. ``JointPPOConfig(model=SMALL)``, ``ModelConfig(**SMALL)``.
 SMALL = {
     "d_model": 16,
     "n_heads": 2,

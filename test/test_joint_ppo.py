@@ -138,7 +138,7 @@ def test_config_yaml_merge_and_unknown_keys(tmp_path):
 
 def test_rollout_holds_maneuvers_between_decisions():
     torch.manual_seed(0)
-    cfg = JointPPOConfig(**SMALL, decision_period=3)
+    cfg = JointPPOConfig(model={**SMALL, "decision_period": 3})
     model = IntentModel(cfg.model_config(8, 0.2)).eval()
     assert model.config.decision_period == 3
     factory = scenario_env_factory("straight_road", duration=2.0)  # 10 decisions
@@ -165,7 +165,7 @@ def test_rollout_holds_maneuvers_between_decisions():
 
 def test_rollout_autoreset_seeds_and_bootstrap():
     torch.manual_seed(0)
-    cfg = JointPPOConfig(**SMALL)
+    cfg = JointPPOConfig(model=SMALL)
     model = IntentModel(cfg.model_config(8, 0.2)).eval()
     factory = scenario_env_factory("straight_road", duration=2.0)  # 10 decisions
     envs = EnvWorkers(factory, 1)
@@ -199,7 +199,7 @@ def test_short_training_run_and_resume(tmp_path):
         checkpoint_every=1,
         progress_bar=False,
         seed=1,
-        **SMALL,
+        model=SMALL,
     )
     learner = JointPPO(cfg, run)
     final = learner.train()
@@ -246,26 +246,13 @@ def test_cli_parser():
         bad.func(bad)
 
 
-def test_update_from_transitions(tmp_path):
-    from intent_decision.features.state_matrix import StateMatrixConfig
-    from intent_decision.learning.joint_ppo import update_from_transitions
-    from intent_decision.models import load_checkpoint, save_checkpoint
+def _random_transitions(scenario: str, episodes: int) -> list[dict]:
+    """Recorded transitions (as the ROS trainer collects them) of random maneuvers."""
     from intent_decision.scenarios import make_env
 
-    torch.manual_seed(0)
-    cfg = JointPPOConfig(n_epochs=1, **SMALL)
-    model = IntentModel(cfg.model_config(8, 0.2))
-    path = save_checkpoint(
-        tmp_path / "a.pt",
-        model,
-        scenario="straight_road",
-        method="ours",
-        state_matrix=StateMatrixConfig(),
-        training={"config": cfg.to_dict()},
-    )
-    env = make_env("straight_road", duration=2.0)
+    env = make_env(scenario, duration=2.0)
     batch, rng = [], np.random.default_rng(0)
-    for episode in range(2):
+    for episode in range(episodes):
         obs, _ = env.reset(seed=TRAIN_SEED_BASE + episode)
         for step in range(30):
             action = int(rng.integers(5))
@@ -278,6 +265,26 @@ def test_update_from_transitions(tmp_path):
             if term or trunc:
                 break
     env.close()
+    return batch
+
+
+def test_update_from_transitions(tmp_path):
+    from intent_decision.features.state_matrix import StateMatrixConfig
+    from intent_decision.learning.joint_ppo import update_from_transitions
+    from intent_decision.models import load_checkpoint, save_checkpoint
+
+    torch.manual_seed(0)
+    cfg = JointPPOConfig(n_epochs=1, model=SMALL)
+    model = IntentModel(cfg.model_config(8, 0.2))
+    path = save_checkpoint(
+        tmp_path / "a.pt",
+        model,
+        scenario="straight_road",
+        method="ours",
+        state_matrix=StateMatrixConfig(),
+        training={"config": cfg.to_dict()},
+    )
+    batch = _random_transitions("straight_road", episodes=2)
     ckpt = load_checkpoint(path)
     before = {k: v.clone() for k, v in ckpt.model.state_dict().items()}
     out = update_from_transitions(ckpt, batch, output_dir=tmp_path / "out", update_index=3)
@@ -286,6 +293,35 @@ def test_update_from_transitions(tmp_path):
     assert new.training["global_step"] == len(batch)
     changed = [k for k, v in new.model.state_dict().items() if not torch.equal(v, before[k])]
     assert any(k.startswith("predictor.") for k in changed)
+    assert any(k.startswith("actor.") for k in changed)
+
+
+@pytest.mark.parametrize("name", ["ours_seed1", "ppo_ablation_seed2"])
+def test_update_from_a_shipped_checkpoint_with_a_flat_config(tmp_path, name):
+    """The shipped checkpoints keep their training config in the flat form of earlier
+    versions (architecture fields beside the others): read as the nested one, and the
+    ROS trainer's update runs on them."""
+    from intent_decision.learning.joint_ppo import update_from_transitions
+    from intent_decision.models import load_checkpoint
+    from intent_decision.resources import package_file
+
+    path = package_file(f"checkpoints/straight_road/{name}.pt")
+    ckpt = load_checkpoint(path)
+    saved = ckpt.training["config"]
+    assert "model" not in saved and saved["d_model"] == 32  # the flat form
+    cfg = JointPPOConfig.from_dict(saved)
+    assert (cfg.seed, cfg.total_timesteps, cfg.n_steps) == (saved["seed"], 60000, 1024)
+    assert cfg.model == JointPPOConfig().model
+    assert cfg.model_config(8, 0.2) == ckpt.model_config
+    batch = _random_transitions("straight_road", episodes=1)
+    before = {k: v.clone() for k, v in ckpt.model.state_dict().items()}
+    steps = int(ckpt.training["global_step"])
+    out = update_from_transitions(ckpt, batch, output_dir=tmp_path, update_index=1)
+    new = load_checkpoint(out, "straight_road")
+    assert new.training["global_step"] == steps + len(batch)
+    assert new.training["config"]["model"] == JointPPOConfig().to_dict()["model"]
+    assert JointPPOConfig.from_dict(new.training["config"]).seed == saved["seed"]
+    changed = [k for k, v in new.model.state_dict().items() if not torch.equal(v, before[k])]
     assert any(k.startswith("actor.") for k in changed)
 
 
@@ -358,7 +394,7 @@ def test_update_with_predictor_subprocess_equals_inline(tmp_path):
     learner's process after the policy's or in the subprocess beside them; predictor and
     policy both moved; the subprocess's Adam state comes back for checkpoints."""
     torch.manual_seed(0)
-    cfg = JointPPOConfig(n_epochs=2, batch_size=16, pred_max_svs=32, **SMALL)
+    cfg = JointPPOConfig(n_epochs=2, batch_size=16, pred_max_svs=32, model=SMALL)
     model = IntentModel(cfg.model_config(8, 0.2)).eval()
     buf = _small_rollout(model)
     init = {k: v.clone() for k, v in model.state_dict().items()}
@@ -390,7 +426,7 @@ def test_update_with_predictor_subprocess_equals_inline(tmp_path):
 
 @pytest.mark.skipif(not subprocess_supported(), reason="the predictor subprocess needs fork")
 def test_predictor_subprocess_reports_errors():
-    cfg = JointPPOConfig(**SMALL)
+    cfg = JointPPOConfig(model=SMALL)
     model = IntentModel(cfg.model_config(8, 0.2))
     opt = torch.optim.Adam(model.predictor_parameters())
     worker = PredictorWorker(model, opt)
@@ -425,7 +461,7 @@ def test_reward_overrides_reach_the_training_envs(tmp_path):
     for bad in (["w_foo=1"], ["w_col"], ["w_col=abc"]):
         with pytest.raises(ValueError):
             parse_reward_overrides(bad)
-    cfg = JointPPOConfig(reward=reward, **SMALL)
+    cfg = JointPPOConfig(reward=reward, model=SMALL)
     learner = JointPPO(cfg, tmp_path / "run", tensorboard=False)
     env = learner.env_factory()
     assert env.unwrapped.scenario.w_col == -20.0 and env.unwrapped.scenario.w_rel == 8.0
@@ -470,7 +506,7 @@ def test_env_workers_step_independently_and_report_errors():
 
 def _small_model(seed: int = 0) -> IntentModel:
     torch.manual_seed(seed)
-    return IntentModel(JointPPOConfig(**SMALL).model_config(8, 0.2)).eval()
+    return IntentModel(JointPPOConfig(model=SMALL).model_config(8, 0.2)).eval()
 
 
 def test_collector_splits_collect_the_same_rollout():
@@ -601,7 +637,7 @@ def test_teacher_warm_start_learns_the_labels_resumes_and_inits_ppo(tmp_path):
 
     w = class_weights(np.array([3, 3, 3, 0]), 1.0)
     assert w[0] == pytest.approx(3 * w[3]) and (w[[1, 2, 4]] == 0).all()
-    cfg = JointPPOConfig(**SMALL, scenario="straight_road", seed=2, decision_period=2)
+    cfg = JointPPOConfig(model={**SMALL, "decision_period": 2}, scenario="straight_road", seed=2)
     teach = TeacherConfig(teacher="idle", rounds=1, episodes_per_round=1, epochs=40)
     out = tmp_path / "teach.pt"
     overrides = {"duration": 3.0}
@@ -627,7 +663,7 @@ def test_teacher_workers_collect_the_same_data(tmp_path):
     from intent_decision.learning.teacher import TeacherConfig, warm_start
     from intent_decision.models.checkpoint import load_checkpoint
 
-    cfg = JointPPOConfig(**SMALL, scenario="straight_road", seed=3, decision_period=3)
+    cfg = JointPPOConfig(model={**SMALL, "decision_period": 3}, scenario="straight_road", seed=3)
     teach = TeacherConfig(teacher="random", rounds=2, episodes_per_round=2, epochs=2)
     got = []
     for workers in (1, 2):

@@ -274,9 +274,9 @@ def test_plan_features_train_and_evaluate(tmp_path):
     from model_sizes import SMALL
 
     with pytest.raises(ValueError, match="plan_features"):
-        JointPPOConfig(method="ppo_ablation", plan_features=True)
+        JointPPOConfig(method="ppo_ablation", model={"plan_features": True})
     cfg = JointPPOConfig(
-        scenario="intersection_v0", plan_features=True, progress_bar=False, **SMALL
+        scenario="intersection_v0", progress_bar=False, model={**SMALL, "plan_features": True}
     )
     sc = get_scenario("intersection_v0")
     model = IntentModel(cfg.model_config(sc.n_svs, 1.0 / sc.policy_frequency)).eval()

@@ -22,7 +22,7 @@ from intent_decision.evaluation import reproduce as rp
 
 SCENARIO = "straight_road"
 #: ours with 64-step rollouts (2 envs x 32 steps), one epoch, a checkpoint per rollout
-TINY_OURS = {**SMALL, "n_steps": 32, "n_epochs": 1, "checkpoint_every": 1}
+TINY_OURS = {"model": SMALL, "n_steps": 32, "n_epochs": 1, "checkpoint_every": 1}
 
 
 @pytest.fixture(scope="module")
@@ -123,7 +123,7 @@ def test_ray_layout_collects_the_collectors_rollout(local_ray):
 
     factory = scenario_env_factory(SCENARIO, duration=4.0)  # 20 decisions
     torch.manual_seed(0)
-    model = IntentModel(JointPPOConfig(**SMALL).model_config(8, 0.2)).eval()
+    model = IntentModel(JointPPOConfig(model=SMALL).model_config(8, 0.2)).eval()
     sm = get_scenario(SCENARIO).state_matrix
     out = {}
     for layout in ("collectors", "ray"):

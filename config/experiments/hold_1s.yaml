@@ -1,2 +1,2 @@
 # Held maneuvers: one decision per second (5 env steps at 5 Hz), the predictor at 5 Hz.
-decision_period: 5
+model: {decision_period: 5}

@@ -1,2 +1,2 @@
 # Side experiment: the trajectory decoder predicts the residual over constant velocity.
-residual_cv: true
+model: {residual_cv: true}

@@ -58,7 +58,8 @@ class RunSpec:
     """The run directory (absolute: Ray workers need not share the caller's cwd)."""
     config: dict[str, Any] = field(default_factory=dict)
     """Overrides: :class:`~intent_decision.learning.config.JointPPOConfig` fields for ours
-    and the ablation, the SB3 algorithm's parameters for a baseline (over its section of
+    and the ablation (a field of the ``model`` section nested or by its dotted key,
+    ``model.policy_hidden``), the SB3 algorithm's parameters for a baseline (over its section of
     ``config/baselines.yaml``)."""
     reward: dict[str, float] = field(default_factory=dict)
     """Training-only reward-weight overrides (``--reward``); empty: the scenario's."""
@@ -121,12 +122,10 @@ def steps_done(spec: RunSpec) -> int:
 def joint_config(spec: RunSpec, progress: bool = False) -> Any:
     """The :class:`~intent_decision.learning.config.JointPPOConfig` of a run of ours or
     the ablation (``ValueError`` on an unknown field or value)."""
-    from intent_decision.learning.config import load_config
+    from intent_decision.learning.config import deep_merge, load_config, nest_keys
 
     method = get_method(spec.method)
-    overrides: dict[str, Any] = {
-        **method.config,
-        **spec.config,
+    run: dict[str, Any] = {
         "scenario": spec.scenario,
         "total_timesteps": int(spec.timesteps),
         "seed": int(spec.seed),
@@ -134,7 +133,9 @@ def joint_config(spec: RunSpec, progress: bool = False) -> Any:
         "progress_bar": progress,
     }
     if spec.reward:
-        overrides["reward"] = dict(spec.reward)
+        run["reward"] = dict(spec.reward)
+    # the method's fields, the run's over them, nested sections merged key by key
+    overrides = deep_merge(nest_keys(method.config), nest_keys({**spec.config, **run}))
     return load_config(spec.config_file, overrides)
 
 

@@ -1,10 +1,11 @@
 """``intent-decision sweep``: a grid of training runs for the experiments, each a Ray task.
 
 The grid is the product of the scenarios, methods, seeds and every axis of config
-fields (``--set FIELD=V1,V2``: ``JointPPOConfig`` fields for ours and the ablation, the
-SB3 parameters for a baseline) and training-only reward weights (``--reward
-WEIGHT=V1,V2``), optionally read from a YAML file (``--grid``; the command line adds to
-and overrides it)::
+fields (``--set FIELD=V1,V2``: ``JointPPOConfig`` fields for ours and the ablation, a
+field of its ``model`` section by its dotted key, ``model.policy_hidden`` or
+``model.spectral.n_fft``; the SB3 parameters for a baseline) and training-only reward
+weights (``--reward WEIGHT=V1,V2``), optionally read from a YAML file (``--grid``; the
+command line adds to and overrides it)::
 
     tag: ent_and_collision
     scenarios: [intersection_v0]
@@ -87,7 +88,8 @@ class Grid:
     timesteps: int = 0
     """Environment steps per run."""
     config: dict[str, list[Any]] = field(default_factory=dict)
-    """Config axes: field -> the values it takes."""
+    """Config axes: field (a dotted key for a nested one, ``model.policy_hidden``) -> the
+    values it takes."""
     reward: dict[str, list[float]] = field(default_factory=dict)
     """Reward-weight axes: weight -> the values it takes."""
     config_file: str | None = None
@@ -359,7 +361,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="append",
         default=[],
         metavar="FIELD=V1,V2",
-        help="a config axis (JointPPOConfig field, or SB3 parameter), e.g. ent_coef=0,0.01",
+        help="a config axis (JointPPOConfig field, a model field by its dotted key, or an "
+        "SB3 parameter), e.g. ent_coef=0,0.01 or model.policy_hidden=64,128",
     )
     p.add_argument(
         "--reward",

@@ -65,7 +65,8 @@ class SpectralConfig:
     velocity_scale: float = 20.0
     """Speed that maps to 1.0 [m/s]."""
     dt: float = 0.2
-    """Time between samples [s] (1 / policy frequency) for constant-velocity filling."""
+    """Time between samples [s] (1 / the scenario's policy frequency) for
+    constant-velocity filling."""
 
     @property
     def n_freq(self) -> int:

@@ -2,14 +2,28 @@
 
 Defaults follow the paper's Table I (γ 0.99, learning rate 5e-4, batch 64, 1024 steps
 per rollout, entropy 0, value coefficient 0.5) and the usual PPO values for what the
-paper leaves open (clip 0.2, GAE λ 0.95, 10 epochs). ``config/train_default.yaml`` holds
-the same values; :func:`load_config` merges a YAML file (and then explicit overrides)
-over these defaults and rejects unknown keys.
+paper leaves open (clip 0.2, GAE λ 0.95, 10 epochs). The architecture is one nested
+section, ``model`` (:class:`~intent_decision.models.networks.ModelConfig` with its
+``spectral`` :class:`~intent_decision.features.spectral.SpectralConfig`), whose fields
+and defaults are defined there only. ``config/train_default.yaml`` holds the same
+values::
+
+    n_steps: 1024
+    model:
+      d_model: 32
+      spectral:
+        n_fft: 8
+
+:func:`load_config` merges a YAML file (and then explicit overrides) over these
+defaults, nested mappings key by key (``model: {d_model: 16}`` keeps the other model
+fields; an override may also name a nested field by a dotted key, ``model.d_model``),
+and rejects unknown keys at any level with a line naming the key path.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -99,45 +113,16 @@ class JointPPOConfig:
     slices beyond the learner's stepped by Ray actors, on any node of a Ray cluster:
     :mod:`~intent_decision.learning.ray_collectors`). The same rollouts to float32
     rounding."""
-    horizon: int = 16
-    """History / prediction horizon H [steps] (3.2 s at 5 Hz)."""
-    n_fft: int = 8
-    """STFT window length."""
-    hop_length: int = 2
-    """STFT hop."""
-    window: str = "hann"
-    """STFT window (hann or hamming)."""
-    position_scale: float = 50.0
-    """Predictor position normalisation [m]."""
-    velocity_scale: float = 20.0
-    """Predictor velocity normalisation [m/s]."""
     # --- architecture ---
-    d_model: int = 32
-    """Token width of the spectrum attention net."""
-    n_heads: int = 4
-    """Attention heads of the spectrum attention net."""
-    intention_dim: int = 16
-    """D: intention vector width per SV."""
-    pred_hidden: int = 128
-    """Hidden width of the intention and trajectory decoders."""
-    policy_hidden: int = 64
-    """Per-vehicle encoder / ego-attention width of actor and critic."""
-    policy_heads: int = 4
-    """Ego-attention heads of actor and critic."""
-    decision_period: int = 1
-    """Env steps each maneuver is held for (1: the paper's decision at every 0.2 s step;
-    5: a decision every 1 s). The trajectory buffer and the predictor keep the env's
-    5 Hz; PPO's transitions are the decisions, with the rewards of the held steps
-    discounted by ``gamma`` per env step into one, and ``gamma ** decision_period``
-    between decisions. Saved in the model config: evaluation and the nodes hold alike."""
-    residual_cv: bool = False
-    """Trajectory decoder = constant-velocity extrapolation + learned residual (see
-    :class:`~intent_decision.models.networks.ModelConfig`); False: the paper's decoder."""
-    plan_features: bool = False
-    """Beyond the paper (row ``ours_plan``): actor and critic also get each candidate
-    maneuver's prediction-based check, the time to its first predicted collision
-    against the decoded SV futures (see
-    :class:`~intent_decision.models.networks.ModelConfig`)."""
+    model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
+    """Architecture of predictor, trajectory decoder and policy: a
+    :class:`~intent_decision.models.networks.ModelConfig` (its fields and defaults, with
+    the history and STFT in its ``spectral`` section,
+    :class:`~intent_decision.features.spectral.SpectralConfig`); YAML: a ``model:``
+    mapping (``spectral:`` inside it) of the fields to change. A mapping is accepted here
+    too (merged over the defaults). Not set in a training config:
+    ``n_svs``, ``spectral.dt`` (from the scenario) and ``use_intentions`` (from
+    ``method``): :meth:`model_config` adds them when the learner builds the model."""
     reward: dict[str, float] = dataclasses.field(default_factory=dict)
     """Training-only overrides of the scenario's reward weights, e.g. ``{w_col: -20}``
     (keys from :data:`~intent_decision.scenarios.config.REWARD_FIELDS`; evaluation metrics
@@ -154,22 +139,22 @@ class JointPPOConfig:
     """Show a tqdm progress bar."""
 
     def __post_init__(self) -> None:
+        if isinstance(self.model, Mapping):
+            self.model = _merge(ModelConfig(), nest_keys(self.model), "model.", "model")
+        if not isinstance(self.model, ModelConfig):
+            raise ValueError(f"model must be a ModelConfig or a mapping, got {self.model!r}")
+        for path, value in _derived_values(self.model).items():
+            if value != _DERIVED_DEFAULTS[path]:
+                raise ValueError(_derived_error("model", path))
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
-        for name in (
-            "n_envs",
-            "n_steps",
-            "batch_size",
-            "n_epochs",
-            "total_timesteps",
-            "decision_period",
-        ):
+        for name in ("n_envs", "n_steps", "batch_size", "n_epochs", "total_timesteps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         check_env_layout(self.env_layout)
-        if self.plan_features and not self.use_intentions:
+        if self.model.plan_features and not self.use_intentions:
             raise ValueError("plan_features needs the predictor: method ours")
-        self.spectral_config().validate()
+        self.model.spectral.validate()
         from intent_decision.scenarios.config import check_reward_overrides
 
         self.reward = check_reward_overrides(self.reward)
@@ -182,56 +167,188 @@ class JointPPOConfig:
     def rollout_size(self) -> int:
         return self.n_envs * self.n_steps
 
-    def spectral_config(self, dt: float = 0.2) -> SpectralConfig:
-        return SpectralConfig(
-            horizon=self.horizon,
-            n_fft=self.n_fft,
-            hop_length=self.hop_length,
-            window=self.window,
-            position_scale=self.position_scale,
-            velocity_scale=self.velocity_scale,
-            dt=dt,
-        )
-
     def model_config(self, n_svs: int, dt: float) -> ModelConfig:
-        return ModelConfig(
-            n_svs=n_svs,
-            spectral=self.spectral_config(dt),
-            d_model=self.d_model,
-            n_heads=self.n_heads,
-            intention_dim=self.intention_dim,
-            pred_hidden=self.pred_hidden,
-            policy_hidden=self.policy_hidden,
-            policy_heads=self.policy_heads,
+        """The model the learner builds for a scenario with ``n_svs`` SV rows and ``dt``
+        between samples: :attr:`model` with those and ``use_intentions`` of ``method``."""
+        return dataclasses.replace(
+            self.model,
+            n_svs=int(n_svs),
             use_intentions=self.use_intentions,
-            residual_cv=self.residual_cv,
-            decision_period=self.decision_period,
-            plan_features=self.plan_features,
+            spectral=dataclasses.replace(self.model.spectral, dt=float(dt)),
         )
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """The fields as plain data, ``model`` nested (``spectral`` inside it), without
+        the model fields a training config does not set: what :func:`dump_config` writes
+        and checkpoints keep in ``training["config"]``; :meth:`from_dict` reads it back."""
+        data = dataclasses.asdict(self)
+        for path in DERIVED_MODEL_FIELDS:
+            *parents, name = path.split(".")
+            section = data["model"]
+            for parent in parents:
+                section = section[parent]
+            del section[name]
+        return data
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> JointPPOConfig:
+        """A config from a saved ``training["config"]``: the nested form of
+        :meth:`to_dict`, or the flat form of earlier versions (the architecture fields
+        beside the others, e.g. ``d_model`` for ``model.d_model``). Keys this version does
+        not know (fields since removed) and the model fields set by the learner are
+        dropped; the values are checked as in :func:`merge_config`."""
+        nested = nest_keys(lift_flat_model_fields(data))
+        return merge_config(cls(), _known_only(cls(), nested), "saved config")
 
 
-def _field_names() -> set[str]:
-    return {f.name for f in dataclasses.fields(JointPPOConfig)}
+#: Model fields the learner sets (from the scenario and the method), never a training
+#: config: they are no keys of ``to_dict`` and a YAML that sets them is rejected.
+DERIVED_MODEL_FIELDS: dict[str, str] = {
+    "n_svs": "the scenario's surrounding-vehicle rows",
+    "use_intentions": "the method",
+    "spectral.dt": "the scenario's policy frequency",
+}
+_DERIVED_DEFAULTS: dict[str, Any] = {
+    "n_svs": ModelConfig.n_svs,
+    "use_intentions": ModelConfig.use_intentions,
+    "spectral.dt": SpectralConfig.dt,
+}
+#: The architecture fields of earlier versions' flat configs -> their key path now.
+FLAT_MODEL_FIELDS: dict[str, str] = {
+    **{
+        f.name: f"model.spectral.{f.name}"
+        for f in dataclasses.fields(SpectralConfig)
+        if f"spectral.{f.name}" not in DERIVED_MODEL_FIELDS
+    },
+    **{
+        f.name: f"model.{f.name}"
+        for f in dataclasses.fields(ModelConfig)
+        if f.name != "spectral" and f.name not in DERIVED_MODEL_FIELDS
+    },
+}
+
+
+def _derived_values(model: ModelConfig) -> dict[str, Any]:
+    return {
+        "n_svs": model.n_svs,
+        "use_intentions": model.use_intentions,
+        "spectral.dt": model.spectral.dt,
+    }
+
+
+def _derived_error(source: str, path: str) -> str:
+    return (
+        f"{source}: model.{path} is not set in a training config "
+        f"(the learner takes it from {DERIVED_MODEL_FIELDS[path]})"
+    )
+
+
+def nest_keys(updates: Mapping[str, Any]) -> dict[str, Any]:
+    """Dotted keys as nested mappings, e.g. ``{"model.spectral.n_fft": 16}`` ->
+    ``{"model": {"spectral": {"n_fft": 16}}}``; nested mappings are merged (a later key
+    wins over an earlier one)."""
+    out: dict[str, Any] = {}
+    for key, value in updates.items():
+        *parents, name = str(key).split(".")
+        if isinstance(value, Mapping):
+            value = nest_keys(value)
+        section = out
+        for parent in parents:
+            child = section.get(parent)
+            if not isinstance(child, dict):
+                child = section[parent] = {}
+            section = child
+        if isinstance(value, dict) and isinstance(section.get(name), dict):
+            section[name] = deep_merge(section[name], value)
+        else:
+            section[name] = value
+    return out
+
+
+def deep_merge(base: Mapping[str, Any], updates: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with ``updates`` over it, nested mappings merged key by key."""
+    out = dict(base)
+    for key, value in updates.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def lift_flat_model_fields(data: Mapping[str, Any]) -> dict[str, Any]:
+    """A saved config of the flat form (architecture fields at the top level) with those
+    fields moved to their key paths (:data:`FLAT_MODEL_FIELDS`); the nested form as is."""
+    flat = {FLAT_MODEL_FIELDS[k]: v for k, v in data.items() if k in FLAT_MODEL_FIELDS}
+    rest = {k: v for k, v in data.items() if k not in FLAT_MODEL_FIELDS}
+    return deep_merge(nest_keys(flat), nest_keys(rest))
+
+
+def _known_only(obj: Any, updates: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``updates`` without the keys that are no field of ``obj`` (at any level) and
+    without the model fields the learner sets."""
+    names = {f.name for f in dataclasses.fields(obj)}
+    out = {}
+    for key, value in updates.items():
+        path = prefix + key
+        if key not in names or path.removeprefix("model.") in DERIVED_MODEL_FIELDS:
+            continue
+        current = getattr(obj, key)
+        if dataclasses.is_dataclass(current) and isinstance(value, Mapping):
+            value = _known_only(current, value, path + ".")
+        out[key] = value
+    return out
+
+
+def _with_hint(path: str) -> str:
+    """An unknown key path, with the path of the architecture field of that name if any."""
+    name = path.rsplit(".", 1)[-1]
+    where = FLAT_MODEL_FIELDS.get(name)
+    return f"{path} (the field is {where})" if where and where != path else path
+
+
+def _merge(obj: Any, updates: Mapping[str, Any], prefix: str, source: str) -> Any:
+    """A copy of the dataclass ``obj`` with the nested ``updates`` (a mapping for a
+    dataclass section is merged into it, any other value replaces the field)."""
+    names = {f.name for f in dataclasses.fields(obj)}
+    unknown = [prefix + k for k in updates if k not in names]
+    if unknown:
+        hints = [_with_hint(k) for k in unknown]
+        raise ValueError(f"{source}: unknown config key(s): {', '.join(hints)}")
+    changes = {}
+    for key, value in updates.items():
+        path = prefix + key
+        derived = path.removeprefix("model.")
+        if path.startswith("model.") and derived in DERIVED_MODEL_FIELDS:
+            raise ValueError(_derived_error(source, derived))
+        current = getattr(obj, key)
+        if dataclasses.is_dataclass(current) and not isinstance(value, type(current)):
+            if not isinstance(value, Mapping):
+                raise ValueError(f"{source}: {path} must be a mapping of its fields")
+            value = _merge(current, value, path + ".", source)
+        changes[key] = value
+    try:
+        return dataclasses.replace(obj, **changes)
+    except TypeError as exc:  # e.g. a string where a number belongs
+        raise ValueError(f"{source}: {exc}") from None
 
 
 def merge_config(
-    base: JointPPOConfig, updates: dict[str, Any], source: str = "overrides"
+    base: JointPPOConfig, updates: Mapping[str, Any], source: str = "overrides"
 ) -> JointPPOConfig:
-    """A copy of ``base`` with ``updates``; unknown keys raise a one-line ``ValueError``."""
-    unknown = sorted(set(updates) - _field_names())
-    if unknown:
-        raise ValueError(f"{source}: unknown config key(s): {', '.join(unknown)}")
-    return dataclasses.replace(base, **updates)
+    """A copy of ``base`` with ``updates``: field names, with nested mappings for the
+    ``model`` section (``{"model": {"d_model": 16}}`` changes ``model.d_model`` and keeps
+    the other model fields) or dotted keys (``{"model.spectral.n_fft": 16}``). An unknown
+    key, at any level, raises a one-line ``ValueError`` naming its path."""
+    return _merge(base, nest_keys(updates), "", source)
 
 
 def load_config(
-    path: str | Path | None = None, overrides: dict[str, Any] | None = None
+    path: str | Path | None = None, overrides: Mapping[str, Any] | None = None
 ) -> JointPPOConfig:
-    """Defaults, then the YAML file ``path`` (a mapping of field names), then ``overrides``
-    (``None`` values are skipped)."""
+    """Defaults, then the YAML file ``path`` (a mapping of field names, the ``model:``
+    section nested), then ``overrides`` (as for :func:`merge_config`; ``None`` values
+    are skipped)."""
     config = JointPPOConfig()
     if path is not None:
         path = Path(path)
@@ -247,5 +364,6 @@ def load_config(
 
 
 def dump_config(config: JointPPOConfig, path: str | Path) -> None:
-    """Write ``config`` as YAML (the run dir's ``config.yaml``)."""
+    """Write ``config`` as YAML (the run dir's ``config.yaml``; :func:`load_config` reads
+    it back)."""
     Path(path).write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))

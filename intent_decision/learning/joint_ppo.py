@@ -43,7 +43,7 @@ from torch import nn
 from intent_decision.features.state_matrix import StateMatrixConfig
 from intent_decision.learning import MetricsLogger
 from intent_decision.learning.collectors import make_collector
-from intent_decision.learning.config import JointPPOConfig, dump_config
+from intent_decision.learning.config import METHODS, JointPPOConfig, dump_config
 from intent_decision.learning.predictor_worker import (
     PredictorJob,
     PredictorWorker,
@@ -562,14 +562,15 @@ def update_from_transitions(
     Entry point of the ROS trainer node. ``ckpt`` is a loaded
     :class:`~intent_decision.models.checkpoint.Checkpoint`; its ``model`` is updated in
     place (so consecutive calls continue training). Hyper-parameters come from the
-    checkpoint's ``training["config"]`` when present, else the defaults. Optimizer state
-    is not carried across calls (fresh Adam per update).
+    checkpoint's ``training["config"]`` when present (the nested form or the flat one of
+    earlier versions: :meth:`JointPPOConfig.from_dict`), else the defaults. Optimizer
+    state is not carried across calls (fresh Adam per update).
     """
     saved = dict(ckpt.training.get("config", {}) or {})
-    known = {f for f in JointPPOConfig.__dataclass_fields__}
-    config = JointPPOConfig(**{k: v for k, v in saved.items() if k in known})
-    config.method = ckpt.method if ckpt.method in ("ours", "ppo_ablation") else config.method
-    config.scenario = ckpt.scenario
+    if ckpt.method in METHODS:
+        saved["method"] = ckpt.method
+    saved["scenario"] = ckpt.scenario
+    config = JointPPOConfig.from_dict(saved)
     learner = JointPPO.__new__(JointPPO)
     learner.config = config
     learner.model = ckpt.model

@@ -279,6 +279,15 @@ def fit_policy(
     }
 
 
+def _same_config(saved: dict[str, Any], config: JointPPOConfig) -> bool:
+    """Whether a saved ``config.to_dict()`` (nested, or the flat form of earlier
+    versions) is ``config``."""
+    try:
+        return JointPPOConfig.from_dict(saved) == config
+    except ValueError:
+        return False
+
+
 def warm_start(
     config: JointPPOConfig,
     teach: TeacherConfig,
@@ -315,7 +324,7 @@ def warm_start(
     if state_path.is_file():
         saved = torch.load(state_path, weights_only=False)
         same = {**saved["teach"], "rounds": teach.rounds} == dataclasses.asdict(teach)
-        if same and saved["config"] == config.to_dict():  # (more rounds may follow)
+        if same and _same_config(saved["config"], config):  # (more rounds may follow)
             model.load_state_dict(saved["model"])
             for opt, key in ((pred_opt, "pred"), (actor_opt, "actor"), (critic_opt, "critic")):
                 opt.load_state_dict(saved["optimizers"][key])

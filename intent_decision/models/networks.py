@@ -67,10 +67,16 @@ def with_plan(intentions: np.ndarray, plan: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """Shapes and architecture of predictor, decoder and policy (saved in checkpoints)."""
+    """Shapes and architecture of predictor, decoder and policy (saved in checkpoints).
+
+    Also the ``model`` section of a training config
+    (:attr:`~intent_decision.learning.config.JointPPOConfig.model`): the one place its
+    fields and their defaults are defined. ``n_svs``, ``use_intentions`` and
+    ``spectral.dt`` are not set there: the learner takes them from the scenario and the
+    method."""
 
     n_svs: int = 8
-    """N: surrounding-vehicle rows of the state matrix."""
+    """N: surrounding-vehicle rows of the state matrix (the scenario's)."""
     spectral: SpectralConfig = field(default_factory=SpectralConfig)
     """History horizon, STFT and normalisation."""
     d_model: int = 32
@@ -86,24 +92,28 @@ class ModelConfig:
     policy_heads: int = 4
     """Ego-attention heads of actor and critic."""
     use_intentions: bool = True
-    """Feed the predicted intentions to the policy (False: the PPO ablation)."""
+    """Feed the predicted intentions to the policy (False: the PPO ablation; the
+    training config's ``method``)."""
     decision_period: int = 1
     """Env steps each maneuver is held for: the policy decides at the first step of an
     episode and every ``decision_period`` steps after it, and repeats its maneuver in
-    between (1: a decision at every step, the paper's 5 Hz). The trajectory buffer and
-    the predictor keep the env's rate."""
+    between (1: a decision at every step, the paper's 0.2 s; 5: a decision every 1 s).
+    The trajectory buffer and the predictor keep the env's rate. In training, PPO's
+    transitions are the decisions, with the rewards of the held steps discounted by
+    ``gamma`` per env step into one, and ``gamma ** decision_period`` between decisions;
+    evaluation and the nodes hold alike."""
     residual_cv: bool = False
     """The trajectory decoder predicts the future as constant-velocity extrapolation of
     the history's latest sample plus a learned residual (its last layer starts at zero,
     so an untrained predictor predicts constant velocity). False: the paper's decoder,
     the whole future from ``P``."""
-
     plan_features: bool = False
-    """Beyond the paper: the actor and critic also get the prediction-based check of
-    each candidate maneuver (:meth:`~intent_decision.planning.shield.PredictionShield.clearances`:
-    the time to its first predicted collision on the ego's motion model against the
-    decoded SV futures), in the ego row's intention slot (its first
-    :data:`N_PLAN` entries; the other rows keep ``P``). Needs ``use_intentions``."""
+    """Beyond the paper (row ``ours_plan``): the actor and critic also get the
+    prediction-based check of each candidate maneuver
+    (:meth:`~intent_decision.planning.shield.PredictionShield.clearances`: the time to its
+    first predicted collision on the ego's motion model against the decoded SV futures),
+    in the ego row's intention slot (its first :data:`N_PLAN` entries; the other rows
+    keep ``P``). Needs ``use_intentions``."""
 
     def __post_init__(self) -> None:
         if int(self.decision_period) < 1:

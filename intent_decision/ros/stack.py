@@ -52,18 +52,21 @@ def make_untrained_checkpoint(path: str | Path, scenario: str, seed: int = 0) ->
     """A freshly initialised agent checkpoint (stand-in until trained weights ship)."""
     import torch
 
+    from intent_decision.learning.config import JointPPOConfig
+    from intent_decision.learning.joint_ppo import _scenario_info
     from intent_decision.models.checkpoint import save_checkpoint
-    from intent_decision.models.networks import IntentModel, ModelConfig
-    from intent_decision.scenarios import get_scenario
+    from intent_decision.models.networks import IntentModel
 
     torch.manual_seed(seed)
-    model = IntentModel(ModelConfig(n_svs=int(get_scenario(scenario).n_svs)))
+    n_svs, dt, state_matrix = _scenario_info(scenario)
+    # the model a default training run builds for the scenario
+    model = IntentModel(JointPPOConfig(scenario=scenario).model_config(n_svs, dt))
     return save_checkpoint(
         path,
         model,
         scenario=scenario,
         method="ours",
-        state_matrix=get_scenario(scenario).state_matrix,
+        state_matrix=state_matrix,
         training={"note": "untrained (random init) stand-in"},
     )
 
