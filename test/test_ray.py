@@ -18,7 +18,7 @@ from intent_decision.cli import main
 from intent_decision.distributed import sweep as sw
 from intent_decision.distributed.executor import ClusterOptions, execute_runs, start_ray
 from intent_decision.distributed.runs import RunSpec, run_state
-from intent_decision.evaluation import reproduce as rp
+from intent_decision.evaluation import plan as pl
 
 SCENARIO = "straight_road"
 #: ours with 64-step rollouts (2 envs x 32 steps), one epoch, a checkpoint per rollout
@@ -53,8 +53,8 @@ def test_plan_interrupted_resumes_without_retraining_the_finished_run(local_ray,
         f"  config: {{ours: {json.dumps(TINY_OURS)}}}\n"
     )
     runs = tmp_path / "runs"
-    plan = rp.load_plan(plan_file)
-    first, second = rp.plan_runs(plan, [SCENARIO], runs, ("ours",))
+    plan = pl.load_plan(plan_file)
+    first, second = pl.plan_runs(plan, [SCENARIO], runs, ("ours",))
 
     def interrupt(status):
         if first.name in status["done"] and second.latest_checkpoint.is_file():
@@ -83,7 +83,7 @@ def test_plan_interrupted_resumes_without_retraining_the_finished_run(local_ray,
     steps = _steps(second.final_checkpoint.parent)
     assert steps[-1] == 384 and steps[0] == 64 and set(steps) == set(range(64, 385, 64))
     assert "resumed from" in (second.final_checkpoint.parent / "train.log").read_text()
-    assert rp.train_budget(second.final_checkpoint) == 384
+    assert pl.train_budget(second.final_checkpoint) == 384
     with (out / "table2.csv").open() as fh:
         (row,) = list(csv.DictReader(fh))
     assert (row["method"], row["seeds"], row["episodes"]) == ("ours", "1 2", "1")

@@ -8,8 +8,11 @@ import json
 import pytest
 
 from intent_decision.cli import main
+from intent_decision.evaluation import plan as pl
 from intent_decision.evaluation import reproduce as rp
+from intent_decision.evaluation import tables
 from intent_decision.learning.baselines import train_baseline
+from intent_decision.methods import TRAINED
 
 SCENARIO = "straight_road"
 
@@ -24,9 +27,9 @@ def checkpoints(tmp_path_factory):
     }
     for method, seeds in (("sb3_ppo", (1, 2)), ("sb3_dqn", (1,))):
         for seed in seeds:
-            run = rp.run_dir_of(root / "runs", SCENARIO, method, seed)
+            run = pl.run_dir_of(root / "runs", SCENARIO, method, seed)
             train_baseline(method, SCENARIO, 128, seed, run, config=tiny[method], progress=False)
-            rp.export_checkpoint(run, method, seed, root / "ckpt" / SCENARIO)
+            pl.export_checkpoint(run, method, seed, root / "ckpt" / SCENARIO)
     return root / "ckpt"
 
 
@@ -35,23 +38,23 @@ def test_find_checkpoints_layout(tmp_path):
     d.mkdir()
     for name in ("ours_seed1.pt", "ours_seed2.pt", "sb3_a2c.zip", "sb3_ppo.pt", "notes.txt"):
         (d / name).write_text("x")
-    found = rp.find_checkpoints(tmp_path, SCENARIO)
+    found = pl.find_checkpoints(tmp_path, SCENARIO)
     assert [s for s, _ in found["ours"]] == [1, 2]
     assert [s for s, _ in found["sb3_a2c"]] == [None]
     assert "sb3_ppo" not in found  # wrong suffix for an SB3 method
 
 
 def test_aggregate_over_seeds():
-    agg = rp.aggregate([60.0, 70.0, 80.0])
+    agg = tables.aggregate([60.0, 70.0, 80.0])
     assert agg["mean"] == pytest.approx(70.0) and agg["std"] == pytest.approx(10.0)
     assert agg["ci_low"] < 70.0 < agg["ci_high"]
-    one = rp.aggregate([50.0], single_ci=[40.0, 60.0])
+    one = tables.aggregate([50.0], single_ci=[40.0, 60.0])
     assert (one["std"], one["ci_low"], one["ci_high"]) == (0.0, 40.0, 60.0)
-    assert rp.aggregate([None])["mean"] is None
+    assert tables.aggregate([None])["mean"] is None
 
 
 def test_plan_from_config():
-    plan = rp.load_plan()
+    plan = pl.load_plan()
     assert plan.seeds["sb3_dqn"] == [1] and len(plan.seeds["ours"]) >= 2
     assert set(plan.timesteps) == {
         "straight_road",
@@ -64,14 +67,14 @@ def test_plan_from_config():
 
 def test_plan_is_what_the_repository_ships():
     """Full `reproduce` retrains exactly the shipped runs, with their budgets."""
-    plan = rp.load_plan()
-    root = rp.default_paper_table().parents[1] / "checkpoints"
+    plan = pl.load_plan()
+    root = tables.default_paper_table().parents[1] / "checkpoints"
     for scenario, budget in plan.timesteps.items():
-        found = rp.find_checkpoints(root, scenario, rp.TRAINED)
+        found = pl.find_checkpoints(root, scenario, TRAINED)
         assert {m: sorted(s for s, _ in runs) for m, runs in found.items()} == plan.seeds
         for runs in found.values():
             for _, path in runs:
-                steps = rp.train_budget(path)
+                steps = pl.train_budget(path)
                 assert budget <= steps < budget + 2048, (path, steps)
 
 
@@ -97,7 +100,7 @@ def test_reproduce_quick(checkpoints, tmp_path, capsys):
     assert rc == 0
     with (out / "table2.csv").open() as fh:
         rows = {r["method"]: r for r in csv.DictReader(fh)}
-    assert tuple(rows["sb3_ppo"]) == rp.TABLE_COLUMNS
+    assert tuple(rows["sb3_ppo"]) == tables.TABLE_COLUMNS
     assert set(rows) == {"sb3_ppo", "sb3_dqn"}
     ppo, dqn = rows["sb3_ppo"], rows["sb3_dqn"]
     assert (ppo["n_seeds"], ppo["seeds"], dqn["n_seeds"]) == ("2", "1 2", "1")
@@ -144,30 +147,30 @@ def test_reproduce_quick_without_checkpoints(tmp_path, capsys):
 
 
 def test_paper_table_shipped_in_repo():
-    paper = rp.load_paper_table()
+    paper = tables.load_paper_table()
     assert paper[("Ours", "roundabout")] == {"success": 93.0, "efficiency": 92.0, "safety": 96.0}
     assert len(paper) == 16
-    assert rp.default_paper_table().parts[-2:] == ("results", "paper_table2.csv")
+    assert tables.default_paper_table().parts[-2:] == ("results", "paper_table2.csv")
 
 
 def test_plan_runs_are_the_plan(tmp_path):
     """One run spec per trained method x scenario x seed of the plan (derived methods are
     evaluated, never trained), in the train CLI's run-dir layout, absolute."""
-    plan = rp.Plan(
+    plan = pl.Plan(
         seeds={"ours": [1, 2], "sb3_dqn": [4]},
         timesteps={SCENARIO: 5000},
         config={"ours": {"n_steps": 64}},
     )
-    specs = rp.plan_runs(plan, [SCENARIO], tmp_path / "runs", ("sb3_dqn", "ours", "ours_shield"))
+    specs = pl.plan_runs(plan, [SCENARIO], tmp_path / "runs", ("sb3_dqn", "ours", "ours_shield"))
     assert [(s.method, s.seed, s.timesteps) for s in specs] == [
         ("sb3_dqn", 4, 5000),
         ("ours", 1, 5000),
         ("ours", 2, 5000),
     ]
-    assert specs[1].run_dir == str(rp.run_dir_of(tmp_path / "runs", SCENARIO, "ours", 1))
+    assert specs[1].run_dir == str(pl.run_dir_of(tmp_path / "runs", SCENARIO, "ours", 1))
     assert specs[1].config == {"n_steps": 64} and specs[0].config == {}
     with pytest.raises(ValueError, match="no timesteps for scenario 'roundabout'"):
-        rp.plan_runs(plan, ["roundabout"], tmp_path / "runs", ("ours",))
+        pl.plan_runs(plan, ["roundabout"], tmp_path / "runs", ("ours",))
 
 
 def test_reproduce_quick_parallel_is_identical(checkpoints, tmp_path):
@@ -269,7 +272,7 @@ def test_paired_differences_and_reference_rows(tmp_path):
     )
     (folder / "ours_seed2.json").write_text(json.dumps(report([True] * 9 + [False])))
     (folder / "ppo_ablation_seed2.json").write_text(json.dumps(report([True] * 9 + [False])))
-    (d,) = rp.paired_differences(tmp_path, ["intersection_v0"], [("ours", "ppo_ablation")])
+    (d,) = tables.paired_differences(tmp_path, ["intersection_v0"], [("ours", "ppo_ablation")])
     assert (d["episodes"], d["only_a"], d["only_b"]) == (20, 4, 1)
     assert d["diff"] == pytest.approx(15.0)
     assert d["p"] == pytest.approx(0.375)  # 2 * P(X <= 1), X ~ Bin(5, 1/2)
@@ -277,8 +280,8 @@ def test_paired_differences_and_reference_rows(tmp_path):
     ref.mkdir()
     summary = {"success_rate": 0.9, "efficiency": 0.8, "safety": 0.95, "episodes": 100}
     (ref / "intersection_v0_lookahead.json").write_text(json.dumps({"summary": summary}))
-    (row,) = rp.reference_rows(tmp_path, ["intersection_v0"])
+    (row,) = tables.reference_rows(tmp_path, ["intersection_v0"])
     assert row["policy"] == "lookahead" and row["success_rate"] == 0.9
-    text = "\n".join(rp._extra_sections(tmp_path, ["intersection_v0"]))
+    text = "\n".join(tables._extra_sections(tmp_path, ["intersection_v0"]))
     assert "| ours - ppo_ablation | intersection_v0 | 20 | +15.0 | 4 | 1 | 0.375 |" in text
     assert "| lookahead | intersection_v0 | 100 | 90.0 | 80.0 | 95.0 |" in text

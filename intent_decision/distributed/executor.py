@@ -21,6 +21,7 @@ running runs' ``metrics.csv``).
 
 from __future__ import annotations
 
+import argparse
 import logging
 import os
 import time
@@ -273,3 +274,58 @@ def summary(reports: Sequence[RunReport]) -> str:
             text += f": {r.error}"
         lines.append(text)
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- options
+
+
+def add_cluster_arguments(p: argparse.ArgumentParser) -> None:
+    """The Ray options of the commands that train many runs (``reproduce``, ``sweep``)."""
+    g = p.add_argument_group("training on Ray (full mode)")
+    g.add_argument(
+        "--address",
+        default=None,
+        help="Ray cluster to join (HOST:6379 from `ray start --head`, or auto); "
+        "default: a local Ray with one CPU per core",
+    )
+    g.add_argument(
+        "--num-cpus", type=int, default=None, help="CPUs of the local Ray (default: the cores)"
+    )
+    g.add_argument(
+        "--cpus-per-run",
+        type=float,
+        default=1.0,
+        help="CPUs each training run declares (default 1: one run per core at once)",
+    )
+    g.add_argument(
+        "--max-concurrent",
+        type=int,
+        default=None,
+        help="at most this many runs at once (default: as the CPUs allow)",
+    )
+    g.add_argument(
+        "--max-retries",
+        type=int,
+        default=2,
+        help="a failed run is retried this many times from its last checkpoint (default 2)",
+    )
+
+
+def cluster_options(args: argparse.Namespace) -> ClusterOptions:
+    """:class:`ClusterOptions` from the arguments of
+    :func:`add_cluster_arguments` (a bad value: one-line ``ValueError``)."""
+    if args.cpus_per_run <= 0:
+        raise ValueError(f"--cpus-per-run must be > 0, got {args.cpus_per_run}")
+    for name in ("num_cpus", "max_concurrent"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+    if args.max_retries < 0:
+        raise ValueError(f"--max-retries must be >= 0, got {args.max_retries}")
+    return ClusterOptions(
+        address=args.address,
+        num_cpus=args.num_cpus,
+        cpus_per_run=args.cpus_per_run,
+        max_concurrent=args.max_concurrent,
+        max_retries=args.max_retries,
+    )

@@ -337,7 +337,7 @@ def write_summary(rows: Sequence[dict[str, Any]], grid: Grid, out_dir: Path) -> 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``sweep`` sub-command."""
-    from intent_decision.evaluation.reproduce import add_cluster_arguments
+    from intent_decision.distributed.executor import add_cluster_arguments
 
     p = subparsers.add_parser(
         "sweep",
@@ -417,8 +417,7 @@ def sweep(
 
 
 def _main(args: argparse.Namespace) -> int:
-    from intent_decision.distributed.executor import summary
-    from intent_decision.evaluation.reproduce import cluster_options
+    from intent_decision.distributed.executor import cluster_options, summary
 
     grid = grid_from_args(args)
     cluster = cluster_options(args)
