@@ -296,7 +296,7 @@ def test_update_from_transitions(tmp_path):
     assert any(k.startswith("actor.") for k in changed)
 
 
-@pytest.mark.parametrize("name", ["ours_seed1", "ppo_ablation_seed2"])
+@pytest.mark.parametrize("name", ["ours_seed1", "ppo_ablation_seed2", "ours_plan_seed1"])
 def test_update_from_a_shipped_checkpoint_with_a_flat_config(tmp_path, name):
     """The shipped checkpoints keep their training config in the flat form of earlier
     versions (architecture fields beside the others): read as the nested one, and the
@@ -311,7 +311,9 @@ def test_update_from_a_shipped_checkpoint_with_a_flat_config(tmp_path, name):
     assert "model" not in saved and saved["d_model"] == 32  # the flat form
     cfg = JointPPOConfig.from_dict(saved)
     assert (cfg.seed, cfg.total_timesteps, cfg.n_steps) == (saved["seed"], 60000, 1024)
-    assert cfg.model == JointPPOConfig().model
+    plan = saved.get("plan_features", False)  # ours_plan
+    want = JointPPOConfig(model={"plan_features": plan})
+    assert cfg.model == want.model and cfg.model.plan_features == (name == "ours_plan_seed1")
     assert cfg.model_config(8, 0.2) == ckpt.model_config
     batch = _random_transitions("straight_road", episodes=1)
     before = {k: v.clone() for k, v in ckpt.model.state_dict().items()}
@@ -319,7 +321,7 @@ def test_update_from_a_shipped_checkpoint_with_a_flat_config(tmp_path, name):
     out = update_from_transitions(ckpt, batch, output_dir=tmp_path, update_index=1)
     new = load_checkpoint(out, "straight_road")
     assert new.training["global_step"] == steps + len(batch)
-    assert new.training["config"]["model"] == JointPPOConfig().to_dict()["model"]
+    assert new.training["config"]["model"] == want.to_dict()["model"]
     assert JointPPOConfig.from_dict(new.training["config"]).seed == saved["seed"]
     changed = [k for k, v in new.model.state_dict().items() if not torch.equal(v, before[k])]
     assert any(k.startswith("actor.") for k in changed)
