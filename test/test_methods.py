@@ -8,6 +8,7 @@ import pytest
 
 from intent_decision import methods
 from intent_decision.distributed.runs import RUN_METHODS, RunSpec, joint_config
+from intent_decision.evaluation import plan, tables
 from intent_decision.evaluation import reproduce as rp
 from intent_decision.learning import commands
 
@@ -22,8 +23,8 @@ def test_registry_is_consistent_and_consumers_derive_from_it():
         if m.family == "joint":
             assert m.learner in ("ours", "ppo_ablation")
     assert RUN_METHODS == methods.TRAINED and rp.METHODS == methods.METHODS
-    assert rp.SUFFIX["sb3_dqn"] == ".zip" and rp.SUFFIX["ours_plan"] == ".pt"
-    with open(rp.default_paper_table()) as fh:
+    assert plan.SUFFIX["sb3_dqn"] == ".zip" and plan.SUFFIX["ours_plan"] == ".pt"
+    with open(tables.default_paper_table()) as fh:
         paper_rows = {row["method"] for row in csv.DictReader(fh)}
     assert {m.paper_row for m in reg.values()} <= paper_rows
     with pytest.raises(ValueError, match=r"unknown method 'ours_x'.*ours_plan"):
@@ -33,10 +34,10 @@ def test_registry_is_consistent_and_consumers_derive_from_it():
 def test_a_joint_method_trains_its_learner_with_its_config(tmp_path):
     spec = RunSpec("ours_plan", "intersection_v0", 1, 1000, str(tmp_path))
     cfg = joint_config(spec)
-    assert cfg.method == "ours" and cfg.plan_features
+    assert cfg.method == "ours" and cfg.model.plan_features
     assert not joint_config(
         RunSpec("ours", "intersection_v0", 1, 1000, str(tmp_path))
-    ).plan_features
+    ).model.plan_features
     import argparse
 
     sub = argparse.ArgumentParser().add_subparsers()
