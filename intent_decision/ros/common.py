@@ -1,7 +1,8 @@
 """Pieces shared by the nodes: drop counting + /diagnostics, publisher sequence gaps,
 parameters (the shipped config/<node>.yaml as defaults, ``autostart``), main() with the
 shutdown transition at exit, the prediction and shield stages, and :class:`AgentNode`,
-the lifecycle shell of predictor_node, planner_node and decision_node."""
+the lifecycle shell of predictor_node, planner_node and decision_node, with its two
+sides :class:`PredictingNode` (intentions) and :class:`DecidingNode` (maneuvers)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Callable
+from typing import TypeVar
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -20,8 +22,11 @@ from rclpy.executors import (
     SingleThreadedExecutor,
 )
 from rclpy.node import Node
+from sensor_msgs.msg import Joy, PointCloud2
 
 from intent_decision.ros import contracts
+
+T = TypeVar("T")
 
 
 class DropCounter:
@@ -476,6 +481,16 @@ def accept_states(msg, monotonic, drops):
         drops.drop(exc.reason, str(exc))
         return None
     return states
+
+
+def decoded(drops: DropCounter, decode: Callable[..., T], msg, *args) -> T | None:
+    """``decode(msg, *args)`` (a :mod:`contracts` decoder), or None after counting the drop
+    (a :class:`contracts.ContractError`, under its ``reason``)."""
+    try:
+        return decode(msg, *args)
+    except contracts.ContractError as exc:
+        drops.drop(exc.reason, str(exc))
+        return None
 
 
 def freeze_gc() -> None:
@@ -937,8 +952,10 @@ class AgentNode(LifecycleShell):
     """The lifecycle shell of predictor_node, planner_node and decision_node (a mixin
     before ``LifecycleNode``), as ros2/demos' lifecycle_py talker:
 
-    * ``__init__`` declares the parameters (:func:`declare_agent_parameters`, the node's
-      own) and calls :meth:`_init_shell`; nothing is made there.
+    * ``__init__`` names the node ``CONFIG_NAME`` (the section of its shipped defaults,
+      see :func:`with_default_params`), declares the parameters
+      (:func:`declare_agent_parameters`, the node's own of :meth:`_declare_parameters`,
+      ``autostart``) and sets the state kept over the node's life; nothing is made there.
     * ``on_configure`` reads every parameter, loads the agent (:meth:`_load_agent`), opens
       the /diagnostics counter, calls the node's :meth:`_configure` (its parameters,
       stages, publishers, subscriptions and timers, each made through :meth:`_own`) and
@@ -951,17 +968,25 @@ class AgentNode(LifecycleShell):
       publishers, subscriptions, the service, timers, the /diagnostics publisher and the
       loaded model.
 
-    A node defines :meth:`_configure`, and optionally :meth:`_forget` (drop its own
-    state at release), :meth:`_description` and :meth:`_graphs`; its callbacks take
-    ``self._lock`` and return when ``self.agent`` is None (released meanwhile).
+    A node defines ``CONFIG_NAME``, :meth:`_configure` (which subscribes :meth:`_on_states`
+    to ``vehicle_states``) and :meth:`_on_state`, and optionally
+    :meth:`_declare_parameters`, :meth:`_forget` (drop its own state at release),
+    :meth:`_description` and :meth:`_graphs`; its other callbacks take ``self._lock`` and
+    return when ``self.agent`` is None (released meanwhile).
     """
 
+    CONFIG_NAME: str  # the node's name and the section of its defaults (config/<name>.yaml)
     agent = None
     hold = None
     drops: DropCounter | None = None
 
-    def _init_shell(self) -> None:
-        """State kept over the node's life (counters, stamp checks); called in ``__init__``."""
+    def __init__(self, **kwargs) -> None:
+        """The node ``CONFIG_NAME`` (``kwargs``: those of rclpy's ``LifecycleNode``), its
+        parameters declared, the state kept over its life (counters, stamp checks) set."""
+        super().__init__(self.CONFIG_NAME, **kwargs)
+        declare_agent_parameters(self)
+        self._declare_parameters()
+        declare_autostart(self)
         self.agent = None
         self.hold = None
         self.drops = None
@@ -973,8 +998,16 @@ class AgentNode(LifecycleShell):
         self.svs_beyond = 0
 
     # ------------------------------------------------------------------ to define
+    def _declare_parameters(self) -> None:
+        """Declare the node's own parameters (after the agent's, before ``autostart``)."""
+
     def _configure(self) -> None:
         """The node's part of ``on_configure`` (the agent is loaded); raise ValueError."""
+        raise NotImplementedError
+
+    def _on_state(self, sm) -> None:
+        """The node's answer to the checked state ``sm`` (under ``self._lock``, with the
+        agent loaded)."""
         raise NotImplementedError
 
     def _forget(self) -> None:
@@ -1039,6 +1072,20 @@ class AgentNode(LifecycleShell):
         for :meth:`_release`; returns it."""
         self._entities.append(entity)
         return entity
+
+    def _publisher(self, msg_type, topic: str, qos):
+        """A lifecycle publisher made at configure (kept by :meth:`_own`)."""
+        return self._own(self.create_lifecycle_publisher(msg_type, topic, qos))
+
+    def _subscribe_cdr(self, topic: str, callback, qos, group) -> None:
+        """Subscribe ``callback`` to the PointCloud2 stream ``topic`` in callback group
+        ``group``, serialized (a raw subscription: the callback decodes the CDR with
+        :func:`contracts.states_from_cdr` / :func:`contracts.intentions_from_cdr`)."""
+        self._own(
+            self.create_subscription(
+                PointCloud2, topic, callback, qos, callback_group=group, raw=True
+            )
+        )
 
     def _release(self) -> None:
         """Stop processing and destroy what configure made (after a running callback)."""
@@ -1113,3 +1160,121 @@ class AgentNode(LifecycleShell):
             self.svs_beyond += beyond
             self.drops.extra["svs_beyond_capacity"] = self.svs_beyond
         return sm
+
+    def _on_states(self, msg: bytes, info: dict) -> None:
+        """The callback of the ``vehicle_states`` subscription (raw, with its message
+        info): the state checked (:meth:`_intake`), then :meth:`_on_state` under
+        ``self._lock`` unless the agent was released meanwhile."""
+        sm = self._intake(msg, info)
+        if sm is None:
+            return
+        with self._lock:
+            if self.agent is not None:  # else released meanwhile
+                self._on_state(sm)
+
+
+class PredictingNode(AgentNode):
+    """The :class:`AgentNode` of the nodes that publish the SVs' intentions
+    (predictor_node, decision_node): the :class:`PredictionStage`, the ``intentions``
+    publisher and, for display, ``predicted_trajectories``."""
+
+    stage: PredictionStage | None = None  # while configured
+
+    def _configure_prediction(self, qos) -> None:
+        """The prediction stage of the loaded agent and the publishers of ``intentions``
+        (the stream QoS ``qos``) and ``predicted_trajectories``."""
+        from visualization_msgs.msg import MarkerArray
+
+        self.stage = PredictionStage(self.agent)
+        self.pub_int = self._publisher(PointCloud2, contracts.TOPIC_INTENTIONS, qos)
+        self.pub_markers = self._publisher(
+            MarkerArray, contracts.TOPIC_TRAJECTORIES, contracts.QOS_RELIABLE
+        )
+
+    def _forget(self) -> None:
+        super()._forget()
+        self.stage = None
+
+    def _show_trajectories(self, sm, ids, hist, mask) -> None:
+        """The decoded futures of the present SVs ``ids`` (their ``hist``/``mask`` rows
+        first) with a cube per vehicle of state ``sm`` on ``predicted_trajectories``, only
+        while someone subscribes (display only, after the answer); ``ids`` None: the
+        vehicles alone."""
+        if self.pub_markers.get_subscription_count() == 0:
+            return
+        if ids is None:  # no predictor: the vehicles alone
+            ids, traj = (), ()
+        else:
+            k = len(ids)
+            traj = self.agent.decode_trajectories(hist[:k], mask[:k])
+        self.pub_markers.publish(
+            contracts.trajectories_to_markers(ids, traj, sm.stamp_ns, sm.table)
+        )
+
+
+class DecidingNode(AgentNode):
+    """The :class:`AgentNode` of the nodes that answer states with maneuvers
+    (planner_node, decision_node): the ``shield*`` parameters (:func:`declare_shield`),
+    the stages between the policy and the maneuver (:class:`ShieldStage` with
+    ``shield:=true``, :class:`PlanStage` with a ``plan_features`` checkpoint), the
+    ``maneuver`` and, for display, ``maneuver_marker`` publishers and the answer
+    (:meth:`_answer`), counted in ``decisions``."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.shield: ShieldStage | None = None  # while configured with shield:=true
+        self.plan: PlanStage | None = None  # while configured with a plan_features checkpoint
+        self.decisions = 0
+
+    def _declare_parameters(self) -> None:
+        super()._declare_parameters()
+        declare_shield(self)
+
+    def _configure_maneuver(self) -> None:
+        """The shield stage (the ``shield*`` parameters, read now) and the plan stage of
+        the loaded agent, the shield's vetoes on /diagnostics (``shield_vetoes``, while it
+        runs), and the publishers of ``maneuver`` and ``maneuver_marker``.
+
+        :raises ValueError: ``shield*`` parameters that do not fit the checkpoint.
+        """
+        from visualization_msgs.msg import Marker
+
+        try:
+            self.shield = ShieldStage.from_parameters(self, self.agent)
+        except ValueError as exc:
+            raise ValueError(f"the shield: {exc}") from None
+        self.plan = PlanStage.for_agent(self.agent)
+        if self.shield is not None:
+            self.drops.extra["shield_vetoes"] = self.shield.vetoes
+        else:
+            self.drops.extra.pop("shield_vetoes", None)
+        self.pub = self._publisher(Joy, contracts.TOPIC_MANEUVER, contracts.QOS_COMMAND)
+        self.pub_maneuver_marker = self._publisher(
+            Marker, contracts.TOPIC_MANEUVER_MARKER, contracts.QOS_RELIABLE
+        )
+
+    def _forget(self) -> None:
+        super()._forget()
+        self.shield = self.plan = None
+
+    def _answer(self, sm, table, proposal: int) -> int:
+        """Publish the maneuver answering state ``sm`` (``table``: its padded table) and
+        return it: the policy's ``proposal`` where a decision is due (:meth:`_held`),
+        through the shield when it runs; the plan stage is told what was applied."""
+        action = self._held(sm, proposal)
+        if self.shield is not None:
+            action = self.shield.choose(sm, table, action)
+            self.drops.extra["shield_vetoes"] = self.shield.vetoes
+        if self.plan is not None:
+            self.plan.applied(action)
+        self.pub.publish(contracts.maneuver_cdr(action, sm.stamp_ns))
+        self.decisions += 1
+        return action
+
+    def _show_maneuver(self, sm, action: int) -> None:
+        """The name of ``action`` above the ego of state ``sm`` on ``maneuver_marker``,
+        only while someone subscribes (display only, after the answer)."""
+        if self.pub_maneuver_marker.get_subscription_count() > 0:
+            self.pub_maneuver_marker.publish(
+                contracts.maneuver_marker(action, sm.table, sm.stamp_ns)
+            )

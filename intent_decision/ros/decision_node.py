@@ -27,80 +27,27 @@ import threading
 
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.lifecycle import LifecycleNode
-from sensor_msgs.msg import Joy, PointCloud2
-from visualization_msgs.msg import Marker, MarkerArray
 
 from intent_decision.ros import contracts
-from intent_decision.ros.common import (
-    AgentNode,
-    PlanStage,
-    PredictionStage,
-    ShieldStage,
-    declare_agent_parameters,
-    declare_autostart,
-    declare_shield,
-    run_node,
-)
+from intent_decision.ros.common import DecidingNode, PredictingNode, run_node
 
 
-class DecisionNode(AgentNode, LifecycleNode):
+class DecisionNode(PredictingNode, DecidingNode, LifecycleNode):
     CONFIG_NAME = "decision"
     CONFIG_SECTIONS = ("predictor", "planner")  # defaults: the split pair's files
 
     def __init__(self, **kwargs) -> None:
-        super().__init__("decision", **kwargs)
-        declare_agent_parameters(self)
-        declare_shield(self)
-        declare_autostart(self)
-        self._init_shell()
-        self.stage: PredictionStage | None = None
-        self.shield: ShieldStage | None = None
-        self.plan: PlanStage | None = None  # with a plan_features checkpoint
+        super().__init__(**kwargs)
         self._lock = threading.Lock()
-        self.decisions = 0
 
     # ------------------------------------------------------------------ lifecycle
     def _configure(self) -> None:
-        try:
-            self.shield = ShieldStage.from_parameters(self, self.agent)
-        except ValueError as exc:
-            raise ValueError(f"the shield: {exc}") from None
-        self.stage = PredictionStage(self.agent)
-        self.plan = PlanStage.for_agent(self.agent)
+        self._configure_maneuver()
         qos = contracts.stream_qos(self.stream_qos)
-        if self.shield is not None:
-            self.drops.extra["shield_vetoes"] = self.shield.vetoes
-        else:
-            self.drops.extra.pop("shield_vetoes", None)
-        self.pub = self._own(
-            self.create_lifecycle_publisher(Joy, contracts.TOPIC_MANEUVER, contracts.QOS_COMMAND)
+        self._configure_prediction(qos)
+        self._subscribe_cdr(
+            contracts.TOPIC_STATES, self._on_states, qos, MutuallyExclusiveCallbackGroup()
         )
-        self.pub_int = self._own(
-            self.create_lifecycle_publisher(PointCloud2, contracts.TOPIC_INTENTIONS, qos)
-        )
-        self.pub_markers = self._own(
-            self.create_lifecycle_publisher(
-                MarkerArray, contracts.TOPIC_TRAJECTORIES, contracts.QOS_RELIABLE
-            )
-        )
-        self.pub_maneuver_marker = self._own(
-            self.create_lifecycle_publisher(
-                Marker, contracts.TOPIC_MANEUVER_MARKER, contracts.QOS_RELIABLE
-            )
-        )
-        self._own(
-            self.create_subscription(
-                PointCloud2,
-                contracts.TOPIC_STATES,
-                self._on_states,
-                qos,
-                callback_group=MutuallyExclusiveCallbackGroup(),
-                raw=True,  # decoded by contracts.states_from_cdr
-            )
-        )
-
-    def _forget(self) -> None:
-        self.stage = self.shield = self.plan = None
 
     def _description(self) -> str:
         agent = self.agent
@@ -112,50 +59,27 @@ class DecisionNode(AgentNode, LifecycleNode):
         return ("decide",) if self.agent.use_intentions else ("actor",)
 
     # ------------------------------------------------------------------ the callback
-    def _on_states(self, msg: bytes, info: dict) -> None:
-        sm = self._intake(msg, info)
-        if sm is None:
-            return
-        with self._lock:
-            agent = self.agent
-            if agent is None:  # released meanwhile
-                return
-            if agent.use_intentions:
-                table, ids, hist, mask = self.stage.histories(sm)
-                if self.plan is None:
-                    intentions, action = agent.decide(table, hist, mask)
-                else:  # the candidates' check on the decoded futures, then the policy
-                    intentions, _, futures = agent.decide(table, hist, mask, decode=True)
-                    plan = self.plan.plan(sm, table, futures)
-                    action = agent.act(table, intentions, plan=plan)
-            else:
-                table = sm.padded(agent.n_svs)
-                ids, intentions, hist, mask = None, None, None, None
-                action = agent.act(table, None, deterministic=True)
-            action = self._held(sm, action)
-            if self.shield is not None:
-                action = self.shield.choose(sm, table, action)
-                self.drops.extra["shield_vetoes"] = self.shield.vetoes
-            if self.plan is not None:
-                self.plan.applied(action)
-            self.pub.publish(contracts.maneuver_cdr(action, sm.stamp_ns))
-            self.decisions += 1
-            if ids is not None:
-                k = len(ids)
-                self.pub_int.publish(contracts.intentions_cdr(ids, intentions[:k], sm.stamp_ns))
-            # display only, after the answer and only while someone subscribes
-            if self.pub_markers.get_subscription_count() > 0:
-                if ids is None:  # no predictor: the vehicles alone
-                    ids, traj = (), ()
-                else:
-                    traj = agent.decode_trajectories(hist[:k], mask[:k])
-                self.pub_markers.publish(
-                    contracts.trajectories_to_markers(ids, traj, sm.stamp_ns, sm.table)
-                )
-            if self.pub_maneuver_marker.get_subscription_count() > 0:
-                self.pub_maneuver_marker.publish(
-                    contracts.maneuver_marker(action, sm.table, sm.stamp_ns)
-                )
+    def _on_state(self, sm) -> None:
+        agent = self.agent
+        if agent.use_intentions:
+            table, ids, hist, mask = self.stage.histories(sm)
+            if self.plan is None:
+                intentions, action = agent.decide(table, hist, mask)
+            else:  # the candidates' check on the decoded futures, then the policy
+                intentions, _, futures = agent.decide(table, hist, mask, decode=True)
+                plan = self.plan.plan(sm, table, futures)
+                action = agent.act(table, intentions, plan=plan)
+        else:
+            table = sm.padded(agent.n_svs)
+            ids, intentions, hist, mask = None, None, None, None
+            action = agent.act(table, None, deterministic=True)
+        action = self._answer(sm, table, action)
+        if ids is not None:
+            k = len(ids)
+            self.pub_int.publish(contracts.intentions_cdr(ids, intentions[:k], sm.stamp_ns))
+        # display only, after the answer and only while someone subscribes
+        self._show_trajectories(sm, ids, hist, mask)
+        self._show_maneuver(sm, action)
 
 
 def main(args: list[str] | None = None) -> int:

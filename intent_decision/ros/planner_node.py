@@ -49,86 +49,36 @@ import time
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode
-from sensor_msgs.msg import Joy, PointCloud2
-from visualization_msgs.msg import Marker
 
 from intent_decision.ros import contracts
-from intent_decision.ros.common import (
-    AgentNode,
-    PlanStage,
-    ShieldStage,
-    Throttle,
-    declare,
-    declare_agent_parameters,
-    declare_autostart,
-    declare_shield,
-    run_node,
-)
+from intent_decision.ros.common import DecidingNode, Throttle, declare, decoded, run_node
 
 
-class PlannerNode(AgentNode, LifecycleNode):
+class PlannerNode(DecidingNode, LifecycleNode):
     CONFIG_NAME = "planner"  # defaults: config/planner.yaml
 
     def __init__(self, **kwargs) -> None:
-        super().__init__("planner", **kwargs)
-        declare_agent_parameters(self)
-        declare(self, "intention_timeout_s", 1.0, "wait for intentions [s]", lo=0.0, hi=60.0)
-        declare_shield(self)
-        declare_autostart(self)
-        self._init_shell()
+        super().__init__(**kwargs)
         self.intention_timeout_s = 1.0  # read at configure
-        self.shield: ShieldStage | None = None  # while configured with shield:=true
-        self.plan: PlanStage | None = None  # while configured with a plan_features checkpoint
         self._lock = threading.RLock()
         self._pending: dict[int, tuple[float, object]] = {}  # stamp -> (arrival, StateMessage)
         self._intentions: dict[int, object] = {}  # stamp -> IntentionMessage
         self._decided: set[int] = set()
         self._warn = Throttle(2.0)
         self.fallbacks = 0
-        self.decisions = 0
+
+    def _declare_parameters(self) -> None:
+        declare(self, "intention_timeout_s", 1.0, "wait for intentions [s]", lo=0.0, hi=60.0)
+        super()._declare_parameters()  # the shield's
 
     def _configure(self) -> None:
         self.intention_timeout_s = float(self.get_parameter("intention_timeout_s").value)
-        try:
-            self.shield = ShieldStage.from_parameters(self, self.agent)
-        except ValueError as exc:
-            raise ValueError(f"the shield: {exc}") from None
-        self.plan = PlanStage.for_agent(self.agent)
-        qos = contracts.stream_qos(self.stream_qos)
         self.drops.extra["fallbacks_without_intentions"] = self.fallbacks
-        if self.shield is not None:
-            self.drops.extra["shield_vetoes"] = self.shield.vetoes
-        else:
-            self.drops.extra.pop("shield_vetoes", None)
-        self.pub = self._own(
-            self.create_lifecycle_publisher(Joy, contracts.TOPIC_MANEUVER, contracts.QOS_COMMAND)
-        )
-        self.pub_maneuver_marker = self._own(
-            self.create_lifecycle_publisher(
-                Marker, contracts.TOPIC_MANEUVER_MARKER, contracts.QOS_RELIABLE
-            )
-        )
+        self._configure_maneuver()
+        qos = contracts.stream_qos(self.stream_qos)
         group = MutuallyExclusiveCallbackGroup()
-        self._own(
-            self.create_subscription(  # serialized: contracts.states_from_cdr
-                PointCloud2,
-                contracts.TOPIC_STATES,
-                self._on_states,
-                qos,
-                callback_group=group,
-                raw=True,
-            )
-        )
-        self._own(
-            self.create_subscription(  # serialized: contracts.intentions_from_cdr
-                PointCloud2,
-                contracts.TOPIC_INTENTIONS,
-                self._on_intentions,
-                qos,
-                callback_group=group,
-                raw=True,
-            )
-        )
+        self._subscribe_cdr(contracts.TOPIC_STATES, self._on_states, qos, group)
+        self._subscribe_cdr(contracts.TOPIC_INTENTIONS, self._on_intentions, qos, group)
         # one-shot intention time-out: armed (reset) when a state starts waiting,
         # cancelled when its intentions complete the pair; never fires otherwise
         self._timer = self._own(
@@ -142,7 +92,7 @@ class PlannerNode(AgentNode, LifecycleNode):
         )
 
     def _forget(self) -> None:
-        self.shield = self.plan = None
+        super()._forget()
         self._pending.clear()
         self._intentions.clear()
 
@@ -157,37 +107,31 @@ class PlannerNode(AgentNode, LifecycleNode):
         return super().on_deactivate(state)
 
     # ------------------------------------------------------------------ callbacks
-    def _on_states(self, msg: bytes, info: dict) -> None:
-        sm = self._intake(msg, info)
-        if sm is None:
-            return
-        with self._lock:
-            if self.agent is None:  # released meanwhile
-                return
-            now = time.monotonic()
-            since = now  # when the planner began waiting for this episode's answer
-            stale = [k for k, (_, old) in self._pending.items() if old.episode == sm.episode]
-            for stamp in stale:
-                since = min(since, self._pending.pop(stamp)[0])  # superseded by this state
-            while len(self._pending) > 8:
-                del self._pending[min(self._pending)]
-                stale.append(None)
-            if stale:
-                self._supersede(len(stale))
-            if not self.agent.use_intentions or sm.stamp_ns in self._intentions:
-                if not self._pending:
-                    self._timer.cancel()
-                self._decide(sm, self._intentions.pop(sm.stamp_ns, None))
-            elif self.intention_timeout_s <= 0.0:
-                self._fallback(sm)
-            else:
-                # the newest state takes over the wait of the ones it superseded, so
-                # without intentions a maneuver still comes every intention_timeout_s
-                self._pending[sm.stamp_ns] = (since, sm)
-                if since == now or self._timer.is_canceled():
-                    self._timer.reset()  # (re)arm the one-shot time-out
-            for s in [s for s in self._intentions if s < sm.stamp_ns]:
-                del self._intentions[s]
+    def _on_state(self, sm) -> None:
+        now = time.monotonic()
+        since = now  # when the planner began waiting for this episode's answer
+        stale = [k for k, (_, old) in self._pending.items() if old.episode == sm.episode]
+        for stamp in stale:
+            since = min(since, self._pending.pop(stamp)[0])  # superseded by this state
+        while len(self._pending) > 8:
+            del self._pending[min(self._pending)]
+            stale.append(None)
+        if stale:
+            self._supersede(len(stale))
+        if not self.agent.use_intentions or sm.stamp_ns in self._intentions:
+            if not self._pending:
+                self._timer.cancel()
+            self._decide(sm, self._intentions.pop(sm.stamp_ns, None))
+        elif self.intention_timeout_s <= 0.0:
+            self._fallback(sm)
+        else:
+            # the newest state takes over the wait of the ones it superseded, so
+            # without intentions a maneuver still comes every intention_timeout_s
+            self._pending[sm.stamp_ns] = (since, sm)
+            if since == now or self._timer.is_canceled():
+                self._timer.reset()  # (re)arm the one-shot time-out
+        for s in [s for s in self._intentions if s < sm.stamp_ns]:
+            del self._intentions[s]
 
     def _supersede(self, n: int) -> None:
         super()._supersede(n)
@@ -201,10 +145,8 @@ class PlannerNode(AgentNode, LifecycleNode):
         agent = self.agent
         if not self._active or agent is None:
             return
-        try:
-            im = contracts.intentions_from_cdr(msg, agent.intention_dim)
-        except contracts.ContractError as exc:
-            self.drops.drop(exc.reason, str(exc))
+        im = decoded(self.drops, contracts.intentions_from_cdr, msg, agent.intention_dim)
+        if im is None:
             return
         with self._lock:
             if self.agent is None:  # released meanwhile
@@ -249,18 +191,9 @@ class PlannerNode(AgentNode, LifecycleNode):
         table = sm.padded(agent.n_svs)
         intentions = None if im is None else im.for_table(table)
         plan = None if self.plan is None else self.plan.plan(sm, table)
-        action = self._held(sm, agent.act(table, intentions, deterministic=True, plan=plan))
-        if self.shield is not None:
-            action = self.shield.choose(sm, table, action)
-            self.drops.extra["shield_vetoes"] = self.shield.vetoes
-        if self.plan is not None:
-            self.plan.applied(action)
-        self.pub.publish(contracts.maneuver_cdr(action, sm.stamp_ns))
-        self.decisions += 1
-        if self.pub_maneuver_marker.get_subscription_count() > 0:
-            self.pub_maneuver_marker.publish(
-                contracts.maneuver_marker(action, sm.table, sm.stamp_ns)
-            )
+        action = agent.act(table, intentions, deterministic=True, plan=plan)
+        action = self._answer(sm, table, action)
+        self._show_maneuver(sm, action)
         self._decided.add(sm.stamp_ns)
         if len(self._decided) > 200:
             self._decided = set(sorted(self._decided)[-100:])

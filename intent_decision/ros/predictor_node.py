@@ -29,56 +29,26 @@ import threading
 
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.lifecycle import LifecycleNode
-from sensor_msgs.msg import PointCloud2
-from visualization_msgs.msg import MarkerArray
 
 from intent_decision.ros import contracts
-from intent_decision.ros.common import (
-    AgentNode,
-    PredictionStage,
-    declare_agent_parameters,
-    declare_autostart,
-    run_node,
-)
+from intent_decision.ros.common import PredictingNode, run_node
 
 
-class PredictorNode(AgentNode, LifecycleNode):
+class PredictorNode(PredictingNode, LifecycleNode):
     CONFIG_NAME = "predictor"  # defaults: config/predictor.yaml
 
     def __init__(self, **kwargs) -> None:
-        super().__init__("predictor", **kwargs)
-        declare_agent_parameters(self)
-        declare_autostart(self)
-        self._init_shell()
-        self.stage: PredictionStage | None = None
+        super().__init__(**kwargs)
         self._lock = threading.Lock()
         self.processed = 0
 
     # ------------------------------------------------------------------ lifecycle
     def _configure(self) -> None:
-        self.stage = PredictionStage(self.agent)
         qos = contracts.stream_qos(self.stream_qos)
-        self.pub_int = self._own(
-            self.create_lifecycle_publisher(PointCloud2, contracts.TOPIC_INTENTIONS, qos)
+        self._configure_prediction(qos)
+        self._subscribe_cdr(
+            contracts.TOPIC_STATES, self._on_states, qos, MutuallyExclusiveCallbackGroup()
         )
-        self.pub_markers = self._own(
-            self.create_lifecycle_publisher(
-                MarkerArray, contracts.TOPIC_TRAJECTORIES, contracts.QOS_RELIABLE
-            )
-        )
-        self._own(
-            self.create_subscription(
-                PointCloud2,
-                contracts.TOPIC_STATES,
-                self._on_states,
-                qos,
-                callback_group=MutuallyExclusiveCallbackGroup(),
-                raw=True,  # decoded by contracts.states_from_cdr
-            )
-        )
-
-    def _forget(self) -> None:
-        self.stage = None
 
     def _description(self) -> str:
         return f"{self.checkpoint} (H={self.agent.horizon}, D={self.agent.intention_dim})"
@@ -87,22 +57,10 @@ class PredictorNode(AgentNode, LifecycleNode):
         return ("predictor",)
 
     # ------------------------------------------------------------------ callbacks
-    def _on_states(self, msg: bytes, info: dict) -> None:
-        sm = self._intake(msg, info)
-        if sm is None:
-            return
-        with self._lock:
-            agent = self.agent
-            if agent is None:  # released meanwhile
-                return
-            _, ids, intentions, hist, mask = self.stage(sm)
-            self.pub_int.publish(contracts.intentions_cdr(ids, intentions, sm.stamp_ns))
-            if self.pub_markers.get_subscription_count() > 0:
-                k = len(ids)
-                traj = agent.decode_trajectories(hist[:k], mask[:k])
-                self.pub_markers.publish(
-                    contracts.trajectories_to_markers(ids, traj, sm.stamp_ns, sm.table)
-                )
+    def _on_state(self, sm) -> None:
+        _, ids, intentions, hist, mask = self.stage(sm)
+        self.pub_int.publish(contracts.intentions_cdr(ids, intentions, sm.stamp_ns))
+        self._show_trajectories(sm, ids, hist, mask)
         self.processed += 1
 
 

@@ -35,7 +35,13 @@ from std_msgs.msg import String
 
 from intent_decision.policies import IDLE
 from intent_decision.ros import contracts
-from intent_decision.ros.common import DropCounter, LifecycleShell, declare, destroy_entities
+from intent_decision.ros.common import (
+    DropCounter,
+    LifecycleShell,
+    declare,
+    decoded,
+    destroy_entities,
+)
 
 START_NS = 1_000_000_000
 MODES = ("lockstep", "realtime")
@@ -167,11 +173,10 @@ class SimBridgeNode(LifecycleShell, LifecycleNode):
 
     # ------------------------------------------------------------------ maneuvers
     def _on_maneuver(self, msg: Joy) -> None:
-        try:
-            stamp, action = contracts.msg_to_maneuver(msg)
-        except contracts.ContractError as exc:
-            self.drops.drop(exc.reason, str(exc))
+        answer = decoded(self.drops, contracts.msg_to_maneuver, msg)
+        if answer is None:
             return
+        stamp, action = answer
         with self._cv:
             if stamp == self._awaited:
                 self._answers[stamp] = action

@@ -44,6 +44,7 @@ from intent_decision.ros.common import (
     LifecycleShell,
     declare,
     declare_autostart,
+    decoded,
     destroy_entities,
     resolve_checkpoint,
     run_node,
@@ -189,37 +190,30 @@ class TrainerNode(LifecycleShell, LifecycleNode):
         self.ckpt = None
 
     # ------------------------------------------------------------------ transitions
-    def _on_states(self, msg) -> None:
+    def _taken(self, decode, msg):
+        """``decode(msg)`` (a :mod:`contracts` decoder), or None while inactive or after
+        counting the drop."""
         if not self._active:
-            return
-        try:
-            sm = contracts.states_to_table(msg)
-        except contracts.ContractError as exc:
-            self.drops.drop(exc.reason, str(exc))
-            return
-        with self._data:
-            self._states[sm.stamp_ns] = sm
+            return None
+        return decoded(self.drops, decode, msg)
+
+    def _on_states(self, msg) -> None:
+        sm = self._taken(contracts.states_to_table, msg)
+        if sm is not None:
+            with self._data:
+                self._states[sm.stamp_ns] = sm
 
     def _on_maneuver(self, msg) -> None:
-        if not self._active:
-            return
-        try:
-            stamp, action = contracts.msg_to_maneuver(msg)
-        except contracts.ContractError as exc:
-            self.drops.drop(exc.reason, str(exc))
-            return
-        with self._data:
-            self._actions[stamp] = action
+        answer = self._taken(contracts.msg_to_maneuver, msg)
+        if answer is not None:
+            stamp, action = answer
+            with self._data:
+                self._actions[stamp] = action
 
     def _on_event(self, msg) -> None:
-        if not self._active:
-            return
-        try:
-            ev = contracts.msg_to_event(msg)
-        except contracts.ContractError as exc:
-            self.drops.drop(exc.reason, str(exc))
-            return
-        self.add_event(ev)
+        ev = self._taken(contracts.msg_to_event, msg)
+        if ev is not None:
+            self.add_event(ev)
 
     def add_event(self, ev: dict) -> None:
         """A ``step`` event closes one transition (state, action, reward, done)."""
