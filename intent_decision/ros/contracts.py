@@ -58,32 +58,31 @@ WORLD_FRAME = "world"
 #: The frame of every table-like message.
 FRAME_ID = WORLD_FRAME
 
+
 # --------------------------------------------------------------------------- QoS
+def _reliable_qos(
+    depth: int, durability: DurabilityPolicy = DurabilityPolicy.VOLATILE
+) -> QoSProfile:
+    """A reliable profile keeping the last ``depth`` samples."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=durability,
+    )
+
+
 #: Lockstep / reliable streams: nothing may be lost, the bridge waits for every answer.
-QOS_RELIABLE = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=50,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+QOS_RELIABLE = _reliable_qos(50)
 #: Real-time state streams where a lost sample is tolerable (rclpy's sensor-data profile).
 QOS_SENSOR = qos_profile_sensor_data
 #: Commands (maneuvers) are always reliable.
 QOS_COMMAND = QOS_RELIABLE
 #: Episode events: reliable and latched (transient local) so late joiners see the last ones.
-QOS_EVENTS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=100,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+QOS_EVENTS = _reliable_qos(100, DurabilityPolicy.TRANSIENT_LOCAL)
 #: /clock as rclpy's time source subscribes to it (reliable keeps sim time exact).
-QOS_CLOCK = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE
-)
-QOS_DIAGNOSTICS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE
-)
+QOS_CLOCK = _reliable_qos(10)
+QOS_DIAGNOSTICS = _reliable_qos(10)
 
 STREAM_QOS_CHOICES = ("reliable", "sensor_data")
 
