@@ -90,13 +90,26 @@ def test_bench_decision_onnx_backend_takes_the_numpy_engines_maneuvers(tmp_path)
         assert onnx.act(table) == ref.act(table)
 
 
-def test_bench_env_step_runs_and_rejects_bad_arguments(capsys):
-    bench = _bench("bench_env_step")
-    assert bench.main(["--steps", "5"]) == 0
+@pytest.mark.parametrize(
+    ("name", "flag", "count", "expected"),
+    [
+        ("bench_env_step", "--steps", "5", ("one env alone", "two envs at once")),
+        (
+            "bench_ops",
+            "--calls",
+            "20",
+            ("TorchScript trace, per ATen add", "numpy mean as matmul"),
+        ),
+    ],
+)
+def test_bench_runs_and_rejects_bad_arguments(capsys, name, flag, count, expected):
+    """A short run prints its sections; a zero count is refused (exit status 2)."""
+    bench = _bench(name)
+    assert bench.main([flag, count]) == 0
     out = capsys.readouterr().out
-    assert "one env alone" in out and "two envs at once" in out
+    assert all(text in out for text in expected), out
     with pytest.raises(SystemExit) as exc:
-        bench.main(["--steps", "0"])
+        bench.main([flag, "0"])
     assert exc.value.code == 2
 
 
@@ -127,13 +140,3 @@ def test_profile_collection_script_splits_the_step():
     assert set(per) == {"env_step", "act_graph", "whole_step", "rest"}
     assert per["env_step"] > 0 and per["act_graph"] > 0
     assert per["whole_step"] >= per["env_step"] + per["act_graph"]
-
-
-def test_bench_ops_runs_and_rejects_bad_arguments(capsys):
-    bench = _bench("bench_ops")
-    assert bench.main(["--calls", "20"]) == 0
-    out = capsys.readouterr().out
-    assert "TorchScript trace, per ATen add" in out and "numpy mean as matmul" in out
-    with pytest.raises(SystemExit) as exc:
-        bench.main(["--calls", "0"])
-    assert exc.value.code == 2

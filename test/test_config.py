@@ -15,6 +15,25 @@ from intent_decision.learning.config import (
 from intent_decision.models.networks import ModelConfig
 from intent_decision.scenarios import SCENARIOS
 
+#: The default spectral features of a run (``model.spectral``, less ``dt``).
+SPECTRAL_DEFAULTS = {
+    "horizon": 16,
+    "n_fft": 8,
+    "hop_length": 2,
+    "window": "hann",
+    "position_scale": 50.0,
+    "velocity_scale": 20.0,
+}
+#: The default network widths of a run (``model``).
+ARCHITECTURE_DEFAULTS = {
+    "d_model": 32,
+    "n_heads": 4,
+    "intention_dim": 16,
+    "pred_hidden": 128,
+    "policy_hidden": 64,
+    "policy_heads": 4,
+}
+
 #: The defaults of a training run before the architecture moved into ``model``: the
 #: flat form (as the shipped checkpoints keep it in ``training["config"]``).
 FLAT_DEFAULTS = {
@@ -40,18 +59,8 @@ FLAT_DEFAULTS = {
     "pred_max_svs": 256,
     "pred_subprocess": True,
     "env_layout": "collectors",
-    "horizon": 16,
-    "n_fft": 8,
-    "hop_length": 2,
-    "window": "hann",
-    "position_scale": 50.0,
-    "velocity_scale": 20.0,
-    "d_model": 32,
-    "n_heads": 4,
-    "intention_dim": 16,
-    "pred_hidden": 128,
-    "policy_hidden": 64,
-    "policy_heads": 4,
+    **SPECTRAL_DEFAULTS,
+    **ARCHITECTURE_DEFAULTS,
     "decision_period": 1,
     "residual_cv": False,
     "plan_features": False,
@@ -71,21 +80,8 @@ def test_a_default_run_builds_the_model_config_of_before(scenario, method):
     got = JointPPOConfig(scenario=scenario, method=method).model_config(n_svs, dt)
     want = ModelConfig(
         n_svs=n_svs,
-        spectral=SpectralConfig(
-            horizon=16,
-            n_fft=8,
-            hop_length=2,
-            window="hann",
-            position_scale=50.0,
-            velocity_scale=20.0,
-            dt=dt,
-        ),
-        d_model=32,
-        n_heads=4,
-        intention_dim=16,
-        pred_hidden=128,
-        policy_hidden=64,
-        policy_heads=4,
+        spectral=SpectralConfig(**SPECTRAL_DEFAULTS, dt=dt),
+        **ARCHITECTURE_DEFAULTS,
         use_intentions=method == "ours",
         decision_period=1,
         residual_cv=False,
@@ -94,21 +90,8 @@ def test_a_default_run_builds_the_model_config_of_before(scenario, method):
     assert got == want
     assert got.to_dict() == {  # the checkpoint format of the model config
         "n_svs": n_svs,
-        "spectral": {
-            "horizon": 16,
-            "n_fft": 8,
-            "hop_length": 2,
-            "window": "hann",
-            "position_scale": 50.0,
-            "velocity_scale": 20.0,
-            "dt": dt,
-        },
-        "d_model": 32,
-        "n_heads": 4,
-        "intention_dim": 16,
-        "pred_hidden": 128,
-        "policy_hidden": 64,
-        "policy_heads": 4,
+        "spectral": {**SPECTRAL_DEFAULTS, "dt": dt},
+        **ARCHITECTURE_DEFAULTS,
         "use_intentions": method == "ours",
         "decision_period": 1,
         "residual_cv": False,

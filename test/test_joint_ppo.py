@@ -136,19 +136,24 @@ def test_config_yaml_merge_and_unknown_keys(tmp_path):
         JointPPOConfig(method="dqn")
 
 
+def _straight_road_rollout(model):
+    """25 steps of one straight-road env of 2 s (10 decisions) collected with ``model``
+    (run seed 3): ``(buffer, episodes, done)``, ``done`` the env's ends per step."""
+    from intent_decision.scenarios import get_scenario
+
+    envs = EnvWorkers(scenario_env_factory("straight_road", duration=2.0), 1)
+    col = RolloutCollector(envs, model, get_scenario("straight_road").state_matrix, run_seed=3)
+    buf, episodes = col.collect(25)
+    envs.close()
+    return buf, episodes, buf.terminated[:, 0] | buf.truncated[:, 0]
+
+
 def test_rollout_holds_maneuvers_between_decisions():
     torch.manual_seed(0)
     cfg = JointPPOConfig(model={**SMALL, "decision_period": 3})
     model = IntentModel(cfg.model_config(8, 0.2)).eval()
     assert model.config.decision_period == 3
-    factory = scenario_env_factory("straight_road", duration=2.0)  # 10 decisions
-    envs = EnvWorkers(factory, 1)
-    from intent_decision.scenarios import get_scenario
-
-    col = RolloutCollector(envs, model, get_scenario("straight_road").state_matrix, run_seed=3)
-    buf, _ = col.collect(25)
-    envs.close()
-    done = buf.terminated[:, 0] | buf.truncated[:, 0]
+    buf, _, done = _straight_road_rollout(model)
     starts = [0] + [t + 1 for t in np.flatnonzero(done) if t + 1 < 25]
     expect = np.zeros(25, bool)
     for a, b in zip(starts, [*starts[1:], 25], strict=True):
@@ -167,14 +172,7 @@ def test_rollout_autoreset_seeds_and_bootstrap():
     torch.manual_seed(0)
     cfg = JointPPOConfig(model=SMALL)
     model = IntentModel(cfg.model_config(8, 0.2)).eval()
-    factory = scenario_env_factory("straight_road", duration=2.0)  # 10 decisions
-    envs = EnvWorkers(factory, 1)
-    from intent_decision.scenarios import get_scenario
-
-    col = RolloutCollector(envs, model, get_scenario("straight_road").state_matrix, run_seed=3)
-    buf, episodes = col.collect(25)
-    envs.close()
-    done = buf.terminated[:, 0] | buf.truncated[:, 0]
+    buf, episodes, done = _straight_road_rollout(model)
     assert len(episodes) == done.sum() >= 2
     assert all(ep.seed >= TRAIN_SEED_BASE for ep in episodes)
     for t in np.flatnonzero(done):

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from histories import moving_histories
 
 from intent_decision.features.state_matrix import StateMatrixConfig, state_matrix
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
@@ -28,12 +29,7 @@ def _model(config=SMALL, seed=0):
 
 
 def _hist(K, H=16, seed=0):
-    rng = np.random.default_rng(seed)
-    hist = np.zeros((K, H, 6), np.float32)
-    v = rng.uniform(5, 25, size=(K, 1))
-    hist[:, :, 0] = rng.uniform(0, 200, size=(K, 1)) + np.arange(H) * 0.2 * v
-    hist[:, :, 1] = rng.uniform(-4, 12, size=(K, 1)) + rng.normal(0, 0.1, (K, H))
-    hist[:, :, 2] = v
+    hist = moving_histories(np.random.default_rng(seed), K, H, lateral_noise=0.1)
     hist[:, :, 5] = 1.0
     return hist, np.ones((K, H), bool)
 

@@ -117,12 +117,11 @@ def test_plug_in_command_runs_with_sim_time_and_autostart(tmp_path, module):
     """The documented plug-in command, as written (only checkpoint and scenario given):
     the node loads the shipped config (use_sim_time, autostart), configures and activates
     itself and answers a state with a maneuver."""
-    import threading
     import time
 
     import rclpy
     from rcl_interfaces.srv import GetParameters
-    from rclpy.executors import SingleThreadedExecutor
+    from ros_helpers import spin_in_background
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Joy, PointCloud2
 
@@ -139,16 +138,7 @@ def test_plug_in_command_runs_with_sim_time_and_autostart(tmp_path, module):
     os.environ.update(ROS_DOMAIN_ID="68", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     rclpy.init()
     node = rclpy.create_node("plug_in_probe")
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
-    stop = threading.Event()
-
-    def spin_until_stopped():
-        while not stop.is_set():
-            ex.spin_once(timeout_sec=0.02)
-
-    spin = threading.Thread(target=spin_until_stopped, daemon=True)
-    spin.start()
+    stop_spinning = spin_in_background(node)
     got: dict[int, int] = {}
     try:
         pub = node.create_publisher(PointCloud2, c.TOPIC_STATES, c.QOS_RELIABLE)
@@ -181,8 +171,7 @@ def test_plug_in_command_runs_with_sim_time_and_autostart(tmp_path, module):
         values = [v.bool_value for v in future.result().values]
         assert values == [True, True]
     finally:
-        stop.set()
-        spin.join(timeout=5)
+        stop_spinning(5.0)
         node.destroy_node()
         rclpy.try_shutdown()
         proc.send_signal(2)

@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from histories import moving_histories
 
 from intent_decision.features.spectral import normalize_history
 from intent_decision.features.state_matrix import StateMatrixConfig, state_matrix
@@ -31,11 +32,7 @@ def _histories(K=8, H=16, seed=0):
     """Moving vehicles with every kind of gap: a missing row, a short history, a gap in
     the middle, a vehicle seen once, a vehicle whose latest sample is missing."""
     rng = np.random.default_rng(seed)
-    hist = np.zeros((K, H, 6), np.float32)
-    v = rng.uniform(5, 25, size=(K, 1))
-    hist[:, :, 0] = rng.uniform(0, 200, size=(K, 1)) + np.arange(H) * 0.2 * v
-    hist[:, :, 1] = rng.uniform(-4, 12, size=(K, 1)) + rng.normal(0, 0.3, (K, H))
-    hist[:, :, 2] = v
+    hist = moving_histories(rng, K, H, lateral_noise=0.3)
     hist[:, :, 3] = rng.normal(0, 1, (K, H))
     psi = rng.normal(0, 0.2, (K, H))
     hist[:, :, 4], hist[:, :, 5] = np.sin(psi), np.cos(psi)

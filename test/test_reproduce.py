@@ -78,25 +78,16 @@ def test_plan_is_what_the_repository_ships():
                 assert budget <= steps < budget + 2048, (path, steps)
 
 
+def _reproduce_quick(checkpoints, out, *extra: str) -> int:
+    """``intent-decision reproduce --quick`` of SCENARIO, 5 episodes, on the checkpoints
+    under ``checkpoints`` into ``out`` (``extra``: more arguments); its exit status."""
+    argv = ["reproduce", "--quick", "--scenarios", SCENARIO, "--episodes", "5", *extra]
+    return main([*argv, "--checkpoints", str(checkpoints), "--out", str(out), "--no-progress"])
+
+
 def test_reproduce_quick(checkpoints, tmp_path, capsys):
     out = tmp_path / "results"
-    rc = main(
-        [
-            "reproduce",
-            "--quick",
-            "--scenarios",
-            SCENARIO,
-            "--episodes",
-            "5",
-            "--seed",
-            "10000",
-            "--checkpoints",
-            str(checkpoints),
-            "--out",
-            str(out),
-            "--no-progress",
-        ]
-    )
+    rc = _reproduce_quick(checkpoints, out, "--seed", "10000")
     assert rc == 0
     with (out / "table2.csv").open() as fh:
         rows = {r["method"]: r for r in csv.DictReader(fh)}
@@ -127,21 +118,7 @@ def test_reproduce_quick(checkpoints, tmp_path, capsys):
 
 
 def test_reproduce_quick_without_checkpoints(tmp_path, capsys):
-    rc = main(
-        [
-            "reproduce",
-            "--quick",
-            "--scenarios",
-            SCENARIO,
-            "--episodes",
-            "5",
-            "--checkpoints",
-            str(tmp_path),
-            "--out",
-            str(tmp_path / "r"),
-            "--no-progress",
-        ]
-    )
+    rc = _reproduce_quick(tmp_path, tmp_path / "r")
     assert rc == 2
     assert "no checkpoints" in capsys.readouterr().err
 

@@ -276,6 +276,14 @@ def test_trainer_updates_from_stack_bag_and_nodes_reload(closed_loop, tmp_path):
         lambda m: diag.update(contracts.diagnostics_counts(m)),
         contracts.QOS_DIAGNOSTICS,
     )
+
+    def runs_weights(crc: str) -> bool:
+        """Predictor and planner both report the weights ``crc`` on /diagnostics."""
+        return all(
+            diag.get(f"{n}: contracts", {}).get("weights_crc32") == crc
+            for n in ("predictor", "planner")
+        )
+
     ex = MultiThreadedExecutor(num_threads=3)
     nodes = (pred, plan, trainer, probe)
     for n in nodes:
@@ -287,13 +295,7 @@ def test_trainer_updates_from_stack_bag_and_nodes_reload(closed_loop, tmp_path):
             n.trigger_configure()
             n.trigger_activate()
         crc0 = weights_checksum(load_checkpoint(ckpt, SCENARIO).model)
-        assert wait_for(
-            lambda: all(
-                diag.get(f"{n}: contracts", {}).get("weights_crc32") == crc0
-                for n in ("predictor", "planner")
-            ),
-            15.0,
-        ), diag
+        assert wait_for(lambda: runs_weights(crc0), 15.0), diag
         readers = []  # the threads that read the bag
         ingest = trainer.ingest_bag
         trainer.ingest_bag = lambda path: (readers.append(threading.current_thread()), ingest(path))
@@ -312,13 +314,7 @@ def test_trainer_updates_from_stack_bag_and_nodes_reload(closed_loop, tmp_path):
             assert trainer.drops.extra[f"reload/{name}"] == (
                 f"reloaded {new} (weights crc32 {crc1})"
             )
-        assert wait_for(
-            lambda: all(
-                diag.get(f"{n}: contracts", {}).get("weights_crc32") == crc1
-                for n in ("predictor", "planner")
-            ),
-            15.0,
-        ), diag
+        assert wait_for(lambda: runs_weights(crc1), 15.0), diag
         assert weights_checksum(pred.agent.model) == weights_checksum(plan.agent.model) == crc1
         assert diag["trainer: contracts"]["last_checkpoint"] == str(new)
     finally:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from ros_helpers import wait_for
+from ros_helpers import spin_in_background, wait_for
 
 os.environ["ROS_DOMAIN_ID"] = "66"
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -78,19 +78,9 @@ def ros_node():
     os.environ["ROS_DOMAIN_ID"] = str(DOMAIN)
     rclpy.init()
     node = rclpy.create_node("tools_probe")
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
-    stop = threading.Event()
-
-    def spin():
-        while not stop.is_set():
-            ex.spin_once(timeout_sec=0.02)
-
-    t = threading.Thread(target=spin, daemon=True)
-    t.start()
+    stop_spinning = spin_in_background(node)
     yield node
-    stop.set()
-    t.join(timeout=2.0)
+    stop_spinning(2.0)
     node.destroy_node()
     rclpy.try_shutdown()
 
@@ -321,16 +311,7 @@ def test_predictor_killed_mid_run_planner_falls_back_and_uses_a_restarted_one(tm
         lambda m: diag.update(c.diagnostics_counts(m)),
         c.QOS_DIAGNOSTICS,
     )
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
-    stop = threading.Event()
-
-    def spin():
-        while not stop.is_set():
-            ex.spin_once(timeout_sec=0.02)
-
-    spinner = threading.Thread(target=spin, daemon=True)
-    spinner.start()
+    stop_spinning = spin_in_background(node)
 
     def fallbacks() -> int:
         return int(diag.get("planner: contracts", {}).get("fallbacks_without_intentions", -1))
@@ -376,8 +357,7 @@ def test_predictor_killed_mid_run_planner_falls_back_and_uses_a_restarted_one(tm
         assert plan.poll() is None and bridge.poll() is None  # neither was restarted
     finally:
         stop_processes(list(reversed(procs)))
-        stop.set()
-        spinner.join(timeout=5)
+        stop_spinning(5.0)
         node.destroy_node()
         rclpy.try_shutdown()
         for f in logs.values():
