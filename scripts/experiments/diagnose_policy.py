@@ -136,12 +136,17 @@ def main(argv: list[str] | None = None) -> int:
                 )
             ),
         }
+    write_summary(summary, args.out)
+    return 0
+
+
+def write_summary(summary: dict, out: str | None) -> None:
+    """Print ``summary`` as JSON, and write it to ``out`` too unless that is None."""
     text = json.dumps(summary, indent=2)
     print(text)
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(text + "\n")
-    return 0
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(text + "\n")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,129 @@
+"""Why does a shielded policy time out? What holds the ego while it stands.
+
+Drives the given episodes (e.g. the timeouts of an evaluation report, ``--timeouts-of
+REPORT.json``) with a ``shield:CKPT`` policy and, for every decision with the ego standing
+(below the shield's 0.5 m/s), compares two checks of moving off (FASTER held for the
+shield's horizon, its kinematic rollout): against the SVs' *predicted* futures (what the
+shield saw: its first colliding step for FASTER) and against their *true* futures (taken
+from the recorded episode afterwards). A standing step where the prediction blocks and
+the truth does not is a *false block*: waiting there was the check's caution, not
+traffic. At the end of each episode it also counts the SVs standing (below 0.5 m/s)
+within ``--centre`` metres of the scenario's centre: a jam in the conflict zone that no
+maneuver of the ego clears.
+
+Usage: ``python scripts/experiments/diagnose_waits.py shield:CKPT --scenario
+intersection_v0 --timeouts-of REPORT.json [--out OUT.json]`` (or ``--seeds 900013,...``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+from diagnose_policy import true_futures, write_summary
+
+from intent_decision.features.vehicle_table import COS, PRESENCE, SIN, VX, VY, X, Y
+from intent_decision.planning.shield import STOPPED, ShieldedPolicy, rectangle_gap
+from intent_decision.policies import FASTER, load_policy, start_episode
+from intent_decision.scenarios import make_env, scenario_names
+
+
+def true_block(shield, tables: list[np.ndarray], k: int) -> bool:
+    """Whether FASTER held for the shield's horizon from table ``k`` meets an SV's true
+    future position (the recorded episode) within the shield's margin."""
+    table = tables[k]
+    xy, heading = shield.ego_rollout(table, [FASTER])  # (1, T, 2), (1, T)
+    future = true_futures(tables, k, shield.steps)  # (N, T, 2), NaN where gone
+    known = ~np.isnan(future[..., 0])
+    previous = np.concatenate([table[1:, None, X : Y + 1], np.nan_to_num(future[:, :-1])], 1)
+    step = future - previous
+    sv_heading = np.where(
+        np.hypot(step[..., 0], step[..., 1]) > 0.05,
+        np.arctan2(step[..., 1], step[..., 0]),
+        np.arctan2(table[1:, SIN], table[1:, COS])[:, None],
+    )
+    gap = rectangle_gap(np.nan_to_num(future, nan=1e6) - xy[0][None], heading[0][None], sv_heading)
+    present = table[1:, PRESENCE] > 0.5
+    return bool((np.where(known, gap, np.inf)[present] < shield.config.margin).any())
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("policy", help="shield:CKPT[,options] (see intent-decision evaluate)")
+    parser.add_argument("--scenario", required=True, choices=scenario_names())
+    group = parser.add_mutually_exclusive_group(required=True)
+    group.add_argument("--seeds", help="comma-separated episode seeds")
+    group.add_argument("--timeouts-of", help="an evaluation report: its timeout episodes")
+    parser.add_argument("--centre", type=float, default=12.0, help="jam radius [m]")
+    parser.add_argument("--out", default=None, help="write the summary JSON here")
+    args = parser.parse_args(argv)
+    if args.seeds:
+        seeds = [int(s) for s in args.seeds.split(",")]
+    else:
+        report = json.loads(Path(args.timeouts_of).read_text())
+        seeds = [e["seed"] for e in report["episodes"] if e["timeout"]]
+    policy = load_policy(args.policy, args.scenario)
+    if not isinstance(policy, ShieldedPolicy):
+        parser.error("the policy must be shield:CKPT")
+    shield = policy.shield
+    env = make_env(args.scenario)
+    episodes = []
+    for seed in seeds:
+        table, info = env.reset(seed=seed)
+        start_episode(policy, env, seed)
+        tables, predicted = [table.copy()], []
+        while True:
+            action = policy.act(table)
+            predicted.append(shield.stats.last["first_collision_step"]["FASTER"] < shield.steps)
+            table, _, terminated, truncated, info = env.step(int(action))
+            tables.append(table.copy())
+            if terminated or truncated:
+                break
+        speed = [float(np.hypot(t[0, VX], t[0, VY])) for t in tables[:-1]]
+        standing = [k for k, v in enumerate(speed) if v < STOPPED]
+        blocked = [k for k in standing if predicted[k]]
+        truly = {k for k in standing if true_block(shield, tables, k)}
+        last = tables[-1][1:]
+        jam = (
+            (last[:, PRESENCE] > 0.5)
+            & (np.hypot(last[:, X], last[:, Y]) < args.centre)
+            & (np.hypot(last[:, VX], last[:, VY]) < STOPPED)
+        )
+        episodes.append(
+            {
+                "seed": seed,
+                "outcome": info.get("outcome") or ("timeout" if truncated else "collision"),
+                "decisions": len(predicted),
+                "first_stop": standing[0] if standing else None,
+                "standing": len(standing),
+                "predicted_block": len(blocked),
+                "true_block": len(truly),
+                "false_block": sum(1 for k in blocked if k not in truly),
+                "svs_jammed_at_end": int(jam.sum()),
+            }
+        )
+        print(json.dumps(episodes[-1]), flush=True)
+    env.close()
+    counts = ("standing", "predicted_block", "true_block", "false_block")
+    total = {k: sum(e[k] for e in episodes) for k in counts}
+    summary = {
+        "policy": args.policy,
+        "scenario": args.scenario,
+        "seeds": seeds,
+        "horizon_s": shield.config.horizon_s,
+        "centre_m": args.centre,
+        "totals": total,
+        "episodes_with_jam": sum(1 for e in episodes if e["svs_jammed_at_end"] >= 2),
+        "median_first_stop_decision": float(
+            np.median([e["first_stop"] for e in episodes if e["first_stop"] is not None])
+        ),
+        "episodes": episodes,
+    }
+    write_summary(summary, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
