@@ -59,7 +59,7 @@ reproduce:
   # seeds trained per method (each seed is one run; Table II aggregates over them)
   seeds:
     ours: [1, 2, 3]
-    ours_plan: [1]
+    ours_plan: [1, 2, 3]
     ppo_ablation: [1, 2, 3]
     sb3_ppo: [1, 2, 3]
     sb3_dqn: [1]
