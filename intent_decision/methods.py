@@ -107,6 +107,28 @@ SB3: tuple[str, ...] = tuple(n for n, m in REGISTRY.items() if m.family == "sb3"
 DERIVED: tuple[str, ...] = tuple(n for n, m in REGISTRY.items() if m.family == "derived")
 
 
+SHIPPED: dict[str, str] = {
+    "straight_road": "ours_shield",
+    "intersection_v0": "ours_plan_shield",
+    "intersection_v1": "ours_plan_shield",
+    "roundabout": "ours_shield",
+}
+"""The row the shipped planner is per scenario: the best of Table II by success, then
+safety (``results/table2.md``, 3 training seeds x 100 evaluation episodes): on the
+straight road ``ours_shield`` 99.7 % against ``ours_plan_shield`` 94.0 %, on the
+intersections ``ours_plan_shield`` 77.0 / 76.7 % against 75.7 / 71.3 %, on the roundabout
+a tie at 95.0 % that ``ours_shield``'s safety breaks (97.7 against 97.3 %). The nodes load the checkpoints of its trained
+base by default (:func:`shipped_checkpoint_method`); the shield is the planner's
+``shield`` parameter (on in ``config/demo.yaml``)."""
+
+
+def shipped_checkpoint_method(scenario: str) -> str:
+    """The trained method whose checkpoints the nodes load by default for ``scenario``
+    (the base of its :data:`SHIPPED` row; ``ours`` for a scenario not listed)."""
+    method = REGISTRY[SHIPPED.get(scenario, "ours")]
+    return method.base or method.name
+
+
 def get_method(name: str) -> Method:
     """The registered method ``name``; a one-line ``ValueError`` naming the known ones."""
     try:

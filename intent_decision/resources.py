@@ -49,13 +49,18 @@ def _share_dirs() -> list[Path]:
     return dirs
 
 
-def default_checkpoint(scenario: str, method: str = "ours") -> Path:
-    """The shipped checkpoint of ``method`` for ``scenario``.
+def default_checkpoint(scenario: str, method: str | None = None) -> Path:
+    """The shipped checkpoint of ``method`` for ``scenario`` (None: the method the nodes
+    run by default there, :func:`intent_decision.methods.shipped_checkpoint_method`).
 
     ``checkpoints/<scenario>/<method>.pt`` if present, else the lowest training seed of
     ``checkpoints/<scenario>/<method>_seed<K>.pt`` (the layout ``reproduce`` reads);
     ``.zip`` for the SB3 baselines. The returned path may not exist: callers report it.
     """
+    if method is None:
+        from intent_decision.methods import shipped_checkpoint_method
+
+        method = shipped_checkpoint_method(scenario)
     suffix = ".zip" if method.startswith("sb3_") else ".pt"
     folder = package_file(Path("checkpoints") / scenario)
     plain = folder / f"{method}{suffix}"

@@ -22,6 +22,28 @@ def test_every_scenario_ships_our_default_checkpoint():
         assert path.is_file(), f"no shipped checkpoint of ours for {scenario}"
 
 
+def test_the_nodes_default_to_the_best_table_row_of_each_scenario():
+    """``methods.SHIPPED`` is the best row of the shipped Table II among the rows a
+    planner can run (success, then safety), and the nodes' default checkpoint is its
+    base method's."""
+    import csv
+
+    from intent_decision import methods
+
+    rows = list(csv.DictReader((ROOT / "results" / "table2.csv").open()))
+    candidates = ("ours_shield", "ours_plan_shield")
+    for scenario in scenario_names():
+        scored = {
+            r["method"]: (float(r["success_mean"]), float(r["safety_mean"]))
+            for r in rows
+            if r["scenario"] == scenario and r["method"] in candidates
+        }
+        assert set(scored) == set(candidates), f"{scenario}: rows {sorted(scored)}"
+        assert methods.SHIPPED[scenario] == max(scored, key=scored.get), (scenario, scored)
+        base = methods.REGISTRY[methods.SHIPPED[scenario]].base
+        assert default_checkpoint(scenario).name == f"{base}_seed1.pt"
+
+
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: f"{p.parent.name}/{p.name}")
 def test_shipped_checkpoint_loads_acts_and_refuses_other_scenarios(path):
     scenario = path.parent.name

@@ -36,6 +36,7 @@ PAIRS: tuple[tuple[str, str], ...] = (
     ("ours_shield", "ours"),
     ("ours_plan", "ours"),
     ("ours_plan_shield", "ours_plan"),
+    ("ours_plan_shield", "ours_shield"),
 )
 #: Reference policies shown beside the learned rows (``results/reference/``).
 REFERENCES: tuple[str, ...] = ("idle", "gap", "lookahead", "lookahead_cv")

@@ -13,7 +13,10 @@ def register(subparsers) -> None:
     p.add_argument(
         "--checkpoint",
         default=None,
-        help="agent checkpoint (default: the shipped checkpoints/<scenario>/ours_seed<K>.pt)",
+        help=(
+            "agent checkpoint (default: the shipped checkpoints/<scenario>/<method>_seed1.pt:"
+            " ours_plan on the intersections, ours elsewhere)"
+        ),
     )
     p.add_argument("--episodes", type=int, default=None)
     p.add_argument("--seed", type=int, default=None, help="first evaluation seed")
