@@ -117,9 +117,9 @@ SHIPPED: dict[str, str] = {
 safety (``results/table2.md``, 3 training seeds x 100 evaluation episodes): on the
 straight road ``ours_shield`` 99.7 % against ``ours_plan_shield`` 94.0 %, on the
 intersections ``ours_plan_shield`` 77.0 / 76.7 % against 75.7 / 71.3 %, on the roundabout
-a tie at 95.0 % that ``ours_shield``'s safety breaks (97.7 against 97.3 %). The nodes load the checkpoints of its trained
-base by default (:func:`shipped_checkpoint_method`); the shield is the planner's
-``shield`` parameter (on in ``config/demo.yaml``)."""
+a tie at 95.0 % that ``ours_shield``'s safety breaks (97.7 against 97.3 %). The nodes
+load the checkpoints of its trained base by default (:func:`shipped_checkpoint_method`);
+the shield is the planner's ``shield`` parameter (on in ``config/demo.yaml``)."""
 
 
 def shipped_checkpoint_method(scenario: str) -> str:
