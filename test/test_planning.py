@@ -307,3 +307,22 @@ def test_plan_features_train_and_evaluate(tmp_path):
     rep = evaluate("intersection_v0", pol, episodes=1, seed=900000, progress=False)
     assert rep["episodes"][0]["steps"] > 0 and pol.check is not None
     assert pol.last_trajectories is not None  # decoded for the checks
+
+
+def test_yielding_counts_on_an_sv_that_can_brake_for_the_ego():
+    """A lane change in front of a faster SV on the target lane: a collision for the
+    kinematic check; with ``yielding`` safe when the SV has room to shed its closing
+    speed, and still a collision when it is too close to."""
+    plain = ShieldConfig(predictions="cv")
+    yielding = ShieldConfig(predictions="cv", yielding=True)
+    with_room = _road_table([(80.0, 0.0, 30.0)])  # 20 m behind on the left lane, +5 m/s
+    for config, safe in ((plain, False), (yielding, True)):
+        shield = PredictionShield("straight_road", config)
+        shield.choose(with_room, None, IDLE)
+        first = shield.stats.last["first_collision_step"]["LANE_LEFT"]
+        assert (first == shield.steps) == safe, (config, first)
+    too_close = _road_table([(93.0, 0.0, 30.0)])  # 7 m behind: no room to brake
+    shield = PredictionShield("straight_road", yielding)
+    shield.choose(too_close, None, IDLE)
+    assert shield.stats.last["first_collision_step"]["LANE_LEFT"] < shield.steps
+    assert parse_shield_spec("shield:x.pt,yielding=true")[1].yielding

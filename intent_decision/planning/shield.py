@@ -45,6 +45,7 @@ LANE_LEFT, LANE_RIGHT = 0, 2
 TAU_ACC = 0.6  # [s] highway-env ControlledVehicle speed lag
 LENGTH, WIDTH = 5.0, 2.0  # [m] highway-env vehicle size
 STOPPED = 0.5  # [m/s] below this the ego counts as standing still
+YIELD_DECEL = 4.0  # [m/s2] braking counted on from an SV with the ego ahead (IDM: up to 6)
 PREDICTIONS: tuple[str, ...] = ("decoded", "cv", "both")
 """Where the SVs' futures come from: our predictor's decoder, constant velocity, or both
 (a maneuver must clear each SV on both futures)."""
@@ -83,6 +84,11 @@ class ShieldConfig:
     predictions: str = "both"
     """SV futures: ``decoded`` (the trajectory decoder), ``cv`` (constant velocity) or
     ``both`` (a maneuver must clear each SV on both)."""
+    yielding: bool = False
+    """Count on SVs braking for the ego: a predicted collision in which the SV runs into
+    the ego (the ego ahead of it on its path when they meet) is not counted when the SV,
+    braking at ``YIELD_DECEL`` from the first step the ego is ahead of it, stops short of
+    it (highway-env's IDM vehicles brake for whatever is on their lane ahead)."""
 
     def __post_init__(self) -> None:
         if not self.horizon_s > 0:
@@ -318,11 +324,40 @@ class PredictionShield:
         xy, hd = self._rollout(table[0, X : Y + 1], v, rep, [k[2] for k in unique])
         sv_xy, sv_h = sv_xy[relevant], sv_h[relevant]
         d = sv_xy[None] - xy[:, None]  # (U, K, T, 2)
-        gap = rectangle_gap(d, hd[:, None], sv_h[None]).min(axis=1)  # (U, T) [m]
+        gaps = rectangle_gap(d, hd[:, None], sv_h[None])  # (U, K, T) [m]
+        if self.config.yielding:
+            yields = self._yields(d, gaps < self.config.margin, sv_h)
+            gaps = np.where(yields[..., None], np.inf, gaps)
+        gap = gaps.min(axis=1)  # (U, T) [m]
         hit = gap < self.config.margin
         first = np.where(hit.any(axis=1), hit.argmax(axis=1), self.steps)
         back = [unique.index(k) for k in keys]
         return first[back], gap.min(axis=1)[back], targets, lanes
+
+    def _yields(self, d: np.ndarray, hits: np.ndarray, sv_h: np.ndarray) -> np.ndarray:
+        """``(U, K)``: whether SV ``k`` brakes in time for rollout ``u`` (``yielding``).
+
+        ``d`` ``(U, K, T, 2)``: SV minus ego positions, ``hits`` ``(U, K, T)``, ``sv_h``
+        ``(K, T)``: the SVs' predicted headings. The SV yields when the ego is ahead of it
+        on its path (more than half a length ahead, within a width aside) at their first
+        hit, and at the first step the ego is there the gap between them is at least the
+        distance the SV needs, at ``YIELD_DECEL``, to shed its closing speed."""
+        c, s = np.cos(sv_h)[None], np.sin(sv_h)[None]  # (1, K, T)
+        fwd = -(d[..., 0] * c + d[..., 1] * s)  # [m] ego ahead of the SV along its heading
+        lat = d[..., 0] * s - d[..., 1] * c  # [m] ego aside of the SV
+        ahead = (fwd > LENGTH / 2) & (np.abs(lat) < WIDTH)  # (U, K, T)
+        closing = -np.diff(fwd, axis=-1, append=fwd[..., -1:]) / self.dt  # (U, K, T) [m/s]
+        if fwd.shape[-1] > 1:
+            closing[..., -1] = closing[..., -2]
+        t_hit = hits.argmax(axis=-1)[..., None]  # (U, K, 1): first hit (0 where none)
+        t_in = ahead.argmax(axis=-1)[..., None]  # first step the ego is ahead of the SV
+
+        def at(a: np.ndarray, t: np.ndarray) -> np.ndarray:
+            return np.take_along_axis(a, t, axis=-1)[..., 0]
+
+        room = at(fwd, t_in) - LENGTH - self.config.margin  # [m] bumper to bumper
+        stop = np.maximum(at(closing, t_in), 0.0) ** 2 / (2 * YIELD_DECEL)  # [m]
+        return hits.any(axis=-1) & at(ahead, t_hit) & (room >= stop)
 
     def ego_rollout(self, table: np.ndarray, actions: list[int]) -> tuple[np.ndarray, np.ndarray]:
         """The ego's predicted positions ``(C, T, 2)`` [m] and headings ``(C, T)`` [rad]
@@ -446,6 +481,7 @@ def parse_shield_spec(spec: str) -> tuple[str, ShieldConfig]:
         "max_wait_s": float,
         "progress": _boolean,
         "predictions": str,
+        "yielding": _boolean,
     }
     for item in items:
         key, sep, value = item.partition("=")

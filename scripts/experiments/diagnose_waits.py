@@ -25,7 +25,8 @@ import numpy as np
 from diagnose_policy import true_futures, write_summary
 
 from intent_decision.features.vehicle_table import COS, PRESENCE, SIN, VX, VY, X, Y
-from intent_decision.planning.shield import STOPPED, ShieldedPolicy, rectangle_gap
+from intent_decision.models.agent import fit_rows
+from intent_decision.planning.shield import LENGTH, STOPPED, ShieldedPolicy, rectangle_gap
 from intent_decision.policies import FASTER, load_policy, start_episode
 from intent_decision.scenarios import make_env, scenario_names
 
@@ -47,6 +48,26 @@ def true_block(shield, tables: list[np.ndarray], k: int) -> bool:
     gap = rectangle_gap(np.nan_to_num(future, nan=1e6) - xy[0][None], heading[0][None], sv_heading)
     present = table[1:, PRESENCE] > 0.5
     return bool((np.where(known, gap, np.inf)[present] < shield.config.margin).any())
+
+
+def block_kind(shield, table: np.ndarray, futures: np.ndarray | None) -> str | None:
+    """How FASTER meets the SV it first collides with in the shield's own check of
+    ``table`` (its SV ``futures``): ``sv_runs_into_ego`` when the ego is then more than
+    half a length ahead of the SV along the SV's heading (the SV would have to brake),
+    ``ego_runs_into_sv`` otherwise (the SV crosses or stands in front of the ego); None
+    when FASTER is collision-free."""
+    xy, heading = shield.ego_rollout(table, [FASTER])
+    sv_xy, sv_h, relevant = shield._sv_futures(table, futures)
+    d = sv_xy[relevant] - xy[0][None]  # (K, T, 2) SV minus ego [m]
+    sv_h = sv_h[relevant]
+    hits = rectangle_gap(d, heading[0][None], sv_h) < shield.config.margin  # (K, T)
+    if not hits.any():
+        return None
+    first = np.where(hits.any(axis=1), hits.argmax(axis=1), hits.shape[1])
+    k = int(first.argmin())
+    t = int(first[k])
+    ahead = -(d[k, t, 0] * np.cos(sv_h[k, t]) + d[k, t, 1] * np.sin(sv_h[k, t]))
+    return "sv_runs_into_ego" if ahead > LENGTH / 2 else "ego_runs_into_sv"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -73,10 +94,12 @@ def main(argv: list[str] | None = None) -> int:
     for seed in seeds:
         table, info = env.reset(seed=seed)
         start_episode(policy, env, seed)
-        tables, predicted = [table.copy()], []
+        tables, predicted, kinds = [table.copy()], [], []
         while True:
             action = policy.act(table)
             predicted.append(shield.stats.last["first_collision_step"]["FASTER"] < shield.steps)
+            tab = fit_rows(np.asarray(table, dtype=np.float64), policy.inner.agent.n_svs)
+            kinds.append(block_kind(shield, tab, policy.inner.last_trajectories))
             table, _, terminated, truncated, info = env.step(int(action))
             tables.append(table.copy())
             if terminated or truncated:
@@ -84,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         speed = [float(np.hypot(t[0, VX], t[0, VY])) for t in tables[:-1]]
         standing = [k for k, v in enumerate(speed) if v < STOPPED]
         blocked = [k for k in standing if predicted[k]]
+        sv_brakes = sum(1 for k in blocked if kinds[k] == "sv_runs_into_ego")
         truly = {k for k in standing if true_block(shield, tables, k)}
         last = tables[-1][1:]
         jam = (
@@ -101,12 +125,13 @@ def main(argv: list[str] | None = None) -> int:
                 "predicted_block": len(blocked),
                 "true_block": len(truly),
                 "false_block": sum(1 for k in blocked if k not in truly),
+                "block_sv_runs_into_ego": sv_brakes,
                 "svs_jammed_at_end": int(jam.sum()),
             }
         )
         print(json.dumps(episodes[-1]), flush=True)
     env.close()
-    counts = ("standing", "predicted_block", "true_block", "false_block")
+    counts = ("standing", "predicted_block", "true_block", "false_block", "block_sv_runs_into_ego")
     total = {k: sum(e[k] for e in episodes) for k in counts}
     summary = {
         "policy": args.policy,
