@@ -501,10 +501,12 @@ class Recorder:
         self._pub.publish(msg)
 
     def close(self) -> dict:
-        """Publish the last counts, close the bag; returns :meth:`report`."""
+        """Stop the periodic /diagnostics report, publish the last counts, close the bag;
+        returns :meth:`report`."""
         import contextlib
 
         with contextlib.suppress(Exception):  # the context may be shut down already
+            self._timer.cancel()  # no report races the node's destruction after this
             self.publish()
         with self.lock:
             if self.writer is not None:
