@@ -87,8 +87,10 @@ class ShieldConfig:
     yielding: bool = False
     """Count on SVs braking for the ego: a predicted collision in which the SV runs into
     the ego (the ego ahead of it on its path when they meet) is not counted when the SV,
-    braking at ``YIELD_DECEL`` from the first step the ego is ahead of it, stops short of
-    it (highway-env's IDM vehicles brake for whatever is on their lane ahead)."""
+    braking at ``YIELD_DECEL`` from the first step the ego is ahead of it, sheds its
+    closing speed in the gap (highway-env's IDM vehicles brake for whatever is on their
+    lane ahead). An ``evaluate`` option (``shield:CKPT,yielding=true``), not a node
+    parameter."""
 
     def __post_init__(self) -> None:
         if not self.horizon_s > 0:
