@@ -473,11 +473,15 @@ def test_held_maneuvers_over_ros_match_evaluate(tmp_path):
     assert [r["return"] for r in every_step["episodes"]] != [r[3] for r in want]
 
 
-@pytest.mark.parametrize("layout", ["split", "fused"])
-def test_plan_features_over_ros_match_evaluate(tmp_path, layout):
+@pytest.mark.parametrize(
+    ("layout", "shield"), [("split", False), ("fused", False), ("split", True), ("fused", True)]
+)
+def test_plan_features_over_ros_match_evaluate(tmp_path, layout, shield):
     """A plan_features checkpoint: planner_node (its own histories and decoded futures)
     and decision_node (its one pass) feed the policy the candidates' checks as
-    ``evaluate`` does, tracking the maneuvers they published: the same episodes."""
+    ``evaluate`` does, tracking the maneuvers they published: the same episodes; with
+    the shield on top (config/demo.yaml), fed the same decoded futures, those of
+    ``evaluate --policy shield:CKPT``."""
     import dataclasses
 
     import torch
@@ -502,18 +506,21 @@ def test_plan_features_over_ros_match_evaluate(tmp_path, layout):
         )
     ckpt = paths[True]
     out = run_stack(
+        config_path="config/demo.yaml" if shield else None,
         scenario=scenario,
         checkpoint=ckpt,
         episodes=2,
         seed=3,
+        bag="",
         processes=True,
-        domain_id=78 if layout == "split" else 79,
+        domain_id=(78 if layout == "split" else 79) + (2 if shield else 0),
         bridge_overrides=overrides,
         quiet=True,
         timeout_s=150,
         layout=layout,
     )
-    rep = evaluate(scenario, ckpt, episodes=2, seed=3, progress=False, **overrides)
+    policy = f"shield:{ckpt}" if shield else ckpt
+    rep = evaluate(scenario, policy, episodes=2, seed=3, progress=False, **overrides)
     want = [(r["seed"], r["outcome"], r["steps"], r["return"]) for r in rep["episodes"]]
     assert _episodes(out) == want
     # the same weights without the checks drive otherwise

@@ -783,16 +783,19 @@ class ShieldStage:
     def vetoes(self) -> int:
         return self.shield.stats.vetoes
 
-    def choose(self, sm, table, proposal: int) -> int:
+    def choose(self, sm, table, proposal: int, futures=None) -> int:
         """The shield's maneuver for the policy's ``proposal`` on state ``sm`` (``table``:
-        its padded table)."""
+        its padded table); ``futures``: the SVs' decoded futures of this state if the node
+        has them already (a ``plan_features`` checkpoint's :class:`PlanStage`), else
+        decoded here from the stage's own histories."""
         if sm.episode != self.episode:  # a new episode: new histories, new tracking
             self.episode = sm.episode
             self.buffer.reset()
             self.shield.reset()
-        self.buffer.push(table)
-        futures = None
-        if self.shield.config.predictions != "cv":
+        if self.shield.config.predictions == "cv":
+            futures = None
+        elif futures is None:
+            self.buffer.push(table)
             hist, mask = self.agent.sv_histories(self.buffer, table)
             futures = self.agent.decode_trajectories(hist, mask)
         vetoes = self.vetoes
@@ -825,6 +828,7 @@ class PlanStage:
         self.buffer = TrajectoryBuffer(agent.horizon)
         self.episode: int | None = None
         self._applied: int | None = None
+        self.futures = None  # the SVs' decoded futures of the last plan() [m]
 
     @classmethod
     def for_agent(cls, agent) -> PlanStage | None:
@@ -844,6 +848,7 @@ class PlanStage:
             self.buffer.push(table)
             hist, mask = self.agent.sv_histories(self.buffer, table)
             futures = self.agent.decode_trajectories(hist, mask)
+        self.futures = futures  # this state's, for the shield (ShieldStage.choose)
         return self.check.clearances(table, futures)
 
     def applied(self, action: int) -> None:
@@ -1262,8 +1267,9 @@ class DecidingNode(AgentNode):
         return it: the policy's ``proposal`` where a decision is due (:meth:`_held`),
         through the shield when it runs; the plan stage is told what was applied."""
         action = self._held(sm, proposal)
-        if self.shield is not None:
-            action = self.shield.choose(sm, table, action)
+        if self.shield is not None:  # the plan stage decoded this state's futures already
+            futures = None if self.plan is None else self.plan.futures
+            action = self.shield.choose(sm, table, action, futures)
             self.drops.extra["shield_vetoes"] = self.shield.vetoes
         if self.plan is not None:
             self.plan.applied(action)
