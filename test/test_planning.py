@@ -161,6 +161,16 @@ def test_shielded_checkpoint_evaluates_and_vetoes():
     assert pol.shield.stats.vetoes > 0
 
 
+def test_an_episode_does_not_depend_on_the_one_before():
+    """A shielded ``ours_plan`` episode of the straight road ends the same after another
+    episode as alone: the shield's lane tracking starts afresh (seed 10048 ends one lane
+    beside where 10049 starts)."""
+    spec = "shield:checkpoints/straight_road/ours_plan_seed1.pt"
+    after = evaluate("straight_road", spec, episodes=2, seed=10048, progress=False)
+    alone = evaluate("straight_road", spec, episodes=1, seed=10049, progress=False)
+    assert after["episodes"][1] == alone["episodes"][0]
+
+
 # ----------------------------------------------------------------------------- resume
 class _Interrupting:
     """idle, interrupted (KeyboardInterrupt) at the start of its ``stop``-th episode."""

@@ -70,6 +70,12 @@ class EgoRoute:
         self._lane_index: tuple | None = None
         self._paths: dict[tuple, Path] = {}
 
+    def reset(self) -> None:
+        """Forget the lane found last (call at every episode start): the next
+        :meth:`lane_of` scans the network, so an episode never starts on the lane the last
+        one ended on."""
+        self._lane_index = None
+
     def lane_of(self, position: np.ndarray, heading: float) -> tuple:
         """The lane index ``(from, to, id)`` the ego is on: the last one while the ego is
         on it, else the route's next one once the ego is past its end, else (first call,

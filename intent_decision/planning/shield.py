@@ -175,6 +175,7 @@ class PredictionShield:
     # ------------------------------------------------------------------ tracking
     def reset(self) -> None:
         """Forget the tracked target speed and lane (call at every episode start)."""
+        self.route.reset()
         self._actual: int | None = None  # target speed index the ego drives to
         self._intended: int | None = None  # target speed index the policy asked for
         self._segment: tuple | None = None  # (from, to) of the tracked lane
