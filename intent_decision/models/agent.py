@@ -170,10 +170,21 @@ class IntentAgent:
 
     def decode_trajectories(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Predicted future world-frame ``x, y`` over ``[t+1, t+H]``, ``(K, H, 2)`` float32."""
+        return self.predict_and_decode(hist, mask)[1]
+
+    def predict_and_decode(
+        self, hist: np.ndarray, mask: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`predict_intentions` and :meth:`decode_trajectories` in one pass of the
+        predictor: ``(intentions (K, D), x, y (K, H, 2))`` float32 (a ``plan_features``
+        policy's inputs before its actor runs on them)."""
         hist, mask = self._check_hist(hist, mask)
         if hist.shape[0] == 0:
-            return np.zeros((0, self.horizon, 2), dtype=np.float32)
-        return self.runtime.decode(hist, mask)
+            return (
+                np.zeros((0, self.intention_dim), dtype=np.float32),
+                np.zeros((0, self.horizon, 2), dtype=np.float32),
+            )
+        return self.runtime.predict_and_decode(hist, mask)
 
     def intentions_for_table(self, buffer: TrajectoryBuffer, table: np.ndarray) -> np.ndarray:
         """Intentions ``(N, D)`` of table rows 1..N from ``buffer`` (zeros for padding rows).
@@ -347,18 +358,21 @@ class IntentAgentPolicy:
         self.buffer.push(table)
         tab = fit_rows(table, self.agent.n_svs)
         hist, mask = self.agent.sv_histories(self.buffer, tab)
-        # predictor + planner (+ decoder) in one traced graph: the same numbers as
-        # predict_intentions (decode_trajectories) and act, one dispatch
-        decode = self.decode_at_inference or self.check is not None
-        out = self.agent.decide(tab, hist, mask, decode=decode)
-        self.last_intentions, action = out[0], out[1]
-        if decode:
-            self.last_trajectories = out[2]
-        if self.check is not None:  # the candidates' check, then the policy on it
+        # predictor + planner (+ decoder) in one pass: the same numbers as
+        # predict_intentions (decode_trajectories) and act
+        if self.check is not None:  # predictor and decoder, the candidates' check, the policy
+            self.last_intentions, self.last_trajectories = self.agent.predict_and_decode(
+                hist, mask
+            )
             if self._applied is not None:
                 self.check.follow(self._applied)
-            plan = self.check.clearances(tab, out[2])
-            action = self.agent.act(tab, out[0], plan=plan)
+            plan = self.check.clearances(tab, self.last_trajectories)
+            action = self.agent.act(tab, self.last_intentions, plan=plan)
+        else:
+            out = self.agent.decide(tab, hist, mask, decode=self.decode_at_inference)
+            self.last_intentions, action = out[0], out[1]
+            if self.decode_at_inference:
+                self.last_trajectories = out[2]
         # a held maneuver (decision_period > 1) repeats the last decision; the predictor
         # still runs at every step (its intentions and trajectories stay current)
         self._steps += 1

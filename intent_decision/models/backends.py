@@ -62,8 +62,11 @@ class InferenceBackend(Protocol):
         """Intentions ``(K, D)`` of histories ``(K, H, 6)`` with masks ``(K, H)``, K > 0."""
         ...
 
-    def decode(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """Predicted world-frame future ``x, y`` over ``[t+1, t+H]``, ``(K, H, 2)``."""
+    def predict_and_decode(
+        self, hist: np.ndarray, mask: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`predict` and the predicted world-frame future ``x, y`` over
+        ``[t+1, t+H]`` ``(K, H, 2)``, in one pass of the predictor."""
         ...
 
     def decide(
@@ -72,7 +75,7 @@ class InferenceBackend(Protocol):
         """``(intentions (N, D), logits (5,))`` of one ego's SV histories ``(N, H, 6)``
         and vehicle table ``(1+N, 8)`` (padding rows' intentions zeroed for the actor),
         plus the decoded ``x, y`` ``(N, H, 2)`` with ``decode``: the same functions as
-        :meth:`predict`, :meth:`decode` and :meth:`actor` in one pass."""
+        :meth:`predict_and_decode` and :meth:`actor` in one pass."""
         ...
 
     def actor(self, state: np.ndarray, intentions: np.ndarray) -> np.ndarray:
@@ -100,8 +103,11 @@ class NumpyBackend:
     def predict(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
         return self.engine.predictor(hist, mask)[0]
 
-    def decode(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        return self.engine.predict_and_decode(hist, mask)[2]
+    def predict_and_decode(
+        self, hist: np.ndarray, mask: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        p, _ref, xy = self.engine.predict_and_decode(hist, mask)
+        return p, xy
 
     def decide(
         self, hist: np.ndarray, mask: np.ndarray, table: np.ndarray, decode: bool = False
@@ -138,12 +144,17 @@ class TorchBackend:
             p, _ref = self.graphs.predictor(torch.from_numpy(hist), torch.from_numpy(mask))
         return p.numpy().astype(np.float32, copy=False)
 
-    def decode(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    def predict_and_decode(
+        self, hist: np.ndarray, mask: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         h, m = torch.from_numpy(hist), torch.from_numpy(mask)
         with torch.inference_mode():
             p, ref = self.graphs.predictor(h, m)
             xy = self.graphs.decode_xy(p, ref, latest_sample(self.model.decoder, h, m))
-        return xy.numpy().astype(np.float32, copy=False)
+        return (
+            p.numpy().astype(np.float32, copy=False),
+            xy.numpy().astype(np.float32, copy=False),
+        )
 
     def decide(
         self, hist: np.ndarray, mask: np.ndarray, table: np.ndarray, decode: bool = False

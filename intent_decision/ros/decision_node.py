@@ -55,7 +55,7 @@ class DecisionNode(PredictingNode, DecidingNode, LifecycleNode):
 
     def _graphs(self) -> tuple[str, ...]:
         if self.agent.plan_features:
-            return ("decide_and_decode",)
+            return ("predictor", "decoder", "actor")
         return ("decide",) if self.agent.use_intentions else ("actor",)
 
     # ------------------------------------------------------------------ the callback
@@ -66,7 +66,7 @@ class DecisionNode(PredictingNode, DecidingNode, LifecycleNode):
             if self.plan is None:
                 intentions, action = agent.decide(table, hist, mask)
             else:  # the candidates' check on the decoded futures, then the policy
-                intentions, _, futures = agent.decide(table, hist, mask, decode=True)
+                intentions, futures = agent.predict_and_decode(hist, mask)
                 plan = self.plan.plan(sm, table, futures)
                 action = agent.act(table, intentions, plan=plan)
         else:
