@@ -361,9 +361,7 @@ class IntentAgentPolicy:
         # predictor + planner (+ decoder) in one pass: the same numbers as
         # predict_intentions (decode_trajectories) and act
         if self.check is not None:  # predictor and decoder, the candidates' check, the policy
-            self.last_intentions, self.last_trajectories = self.agent.predict_and_decode(
-                hist, mask
-            )
+            self.last_intentions, self.last_trajectories = self.agent.predict_and_decode(hist, mask)
             if self._applied is not None:
                 self.check.follow(self._applied)
             plan = self.check.clearances(tab, self.last_trajectories)
