@@ -18,7 +18,7 @@ planner:
   ros__parameters:
     stream_qos: reliable
     intention_timeout_s: 2.0
-    shield: true   # ours_shield, the best row of Table II (docs/planning.md)
+    shield: true   # ours_plan_shield, the best row of Table II (docs/planning.md)
 decision:          # the fused layout's node (stack: layout: fused)
   ros__parameters:
     stream_qos: reliable

@@ -125,7 +125,8 @@ def test_shield_uses_the_decoded_futures():
 
 
 def test_shield_restores_the_speed_the_policy_asked_for():
-    shield = PredictionShield("straight_road", ShieldConfig(predictions="cv"))
+    # progress off: the shield itself would otherwise send FASTER on the clear road
+    shield = PredictionShield("straight_road", ShieldConfig(predictions="cv", progress=False))
     # a slower SV 35 m ahead, both neighbouring lanes taken beside the ego: only SLOWER
     blocked = _road_table([(135.0, 4.0, 10.0), (100.0, 0.0, 25.0), (100.0, 8.0, 25.0)])
     assert shield.choose(blocked, None, IDLE) == SLOWER  # vetoed

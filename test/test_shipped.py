@@ -24,8 +24,8 @@ def test_every_scenario_ships_our_default_checkpoint():
 
 def test_the_nodes_default_to_the_best_table_row_of_each_scenario():
     """``methods.SHIPPED`` is the best row of the shipped Table II among the rows a
-    planner can run (success, then safety), and the nodes' default checkpoint is its
-    base method's."""
+    planner can run (success, then safety, then efficiency), and the nodes' default
+    checkpoint is its base method's."""
     import csv
 
     from intent_decision import methods
@@ -34,7 +34,11 @@ def test_the_nodes_default_to_the_best_table_row_of_each_scenario():
     candidates = ("ours_shield", "ours_plan_shield")
     for scenario in scenario_names():
         scored = {
-            r["method"]: (float(r["success_mean"]), float(r["safety_mean"]))
+            r["method"]: (
+                float(r["success_mean"]),
+                float(r["safety_mean"]),
+                float(r["efficiency_mean"]),
+            )
             for r in rows
             if r["scenario"] == scenario and r["method"] in candidates
         }

@@ -52,15 +52,17 @@ PREDICTIONS: tuple[str, ...] = ("decoded", "cv", "both")
 
 
 PROGRESS_BY_SCENARIO: dict[str, bool] = {
-    "straight_road": False,
+    "straight_road": True,
     "intersection_v0": True,
     "intersection_v1": True,
     "roundabout": True,
 }
 """``progress`` where the config leaves it None, chosen on validation episodes (seeds
-900000..900049, shipped seed-1 checkpoints): on the straight road the policy's own speeds
-were safe (30 of 30) and ``progress`` collided in 3 of 30 lane changes; elsewhere it turned
-the learned policies' waiting into crossing (intersection_v0 76 -> 82 % success)."""
+900000..900049, shipped seed-1 checkpoints): on the straight road it raises ``ours`` from
+the lowest target speed to 93 % efficiency at 30 of 30 successes (``ours_plan``, already
+fast, is unchanged); elsewhere it turned the learned policies' waiting into crossing
+(intersection_v0 76 -> 82 % success). On for every scenario; the table keeps the choice
+per scenario for a road where it would not pay."""
 
 
 @dataclass(frozen=True)

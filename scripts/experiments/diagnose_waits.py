@@ -8,8 +8,10 @@ shield saw: its first colliding step for FASTER) and against their *true* future
 from the recorded episode afterwards). A standing step where the prediction blocks and
 the truth does not is a *false block*: waiting there was the check's caution, not
 traffic. At the end of each episode it also counts the SVs standing (below 0.5 m/s)
-within ``--centre`` metres of the scenario's centre: a jam in the conflict zone that no
-maneuver of the ego clears.
+within ``--centre`` metres of the scenario's centre (a jam in the conflict zone that no
+maneuver of the ego clears), those of them that yield to another standing SV (a deadlock
+of highway-env's right-of-way rule among the SVs), and whether any of them yields to the
+ego.
 
 Usage: ``python scripts/experiments/diagnose_waits.py shield:CKPT --scenario
 intersection_v0 --timeouts-of REPORT.json [--out OUT.json]`` (or ``--seeds 900013,...``).
@@ -70,6 +72,31 @@ def block_kind(shield, table: np.ndarray, futures: np.ndarray | None) -> str | N
     return "sv_runs_into_ego" if ahead > LENGTH / 2 else "ego_runs_into_sv"
 
 
+def sv_deadlock(env, centre: float) -> dict:
+    """At the end of an episode: the SVs standing within ``centre`` metres of the centre
+    that yield (highway-env's RegulatedRoad set their target speed to 0) to another
+    standing SV it predicts to meet (a deadlock among the SVs: the one given way to
+    stands too), and whether any SV there predicts to meet the ego."""
+    from highway_env.road.regulation import RegulatedRoad
+
+    unwrapped = env.unwrapped
+    ego, vehicles = unwrapped.vehicle, unwrapped.road.vehicles
+    near = [
+        v
+        for v in vehicles
+        if v is not ego and np.linalg.norm(v.position) < centre and v.speed < STOPPED
+    ]
+    waiting_on_sv = 0
+    for v in near:
+        if not getattr(v, "is_yielding", False):
+            continue
+        partners = [w for w in vehicles if w is not v and RegulatedRoad.is_conflict_possible(v, w)]
+        if any(w is not ego and w.speed < STOPPED for w in partners):
+            waiting_on_sv += 1
+    ego_conflict = any(RegulatedRoad.is_conflict_possible(v, ego) for v in near)
+    return {"svs_yielding_to_a_standing_sv": waiting_on_sv, "ego_in_a_conflict": ego_conflict}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("policy", help="shield:CKPT[,options] (see intent-decision evaluate)")
@@ -127,6 +154,7 @@ def main(argv: list[str] | None = None) -> int:
                 "false_block": sum(1 for k in blocked if k not in truly),
                 "block_sv_runs_into_ego": sv_brakes,
                 "svs_jammed_at_end": int(jam.sum()),
+                **sv_deadlock(env, args.centre),
             }
         )
         print(json.dumps(episodes[-1]), flush=True)
@@ -141,6 +169,10 @@ def main(argv: list[str] | None = None) -> int:
         "centre_m": args.centre,
         "totals": total,
         "episodes_with_jam": sum(1 for e in episodes if e["svs_jammed_at_end"] >= 2),
+        "episodes_with_sv_deadlock": sum(
+            1 for e in episodes if e["svs_yielding_to_a_standing_sv"] >= 1
+        ),
+        "episodes_with_ego_in_a_conflict": sum(1 for e in episodes if e["ego_in_a_conflict"]),
         "median_first_stop_decision": float(
             np.median([e["first_stop"] for e in episodes if e["first_stop"] is not None])
         ),
