@@ -1,7 +1,7 @@
 planner:
   ros__parameters:
     use_sim_time: true
-    checkpoint: ""   # "" = the shipped weights of `scenario` (checkpoints/<scenario>/<method>_seed1.pt: ours_plan on the intersections, ours elsewhere)
+    checkpoint: ""   # "" = the shipped weights of `scenario` (checkpoints/<scenario>/<method>_seed1.pt: ours on the roundabout, ours_plan elsewhere)
     scenario: straight_road
     stream_qos: reliable
     backend: ""      # inference backend: numpy | torch ("" = the checkpoint's: numpy)
@@ -13,3 +13,4 @@ planner:
     shield_max_wait_s: 0.0    # [s] standing longer, move off as soon as FASTER is safe
     shield_progress: auto     # FASTER whenever safe: auto (per scenario) | true | false
     shield_predictions: both  # decoded | cv | both
+    shield_keep_clear: true   # standing still inside an intersection counts as a collision

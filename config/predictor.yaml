@@ -1,7 +1,7 @@
 predictor:
   ros__parameters:
     use_sim_time: true
-    checkpoint: ""   # "" = the shipped weights of `scenario` (checkpoints/<scenario>/<method>_seed1.pt: ours_plan on the intersections, ours elsewhere)
+    checkpoint: ""   # "" = the shipped weights of `scenario` (checkpoints/<scenario>/<method>_seed1.pt: ours on the roundabout, ours_plan elsewhere)
     scenario: straight_road
     stream_qos: reliable
     backend: ""      # inference backend: numpy | torch ("" = the checkpoint's: numpy)

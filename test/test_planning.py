@@ -337,3 +337,31 @@ def test_yielding_counts_on_an_sv_that_can_brake_for_the_ego():
     shield.choose(too_close, None, IDLE)
     assert shield.stats.last["first_collision_step"]["LANE_LEFT"] < shield.steps
     assert parse_shield_spec("shield:x.pt,yielding=true")[1].yielding
+
+
+def test_keep_clear_moves_off_where_the_ego_would_stand_in_the_junction():
+    """``keep_clear``: standing still inside intersection_v0's box (11 m around the
+    centre) counts as a collision, so an ego standing there is sent FASTER; standing at
+    the stop line, outside the box, stays allowed. No box on the straight road."""
+    from intent_decision.planning.shield import junction_box
+
+    def standing_ego(y: float) -> np.ndarray:
+        table = empty_table(8)
+        table[0, :8] = (1.0, 0, 2.0, y, 0.0, 0.0, -1.0, 0.0)  # heading -90 deg, 0 m/s
+        return table
+
+    # no move-off rules: the box alone decides
+    rules = {"predictions": "cv", "progress": False, "max_wait_s": float("inf")}
+    keep, plain = ShieldConfig(keep_clear=True, **rules), ShieldConfig(keep_clear=False, **rules)
+    for config, y, expected in (
+        (keep, 5.0, FASTER),  # inside the box
+        (plain, 5.0, IDLE),
+        (keep, 15.0, IDLE),  # at the stop line
+    ):
+        shield = PredictionShield("intersection_v0", config)
+        assert shield.choose(standing_ego(y), None, IDLE) == expected, (config, y)
+    assert PredictionShield("intersection_v0", keep).box == 11.0
+    assert PredictionShield("straight_road", keep).box is None
+    assert junction_box(PredictionShield("roundabout").route.network) is None
+    _path, cfg = parse_shield_spec("shield:ckpt.pt,keep_clear=true")
+    assert cfg.keep_clear

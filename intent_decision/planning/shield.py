@@ -93,6 +93,15 @@ class ShieldConfig:
     closing speed in the gap (highway-env's IDM vehicles brake for whatever is on their
     lane ahead). An ``evaluate`` option (``shield:CKPT,yielding=true``), not a node
     parameter."""
+    keep_clear: bool = True
+    """Never stand in the junction: a rollout in which the ego stands still (below
+    ``STOPPED``, not moving off) inside the intersection's box (:func:`junction_box`)
+    counts as colliding from that step, as the SVs with the right of way do not yield to
+    a vehicle standing in their path. No effect on a road without a junction. Chosen on
+    100 validation episodes (seeds 900000..900099, seed-1 checkpoints): intersection_v1
+    +7 / +10 points of success for ``ours_plan`` / ``ours`` with the shield, fewer
+    collisions and timeouts; intersection_v0 +1 / 0. (On Table II's episodes
+    intersection_v1 success stays level and safety drops 2-4 points.)"""
 
     def __post_init__(self) -> None:
         if not self.horizon_s > 0:
@@ -171,6 +180,7 @@ class PredictionShield:
             if config.progress is None
             else config.progress
         )
+        self.box = junction_box(self.route.network) if config.keep_clear else None  # [m]
         self.stats = ShieldStats()
         self.reset()
 
@@ -316,7 +326,7 @@ class PredictionShield:
         lanes = [self._lane_target(lane, a) for a in order]
         targets = [self._apply_speed(self._actual, a, v) for a in order]
         sv_xy, sv_h, relevant = self._sv_futures(table, futures)
-        if not relevant.any():
+        if not relevant.any() and self.box is None:
             return np.full(len(order), self.steps), np.full(len(order), np.inf), targets, lanes
         # candidates that drive the same rollout (a lane change where there is no lane is
         # IDLE) are rolled out and checked once
@@ -328,16 +338,34 @@ class PredictionShield:
         rep = [order[keys.index(k)] for k in unique]
         xy, hd = self._rollout(table[0, X : Y + 1], v, rep, [k[2] for k in unique])
         sv_xy, sv_h = sv_xy[relevant], sv_h[relevant]
-        d = sv_xy[None] - xy[:, None]  # (U, K, T, 2)
-        gaps = rectangle_gap(d, hd[:, None], sv_h[None])  # (U, K, T) [m]
-        if self.config.yielding:
-            yields = self._yields(d, gaps < self.config.margin, sv_h)
-            gaps = np.where(yields[..., None], np.inf, gaps)
-        gap = gaps.min(axis=1)  # (U, T) [m]
+        if relevant.any():
+            d = sv_xy[None] - xy[:, None]  # (U, K, T, 2)
+            gaps = rectangle_gap(d, hd[:, None], sv_h[None])  # (U, K, T) [m]
+            if self.config.yielding:
+                yields = self._yields(d, gaps < self.config.margin, sv_h)
+                gaps = np.where(yields[..., None], np.inf, gaps)
+            gap = gaps.min(axis=1)  # (U, T) [m]
+        else:
+            gap = np.full(xy.shape[:2], np.inf)
         hit = gap < self.config.margin
+        if self.box is not None:  # standing in the junction counts as a collision
+            hit = hit | self._stands_in_box(table[0, X : Y + 1], xy)
         first = np.where(hit.any(axis=1), hit.argmax(axis=1), self.steps)
         back = [unique.index(k) for k in keys]
         return first[back], gap.min(axis=1)[back], targets, lanes
+
+    def _stands_in_box(self, pos0: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        """``(U, T)``: the ego of rollout ``u`` (positions ``xy`` ``(U, T, 2)`` from
+        ``pos0``) stands still inside the junction's box at step ``t`` (below ``STOPPED``
+        and not moving off)."""
+        prev = np.concatenate([np.broadcast_to(pos0, (xy.shape[0], 1, 2)), xy[:, :-1]], axis=1)
+        speed = np.hypot(*(xy - prev).transpose(2, 0, 1)) / self.dt  # (U, T) [m/s]
+        rising = np.zeros_like(speed, dtype=bool)
+        if speed.shape[1] > 1:
+            rising[:, :-1] = speed[:, 1:] > speed[:, :-1] + 1e-6
+            rising[:, -1] = rising[:, -2]
+        inside = (np.abs(xy) < self.box).all(axis=-1)
+        return inside & (speed < STOPPED) & ~rising
 
     def _yields(self, d: np.ndarray, hits: np.ndarray, sv_h: np.ndarray) -> np.ndarray:
         """``(U, K)``: whether SV ``k`` brakes in time for rollout ``u`` (``yielding``).
@@ -465,6 +493,19 @@ class PredictionShield:
         return xy, heading, np.tile(relevant, reps)
 
 
+def junction_box(network) -> float | None:
+    """Half-size [m] of the square around the origin where the roads of an intersection
+    meet (the ends of the lanes into the junction, highway-env's ``o*`` -> ``ir*`` nodes),
+    or None for a road without one."""
+    ends = [
+        float(np.abs(lanes[0].position(lanes[0].length, 0.0)).max())
+        for start, to in network.graph.items()
+        for end, lanes in to.items()
+        if start.startswith("o") and end.startswith("ir")
+    ]
+    return min(ends) if ends else None
+
+
 def _boolean(value: str) -> bool:
     if value.lower() not in ("true", "false", "1", "0"):
         raise ValueError(f"expected true or false, got {value!r}")
@@ -487,6 +528,7 @@ def parse_shield_spec(spec: str) -> tuple[str, ShieldConfig]:
         "progress": _boolean,
         "predictions": str,
         "yielding": _boolean,
+        "keep_clear": _boolean,
     }
     for item in items:
         key, sep, value = item.partition("=")

@@ -15,7 +15,7 @@ def register(subparsers) -> None:
         default=None,
         help=(
             "agent checkpoint (default: the shipped checkpoints/<scenario>/<method>_seed1.pt:"
-            " ours_plan on the intersections, ours elsewhere)"
+            " ours on the roundabout, ours_plan elsewhere)"
         ),
     )
     p.add_argument("--episodes", type=int, default=None)

@@ -729,6 +729,12 @@ def declare_shield(node) -> None:
         node, "shield_progress", "auto", "FASTER whenever safe: auto (per scenario) | true | false"
     )
     declare(node, "shield_predictions", C.predictions, "shield SV futures: decoded | cv | both")
+    declare(
+        node,
+        "shield_keep_clear",
+        C.keep_clear,
+        "shield: standing still inside an intersection's box counts as a collision",
+    )
 
 
 def _progress(value: str) -> bool | None:
@@ -756,6 +762,7 @@ class ShieldStage:
             max_wait_s=float(node.get_parameter("shield_max_wait_s").value),
             progress=_progress(str(node.get_parameter("shield_progress").value)),
             predictions=str(node.get_parameter("shield_predictions").value),
+            keep_clear=bool(node.get_parameter("shield_keep_clear").value),
         )
         if config.predictions != "cv" and not agent.use_intentions:
             raise ValueError("the checkpoint has no predictor: use shield_predictions:=cv")
