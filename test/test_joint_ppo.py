@@ -294,30 +294,37 @@ def test_update_from_transitions(tmp_path):
     assert any(k.startswith("actor.") for k in changed)
 
 
-@pytest.mark.parametrize("name", ["ours_seed1", "ppo_ablation_seed2", "ours_plan_seed1"])
-def test_update_from_a_shipped_checkpoint_with_a_flat_config(tmp_path, name):
-    """The shipped checkpoints keep their training config in the flat form of earlier
-    versions (architecture fields beside the others): read as the nested one, and the
-    ROS trainer's update runs on them."""
+@pytest.mark.parametrize(
+    ("scenario", "name", "budget"),
+    [
+        ("straight_road", "ours_seed1", 60000),
+        ("straight_road", "ppo_ablation_seed2", 60000),
+        ("intersection_v0", "ours_plan_seed1", 30000),
+    ],
+)
+def test_update_from_a_shipped_checkpoint_with_a_flat_config(tmp_path, scenario, name, budget):
+    """Shipped checkpoints trained before the nested config keep their training config in
+    the flat form (architecture fields beside the others): read as the nested one, and
+    the ROS trainer's update runs on them."""
     from intent_decision.learning.joint_ppo import update_from_transitions
     from intent_decision.models import load_checkpoint
     from intent_decision.resources import package_file
 
-    path = package_file(f"checkpoints/straight_road/{name}.pt")
+    path = package_file(f"checkpoints/{scenario}/{name}.pt")
     ckpt = load_checkpoint(path)
     saved = ckpt.training["config"]
     assert "model" not in saved and saved["d_model"] == 32  # the flat form
     cfg = JointPPOConfig.from_dict(saved)
-    assert (cfg.seed, cfg.total_timesteps, cfg.n_steps) == (saved["seed"], 60000, 1024)
+    assert (cfg.seed, cfg.total_timesteps, cfg.n_steps) == (saved["seed"], budget, 1024)
     plan = saved.get("plan_features", False)  # ours_plan
     want = JointPPOConfig(model={"plan_features": plan})
     assert cfg.model == want.model and cfg.model.plan_features == (name == "ours_plan_seed1")
     assert cfg.model_config(8, 0.2) == ckpt.model_config
-    batch = _random_transitions("straight_road", episodes=1)
+    batch = _random_transitions(scenario, episodes=1)
     before = {k: v.clone() for k, v in ckpt.model.state_dict().items()}
     steps = int(ckpt.training["global_step"])
     out = update_from_transitions(ckpt, batch, output_dir=tmp_path, update_index=1)
-    new = load_checkpoint(out, "straight_road")
+    new = load_checkpoint(out, scenario)
     assert new.training["global_step"] == steps + len(batch)
     assert new.training["config"]["model"] == want.to_dict()["model"]
     assert JointPPOConfig.from_dict(new.training["config"]).seed == saved["seed"]
