@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from intent_decision.evaluation.evaluate import evaluate
-from intent_decision.features.vehicle_table import empty_table
+from intent_decision.features.vehicle_table import VX, VY, X, Y, empty_table
 from intent_decision.planning.lookahead import LookaheadConfig, LookaheadPolicy
 from intent_decision.planning.shield import (
     PredictionShield,
@@ -36,6 +36,39 @@ def test_lookahead_spec_parsing_and_errors():
             load_policy(bad, "intersection_v0")
     with pytest.raises(RuntimeError, match="reads the simulator"):
         LookaheadPolicy("intersection_v0").act(empty_table(8))
+
+
+def test_lookahead_route_svs_follow_their_lanes_at_constant_speed():
+    """``svs=route``: in a copy every SV keeps its speed and stays on the lanes of its
+    own route (no IDM, no right-of-way stop), the env itself is untouched."""
+    import copy
+
+    from intent_decision.planning.lookahead import _route_svs
+
+    assert LookaheadConfig.from_spec("lookahead:svs=route").svs == "route"
+    assert LookaheadPolicy("intersection_v0", LookaheadConfig(svs="route")).name == (
+        "lookahead_route"
+    )
+    env = make_env("intersection_v0")
+    env.reset(seed=900003)
+    real = env.unwrapped
+    for _ in range(10):  # let traffic build up
+        env.step(IDLE)
+    sim = copy.deepcopy(real)
+    _route_svs(sim)
+    svs = [v for v in sim.road.vehicles if v is not sim.vehicle]
+    speeds = [v.speed for v in svs]
+    routes = [[tuple(ln[:2]) for ln in v.route or []] for v in svs]
+    for _ in range(10):
+        sim.step(IDLE)
+    moving = [(v, sp, r) for v, sp, r in zip(svs, speeds, routes, strict=True) if not v.crashed]
+    assert len(moving) >= 3
+    for v, speed, route in moving:
+        assert v.speed == pytest.approx(speed, abs=0.3)
+        _, lat = v.lane.local_coordinates(v.position)
+        assert abs(lat) < 1.0 and (not route or tuple(v.lane_index[:2]) in route)
+    assert not any("act" in vars(v) for v in real.road.vehicles)
+    env.close()
 
 
 def test_lookahead_solves_an_episode_idle_crashes():
@@ -365,3 +398,55 @@ def test_keep_clear_moves_off_where_the_ego_would_stand_in_the_junction():
     assert junction_box(PredictionShield("roundabout").route.network) is None
     _path, cfg = parse_shield_spec("shield:ckpt.pt,keep_clear=true")
     assert cfg.keep_clear
+
+
+def test_cv_lanes_follows_the_turn_the_decoded_future_points_to():
+    """``cv_lanes``: an SV at the start of intersection_v0's junction, where its
+    straight-on, left and right lanes still overlap, is predicted along the branch its
+    decoded future points to (left here), at its speed; the straight line leaves every
+    lane. Without a decoded future (``predictions: cv``) the branch nearest the straight
+    line is taken."""
+    from intent_decision.planning.route import LaneMap
+
+    lanes = LaneMap("intersection_v0")
+    net = lanes.network
+    entry = net.get_lane(("ir1", "il2", 0))  # corner 1's left turn
+    s0, speed = 2.0, 8.0  # [m], [m/s]
+    pos, heading = entry.position(s0, 0.0), entry.heading_at(s0)
+    fits = lanes.lanes_of(7, pos, heading)
+    assert {f[0][:2] for f in fits} >= {("ir1", "il2"), ("ir1", "il0"), ("ir1", "il3")}
+    table = empty_table(8)
+    table[0, :8] = (1.0, 0, 2.0, 60.0, 0.0, 0.0, -1.0, 0.0)  # the ego far south, standing
+    table[1, :8] = (
+        1.0,
+        7,
+        *pos,
+        speed * np.cos(heading),
+        speed * np.sin(heading),
+        np.sin(heading),
+        np.cos(heading),
+    )
+    t = 0.2 * np.arange(1, 17)  # [s]
+    left = np.array([net.get_lane(("ir1", "il2", 0)).position(s0 + speed * x, 0.0) for x in t])
+    decoded = np.zeros((8, 16, 2))
+    decoded[0] = left + 1.5  # the decoder roughly says: left
+    config = {"predictions": "decoded", "cv_lanes": "nearest"}
+    shield = PredictionShield("intersection_v0", ShieldConfig(**config), dt=0.2)
+    cv = table[1, X : Y + 1] + t[:, None] * table[1, VX : VY + 1]
+    cvs = np.broadcast_to(cv, (8, 16, 2)).copy()
+    owner, along = shield._along_lanes(table[1:], cvs, decoded, t)
+    assert owner.tolist() == list(range(8))
+    on_turn = t * speed <= entry.length - s0
+    assert np.abs(along[0] - left)[on_turn].max() < 0.05  # on the left turn, at its speed
+    assert min(net.get_lane(("ir1", "il2", 0)).local_coordinates(p)[1] ** 2 for p in cv[-3:]) > 4
+    plain = PredictionShield("intersection_v0", ShieldConfig(predictions="cv", cv_lanes="nearest"))
+    _, straight = plain._along_lanes(table[1:], cvs, None, t)
+    s_lane = net.get_lane(("ir1", "il3", 0))  # straight on
+    assert max(abs(s_lane.local_coordinates(p)[1]) for p in straight[0]) < 0.5
+    every = PredictionShield("intersection_v0", ShieldConfig(predictions="cv", cv_lanes="all"))
+    owner, branches = every._along_lanes(table[1:], cvs, None, t)
+    assert (owner == 0).sum() >= 3  # straight on, left, right
+    assert np.abs(branches[owner == 0] - left)[:, on_turn].max(axis=(1, 2)).min() < 0.05
+    assert parse_shield_spec("shield:ckpt.pt,cv_lanes=all")[1].cv_lanes == "all"
+    with pytest.raises(ValueError, match="cv_lanes"):
+        ShieldConfig(cv_lanes="curved")

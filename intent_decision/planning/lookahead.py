@@ -15,7 +15,11 @@ maneuver held for ``horizon`` decisions, and takes the candidate whose copy ends
   simulator's random state, so they see exactly what the SVs will do;
 * ``cv`` (constant velocity): every SV in a copy keeps its speed and heading, and no new
   SV spawns, i.e. the SVs' futures are replaced by the simplest prediction; only the ego's
-  own motion model and the road are privileged.
+  own motion model and the road are privileged;
+* ``route`` (a diagnostic): every SV in a copy follows its true route (the lanes it will
+  take) at its current speed, reacting to nothing (no IDM, no right-of-way rule), and no
+  new SV spawns: perfect knowledge of where each SV goes, none of how it reacts, which
+  separates the two from ``true``.
 
 Cost: ``len(candidates) * horizon`` simulated decisions per decision (30-50 here), so an
 episode takes 10-30 s on one core where a learned policy takes well under one.
@@ -31,8 +35,9 @@ import numpy as np
 
 from intent_decision.policies import FASTER, IDLE, MANEUVERS, SLOWER
 
-SV_MODELS: tuple[str, ...] = ("true", "cv")
-"""What the copies know of the SVs: their true models, or constant velocity."""
+SV_MODELS: tuple[str, ...] = ("true", "cv", "route")
+"""What the copies know of the SVs: their true models, constant velocity, or their true
+routes at constant speed."""
 
 
 def default_candidates(scenario: str) -> tuple[int, ...]:
@@ -51,7 +56,8 @@ class LookaheadConfig:
     candidates: tuple[int, ...] | None = None
     """Maneuvers tried, in tie-break order (None: :func:`default_candidates`)."""
     svs: str = "true"
-    """``true`` (perfect foresight) or ``cv`` (SVs at constant velocity); see the module."""
+    """``true`` (perfect foresight), ``cv`` (SVs at constant velocity) or ``route`` (SVs
+    on their true routes at constant speed); see the module."""
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -114,6 +120,30 @@ def _freeze_svs(env: Any) -> None:
         env._spawn_vehicle = _no_action
 
 
+def _route_svs(env: Any) -> None:
+    """Make every SV of ``env`` (a copy) follow its route at its current speed, reacting to
+    nothing (no IDM, no right-of-way rule), spawn none."""
+    from highway_env.vehicle.controller import ControlledVehicle
+
+    ego = env.vehicle
+    for v in env.road.vehicles:
+        if v is ego or not isinstance(v, ControlledVehicle):
+            continue
+        v.target_speed = float(v.speed)  # [m/s]
+        v.act = _follow_route(v, ControlledVehicle)
+    if hasattr(env.road, "enforce_road_rules"):
+        env.road.enforce_road_rules = _no_action
+    if hasattr(env, "_spawn_vehicle"):
+        env._spawn_vehicle = _no_action
+
+
+def _follow_route(vehicle: Any, controlled: type) -> Any:
+    def act(action: Any = None) -> None:
+        controlled.act(vehicle)  # lane following towards the route, speed held
+
+    return act
+
+
 def _no_action(*args: Any, **kwargs: Any) -> None:
     return None
 
@@ -131,7 +161,9 @@ class LookaheadPolicy:
         self.scenario = scenario
         self.config = config
         self.candidates = config.candidates or default_candidates(scenario)
-        self.name = "lookahead" if config.svs == "true" else "lookahead_cv"
+        self.name = {"true": "lookahead", "cv": "lookahead_cv"}.get(
+            config.svs, f"lookahead_{config.svs}"
+        )
         self._env: Any = None
 
     def reset(self, seed: int | None = None) -> None:
@@ -158,6 +190,8 @@ class LookaheadPolicy:
         env = copy.deepcopy(self._env)
         if self.config.svs == "cv":
             _freeze_svs(env)
+        elif self.config.svs == "route":
+            _route_svs(env)
         total = 0.0
         for k in range(self.config.horizon):
             _, reward, terminated, truncated, info = env.step(int(action))

@@ -132,53 +132,168 @@ class EgoRoute:
             while len(nodes) < 20 and net.graph.get(nodes[-1]):
                 nodes.append(next(iter(net.graph[nodes[-1]])))
         lanes, prev_index = [], tuple(lane_index)
-        for a, b in itertools.pairwise(nodes):
-            # highway-env's rule (RoadNetwork.next_lane): the same lane id where the next
-            # road has as many lanes, else its lane closest to the end of this one
-            _f, _t, _id = prev_index
-            prev = net.get_lane(prev_index)
-            if len(net.graph[_f][_t]) == len(net.graph[a][b]):
-                k = int(_id)
-            else:
-                end = prev.position(prev.length, 0.0)
-                k = min(
-                    range(len(net.graph[a][b])), key=lambda i: net.get_lane((a, b, i)).distance(end)
-                )
-            prev_index = (a, b, k)
+        for _a, b in itertools.pairwise(nodes):
+            prev_index = next_lane_on(net, prev_index, b)
             lanes.append(prev_index)
         return lanes
 
     def _build(self, lane_index: tuple) -> Path:
-        from highway_env.road.lane import StraightLane
+        return build_path(
+            self.network, [lane_index, *self._next_lanes(lane_index)], self.step, self.length
+        )
 
-        net = self.network
-        s_all, xy_all, h_all = [], [], []
-        offset, start, end = 0.0, 0.0, None
-        for index in [lane_index, *self._next_lanes(lane_index)]:
-            lane = net.get_lane(index)
-            if end is not None:
-                # joins are not always continuous (the roundabout's entries end metres
-                # from the ring): join where the next lane is nearest, straight across
-                start = float(np.clip(lane.local_coordinates(end)[0], 0.0, lane.length))
-                offset += float(np.linalg.norm(lane.position(start, 0.0) - end)) - start
-            # a straight lane is exact with its two ends (np.interp is linear)
-            span = lane.length - start
-            n = 2 if isinstance(lane, StraightLane) else int(np.ceil(span / self.step)) + 1
-            s = np.linspace(start, lane.length, max(n, 2))
-            if s_all and offset + s[0] <= s_all[-1][-1] + 1e-6:
-                s = s[1:]  # the join is the previous lane's last sample
-            s_all.append(offset + s)
-            xy_all.append(np.array([lane.position(float(v), 0.0) for v in s]))
-            h_all.append(np.array([lane.heading_at(float(v)) for v in s]))
-            offset += lane.length
-            end = lane.position(lane.length, 0.0)
-            if offset >= self.length:
-                break
-        # straight back from the start, for an ego not quite on its lane yet
-        h0 = h_all[0][0]
-        back = xy_all[0][0] - self.BACK * np.array([np.cos(h0), np.sin(h0)])
-        s_all.insert(0, np.array([-self.BACK]))
-        xy_all.insert(0, back[None])
-        h_all.insert(0, np.array([h0]))
-        heading = np.unwrap(np.concatenate(h_all))
-        return Path(np.concatenate(s_all), np.concatenate(xy_all), heading)
+
+def next_lane_on(network: Any, lane_index: tuple, to: str) -> tuple:
+    """The lane of the road ``lane_index[1]`` -> ``to`` a vehicle takes after
+    ``lane_index``, by highway-env's rule (``RoadNetwork.next_lane``): the same lane id
+    where the next road has as many lanes, else its lane closest to this one's end."""
+    _f, _t, _id = lane_index
+    nxt = network.graph[_t][to]
+    if len(network.graph[_f][_t]) == len(nxt):
+        return (_t, to, int(_id))
+    prev = network.get_lane(lane_index)
+    end = prev.position(prev.length, 0.0)
+    k = min(range(len(nxt)), key=lambda i: network.get_lane((_t, to, i)).distance(end))
+    return (_t, to, k)
+
+
+class LaneMap:
+    """The lanes the surrounding vehicles (SVs) may be on, and where each lane leads.
+
+    The static map, as :class:`EgoRoute` is the ego's: for an SV's position and heading,
+    the lanes it may be on (several where lanes overlap, as at the start of a junction's
+    turns, until they part), tracked by the SV's id from one decision to the next; for a
+    lane, every centre line that continues it through the following roads
+    (:meth:`branches`: straight on, turning, leaving a roundabout), as far as ``reach``
+    beyond its end.
+
+    :param step: spacing of the path samples [m].
+    :param reach: how far a branch reaches beyond the end of its first lane [m].
+    """
+
+    SLACK = 1.0
+    """[m] beyond a lane's half width a vehicle still counts as on it."""
+    HEADING = float(np.radians(45.0))
+    """[rad] the most a vehicle's heading may differ from its lane's."""
+    AMBIGUITY = 1.0
+    """[m] lanes whose centre is within this of the nearest one's are kept as well."""
+
+    def __init__(self, scenario: str, step: float = 1.0, reach: float = 100.0) -> None:
+        self.network = road_network(scenario)
+        self.step, self.reach = float(step), float(reach)
+        self._lanes: dict[int, list[tuple]] = {}
+        self._branches: dict[tuple, list[Path]] = {}
+        self._all = [
+            (a, b, k)
+            for a, to in self.network.graph.items()
+            for b, lanes in to.items()
+            for k in range(len(lanes))
+        ]
+
+    def reset(self) -> None:
+        """Forget the tracked SVs (call at every episode start)."""
+        self._lanes = {}
+
+    def lanes_of(self, vid: int, position: np.ndarray, heading: float) -> list[tuple]:
+        """``[(lane_index, s, lat), ...]``: the lanes SV ``vid`` may be on, with its arc
+        length along and lateral offset from each [m]; empty off the map. Lanes found at
+        the last call are followed onto the roads after them; a full scan where none
+        fits."""
+        previous = self._lanes.get(int(vid), [])
+        checks: list[tuple] = []
+        for index in previous:
+            lane = self.network.get_lane(index)
+            s, _ = lane.local_coordinates(position)
+            if s > lane.length:
+                checks += [
+                    next_lane_on(self.network, index, b)
+                    for b in self.network.graph.get(index[1], {})
+                ]
+            else:
+                checks.append(index)
+        found = self._fit(dict.fromkeys(checks), position, heading) if checks else []
+        if not found:
+            found = self._fit(self._all, position, heading)
+        self._lanes[int(vid)] = [f[0] for f in found]
+        return found
+
+    def _fit(self, indices, position: np.ndarray, heading: float) -> list[tuple]:
+        fits = []
+        for index in indices:
+            lane = self.network.get_lane(index)
+            s, lat = lane.local_coordinates(position)
+            if not -LANE_BEFORE <= s <= lane.length + LANE_BEFORE:
+                continue
+            if abs(lat) > lane.width_at(s) / 2 + self.SLACK:
+                continue
+            dh = (heading - lane.heading_at(s) + np.pi) % (2 * np.pi) - np.pi
+            if abs(dh) <= self.HEADING:
+                fits.append((index, float(s), float(lat)))
+        if not fits:
+            return []
+        best = min(abs(f[2]) for f in fits)
+        return [f for f in fits if abs(f[2]) <= best + self.AMBIGUITY]
+
+    def branches(self, lane_index: tuple) -> list[Path]:
+        """Every centre line from the start of ``lane_index`` on through the roads that
+        follow it, each reaching ``reach`` beyond the lane's end (or to the map's end)."""
+        key = tuple(lane_index)
+        if key not in self._branches:
+            first = self.network.get_lane(key).length
+            sequences, stack = [], [([key], first)]
+            while stack:
+                lanes, length = stack.pop()
+                nexts = list(self.network.graph.get(lanes[-1][1], {}))
+                if length >= first + self.reach or not nexts:
+                    sequences.append(lanes)
+                    continue
+                for b in nexts:
+                    nxt = next_lane_on(self.network, lanes[-1], b)
+                    stack.append(([*lanes, nxt], length + self.network.get_lane(nxt).length))
+            self._branches[key] = [
+                build_path(self.network, seq, self.step, first + self.reach) for seq in sequences
+            ]
+        return self._branches[key]
+
+
+LANE_BEFORE = 5.0
+"""[m] how far before a lane's start or beyond its end a vehicle still counts as on it."""
+
+
+def build_path(network: Any, lanes: list[tuple], step: float, length: float) -> Path:
+    """The centre line from the start of ``lanes[0]`` through the following ``lanes`` (each
+    starting where the one before ends), sampled every ``step`` metres, at most
+    ``length`` m, reaching ``EgoRoute.BACK`` m straight back before the start."""
+    from highway_env.road.lane import StraightLane
+
+    net = network
+    s_all, xy_all, h_all = [], [], []
+    offset, start, end = 0.0, 0.0, None
+    for index in lanes:
+        lane = net.get_lane(index)
+        if end is not None:
+            # joins are not always continuous (the roundabout's entries end metres
+            # from the ring): join where the next lane is nearest, straight across
+            start = float(np.clip(lane.local_coordinates(end)[0], 0.0, lane.length))
+            offset += float(np.linalg.norm(lane.position(start, 0.0) - end)) - start
+        # a straight lane is exact with its two ends (np.interp is linear)
+        span = lane.length - start
+        n = 2 if isinstance(lane, StraightLane) else int(np.ceil(span / step)) + 1
+        s = np.linspace(start, lane.length, max(n, 2))
+        if s_all and offset + s[0] <= s_all[-1][-1] + 1e-6:
+            s = s[1:]  # the join is the previous lane's last sample
+        s_all.append(offset + s)
+        xy_all.append(np.array([lane.position(float(v), 0.0) for v in s]))
+        h_all.append(np.array([lane.heading_at(float(v)) for v in s]))
+        offset += lane.length
+        end = lane.position(lane.length, 0.0)
+        if offset >= length:
+            break
+    # straight back from the start, for an ego not quite on its lane yet
+    h0 = h_all[0][0]
+    back = xy_all[0][0] - EgoRoute.BACK * np.array([np.cos(h0), np.sin(h0)])
+    s_all.insert(0, np.array([-EgoRoute.BACK]))
+    xy_all.insert(0, back[None])
+    h_all.insert(0, np.array([h0]))
+    heading = np.unwrap(np.concatenate(h_all))
+    return Path(np.concatenate(s_all), np.concatenate(xy_all), heading)

@@ -36,8 +36,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from intent_decision.features.vehicle_table import COS, PRESENCE, SIN, VX, VY, X, Y
-from intent_decision.planning.route import EgoRoute
+from intent_decision.features.vehicle_table import COS, ID, PRESENCE, SIN, VX, VY, X, Y
+from intent_decision.planning.route import EgoRoute, LaneMap
 from intent_decision.policies import FASTER, IDLE, MANEUVERS, SLOWER
 from intent_decision.scenarios import get_scenario
 
@@ -49,6 +49,9 @@ YIELD_DECEL = 4.0  # [m/s2] braking counted on from an SV with the ego ahead (ID
 PREDICTIONS: tuple[str, ...] = ("decoded", "cv", "both")
 """Where the SVs' futures come from: our predictor's decoder, constant velocity, or both
 (a maneuver must clear each SV on both futures)."""
+CV_LANES: tuple[str, ...] = ("straight", "nearest", "all")
+"""What the constant-velocity futures follow: a straight line, the lane branch nearest the
+decoded future, or every lane branch (:attr:`ShieldConfig.cv_lanes`)."""
 
 
 PROGRESS_BY_SCENARIO: dict[str, bool] = {
@@ -103,6 +106,15 @@ class ShieldConfig:
     collisions and timeouts; intersection_v0 +1 / 0. (On Table II's episodes
     intersection_v1 success stays level and safety drops 2-4 points.)"""
 
+    cv_lanes: str = "straight"
+    """What the constant-velocity future follows: ``straight`` (a straight line),
+    ``nearest`` (the map: each SV at its current speed along the centre line of the lane
+    it is on, :class:`~.route.LaneMap`, through the roads after it on the branch nearest
+    its decoded future, with ``predictions: cv`` nearest the straight line) or ``all``
+    (along the lane, one future per branch: straight on, turning, leaving; a maneuver
+    must clear them all). The lateral offset decays with ``tau_lateral``; a straight line
+    where an SV is on no lane."""
+
     def __post_init__(self) -> None:
         if not self.horizon_s > 0:
             raise ValueError(f"shield horizon_s must be > 0 s, got {self.horizon_s}")
@@ -112,6 +124,10 @@ class ShieldConfig:
             raise ValueError(f"shield tau_lateral must be > 0 s, got {self.tau_lateral}")
         if not self.max_wait_s >= 0:
             raise ValueError(f"shield max_wait_s must be >= 0 s, got {self.max_wait_s}")
+        if self.cv_lanes not in CV_LANES:
+            raise ValueError(
+                f"shield cv_lanes must be one of {', '.join(CV_LANES)}, got {self.cv_lanes!r}"
+            )
         if self.predictions not in PREDICTIONS:
             raise ValueError(
                 f"shield predictions must be one of {', '.join(PREDICTIONS)}, "
@@ -181,6 +197,7 @@ class PredictionShield:
             else config.progress
         )
         self.box = junction_box(self.route.network) if config.keep_clear else None  # [m]
+        self.lanes = LaneMap(scenario) if config.cv_lanes != "straight" else None
         self.stats = ShieldStats()
         self.reset()
 
@@ -188,6 +205,8 @@ class PredictionShield:
     def reset(self) -> None:
         """Forget the tracked target speed and lane (call at every episode start)."""
         self.route.reset()
+        if self.lanes is not None:
+            self.lanes.reset()
         self._actual: int | None = None  # target speed index the ego drives to
         self._intended: int | None = None  # target speed index the policy asked for
         self._segment: tuple | None = None  # (from, to) of the tracked lane
@@ -456,7 +475,8 @@ class PredictionShield:
     def _sv_futures(
         self, table: np.ndarray, futures: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """SV positions ``(N, T, 2)``, headings ``(N, T)`` and which SVs count ``(N,)``."""
+        """The SV futures to clear: positions ``(K, T, 2)``, headings ``(K, T)`` and which
+        count ``(K,)``, K futures of the N SVs (N or 2 N, more with ``cv_lanes: all``)."""
         svs = table[1:]
         n = svs.shape[0]
         pos = svs[:, X : Y + 1]
@@ -465,19 +485,27 @@ class PredictionShield:
         t = self.dt * np.arange(1, self.steps + 1)
         cv = pos[:, None, :] + t[None, :, None] * vel[:, None, :]
         mode = self.config.predictions
-        if futures is None or mode == "cv":
-            xy = cv
-        else:
+        decoded = None
+        if futures is not None and mode != "cv":
             f = np.asarray(futures, dtype=np.float64)
             if f.shape[0] < n or f.shape[1] < self.steps:
                 raise ValueError(
                     f"futures must be (>= {n}, >= {self.steps}, 2), got {tuple(f.shape)}"
                 )
-            xy = f[:n, : self.steps]
-        reps = 2 if mode == "both" and futures is not None else 1
-        if reps == 2:
-            xy = np.concatenate([xy, cv])
-        pos, head0 = np.tile(pos, (reps, 1)), np.tile(head0, reps)
+            decoded = f[:n, : self.steps]
+        # the futures to clear, each with the SV it belongs to
+        own = np.arange(n)
+        if self.lanes is not None:
+            cv_own, cv = self._along_lanes(svs, cv, decoded, t)
+        else:
+            cv_own = own
+        if decoded is None:
+            owner, xy = cv_own, cv
+        elif mode == "both":
+            owner, xy = np.concatenate([own, cv_own]), np.concatenate([decoded, cv])
+        else:
+            owner, xy = own, decoded
+        pos, head0 = pos[owner], head0[owner]
         prev = np.concatenate([pos[:, None, :], xy[:, :-1]], axis=1)
         step = xy - prev
         moving = np.hypot(step[..., 0], step[..., 1]) > 0.05
@@ -490,7 +518,42 @@ class PredictionShield:
         same_way = svs[:, COS] * ego[COS] + svs[:, SIN] * ego[SIN] > np.cos(np.radians(30))
         follower = (fwd < -LENGTH / 2) & (np.abs(lat) < WIDTH) & same_way
         relevant = (svs[:, PRESENCE] > 0.5) & ~follower
-        return xy, heading, np.tile(relevant, reps)
+        return xy, heading, relevant[owner]
+
+    def _along_lanes(
+        self, svs: np.ndarray, cv: np.ndarray, decoded: np.ndarray | None, t: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``cv_lanes``: each present SV's futures at its speed along its lane's centre
+        line: on the branch nearest its decoded future (else its straight-line one
+        ``cv``), or on every branch (``all``); the straight line where the SV is on no
+        lane. Returns the SV of each future ``(K,)`` and the futures ``(K, T, 2)`` [m]."""
+        owner, out = [], []
+        keep_all = self.config.cv_lanes == "all"
+        decay = np.exp(-t / self.config.tau_lateral)
+        for k in range(svs.shape[0]):
+            row = svs[k]
+            fits = []
+            if row[PRESENCE] > 0.5:
+                heading = float(np.arctan2(row[SIN], row[COS]))
+                fits = self.lanes.lanes_of(int(row[ID]), row[X : Y + 1], heading)
+            if not fits:
+                owner.append(k)
+                out.append(cv[k])
+                continue
+            reference = cv[k] if decoded is None else decoded[k]
+            dist = float(np.hypot(row[VX], row[VY])) * t  # [m]
+            paths = []
+            for index, s0, lat0 in fits:
+                for path in self.lanes.branches(index):
+                    p, h = path.at(s0 + dist)
+                    normal = np.stack([-np.sin(h), np.cos(h)], axis=-1)
+                    paths.append(p + (lat0 * decay)[:, None] * normal)
+            if not keep_all:
+                errors = [float(np.mean(np.hypot(*(p - reference).T))) for p in paths]
+                paths = [paths[int(np.argmin(errors))]]
+            owner += [k] * len(paths)
+            out += paths
+        return np.asarray(owner, dtype=np.int64), np.stack(out)
 
 
 def junction_box(network) -> float | None:
@@ -529,6 +592,7 @@ def parse_shield_spec(spec: str) -> tuple[str, ShieldConfig]:
         "predictions": str,
         "yielding": _boolean,
         "keep_clear": _boolean,
+        "cv_lanes": str,
     }
     for item in items:
         key, sep, value = item.partition("=")

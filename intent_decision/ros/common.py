@@ -735,6 +735,13 @@ def declare_shield(node) -> None:
         C.keep_clear,
         "shield: standing still inside an intersection's box counts as a collision",
     )
+    declare(
+        node,
+        "shield_cv_lanes",
+        C.cv_lanes,
+        "shield: the SVs' constant-velocity futures follow straight | nearest (the lane "
+        "branch nearest the decoded future) | all (every lane branch)",
+    )
 
 
 def _progress(value: str) -> bool | None:
@@ -763,6 +770,7 @@ class ShieldStage:
             progress=_progress(str(node.get_parameter("shield_progress").value)),
             predictions=str(node.get_parameter("shield_predictions").value),
             keep_clear=bool(node.get_parameter("shield_keep_clear").value),
+            cv_lanes=str(node.get_parameter("shield_cv_lanes").value),
         )
         if config.predictions != "cv" and not agent.use_intentions:
             raise ValueError("the checkpoint has no predictor: use shield_predictions:=cv")
