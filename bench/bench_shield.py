@@ -73,6 +73,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenario", default="intersection_v1", choices=scenario_names())
     parser.add_argument("--decisions", type=int, default=1000, help="per mode")
+    parser.add_argument(
+        "--compare",
+        default=None,
+        metavar="OPTIONS",
+        help="also time the shield with these options (key=value,... of ShieldConfig)",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     ckpt = f"checkpoints/{args.scenario}/ours_seed1.pt"
@@ -80,6 +86,8 @@ def main(argv: list[str] | None = None) -> int:
         "ours": load_policy(ckpt, args.scenario),
         "ours_shield": load_policy(f"shield:{ckpt}", args.scenario),
     }
+    if args.compare:
+        policies[args.compare] = load_policy(f"shield:{ckpt},{args.compare}", args.scenario)
     tables = episode_tables(args.scenario, load_policy(f"shield:{ckpt}", args.scenario), 400)
     lat = measure(policies, tables, args.decisions)
     print(f"{args.scenario}, 8 SVs, {args.decisions} decisions per mode, {len(tables)} tables")

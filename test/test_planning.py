@@ -450,3 +450,40 @@ def test_cv_lanes_follows_the_turn_the_decoded_future_points_to():
     assert parse_shield_spec("shield:ckpt.pt,cv_lanes=all")[1].cv_lanes == "all"
     with pytest.raises(ValueError, match="cv_lanes"):
         ShieldConfig(cv_lanes="curved")
+
+
+def test_cv_lanes_per_scenario_and_the_plan_check_keeps_the_straight_line():
+    from intent_decision.planning.shield import CV_LANES_BY_SCENARIO, PLAN_CHECK
+    from intent_decision.scenarios import scenario_names
+
+    assert set(CV_LANES_BY_SCENARIO) == set(scenario_names())
+    assert PredictionShield("roundabout").cv_lanes == "all"
+    assert PredictionShield("roundabout").lanes is not None
+    assert PredictionShield("intersection_v0").lanes is None
+    assert PredictionShield("roundabout", ShieldConfig(cv_lanes="straight")).lanes is None
+    assert PredictionShield("roundabout", PLAN_CHECK).cv_lanes == "straight"
+
+
+@pytest.mark.parametrize("scenario", ["roundabout", "intersection_v1"])
+def test_lane_frame_matches_highway_env(scenario):
+    """The float-arithmetic lane frames give highway-env's own lane coordinates, heading
+    and width (straight, sine and circular lanes)."""
+    from intent_decision.planning.route import LaneMap, lane_frame
+
+    net = LaneMap(scenario).network
+    rng = np.random.default_rng(0)
+    kinds = set()
+    for lanes in (ls for to in net.graph.values() for ls in to.values()):
+        for lane in lanes:
+            kinds.add(type(lane).__name__)
+            frame = lane_frame(lane)
+            for s0, lat0 in zip(rng.uniform(-5, lane.length + 5, 5), rng.uniform(-3, 3, 5)):
+                x, y = lane.position(s0, lat0)
+                s, lat, heading, width = frame(float(x), float(y))
+                ref_s, ref_lat = lane.local_coordinates(np.array([x, y]))
+                assert (s, lat) == pytest.approx((ref_s, ref_lat), abs=1e-9)
+                assert heading == pytest.approx(lane.heading_at(ref_s), abs=1e-9)
+                assert width == lane.width_at(ref_s)
+    assert "CircularLane" in kinds and "StraightLane" in kinds
+    if scenario == "roundabout":
+        assert "SineLane" in kinds

@@ -43,7 +43,7 @@ from intent_decision.features.vehicle_table import ID, KINEMATICS, PRESENCE
 from intent_decision.learning.workers import EnvFactory, EnvWorkers
 from intent_decision.models.networks import IntentModel, with_plan
 from intent_decision.models.traced import TracedGraphs, latest_sample, sample_maneuver
-from intent_decision.planning.shield import PredictionShield, ShieldConfig
+from intent_decision.planning.shield import PLAN_CHECK, PredictionShield
 from intent_decision.seeding import TrainingSeeds
 
 
@@ -317,7 +317,7 @@ class RolloutCollector:
         if cfg.plan_features:
             scenario = envs.scenario_name()
             self.checks = [
-                PredictionShield(scenario, ShieldConfig(), dt=cfg.spectral.dt)
+                PredictionShield(scenario, PLAN_CHECK, dt=cfg.spectral.dt)
                 for _ in range(self.n_envs)
             ]
 

@@ -326,10 +326,10 @@ class IntentAgentPolicy:
         # maneuvers applied (as in training)
         self.check = None
         if agent.plan_features:
-            from intent_decision.planning.shield import PredictionShield, ShieldConfig
+            from intent_decision.planning.shield import PLAN_CHECK, PredictionShield
 
             dt = float(agent.model.config.spectral.dt)
-            self.check = PredictionShield(agent.scenario, ShieldConfig(), dt=dt)
+            self.check = PredictionShield(agent.scenario, PLAN_CHECK, dt=dt)
         self._applied: int | None = None  # the maneuver applied after the last act
 
     @classmethod

@@ -11,6 +11,7 @@ lane; straight on where the scenario has no destination), sampled every ``step``
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -182,13 +183,28 @@ class LaneMap:
         self.network = road_network(scenario)
         self.step, self.reach = float(step), float(reach)
         self._lanes: dict[int, list[tuple]] = {}
-        self._branches: dict[tuple, list[Path]] = {}
+        self._branches: dict[tuple, list[int]] = {}  # lane -> ids of its branches
+        self._paths: list[Path] = []
+        self._joined: tuple | None = None
         self._all = [
             (a, b, k)
             for a, to in self.network.graph.items()
             for b, lanes in to.items()
             for k in range(len(lanes))
         ]
+        self._frames = {i: lane_frame(self.network.get_lane(i)) for i in self._all}
+        self._length = {i: float(self.network.get_lane(i).length) for i in self._all}
+        for index in self._all:  # built now, not in the middle of a decision
+            self.branch_ids(index)
+        # each lane's bounding box with the tolerances around it, for the full scan
+        boxes = []
+        for index in self._all:
+            lane = self.network.get_lane(index)
+            ss = np.linspace(-LANE_BEFORE, lane.length + LANE_BEFORE, 64)
+            xy = np.array([lane.position(float(v), 0.0) for v in ss])
+            pad = max(lane.width_at(0.0), lane.width_at(lane.length)) / 2 + self.SLACK + 1.0
+            boxes.append((*(xy.min(axis=0) - pad), *(xy.max(axis=0) + pad)))
+        self._boxes = np.array(boxes)  # (L, 4): x0, y0, x1, y1 [m]
 
     def reset(self) -> None:
         """Forget the tracked SVs (call at every episode start)."""
@@ -198,37 +214,40 @@ class LaneMap:
         """``[(lane_index, s, lat), ...]``: the lanes SV ``vid`` may be on, with its arc
         length along and lateral offset from each [m]; empty off the map. Lanes found at
         the last call are followed onto the roads after them; a full scan where none
-        fits."""
-        previous = self._lanes.get(int(vid), [])
-        checks: list[tuple] = []
-        for index in previous:
-            lane = self.network.get_lane(index)
-            s, _ = lane.local_coordinates(position)
-            if s > lane.length:
-                checks += [
-                    next_lane_on(self.network, index, b)
-                    for b in self.network.graph.get(index[1], {})
-                ]
+        fits. A vehicle within a lane is not also counted on the lanes it has left or not
+        reached yet (overlapping ends)."""
+        x, y = float(position[0]), float(position[1])
+        checks: dict[tuple, tuple | None] = {}
+        for index in self._lanes.get(int(vid), []):
+            local = self._frames[index](x, y)
+            if local[0] > self._length[index]:
+                for b in self.network.graph.get(index[1], {}):
+                    checks.setdefault(next_lane_on(self.network, index, b), None)
             else:
-                checks.append(index)
-        found = self._fit(dict.fromkeys(checks), position, heading) if checks else []
-        if not found:
-            found = self._fit(self._all, position, heading)
+                checks[index] = local
+        found = self._fit(checks, x, y, heading) if checks else []
+        if not found:  # a full scan of the lanes whose box holds the vehicle
+            b = self._boxes
+            near = np.flatnonzero((b[:, 0] <= x) & (x <= b[:, 2]) & (b[:, 1] <= y) & (y <= b[:, 3]))
+            found = self._fit(dict.fromkeys(self._all[i] for i in near), x, y, heading)
         self._lanes[int(vid)] = [f[0] for f in found]
         return found
 
-    def _fit(self, indices, position: np.ndarray, heading: float) -> list[tuple]:
-        fits = []
-        for index in indices:
-            lane = self.network.get_lane(index)
-            s, lat = lane.local_coordinates(position)
-            if not -LANE_BEFORE <= s <= lane.length + LANE_BEFORE:
+    def _fit(self, checks: dict, x: float, y: float, heading: float) -> list[tuple]:
+        """The lanes of ``checks`` (lane -> its :func:`lane_frame` numbers, None: not
+        computed yet) that the vehicle at ``(x, y)`` is on, by position and heading; see
+        :meth:`lanes_of`."""
+        fits, within = [], []
+        for index, known in checks.items():
+            s, lat, lane_heading, width = known if known is not None else self._frames[index](x, y)
+            length = self._length[index]
+            if not -LANE_BEFORE <= s <= length + LANE_BEFORE or abs(lat) > width / 2 + self.SLACK:
                 continue
-            if abs(lat) > lane.width_at(s) / 2 + self.SLACK:
-                continue
-            dh = (heading - lane.heading_at(s) + np.pi) % (2 * np.pi) - np.pi
-            if abs(dh) <= self.HEADING:
+            if abs((heading - lane_heading + math.pi) % (2 * math.pi) - math.pi) <= self.HEADING:
                 fits.append((index, float(s), float(lat)))
+                within.append(0.0 <= s <= length)
+        if any(within):
+            fits = [f for f, w in zip(fits, within, strict=True) if w]
         if not fits:
             return []
         best = min(abs(f[2]) for f in fits)
@@ -237,6 +256,10 @@ class LaneMap:
     def branches(self, lane_index: tuple) -> list[Path]:
         """Every centre line from the start of ``lane_index`` on through the roads that
         follow it, each reaching ``reach`` beyond the lane's end (or to the map's end)."""
+        return [self._paths[i] for i in self.branch_ids(lane_index)]
+
+    def branch_ids(self, lane_index: tuple) -> list[int]:
+        """The ids of :meth:`branches` (built once per lane), for :meth:`positions`."""
         key = tuple(lane_index)
         if key not in self._branches:
             first = self.network.get_lane(key).length
@@ -250,10 +273,82 @@ class LaneMap:
                 for b in nexts:
                     nxt = next_lane_on(self.network, lanes[-1], b)
                     stack.append(([*lanes, nxt], length + self.network.get_lane(nxt).length))
-            self._branches[key] = [
-                build_path(self.network, seq, self.step, first + self.reach) for seq in sequences
-            ]
+            ids = []
+            for seq in sequences:
+                ids.append(len(self._paths))
+                self._paths.append(build_path(self.network, seq, self.step, first + self.reach))
+            self._branches[key] = ids
+            self._joined = None
         return self._branches[key]
+
+    def positions(self, ids: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions ``(P, T, 2)`` and headings ``(P, T)`` at arc lengths ``s`` ``(P, T)``
+        along branches ``ids`` ``(P,)`` (clamped to each), all in one interpolation: the
+        branches are laid end to end on one arc-length axis."""
+        if self._joined is None:
+            offsets = np.cumsum([0.0] + [p.s[-1] - p.s[0] + 10.0 for p in self._paths])
+            self._joined = (
+                np.concatenate(
+                    [p.s - p.s[0] + o for p, o in zip(self._paths, offsets, strict=False)]
+                ),
+                np.concatenate([p.xy for p in self._paths]),
+                np.concatenate([p.heading for p in self._paths]),
+                offsets[:-1],
+                np.array([p.s[0] for p in self._paths]),
+                np.array([p.s[-1] for p in self._paths]),
+            )
+        axis, xy, heading, offset, lo, hi = self._joined
+        ids = np.asarray(ids, dtype=np.int64)
+        q = np.clip(s, lo[ids, None], hi[ids, None]) - lo[ids, None] + offset[ids, None]
+        x, y = np.interp(q, axis, xy[:, 0]), np.interp(q, axis, xy[:, 1])
+        return np.stack([x, y], axis=-1), np.interp(q, axis, heading)
+
+
+def lane_frame(lane: Any) -> Any:
+    """``f(x, y) -> (s, lat, heading, width)`` for ``lane`` in plain float arithmetic: the
+    same numbers as the lane's ``local_coordinates``, ``heading_at`` and ``width_at`` for
+    highway-env's straight, sine and circular lanes, at a fraction of their cost (others:
+    those methods)."""
+    from highway_env.road.lane import CircularLane, SineLane, StraightLane
+
+    if isinstance(lane, StraightLane):
+        sx, sy = (float(v) for v in lane.start)
+        dx, dy = (float(v) for v in lane.direction)
+        lx, ly = (float(v) for v in lane.direction_lateral)
+        h0, width = float(lane.heading), float(lane.width)
+        if isinstance(lane, SineLane):
+            amp, pul, pha = float(lane.amplitude), float(lane.pulsation), float(lane.phase)
+
+            def sine(x: float, y: float) -> tuple[float, float, float, float]:
+                s = (x - sx) * dx + (y - sy) * dy
+                lat = (x - sx) * lx + (y - sy) * ly - amp * math.sin(pul * s + pha)
+                return s, lat, h0 + math.atan(amp * pul * math.cos(pul * s + pha)), width
+
+            return sine
+
+        def straight(x: float, y: float) -> tuple[float, float, float, float]:
+            return (x - sx) * dx + (y - sy) * dy, (x - sx) * lx + (y - sy) * ly, h0, width
+
+        return straight
+    if isinstance(lane, CircularLane):
+        cx, cy = (float(v) for v in lane.center)
+        radius, phase0 = float(lane.radius), float(lane.start_phase)
+        direction, width = float(lane.direction), float(lane.width)
+
+        def circular(x: float, y: float) -> tuple[float, float, float, float]:
+            phi = math.atan2(y - cy, x - cx)
+            phi = phase0 + ((phi - phase0 + math.pi) % (2 * math.pi) - math.pi)
+            s = direction * (phi - phase0) * radius
+            lat = direction * (radius - math.hypot(x - cx, y - cy))
+            return s, lat, direction * s / radius + phase0 + math.pi / 2 * direction, width
+
+        return circular
+
+    def generic(x: float, y: float) -> tuple[float, float, float, float]:
+        s, lat = lane.local_coordinates(np.array([x, y]))
+        return float(s), float(lat), float(lane.heading_at(s)), float(lane.width_at(s))
+
+    return generic
 
 
 LANE_BEFORE = 5.0

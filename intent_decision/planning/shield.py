@@ -68,6 +68,20 @@ fast, is unchanged); elsewhere it turned the learned policies' waiting into cros
 per scenario for a road where it would not pay."""
 
 
+CV_LANES_BY_SCENARIO: dict[str, str] = {
+    "straight_road": "straight",
+    "intersection_v0": "straight",
+    "intersection_v1": "straight",
+    "roundabout": "all",
+}
+"""``cv_lanes`` where the config leaves it None, chosen on validation episodes (seeds
+900000..900099, results/experiments/lane_futures): on the roundabout ``all`` removes every
+collision of three shipped checkpoints with the shield (``ours_plan`` seeds 1 and 2,
+``ours`` seed 1: 95-96 -> 97-98 % success, 100 % safety, 1-2 points of efficiency less);
+on the intersections the map cannot tell an SV's branch before it turns and neither
+``nearest`` nor ``all`` helps (intersection_v1 ``all``: 85 -> 70 %)."""
+
+
 @dataclass(frozen=True)
 class ShieldConfig:
     """Parameters of :class:`PredictionShield` (checkpoint-independent; YAML ``shield:``)."""
@@ -106,14 +120,14 @@ class ShieldConfig:
     collisions and timeouts; intersection_v0 +1 / 0. (On Table II's episodes
     intersection_v1 success stays level and safety drops 2-4 points.)"""
 
-    cv_lanes: str = "straight"
+    cv_lanes: str | None = None
     """What the constant-velocity future follows: ``straight`` (a straight line),
     ``nearest`` (the map: each SV at its current speed along the centre line of the lane
     it is on, :class:`~.route.LaneMap`, through the roads after it on the branch nearest
     its decoded future, with ``predictions: cv`` nearest the straight line) or ``all``
     (along the lane, one future per branch: straight on, turning, leaving; a maneuver
     must clear them all). The lateral offset decays with ``tau_lateral``; a straight line
-    where an SV is on no lane."""
+    where an SV is on no lane. None: :data:`CV_LANES_BY_SCENARIO`."""
 
     def __post_init__(self) -> None:
         if not self.horizon_s > 0:
@@ -124,7 +138,7 @@ class ShieldConfig:
             raise ValueError(f"shield tau_lateral must be > 0 s, got {self.tau_lateral}")
         if not self.max_wait_s >= 0:
             raise ValueError(f"shield max_wait_s must be >= 0 s, got {self.max_wait_s}")
-        if self.cv_lanes not in CV_LANES:
+        if self.cv_lanes is not None and self.cv_lanes not in CV_LANES:
             raise ValueError(
                 f"shield cv_lanes must be one of {', '.join(CV_LANES)}, got {self.cv_lanes!r}"
             )
@@ -150,6 +164,12 @@ class ShieldStats:
     """Stops ended by ``max_wait_s`` (FASTER sent where the policy asked otherwise)."""
     last: dict = field(default_factory=dict)
     """The last decision: proposal, command, action, first colliding step per candidate."""
+
+
+PLAN_CHECK = ShieldConfig(cv_lanes="straight")
+"""The check behind ``ours_plan``'s plan features (:meth:`PredictionShield.clearances`), in
+training and at inference alike: the shield's defaults with the straight-line futures the
+shipped ``ours_plan`` checkpoints were trained with."""
 
 
 def rectangle_gap(d: np.ndarray, heading_a: np.ndarray, heading_b: np.ndarray) -> np.ndarray:
@@ -197,7 +217,12 @@ class PredictionShield:
             else config.progress
         )
         self.box = junction_box(self.route.network) if config.keep_clear else None  # [m]
-        self.lanes = LaneMap(scenario) if config.cv_lanes != "straight" else None
+        self.cv_lanes = (
+            CV_LANES_BY_SCENARIO.get(scenario, "straight")
+            if config.cv_lanes is None
+            else config.cv_lanes
+        )
+        self.lanes = LaneMap(scenario) if self.cv_lanes != "straight" else None
         self.stats = ShieldStats()
         self.reset()
 
@@ -527,9 +552,8 @@ class PredictionShield:
         line: on the branch nearest its decoded future (else its straight-line one
         ``cv``), or on every branch (``all``); the straight line where the SV is on no
         lane. Returns the SV of each future ``(K,)`` and the futures ``(K, T, 2)`` [m]."""
-        owner, out = [], []
-        keep_all = self.config.cv_lanes == "all"
-        decay = np.exp(-t / self.config.tau_lateral)
+        rows, lanes, starts, lats, speeds = [], [], [], [], []  # one per (SV, branch)
+        plain = []  # SVs on no lane: the straight line
         for k in range(svs.shape[0]):
             row = svs[k]
             fits = []
@@ -537,23 +561,39 @@ class PredictionShield:
                 heading = float(np.arctan2(row[SIN], row[COS]))
                 fits = self.lanes.lanes_of(int(row[ID]), row[X : Y + 1], heading)
             if not fits:
-                owner.append(k)
-                out.append(cv[k])
-                continue
-            reference = cv[k] if decoded is None else decoded[k]
-            dist = float(np.hypot(row[VX], row[VY])) * t  # [m]
-            paths = []
+                plain.append(k)
             for index, s0, lat0 in fits:
-                for path in self.lanes.branches(index):
-                    p, h = path.at(s0 + dist)
-                    normal = np.stack([-np.sin(h), np.cos(h)], axis=-1)
-                    paths.append(p + (lat0 * decay)[:, None] * normal)
-            if not keep_all:
-                errors = [float(np.mean(np.hypot(*(p - reference).T))) for p in paths]
-                paths = [paths[int(np.argmin(errors))]]
-            owner += [k] * len(paths)
-            out += paths
-        return np.asarray(owner, dtype=np.int64), np.stack(out)
+                for b in self.lanes.branch_ids(index):
+                    rows.append(k)
+                    lanes.append(b)
+                    starts.append(s0)
+                    lats.append(lat0)
+                    speeds.append(float(np.hypot(row[VX], row[VY])))
+        if not rows:
+            return np.arange(svs.shape[0]), cv
+        rows_a = np.asarray(rows)
+        s = np.asarray(starts)[:, None] + np.asarray(speeds)[:, None] * t[None]  # [m]
+        p, h = self.lanes.positions(np.asarray(lanes), s)  # (P, T, 2), (P, T)
+        normal = np.stack([-np.sin(h), np.cos(h)], axis=-1)
+        decay = np.exp(-t / self.config.tau_lateral)
+        p = p + (np.asarray(lats)[:, None] * decay[None])[..., None] * normal
+        reference = cv if decoded is None else decoded
+        err = np.hypot(*(p - reference[rows_a]).transpose(2, 0, 1)).mean(axis=1)  # (P,) [m]
+        keep = np.ones(len(rows), dtype=bool)
+        if self.cv_lanes == "all":  # branches that part only beyond the horizon: once
+            end = np.round(p[:, -1] / 0.5).astype(np.int64) + 10**6  # [0.5 m] cells
+            key = (rows_a * 10**7 + end[:, 0]) * 10**7 + end[:, 1]  # (SV, end cell)
+            keep[:] = False
+            keep[np.unique(key, return_index=True)[1]] = True
+        else:  # per SV, the branch nearest the reference
+            keep[:] = False
+            order = np.lexsort((err, rows_a))  # by SV, then error
+            first = np.ones(len(rows), dtype=bool)
+            first[1:] = rows_a[order][1:] != rows_a[order][:-1]
+            keep[order[first]] = True
+        owner = np.concatenate([rows_a[keep], np.asarray(plain, dtype=np.int64)])
+        out = np.concatenate([p[keep], cv[plain]])
+        return owner, out
 
 
 def junction_box(network) -> float | None:

@@ -738,9 +738,9 @@ def declare_shield(node) -> None:
     declare(
         node,
         "shield_cv_lanes",
-        C.cv_lanes,
-        "shield: the SVs' constant-velocity futures follow straight | nearest (the lane "
-        "branch nearest the decoded future) | all (every lane branch)",
+        "auto",
+        "shield: the SVs' constant-velocity futures follow auto (per scenario) | straight | "
+        "nearest (the lane branch nearest the decoded future) | all (every lane branch)",
     )
 
 
@@ -749,6 +749,11 @@ def _progress(value: str) -> bool | None:
     if value not in ("auto", "true", "false"):
         raise ValueError(f"shield_progress must be auto, true or false, got {value!r}")
     return None if value == "auto" else value == "true"
+
+
+def _auto(value: str) -> str | None:
+    """``shield_cv_lanes``: ``auto`` -> None (the scenario's default), else the value."""
+    return None if value == "auto" else value
 
 
 class ShieldStage:
@@ -770,7 +775,7 @@ class ShieldStage:
             progress=_progress(str(node.get_parameter("shield_progress").value)),
             predictions=str(node.get_parameter("shield_predictions").value),
             keep_clear=bool(node.get_parameter("shield_keep_clear").value),
-            cv_lanes=str(node.get_parameter("shield_cv_lanes").value),
+            cv_lanes=_auto(str(node.get_parameter("shield_cv_lanes").value)),
         )
         if config.predictions != "cv" and not agent.use_intentions:
             raise ValueError("the checkpoint has no predictor: use shield_predictions:=cv")
@@ -835,10 +840,10 @@ class PlanStage:
 
     def __init__(self, agent) -> None:
         from intent_decision.features.trajectory_buffer import TrajectoryBuffer
-        from intent_decision.planning.shield import PredictionShield, ShieldConfig
+        from intent_decision.planning.shield import PLAN_CHECK, PredictionShield
 
         dt = float(agent.model.config.spectral.dt)
-        self.check = PredictionShield(agent.scenario, ShieldConfig(), dt=dt)
+        self.check = PredictionShield(agent.scenario, PLAN_CHECK, dt=dt)
         self.agent = agent
         self.buffer = TrajectoryBuffer(agent.horizon)
         self.episode: int | None = None
