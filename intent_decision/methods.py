@@ -117,7 +117,7 @@ SHIPPED: dict[str, str] = {
 safety, then efficiency (``results/table2.md``, 3 training seeds x 100 evaluation
 episodes): on the straight road both rows at 100 % success and safety, ``ours_plan_shield``
 at 96.3 % efficiency against 90.2 %; on the intersections ``ours_plan_shield`` 77.7 /
-76.7 % against 75.3 / 72.7 %; on the roundabout ``ours_shield`` 97.3 % against 96.3 %.
+76.7 % against 75.3 / 72.7 %; on the roundabout ``ours_shield`` 97.7 % against 96.3 %.
 The nodes
 load the checkpoints of its trained base by default (:func:`shipped_checkpoint_method`);
 the shield is the planner's ``shield`` parameter (on in ``config/demo.yaml``)."""
