@@ -487,3 +487,18 @@ def test_lane_frame_matches_highway_env(scenario):
     assert "CircularLane" in kinds and "StraightLane" in kinds
     if scenario == "roundabout":
         assert "SineLane" in kinds
+
+
+def test_lane_branches_never_turn_back():
+    """An exit lane of intersection_v0 ends the map: its branch does not go on into the
+    incoming lane that starts where it ends (back towards the junction)."""
+    from intent_decision.planning.route import LaneMap
+
+    lanes = LaneMap("intersection_v0")
+    exit_lane = lanes.network.get_lane(("il1", "o1", 0))
+    (branch,) = lanes.branches(("il1", "o1", 0))
+    assert branch.s[-1] == pytest.approx(exit_lane.length)
+    approach = lanes.branches(("o0", "ir0", 0))
+    assert len(approach) == 3  # right, straight on, left
+    for path in approach:
+        assert np.all(np.cos(np.diff(path.heading)) > 0)

@@ -270,9 +270,17 @@ class LaneMap:
                 if length >= first + self.reach or not nexts:
                     sequences.append(lanes)
                     continue
+                last = self.network.get_lane(lanes[-1])
+                onward = 0
                 for b in nexts:
                     nxt = next_lane_on(self.network, lanes[-1], b)
+                    turn = self.network.get_lane(nxt).heading_at(0.0) - last.heading_at(last.length)
+                    if math.cos(turn) < 0.0:  # no branch turns back where it came from
+                        continue
                     stack.append(([*lanes, nxt], length + self.network.get_lane(nxt).length))
+                    onward += 1
+                if not onward:
+                    sequences.append(lanes)
             ids = []
             for seq in sequences:
                 ids.append(len(self._paths))

@@ -15,6 +15,10 @@ map), the initial lateral offset decaying with ``tau_lateral``. Each candidate i
 for the whole rollout (a lane change applies once). The shield tracks the ego's target
 speed and lane from the maneuvers it sends, as the vehicle does.
 
+**SV futures**: each SV's future decoded by our predictor and (``predictions: both``) its
+constant-velocity future, a straight line or (``cv_lanes``) along the map's lanes, on one
+branch or on every branch of the roads ahead (:class:`~.route.LaneMap`).
+
 **Collision test**: at every future step (the predictor's sampling, ``dt``), the SV's
 predicted centre is compared with the ego's in the ego's frame; the two collide when
 their rectangles (``LENGTH`` x ``WIDTH``, the SV's heading from its predicted motion) come
@@ -577,20 +581,19 @@ class PredictionShield:
         normal = np.stack([-np.sin(h), np.cos(h)], axis=-1)
         decay = np.exp(-t / self.config.tau_lateral)
         p = p + (np.asarray(lats)[:, None] * decay[None])[..., None] * normal
-        reference = cv if decoded is None else decoded
-        err = np.hypot(*(p - reference[rows_a]).transpose(2, 0, 1)).mean(axis=1)  # (P,) [m]
-        keep = np.ones(len(rows), dtype=bool)
         if self.cv_lanes == "all":  # branches that part only beyond the horizon: once
             end = np.round(p[:, -1] / 0.5).astype(np.int64) + 10**6  # [0.5 m] cells
             key = (rows_a * 10**7 + end[:, 0]) * 10**7 + end[:, 1]  # (SV, end cell)
-            keep[:] = False
-            keep[np.unique(key, return_index=True)[1]] = True
+            chosen = np.unique(key, return_index=True)[1]
         else:  # per SV, the branch nearest the reference
-            keep[:] = False
+            reference = cv if decoded is None else decoded
+            err = np.hypot(*(p - reference[rows_a]).transpose(2, 0, 1)).mean(axis=1)  # [m]
             order = np.lexsort((err, rows_a))  # by SV, then error
             first = np.ones(len(rows), dtype=bool)
             first[1:] = rows_a[order][1:] != rows_a[order][:-1]
-            keep[order[first]] = True
+            chosen = order[first]
+        keep = np.zeros(len(rows), dtype=bool)
+        keep[chosen] = True
         owner = np.concatenate([rows_a[keep], np.asarray(plain, dtype=np.int64)])
         out = np.concatenate([p[keep], cv[plain]])
         return owner, out
