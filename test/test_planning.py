@@ -448,6 +448,7 @@ def test_cv_lanes_follows_the_turn_the_decoded_future_points_to():
     assert (owner == 0).sum() >= 3  # straight on, left, right
     assert np.abs(branches[owner == 0] - left)[:, on_turn].max(axis=(1, 2)).min() < 0.05
     assert parse_shield_spec("shield:ckpt.pt,cv_lanes=all")[1].cv_lanes == "all"
+    assert parse_shield_spec("shield:ckpt.pt,cv_lanes=auto")[1].cv_lanes is None
     with pytest.raises(ValueError, match="cv_lanes"):
         ShieldConfig(cv_lanes="curved")
 

@@ -524,7 +524,7 @@ class PredictionShield:
             decoded = f[:n, : self.steps]
         # the futures to clear, each with the SV it belongs to
         own = np.arange(n)
-        if self.lanes is not None:
+        if self.lanes is not None and (decoded is None or mode == "both"):  # cv is used
             cv_own, cv = self._along_lanes(svs, cv, decoded, t)
         else:
             cv_own = own
@@ -618,6 +618,11 @@ def _boolean(value: str) -> bool:
     return value.lower() in ("true", "1")
 
 
+def auto_value(value: str) -> str | None:
+    """``auto`` -> None (the scenario's default, as the node parameters say), else the value."""
+    return None if value == "auto" else value
+
+
 def parse_shield_spec(spec: str) -> tuple[str, ShieldConfig]:
     """``shield:CKPT[,key=value...]`` -> (checkpoint path, config); keys are the
     :class:`ShieldConfig` fields. :raises ValueError: for a bad key or value."""
@@ -635,7 +640,7 @@ def parse_shield_spec(spec: str) -> tuple[str, ShieldConfig]:
         "predictions": str,
         "yielding": _boolean,
         "keep_clear": _boolean,
-        "cv_lanes": str,
+        "cv_lanes": auto_value,
     }
     for item in items:
         key, sep, value = item.partition("=")

@@ -751,11 +751,6 @@ def _progress(value: str) -> bool | None:
     return None if value == "auto" else value == "true"
 
 
-def _auto(value: str) -> str | None:
-    """``shield_cv_lanes``: ``auto`` -> None (the scenario's default), else the value."""
-    return None if value == "auto" else value
-
-
 class ShieldStage:
     """The prediction shield between a node's policy and its maneuver (``shield:=true``).
 
@@ -766,7 +761,7 @@ class ShieldStage:
 
     def __init__(self, node, agent) -> None:
         from intent_decision.features.trajectory_buffer import TrajectoryBuffer
-        from intent_decision.planning.shield import PredictionShield, ShieldConfig
+        from intent_decision.planning.shield import PredictionShield, ShieldConfig, auto_value
 
         config = ShieldConfig(
             horizon_s=float(node.get_parameter("shield_horizon_s").value),
@@ -775,7 +770,7 @@ class ShieldStage:
             progress=_progress(str(node.get_parameter("shield_progress").value)),
             predictions=str(node.get_parameter("shield_predictions").value),
             keep_clear=bool(node.get_parameter("shield_keep_clear").value),
-            cv_lanes=_auto(str(node.get_parameter("shield_cv_lanes").value)),
+            cv_lanes=auto_value(str(node.get_parameter("shield_cv_lanes").value)),
         )
         if config.predictions != "cv" and not agent.use_intentions:
             raise ValueError("the checkpoint has no predictor: use shield_predictions:=cv")

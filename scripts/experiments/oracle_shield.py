@@ -4,7 +4,7 @@ Drives validation episodes with ``shield:CKPT`` (the shield's options as in ``ev
 where, at every decision, the SVs' futures the shield checks are their *true* futures
 instead of the decoded ones: the environment is deep-copied and stepped for the shield's
 horizon with the ego holding IDLE, and each SV row's positions are read back by id (an SV
-that leaves the road keeps its last position far away). With ``predictions=decoded`` the
+that has left the road is put far away). With ``predictions=decoded`` the
 shield then checks the truth alone, with ``both`` the truth and constant velocity. The
 outcome separates what better prediction could give from what the shield's own decision
 rule (held candidates, ego model, horizon) leaves on the table.
@@ -41,7 +41,6 @@ def true_futures(env, table: np.ndarray, steps: int) -> np.ndarray:
     rows = table[1:]
     out = np.full((rows.shape[0], steps, 2), FAR)
     ids = [int(r[ID]) if r[PRESENCE] > 0.5 else None for r in rows]
-    last = {i: r[2:4].copy() for i, r in zip(ids, rows, strict=True) if i is not None}
     for j in range(steps):
         sim.step(IDLE)
         where = {getattr(v, ID_ATTR, None): v.position for v in sim.road.vehicles}
@@ -49,10 +48,7 @@ def true_futures(env, table: np.ndarray, steps: int) -> np.ndarray:
             if i is None:
                 continue
             if i in where:
-                last[i] = np.array(where[i], dtype=np.float64)
-                out[k, j] = last[i]
-            else:
-                out[k, j] = FAR
+                out[k, j] = where[i]
     return out
 
 
