@@ -224,6 +224,8 @@ def test_short_training_run_and_resume(tmp_path):
 
     out = plot_runs([run], tmp_path / "fig.png")
     assert out.stat().st_size > 1000
+    timed = plot_runs([run], tmp_path / "timed.png", step_s=0.2)  # + simulated seconds
+    assert timed.stat().st_size > out.stat().st_size  # the second axis is drawn
 
 
 def test_cli_parser():
@@ -236,7 +238,10 @@ def test_cli_parser():
     )
     assert args.func is commands._train and args.seed == 0 and args.no_intention
     args = parser.parse_args(["plot", "a", "b", "--out", "f.png"])
-    assert args.run_dirs == ["a", "b"]
+    assert args.run_dirs == ["a", "b"] and args.scenario is None
+    args = parser.parse_args(["plot", "a", "--out", "f.png", "--scenario", "nope"])
+    with pytest.raises(ValueError, match="unknown scenario"):
+        args.func(args)
     bad = parser.parse_args(
         ["train", "--scenario", "nope", "--timesteps", "10", "--run-dir", "/tmp/x_never"]
     )

@@ -199,6 +199,7 @@ def plot_curves(
     """``curves_<scenario>.png``: learning curves of every method (mean over its training
     seeds with a min-max band), from the ``*.metrics.csv`` shipped next to the checkpoints."""
     from intent_decision.learning.plot import plot_groups
+    from intent_decision.scenarios import get_scenario
 
     written = []
     for scenario in scenarios:
@@ -212,7 +213,9 @@ def plot_curves(
         if not runs:
             continue
         out = out_dir / f"curves_{scenario}.png"
-        plot_groups(runs, out, title=f"{scenario}: learning curves (Savitzky-Golay smoothed)")
+        step_s = 1.0 / get_scenario(scenario).policy_frequency  # [s] per env step
+        title = f"{scenario}: learning curves (Savitzky-Golay smoothed)"
+        plot_groups(runs, out, title=title, step_s=step_s)
         written.append(out)
     return written
 

@@ -109,7 +109,12 @@ def _teach(args: argparse.Namespace) -> int:
 def _plot(args: argparse.Namespace) -> int:
     from intent_decision.learning.plot import plot_runs
 
-    out = plot_runs(args.run_dirs, args.out, window=args.window, title=args.title)
+    from intent_decision.scenarios import get_scenario
+
+    step_s = None
+    if args.scenario is not None:  # unknown scenario -> ValueError
+        step_s = 1.0 / get_scenario(args.scenario).policy_frequency  # [s] per env step
+    out = plot_runs(args.run_dirs, args.out, window=args.window, title=args.title, step_s=step_s)
     print(f"wrote {out}")
     return 0
 
@@ -185,10 +190,15 @@ def register(subparsers) -> None:
     q = subparsers.add_parser(
         "plot",
         help="learning curves (return, success rate) of run dirs",
-        description="Savitzky-Golay smoothed episodic return and success rate vs env steps.",
+        description="Savitzky-Golay smoothed episodic return and success rate vs env steps (and simulated time with --scenario).",
     )
     q.add_argument("run_dirs", nargs="+", help="run directories (each with metrics.csv)")
     q.add_argument("--out", required=True, help="output image, e.g. fig.png")
     q.add_argument("--window", type=int, default=21, help="Savitzky-Golay window (default 21)")
     q.add_argument("--title", default=None, help="figure title")
+    q.add_argument(
+        "--scenario",
+        default=None,
+        help="the runs' scenario: adds an axis of simulated time (steps / policy frequency)",
+    )
     q.set_defaults(func=_plot)

@@ -4,7 +4,8 @@ Reads each run's ``metrics.csv`` (format in :mod:`intent_decision.learning`), dr
 where the metric is empty, smooths with a Savitzky-Golay filter
 (``scipy.signal.savgol_filter``, polynomial order 2, window shrunk to the number of
 points) and draws episodic return and success rate against environment steps, one line
-per run (raw values faint behind the smoothed line).
+per run (raw values faint behind the smoothed line); given the seconds an environment step
+simulates, a second axis on top gives the simulated time.
 """
 
 from __future__ import annotations
@@ -40,10 +41,15 @@ def run_label(run_dir: Path) -> str:
 
 
 def plot_runs(
-    run_dirs: list[str | Path], out: str | Path, window: int = 21, title: str | None = None
+    run_dirs: list[str | Path],
+    out: str | Path,
+    window: int = 21,
+    title: str | None = None,
+    step_s: float | None = None,
 ) -> Path:
-    """Draw the learning curves of ``run_dirs`` into ``out`` (png/pdf/svg), one line per run."""
-    return plot_groups({run_label(Path(d)): [d] for d in run_dirs}, out, window, title)
+    """Draw the learning curves of ``run_dirs`` into ``out`` (png/pdf/svg), one line per run
+    (``step_s``: see :func:`plot_groups`)."""
+    return plot_groups({run_label(Path(d)): [d] for d in run_dirs}, out, window, title, step_s)
 
 
 def plot_groups(
@@ -51,12 +57,15 @@ def plot_groups(
     out: str | Path,
     window: int = 21,
     title: str | None = None,
+    step_s: float | None = None,
 ) -> Path:
     """Learning curves with one line per group (e.g. a method over its training seeds).
 
     Each run is smoothed on its own; a group of one run is drawn with its raw values faint
     behind, a group of several as the mean over runs (on the steps all of them reached)
-    with a min-max band. The legend gives the number of runs.
+    with a min-max band. The legend gives the number of runs. ``step_s``: the simulated
+    time of one environment step [s] (1 / the policy frequency), for an axis of simulated
+    seconds on top (the budget as rl-agents counts it); None: none.
     """
     import matplotlib
 
@@ -87,6 +96,11 @@ def plot_groups(
             (line,) = ax.plot(grid, ys.mean(0), label=legend)
             ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.2, color=line.get_color())
         ax.set_xlabel("environment steps")
+        if step_s is not None:
+            top = ax.secondary_xaxis(
+                "top", functions=(lambda x: x * step_s, lambda t: t / step_s)
+            )
+            top.set_xlabel("simulated time [s]")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
