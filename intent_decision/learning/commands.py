@@ -108,7 +108,6 @@ def _teach(args: argparse.Namespace) -> int:
 
 def _plot(args: argparse.Namespace) -> int:
     from intent_decision.learning.plot import plot_runs
-
     from intent_decision.scenarios import get_scenario
 
     step_s = None
@@ -190,7 +189,10 @@ def register(subparsers) -> None:
     q = subparsers.add_parser(
         "plot",
         help="learning curves (return, success rate) of run dirs",
-        description="Savitzky-Golay smoothed episodic return and success rate vs env steps (and simulated time with --scenario).",
+        description=(
+            "Savitzky-Golay smoothed episodic return and success rate vs env steps "
+            "(and simulated time with --scenario)."
+        ),
     )
     q.add_argument("run_dirs", nargs="+", help="run directories (each with metrics.csv)")
     q.add_argument("--out", required=True, help="output image, e.g. fig.png")

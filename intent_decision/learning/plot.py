@@ -97,9 +97,7 @@ def plot_groups(
             ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.2, color=line.get_color())
         ax.set_xlabel("environment steps")
         if step_s is not None:
-            top = ax.secondary_xaxis(
-                "top", functions=(lambda x: x * step_s, lambda t: t / step_s)
-            )
+            top = ax.secondary_xaxis("top", functions=(lambda x: x * step_s, lambda t: t / step_s))
             top.set_xlabel("simulated time [s]")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)

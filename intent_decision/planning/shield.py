@@ -53,9 +53,11 @@ YIELD_DECEL = 4.0  # [m/s2] braking counted on from an SV with the ego ahead (ID
 PREDICTIONS: tuple[str, ...] = ("decoded", "cv", "both")
 """Where the SVs' futures come from: our predictor's decoder, constant velocity, or both
 (a maneuver must clear each SV on both futures)."""
-CV_LANES: tuple[str, ...] = ("straight", "nearest", "all")
+CV_LANES: tuple[str, ...] = ("straight", "nearest", "all", "contingent")
 """What the constant-velocity futures follow: a straight line, the lane branch nearest the
-decoded future, or every lane branch (:attr:`ShieldConfig.cv_lanes`)."""
+decoded future, every lane branch, or every lane branch with the ego braking once the
+branch shows (:attr:`ShieldConfig.cv_lanes`)."""
+PARTED = 1.5  # [m] branches this far apart tell an SV's branch (LaneMap.AMBIGUITY + 0.5)
 
 
 PROGRESS_BY_SCENARIO: dict[str, bool] = {
@@ -130,8 +132,14 @@ class ShieldConfig:
     it is on, :class:`~.route.LaneMap`, through the roads after it on the branch nearest
     its decoded future, with ``predictions: cv`` nearest the straight line) or ``all``
     (along the lane, one future per branch: straight on, turning, leaving; a maneuver
-    must clear them all). The lateral offset decays with ``tau_lateral``; a straight line
-    where an SV is on no lane. None: :data:`CV_LANES_BY_SCENARIO`."""
+    must clear them all) or ``contingent`` (the branches of ``all``, but the ego need not
+    clear a branch the SV may still not take with the candidate held: a branch is told
+    apart from the others once it is ``PARTED`` from each of them, and from the next
+    decision on the ego may answer it: the branch is cleared if the candidate held, or
+    braking (SLOWER at every decision) or speeding up (FASTER) from then on, clears it; a
+    branch the SV is known to be on is cleared with the candidate held, as by ``all``).
+    The lateral offset decays with ``tau_lateral``; a straight line where an SV is on no
+    lane. None: :data:`CV_LANES_BY_SCENARIO`."""
 
     def __post_init__(self) -> None:
         if not self.horizon_s > 0:
@@ -373,7 +381,7 @@ class PredictionShield:
         of ``order``, with each candidate's target speed index and lane."""
         lanes = [self._lane_target(lane, a) for a in order]
         targets = [self._apply_speed(self._actual, a, v) for a in order]
-        sv_xy, sv_h, relevant = self._sv_futures(table, futures)
+        sv_xy, sv_h, relevant, switch = self._sv_futures(table, futures)
         if not relevant.any() and self.box is None:
             return np.full(len(order), self.steps), np.full(len(order), np.inf), targets, lanes
         # candidates that drive the same rollout (a lane change where there is no lane is
@@ -384,14 +392,27 @@ class PredictionShield:
         ]
         unique = list(dict.fromkeys(keys))
         rep = [order[keys.index(k)] for k in unique]
-        xy, hd = self._rollout(table[0, X : Y + 1], v, rep, [k[2] for k in unique])
-        sv_xy, sv_h = sv_xy[relevant], sv_h[relevant]
+        pos0, rep_lanes = table[0, X : Y + 1], [k[2] for k in unique]
+        xy, hd = self._rollout(pos0, v, rep, rep_lanes)
+        sv_xy, sv_h, switch = sv_xy[relevant], sv_h[relevant], switch[relevant]
         if relevant.any():
             d = sv_xy[None] - xy[:, None]  # (U, K, T, 2)
             gaps = rectangle_gap(d, hd[:, None], sv_h[None])  # (U, K, T) [m]
             if self.config.yielding:
                 yields = self._yields(d, gaps < self.config.margin, sv_h)
                 gaps = np.where(yields[..., None], np.inf, gaps)
+            for m in np.unique(switch[switch < self.steps]):  # contingent: from m on,
+                sel = switch == m  # the best of holding, braking and speeding up
+                options = [gaps[:, sel]]
+                for change in (-1, 1):
+                    xb, hb = self._rollout(pos0, v, rep, rep_lanes, then=(int(m), change))
+                    d_b = sv_xy[sel][None] - xb[:, None]
+                    options.append(rectangle_gap(d_b, hb[:, None], sv_h[sel][None]))
+                stack = np.stack(options)  # (3, U, k, T) [m]
+                hits = stack < self.config.margin
+                first_hit = np.where(hits.any(axis=-1), hits.argmax(axis=-1), self.steps)
+                best = first_hit.argmax(axis=0)  # (U, k): the response that hits last
+                gaps[:, sel] = np.take_along_axis(stack, best[None, ..., None], axis=0)[0]
             gap = gaps.min(axis=1)  # (U, T) [m]
         else:
             gap = np.full(xy.shape[:2], np.inf)
@@ -452,9 +473,12 @@ class PredictionShield:
         return self._rollout(ego[X : Y + 1], v, list(actions), lanes)
 
     def _rollout(
-        self, pos0: np.ndarray, v: float, order: list, lanes: list
+        self, pos0: np.ndarray, v: float, order: list, lanes: list, then: tuple | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
-        dist = self._longitudinal(v, order)  # (C, T) distance travelled [m]
+        """The ego's positions ``(C, T, 2)`` and headings ``(C, T)`` with each candidate of
+        ``order`` held on its lane of ``lanes`` (``then=(m, change)``: from step ``m`` on,
+        SLOWER (``change`` -1) or FASTER (+1) at every decision instead)."""
+        dist = self._longitudinal(v, order, then)  # (C, T) distance travelled [m]
         t = self.dt * np.arange(1, self.steps + 1)  # [s]
         xy = np.empty((len(order), self.steps, 2))
         hd = np.empty((len(order), self.steps))
@@ -467,12 +491,14 @@ class PredictionShield:
             hd[i] = h
         return xy, hd
 
-    def _longitudinal(self, v0: float, order: list) -> np.ndarray:
-        """Distance travelled ``(C, T)`` [m] with each candidate held, first-order speed.
+    def _longitudinal(self, v0: float, order: list, then: tuple | None = None) -> np.ndarray:
+        """Distance travelled ``(C, T)`` [m] with each candidate held (``then``: see
+        :meth:`_rollout`), first-order speed.
 
         Plain float arithmetic (the numpy version of these few hundred scalar steps cost
         five times as much), once per distinct speed rule: FASTER, SLOWER, or a fixed
         target (IDLE and the lane changes)."""
+        switch, change = (self.steps, 0) if then is None else (int(then[0]), int(then[1]))
         ts = [float(x) for x in self.target_speeds]
         n, lo, span = len(ts), ts[0], max(ts[-1] - ts[0], 1e-9)
         fdt, k_a = self.frame_dt, self.frame_dt / TAU_ACC
@@ -486,7 +512,9 @@ class PredictionShield:
             if rule not in rows:
                 step, fixed = rule
                 v, dist, row = float(v0), 0.0, []
-                for _ in range(self.steps):
+                for j in range(self.steps):
+                    if j >= switch:
+                        step = change
                     if step:
                         idx = min(max(round((v - lo) / span * (n - 1)), 0), n - 1)
                         idx = min(max(idx + step, 0), n - 1)
@@ -503,9 +531,11 @@ class PredictionShield:
 
     def _sv_futures(
         self, table: np.ndarray, futures: np.ndarray | None
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The SV futures to clear: positions ``(K, T, 2)``, headings ``(K, T)`` and which
-        count ``(K,)``, K futures of the N SVs (N or 2 N, more with ``cv_lanes: all``)."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The SV futures to clear: positions ``(K, T, 2)``, headings ``(K, T)``, which
+        count ``(K,)`` and the step from which the ego brakes against each ``(K,)``
+        (``steps``: it holds the candidate throughout; below only with ``cv_lanes:
+        contingent``), K futures of the N SVs (N or 2 N, more with ``cv_lanes: all``)."""
         svs = table[1:]
         n = svs.shape[0]
         pos = svs[:, X : Y + 1]
@@ -524,16 +554,18 @@ class PredictionShield:
             decoded = f[:n, : self.steps]
         # the futures to clear, each with the SV it belongs to
         own = np.arange(n)
+        held = np.full(n, self.steps)
         if self.lanes is not None and (decoded is None or mode == "both"):  # cv is used
-            cv_own, cv = self._along_lanes(svs, cv, decoded, t)
+            cv_own, cv, cv_switch = self._along_lanes(svs, cv, decoded, t)
         else:
-            cv_own = own
+            cv_own, cv_switch = own, held
         if decoded is None:
-            owner, xy = cv_own, cv
+            owner, xy, switch = cv_own, cv, cv_switch
         elif mode == "both":
             owner, xy = np.concatenate([own, cv_own]), np.concatenate([decoded, cv])
+            switch = np.concatenate([held, cv_switch])
         else:
-            owner, xy = own, decoded
+            owner, xy, switch = own, decoded, held
         pos, head0 = pos[owner], head0[owner]
         prev = np.concatenate([pos[:, None, :], xy[:, :-1]], axis=1)
         step = xy - prev
@@ -547,15 +579,17 @@ class PredictionShield:
         same_way = svs[:, COS] * ego[COS] + svs[:, SIN] * ego[SIN] > np.cos(np.radians(30))
         follower = (fwd < -LENGTH / 2) & (np.abs(lat) < WIDTH) & same_way
         relevant = (svs[:, PRESENCE] > 0.5) & ~follower
-        return xy, heading, relevant[owner]
+        return xy, heading, relevant[owner], switch
 
     def _along_lanes(
         self, svs: np.ndarray, cv: np.ndarray, decoded: np.ndarray | None, t: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``cv_lanes``: each present SV's futures at its speed along its lane's centre
         line: on the branch nearest its decoded future (else its straight-line one
-        ``cv``), or on every branch (``all``); the straight line where the SV is on no
-        lane. Returns the SV of each future ``(K,)`` and the futures ``(K, T, 2)`` [m]."""
+        ``cv``), or on every branch (``all``, ``contingent``); the straight line where the
+        SV is on no lane. Returns the SV of each future ``(K,)``, the futures ``(K, T,
+        2)`` [m] and the step from which the ego brakes against each ``(K,)`` (see
+        :meth:`_sv_futures`)."""
         rows, lanes, starts, lats, speeds = [], [], [], [], []  # one per (SV, branch)
         plain = []  # SVs on no lane: the straight line
         for k in range(svs.shape[0]):
@@ -573,15 +607,16 @@ class PredictionShield:
                     starts.append(s0)
                     lats.append(lat0)
                     speeds.append(float(np.hypot(row[VX], row[VY])))
+        held = self.steps
         if not rows:
-            return np.arange(svs.shape[0]), cv
+            return np.arange(svs.shape[0]), cv, np.full(svs.shape[0], held)
         rows_a = np.asarray(rows)
         s = np.asarray(starts)[:, None] + np.asarray(speeds)[:, None] * t[None]  # [m]
         p, h = self.lanes.positions(np.asarray(lanes), s)  # (P, T, 2), (P, T)
         normal = np.stack([-np.sin(h), np.cos(h)], axis=-1)
         decay = np.exp(-t / self.config.tau_lateral)
         p = p + (np.asarray(lats)[:, None] * decay[None])[..., None] * normal
-        if self.cv_lanes == "all":  # branches that part only beyond the horizon: once
+        if self.cv_lanes in ("all", "contingent"):  # branches parting beyond the horizon: once
             end = np.round(p[:, -1] / 0.5).astype(np.int64) + 10**6  # [0.5 m] cells
             key = (rows_a * 10**7 + end[:, 0]) * 10**7 + end[:, 1]  # (SV, end cell)
             chosen = np.unique(key, return_index=True)[1]
@@ -594,9 +629,31 @@ class PredictionShield:
             chosen = order[first]
         keep = np.zeros(len(rows), dtype=bool)
         keep[chosen] = True
+        switch = np.full(int(keep.sum()), held)
+        if self.cv_lanes == "contingent":
+            switch = self._told_apart(rows_a[keep], p[keep])
         owner = np.concatenate([rows_a[keep], np.asarray(plain, dtype=np.int64)])
         out = np.concatenate([p[keep], cv[plain]])
-        return owner, out
+        return owner, out, np.concatenate([switch, np.full(len(plain), held)])
+
+    def _told_apart(self, owner: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """``contingent``: for each branch future ``p`` ``(B, T, 2)`` of SV ``owner``
+        ``(B,)``, the step from which the ego brakes against it: the decision after the
+        first step at which it is ``PARTED`` from each other branch of its SV; ``steps``
+        where the SV has no other branch (its branch is known) or it parts from some
+        other only beyond the horizon."""
+        out = np.full(owner.size, self.steps)
+        for k in np.unique(owner):
+            idx = np.flatnonzero(owner == k)
+            if idx.size < 2:
+                continue
+            q = p[idx]  # (b, T, 2)
+            dist = np.hypot(*(q[:, None] - q[None]).transpose(3, 0, 1, 2))  # (b, b, T) [m]
+            dist[np.arange(idx.size), np.arange(idx.size)] = np.inf
+            parted = dist.min(axis=1) > PARTED  # (b, T)
+            first = np.where(parted.any(axis=1), parted.argmax(axis=1) + 2, self.steps)
+            out[idx] = np.minimum(first, self.steps)
+        return out
 
 
 def junction_box(network) -> float | None:

@@ -740,7 +740,8 @@ def declare_shield(node) -> None:
         "shield_cv_lanes",
         "auto",
         "shield: the SVs' constant-velocity futures follow auto (per scenario) | straight | "
-        "nearest (the lane branch nearest the decoded future) | all (every lane branch)",
+        "nearest (the lane branch nearest the decoded future) | all (every lane branch) | "
+        "contingent (every lane branch, answered once it shows)",
     )
 
 

@@ -59,7 +59,7 @@ def block_kind(shield, table: np.ndarray, futures: np.ndarray | None) -> str | N
     ``ego_runs_into_sv`` otherwise (the SV crosses or stands in front of the ego); None
     when FASTER is collision-free."""
     xy, heading = shield.ego_rollout(table, [FASTER])
-    sv_xy, sv_h, relevant = shield._sv_futures(table, futures)
+    sv_xy, sv_h, relevant, _ = shield._sv_futures(table, futures)
     d = sv_xy[relevant] - xy[0][None]  # (K, T, 2) SV minus ego [m]
     sv_h = sv_h[relevant]
     hits = rectangle_gap(d, heading[0][None], sv_h) < shield.config.margin  # (K, T)

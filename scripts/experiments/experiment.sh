@@ -5,7 +5,8 @@
 # evaluate the final checkpoint on 100 *validation* episodes (seeds 900000..900099:
 # neither training nor Table II evaluation seeds).
 #   scripts/experiments/experiment.sh METHOD SCENARIO SEED STEPS TAG "w_col=-20 [w_rel=10 ...]" [CONFIG]
-# Writes runs/experiments/TAG/SCENARIO/METHOD_sSEED/ and results/experiments/TAG/.
+# Writes runs/experiments/TAG/SCENARIO/METHOD_sSEED/ and results/experiments/TAG/. The same
+# command again resumes an interrupted run from its last checkpoint (our learner).
 cd "$(dirname "$0")/../.."
 m=$1; s=$2; k=$3; n=$4; tag=$5; rewards=$6; config=${7:-}
 d=runs/experiments/$tag/$s/${m}_s$k
@@ -14,6 +15,7 @@ mkdir -p "$out" runs/logs
 args=()
 for r in $rewards; do args+=(--reward "$r"); done
 [[ -n $config ]] && args+=(--config "$config")
+[[ -f $d/metrics.csv && $m != sb3_* ]] && args+=(--resume)
 log=runs/logs/experiment_${tag}_${s}_${m}_s$k.log
 echo "$(date -Is) start experiment $tag $m $s s$k $n [$rewards] ${config}" >> runs/logs/jobs.log
 start=$(date +%s)
