@@ -55,8 +55,8 @@ PREDICTIONS: tuple[str, ...] = ("decoded", "cv", "both")
 (a maneuver must clear each SV on both futures)."""
 CV_LANES: tuple[str, ...] = ("straight", "nearest", "all", "contingent")
 """What the constant-velocity futures follow: a straight line, the lane branch nearest the
-decoded future, every lane branch, or every lane branch with the ego braking once the
-branch shows (:attr:`ShieldConfig.cv_lanes`)."""
+decoded future, every lane branch, or every lane branch with the ego answering each once
+it shows (:attr:`ShieldConfig.cv_lanes`)."""
 PARTED = 1.5  # [m] branches this far apart tell an SV's branch (LaneMap.AMBIGUITY + 0.5)
 
 
@@ -533,9 +533,9 @@ class PredictionShield:
         self, table: np.ndarray, futures: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The SV futures to clear: positions ``(K, T, 2)``, headings ``(K, T)``, which
-        count ``(K,)`` and the step from which the ego brakes against each ``(K,)``
-        (``steps``: it holds the candidate throughout; below only with ``cv_lanes:
-        contingent``), K futures of the N SVs (N or 2 N, more with ``cv_lanes: all``)."""
+        count ``(K,)`` and the step from which the ego may answer each ``(K,)``, holding,
+        braking or speeding up (``steps``: it holds the candidate throughout; below only
+        with ``cv_lanes: contingent``), K futures of the N SVs (N or 2 N, more with ``cv_lanes: all``)."""
         svs = table[1:]
         n = svs.shape[0]
         pos = svs[:, X : Y + 1]
@@ -588,7 +588,7 @@ class PredictionShield:
         line: on the branch nearest its decoded future (else its straight-line one
         ``cv``), or on every branch (``all``, ``contingent``); the straight line where the
         SV is on no lane. Returns the SV of each future ``(K,)``, the futures ``(K, T,
-        2)`` [m] and the step from which the ego brakes against each ``(K,)`` (see
+        2)`` [m] and the step from which the ego may answer each ``(K,)`` (see
         :meth:`_sv_futures`)."""
         rows, lanes, starts, lats, speeds = [], [], [], [], []  # one per (SV, branch)
         plain = []  # SVs on no lane: the straight line
@@ -638,7 +638,7 @@ class PredictionShield:
 
     def _told_apart(self, owner: np.ndarray, p: np.ndarray) -> np.ndarray:
         """``contingent``: for each branch future ``p`` ``(B, T, 2)`` of SV ``owner``
-        ``(B,)``, the step from which the ego brakes against it: the decision after the
+        ``(B,)``, the step from which the ego may answer it: the decision after the
         first step at which it is ``PARTED`` from each other branch of its SV; ``steps``
         where the SV has no other branch (its branch is known) or it parts from some
         other only beyond the horizon."""
