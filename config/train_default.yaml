@@ -41,6 +41,7 @@ model:  # the architecture (ModelConfig in intent_decision/models/networks.py)
   decision_period: 1
   residual_cv: false
   plan_features: false
+  plan_keep_clear: false
 decode_at_inference: false
 checkpoint_every: 10
 progress_bar: true

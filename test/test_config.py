@@ -64,6 +64,7 @@ FLAT_DEFAULTS = {
     "decision_period": 1,
     "residual_cv": False,
     "plan_features": False,
+    "plan_keep_clear": False,
     "reward": {},
     "init_checkpoint": None,
     "decode_at_inference": False,
@@ -96,6 +97,7 @@ def test_a_default_run_builds_the_model_config_of_before(scenario, method):
         "decision_period": 1,
         "residual_cv": False,
         "plan_features": False,
+        "plan_keep_clear": False,
     }
 
 

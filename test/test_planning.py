@@ -515,7 +515,8 @@ def test_contingent_branches_are_told_apart_and_never_stricter_than_all():
 
 
 def test_cv_lanes_per_scenario_and_the_plan_check_keeps_the_straight_line():
-    from intent_decision.planning.shield import CV_LANES_BY_SCENARIO, PLAN_CHECK
+    from intent_decision.models.networks import ModelConfig
+    from intent_decision.planning.shield import CV_LANES_BY_SCENARIO, plan_check, plan_checker
     from intent_decision.scenarios import scenario_names
 
     assert set(CV_LANES_BY_SCENARIO) == set(scenario_names())
@@ -523,7 +524,13 @@ def test_cv_lanes_per_scenario_and_the_plan_check_keeps_the_straight_line():
     assert PredictionShield("roundabout").lanes is not None
     assert PredictionShield("intersection_v0").lanes is None
     assert PredictionShield("roundabout", ShieldConfig(cv_lanes="straight")).lanes is None
-    assert PredictionShield("roundabout", PLAN_CHECK).cv_lanes == "straight"
+    assert plan_checker("roundabout", ModelConfig()).cv_lanes == "straight"
+    # the plan features' check is pinned, not the shield's defaults (keep_clear is on
+    # there, off in the check the shipped ours_plan checkpoints were trained with)
+    assert ShieldConfig().keep_clear and not plan_check().keep_clear
+    kept = plan_checker("intersection_v0", ModelConfig(plan_keep_clear=True))
+    assert kept.config == plan_check(True) and kept.box is not None
+    assert plan_checker("intersection_v0", ModelConfig()).box is None
 
 
 @pytest.mark.parametrize("scenario", ["roundabout", "intersection_v1"])

@@ -535,11 +535,11 @@ def _recorded_plans(
 ) -> np.ndarray:
     """The plan features ``(T, N_PLAN)`` of a one-env buffer of recorded transitions: per
     episode, the candidates' checks on the decoded futures, tracking the recorded maneuvers."""
-    from intent_decision.planning.shield import PLAN_CHECK, PredictionShield
+    from intent_decision.planning.shield import plan_checker
 
     cfg = model.config
     graphs = TracedGraphs(model, cfg.n_svs)
-    check = PredictionShield(scenario, PLAN_CHECK, dt=cfg.spectral.dt)
+    check = plan_checker(scenario, cfg)
     plans = np.zeros((len(items), N_PLAN), np.float32)
     for t, item in enumerate(items):
         if t == 0 or item["episode"] != items[t - 1]["episode"]:

@@ -43,7 +43,7 @@ from intent_decision.features.vehicle_table import ID, KINEMATICS, PRESENCE
 from intent_decision.learning.workers import EnvFactory, EnvWorkers
 from intent_decision.models.networks import IntentModel, with_plan
 from intent_decision.models.traced import TracedGraphs, latest_sample, sample_maneuver
-from intent_decision.planning.shield import PLAN_CHECK, PredictionShield
+from intent_decision.planning.shield import PredictionShield, plan_checker
 from intent_decision.seeding import TrainingSeeds
 
 
@@ -316,10 +316,7 @@ class RolloutCollector:
         self.checks: list[PredictionShield] | None = None
         if cfg.plan_features:
             scenario = envs.scenario_name()
-            self.checks = [
-                PredictionShield(scenario, PLAN_CHECK, dt=cfg.spectral.dt)
-                for _ in range(self.n_envs)
-            ]
+            self.checks = [plan_checker(scenario, cfg) for _ in range(self.n_envs)]
 
     def _reset(self, e: int) -> None:
         """Reset env ``e`` with the next seed of its training-seed stream."""

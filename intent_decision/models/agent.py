@@ -326,10 +326,9 @@ class IntentAgentPolicy:
         # maneuvers applied (as in training)
         self.check = None
         if agent.plan_features:
-            from intent_decision.planning.shield import PLAN_CHECK, PredictionShield
+            from intent_decision.planning.shield import plan_checker
 
-            dt = float(agent.model.config.spectral.dt)
-            self.check = PredictionShield(agent.scenario, PLAN_CHECK, dt=dt)
+            self.check = plan_checker(agent.scenario, agent.model.config)
         self._applied: int | None = None  # the maneuver applied after the last act
 
     @classmethod

@@ -114,6 +114,11 @@ class ModelConfig:
     first predicted collision on the ego's motion model against the decoded SV futures),
     in the ego row's intention slot (its first :data:`N_PLAN` entries; the other rows
     keep ``P``). Needs ``use_intentions``."""
+    plan_keep_clear: bool = False
+    """The plan features' check also counts the ego standing still inside an
+    intersection's box as a collision (the shield's ``keep_clear``). False: the check the
+    shipped ``ours_plan`` checkpoints were trained with; saved in the checkpoint, so a
+    policy reads at inference what it was trained on."""
 
     def __post_init__(self) -> None:
         if int(self.decision_period) < 1:

@@ -178,10 +178,33 @@ class ShieldStats:
     """The last decision: proposal, command, action, first colliding step per candidate."""
 
 
-PLAN_CHECK = ShieldConfig(cv_lanes="straight")
-"""The check behind ``ours_plan``'s plan features (:meth:`PredictionShield.clearances`), in
-training and at inference alike: the shield's defaults with the straight-line futures the
-shipped ``ours_plan`` checkpoints were trained with."""
+def plan_check(keep_clear: bool = False) -> ShieldConfig:
+    """The check behind ``ours_plan``'s plan features (:meth:`PredictionShield.clearances`),
+    every field pinned (a later change of the shield's defaults must not change what a
+    trained policy reads): the check the shipped ``ours_plan`` checkpoints were trained
+    with (straight-line futures; standing in a junction counted only with ``keep_clear``,
+    ``ModelConfig.plan_keep_clear``)."""
+    return ShieldConfig(
+        horizon_s=3.2,
+        margin=0.5,
+        tau_lateral=0.8,
+        max_wait_s=0.0,
+        progress=None,
+        predictions="both",
+        yielding=False,
+        keep_clear=bool(keep_clear),
+        cv_lanes="straight",
+    )
+
+
+def plan_checker(scenario: str, model_config) -> PredictionShield:
+    """The :class:`PredictionShield` computing a ``plan_features`` model's inputs, in
+    training and at inference alike (``model_config``: its ``ModelConfig``)."""
+    return PredictionShield(
+        scenario,
+        plan_check(model_config.plan_keep_clear),
+        dt=float(model_config.spectral.dt),
+    )
 
 
 def rectangle_gap(d: np.ndarray, heading_a: np.ndarray, heading_b: np.ndarray) -> np.ndarray:
@@ -535,7 +558,8 @@ class PredictionShield:
         """The SV futures to clear: positions ``(K, T, 2)``, headings ``(K, T)``, which
         count ``(K,)`` and the step from which the ego may answer each ``(K,)``, holding,
         braking or speeding up (``steps``: it holds the candidate throughout; below only
-        with ``cv_lanes: contingent``), K futures of the N SVs (N or 2 N, more with ``cv_lanes: all``)."""
+        with ``cv_lanes: contingent``), K futures of the N SVs (N or 2 N, more with
+        ``cv_lanes: all``)."""
         svs = table[1:]
         n = svs.shape[0]
         pos = svs[:, X : Y + 1]

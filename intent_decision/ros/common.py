@@ -836,10 +836,9 @@ class PlanStage:
 
     def __init__(self, agent) -> None:
         from intent_decision.features.trajectory_buffer import TrajectoryBuffer
-        from intent_decision.planning.shield import PLAN_CHECK, PredictionShield
+        from intent_decision.planning.shield import plan_checker
 
-        dt = float(agent.model.config.spectral.dt)
-        self.check = PredictionShield(agent.scenario, PLAN_CHECK, dt=dt)
+        self.check = plan_checker(agent.scenario, agent.model.config)
         self.agent = agent
         self.buffer = TrajectoryBuffer(agent.horizon)
         self.episode: int | None = None
