@@ -34,6 +34,24 @@ def check_eval_seeds(first_seed: int, episodes: int) -> list[int]:
     return list(range(first_seed, first_seed + episodes))
 
 
+TABLE2_SEEDS = range(10000, 10100)
+"""Table II's evaluation episodes (``reproduce``'s defaults); nothing is tuned on them."""
+
+
+def check_validation_seeds(first_seed: int, episodes: int) -> list[int]:
+    """The seeds of a validation (tuning, diagnosis) run, as :func:`check_eval_seeds`.
+
+    :raises ValueError: also if any of them is one of :data:`TABLE2_SEEDS`.
+    """
+    seeds = check_eval_seeds(first_seed, episodes)
+    if first_seed < TABLE2_SEEDS.stop and first_seed + episodes > TABLE2_SEEDS.start:
+        raise ValueError(
+            f"validation seeds must avoid Table II's {TABLE2_SEEDS.start}..{TABLE2_SEEDS.stop - 1} "
+            f"(e.g. start at 900000), got {first_seed}..{first_seed + episodes - 1}"
+        )
+    return seeds
+
+
 class TrainingSeeds:
     """Endless stream of training episode seeds for one run and one environment index.
 

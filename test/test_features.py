@@ -18,6 +18,7 @@ from intent_decision.policies import ConstantPolicy, PolicySpecError, RandomPoli
 from intent_decision.seeding import (
     TRAIN_SEED_BASE,
     check_eval_seeds,
+    check_validation_seeds,
     training_episode_seeds,
 )
 
@@ -89,6 +90,14 @@ def test_trajectory_buffer_short_history_masked():
     buf.reset()
     _, mask = buf.histories([1])
     assert not mask.any()
+
+
+def test_validation_seeds_avoid_table2_and_training():
+    assert check_validation_seeds(900000, 100) == list(range(900000, 900100))
+    assert check_validation_seeds(0, 10000)[-1] == 9999
+    for first, n in ((9950, 100), (10099, 1), (10000, 100), (999950, 100)):
+        with pytest.raises(ValueError):
+            check_validation_seeds(first, n)
 
 
 def test_eval_and_training_seeds_are_disjoint():

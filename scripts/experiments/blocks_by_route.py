@@ -35,6 +35,7 @@ from intent_decision.models.agent import fit_rows
 from intent_decision.policies import FASTER, load_policy, start_episode
 from intent_decision.scenarios import make_env
 from intent_decision.scenarios.envs import ID_ATTR
+from intent_decision.seeding import check_validation_seeds
 
 SLOW = 1.0  # [m/s] the ego counts as held back below this
 
@@ -88,8 +89,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not args.policy.startswith("shield:"):
         parser.error("the policy must be a shield:CKPT spec")
-    if 10000 <= args.seed < 10100 or args.seed >= 1_000_000:
-        parser.error("use validation seeds (e.g. 900000), not evaluation or training ones")
+    try:
+        check_validation_seeds(args.seed, args.episodes)
+    except ValueError as exc:
+        parser.error(str(exc))
 
     policy = load_policy(args.policy, args.scenario)
     inner, shield = policy.inner, policy.shield

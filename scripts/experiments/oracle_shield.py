@@ -30,6 +30,7 @@ from intent_decision.models.agent import fit_rows
 from intent_decision.policies import IDLE, load_policy
 from intent_decision.scenarios import get_scenario, make_env, scenario_names
 from intent_decision.scenarios.envs import ID_ATTR
+from intent_decision.seeding import check_validation_seeds
 
 FAR = 1e4  # [m] where an SV that left the road is put
 
@@ -86,8 +87,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not args.policy.startswith("shield:"):
         parser.error("the policy must be a shield:CKPT spec")
-    if 10000 <= args.seed < 10100 or args.seed >= 1_000_000:
-        parser.error("use validation seeds (e.g. 900000), not evaluation or training ones")
+    try:
+        check_validation_seeds(args.seed, args.episodes)
+    except ValueError as exc:
+        parser.error(str(exc))
 
     policy = OracleShield(load_policy(args.policy, args.scenario))
     sc = get_scenario(args.scenario)
