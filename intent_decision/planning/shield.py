@@ -424,7 +424,8 @@ class PredictionShield:
             if self.config.yielding:
                 yields = self._yields(d, gaps < self.config.margin, sv_h)
                 gaps = np.where(yields[..., None], np.inf, gaps)
-            for m in np.unique(switch[switch < self.steps]):  # contingent: from m on,
+            shows = np.unique(switch[switch < self.steps]) if self.cv_lanes == "contingent" else []
+            for m in shows:  # contingent: from step m on,
                 sel = switch == m  # the best of holding, braking and speeding up
                 options = [gaps[:, sel]]
                 for change in (-1, 1):
