@@ -36,6 +36,11 @@ class Method:
     config: dict[str, Any] = field(default_factory=dict)
     """``joint``: ``JointPPOConfig`` fields set for this method (under the run's own;
     nested as in a YAML config, e.g. ``{"model": {"plan_features": True}}``)."""
+    teacher: dict[str, Any] | None = None
+    """``joint``: a DAgger warm start before joint PPO (``ours_teacher``), its
+    :class:`~intent_decision.learning.teacher.TeacherConfig` fields; the run trains the
+    student first (``<run_dir>/teacher.pt``, resumable after each round) and PPO starts
+    from it (``init_checkpoint``). None: PPO from scratch."""
     base: str = ""
     """``derived``: the trained method whose checkpoints it evaluates."""
     policy_prefix: str = ""
@@ -95,6 +100,16 @@ REGISTRY: dict[str, Method] = {
             policy_prefix="shield:",
             beyond_paper=True,
             summary="ours_plan with the prediction-based veto at inference",
+        ),
+        Method(
+            "ours_teacher",
+            "joint",
+            "Ours",
+            learner="ours",
+            config={"model": {"plan_features": True}},
+            teacher={"teacher": "lookahead", "rounds": 4, "episodes_per_round": 50},
+            beyond_paper=True,
+            summary="ours_plan warm-started by DAgger from the lookahead, then joint PPO",
         ),
     )
 }

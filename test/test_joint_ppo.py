@@ -671,6 +671,47 @@ def test_teacher_warm_start_learns_the_labels_resumes_and_inits_ppo(tmp_path):
         assert torch.equal(a, b)
 
 
+def test_teacher_student_with_plan_features_learns_on_its_check(tmp_path):
+    """An ``ours_plan`` student is fit on S_t, the intentions and the candidates' check
+    (recorded per step, in [0, 1]), and PPO starts from it with the same features."""
+    from intent_decision.learning.joint_ppo import _scenario_info
+    from intent_decision.learning.teacher import TeacherConfig, collect_episode, warm_start
+    from intent_decision.models.checkpoint import load_checkpoint
+    from intent_decision.models.networks import N_PLAN
+    from intent_decision.models.traced import TracedGraphs
+    from intent_decision.policies import load_policy
+    from intent_decision.scenarios import make_env
+
+    model = {**SMALL, "decision_period": 2, "plan_features": True}
+    cfg = JointPPOConfig(model=model, scenario="straight_road", seed=4)
+    n_svs, dt, sm = _scenario_info("straight_road")
+    student = IntentModel(cfg.model_config(n_svs, dt)).eval()
+    env = make_env("straight_road", None, duration=3.0)
+    ep = collect_episode(
+        env,
+        load_policy("idle", "straight_road"),
+        TracedGraphs(student, n_svs, 1),
+        cfg,
+        sm,
+        seed=11,
+        beta=1.0,
+        rng=np.random.default_rng(0),
+    )
+    env.close()
+    steps = len(ep["labels"])
+    assert ep["plan"].shape == (steps, N_PLAN)
+    assert ((ep["plan"] >= 0) & (ep["plan"] <= 1)).all()
+    teach = TeacherConfig(teacher="idle", rounds=1, episodes_per_round=1, epochs=40)
+    out = tmp_path / "teach_plan.pt"
+    warm_start(cfg, teach, out, progress=False, env_overrides={"duration": 3.0})
+    ckpt = load_checkpoint(out, "straight_road")
+    assert ckpt.model.config.plan_features
+    assert ckpt.training["teacher"]["rounds"][0]["teacher/accuracy"] == 1.0
+    run = JointPPO(dataclasses.replace(cfg, init_checkpoint=str(out)), tmp_path / "run")
+    for a, b in zip(run.model.state_dict().values(), ckpt.model.state_dict().values()):
+        assert torch.equal(a, b)
+
+
 def test_teacher_workers_collect_the_same_data(tmp_path):
     from intent_decision.learning.teacher import TeacherConfig, warm_start
     from intent_decision.models.checkpoint import load_checkpoint

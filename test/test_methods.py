@@ -45,3 +45,40 @@ def test_a_joint_method_trains_its_learner_with_its_config(tmp_path):
     train = sub.choices["train"]
     choices = next(a for a in train._actions if a.dest == "method").choices
     assert tuple(choices) == methods.TRAINED
+
+
+def test_a_method_with_a_teacher_trains_its_student_first(tmp_path, monkeypatch):
+    """A method with a ``teacher`` warm-starts a student in the run dir, and PPO starts
+    from it (``init_checkpoint``); a finished run collects nothing again."""
+    import dataclasses
+
+    from model_sizes import SMALL
+
+    from intent_decision.distributed.runs import train_run
+    from intent_decision.learning.teacher import TEACHER_NAME
+    from intent_decision.models.checkpoint import load_checkpoint
+
+    teacher = {"teacher": "idle", "rounds": 1, "episodes_per_round": 1, "epochs": 40}
+    monkeypatch.setitem(
+        methods.REGISTRY,
+        "ours_plan",
+        dataclasses.replace(methods.REGISTRY["ours_plan"], teacher=teacher),
+    )
+    run_dir = tmp_path / "run"
+    spec = RunSpec(
+        "ours_plan", "straight_road", 1, 8, str(run_dir), config={"model": SMALL, "n_steps": 8}
+    )
+    train_run(spec)
+    student = load_checkpoint(run_dir / TEACHER_NAME, "straight_road")
+    assert student.training["teacher"]["rounds"][0]["teacher/accuracy"] == 1.0
+    assert student.model.config.plan_features
+    cfg = joint_config(spec)
+    assert cfg.init_checkpoint is None  # the spec's own config: the run sets it
+    saved = (run_dir / "config.yaml").read_text()
+    assert f"init_checkpoint: {run_dir / TEACHER_NAME}" in saved
+    final = load_checkpoint(run_dir / "final.pt", "straight_road")
+    assert final.model.config == student.model.config
+    # a finished run is not trained again, its student not collected again
+    mtime = (run_dir / TEACHER_NAME).stat().st_mtime_ns
+    train_run(spec)
+    assert (run_dir / TEACHER_NAME).stat().st_mtime_ns == mtime

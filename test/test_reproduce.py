@@ -65,13 +65,42 @@ def test_plan_from_config():
     assert (plan.eval_episodes, plan.eval_seed) == (100, 10000)
 
 
+def test_plan_seeds_per_scenario(tmp_path):
+    """A method trained on some scenarios only lists its seeds per scenario."""
+    path = tmp_path / "plan.yaml"
+    path.write_text(
+        "reproduce:\n  seeds: {ours: [1, 2], ours_teacher: {roundabout: [3]}}\n"
+        "  timesteps: {roundabout: 100, straight_road: 200}\n"
+    )
+    plan = pl.load_plan(path)
+    assert plan.seeds_for("ours", "straight_road") == [1, 2]
+    assert plan.seeds_for("ours_teacher", "roundabout") == [3]
+    assert plan.seeds_for("ours_teacher", "straight_road") == []
+    runs = pl.plan_runs(plan, ["straight_road", "roundabout"], tmp_path / "runs")
+    assert [(r.method, r.scenario, r.seed) for r in runs] == [
+        ("ours", "straight_road", 1),
+        ("ours", "straight_road", 2),
+        ("ours", "roundabout", 1),
+        ("ours", "roundabout", 2),
+        ("ours_teacher", "roundabout", 3),
+    ]
+    path.write_text(
+        "reproduce:\n  seeds: {ours_teacher: {nowhere: [1]}}\n  timesteps: {roundabout: 100}\n"
+    )
+    with pytest.raises(ValueError, match=r"ours_teacher on scenario.*without timesteps: nowhere"):
+        pl.load_plan(path)
+
+
 def test_plan_is_what_the_repository_ships():
     """Full `reproduce` retrains exactly the shipped runs, with their budgets."""
     plan = pl.load_plan()
     root = tables.default_paper_table().parents[1] / "checkpoints"
     for scenario, budget in plan.timesteps.items():
         found = pl.find_checkpoints(root, scenario, TRAINED)
-        assert {m: sorted(s for s, _ in runs) for m, runs in found.items()} == plan.seeds
+        planned = {m: plan.seeds_for(m, scenario) for m in plan.seeds}
+        assert {m: sorted(s for s, _ in runs) for m, runs in found.items()} == {
+            m: s for m, s in planned.items() if s
+        }
         for runs in found.values():
             for _, path in runs:
                 steps = pl.train_budget(path)

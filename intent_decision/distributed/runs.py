@@ -235,8 +235,13 @@ def _train(spec: RunSpec, run_dir: Path, progress: bool) -> int | None:
         print(f"saved {path}")
         return None
     from intent_decision.learning.joint_ppo import JointPPO
+    from intent_decision.learning.teacher import warm_started
 
-    learner = JointPPO(joint_config(spec, progress), run_dir, resume=resume)
+    # a method with a teacher: its student first (resumed after its last round)
+    config = warm_started(
+        joint_config(spec, progress), get_method(spec.method).teacher, run_dir, progress
+    )
+    learner = JointPPO(config, run_dir, resume=resume)
     resumed_from = learner.global_step if resume else None
     if resume:
         print(f"resumed from {spec.latest_checkpoint} at step {resumed_from}")

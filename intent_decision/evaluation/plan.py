@@ -39,8 +39,10 @@ _CKPT_RE = re.compile(r"^(?P<method>[a-z0-9_]+?)(?:_seed(?P<seed>\d+))?\.(?P<ext
 class Plan:
     """What full mode trains, and the evaluation protocol (``reproduce`` of the YAML)."""
 
-    seeds: dict[str, list[int]] = field(default_factory=dict)
-    """Training seeds per method (each seed is one run)."""
+    seeds: dict[str, list[int] | dict[str, list[int]]] = field(default_factory=dict)
+    """Training seeds per method (each seed is one run): a list for every scenario, or
+    a mapping ``{scenario: [seeds]}`` for a method trained on some scenarios only
+    (:meth:`seeds_for`)."""
     timesteps: dict[str, int] = field(default_factory=dict)
     """Environment steps per run, per scenario."""
     eval_episodes: int = 100
@@ -52,14 +54,27 @@ class Plan:
     ``model`` section nested as in a training YAML, or the SB3 parameters); empty: the
     defaults, as the shipped runs were trained."""
 
+    def seeds_for(self, method: str, scenario: str) -> list[int]:
+        """The training seeds of ``method`` on ``scenario`` (empty: not trained there)."""
+        seeds = self.seeds.get(method, [])
+        if isinstance(seeds, dict):
+            return list(seeds.get(scenario, []))
+        return list(seeds)
+
 
 def load_plan(path: str | Path | None = None) -> Plan:
     """The ``reproduce`` section of ``config/baselines.yaml`` (or of ``path``)."""
     from intent_decision.learning.baselines import load_yaml
 
     data = load_yaml(path).get("reproduce") or {}
+
+    def _seeds(value: Any) -> list[int] | dict[str, list[int]]:
+        if isinstance(value, dict):
+            return {str(sc): [int(s) for s in v or []] for sc, v in value.items()}
+        return [int(s) for s in value or []]
+
     plan = Plan(
-        seeds={str(k): [int(s) for s in v] for k, v in (data.get("seeds") or {}).items()},
+        seeds={str(k): _seeds(v) for k, v in (data.get("seeds") or {}).items()},
         timesteps={str(k): int(v) for k, v in (data.get("timesteps") or {}).items()},
         eval_episodes=int(data.get("eval_episodes", 100)),
         eval_seed=int(data.get("eval_seed", 10000)),
@@ -68,6 +83,13 @@ def load_plan(path: str | Path | None = None) -> Plan:
     unknown = sorted((set(plan.seeds) | set(plan.config)) - set(TRAINED))
     if unknown:
         raise ValueError(f"reproduce plan: unknown method(s) {', '.join(unknown)}")
+    for method, seeds in plan.seeds.items():
+        stray = sorted(set(seeds) - set(plan.timesteps)) if isinstance(seeds, dict) else []
+        if stray:
+            raise ValueError(
+                f"reproduce plan: seeds of {method} on scenario(s) without timesteps: "
+                f"{', '.join(stray)}"
+            )
     return plan
 
 
@@ -107,7 +129,7 @@ def plan_runs(
     specs = []
     for scenario in scenarios:
         for method in methods:
-            seeds = plan.seeds.get(method, []) if method in TRAINED else []
+            seeds = plan.seeds_for(method, scenario) if method in TRAINED else []
             if seeds and scenario not in plan.timesteps:
                 raise ValueError(f"reproduce plan: no timesteps for scenario {scenario!r}")
             for seed in seeds:

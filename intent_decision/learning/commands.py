@@ -74,11 +74,18 @@ def _train(args: argparse.Namespace) -> int:
     if reward:
         overrides["reward"] = reward
     config = load_config(args.config, overrides)
+    from intent_decision.learning.teacher import warm_started
     from intent_decision.scenarios import get_scenario
 
     get_scenario(config.scenario)  # unknown scenario -> ValueError
     if (run_dir / "metrics.csv").exists() and not args.resume:
         raise ValueError(f"run dir {run_dir} already holds a run (use --resume or --run-dir)")
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    teacher = get_method(method).teacher
+    if teacher is not None and config.init_checkpoint:
+        raise ValueError(f"{method} starts from its teacher's student: no init_checkpoint")
+    config = warm_started(config, teacher, run_dir, config.progress_bar, args.workers)
     path = JointPPO(config, run_dir, resume=args.resume).train()
     print(f"saved {path}")
     return 0
@@ -89,8 +96,10 @@ def _teach(args: argparse.Namespace) -> int:
     from intent_decision.learning.teacher import TeacherConfig, warm_start
     from intent_decision.scenarios import get_scenario
 
+    method = get_method(args.method)
     config = load_config(
-        args.config, {"scenario": args.scenario, "seed": args.seed, "method": "ours"}
+        args.config,
+        {**method.config, "scenario": args.scenario, "seed": args.seed, "method": method.learner},
     )
     get_scenario(config.scenario)  # unknown scenario -> ValueError
     teach = TeacherConfig(
@@ -154,6 +163,13 @@ def register(subparsers) -> None:
         "(repeatable; w_rel, w_right, w_col, col_speed_gain, w_lc, w_speed, w_overspeed, "
         "w_offroad, w_timeout). Evaluation metrics do not use the reward.",
     )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes collecting the teacher's episodes of a method with a teacher "
+        "(ours_teacher; default 1)",
+    )
     p.set_defaults(func=_train)
 
     t = subparsers.add_parser(
@@ -166,6 +182,13 @@ def register(subparsers) -> None:
         "init_checkpoint: PATH in its --config.",
     )
     t.add_argument("--scenario", required=True, help="scenario name, e.g. intersection_v0")
+    t.add_argument(
+        "--method",
+        choices=("ours", "ours_plan"),
+        default="ours",
+        help="the student: ours (S_t and the intentions) or ours_plan (also each "
+        "maneuver's predicted time to collision); train it on with the same --method",
+    )
     t.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
     t.add_argument("--config", default=None, help="YAML file of JointPPOConfig fields")
     t.add_argument("--out", required=True, help="checkpoint to write, e.g. runs/teach.pt")

@@ -17,7 +17,10 @@ previous round left off:
   loss and code as joint PPO's predictor step);
 * the actor by cross-entropy on the labels, each maneuver weighted by ``(1 / its
   frequency) ** class_weight_power`` (the decisive maneuvers, SLOWER above all, are
-  rare), on ``S_t`` and the current predictor's (detached) intentions;
+  rare), on ``S_t`` and the current predictor's (detached) intentions (a
+  ``plan_features`` model, the ``ours_plan`` student, also on the candidates' check
+  against the decoded futures, as computed when the decision was collected:
+  :func:`~intent_decision.planning.shield.plan_checker`);
 * the critic by regression on the discounted returns that followed each decision (so
   PPO's first advantages are not those of a random critic).
 """
@@ -46,9 +49,14 @@ from intent_decision.learning.predictor_worker import (
 from intent_decision.learning.rollout import prediction_targets
 from intent_decision.models.agent import ManeuverHold
 from intent_decision.models.checkpoint import save_checkpoint
-from intent_decision.models.networks import IntentModel
-from intent_decision.models.traced import TracedGraphs
+from intent_decision.models.networks import IntentModel, with_plan
+from intent_decision.models.traced import TracedGraphs, latest_sample
+from intent_decision.planning.shield import plan_checker
 from intent_decision.seeding import TrainingSeeds
+
+TEACHER_NAME = "teacher.pt"
+"""The student in the run dir of a method with a teacher (``warm_started``; its rounds'
+state beside it as ``teacher.pt.rounds.pt``)."""
 
 TEACHER_STREAM = 1000
 """Training-seed stream index of round 0's episodes (round r: ``TEACHER_STREAM + r``);
@@ -100,6 +108,8 @@ class Dataset:
     states: list[np.ndarray] = dataclasses.field(default_factory=list)  # (T, 1+N, 7)
     labels: list[np.ndarray] = dataclasses.field(default_factory=list)  # (T,) int64
     returns: list[np.ndarray] = dataclasses.field(default_factory=list)  # (T,) float32
+    plan: list[np.ndarray] = dataclasses.field(default_factory=list)  # (T, N_PLAN) float32
+    """The candidates' check at each step (``plan_features`` models; empty otherwise)."""
 
     def cat(self, name: str) -> np.ndarray:
         return np.concatenate(getattr(self, name), axis=0)
@@ -112,6 +122,21 @@ class Dataset:
 def _student_action(graphs: TracedGraphs, state: np.ndarray, p: np.ndarray) -> int:
     logits, _ = graphs.actor_critic(torch.from_numpy(state)[None], torch.from_numpy(p)[None])
     return int(torch.argmax(logits[0]))
+
+
+def _intentions(
+    graphs: TracedGraphs, hist: np.ndarray, mask: np.ndarray, table: np.ndarray, check: Any
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(policy input P, plan features or None)`` of one step: the SVs' intentions, and
+    for a ``plan_features`` model (``check``: its plan checker) the candidates' check
+    against the decoded futures in the ego's row in front (:func:`with_plan`)."""
+    h, m = torch.from_numpy(hist), torch.from_numpy(mask)
+    p, ref = graphs.predictor(h, m)
+    if check is None:
+        return p.numpy(), None
+    xy = graphs.decode_xy(p, ref, latest_sample(graphs.model.decoder, h, m)).numpy()
+    plan = check.clearances(table, xy)
+    return with_plan(p.numpy(), plan), plan
 
 
 def collect_episode(
@@ -135,7 +160,10 @@ def collect_episode(
     start_episode(teacher, env, seed)
     buffer = TrajectoryBuffer(horizon)
     hold = ManeuverHold(model_cfg.decision_period)
-    rows: dict[str, list] = {k: [] for k in ("table", "hist", "mask", "state", "label", "dec")}
+    check = plan_checker(config.scenario, model_cfg) if model_cfg.plan_features else None
+    rows: dict[str, list] = {
+        k: [] for k in ("table", "hist", "mask", "state", "label", "dec", "plan")
+    }
     rewards, nexts = [], []
     outcome, t = None, 0
     while True:
@@ -144,15 +172,19 @@ def collect_episode(
         hist, mask = buffer.sv_histories(table)
         state = state_matrix(table, sm_config)
         due = hold.due(0, t)
-        label = -1
+        label, plan = -1, None
+        if due or check is not None:  # (a check tracks the ego at every step)
+            with torch.inference_mode():
+                p, plan = _intentions(graphs, hist, mask, table, check)
         if due:
             label = int(teacher.act(table))
             with torch.inference_mode():
-                p, _ = graphs.predictor(torch.from_numpy(hist), torch.from_numpy(mask))
-                student = _student_action(graphs, state, p.numpy())
+                student = _student_action(graphs, state, p)
             proposal = label if rng.random() < beta else student
         action = hold.hold(0, t, proposal if due else 0)
-        for key, value in zip(rows, (table, hist, mask, state, label, due), strict=True):
+        if check is not None:
+            check.follow(int(action))
+        for key, value in zip(rows, (table, hist, mask, state, label, due, plan), strict=True):
             rows[key].append(value)
         table, reward, terminated, truncated, info = env.step(int(action))
         rewards.append(float(reward))
@@ -185,6 +217,7 @@ def collect_episode(
         "states": np.stack(rows["state"]),
         "labels": np.asarray(rows["label"], np.int64),
         "returns": returns,
+        "plan": np.stack(rows["plan"]) if check is not None else np.zeros((t, 0), np.float32),
         "outcome": outcome,
     }
 
@@ -245,6 +278,8 @@ def fit_policy(
             P = p.reshape(len(S), cfg.n_svs, cfg.intention_dim)
         else:
             P = torch.zeros(len(S), cfg.n_svs, cfg.intention_dim)
+        if cfg.plan_features:
+            P = torch.from_numpy(with_plan(P.numpy(), data.cat("plan")[dec]))
     weight = torch.from_numpy(class_weights(labels, teach.class_weight_power))
     ce = nn.CrossEntropyLoss(weight=weight)
     actor_opt, critic_opt = optimizers
@@ -425,3 +460,23 @@ def warm_start(
             "seed": config.seed,
         },
     )
+
+
+def warm_started(
+    config: JointPPOConfig,
+    teacher: dict[str, Any] | None,
+    run_dir: str | Path,
+    progress: bool = True,
+    workers: int = 1,
+) -> JointPPOConfig:
+    """``config`` as joint PPO trains it for a method with a ``teacher``
+    (:attr:`~intent_decision.methods.Method.teacher`, :class:`TeacherConfig` fields): the
+    student warm-started first into ``<run_dir>/teacher.pt`` (resuming after its last
+    finished round; nothing collected again once all are done), ``init_checkpoint`` set
+    to it. ``teacher`` None: ``config`` unchanged."""
+    if teacher is None:
+        return config
+    student = warm_start(
+        config, TeacherConfig(**teacher), Path(run_dir) / TEACHER_NAME, progress, workers=workers
+    )
+    return dataclasses.replace(config, init_checkpoint=str(student))
