@@ -82,3 +82,35 @@ def test_a_method_with_a_teacher_trains_its_student_first(tmp_path, monkeypatch)
     mtime = (run_dir / TEACHER_NAME).stat().st_mtime_ns
     train_run(spec)
     assert (run_dir / TEACHER_NAME).stat().st_mtime_ns == mtime
+
+
+def test_train_command_of_a_method_with_a_teacher(tmp_path, monkeypatch, capsys):
+    """``intent-decision train --method ours_teacher`` into a run dir that does not exist
+    yet: the student, then PPO from it; a bad --workers exits with one line."""
+    import dataclasses
+
+    import yaml
+    from model_sizes import SMALL
+
+    from intent_decision.cli import main
+    from intent_decision.learning.teacher import TEACHER_NAME
+    from intent_decision.models.checkpoint import load_checkpoint
+
+    teacher = {"teacher": "idle", "rounds": 1, "episodes_per_round": 1, "epochs": 5}
+    monkeypatch.setitem(
+        methods.REGISTRY,
+        "ours_teacher",
+        dataclasses.replace(methods.REGISTRY["ours_teacher"], teacher=teacher),
+    )
+    config = tmp_path / "small.yaml"
+    config.write_text(yaml.safe_dump({"model": SMALL, "n_steps": 8, "progress_bar": False}))
+    run_dir = tmp_path / "new" / "run"
+    argv = ["train", "--method", "ours_teacher", "--scenario", "straight_road"]
+    argv += ["--timesteps", "8", "--seed", "1", "--config", str(config)]
+    assert main([*argv, "--run-dir", str(run_dir)]) == 0
+    assert load_checkpoint(run_dir / TEACHER_NAME, "straight_road").model.config.plan_features
+    assert (run_dir / "final.pt").is_file()
+    capsys.readouterr()
+    assert main([*argv, "--run-dir", str(tmp_path / "other"), "--workers", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["intent-decision train: error: --workers must be >= 1, got 0"]

@@ -37,6 +37,7 @@ PAIRS: tuple[tuple[str, str], ...] = (
     ("ours_plan", "ours"),
     ("ours_plan_shield", "ours_plan"),
     ("ours_plan_shield", "ours_shield"),
+    ("ours_teacher", "ours_plan"),
 )
 #: Reference policies shown beside the learned rows (``results/reference/``).
 REFERENCES: tuple[str, ...] = ("idle", "gap", "lookahead", "lookahead_cv")

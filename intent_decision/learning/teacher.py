@@ -355,6 +355,7 @@ def warm_start(
     pred_graph = warm_loss_graph(model, config.pred_max_svs) if config.use_intentions else None
     # resumable: the state after each finished round is kept beside ``out``
     state_path = Path(str(out) + ".rounds.pt")
+    state_path.parent.mkdir(parents=True, exist_ok=True)
     first_round = 0
     if state_path.is_file():
         saved = torch.load(state_path, weights_only=False)
