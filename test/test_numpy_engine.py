@@ -77,7 +77,10 @@ def test_engine_matches_the_torch_modules(config):
         xy_ref = fut[..., :2] * config.spectral.position_scale + ref_ref[:, None]
     p, ref = engine.predictor(hist, mask)
     assert p.dtype == ref.dtype == np.float32
-    np.testing.assert_allclose(p, p_ref.numpy(), rtol=1e-5, atol=1e-5)
+    # intentions up to ~30 (random weights): float32 sums of that size round by ~1e-5
+    # differently between numpy's and torch's BLAS kernels, so the tolerance scales with it
+    p_scale = max(1.0, float(np.abs(p_ref.numpy()).max()))
+    np.testing.assert_allclose(p, p_ref.numpy(), rtol=1e-5, atol=1e-5 * p_scale)
     assert np.array_equal(ref, ref_ref.numpy())
     assert np.all(p[1] == 0) and np.any(p[2] != 0)  # no history -> P = 0
     np.testing.assert_allclose(
@@ -93,7 +96,8 @@ def test_engine_matches_the_torch_modules(config):
     with torch.inference_mode():
         logits_ref = model.actor(torch.from_numpy(states), torch.from_numpy(pp)).numpy()
     logits = engine.actor(states, pp)
-    np.testing.assert_allclose(logits, logits_ref, rtol=1e-5, atol=1e-5)
+    logit_scale = max(1.0, float(np.abs(logits_ref).max()))
+    np.testing.assert_allclose(logits, logits_ref, rtol=1e-5, atol=1e-5 * logit_scale)
     assert np.array_equal(logits.argmax(-1), logits_ref.argmax(-1))
 
 
