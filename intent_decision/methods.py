@@ -60,6 +60,9 @@ class Method:
         return ".zip" if self.family == "sb3" else ".pt"
 
 
+PLAN_FEATURES: dict[str, Any] = {"model": {"plan_features": True}}
+"""The training config of the methods whose policy also reads the candidates' check."""
+
 REGISTRY: dict[str, Method] = {
     m.name: m
     for m in (
@@ -88,7 +91,7 @@ REGISTRY: dict[str, Method] = {
             "joint",
             "Ours",
             learner="ours",
-            config={"model": {"plan_features": True}},
+            config=PLAN_FEATURES,
             beyond_paper=True,
             summary="ours, the policy also given each maneuver's predicted time to collision",
         ),
@@ -106,7 +109,7 @@ REGISTRY: dict[str, Method] = {
             "joint",
             "Ours",
             learner="ours",
-            config={"model": {"plan_features": True}},
+            config=PLAN_FEATURES,
             teacher={"teacher": "lookahead", "rounds": 4, "episodes_per_round": 50},
             beyond_paper=True,
             summary="ours_plan warm-started by DAgger from the lookahead, then joint PPO",

@@ -47,23 +47,26 @@ def test_a_joint_method_trains_its_learner_with_its_config(tmp_path):
     assert tuple(choices) == methods.TRAINED
 
 
+def _tiny_teacher(monkeypatch, method: str, epochs: int) -> None:
+    """``method`` with a one-episode ``idle`` teacher (a fast warm start)."""
+    import dataclasses
+
+    teacher = {"teacher": "idle", "rounds": 1, "episodes_per_round": 1, "epochs": epochs}
+    monkeypatch.setitem(
+        methods.REGISTRY, method, dataclasses.replace(methods.REGISTRY[method], teacher=teacher)
+    )
+
+
 def test_a_method_with_a_teacher_trains_its_student_first(tmp_path, monkeypatch):
     """A method with a ``teacher`` warm-starts a student in the run dir, and PPO starts
     from it (``init_checkpoint``); a finished run collects nothing again."""
-    import dataclasses
-
     from model_sizes import SMALL
 
     from intent_decision.distributed.runs import train_run
     from intent_decision.learning.teacher import TEACHER_NAME
     from intent_decision.models.checkpoint import load_checkpoint
 
-    teacher = {"teacher": "idle", "rounds": 1, "episodes_per_round": 1, "epochs": 40}
-    monkeypatch.setitem(
-        methods.REGISTRY,
-        "ours_plan",
-        dataclasses.replace(methods.REGISTRY["ours_plan"], teacher=teacher),
-    )
+    _tiny_teacher(monkeypatch, "ours_plan", epochs=40)
     run_dir = tmp_path / "run"
     spec = RunSpec(
         "ours_plan", "straight_road", 1, 8, str(run_dir), config={"model": SMALL, "n_steps": 8}
@@ -87,8 +90,6 @@ def test_a_method_with_a_teacher_trains_its_student_first(tmp_path, monkeypatch)
 def test_train_command_of_a_method_with_a_teacher(tmp_path, monkeypatch, capsys):
     """``intent-decision train --method ours_teacher`` into a run dir that does not exist
     yet: the student, then PPO from it; a bad --workers exits with one line."""
-    import dataclasses
-
     import yaml
     from model_sizes import SMALL
 
@@ -96,12 +97,7 @@ def test_train_command_of_a_method_with_a_teacher(tmp_path, monkeypatch, capsys)
     from intent_decision.learning.teacher import TEACHER_NAME
     from intent_decision.models.checkpoint import load_checkpoint
 
-    teacher = {"teacher": "idle", "rounds": 1, "episodes_per_round": 1, "epochs": 5}
-    monkeypatch.setitem(
-        methods.REGISTRY,
-        "ours_teacher",
-        dataclasses.replace(methods.REGISTRY["ours_teacher"], teacher=teacher),
-    )
+    _tiny_teacher(monkeypatch, "ours_teacher", epochs=5)
     config = tmp_path / "small.yaml"
     config.write_text(yaml.safe_dump({"model": SMALL, "n_steps": 8, "progress_bar": False}))
     run_dir = tmp_path / "new" / "run"
