@@ -56,8 +56,8 @@ reproduce:
   # The plan of `intent-decision reproduce` (full mode; each run a Ray task): exactly the
   # runs behind the shipped results/table2.md (results/training_runs.md lists them).
   # Optional `config: {method: {field: value}}` overrides a method's training config.
-  # Seeds are a list (every scenario) or {scenario: [seeds]} (those scenarios only).
-  # seeds trained per method (each seed is one run; Table II aggregates over them)
+  # seeds trained per method (each seed is one run; Table II aggregates over them): a
+  # list (every scenario) or {scenario: [seeds]} (those scenarios only)
   seeds:
     ours: [1, 2, 3]
     ours_plan: [1, 2, 3]

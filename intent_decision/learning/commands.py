@@ -15,7 +15,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from intent_decision.methods import SB3, TRAINED, get_method
+from intent_decision.methods import JOINT, SB3, TRAINED, get_method
+
+#: The methods ``teach`` can fit a student of: our learner's, without a teacher of their own.
+STUDENTS: tuple[str, ...] = tuple(
+    n for n in JOINT if get_method(n).learner == "ours" and get_method(n).teacher is None
+)
 
 
 def default_run_dir(scenario: str, method: str, seed: int) -> Path:
@@ -184,7 +189,7 @@ def register(subparsers) -> None:
     t.add_argument("--scenario", required=True, help="scenario name, e.g. intersection_v0")
     t.add_argument(
         "--method",
-        choices=("ours", "ours_plan"),
+        choices=STUDENTS,
         default="ours",
         help="the student: ours (S_t and the intentions) or ours_plan (also each "
         "maneuver's predicted time to collision); train it on with the same --method",
