@@ -174,3 +174,48 @@ def test_forced_offroad():
     ego.position = ego.position + np.array([30.0, 0.0])  # sideways off the approach
     _reward, terminated, _truncated, info = _run(env, limit=3)
     assert info["outcome"] == "offroad" and terminated and not info["on_road"]
+
+
+@pytest.mark.parametrize("name", ["intersection_v0", "intersection_v1", "roundabout"])
+def test_indexed_lanes_answer_as_highway_env(name):
+    """The vectorised closest-lane search gives highway-env's lane for points on, beside,
+    before and past every lane, with and without a heading."""
+    from highway_env.road.road import RoadNetwork
+
+    from intent_decision.scenarios.lanes import IndexedRoadNetwork, _LaneTable
+
+    env = make_env(name)
+    env.reset(seed=3)
+    network = env.unwrapped.road.network
+    assert isinstance(network, IndexedRoadNetwork)
+    rng = np.random.default_rng(0)
+    lanes = _LaneTable(network).lanes
+    for lane in lanes:
+        for s in [0.0, float(lane.length), *rng.uniform(-5.0, lane.length + 5.0, 8)]:
+            position = lane.position(s, float(rng.normal()) * 2.0)
+            for heading in (None, float(lane.heading_at(s)), float(rng.uniform(-4.0, 4.0))):
+                assert network.get_closest_lane_index(position, heading) == (
+                    RoadNetwork.get_closest_lane_index(network, position, heading)
+                )
+
+
+@pytest.mark.parametrize("name", scenario_names())
+def test_indexed_lanes_leave_episodes_unchanged(name):
+    """Random-maneuver episodes are bit for bit the same with highway-env's own scan."""
+    from intent_decision.scenarios.lanes import plain_lanes
+
+    def rollout(plain: bool) -> np.ndarray:
+        env = make_env(name)
+        obs, _ = env.reset(seed=11)
+        if plain:  # vehicles placed at reset saw the index; from here on the plain scan
+            plain_lanes(env.unwrapped.road.network)
+        rng = np.random.default_rng(11)
+        seen = [obs.ravel()]
+        for _ in range(60):
+            obs, reward, terminated, truncated, _ = env.step(int(rng.integers(5)))
+            seen += [obs.ravel(), np.array([reward])]
+            if terminated or truncated:
+                break
+        return np.concatenate(seen)
+
+    assert np.array_equal(rollout(False), rollout(True))

@@ -22,8 +22,11 @@ intersection_v1  ~40-60    ~105
 roundabout       ~65-75    ~140
 ===============  ========  ========
 
-intersection_v1 is the slowest: highway-env's ``get_closest_lane_index`` scans all 40
-lanes of the two-lane network for every vehicle at every 15 Hz frame (~60 % of the time).
+(Measured before 0.4.0.) intersection_v1 was the slowest: highway-env's
+``get_closest_lane_index`` scans all 40 lanes of the two-lane network for every vehicle at
+every 15 Hz frame (~60 % of the time). Since 0.4.0 the scenarios answer it with
+:class:`~intent_decision.scenarios.lanes.IndexedRoadNetwork` (all lanes at once, the same
+lane bit for bit): 6× faster per call on the intersections and the roundabout.
 """
 
 from __future__ import annotations

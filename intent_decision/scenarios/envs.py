@@ -29,6 +29,7 @@ from highway_env.vehicle.kinematics import Vehicle
 from intent_decision.features.vehicle_table import COS, ID, PRESENCE, SIN, VX, VY, X, Y
 from intent_decision.features.vehicle_table import empty_table as _empty_table
 from intent_decision.scenarios.config import ScenarioConfig
+from intent_decision.scenarios.lanes import index_lanes
 
 OUTCOMES: tuple[str, ...] = ("success", "collision", "offroad", "timeout")
 """Possible values of ``info["outcome"]`` (besides ``None`` while running)."""
@@ -104,6 +105,15 @@ class ScenarioMixin:
         super().define_spaces()  # type: ignore[misc]
         self.observation_type = VehicleTableObservation(self)
         self.observation_space = self.observation_type.space()
+
+    # --- road -----------------------------------------------------------------------------
+    def _make_road(self) -> None:
+        super()._make_road()  # type: ignore[misc]
+        index_lanes(self.road.network)
+
+    def _create_road(self) -> None:
+        super()._create_road()  # type: ignore[misc]
+        index_lanes(self.road.network)
 
     # --- ids ------------------------------------------------------------------------------
     def assign_ids(self) -> None:
@@ -278,7 +288,7 @@ class ScenarioIntersectionEnv(ScenarioMixin, IntersectionEnv):
             super()._make_road()
             return
         self.road = RegulatedRoad(
-            network=multi_lane_intersection(n_lanes),
+            network=index_lanes(multi_lane_intersection(n_lanes)),
             np_random=self.np_random,
             record_history=self.config["show_trajectories"],
             neighbour_vehicles_connected_lanes=self.config["neighbour_vehicles_connected_lanes"],
