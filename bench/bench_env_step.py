@@ -7,7 +7,10 @@ the mean time per ``env.step`` [ms] of each. On the 2-core VM the two concurrent
 are slower than one alone: the two cores are not independent (shared caches and the
 host), which is what bounds the speed-up of any two-process collection here.
 
-Usage: ``python bench/bench_env_step.py [--scenario straight_road] [--steps 1000]``
+``--lanes`` adds a line for highway-env's own closest-lane scan (``plain_lanes``) beside
+the scenarios' vectorised one (:mod:`intent_decision.scenarios.lanes`), one env alone.
+
+Usage: ``python bench/bench_env_step.py [--scenario straight_road] [--steps 1000] [--lanes]``
 """
 
 from __future__ import annotations
@@ -21,20 +24,28 @@ import numpy as np
 from intent_decision.seeding import TrainingSeeds
 
 
-def env_step_ms(scenario: str, steps: int, stream: int = 0) -> float:
-    """Mean wall time of one ``env.step`` [ms] over ``steps`` random-maneuver decisions."""
+def env_step_ms(scenario: str, steps: int, stream: int = 0, plain: bool = False) -> float:
+    """Mean wall time of one ``env.step`` [ms] over ``steps`` random-maneuver decisions
+    (``plain``: with highway-env's own closest-lane scan)."""
     from intent_decision.scenarios import make_env
+    from intent_decision.scenarios.lanes import plain_lanes
 
     env = make_env(scenario)
     seeds, rng = TrainingSeeds(0, stream), np.random.default_rng(stream)
-    env.reset(seed=seeds.next())
+
+    def reset() -> None:
+        env.reset(seed=seeds.next())
+        if plain:
+            plain_lanes(env.unwrapped.road.network)
+
+    reset()
     total = 0.0
     for _ in range(steps):
         t0 = time.perf_counter()
         _, _, terminated, truncated, _ = env.step(int(rng.integers(5)))
         total += time.perf_counter() - t0
         if terminated or truncated:
-            env.reset(seed=seeds.next())
+            reset()
     env.close()
     return 1000.0 * total / steps
 
@@ -47,6 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="straight_road")
     parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument(
+        "--lanes", action="store_true", help="also time highway-env's own closest-lane scan"
+    )
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error("--steps must be >= 1")
@@ -63,6 +77,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{args.scenario}, {args.steps} random-maneuver steps per env")
     print(f"  one env alone:        {alone:.2f} ms per step")
     print(f"  two envs at once:     {pair[0]:.2f} / {pair[1]:.2f} ms per step")
+    if args.lanes:
+        plain = env_step_ms(args.scenario, args.steps, plain=True)
+        print(f"  one env, plain lanes: {plain:.2f} ms per step (highway-env's own scan)")
     return 0
 
 

@@ -114,6 +114,15 @@ REGISTRY: dict[str, Method] = {
             beyond_paper=True,
             summary="ours_plan warm-started by DAgger from the lookahead, then joint PPO",
         ),
+        Method(
+            "ours_teacher_shield",
+            "derived",
+            "Ours",
+            base="ours_teacher",
+            policy_prefix="shield:",
+            beyond_paper=True,
+            summary="ours_teacher with the prediction-based veto at inference",
+        ),
     )
 }
 """Every method, in the order of the tables."""

@@ -38,6 +38,7 @@ PAIRS: tuple[tuple[str, str], ...] = (
     ("ours_plan_shield", "ours_plan"),
     ("ours_plan_shield", "ours_shield"),
     ("ours_teacher", "ours_plan"),
+    ("ours_teacher_shield", "ours_plan_shield"),
 )
 #: Reference policies shown beside the learned rows (``results/reference/``).
 REFERENCES: tuple[str, ...] = ("idle", "gap", "lookahead", "lookahead_cv")
