@@ -7,10 +7,11 @@ the mean time per ``env.step`` [ms] of each. On the 2-core VM the two concurrent
 are slower than one alone: the two cores are not independent (shared caches and the
 host), which is what bounds the speed-up of any two-process collection here.
 
-``--lanes`` adds a line for highway-env's own closest-lane scan (``plain_lanes``) beside
-the scenarios' vectorised one (:mod:`intent_decision.scenarios.lanes`), one env alone.
+``--plain-road`` adds a line for highway-env's own road code (``plain_road``: its
+closest-lane scan and right-of-way pass) beside the scenarios' faster one
+(:mod:`intent_decision.scenarios.roads`), one env alone.
 
-Usage: ``python bench/bench_env_step.py [--scenario straight_road] [--steps 1000] [--lanes]``
+Usage: ``python bench/bench_env_step.py [--scenario straight_road] [--steps 1000] [--plain-road]``
 """
 
 from __future__ import annotations
@@ -26,9 +27,9 @@ from intent_decision.seeding import TrainingSeeds
 
 def env_step_ms(scenario: str, steps: int, stream: int = 0, plain: bool = False) -> float:
     """Mean wall time of one ``env.step`` [ms] over ``steps`` random-maneuver decisions
-    (``plain``: with highway-env's own closest-lane scan)."""
+    (``plain``: with highway-env's own road code)."""
     from intent_decision.scenarios import make_env
-    from intent_decision.scenarios.lanes import plain_lanes
+    from intent_decision.scenarios.roads import plain_road
 
     env = make_env(scenario)
     seeds, rng = TrainingSeeds(0, stream), np.random.default_rng(stream)
@@ -36,7 +37,7 @@ def env_step_ms(scenario: str, steps: int, stream: int = 0, plain: bool = False)
     def reset() -> None:
         env.reset(seed=seeds.next())
         if plain:
-            plain_lanes(env.unwrapped.road.network)
+            plain_road(env.unwrapped.road)
 
     reset()
     total = 0.0
@@ -59,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", default="straight_road")
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument(
-        "--lanes", action="store_true", help="also time highway-env's own closest-lane scan"
+        "--plain-road", action="store_true", help="also time highway-env's own road code"
     )
     args = parser.parse_args(argv)
     if args.steps < 1:
@@ -77,9 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{args.scenario}, {args.steps} random-maneuver steps per env")
     print(f"  one env alone:        {alone:.2f} ms per step")
     print(f"  two envs at once:     {pair[0]:.2f} / {pair[1]:.2f} ms per step")
-    if args.lanes:
+    if args.plain_road:
         plain = env_step_ms(args.scenario, args.steps, plain=True)
-        print(f"  one env, plain lanes: {plain:.2f} ms per step (highway-env's own scan)")
+        print(f"  one env, plain road:  {plain:.2f} ms per step (highway-env's own road code)")
     return 0
 
 

@@ -182,7 +182,7 @@ def test_indexed_lanes_answer_as_highway_env(name):
     before and past every lane, with and without a heading."""
     from highway_env.road.road import RoadNetwork
 
-    from intent_decision.scenarios.lanes import IndexedRoadNetwork, _LaneTable
+    from intent_decision.scenarios.roads import IndexedRoadNetwork, _LaneTable
 
     env = make_env(name)
     env.reset(seed=3)
@@ -200,18 +200,22 @@ def test_indexed_lanes_answer_as_highway_env(name):
 
 
 @pytest.mark.parametrize("name", scenario_names())
-def test_indexed_lanes_leave_episodes_unchanged(name):
-    """Random-maneuver episodes are bit for bit the same with highway-env's own scan."""
-    from intent_decision.scenarios.lanes import plain_lanes
+def test_fast_road_leaves_episodes_unchanged(name):
+    """Random-maneuver episodes are bit for bit the same with highway-env's own closest
+    lane scan and right-of-way pass."""
+    from intent_decision.scenarios.roads import CachedRegulatedRoad, plain_road
 
     def rollout(plain: bool) -> np.ndarray:
         env = make_env(name)
         obs, _ = env.reset(seed=11)
-        if plain:  # vehicles placed at reset saw the index; from here on the plain scan
-            plain_lanes(env.unwrapped.road.network)
+        road = env.unwrapped.road
+        assert isinstance(road, CachedRegulatedRoad) == name.startswith("intersection")
+        if plain:  # vehicles placed at reset saw the fast road; from here on the plain one
+            plain_road(road)
+            assert type(road).__name__ in ("Road", "RegulatedRoad")
         rng = np.random.default_rng(11)
         seen = [obs.ravel()]
-        for _ in range(60):
+        for _ in range(100):
             obs, reward, terminated, truncated, _ = env.step(int(rng.integers(5)))
             seen += [obs.ravel(), np.array([reward])]
             if terminated or truncated:

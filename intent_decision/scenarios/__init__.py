@@ -24,9 +24,11 @@ roundabout       ~65-75    ~140
 
 (Measured before 0.4.0.) intersection_v1 was the slowest: highway-env's
 ``get_closest_lane_index`` scans all 40 lanes of the two-lane network for every vehicle at
-every 15 Hz frame (~60 % of the time). Since 0.4.0 the scenarios answer it with
-:class:`~intent_decision.scenarios.lanes.IndexedRoadNetwork` (all lanes at once, the same
-lane bit for bit): 6× faster per call on the intersections and the roundabout.
+every 15 Hz frame (~60 % of the time). Since 0.4.0 the scenarios run on
+:func:`~intent_decision.scenarios.roads.fast_road` (every lane at once, each vehicle's
+right-of-way path once per pass; the same episodes bit for bit): a step of intersection_v0
+/ intersection_v1 / the roundabout 2.1× / 3.1× / 1.9× faster (``bench/bench_env_step.py
+--plain-road``).
 """
 
 from __future__ import annotations

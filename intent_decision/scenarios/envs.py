@@ -29,7 +29,7 @@ from highway_env.vehicle.kinematics import Vehicle
 from intent_decision.features.vehicle_table import COS, ID, PRESENCE, SIN, VX, VY, X, Y
 from intent_decision.features.vehicle_table import empty_table as _empty_table
 from intent_decision.scenarios.config import ScenarioConfig
-from intent_decision.scenarios.lanes import index_lanes
+from intent_decision.scenarios.roads import fast_road
 
 OUTCOMES: tuple[str, ...] = ("success", "collision", "offroad", "timeout")
 """Possible values of ``info["outcome"]`` (besides ``None`` while running)."""
@@ -109,11 +109,11 @@ class ScenarioMixin:
     # --- road -----------------------------------------------------------------------------
     def _make_road(self) -> None:
         super()._make_road()  # type: ignore[misc]
-        index_lanes(self.road.network)
+        fast_road(self.road)
 
     def _create_road(self) -> None:
         super()._create_road()  # type: ignore[misc]
-        index_lanes(self.road.network)
+        fast_road(self.road)
 
     # --- ids ------------------------------------------------------------------------------
     def assign_ids(self) -> None:
@@ -288,11 +288,12 @@ class ScenarioIntersectionEnv(ScenarioMixin, IntersectionEnv):
             super()._make_road()
             return
         self.road = RegulatedRoad(
-            network=index_lanes(multi_lane_intersection(n_lanes)),
+            network=multi_lane_intersection(n_lanes),
             np_random=self.np_random,
             record_history=self.config["show_trajectories"],
             neighbour_vehicles_connected_lanes=self.config["neighbour_vehicles_connected_lanes"],
         )
+        fast_road(self.road)
 
     def _svs(self) -> list[Vehicle]:
         return [v for v in self.road.vehicles if v not in self.controlled_vehicles]

@@ -1,18 +1,27 @@
-"""The closest lane to a position, all lanes at once: highway-env's answer, faster.
+"""highway-env's road, the same answers faster: the closest lane and the right of way.
 
-highway-env's ``RoadNetwork.get_closest_lane_index`` computes the heading-weighted
-distance to every lane of the network one lane at a time, for every vehicle at every
-simulation frame: with the 40 lanes of intersection_v1 that is over half the cost of a
-step. :class:`IndexedRoadNetwork` computes the same distances for all straight, sine and
-circular lanes in a few array operations, then recomputes the few lanes within
-``TIE_MARGIN`` of the smallest one with highway-env's own code and takes the first minimum
-in the graph's order, as highway-env does. The vectorised distances differ from
+**The closest lane.** highway-env's ``RoadNetwork.get_closest_lane_index`` computes the
+heading-weighted distance to every lane of the network one lane at a time, for every
+vehicle at every simulation frame: with the 40 lanes of intersection_v1 that is over half
+the cost of a step. :class:`IndexedRoadNetwork` computes the same distances for all
+straight, sine and circular lanes in a few array operations, then recomputes the few
+lanes within ``TIE_MARGIN`` of the smallest one with highway-env's own code and takes the
+first minimum in the graph's order, as highway-env does. The vectorised distances differ from
 highway-env's by rounding only (~1e-12 m), far less than the margin, so the answer is
 highway-env's exactly and every simulated trajectory is unchanged
-(``tests/test_scenarios.py`` checks them bit for bit against the plain network).
+(``test/test_scenarios.py`` checks them bit for bit against highway-env's own code).
 
-:func:`index_lanes` turns a network built by highway-env into one (the class of the
-instance changes; its graph and lanes stay the same objects).
+**The right of way.** highway-env's ``RegulatedRoad`` (the intersections) checks every
+pair of vehicles for a possible conflict twice a second, predicting both vehicles'
+constant-speed paths along their routes for each pair: 2 * 36 path predictions for 9
+vehicles where 9 would do. :class:`CachedRegulatedRoad` predicts each vehicle's path once
+per pass (the prediction reads the vehicle's position, speed, lane and route, which the
+pass does not change) and runs highway-env's own check on them, so who yields is
+highway-env's decision exactly.
+
+:func:`fast_road` turns a road built by highway-env into these (the classes of the
+instances change; the graph, lanes and vehicles stay the same objects), :func:`plain_road`
+turns it back (for comparisons).
 """
 
 from __future__ import annotations
@@ -20,8 +29,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from highway_env import utils
 from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
-from highway_env.road.road import LaneIndex, RoadNetwork
+from highway_env.road.regulation import RegulatedRoad
+from highway_env.road.road import LaneIndex, Road, RoadNetwork
 
 TIE_MARGIN = 1e-6
 """Lanes whose vectorised distance is within this of the smallest are recomputed exactly
@@ -139,6 +150,76 @@ class IndexedRoadNetwork(RoadNetwork):
             return table.indexes[int(near[0])]
         exact = [_exact(table.lanes[k], position, heading) for k in near]
         return table.indexes[int(near[int(np.argmin(exact))])]
+
+
+class CachedRegulatedRoad(RegulatedRoad):
+    """A :class:`RegulatedRoad` predicting each vehicle's path once per rule pass (same
+    decisions; see the module)."""
+
+    _paths: dict[int, tuple] | None = None
+
+    def enforce_road_rules(self) -> None:
+        self._paths = {}
+        try:
+            super().enforce_road_rules()
+        finally:
+            self._paths = None
+
+    def _path(self, vehicle: Any) -> tuple:
+        """``(positions, headings, positions as an array)`` of ``vehicle``'s
+        constant-speed path at the check times, once per pass."""
+        key = id(vehicle)
+        paths = self._paths if self._paths is not None else {}
+        if key not in paths:
+            positions, headings = vehicle.predict_trajectory_constant_speed(_CONFLICT_TIMES)
+            paths[key] = (positions, headings, np.array(positions, dtype=float))
+        return paths[key]
+
+    def is_conflict_possible(  # type: ignore[override]
+        self, v1: Any, v2: Any, horizon: int = 3, step: float = 0.25
+    ) -> bool:
+        """highway-env's ``RegulatedRoad.is_conflict_possible`` on the cached paths (the
+        default horizon and step only: the ones its rule pass uses). Its spherical
+        pre-check is computed for all times at once; a distance within ``TIE_MARGIN`` of
+        the threshold is recomputed by highway-env's own expression."""
+        if (horizon, step) != (3, 0.25):
+            return RegulatedRoad.is_conflict_possible(v1, v2, horizon, step)
+        positions_1, headings_1, xy_1 = self._path(v1)
+        positions_2, headings_2, xy_2 = self._path(v2)
+        n = min(len(xy_1), len(xy_2))
+        delta = xy_2[:n] - xy_1[:n]
+        distance = np.sqrt(delta[:, 0] ** 2 + delta[:, 1] ** 2)
+        length = v1.LENGTH
+        for k in np.flatnonzero(distance <= length + TIE_MARGIN):
+            position_1, position_2 = positions_1[k], positions_2[k]
+            if np.linalg.norm(position_2 - position_1) > length:  # highway-env's pre-check
+                continue
+            if utils.rotated_rectangles_intersect(
+                (position_1, 1.5 * v1.LENGTH, 0.9 * v1.WIDTH, headings_1[k]),
+                (position_2, 1.5 * v2.LENGTH, 0.9 * v2.WIDTH, headings_2[k]),
+            ):
+                return True
+        return False
+
+
+_CONFLICT_TIMES = np.arange(0.25, 3, 0.25)  # [s] highway-env's conflict check times
+
+
+def fast_road(road: Road) -> Road:
+    """Give ``road`` (in place) the indexed network and, for a :class:`RegulatedRoad`,
+    the cached right-of-way pass; returns it."""
+    index_lanes(road.network)
+    if type(road) is RegulatedRoad:
+        road.__class__ = CachedRegulatedRoad
+    return road
+
+
+def plain_road(road: Road) -> Road:
+    """Undo :func:`fast_road`: highway-env's own code again."""
+    plain_lanes(road.network)
+    if type(road) is CachedRegulatedRoad:
+        road.__class__ = RegulatedRoad
+    return road
 
 
 def index_lanes(network: RoadNetwork) -> RoadNetwork:
