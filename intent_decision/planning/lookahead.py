@@ -21,8 +21,11 @@ maneuver held for ``horizon`` decisions, and takes the candidate whose copy ends
   new SV spawns: perfect knowledge of where each SV goes, none of how it reacts, which
   separates the two from ``true``.
 
-Cost: ``len(candidates) * horizon`` simulated decisions per decision (30-50 here), so an
-episode takes 10-30 s on one core where a learned policy takes well under one.
+Cost: ``len(candidates) * horizon`` simulated decisions per decision (30-50 here), on one
+core 0.17 / 0.25 s a decision on intersection_v1 / the roundabout on the scenarios' road
+(:mod:`~intent_decision.scenarios.roads`), 0.47 / 0.37 s with highway-env's own road code
+(20 decisions of validation episode 900001), where a learned policy takes about a
+millisecond.
 """
 
 from __future__ import annotations
