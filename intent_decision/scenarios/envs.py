@@ -6,7 +6,8 @@ then the ``n_svs`` nearest SVs by distance, padding from
 id for the episode (attribute ``intent_id`` on the highway-env vehicle, counter from 1,
 reset per episode), computes the paper's reward terms from the :class:`ScenarioConfig`
 weights and the episode outcome (``success``/``collision``/``offroad`` terminate,
-``timeout`` truncates).
+``timeout`` truncates), and puts every road it builds on
+:func:`~intent_decision.scenarios.roads.fast_road` (highway-env's answers, faster).
 """
 
 from __future__ import annotations
