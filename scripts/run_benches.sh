@@ -18,7 +18,13 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=71
     $PY bench/bench_throughput.py --scenario $s --steps 4096 --sb3 table2
   done; } | tee "$out/throughput_other_scenarios.txt"
 { echo "# $(date -Is) load: $(cut -d' ' -f1-3 /proc/loadavg)"
-  $PY bench/bench_env_step.py --steps 1000; } | tee "$out/env_step.txt"
+  $PY bench/bench_env_step.py --steps 1000
+  for s in intersection_v0 intersection_v1 roundabout; do
+    $PY bench/bench_env_step.py --scenario $s --steps 500 --plain-road
+  done; } | tee "$out/env_step.txt"
+{ echo "# $(date -Is) load: $(cut -d' ' -f1-3 /proc/loadavg)"
+  for s in intersection_v1 roundabout; do $PY bench/bench_lookahead.py --scenario $s; done
+} | tee "$out/lookahead.txt"
 $PY bench/bench_ray.py --out "$out/ray.txt"
 { echo "# $(date -Is) load: $(cut -d' ' -f1-3 /proc/loadavg)"
   $PY scripts/profile_collection.py; } | tee "$out/collection_profile.txt"

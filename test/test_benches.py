@@ -94,6 +94,7 @@ def test_bench_decision_onnx_backend_takes_the_numpy_engines_maneuvers(tmp_path)
     ("name", "flag", "count", "expected"),
     [
         ("bench_env_step", "--steps", "5", ("one env alone", "two envs at once")),
+        ("bench_lookahead", "--decisions", "2", ("scenarios' road", "highway-env's own road")),
         (
             "bench_ops",
             "--calls",

@@ -22,10 +22,10 @@ maneuver held for ``horizon`` decisions, and takes the candidate whose copy ends
   separates the two from ``true``.
 
 Cost: ``len(candidates) * horizon`` simulated decisions per decision (30-50 here), on one
-core 0.17 / 0.25 s a decision on intersection_v1 / the roundabout on the scenarios' road
-(:mod:`~intent_decision.scenarios.roads`), 0.47 / 0.37 s with highway-env's own road code
-(20 decisions of validation episode 900001), where a learned policy takes about a
-millisecond.
+core 0.36 / 0.34 s a decision on intersection_v1 / the roundabout on the scenarios' road
+(:mod:`~intent_decision.scenarios.roads`), 0.81 / 0.59 s with highway-env's own road code
+(``python bench/bench_lookahead.py --scenario S``: 20 decisions of validation episode
+900001; results/bench/lookahead.txt), where a learned policy takes about a millisecond.
 """
 
 from __future__ import annotations
