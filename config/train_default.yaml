@@ -42,6 +42,7 @@ model:  # the architecture (ModelConfig in intent_decision/models/networks.py)
   residual_cv: false
   plan_features: false
   plan_keep_clear: false
+  plan_predictions: both
 decode_at_inference: false
 checkpoint_every: 10
 progress_bar: true

@@ -65,6 +65,7 @@ FLAT_DEFAULTS = {
     "residual_cv": False,
     "plan_features": False,
     "plan_keep_clear": False,
+    "plan_predictions": "both",
     "reward": {},
     "init_checkpoint": None,
     "decode_at_inference": False,
@@ -98,6 +99,7 @@ def test_a_default_run_builds_the_model_config_of_before(scenario, method):
         "residual_cv": False,
         "plan_features": False,
         "plan_keep_clear": False,
+        "plan_predictions": "both",
     }
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -531,6 +532,19 @@ def test_cv_lanes_per_scenario_and_the_plan_check_keeps_the_straight_line():
     kept = plan_checker("intersection_v0", ModelConfig(plan_keep_clear=True))
     assert kept.config == plan_check(True) and kept.box is not None
     assert plan_checker("intersection_v0", ModelConfig()).box is None
+    assert plan_checker("intersection_v0", ModelConfig()).config.predictions == "both"
+    cv = plan_checker("intersection_v0", ModelConfig(plan_predictions="cv"))
+    assert cv.config == plan_check(False, "cv")
+    with pytest.raises(ValueError, match="plan_predictions must be one of"):
+        ModelConfig(plan_predictions="oracle")
+    # a decoded future that stops in the ego's lane 30 m ahead: only "both" clears it
+    table = _road_table([(130.0, 8.0, 25.0)])  # an SV alongside, one lane to the left
+    futures = np.zeros((8, 16, 2))
+    futures[0] = (130.0, 4.0)
+    road = ModelConfig(n_svs=8)
+    both = plan_checker("straight_road", road).clearances(table, futures)
+    alone = plan_checker("straight_road", replace(road, plan_predictions="cv"))
+    assert both[IDLE] < 1.0 and alone.clearances(table, futures)[IDLE] == 1.0
 
 
 @pytest.mark.parametrize("scenario", ["roundabout", "intersection_v1"])

@@ -119,6 +119,11 @@ class ModelConfig:
     intersection's box as a collision (the shield's ``keep_clear``). False: the check the
     shipped ``ours_plan`` checkpoints were trained with; saved in the checkpoint, so a
     policy reads at inference what it was trained on."""
+    plan_predictions: str = "both"
+    """The SV futures the plan features' check clears a candidate against (the shield's
+    ``predictions``): ``both`` (the decoded future and the constant-velocity one, the
+    check of the shipped ``ours_plan`` checkpoints), ``decoded`` or ``cv`` (constant
+    velocity alone: what the check is worth without the predictor's futures)."""
 
     def __post_init__(self) -> None:
         if int(self.decision_period) < 1:
@@ -127,6 +132,13 @@ class ModelConfig:
             raise ValueError("plan_features needs the predictor (use_intentions)")
         if self.plan_features and self.intention_dim < N_PLAN:
             raise ValueError(f"plan_features needs intention_dim >= {N_PLAN}")
+        from intent_decision.planning.shield import PREDICTIONS
+
+        if self.plan_predictions not in PREDICTIONS:
+            raise ValueError(
+                f"plan_predictions must be one of {', '.join(PREDICTIONS)}, "
+                f"got {self.plan_predictions!r}"
+            )
 
     @property
     def horizon(self) -> int:

@@ -178,19 +178,20 @@ class ShieldStats:
     """The last decision: proposal, command, action, first colliding step per candidate."""
 
 
-def plan_check(keep_clear: bool = False) -> ShieldConfig:
+def plan_check(keep_clear: bool = False, predictions: str = "both") -> ShieldConfig:
     """The check behind ``ours_plan``'s plan features (:meth:`PredictionShield.clearances`),
     every field pinned (a later change of the shield's defaults must not change what a
     trained policy reads): the check the shipped ``ours_plan`` checkpoints were trained
     with (straight-line futures; standing in a junction counted only with ``keep_clear``,
-    ``ModelConfig.plan_keep_clear``)."""
+    ``ModelConfig.plan_keep_clear``; the decoded and the constant-velocity futures unless
+    ``predictions`` says otherwise, ``ModelConfig.plan_predictions``)."""
     return ShieldConfig(
         horizon_s=3.2,
         margin=0.5,
         tau_lateral=0.8,
         max_wait_s=0.0,
         progress=None,
-        predictions="both",
+        predictions=str(predictions),
         yielding=False,
         keep_clear=bool(keep_clear),
         cv_lanes="straight",
@@ -202,7 +203,7 @@ def plan_checker(scenario: str, model_config) -> PredictionShield:
     training and at inference alike (``model_config``: its ``ModelConfig``)."""
     return PredictionShield(
         scenario,
-        plan_check(model_config.plan_keep_clear),
+        plan_check(model_config.plan_keep_clear, model_config.plan_predictions),
         dt=float(model_config.spectral.dt),
     )
 
