@@ -38,7 +38,9 @@ class Method:
     nested as in a YAML config, e.g. ``{"model": {"plan_features": True}}``)."""
     teacher: dict[str, Any] | None = None
     """``joint``: a DAgger warm start before joint PPO (``ours_teacher``), its
-    :class:`~intent_decision.learning.teacher.TeacherConfig` fields; the run trains the
+    :class:`~intent_decision.learning.teacher.TeacherConfig` fields (a field may be
+    ``{scenario: value, "default": value}``,
+    :func:`~intent_decision.learning.teacher.teacher_config`); the run trains the
     student first (``<run_dir>/teacher.pt``, resumable after each round) and PPO starts
     from it (``init_checkpoint``). None: PPO from scratch."""
     base: str = ""
@@ -110,7 +112,13 @@ REGISTRY: dict[str, Method] = {
             "Ours",
             learner="ours",
             config=PLAN_FEATURES,
-            teacher={"teacher": "lookahead", "rounds": 4, "episodes_per_round": 50},
+            # rounds of about as many decisions everywhere (1 900-2 900 per round of 50
+            # episodes on the intersections and the roundabout; 300 per straight-road episode)
+            teacher={
+                "teacher": "lookahead",
+                "rounds": 4,
+                "episodes_per_round": {"default": 50, "straight_road": 8},
+            },
             beyond_paper=True,
             summary="ours_plan warm-started by DAgger from the lookahead, then joint PPO",
         ),

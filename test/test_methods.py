@@ -47,6 +47,21 @@ def test_a_joint_method_trains_its_learner_with_its_config(tmp_path):
     assert tuple(choices) == methods.TRAINED
 
 
+def test_teacher_fields_per_scenario():
+    """A teacher field given per scenario takes the scenario's entry, else its default;
+    ours_teacher's rounds hold about as many decisions on the straight road (300 per
+    episode) as on the other scenarios."""
+    from intent_decision.learning.teacher import teacher_config
+
+    teacher = methods.get_method("ours_teacher").teacher
+    assert teacher_config(teacher, "intersection_v0").episodes_per_round == 50
+    assert teacher_config(teacher, "roundabout").episodes_per_round == 50
+    assert teacher_config(teacher, "straight_road").episodes_per_round == 8
+    assert teacher_config(teacher, "straight_road").rounds == 4
+    with pytest.raises(ValueError, match="no entry for roundabout and no default"):
+        teacher_config({"episodes_per_round": {"straight_road": 8}}, "roundabout")
+
+
 def _tiny_teacher(monkeypatch, method: str, epochs: int) -> None:
     """``method`` with a one-episode ``idle`` teacher (a fast warm start)."""
     import dataclasses

@@ -463,6 +463,23 @@ def warm_start(
     )
 
 
+def teacher_config(teacher: dict[str, Any], scenario: str) -> TeacherConfig:
+    """The :class:`TeacherConfig` of a method's ``teacher`` fields on ``scenario``: a
+    field given as a mapping ``{scenario: value, "default": value}`` takes the
+    scenario's entry, else its ``default``.
+
+    :raises ValueError: a mapping with neither the scenario nor a ``default``.
+    """
+    fields = {}
+    for name, value in teacher.items():
+        if isinstance(value, dict):
+            if scenario not in value and "default" not in value:
+                raise ValueError(f"teacher {name}: no entry for {scenario} and no default")
+            value = value.get(scenario, value.get("default"))
+        fields[name] = value
+    return TeacherConfig(**fields)
+
+
 def warm_started(
     config: JointPPOConfig,
     teacher: dict[str, Any] | None,
@@ -471,13 +488,17 @@ def warm_started(
     workers: int = 1,
 ) -> JointPPOConfig:
     """``config`` as joint PPO trains it for a method with a ``teacher``
-    (:attr:`~intent_decision.methods.Method.teacher`, :class:`TeacherConfig` fields): the
+    (:attr:`~intent_decision.methods.Method.teacher`, :func:`teacher_config`): the
     student warm-started first into ``<run_dir>/teacher.pt`` (resuming after its last
     finished round; nothing collected again once all are done), ``init_checkpoint`` set
     to it. ``teacher`` None: ``config`` unchanged."""
     if teacher is None:
         return config
     student = warm_start(
-        config, TeacherConfig(**teacher), Path(run_dir) / TEACHER_NAME, progress, workers=workers
+        config,
+        teacher_config(teacher, config.scenario),
+        Path(run_dir) / TEACHER_NAME,
+        progress,
+        workers=workers,
     )
     return dataclasses.replace(config, init_checkpoint=str(student))
