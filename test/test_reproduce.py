@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import csv
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -282,6 +285,26 @@ def test_paired_differences_and_reference_rows(tmp_path):
     assert (d["episodes"], d["only_a"], d["only_b"]) == (20, 4, 1)
     assert d["diff"] == pytest.approx(15.0)
     assert d["p"] == pytest.approx(0.375)  # 2 * P(X <= 1), X ~ Bin(5, 1/2)
+    # the same pairs from the experiments' script, named by their files
+    for f in folder.glob("*.json"):
+        f.rename(folder / f"intersection_v0_{f.name}")
+    script = Path(__file__).parents[1] / "scripts" / "experiments" / "paired.py"
+    cmd = [
+        sys.executable,
+        str(script),
+        str(folder / "*_ours_seed*.json"),
+        "_ours_",
+        "_ppo_ablation_",
+    ]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+    assert (
+        "intersection_v0: 2 pairs, 20 episodes, a - b +15.0 points (4 / 1 discordant), p = 0.375"
+        in out
+    )
+    bad = subprocess.run([*cmd[:3], "_ours_", "_dqn_"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "no counterpart" in bad.stderr
+    for f in folder.glob("*.json"):
+        f.rename(folder / f.name.removeprefix("intersection_v0_"))
     ref = tmp_path / "reference"
     ref.mkdir()
     summary = {"success_rate": 0.9, "efficiency": 0.8, "safety": 0.95, "episodes": 100}

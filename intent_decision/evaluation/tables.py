@@ -140,44 +140,51 @@ def table_row(
     return row
 
 
+def paired_success(files: Sequence[tuple[Path, Path]]) -> dict[str, Any] | None:
+    """Success of a minus b over the episodes the evaluation reports of each pair
+    ``(report of a, report of b)`` share (by episode seed), with the exact McNemar test on
+    the discordant episodes (two-sided p): ``{episodes, diff [points], only_a, only_b,
+    p}``; None when they share no episode."""
+    from scipy.stats import binomtest
+
+    pairs_ab = []
+    for path_a, path_b in files:
+        ea = {e["seed"]: e["success"] for e in json.loads(Path(path_a).read_text())["episodes"]}
+        eb = {e["seed"]: e["success"] for e in json.loads(Path(path_b).read_text())["episodes"]}
+        pairs_ab += [(ea[k], eb[k]) for k in sorted(ea.keys() & eb.keys())]
+    if not pairs_ab:
+        return None
+    only_a = sum(1 for x, y in pairs_ab if x and not y)
+    only_b = sum(1 for x, y in pairs_ab if y and not x)
+    n = len(pairs_ab)
+    p_value = binomtest(only_a, only_a + only_b, 0.5).pvalue if only_a + only_b else 1.0
+    return {
+        "episodes": n,
+        "diff": 100.0 * (only_a - only_b) / n,
+        "only_a": only_a,
+        "only_b": only_b,
+        "p": float(p_value),
+    }
+
+
 def paired_differences(
     out_dir: Path, scenarios: Sequence[str], pairs: Sequence[tuple[str, str]] = PAIRS
 ) -> list[dict[str, Any]]:
-    """Success of method a minus method b, paired over the same evaluation episodes of the
-    same training seeds (``<out>/eval/<scenario>/<method>_seed<K>.json``), with the exact
-    McNemar test on the discordant episodes (two-sided p)."""
-    from scipy.stats import binomtest
-
+    """:func:`paired_success` of method a against method b on each scenario, over the same
+    evaluation episodes of the same training seeds
+    (``<out>/eval/<scenario>/<method>_seed<K>.json``)."""
     rows = []
     for a, b in pairs:
         for scenario in scenarios:
             folder = Path(out_dir) / "eval" / scenario
-            pairs_ab = []
+            files = []
             for path_a in sorted(folder.glob(f"{a}_seed*.json")):
                 path_b = folder / path_a.name.replace(f"{a}_seed", f"{b}_seed", 1)
-                if not path_b.is_file():
-                    continue
-                ea = {e["seed"]: e["success"] for e in json.loads(path_a.read_text())["episodes"]}
-                eb = {e["seed"]: e["success"] for e in json.loads(path_b.read_text())["episodes"]}
-                pairs_ab += [(ea[k], eb[k]) for k in sorted(ea.keys() & eb.keys())]
-            if not pairs_ab:
-                continue
-            only_a = sum(1 for x, y in pairs_ab if x and not y)
-            only_b = sum(1 for x, y in pairs_ab if y and not x)
-            n = len(pairs_ab)
-            p_value = binomtest(only_a, only_a + only_b, 0.5).pvalue if only_a + only_b else 1.0
-            rows.append(
-                {
-                    "a": a,
-                    "b": b,
-                    "scenario": scenario,
-                    "episodes": n,
-                    "diff": 100.0 * (only_a - only_b) / n,
-                    "only_a": only_a,
-                    "only_b": only_b,
-                    "p": float(p_value),
-                }
-            )
+                if path_b.is_file():
+                    files.append((path_a, path_b))
+            result = paired_success(files)
+            if result is not None:
+                rows.append({"a": a, "b": b, "scenario": scenario, **result})
     return rows
 
 
