@@ -110,9 +110,10 @@ def test_fill_history_is_normalize_history_before_scaling():
     assert np.array_equal(valid, mask.any(-1)) and np.array_equal(ref_np, ref.numpy())
     np.testing.assert_allclose((u / scale)[valid], norm.numpy()[valid], rtol=1e-6, atol=1e-6)
     full = np.ones_like(mask)  # the no-gap fast path
-    norm, _, _ = normalize_history(hist, full, cfg)
-    u, _, _ = fill_history(hist, full, cfg)
+    norm, _, ref = normalize_history(hist, full, cfg)
+    u, ref_np, valid = fill_history(hist, full, cfg)
     np.testing.assert_allclose(u / scale, norm.numpy(), rtol=1e-6, atol=1e-6)
+    assert valid.all() and np.array_equal(ref_np, ref.numpy())
 
 
 def test_softmax_survives_rows_far_below_the_global_maximum():

@@ -117,15 +117,16 @@ def fill_history(
         valid sample, whose ``u`` is meaningless (its intention is zeroed).
     """
     K, H, _ = hist.shape
+    if mask.all():  # every sample observed (the common case): nothing to fill
+        ref = hist[:, -1, HX : HY + 1].copy()
+        u = hist.copy()
+        u[..., HX : HY + 1] -= ref[:, None, :]
+        return u, ref, np.ones(K, dtype=bool)
     t = np.arange(H)
     valid = mask.any(-1)
     idx_before = np.maximum.accumulate(np.where(mask, t, -1), axis=-1)
     last = idx_before[:, -1].clip(0, H - 1)
     ref = hist[np.arange(K), last, HX : HY + 1] * valid[:, None]
-    if mask.all():  # every sample observed (the common case): nothing to fill
-        u = hist.copy()
-        u[..., HX : HY + 1] -= ref[:, None, :]
-        return u, ref, valid
     first = np.where(mask, t, H).min(-1, keepdims=True)
     src = np.where(idx_before >= 0, idx_before, first).clip(0, H - 1)
     gathered = np.take_along_axis(hist, src[..., None], axis=1)
