@@ -107,6 +107,16 @@ REGISTRY: dict[str, Method] = {
             summary="ours_plan with the prediction-based veto at inference",
         ),
         Method(
+            "ppo_ablation_plan",
+            "joint",
+            "PPO",
+            learner="ppo_ablation",
+            config={"model": {"plan_features": True, "plan_predictions": "cv"}},
+            beyond_paper=True,
+            summary="the ablation, the policy given each maneuver's time to collision with the "
+            "SVs at constant velocity",
+        ),
+        Method(
             "ours_teacher",
             "joint",
             "Ours",

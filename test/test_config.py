@@ -166,8 +166,12 @@ def test_model_fields_of_the_scenario_and_method_are_not_config_fields():
         JointPPOConfig(model=ModelConfig(n_svs=5))
     with pytest.raises(ValueError, match=r"model\.n_svs is not set"):
         merge_config(JointPPOConfig(), {"model.n_svs": 5})
-    with pytest.raises(ValueError, match="plan_features needs the predictor"):
+    with pytest.raises(ValueError, match="plan_predictions must be cv"):
         JointPPOConfig(method="ppo_ablation", model={"plan_features": True})
+    alone = {"plan_features": True, "plan_predictions": "cv"}  # ppo_ablation_plan
+    assert (
+        not JointPPOConfig(method="ppo_ablation", model=alone).model_config(5, 0.1).use_intentions
+    )
     cfg = JointPPOConfig(method="ppo_ablation")
     built = cfg.model_config(5, 0.1)
     assert (built.n_svs, built.use_intentions, built.spectral.dt) == (5, False, 0.1)

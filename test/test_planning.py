@@ -354,6 +354,66 @@ def test_plan_features_train_and_evaluate(tmp_path):
     assert pol.last_trajectories is not None  # decoded for the checks
 
 
+def test_the_ablation_with_plan_features_trains_and_evaluates(tmp_path):
+    """ppo_ablation_plan: no predictor; the ego rows hold the constant-velocity checks, the
+    SV rows zeros, the stored log-probabilities are the policy's, torch and numpy agree,
+    and the checkpoint evaluates (in process) with the checks and no decoded futures."""
+    import sys
+
+    import torch
+
+    from intent_decision import methods
+    from intent_decision.learning.config import JointPPOConfig
+    from intent_decision.learning.joint_ppo import JointPPO
+    from intent_decision.learning.rollout import RolloutCollector
+    from intent_decision.learning.workers import EnvWorkers
+    from intent_decision.models.agent import IntentAgent
+    from intent_decision.models.networks import IntentModel
+    from intent_decision.models.numpy_engine import NumpyEngine
+    from intent_decision.scenarios import get_scenario
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+    from model_sizes import SMALL
+
+    method = methods.get_method("ppo_ablation_plan")
+    with pytest.raises(ValueError, match="plan_predictions must be cv"):
+        JointPPOConfig(method="ppo_ablation", model={"plan_features": True})
+    model_cfg = {**SMALL, **method.config["model"]}
+    cfg = JointPPOConfig(
+        scenario="intersection_v0", method=method.learner, progress_bar=False, model=model_cfg
+    )
+    sc = get_scenario("intersection_v0")
+    model = IntentModel(cfg.model_config(sc.n_svs, 1.0 / sc.policy_frequency)).eval()
+    assert not model.config.use_intentions and model.config.policy_takes_p
+    envs = EnvWorkers(lambda: make_env("intersection_v0"), 2)
+    col = RolloutCollector(envs, model, sc.state_matrix, run_seed=5)
+    buf, _ = col.collect(40)
+    col.close()
+    ego, svs = buf.intentions[:, :, 0], buf.intentions[:, :, 1:]
+    assert ((ego[..., :5] >= 0) & (ego[..., :5] <= 1)).all() and not ego[..., 5:].any()
+    assert (ego[..., :5] < 1).any() and not svs.any()
+    states = torch.from_numpy(buf.states.reshape(-1, 1 + sc.n_svs, 7))
+    p = buf.intentions.reshape(-1, 1 + sc.n_svs, SMALL["intention_dim"])
+    with torch.no_grad():
+        logits = model.actor(states, torch.from_numpy(p))
+    logp = torch.log_softmax(logits, -1).gather(1, torch.from_numpy(buf.actions.reshape(-1, 1)))
+    np.testing.assert_allclose(logp[:, 0].numpy(), buf.logprobs.reshape(-1), atol=1e-5)
+    np.testing.assert_allclose(
+        NumpyEngine(model).actor(states.numpy(), p), logits.numpy(), rtol=1e-4, atol=1e-5
+    )
+
+    run = tmp_path / "run"
+    cfg.total_timesteps, cfg.n_steps, cfg.n_envs, cfg.n_epochs = 128, 64, 2, 1
+    final = JointPPO(cfg, run).train()
+    agent = IntentAgent.load(final)
+    assert agent.plan_features and not agent.use_intentions
+    pol = load_policy(str(final), "intersection_v0")
+    assert pol.name == "ppo_ablation_plan"
+    rep = evaluate("intersection_v0", pol, episodes=1, seed=900000, progress=False)
+    assert rep["episodes"][0]["steps"] > 0 and pol.check is not None
+    assert pol.check.config.predictions == "cv" and pol.last_trajectories is None
+
+
 def test_yielding_counts_on_an_sv_that_can_brake_for_the_ego():
     """A lane change in front of a faster SV on the target lane: a collision for the
     kinematic check; with ``yielding`` safe when the SV has room to shed its closing

@@ -474,14 +474,23 @@ def test_held_maneuvers_over_ros_match_evaluate(tmp_path):
 
 
 @pytest.mark.parametrize(
-    ("layout", "shield"), [("split", False), ("fused", False), ("split", True), ("fused", True)]
+    ("layout", "shield", "predictor"),
+    [
+        ("split", False, True),
+        ("fused", False, True),
+        ("split", True, True),
+        ("fused", True, True),
+        ("split", False, False),
+        ("fused", False, False),
+    ],
 )
-def test_plan_features_over_ros_match_evaluate(tmp_path, layout, shield):
+def test_plan_features_over_ros_match_evaluate(tmp_path, layout, shield, predictor):
     """A plan_features checkpoint: planner_node (its own histories and decoded futures)
     and decision_node (its one pass) feed the policy the candidates' checks as
     ``evaluate`` does, tracking the maneuvers they published: the same episodes; with
     the shield on top (config/demo.yaml), fed the same decoded futures, those of
-    ``evaluate --policy shield:CKPT``."""
+    ``evaluate --policy shield:CKPT``. Without the predictor (``ppo_ablation_plan``) the
+    checks on constant velocity alone, the same episodes too."""
     import dataclasses
 
     import torch
@@ -494,14 +503,16 @@ def test_plan_features_over_ros_match_evaluate(tmp_path, layout, shield):
     with torch.no_grad():  # make the intention slot (where the ego row's plan goes) count
         src.model.actor.encoder[0].weight[:, 7:12] *= 30.0
     paths = {}
-    for plan in (True, False):
-        src.model.config = dataclasses.replace(src.model.config, plan_features=plan)
+    alone = {} if predictor else {"use_intentions": False, "plan_predictions": "cv"}
+    base = src.model.config
+    for plan in (True, False):  # (without the checks: the same weights, with the predictor)
+        src.model.config = dataclasses.replace(base, plan_features=plan, **(alone if plan else {}))
         paths[plan] = str(tmp_path / f"plan_{plan}.pt")
         save_checkpoint(
             paths[plan],
             src.model,
             scenario=scenario,
-            method=src.method,
+            method="ppo_ablation" if plan and alone else src.method,
             state_matrix=src.state_matrix,
         )
     ckpt = paths[True]
@@ -513,7 +524,9 @@ def test_plan_features_over_ros_match_evaluate(tmp_path, layout, shield):
         seed=3,
         bag="",
         processes=True,
-        domain_id=(78 if layout == "split" else 79) + (2 if shield else 0),
+        domain_id=(78 if layout == "split" else 79)
+        + (2 if shield else 0)
+        + (0 if predictor else 4),
         bridge_overrides=overrides,
         quiet=True,
         timeout_s=150,

@@ -37,6 +37,7 @@ PAIRS: tuple[tuple[str, str], ...] = (
     ("ours_plan", "ours"),
     ("ours_plan_shield", "ours_plan"),
     ("ours_plan_shield", "ours_shield"),
+    ("ours_plan", "ppo_ablation_plan"),
     ("ours_teacher", "ours_plan"),
     ("ours_teacher_shield", "ours_plan_shield"),
 )

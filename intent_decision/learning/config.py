@@ -152,8 +152,12 @@ class JointPPOConfig:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         check_env_layout(self.env_layout)
-        if self.model.plan_features and not self.use_intentions:
-            raise ValueError("plan_features needs the predictor: method ours")
+        model = self.model
+        if model.plan_features and not self.use_intentions and model.plan_predictions != "cv":
+            raise ValueError(
+                "plan_features without the predictor (method ppo_ablation) check "
+                "constant velocity alone: model.plan_predictions must be cv"
+            )
         self.model.spectral.validate()
         from intent_decision.scenarios.config import check_reward_overrides
 

@@ -514,9 +514,11 @@ def buffer_from_transitions(
                 torch.from_numpy(buf.hist_mask[:, 0].reshape(-1, cfg.horizon)),
             )
             p = p.reshape(T, cfg.n_svs, cfg.intention_dim).numpy()
-            if cfg.plan_features:
-                p = with_plan(p, _recorded_plans(model, buf, items, str(scenario)))
-            buf.intentions[:, 0] = p
+        else:
+            p = np.zeros((T, cfg.n_svs, cfg.intention_dim), np.float32)
+        if cfg.plan_features:
+            p = with_plan(p, _recorded_plans(model, buf, items, str(scenario)))
+        buf.intentions[:, 0] = p
         P = torch.from_numpy(buf.intentions[:, 0])
         logits = model.logits(S, P)
         buf.logprobs[:, 0] = (
@@ -534,7 +536,8 @@ def _recorded_plans(
     model: IntentModel, buf: RolloutBuffer, items: list[dict[str, Any]], scenario: str
 ) -> np.ndarray:
     """The plan features ``(T, N_PLAN)`` of a one-env buffer of recorded transitions: per
-    episode, the candidates' checks on the decoded futures, tracking the recorded maneuvers."""
+    episode, the candidates' checks on the decoded futures (constant velocity alone without
+    the predictor), tracking the recorded maneuvers."""
     from intent_decision.planning.shield import plan_checker
 
     cfg = model.config
@@ -546,9 +549,11 @@ def _recorded_plans(
             check.reset()
         else:
             check.follow(int(items[t - 1]["action"]))
-        h, m = torch.from_numpy(buf.hist[t, 0]), torch.from_numpy(buf.hist_mask[t, 0])
-        p, ref = graphs.predictor(h, m)
-        xy = graphs.decode_xy(p, ref, latest_sample(model.decoder, h, m)).numpy()
+        xy = None
+        if cfg.use_intentions:
+            h, m = torch.from_numpy(buf.hist[t, 0]), torch.from_numpy(buf.hist_mask[t, 0])
+            p, ref = graphs.predictor(h, m)
+            xy = graphs.decode_xy(p, ref, latest_sample(model.decoder, h, m)).numpy()
         plans[t] = check.clearances(buf.tables[t, 0], xy)
     return plans
 

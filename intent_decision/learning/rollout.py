@@ -355,17 +355,22 @@ class RolloutCollector:
     ) -> tuple[np.ndarray, np.ndarray]:
         """``(P (k, N, D), plan features (k, N_PLAN))`` of the envs ``envs``: their SVs'
         intentions and decoded futures, and each env's check of the candidate maneuvers
-        against those futures (``plan_features``)."""
+        against those futures (``plan_features``); without the predictor P = 0 and the
+        checks clear constant velocity alone."""
         k = len(envs)
-        graphs = self._act_graphs(k)
-        h = torch.from_numpy(hist.reshape(-1, self.horizon, 6))
-        m = torch.from_numpy(mask.reshape(-1, self.horizon))
-        p, ref = graphs.predictor(h, m)
-        xy = graphs.decode_xy(p, ref, latest_sample(self.model.decoder, h, m))
-        xy = xy.numpy().reshape(k, self.n_svs, self.horizon, 2)
         assert self.checks is not None
+        if self.use_intentions:
+            graphs = self._act_graphs(k)
+            h = torch.from_numpy(hist.reshape(-1, self.horizon, 6))
+            m = torch.from_numpy(mask.reshape(-1, self.horizon))
+            p_t, ref = graphs.predictor(h, m)
+            xy = graphs.decode_xy(p_t, ref, latest_sample(self.model.decoder, h, m))
+            xy = xy.numpy().reshape(k, self.n_svs, self.horizon, 2)
+            p = p_t.numpy().reshape(k, self.n_svs, self.dim)
+        else:  # no predictor
+            p, xy = np.zeros((k, self.n_svs, self.dim), np.float32), [None] * k
         plan = np.stack([self.checks[e].clearances(tables[i], xy[i]) for i, e in enumerate(envs)])
-        return p.numpy().reshape(k, self.n_svs, self.dim), plan
+        return p, plan
 
     def _value(self, e: int, table: np.ndarray) -> float:
         state, _, _, p = self._inputs(e, table)

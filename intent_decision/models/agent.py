@@ -68,7 +68,8 @@ class IntentAgent:
     :ivar horizon: H, history length (and prediction horizon) in steps.
     :ivar intention_dim: D, width of one SV's intention vector.
     :ivar n_svs: N, SV rows the planner expects.
-    :ivar use_intentions: False for the PPO ablation (intentions are ignored by :meth:`act`).
+    :ivar use_intentions: False for the PPO ablation (intentions are ignored by :meth:`act`;
+        a ``plan_features`` ablation takes the plan alone).
     :ivar plan_features: the policy also takes the candidate maneuvers' prediction-based
         check (:meth:`act`'s ``plan``; ``ours_plan``).
     :ivar decode_at_inference: whether :class:`IntentAgentPolicy` also decodes trajectories.
@@ -309,11 +310,12 @@ class IntentAgentPolicy:
 
     def __init__(self, agent: IntentAgent, decode_at_inference: bool | None = None) -> None:
         self.agent = agent
-        self.name = (
-            ("ours_plan" if agent.plan_features else "ours")
-            if agent.use_intentions
-            else "ppo_ablation"
-        )
+        self.name = {
+            (True, False): "ours",
+            (True, True): "ours_plan",
+            (False, False): "ppo_ablation",
+            (False, True): "ppo_ablation_plan",
+        }[(agent.use_intentions, agent.plan_features)]
         self.buffer = TrajectoryBuffer(agent.horizon)
         self.decode_at_inference = (
             agent.decode_at_inference if decode_at_inference is None else decode_at_inference
@@ -360,7 +362,10 @@ class IntentAgentPolicy:
         # predictor + planner (+ decoder) in one pass: the same numbers as
         # predict_intentions (decode_trajectories) and act
         if self.check is not None:  # predictor and decoder, the candidates' check, the policy
-            self.last_intentions, self.last_trajectories = self.agent.predict_and_decode(hist, mask)
+            if self.agent.use_intentions:
+                out = self.agent.predict_and_decode(hist, mask)
+                self.last_intentions, self.last_trajectories = out
+            # else (no predictor): the check clears constant velocity alone
             if self._applied is not None:
                 self.check.follow(self._applied)
             plan = self.check.clearances(tab, self.last_trajectories)

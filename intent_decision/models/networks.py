@@ -113,7 +113,9 @@ class ModelConfig:
     (:meth:`~intent_decision.planning.shield.PredictionShield.clearances`: the time to its
     first predicted collision on the ego's motion model against the decoded SV futures),
     in the ego row's intention slot (its first :data:`N_PLAN` entries; the other rows
-    keep ``P``). Needs ``use_intentions``."""
+    keep ``P``). Without the predictor (``use_intentions`` false, row
+    ``ppo_ablation_plan``) the SV rows' slots hold zeros and the check clears constant
+    velocity alone (``plan_predictions: cv``)."""
     plan_keep_clear: bool = False
     """The plan features' check also counts the ego standing still inside an
     intersection's box as a collision (the shield's ``keep_clear``). False: the check the
@@ -128,8 +130,11 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if int(self.decision_period) < 1:
             raise ValueError(f"decision_period must be >= 1, got {self.decision_period}")
-        if self.plan_features and not self.use_intentions:
-            raise ValueError("plan_features needs the predictor (use_intentions)")
+        if self.plan_features and not self.use_intentions and self.plan_predictions != "cv":
+            raise ValueError(
+                "plan_features without the predictor (use_intentions false) check constant "
+                "velocity alone: plan_predictions must be cv"
+            )
         if self.plan_features and self.intention_dim < N_PLAN:
             raise ValueError(f"plan_features needs intention_dim >= {N_PLAN}")
         from intent_decision.planning.shield import PREDICTIONS
@@ -143,6 +148,13 @@ class ModelConfig:
     @property
     def horizon(self) -> int:
         return self.spectral.horizon
+
+    @property
+    def policy_takes_p(self) -> bool:
+        """Whether the policy's rows carry a D-wide input beside the state: the SVs'
+        intentions, and the ego row's plan features (``plan_features``; zeros in the SV
+        rows without the predictor)."""
+        return self.use_intentions or self.plan_features
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -341,13 +353,13 @@ class EgoAttentionNet(nn.Module):
 
     def __init__(self, config: ModelConfig, out_dim: int) -> None:
         super().__init__()
-        self.use_intentions = config.use_intentions
+        self.takes_p = config.policy_takes_p
         self.intention_dim = config.intention_dim
         h = config.policy_hidden
         if h % config.policy_heads:
             raise ValueError("policy_hidden must be divisible by policy_heads")
         self.n_heads, self.d_k = config.policy_heads, h // config.policy_heads
-        in_dim = STATE_DIM + (config.intention_dim if config.use_intentions else 0)
+        in_dim = STATE_DIM + (config.intention_dim if self.takes_p else 0)
         self.encoder = nn.Sequential(nn.Linear(in_dim, h), nn.Tanh(), nn.Linear(h, h), nn.Tanh())
         self.q = nn.Linear(h, h, bias=False)
         self.k = nn.Linear(h, h, bias=False)
@@ -364,7 +376,7 @@ class EgoAttentionNet(nn.Module):
         :meth:`forward_prepared`; the actor and critic share them."""
         B, R, _ = state.shape
         x = state
-        if self.use_intentions:
+        if self.takes_p:
             if intentions is None:
                 intentions = state.new_zeros(B, R - 1, self.intention_dim)
             if intentions.shape[1] == R - 1:  # the ego row gets P = 0

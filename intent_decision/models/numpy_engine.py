@@ -142,7 +142,7 @@ class _Policy:
     """Fused weights of one :class:`~.networks.EgoAttentionNet` (actor or critic)."""
 
     def __init__(self, net: EgoAttentionNet) -> None:
-        self.use_intentions = net.use_intentions
+        self.takes_p = net.takes_p
         self.n_heads, self.d_k = net.n_heads, net.d_k
         enc0, enc2, head0, head2 = net._layers
         self.w0, self.b0 = _f32(_np(enc0.weight).T), _f32(_np(enc0.bias))
@@ -162,7 +162,7 @@ class _Policy:
         ego's row in front) -> outputs ``(B, out)``."""
         B, R, _ = state.shape
         x = state
-        if self.use_intentions:
+        if self.takes_p:
             d = self.w0.shape[0] - state.shape[-1]
             x = np.zeros((B, R, self.w0.shape[0]), dtype=_F32)
             x[..., : state.shape[-1]] = state

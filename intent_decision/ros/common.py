@@ -844,6 +844,7 @@ class PlanStage:
         self.episode: int | None = None
         self._applied: int | None = None
         self.futures = None  # the SVs' decoded futures of the last plan() [m]
+        self.decodes = bool(agent.use_intentions)  # else constant velocity alone
 
     @classmethod
     def for_agent(cls, agent) -> PlanStage | None:
@@ -852,14 +853,15 @@ class PlanStage:
 
     def plan(self, sm, table, futures=None):
         """The plan features ``(5,)`` of state ``sm`` (``table``: its padded table);
-        ``futures``: the SVs' decoded futures if the node has them (else decoded here)."""
+        ``futures``: the SVs' decoded futures if the node has them (else decoded here; none
+        for a checkpoint without the predictor, whose check clears constant velocity)."""
         if sm.episode != self.episode:  # a new episode: new histories, new tracking
             self.episode, self._applied = sm.episode, None
             self.buffer.reset()
             self.check.reset()
         elif self._applied is not None:
             self.check.follow(self._applied)
-        if futures is None:
+        if futures is None and self.decodes:
             self.buffer.push(table)
             hist, mask = self.agent.sv_histories(self.buffer, table)
             futures = self.agent.decode_trajectories(hist, mask)

@@ -54,9 +54,9 @@ class DecisionNode(PredictingNode, DecidingNode, LifecycleNode):
         return f"{self.checkpoint} (H={agent.horizon}, D={agent.intention_dim}, fused)"
 
     def _graphs(self) -> tuple[str, ...]:
-        if self.agent.plan_features:
-            return ("predictor", "decoder", "actor")
-        return ("decide",) if self.agent.use_intentions else ("actor",)
+        if not self.agent.use_intentions:
+            return ("actor",)
+        return ("predictor", "decoder", "actor") if self.agent.plan_features else ("decide",)
 
     # ------------------------------------------------------------------ the callback
     def _on_state(self, sm) -> None:
@@ -69,10 +69,11 @@ class DecisionNode(PredictingNode, DecidingNode, LifecycleNode):
                 intentions, futures = agent.predict_and_decode(hist, mask)
                 plan = self.plan.plan(sm, table, futures)
                 action = agent.act(table, intentions, plan=plan)
-        else:
+        else:  # no predictor: the policy on the states (and the check on constant velocity)
             table = sm.padded(agent.n_svs)
             ids, intentions, hist, mask = None, None, None, None
-            action = agent.act(table, None, deterministic=True)
+            plan = None if self.plan is None else self.plan.plan(sm, table)
+            action = agent.act(table, None, deterministic=True, plan=plan)
         action = self._answer(sm, table, action)
         if ids is not None:
             k = len(ids)
