@@ -5,10 +5,11 @@
 ``A_GLOB`` selects the reports of policy a (e.g.
 ``'results/experiments/plan_cv/*_ours_plan_s*.json'``, quoted); each one's counterpart of
 policy b is its path with ``OLD`` replaced by ``NEW`` (e.g. ``_ours_plan_s``
-``_shipped_ours_plan_s``). Both must come from the same episodes (``evaluate --seed``);
-a report's scenario is the start of its file name. Prints one line per scenario and one
-over all: episodes, success of a minus b [points], the discordant episodes and the
-exact McNemar p (:func:`intent_decision.evaluation.tables.paired_success`).
+``_shipped_ours_plan_s``); a path that holds ``NEW`` is b's and skipped. Both must come
+from the same episodes (``evaluate --seed``); a report's scenario is the start of its
+file name. Prints one line per scenario and one over all: episodes, success of a minus
+b [points], the discordant episodes and the exact McNemar p
+(:func:`intent_decision.evaluation.tables.paired_success`).
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ def main() -> int:
     args = ap.parse_args()
     files: dict[str, list[tuple[Path, Path]]] = {}
     for a in sorted(glob.glob(args.a_glob)):
+        if args.new in a:  # b's own report, matched by a broad glob
+            continue
         path_a = Path(a)
         path_b = Path(a.replace(args.old, args.new))
         if path_b == path_a or not path_b.is_file():
