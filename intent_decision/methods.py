@@ -122,12 +122,13 @@ REGISTRY: dict[str, Method] = {
             "Ours",
             learner="ours",
             config=PLAN_FEATURES,
-            # rounds of about as many decisions everywhere (1 900-2 900 per round of 50
-            # episodes on the intersections and the roundabout; 300 per straight-road episode)
+            # rounds of about as many decisions everywhere: 1 900-2 900 per round of 50
+            # episodes on the intersections and the roundabout, about 120 per straight-road
+            # episode of the teacher (success after about 24 s at 5 Hz)
             teacher={
                 "teacher": "lookahead",
                 "rounds": 4,
-                "episodes_per_round": {"default": 50, "straight_road": 8},
+                "episodes_per_round": {"default": 50, "straight_road": 20},
             },
             beyond_paper=True,
             summary="ours_plan warm-started by DAgger from the lookahead, then joint PPO",

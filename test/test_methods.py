@@ -49,14 +49,14 @@ def test_a_joint_method_trains_its_learner_with_its_config(tmp_path):
 
 def test_teacher_fields_per_scenario():
     """A teacher field given per scenario takes the scenario's entry, else its default;
-    ours_teacher's rounds hold about as many decisions on the straight road (300 per
-    episode) as on the other scenarios."""
+    ours_teacher's rounds hold about as many decisions on the straight road (about 120
+    per teacher episode) as on the other scenarios (50 episodes)."""
     from intent_decision.learning.teacher import teacher_config
 
     teacher = methods.get_method("ours_teacher").teacher
     assert teacher_config(teacher, "intersection_v0").episodes_per_round == 50
     assert teacher_config(teacher, "roundabout").episodes_per_round == 50
-    assert teacher_config(teacher, "straight_road").episodes_per_round == 8
+    assert teacher_config(teacher, "straight_road").episodes_per_round == 20
     assert teacher_config(teacher, "straight_road").rounds == 4
     with pytest.raises(ValueError, match="no entry for roundabout and no default"):
         teacher_config({"episodes_per_round": {"straight_road": 8}}, "roundabout")
