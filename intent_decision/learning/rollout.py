@@ -364,9 +364,11 @@ class RolloutCollector:
             h = torch.from_numpy(hist.reshape(-1, self.horizon, 6))
             m = torch.from_numpy(mask.reshape(-1, self.horizon))
             p_t, ref = graphs.predictor(h, m)
-            xy = graphs.decode_xy(p_t, ref, latest_sample(self.model.decoder, h, m))
-            xy = xy.numpy().reshape(k, self.n_svs, self.horizon, 2)
             p = p_t.numpy().reshape(k, self.n_svs, self.dim)
+            xy = [None] * k  # a check on constant velocity alone reads no decoded future
+            if self.model.config.plan_predictions != "cv":
+                xy = graphs.decode_xy(p_t, ref, latest_sample(self.model.decoder, h, m))
+                xy = xy.numpy().reshape(k, self.n_svs, self.horizon, 2)
         else:  # no predictor
             p, xy = np.zeros((k, self.n_svs, self.dim), np.float32), [None] * k
         plan = np.stack([self.checks[e].clearances(tables[i], xy[i]) for i, e in enumerate(envs)])

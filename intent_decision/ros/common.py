@@ -844,7 +844,8 @@ class PlanStage:
         self.episode: int | None = None
         self._applied: int | None = None
         self.futures = None  # the SVs' decoded futures of the last plan() [m]
-        self.decodes = bool(agent.use_intentions)  # else constant velocity alone
+        # the check reads decoded futures (else constant velocity alone: none decoded)
+        self.decodes = agent.use_intentions and agent.model.config.plan_predictions != "cv"
 
     @classmethod
     def for_agent(cls, agent) -> PlanStage | None:
