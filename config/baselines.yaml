@@ -2,7 +2,8 @@
 # hyperparameters. Read by intent_decision.learning.baselines.load_config().
 #
 # Layout: `method: {param: value}`. Every key of a method section is passed verbatim to the
-# SB3 algorithm's constructor, except the harness keys n_envs, vec_env and net_arch.
+# SB3 algorithm's constructor, except the harness keys n_envs, vec_env, net_arch, reward
+# and plan_features.
 # `common` is only a YAML anchor merged into each method. Table I values are marked [T1]; everything else is a documented
 # choice (SB3 default unless stated otherwise).
 #
@@ -41,7 +42,7 @@ sb3_a2c:
   gae_lambda: 1.0                 # SB3 A2C default (plain n-step returns)
   max_grad_norm: 0.5              # SB3 default
 
-sb3_ppo:
+sb3_ppo: &sb3_ppo
   <<: *common
   n_steps: 1024                   # [T1] per environment: rollout of 1024 * n_envs = 2048
   batch_size: 64                  # [T1] minibatch size
@@ -51,6 +52,13 @@ sb3_ppo:
   clip_range: 0.2                 # SB3 default
   gae_lambda: 0.95                # SB3 default
   max_grad_norm: 0.5              # SB3 default
+
+sb3_ppo_plan:
+  # beyond the paper: sb3_ppo with the candidates' check of ppo_ablation_plan (each
+  # maneuver's time to a predicted collision with the SVs at constant velocity) appended
+  # to the ego's row of the state matrix: observations (9, 7 + 5)
+  <<: *sb3_ppo
+  plan_features: true
 
 reproduce:
   # The plan of `intent-decision reproduce` (full mode; each run a Ray task): exactly the

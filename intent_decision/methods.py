@@ -72,6 +72,14 @@ REGISTRY: dict[str, Method] = {
         Method("sb3_dqn", "sb3", "DQN", summary="SB3 DQN on the flat state matrix"),
         Method("sb3_ppo", "sb3", "PPO", summary="SB3 PPO on the flat state matrix"),
         Method(
+            "sb3_ppo_plan",
+            "sb3",
+            "PPO",
+            beyond_paper=True,
+            summary="SB3 PPO, the state matrix with each maneuver's time to collision with "
+            "the SVs at constant velocity",
+        ),
+        Method(
             "ppo_ablation",
             "joint",
             "PPO",

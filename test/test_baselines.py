@@ -22,6 +22,7 @@ TINY = {
     "sb3_dqn": {"learning_starts": 64, "buffer_size": 1000, "net_arch": [32, 32]},
     "sb3_a2c": {"n_steps": 64, "net_arch": [32, 32]},
     "sb3_ppo": {"n_steps": 64, "n_epochs": 2, "net_arch": [32, 32]},
+    "sb3_ppo_plan": {"n_steps": 64, "n_epochs": 2, "net_arch": [32, 32]},
 }
 STEPS = 256
 
@@ -84,7 +85,8 @@ def test_training_writes_run_dir(trained):
         assert path.name == "final.zip" and path.is_file()
         meta = json.loads(path.with_suffix(".json").read_text())
         assert meta["method"] == method and meta["scenario"] == SCENARIO
-        assert meta["obs_shape"] == [9, 7] and meta["n_svs"] == 8
+        cols = 12 if method in bl.PLAN_METHODS else 7  # the check's five columns
+        assert meta["obs_shape"] == [9, cols] and meta["n_svs"] == 8
         assert meta["timesteps"] >= STEPS and meta["seed"] == 3
         assert meta["wall_time_s"] > 0
         run_dir = path.parent
@@ -122,3 +124,65 @@ def test_checkpoint_refuses_other_scenario(trained, tmp_path):
     bad.with_suffix(".json").write_text(json.dumps(meta))
     with pytest.raises(bl.BaselineCheckpointMismatchError, match="shape"):
         bl.SB3Policy.from_checkpoint(bad, SCENARIO)
+
+
+def test_plan_baseline_reads_the_check_of_ppo_ablation_plan():
+    """sb3_ppo_plan's extra columns: the check of ppo_ablation_plan's model config, on the
+    ego row, tracked with the maneuvers stepped; zeros on the SV rows."""
+    from intent_decision.distributed.runs import RunSpec, joint_config
+    from intent_decision.learning.joint_ppo import _scenario_info
+    from intent_decision.planning.shield import plan_checker
+
+    scenario = "intersection_v0"
+    spec = RunSpec("ppo_ablation_plan", scenario, 1, 100, "/nonexistent")
+    n_svs, dt, _ = _scenario_info(scenario)
+    reference = plan_checker(scenario, joint_config(spec).model_config(n_svs, dt))
+    plan = bl.PlanInput(scenario)
+    assert plan.check.config == reference.config and plan.check.dt == reference.dt
+
+    env = bl.make_training_env(scenario, run_seed=5, env_index=0, method="sb3_ppo_plan")
+    assert env.observation_space.shape == (9, 12)
+    obs, _ = env.reset()
+    raw = make_env(scenario)
+    table, _ = raw.reset(seed=env.env.last_seed)
+    reference.reset()
+    sm = get_scenario(scenario).state_matrix
+    from intent_decision.features import state_matrix
+
+    actions = [1, 1, 0, 2, 1, 1, 0, 0, 1, 2, 1, 1]  # FASTER, IDLE, SLOWER: the check moves
+    seen = set()
+    for action in actions:
+        np.testing.assert_allclose(obs[:, :7], state_matrix(table, sm))
+        np.testing.assert_array_equal(obs[0, 7:], reference.clearances(table, None))
+        assert not obs[1:, 7:].any()
+        seen.add(tuple(obs[0, 7:]))
+        reference.follow(action)
+        obs, _, term, trunc, _ = env.step(action)
+        table, *_ = raw.step(action)
+        if term or trunc:
+            break
+    assert len(seen) > 1  # the check is not constant over these steps
+
+
+def test_plan_baseline_policy_tracks_its_episode(trained):
+    """SB3Policy of sb3_ppo_plan: the same episode gives the same maneuvers after reset
+    (the check starts afresh), and a plain-matrix sidecar shape is refused."""
+    policy = load_policy(str(trained["sb3_ppo_plan"]), SCENARIO)
+    env = make_env(SCENARIO)
+
+    def episode() -> list[int]:
+        policy.reset()
+        table, _ = env.reset(seed=10001)
+        out = []
+        for _ in range(15):
+            out.append(policy.act(table))
+            table, _, term, trunc, _ = env.step(out[-1])
+            if term or trunc:
+                break
+        return out
+
+    assert episode() == episode()
+    model, wrap_env = bl.load_baseline(trained["sb3_ppo_plan"])
+    assert wrap_env(make_env(SCENARIO)).observation_space.shape == (9, 12)
+    with pytest.raises(ValueError, match="plan_features must be True"):
+        bl.build_model("sb3_ppo_plan", SCENARIO, 1, {**TINY["sb3_ppo"], "plan_features": False})

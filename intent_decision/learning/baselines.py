@@ -7,6 +7,13 @@ here ``(9, 7)``, kept 2-D; SB3's ``MlpPolicy`` flattens it with its ``FlattenExt
 the MLP sees the 63 numbers). Hyperparameters come from ``config/baselines.yaml``
 (Table I of the paper plus documented choices, see that file).
 
+``sb3_ppo_plan`` (beyond the paper) is SB3 PPO given what ``ppo_ablation_plan``'s policy
+reads besides the state matrix: the candidates' check
+(:meth:`~intent_decision.planning.shield.PredictionShield.clearances` on the SVs'
+constant-velocity futures, tracked over the episode with the maneuvers applied), appended
+to the ego's row of ``S_t`` as five more columns, zeros on the SV rows (observation
+``(1 + N, 7 + 5)``, :class:`PlanInput`).
+
 Training episodes are reset with seeds from :class:`intent_decision.seeding.TrainingSeeds`
 (:class:`TrainingSeedReset`), so no training episode ever uses an evaluation seed.
 
@@ -52,11 +59,22 @@ except ImportError:  # pragma: no cover - models package not there yet
     _MismatchBase = ValueError
 
 #: Methods implemented here (names used by ``intent-decision train --method``).
-METHODS: tuple[str, ...] = ("sb3_dqn", "sb3_a2c", "sb3_ppo")
+METHODS: tuple[str, ...] = ("sb3_dqn", "sb3_a2c", "sb3_ppo", "sb3_ppo_plan")
+#: The SB3 algorithm of each method.
+ALGORITHMS: dict[str, str] = {
+    "sb3_dqn": "DQN",
+    "sb3_a2c": "A2C",
+    "sb3_ppo": "PPO",
+    "sb3_ppo_plan": "PPO",
+}
 #: Keys of a method section consumed by the harness, not passed to the SB3 constructor.
-HARNESS_KEYS: tuple[str, ...] = ("n_envs", "vec_env", "net_arch", "reward")
+HARNESS_KEYS: tuple[str, ...] = ("n_envs", "vec_env", "net_arch", "reward", "plan_features")
 #: Sections of the YAML file that are not methods.
 NON_METHOD_SECTIONS: tuple[str, ...] = ("common", "reproduce")
+#: Methods whose model also reads the candidates' check (:class:`PlanInput`).
+PLAN_METHODS: tuple[str, ...] = ("sb3_ppo_plan",)
+#: Columns the check adds to the state matrix (one per maneuver).
+N_PLAN_COLUMNS = 5
 #: File name of a baseline's final checkpoint in its run directory (+ ``final.json``).
 CHECKPOINT_NAME = "final.zip"
 #: DQN has no rollouts: one metrics row per this many env steps (= a PPO rollout).
@@ -81,7 +99,7 @@ def load_yaml(path: str | Path | None = None) -> dict[str, Any]:
 
 
 def load_config(method: str, path: str | Path | None = None) -> dict[str, Any]:
-    """The parameters of ``method`` (``sb3_dqn``, ``sb3_a2c`` or ``sb3_ppo``)."""
+    """The parameters of ``method`` (one of :data:`METHODS`)."""
     if method not in METHODS:
         raise ValueError(f"unknown baseline {method!r}: choose from {', '.join(METHODS)}")
     data = load_yaml(path)
@@ -119,6 +137,86 @@ class StateMatrixObservation(gym.ObservationWrapper):
         return state_matrix(observation, self.config)
 
 
+class PlanInput:
+    """The candidates' check as a baseline's input (``sb3_ppo_plan``), over one episode.
+
+    The check of ``ppo_ablation_plan``
+    (:func:`~intent_decision.planning.shield.plan_checker` of its model config: constant
+    velocity futures, the scenario's decision period), so both learners read the same
+    numbers. Call :meth:`reset` at every episode start, :meth:`__call__` on each table
+    before acting and :meth:`applied` with the maneuver sent.
+
+    :param scenario: the scenario (its road and target speeds).
+    """
+
+    def __init__(self, scenario: str) -> None:
+        import dataclasses
+
+        from intent_decision.learning.joint_ppo import _scenario_info
+        from intent_decision.models.networks import ModelConfig
+        from intent_decision.planning.shield import plan_checker
+
+        _, dt, _ = _scenario_info(scenario)
+        model = ModelConfig(use_intentions=False, plan_features=True, plan_predictions="cv")
+        model = dataclasses.replace(model, spectral=dataclasses.replace(model.spectral, dt=dt))
+        self.check = plan_checker(scenario, model)
+        self.check.reset()
+
+    def reset(self) -> None:
+        self.check.reset()
+
+    def __call__(self, table: np.ndarray, state: np.ndarray) -> np.ndarray:
+        """State matrix ``state`` ``(1 + N, 7)`` with the check of ``table`` (its vehicle
+        table) in five more columns of the ego's row: ``(1 + N, 7 + 5)``, values in
+        ``[0, 1]`` (the time to each maneuver's first predicted collision as a fraction of
+        the check's horizon; 1: none)."""
+        plan = self.check.clearances(table, None)
+        out = np.zeros((state.shape[0], state.shape[1] + plan.shape[0]), dtype=np.float32)
+        out[:, : state.shape[1]] = state
+        out[0, state.shape[1] :] = plan
+        return out
+
+    def applied(self, action: int) -> None:
+        """The maneuver sent after the last :meth:`__call__`."""
+        self.check.follow(int(action))
+
+
+class PlanObservation(gym.Wrapper):
+    """Vehicle table ``(1 + N, 8)`` -> state matrix with the candidates' check,
+    ``(1 + N, 7 + 5)`` (:class:`PlanInput`), the check tracking the maneuvers stepped."""
+
+    def __init__(self, env: gym.Env, scenario: str, config: StateMatrixConfig) -> None:
+        super().__init__(env)
+        self.config = config
+        self.plan = PlanInput(scenario)
+        rows = env.observation_space.shape[0]
+        self.observation_space = gym.spaces.Box(
+            -1.0, 1.0, shape=(rows, N_STATE_COLUMNS + N_PLAN_COLUMNS), dtype=np.float32
+        )
+
+    def _observation(self, table: np.ndarray) -> np.ndarray:
+        return self.plan(table, state_matrix(table, self.config))
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        table, info = self.env.reset(seed=seed, options=options)
+        self.plan.reset()
+        return self._observation(table), info
+
+    def step(self, action):
+        self.plan.applied(int(np.asarray(action).reshape(-1)[0]))
+        table, reward, terminated, truncated, info = self.env.step(action)
+        return self._observation(table), reward, terminated, truncated, info
+
+
+def observation_wrapper(method: str, scenario: str) -> Callable[[gym.Env], gym.Env]:
+    """The wrapper between a scenario env and ``method``'s model: the state matrix, plus
+    the candidates' check for ``sb3_ppo_plan`` (:data:`PLAN_METHODS`)."""
+    config = _state_matrix_config(scenario)
+    if method in PLAN_METHODS:
+        return lambda env: PlanObservation(env, scenario, config)
+    return lambda env: StateMatrixObservation(env, config)
+
+
 class TrainingSeedReset(gym.Wrapper):
     """Resets every episode with the next seed of a :class:`TrainingSeeds` stream.
 
@@ -138,16 +236,21 @@ class TrainingSeedReset(gym.Wrapper):
 
 
 def make_training_env(
-    scenario: str, run_seed: int, env_index: int, reward: dict[str, float] | None = None
+    scenario: str,
+    run_seed: int,
+    env_index: int,
+    reward: dict[str, float] | None = None,
+    method: str = "sb3_ppo",
 ) -> gym.Env:
     """One training environment: scenario (with training-only ``reward`` weight
-    overrides) -> state matrix -> training seeds -> Monitor."""
+    overrides) -> state matrix (and the check, :func:`observation_wrapper` of
+    ``method``) -> training seeds -> Monitor."""
     from stable_baselines3.common.monitor import Monitor
 
     from intent_decision.scenarios import make_env
 
     env = make_env(scenario, **(reward or {}))
-    env = StateMatrixObservation(env, _state_matrix_config(scenario))
+    env = observation_wrapper(method, scenario)(env)
     env = TrainingSeedReset(env, run_seed, env_index)
     return Monitor(env)
 
@@ -156,13 +259,20 @@ class _EnvFactory:
     """Picklable env constructor (for SubprocVecEnv)."""
 
     def __init__(
-        self, scenario: str, run_seed: int, env_index: int, reward: dict[str, float]
+        self,
+        scenario: str,
+        run_seed: int,
+        env_index: int,
+        reward: dict[str, float],
+        method: str = "sb3_ppo",
     ) -> None:
         self.scenario, self.run_seed, self.env_index = scenario, run_seed, env_index
-        self.reward = reward
+        self.reward, self.method = reward, method
 
     def __call__(self) -> gym.Env:
-        return make_training_env(self.scenario, self.run_seed, self.env_index, self.reward)
+        return make_training_env(
+            self.scenario, self.run_seed, self.env_index, self.reward, self.method
+        )
 
 
 def make_vec_env(
@@ -171,14 +281,18 @@ def make_vec_env(
     n_envs: int = 2,
     vec_env: str = "dummy",
     reward: dict[str, float] | None = None,
+    method: str = "sb3_ppo",
 ):
-    """``n_envs`` training envs in a DummyVecEnv (``vec_env="dummy"``) or SubprocVecEnv."""
+    """``n_envs`` training envs of ``method`` (its observation,
+    :func:`observation_wrapper`) in a DummyVecEnv (``vec_env="dummy"``) or SubprocVecEnv."""
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     from intent_decision.scenarios.config import check_reward_overrides
 
     reward = check_reward_overrides(reward or {})
-    factories = [_EnvFactory(scenario, run_seed, i, reward) for i in range(int(n_envs))]
+    factories = [
+        _EnvFactory(scenario, run_seed, i, reward, method) for i in range(int(n_envs))
+    ]
     if vec_env == "dummy":
         return DummyVecEnv(factories)
     if vec_env == "subproc":
@@ -294,9 +408,9 @@ def _make_callback(
 
 
 def _algorithm(method: str):
-    from stable_baselines3 import A2C, DQN, PPO
+    import stable_baselines3
 
-    return {"sb3_dqn": DQN, "sb3_a2c": A2C, "sb3_ppo": PPO}[method]
+    return getattr(stable_baselines3, ALGORITHMS[method])
 
 
 def build_model(method: str, scenario: str, seed: int, config: dict[str, Any]):
@@ -305,11 +419,16 @@ def build_model(method: str, scenario: str, seed: int, config: dict[str, Any]):
     n_envs = int(params.pop("n_envs", 2))
     vec_env = str(params.pop("vec_env", "dummy"))
     reward = dict(params.pop("reward", {}) or {})
+    plan = bool(params.pop("plan_features", False))
+    if plan != (method in PLAN_METHODS):
+        raise ValueError(f"{method}: plan_features must be {method in PLAN_METHODS}")
     net_arch = params.pop("net_arch", None)
     policy_kwargs = dict(params.pop("policy_kwargs", {}) or {})
     if net_arch is not None:
         policy_kwargs["net_arch"] = list(net_arch)
-    env = make_vec_env(scenario, seed, n_envs=n_envs, vec_env=vec_env, reward=reward)
+    env = make_vec_env(
+        scenario, seed, n_envs=n_envs, vec_env=vec_env, reward=reward, method=method
+    )
     return _algorithm(method)(
         "MlpPolicy",
         env,
@@ -339,7 +458,7 @@ def train_baseline(
     ``final.json`` into ``run_dir``. A2C/PPO always finish their last rollout, so they may
     run up to ``n_steps * n_envs - 1`` steps more than ``timesteps`` (the sidecar says).
 
-    :param method: ``sb3_dqn``, ``sb3_a2c`` or ``sb3_ppo``.
+    :param method: one of :data:`METHODS`.
     :param timesteps: environment steps (all envs together).
     :param seed: run seed (network init + the training episode seed stream).
     :param config: parameters overriding the method's YAML section key by key.
@@ -402,18 +521,21 @@ class BaselineCheckpointMismatchError(_MismatchBase):
     """An SB3 checkpoint used on a scenario or observation shape it was not trained for."""
 
 
-def expected_obs_shape(scenario: str) -> tuple[int, int]:
-    """Shape of the state matrix of ``scenario``: ``(1 + n_svs, 7)``."""
+def expected_obs_shape(scenario: str, method: str = "sb3_ppo") -> tuple[int, int]:
+    """Shape of ``method``'s observations on ``scenario``: the state matrix
+    ``(1 + n_svs, 7)``, with the check's five columns for :data:`PLAN_METHODS`."""
     from intent_decision.scenarios import get_scenario
 
-    return 1 + int(get_scenario(scenario).n_svs), N_STATE_COLUMNS
+    extra = N_PLAN_COLUMNS if method in PLAN_METHODS else 0
+    return 1 + int(get_scenario(scenario).n_svs), N_STATE_COLUMNS + extra
 
 
 class SB3Policy:
     """A trained SB3 model as a :class:`intent_decision.policies.Policy`.
 
-    ``act`` turns the vehicle table into the scenario's state matrix and returns the
-    model's deterministic action.
+    ``act`` turns the vehicle table into the scenario's state matrix (with the candidates'
+    check for ``sb3_ppo_plan``, tracked over the episode: :meth:`reset` starts one) and
+    returns the model's deterministic action.
     """
 
     def __init__(self, model, scenario: str, name: str, meta: dict[str, Any] | None = None):
@@ -422,6 +544,7 @@ class SB3Policy:
         self.name = name
         self.meta = dict(meta or {})
         self._sm_config = _state_matrix_config(scenario)
+        self._plan = PlanInput(scenario) if name in PLAN_METHODS else None
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, scenario: str) -> SB3Policy:
@@ -440,15 +563,15 @@ class SB3Policy:
             raise BaselineCheckpointMismatchError(
                 f"{path} was trained on scenario {meta.get('scenario')!r}, not {scenario!r}"
             )
-        expected = list(expected_obs_shape(scenario))
-        if list(meta.get("obs_shape", [])) != expected:
-            raise BaselineCheckpointMismatchError(
-                f"{path} expects observations of shape {meta.get('obs_shape')}, "
-                f"scenario {scenario!r} gives {expected}"
-            )
         method = meta.get("method")
         if method not in METHODS:
             raise BaselineCheckpointMismatchError(f"{path}: unknown method {method!r}")
+        expected = list(expected_obs_shape(scenario, method))
+        if list(meta.get("obs_shape", [])) != expected:
+            raise BaselineCheckpointMismatchError(
+                f"{path} expects observations of shape {meta.get('obs_shape')}, "
+                f"{method} on scenario {scenario!r} gives {expected}"
+            )
         model = _algorithm(method).load(path, device="cpu")
         if list(model.observation_space.shape) != expected:
             raise BaselineCheckpointMismatchError(
@@ -458,12 +581,19 @@ class SB3Policy:
         return cls(model, scenario, name=method, meta=meta)
 
     def reset(self, seed: int | None = None) -> None:
-        """Stateless (MLP on the current state matrix): nothing to clear."""
+        """A new episode: the check forgets what it tracked (the MLP itself is stateless)."""
+        if self._plan is not None:
+            self._plan.reset()
 
     def act(self, table: np.ndarray) -> int:
         obs = state_matrix(table, self._sm_config)
+        if self._plan is not None:
+            obs = self._plan(table, obs)
         action, _ = self.model.predict(obs, deterministic=True)
-        return int(np.asarray(action).reshape(-1)[0])
+        action = int(np.asarray(action).reshape(-1)[0])
+        if self._plan is not None:
+            self._plan.applied(action)
+        return action
 
 
 # --------------------------------------------------------------------------- loader
@@ -474,8 +604,9 @@ class LoadedBaseline(NamedTuple):
 
     * ``model``: the SB3 model (``DQN``, ``A2C`` or ``PPO``), on the CPU;
     * ``wrap_env(env=None)``: ``env`` (default: ``gymnasium.make`` of the checkpoint's
-      scenario id) wrapped in :class:`StateMatrixObservation`, so its observations are the
-      ``(1 + N, 7)`` state matrices the model takes.
+      scenario id) wrapped in :class:`StateMatrixObservation` (:class:`PlanObservation`
+      for ``sb3_ppo_plan``), so its observations are the ``(1 + N, 7)`` state matrices
+      (``(1 + N, 12)`` with the check) the model takes.
     """
 
     model: Any
@@ -518,7 +649,7 @@ def load_baseline(path: str | Path, scenario: str | None = None) -> LoadedBaseli
             raise BaselineCheckpointMismatchError(f"{sidecar}: no scenario recorded")
     policy = SB3Policy.from_checkpoint(path, scenario)
     rows = expected_obs_shape(scenario)[0]
-    config = _state_matrix_config(scenario)
+    wrapper = observation_wrapper(policy.name, scenario)
 
     def wrap_env(env: gym.Env | None = None) -> gym.Env:
         """``env`` (default: a new ``intent_decision/<scenario>-v0``) -> state matrices."""
@@ -532,6 +663,6 @@ def load_baseline(path: str | Path, scenario: str | None = None) -> LoadedBaseli
                 f"{path} acts on the {scenario} vehicle table {(rows, N_TABLE_COLUMNS)}, "
                 f"the env observes {shape}"
             )
-        return StateMatrixObservation(env, config)
+        return wrapper(env)
 
     return LoadedBaseline(policy.model, wrap_env)
