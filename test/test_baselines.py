@@ -182,7 +182,7 @@ def test_plan_baseline_policy_tracks_its_episode(trained):
         return out
 
     assert episode() == episode()
-    model, wrap_env = bl.load_baseline(trained["sb3_ppo_plan"])
+    _model, wrap_env = bl.load_baseline(trained["sb3_ppo_plan"])
     assert wrap_env(make_env(SCENARIO)).observation_space.shape == (9, 12)
     with pytest.raises(ValueError, match="plan_features must be True"):
         bl.build_model("sb3_ppo_plan", SCENARIO, 1, {**TINY["sb3_ppo"], "plan_features": False})
