@@ -290,9 +290,7 @@ def make_vec_env(
     from intent_decision.scenarios.config import check_reward_overrides
 
     reward = check_reward_overrides(reward or {})
-    factories = [
-        _EnvFactory(scenario, run_seed, i, reward, method) for i in range(int(n_envs))
-    ]
+    factories = [_EnvFactory(scenario, run_seed, i, reward, method) for i in range(int(n_envs))]
     if vec_env == "dummy":
         return DummyVecEnv(factories)
     if vec_env == "subproc":
@@ -426,9 +424,7 @@ def build_model(method: str, scenario: str, seed: int, config: dict[str, Any]):
     policy_kwargs = dict(params.pop("policy_kwargs", {}) or {})
     if net_arch is not None:
         policy_kwargs["net_arch"] = list(net_arch)
-    env = make_vec_env(
-        scenario, seed, n_envs=n_envs, vec_env=vec_env, reward=reward, method=method
-    )
+    env = make_vec_env(scenario, seed, n_envs=n_envs, vec_env=vec_env, reward=reward, method=method)
     return _algorithm(method)(
         "MlpPolicy",
         env,
