@@ -24,7 +24,10 @@ input composed ahead of time:
   gap-filled sample, in metres).
 
 Everything else (gap filling, softmax, layer norm, exact erf GELU, tanh) is the same
-arithmetic as the torch modules, in float32. The results agree with the traced graphs
+arithmetic as the torch modules, in float32. The token-wise maps run on one
+``(K·Ω, d)`` matrix (one matrix product each, not one per SV), scalars are Python floats
+(numpy keeps float32 without converting a scalar each time) and the layer norm's
+averaging vectors are made once. The results agree with the traced graphs
 to float32 rounding (about 1e-6 relative; tests check intentions, logits and decoded
 trajectories to 1e-5 and the chosen maneuvers exactly), not bit for bit: the order of
 the summations differs. Within the engine, the same inputs give the same outputs bit
@@ -39,6 +42,7 @@ stale weights.
 from __future__ import annotations
 
 import math
+import operator
 
 import numpy as np
 import torch
@@ -58,7 +62,9 @@ from intent_decision.features.vehicle_table import PRESENCE
 from intent_decision.models.networks import N_KIN, EgoAttentionNet, IntentModel
 
 _F32 = np.float32
-_SQRT_HALF = _F32(1.0 / math.sqrt(2.0))
+_SQRT_HALF = 1.0 / math.sqrt(2.0)
+_MEANS: dict[int, np.ndarray] = {}  # width -> its (width, 1) averaging vector
+_VERSION = operator.attrgetter("_version")
 
 
 def _np(t: torch.Tensor) -> np.ndarray:
@@ -71,19 +77,23 @@ def _f32(a: np.ndarray) -> np.ndarray:
 
 def gelu(x: np.ndarray) -> np.ndarray:
     """Exact (erf) GELU, as ``torch.nn.functional.gelu``'s default."""
-    return _F32(0.5) * x * (_F32(1.0) + erf(x * _SQRT_HALF))
+    return 0.5 * x * (1.0 + erf(x * _SQRT_HALF))
 
 
 def _mean_last(x: np.ndarray) -> np.ndarray:
     # a matmul with a constant vector: ~0.7 µs, against ~3.4 µs for ``mean`` at these
-    # sizes (bench/bench_ops.py)
-    return x @ np.full((x.shape[-1], 1), 1.0 / x.shape[-1], dtype=_F32)
+    # sizes (bench/bench_ops.py); the vector is made once per width
+    n = x.shape[-1]
+    ones = _MEANS.get(n)
+    if ones is None:
+        ones = _MEANS[n] = np.full((n, 1), 1.0 / n, dtype=_F32)
+    return x @ ones
 
 
 def layer_norm(x: np.ndarray, weight: np.ndarray, bias: np.ndarray, eps: float) -> np.ndarray:
     """Layer norm over the last axis (biased variance, as torch)."""
     xc = x - _mean_last(x)
-    return xc / np.sqrt(_mean_last(xc * xc) + _F32(eps)) * weight + bias
+    return xc / np.sqrt(_mean_last(xc * xc) + float(eps)) * weight + bias
 
 
 def softmax(x: np.ndarray, axis: int) -> np.ndarray:
@@ -95,7 +105,7 @@ def softmax(x: np.ndarray, axis: int) -> np.ndarray:
     flushes are below 1e-7 of it, as in the per-row form)."""
     e = np.exp(x - x.max())
     total = e.sum(axis, keepdims=True)
-    if total.min() < _F32(1e-30):
+    if total.min() < 1e-30:
         e = np.exp(x - x.max(axis, keepdims=True))
         total = e.sum(axis, keepdims=True)
     return e / total
@@ -256,7 +266,7 @@ class NumpyEngine:
         self._versions = self._param_versions()
 
     def _param_versions(self) -> tuple[int, ...]:
-        return tuple(p._version for p in self._params)
+        return tuple(map(_VERSION, self._params))
 
     def _check_fresh(self) -> None:
         if self._param_versions() != self._versions:
@@ -266,11 +276,11 @@ class NumpyEngine:
     def _intentions(self, u: np.ndarray, mask: np.ndarray, valid: np.ndarray) -> np.ndarray:
         K, W, d, nh, dk = u.shape[0], self.n_freq, self.d_model, self.n_heads, self.d_k
         x = u.reshape(K, -1) @ self.w_samples + mask.astype(_F32) @ self.w_mask
-        x = (x + self.tok_bias).reshape(K, W, d)
+        x = (x + self.tok_bias).reshape(K * W, d)  # every SV's tokens, one per row
         qkv = (x @ self.w_qkv + self.b_qkv).reshape(K, W, 3, nh, dk).transpose(2, 0, 3, 1, 4)
         q, k, v = qkv[0], qkv[1], qkv[2]  # (K, heads, Ω, d_k)
         attn = softmax(q @ k.transpose(0, 1, 3, 2), axis=-1)  # over the frequency keys
-        heads = (attn @ v).transpose(0, 2, 1, 3).reshape(K, W, d)
+        heads = (attn @ v).transpose(0, 2, 1, 3).reshape(K * W, d)
         x = layer_norm(x + heads @ self.w_comb + self.b_comb, *self.ln1)
         x = x + gelu(x @ self.w_f0 + self.b_f0) @ self.w_f1 + self.b_f1
         x = layer_norm(x, *self.ln2)
