@@ -70,7 +70,7 @@ reproduce:
     ours: [1, 2, 3]
     ours_plan: [1, 2, 3]
     # on these scenarios only: its teacher costs most of a run (docs/training.md)
-    ours_teacher: {intersection_v0: [1, 2, 3], intersection_v1: [1, 2, 3], roundabout: [1, 2, 3], straight_road: [1, 2]}
+    ours_teacher: {intersection_v0: [1, 2, 3], intersection_v1: [1, 2, 3], roundabout: [1, 2, 3], straight_road: [1, 2, 3]}
     ppo_ablation: [1, 2, 3]
     ppo_ablation_plan: [1, 2, 3]
     sb3_ppo: [1, 2, 3]
