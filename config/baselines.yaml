@@ -69,8 +69,8 @@ reproduce:
   seeds:
     ours: [1, 2, 3]
     ours_plan: [1, 2, 3]
-    # on these scenarios only: its teacher costs most of a run (docs/training.md)
-    ours_teacher: {intersection_v0: [1, 2, 3], intersection_v1: [1, 2, 3], roundabout: [1, 2, 3], straight_road: [1, 2, 3]}
+    # its teacher costs most of a run (docs/training.md)
+    ours_teacher: [1, 2, 3]
     ppo_ablation: [1, 2, 3]
     ppo_ablation_plan: [1, 2, 3]
     sb3_ppo: [1, 2, 3]
