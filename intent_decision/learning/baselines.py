@@ -141,25 +141,28 @@ class PlanInput:
     """The candidates' check as a baseline's input (``sb3_ppo_plan``), over one episode.
 
     The check of ``ppo_ablation_plan``
-    (:func:`~intent_decision.planning.shield.plan_checker` of its model config: constant
-    velocity futures, the scenario's decision period), so both learners read the same
-    numbers. Call :meth:`reset` at every episode start, :meth:`__call__` on each table
-    before acting and :meth:`applied` with the maneuver sent.
+    (:func:`~intent_decision.planning.shield.plan_checker` of the model config its runs
+    build from :data:`~intent_decision.methods.REGISTRY`: constant-velocity futures, the
+    scenario's decision period), so both learners read the same numbers. Call
+    :meth:`reset` at every episode start, :meth:`__call__` on each table before acting
+    and :meth:`applied` with the maneuver sent.
 
     :param scenario: the scenario (its road and target speeds).
+    :param source: the joint method whose check it is.
     """
 
-    def __init__(self, scenario: str) -> None:
-        import dataclasses
-
+    def __init__(self, scenario: str, source: str = "ppo_ablation_plan") -> None:
+        from intent_decision.learning.config import load_config
         from intent_decision.learning.joint_ppo import _scenario_info
-        from intent_decision.models.networks import ModelConfig
+        from intent_decision.methods import get_method
         from intent_decision.planning.shield import plan_checker
 
-        _, dt, _ = _scenario_info(scenario)
-        model = ModelConfig(use_intentions=False, plan_features=True, plan_predictions="cv")
-        model = dataclasses.replace(model, spectral=dataclasses.replace(model.spectral, dt=dt))
-        self.check = plan_checker(scenario, model)
+        method = get_method(source)
+        config = load_config(
+            None, {**method.config, "scenario": scenario, "method": method.learner}
+        )
+        n_svs, dt, _ = _scenario_info(scenario)
+        self.check = plan_checker(scenario, config.model_config(n_svs, dt))
         self.check.reset()
 
     def reset(self) -> None:
