@@ -3,7 +3,7 @@
 #
 # Layout: `method: {param: value}`. Every key of a method section is passed verbatim to the
 # SB3 algorithm's constructor, except the harness keys n_envs, vec_env, net_arch, reward
-# and plan_features.
+# and observation (state: the (9, 7) state matrix; sb3_ppo_plan only: ego_check, state_check).
 # `common` is only a YAML anchor merged into each method. Table I values are marked [T1]; everything else is a documented
 # choice (SB3 default unless stated otherwise).
 #
@@ -56,9 +56,12 @@ sb3_ppo: &sb3_ppo
 sb3_ppo_plan:
   # beyond the paper: sb3_ppo with the candidates' check of ppo_ablation_plan (each
   # maneuver's time to a predicted collision with the SVs at constant velocity) appended
-  # to the ego's row of the state matrix: observations (9, 7 + 5)
+  # to the ego's row of the state matrix
   <<: *sb3_ppo
-  plan_features: true
+  # ego_check: the ego's row with the check, (1, 7 + 5); state_check: the whole state
+  # matrix with it, (9, 7 + 5), learns less on the intersections
+  # (results/experiments/sb3_plan_inputs)
+  observation: ego_check
 
 reproduce:
   # The plan of `intent-decision reproduce` (full mode; each run a Ray task): exactly the

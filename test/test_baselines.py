@@ -85,8 +85,9 @@ def test_training_writes_run_dir(trained):
         assert path.name == "final.zip" and path.is_file()
         meta = json.loads(path.with_suffix(".json").read_text())
         assert meta["method"] == method and meta["scenario"] == SCENARIO
-        cols = 12 if method in bl.PLAN_METHODS else 7  # the check's five columns
-        assert meta["obs_shape"] == [9, cols] and meta["n_svs"] == 8
+        # sb3_ppo_plan: the ego's row with the check's five columns
+        shape = [1, 12] if method in bl.PLAN_METHODS else [9, 7]
+        assert meta["obs_shape"] == shape and meta["n_svs"] == 8
         assert meta["timesteps"] >= STEPS and meta["seed"] == 3
         assert meta["wall_time_s"] > 0
         run_dir = path.parent
@@ -126,9 +127,11 @@ def test_checkpoint_refuses_other_scenario(trained, tmp_path):
         bl.SB3Policy.from_checkpoint(bad, SCENARIO)
 
 
-def test_plan_baseline_reads_the_check_of_ppo_ablation_plan():
+@pytest.mark.parametrize("observation", ["state_check", "ego_check"])
+def test_plan_baseline_reads_the_check_of_ppo_ablation_plan(observation):
     """sb3_ppo_plan's extra columns: the check of ppo_ablation_plan's model config, on the
-    ego row, tracked with the maneuvers stepped; zeros on the SV rows."""
+    ego row, tracked with the maneuvers stepped; zeros on the SV rows (``state_check``),
+    the ego's row alone (``ego_check``)."""
     from intent_decision.distributed.runs import RunSpec, joint_config
     from intent_decision.learning.joint_ppo import _scenario_info
     from intent_decision.planning.shield import plan_checker
@@ -140,8 +143,9 @@ def test_plan_baseline_reads_the_check_of_ppo_ablation_plan():
     plan = bl.PlanInput(scenario)
     assert plan.check.config == reference.config and plan.check.dt == reference.dt
 
-    env = bl.make_training_env(scenario, run_seed=5, env_index=0, method="sb3_ppo_plan")
-    assert env.observation_space.shape == (9, 12)
+    env = bl.make_training_env(scenario, run_seed=5, env_index=0, observation=observation)
+    rows = 9 if observation == "state_check" else 1
+    assert env.observation_space.shape == (rows, 12) == bl.expected_obs_shape(scenario, observation)
     obs, _ = env.reset()
     raw = make_env(scenario)
     table, _ = raw.reset(seed=env.env.last_seed)
@@ -152,7 +156,8 @@ def test_plan_baseline_reads_the_check_of_ppo_ablation_plan():
     actions = [1, 1, 0, 2, 1, 1, 0, 0, 1, 2, 1, 1]  # FASTER, IDLE, SLOWER: the check moves
     seen = set()
     for action in actions:
-        np.testing.assert_allclose(obs[:, :7], state_matrix(table, sm))
+        assert obs.shape == (rows, 12)
+        np.testing.assert_allclose(obs[:, :7], state_matrix(table, sm)[:rows])
         np.testing.assert_array_equal(obs[0, 7:], reference.clearances(table, None))
         assert not obs[1:, 7:].any()
         seen.add(tuple(obs[0, 7:]))
@@ -166,7 +171,7 @@ def test_plan_baseline_reads_the_check_of_ppo_ablation_plan():
 
 def test_plan_baseline_policy_tracks_its_episode(trained):
     """SB3Policy of sb3_ppo_plan: the same episode gives the same maneuvers after reset
-    (the check starts afresh), and a plain-matrix sidecar shape is refused."""
+    (the check starts afresh); an observation that does not fit the method is refused."""
     policy = load_policy(str(trained["sb3_ppo_plan"]), SCENARIO)
     env = make_env(SCENARIO)
 
@@ -183,6 +188,38 @@ def test_plan_baseline_policy_tracks_its_episode(trained):
 
     assert episode() == episode()
     _model, wrap_env = bl.load_baseline(trained["sb3_ppo_plan"])
-    assert wrap_env(make_env(SCENARIO)).observation_space.shape == (9, 12)
-    with pytest.raises(ValueError, match="plan_features must be True"):
-        bl.build_model("sb3_ppo_plan", SCENARIO, 1, {**TINY["sb3_ppo"], "plan_features": False})
+    assert wrap_env(make_env(SCENARIO)).observation_space.shape == (1, 12)
+    with pytest.raises(ValueError, match="observation must be state_check or ego_check"):
+        bl.build_model("sb3_ppo_plan", SCENARIO, 1, {**TINY["sb3_ppo"], "observation": "state"})
+    with pytest.raises(ValueError, match="observation must be state, got 'ego_check'"):
+        bl.build_model("sb3_ppo", SCENARIO, 1, {**TINY["sb3_ppo"], "observation": "ego_check"})
+    with pytest.raises(ValueError, match="one of state, state_check, ego_check"):
+        bl.build_model("sb3_ppo_plan", SCENARIO, 1, {**TINY["sb3_ppo"], "observation": "ego"})
+
+
+def test_plan_baseline_sidecar_observation_is_checked(trained, tmp_path):
+    """A sidecar whose observation does not fit its shape or method is refused on load."""
+    path = trained["sb3_ppo_plan"]
+    meta = json.loads(path.with_suffix(".json").read_text())
+    assert meta["config"]["observation"] == "ego_check"
+    for observation, match in (("state_check", "shape"), ("state", "observation must be")):
+        meta["config"]["observation"] = observation
+        bad = tmp_path / f"{observation}.zip"
+        bad.write_bytes(path.read_bytes())
+        bad.with_suffix(".json").write_text(json.dumps(meta))
+        with pytest.raises(bl.BaselineCheckpointMismatchError, match=match):
+            bl.SB3Policy.from_checkpoint(bad, SCENARIO)
+
+
+def test_train_config_file_overrides_a_baseline(tmp_path):
+    """``train --config`` for a baseline: keys of its section; anything else is refused."""
+    good = tmp_path / "good.yaml"
+    good.write_text("observation: state_check\nn_steps: 64\n")
+    assert bl.read_overrides("sb3_ppo_plan", good) == {"observation": "state_check", "n_steps": 64}
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("observaton: state_check\n")
+    with pytest.raises(ValueError, match="has no parameter 'observaton'"):
+        bl.read_overrides("sb3_ppo_plan", bad)
+    bad.write_text("- a list\n")
+    with pytest.raises(ValueError, match="expected a mapping"):
+        bl.read_overrides("sb3_ppo_plan", bad)

@@ -11,8 +11,11 @@ the MLP sees the 63 numbers). Hyperparameters come from ``config/baselines.yaml`
 reads besides the state matrix: the candidates' check
 (:meth:`~intent_decision.planning.shield.PredictionShield.clearances` on the SVs'
 constant-velocity futures, tracked over the episode with the maneuvers applied), appended
-to the ego's row of ``S_t`` as five more columns, zeros on the SV rows (observation
-``(1 + N, 7 + 5)``, :class:`PlanInput`).
+to the ego's row of ``S_t`` as five more columns (:class:`PlanInput`). The harness key
+``observation`` (:data:`OBSERVATIONS`) says what the model sees: ``ego_check``, the
+default of ``sb3_ppo_plan``, is the ego's row with the check, ``(1, 7 + 5)``; ``state_check``
+the whole state matrix with the check on the ego's row and zeros on the SV rows,
+``(1 + N, 7 + 5)``; ``state`` (the other baselines) the state matrix alone.
 
 Training episodes are reset with seeds from :class:`intent_decision.seeding.TrainingSeeds`
 (:class:`TrainingSeedReset`), so no training episode ever uses an evaluation seed.
@@ -68,11 +71,15 @@ ALGORITHMS: dict[str, str] = {
     "sb3_ppo_plan": "PPO",
 }
 #: Keys of a method section consumed by the harness, not passed to the SB3 constructor.
-HARNESS_KEYS: tuple[str, ...] = ("n_envs", "vec_env", "net_arch", "reward", "plan_features")
+HARNESS_KEYS: tuple[str, ...] = ("n_envs", "vec_env", "net_arch", "reward", "observation")
 #: Sections of the YAML file that are not methods.
 NON_METHOD_SECTIONS: tuple[str, ...] = ("common", "reproduce")
 #: Methods whose model also reads the candidates' check (:class:`PlanInput`).
 PLAN_METHODS: tuple[str, ...] = ("sb3_ppo_plan",)
+#: What a baseline's model observes (harness key ``observation``): the state matrix
+#: ``(1 + N, 7)``; the state matrix with the check on the ego's row ``(1 + N, 7 + 5)``; the
+#: ego's row with the check ``(1, 7 + 5)``. The last two are for :data:`PLAN_METHODS` only.
+OBSERVATIONS: tuple[str, ...] = ("state", "state_check", "ego_check")
 #: Columns the check adds to the state matrix (one per maneuver).
 N_PLAN_COLUMNS = 5
 #: File name of a baseline's final checkpoint in its run directory (+ ``final.json``).
@@ -106,6 +113,28 @@ def load_config(method: str, path: str | Path | None = None) -> dict[str, Any]:
     if method not in data:
         raise ValueError(f"{path or default_config_path()}: no section {method!r}")
     return dict(data[method])
+
+
+def read_overrides(method: str, path: str | Path) -> dict[str, Any]:
+    """A YAML mapping of ``method``'s parameters (``train --config`` for a baseline), each
+    a key of its section of ``config/baselines.yaml``.
+
+    :raises ValueError: the file is not such a mapping, or names a key the section lacks.
+    """
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as err:
+        raise ValueError(f"{path}: {err}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a mapping of {method} parameters")
+    known = set(load_config(method)) | {"observation", "reward"}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(
+            f"{path}: {method} has no parameter {', '.join(map(repr, unknown))} "
+            f"(its parameters: {', '.join(sorted(known))})"
+        )
+    return dict(data)
 
 
 # --------------------------------------------------------------------------- wrappers
@@ -148,10 +177,13 @@ class PlanInput:
     and :meth:`applied` with the maneuver sent.
 
     :param scenario: the scenario (its road and target speeds).
+    :param ego_only: return the ego's row alone (observation ``ego_check``).
     :param source: the joint method whose check it is.
     """
 
-    def __init__(self, scenario: str, source: str = "ppo_ablation_plan") -> None:
+    def __init__(
+        self, scenario: str, ego_only: bool = False, source: str = "ppo_ablation_plan"
+    ) -> None:
         from intent_decision.learning.config import load_config
         from intent_decision.learning.joint_ppo import _scenario_info
         from intent_decision.methods import get_method
@@ -164,18 +196,21 @@ class PlanInput:
         n_svs, dt, _ = _scenario_info(scenario)
         self.check = plan_checker(scenario, config.model_config(n_svs, dt))
         self.check.reset()
+        self.ego_only = bool(ego_only)
 
     def reset(self) -> None:
         self.check.reset()
 
     def __call__(self, table: np.ndarray, state: np.ndarray) -> np.ndarray:
         """State matrix ``state`` ``(1 + N, 7)`` with the check of ``table`` (its vehicle
-        table) in five more columns of the ego's row: ``(1 + N, 7 + 5)``, values in
-        ``[0, 1]`` (the time to each maneuver's first predicted collision as a fraction of
-        the check's horizon; 1: none)."""
+        table) in five more columns of the ego's row: ``(1 + N, 7 + 5)`` (``(1, 7 + 5)``,
+        the ego's row alone, with ``ego_only``), the check's values in ``[0, 1]`` (the time
+        to each maneuver's first predicted collision as a fraction of the check's horizon;
+        1: none)."""
         plan = self.check.clearances(table, None)
-        out = np.zeros((state.shape[0], state.shape[1] + plan.shape[0]), dtype=np.float32)
-        out[:, : state.shape[1]] = state
+        rows = 1 if self.ego_only else state.shape[0]
+        out = np.zeros((rows, state.shape[1] + plan.shape[0]), dtype=np.float32)
+        out[:, : state.shape[1]] = state[:rows]
         out[0, state.shape[1] :] = plan
         return out
 
@@ -186,13 +221,16 @@ class PlanInput:
 
 class PlanObservation(gym.Wrapper):
     """Vehicle table ``(1 + N, 8)`` -> state matrix with the candidates' check,
-    ``(1 + N, 7 + 5)`` (:class:`PlanInput`), the check tracking the maneuvers stepped."""
+    ``(1 + N, 7 + 5)``, or the ego's row with it, ``(1, 7 + 5)`` (``ego_only``;
+    :class:`PlanInput`), the check tracking the maneuvers stepped."""
 
-    def __init__(self, env: gym.Env, scenario: str, config: StateMatrixConfig) -> None:
+    def __init__(
+        self, env: gym.Env, scenario: str, config: StateMatrixConfig, ego_only: bool = False
+    ) -> None:
         super().__init__(env)
         self.config = config
-        self.plan = PlanInput(scenario)
-        rows = env.observation_space.shape[0]
+        self.plan = PlanInput(scenario, ego_only=ego_only)
+        rows = 1 if ego_only else env.observation_space.shape[0]
         self.observation_space = gym.spaces.Box(
             -1.0, 1.0, shape=(rows, N_STATE_COLUMNS + N_PLAN_COLUMNS), dtype=np.float32
         )
@@ -211,13 +249,33 @@ class PlanObservation(gym.Wrapper):
         return self._observation(table), reward, terminated, truncated, info
 
 
-def observation_wrapper(method: str, scenario: str) -> Callable[[gym.Env], gym.Env]:
-    """The wrapper between a scenario env and ``method``'s model: the state matrix, plus
-    the candidates' check for ``sb3_ppo_plan`` (:data:`PLAN_METHODS`)."""
+def check_observation(method: str, observation: str) -> str:
+    """``observation`` if it is one ``method``'s model can take (:data:`OBSERVATIONS`).
+
+    :raises ValueError: an unknown observation, one with the check for a method without
+        it, or one without the check for :data:`PLAN_METHODS`.
+    """
+    if observation not in OBSERVATIONS:
+        raise ValueError(
+            f"{method}: observation must be one of {', '.join(OBSERVATIONS)}, got {observation!r}"
+        )
+    allowed = OBSERVATIONS[1:] if method in PLAN_METHODS else OBSERVATIONS[:1]
+    if observation not in allowed:
+        raise ValueError(
+            f"{method}: observation must be {' or '.join(allowed)}, got {observation!r}"
+        )
+    return observation
+
+
+def observation_wrapper(observation: str, scenario: str) -> Callable[[gym.Env], gym.Env]:
+    """The wrapper between a scenario env and a model taking ``observation``
+    (:data:`OBSERVATIONS`): the state matrix, with the candidates' check for
+    ``state_check`` and ``ego_check``."""
     config = _state_matrix_config(scenario)
-    if method in PLAN_METHODS:
-        return lambda env: PlanObservation(env, scenario, config)
-    return lambda env: StateMatrixObservation(env, config)
+    if observation == "state":
+        return lambda env: StateMatrixObservation(env, config)
+    ego_only = observation == "ego_check"
+    return lambda env: PlanObservation(env, scenario, config, ego_only=ego_only)
 
 
 class TrainingSeedReset(gym.Wrapper):
@@ -243,17 +301,17 @@ def make_training_env(
     run_seed: int,
     env_index: int,
     reward: dict[str, float] | None = None,
-    method: str = "sb3_ppo",
+    observation: str = "state",
 ) -> gym.Env:
     """One training environment: scenario (with training-only ``reward`` weight
-    overrides) -> state matrix (and the check, :func:`observation_wrapper` of
-    ``method``) -> training seeds -> Monitor."""
+    overrides) -> ``observation`` (:func:`observation_wrapper`) -> training seeds ->
+    Monitor."""
     from stable_baselines3.common.monitor import Monitor
 
     from intent_decision.scenarios import make_env
 
     env = make_env(scenario, **(reward or {}))
-    env = observation_wrapper(method, scenario)(env)
+    env = observation_wrapper(observation, scenario)(env)
     env = TrainingSeedReset(env, run_seed, env_index)
     return Monitor(env)
 
@@ -267,14 +325,14 @@ class _EnvFactory:
         run_seed: int,
         env_index: int,
         reward: dict[str, float],
-        method: str = "sb3_ppo",
+        observation: str = "state",
     ) -> None:
         self.scenario, self.run_seed, self.env_index = scenario, run_seed, env_index
-        self.reward, self.method = reward, method
+        self.reward, self.observation = reward, observation
 
     def __call__(self) -> gym.Env:
         return make_training_env(
-            self.scenario, self.run_seed, self.env_index, self.reward, self.method
+            self.scenario, self.run_seed, self.env_index, self.reward, self.observation
         )
 
 
@@ -284,16 +342,18 @@ def make_vec_env(
     n_envs: int = 2,
     vec_env: str = "dummy",
     reward: dict[str, float] | None = None,
-    method: str = "sb3_ppo",
+    observation: str = "state",
 ):
-    """``n_envs`` training envs of ``method`` (its observation,
-    :func:`observation_wrapper`) in a DummyVecEnv (``vec_env="dummy"``) or SubprocVecEnv."""
+    """``n_envs`` training envs giving ``observation`` (:func:`observation_wrapper`) in a
+    DummyVecEnv (``vec_env="dummy"``) or SubprocVecEnv."""
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     from intent_decision.scenarios.config import check_reward_overrides
 
     reward = check_reward_overrides(reward or {})
-    factories = [_EnvFactory(scenario, run_seed, i, reward, method) for i in range(int(n_envs))]
+    factories = [
+        _EnvFactory(scenario, run_seed, i, reward, observation) for i in range(int(n_envs))
+    ]
     if vec_env == "dummy":
         return DummyVecEnv(factories)
     if vec_env == "subproc":
@@ -420,14 +480,14 @@ def build_model(method: str, scenario: str, seed: int, config: dict[str, Any]):
     n_envs = int(params.pop("n_envs", 2))
     vec_env = str(params.pop("vec_env", "dummy"))
     reward = dict(params.pop("reward", {}) or {})
-    plan = bool(params.pop("plan_features", False))
-    if plan != (method in PLAN_METHODS):
-        raise ValueError(f"{method}: plan_features must be {method in PLAN_METHODS}")
+    observation = check_observation(method, str(params.pop("observation", "state")))
     net_arch = params.pop("net_arch", None)
     policy_kwargs = dict(params.pop("policy_kwargs", {}) or {})
     if net_arch is not None:
         policy_kwargs["net_arch"] = list(net_arch)
-    env = make_vec_env(scenario, seed, n_envs=n_envs, vec_env=vec_env, reward=reward, method=method)
+    env = make_vec_env(
+        scenario, seed, n_envs=n_envs, vec_env=vec_env, reward=reward, observation=observation
+    )
     return _algorithm(method)(
         "MlpPolicy",
         env,
@@ -464,6 +524,8 @@ def train_baseline(
     """
     import torch
 
+    from intent_decision.scenarios import get_scenario
+
     params = load_config(method, config_path)
     params.update(config or {})
     run_dir = Path(run_dir)
@@ -497,7 +559,7 @@ def train_baseline(
     sidecar = {
         "method": method,
         "scenario": scenario,
-        "n_svs": int(obs_shape[0]) - 1,
+        "n_svs": int(get_scenario(scenario).n_svs),
         "obs_shape": obs_shape,
         "n_actions": int(model.action_space.n),
         "config": params,
@@ -520,30 +582,52 @@ class BaselineCheckpointMismatchError(_MismatchBase):
     """An SB3 checkpoint used on a scenario or observation shape it was not trained for."""
 
 
-def expected_obs_shape(scenario: str, method: str = "sb3_ppo") -> tuple[int, int]:
-    """Shape of ``method``'s observations on ``scenario``: the state matrix
-    ``(1 + n_svs, 7)``, with the check's five columns for :data:`PLAN_METHODS`."""
+def expected_obs_shape(scenario: str, observation: str = "state") -> tuple[int, int]:
+    """Shape of the ``observation`` (:data:`OBSERVATIONS`) on ``scenario``: the state
+    matrix ``(1 + n_svs, 7)``, with the check's five columns for ``state_check``, the
+    ego's row with them ``(1, 12)`` for ``ego_check``."""
     from intent_decision.scenarios import get_scenario
 
-    extra = N_PLAN_COLUMNS if method in PLAN_METHODS else 0
+    if observation == "ego_check":
+        return 1, N_STATE_COLUMNS + N_PLAN_COLUMNS
+    extra = N_PLAN_COLUMNS if observation == "state_check" else 0
     return 1 + int(get_scenario(scenario).n_svs), N_STATE_COLUMNS + extra
+
+
+def sidecar_observation(meta: dict[str, Any]) -> str:
+    """The observation a checkpoint's sidecar records (``config.observation``; ``state``
+    where it records none)."""
+    return str((meta.get("config") or {}).get("observation", "state"))
 
 
 class SB3Policy:
     """A trained SB3 model as a :class:`intent_decision.policies.Policy`.
 
-    ``act`` turns the vehicle table into the scenario's state matrix (with the candidates'
-    check for ``sb3_ppo_plan``, tracked over the episode: :meth:`reset` starts one) and
-    returns the model's deterministic action.
+    ``act`` turns the vehicle table into the model's ``observation``
+    (:data:`OBSERVATIONS`: the scenario's state matrix, with the candidates' check for
+    ``sb3_ppo_plan``, tracked over the episode: :meth:`reset` starts one) and returns the
+    model's deterministic action.
     """
 
-    def __init__(self, model, scenario: str, name: str, meta: dict[str, Any] | None = None):
+    def __init__(
+        self,
+        model,
+        scenario: str,
+        name: str,
+        meta: dict[str, Any] | None = None,
+        observation: str = "state",
+    ):
         self.model = model
         self.scenario = scenario
         self.name = name
         self.meta = dict(meta or {})
+        self.observation = check_observation(name, observation)
         self._sm_config = _state_matrix_config(scenario)
-        self._plan = PlanInput(scenario) if name in PLAN_METHODS else None
+        self._plan = (
+            None
+            if observation == "state"
+            else PlanInput(scenario, ego_only=observation == "ego_check")
+        )
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, scenario: str) -> SB3Policy:
@@ -565,11 +649,16 @@ class SB3Policy:
         method = meta.get("method")
         if method not in METHODS:
             raise BaselineCheckpointMismatchError(f"{path}: unknown method {method!r}")
-        expected = list(expected_obs_shape(scenario, method))
+        observation = sidecar_observation(meta)
+        try:
+            check_observation(method, observation)
+        except ValueError as err:
+            raise BaselineCheckpointMismatchError(f"{path}: {err}") from None
+        expected = list(expected_obs_shape(scenario, observation))
         if list(meta.get("obs_shape", [])) != expected:
             raise BaselineCheckpointMismatchError(
                 f"{path} expects observations of shape {meta.get('obs_shape')}, "
-                f"{method} on scenario {scenario!r} gives {expected}"
+                f"{method} ({observation}) on scenario {scenario!r} gives {expected}"
             )
         model = _algorithm(method).load(path, device="cpu")
         if list(model.observation_space.shape) != expected:
@@ -577,7 +666,7 @@ class SB3Policy:
                 f"{path}: model observation shape {list(model.observation_space.shape)} "
                 f"!= {expected}"
             )
-        return cls(model, scenario, name=method, meta=meta)
+        return cls(model, scenario, name=method, meta=meta, observation=observation)
 
     def reset(self, seed: int | None = None) -> None:
         """A new episode: the check forgets what it tracked (the MLP itself is stateless)."""
@@ -605,7 +694,8 @@ class LoadedBaseline(NamedTuple):
     * ``wrap_env(env=None)``: ``env`` (default: ``gymnasium.make`` of the checkpoint's
       scenario id) wrapped in :class:`StateMatrixObservation` (:class:`PlanObservation`
       for ``sb3_ppo_plan``), so its observations are the ``(1 + N, 7)`` state matrices
-      (``(1 + N, 12)`` with the check) the model takes.
+      the model takes (``sb3_ppo_plan``: the ego's row with the check, ``(1, 12)``, or
+      the state matrix with it, ``(1 + N, 12)``: the sidecar's ``observation``).
     """
 
     model: Any
@@ -648,7 +738,7 @@ def load_baseline(path: str | Path, scenario: str | None = None) -> LoadedBaseli
             raise BaselineCheckpointMismatchError(f"{sidecar}: no scenario recorded")
     policy = SB3Policy.from_checkpoint(path, scenario)
     rows = expected_obs_shape(scenario)[0]
-    wrapper = observation_wrapper(policy.name, scenario)
+    wrapper = observation_wrapper(policy.observation, scenario)
 
     def wrap_env(env: gym.Env | None = None) -> gym.Env:
         """``env`` (default: a new ``intent_decision/<scenario>-v0``) -> state matrices."""

@@ -50,17 +50,15 @@ def _train(args: argparse.Namespace) -> int:
         Path(args.run_dir) if args.run_dir else default_run_dir(args.scenario, method, args.seed)
     )
     if method in SB3:
-        if args.resume or args.config or args.decode_at_inference:
-            raise ValueError(f"--resume/--config/--decode-at-inference do not apply to {method}")
-        from intent_decision.learning.baselines import train_baseline
+        if args.resume or args.decode_at_inference:
+            raise ValueError(f"--resume/--decode-at-inference do not apply to {method}")
+        from intent_decision.learning.baselines import read_overrides, train_baseline
 
+        config = read_overrides(method, args.config) if args.config else {}
+        if reward:
+            config["reward"] = reward
         path = train_baseline(
-            method,
-            args.scenario,
-            args.timesteps,
-            args.seed,
-            run_dir,
-            config={"reward": reward} if reward else None,
+            method, args.scenario, args.timesteps, args.seed, run_dir, config=config or None
         )
         print(f"saved {path}")
         return 0
@@ -143,7 +141,12 @@ def register(subparsers) -> None:
     p.add_argument("--scenario", required=True, help="scenario name, e.g. straight_road")
     p.add_argument("--timesteps", type=int, required=True, help="environment steps to train")
     p.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
-    p.add_argument("--config", default=None, help="YAML file of JointPPOConfig fields")
+    p.add_argument(
+        "--config",
+        default=None,
+        help="YAML file of JointPPOConfig fields; for an SB3 method, of parameters of its "
+        "section of config/baselines.yaml (e.g. 'observation: state_check')",
+    )
     p.add_argument("--method", default="ours", choices=TRAINED, help="default: ours")
     p.add_argument("--run-dir", default=None, help="default: runs/<scenario>/<method>_s<seed>")
     p.add_argument(
