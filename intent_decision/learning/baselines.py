@@ -674,14 +674,23 @@ class SB3Policy:
             self._plan.reset()
 
     def act(self, table: np.ndarray) -> int:
+        action = self.propose(table)
+        self.applied(action)
+        return action
+
+    def propose(self, table: np.ndarray) -> int:
+        """The model's maneuver for ``table``; call :meth:`applied` with the one sent
+        (:meth:`act` does both; a safety layer between them may send another)."""
         obs = state_matrix(table, self._sm_config)
         if self._plan is not None:
             obs = self._plan(table, obs)
         action, _ = self.model.predict(obs, deterministic=True)
-        action = int(np.asarray(action).reshape(-1)[0])
+        return int(np.asarray(action).reshape(-1)[0])
+
+    def applied(self, action: int) -> None:
+        """The maneuver sent after the last :meth:`propose` (the check tracks it)."""
         if self._plan is not None:
             self._plan.applied(action)
-        return action
 
 
 # --------------------------------------------------------------------------- loader
