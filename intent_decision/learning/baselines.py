@@ -127,7 +127,7 @@ def read_overrides(method: str, path: str | Path) -> dict[str, Any]:
         raise ValueError(f"{path}: {err}") from None
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a mapping of {method} parameters")
-    known = set(load_config(method)) | {"observation", "reward"}
+    known = set(load_config(method)) | set(HARNESS_KEYS)
     unknown = sorted(set(data) - known)
     if unknown:
         raise ValueError(

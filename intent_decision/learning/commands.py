@@ -5,9 +5,11 @@
 [--reward WEIGHT=VALUE ...]``: the ``joint`` methods of
 :data:`~intent_decision.methods.REGISTRY` (``ours``, ``ours_plan``, ``ppo_ablation``) run
 :class:`~intent_decision.learning.joint_ppo.JointPPO`; ``sb3_dqn``,
-``sb3_a2c``, ``sb3_ppo`` dispatch to
+``sb3_a2c``, ``sb3_ppo``, ``sb3_ppo_plan`` dispatch to
 ``intent_decision.learning.baselines.train_baseline(method, scenario, timesteps, seed,
-run_dir)``. ``plot RUN_DIR... --out fig.png`` draws the learning curves of the runs.
+run_dir, config)``, ``config`` the parameters of ``--config``
+(:func:`~intent_decision.learning.baselines.read_overrides`) and ``--reward``.
+``plot RUN_DIR... --out fig.png`` draws the learning curves of the runs.
 """
 
 from __future__ import annotations
