@@ -16,7 +16,8 @@ where ``full`` does not.
 Usage: ``python scripts/experiments/sb3_plan_inputs.py --scenario intersection_v0
 --inputs ego --seed 1 [--timesteps N] [--episodes 100] [--eval-seed 900000]``; the run
 goes to ``runs/experiments/sb3_plan_inputs/<scenario>/<inputs>_s<seed>/`` and the report
-to ``results/experiments/sb3_plan_inputs/<scenario>_<inputs>_s<seed>.json`` (and ``.md``).
+to ``results/experiments/sb3_plan_inputs/<scenario>_<inputs>_s<seed>.json`` (and ``.md``);
+with ``--timesteps`` the name ends in ``_<N>steps``.
 """
 
 from __future__ import annotations
@@ -110,7 +111,7 @@ def main() -> None:
     check_validation_seeds(args.eval_seed, args.episodes)
     config = baselines.load_yaml()
     steps = args.timesteps or int(config["reproduce"]["timesteps"][args.scenario])
-    name = f"{args.inputs}_s{args.seed}"
+    name = f"{args.inputs}_s{args.seed}" + (f"_{steps}steps" if args.timesteps else "")
     run_dir = Path("runs/experiments/sb3_plan_inputs") / args.scenario / name
     out = Path("results/experiments/sb3_plan_inputs") / f"{args.scenario}_{name}.json"
 
