@@ -36,6 +36,7 @@ keeps asking IDLE at 9 m/s gets back to 9 m/s once it is safe).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -713,6 +714,12 @@ def parse_shield_spec(spec: str) -> tuple[str, ShieldConfig]:
     path, *items = body.split(",")
     if not path:
         raise ValueError("policy 'shield:CKPT' needs a .pt checkpoint after 'shield:'")
+    return path, parse_shield_options(items)
+
+
+def parse_shield_options(items: Sequence[str]) -> ShieldConfig:
+    """``["key=value", ...]`` (the options of a ``shield:`` spec) -> :class:`ShieldConfig`.
+    :raises ValueError: for a bad key or value."""
     kwargs: dict[str, object] = {}
     types = {
         "horizon_s": float,
@@ -735,7 +742,7 @@ def parse_shield_spec(spec: str) -> tuple[str, ShieldConfig]:
             kwargs[key] = types[key](value)
         except ValueError:
             raise ValueError(f"shield option {key}: bad value {value!r}") from None
-    return path, ShieldConfig(**kwargs)  # type: ignore[arg-type]
+    return ShieldConfig(**kwargs)  # type: ignore[arg-type]
 
 
 class ShieldedPolicy:

@@ -19,7 +19,7 @@ from intent_decision.evaluation.evaluate import evaluate
 from intent_decision.evaluation.metrics import format_summary
 from intent_decision.learning.baselines import SB3Policy
 from intent_decision.models.agent import fit_rows
-from intent_decision.planning.shield import PredictionShield, parse_shield_spec
+from intent_decision.planning.shield import PredictionShield, parse_shield_options
 from intent_decision.scenarios import get_scenario, scenario_names
 from intent_decision.seeding import check_validation_seeds
 
@@ -28,8 +28,7 @@ class ShieldedBaseline:
     """An :class:`SB3Policy` with the :class:`PredictionShield` on constant velocity."""
 
     def __init__(self, inner: SB3Policy, scenario: str, options: str = "") -> None:
-        spec = f"shield:{scenario},predictions=cv" + (f",{options}" if options else "")
-        _, config = parse_shield_spec(spec)
+        config = parse_shield_options(["predictions=cv", *filter(None, options.split(","))])
         if config.predictions != "cv":
             raise ValueError("an SB3 baseline has no predictor: the shield needs predictions=cv")
         self.inner = inner
@@ -58,8 +57,11 @@ def main() -> None:
     parser.add_argument("--out", default=None, help="report JSON (and .md beside it)")
     args = parser.parse_args()
     check_validation_seeds(args.seed, args.episodes)
-    inner = SB3Policy.from_checkpoint(args.checkpoint, args.scenario)
-    policy = ShieldedBaseline(inner, args.scenario, args.options)
+    try:
+        inner = SB3Policy.from_checkpoint(args.checkpoint, args.scenario)
+        policy = ShieldedBaseline(inner, args.scenario, args.options)
+    except (OSError, ValueError) as err:
+        parser.error(str(err))
     report = evaluate(args.scenario, policy, episodes=args.episodes, seed=args.seed, out=args.out)
     print(format_summary(report["summary"]))
 
