@@ -30,7 +30,6 @@ import numpy as np
 
 from intent_decision.evaluation.evaluate import evaluate
 from intent_decision.evaluation.metrics import format_summary
-from intent_decision.features.state_matrix import state_matrix
 from intent_decision.learning import baselines
 from intent_decision.scenarios import scenario_names
 from intent_decision.seeding import check_validation_seeds
@@ -55,15 +54,15 @@ class CheckOnly(gym.ObservationWrapper):
         return observation[:, N_STATE:]
 
 
-class CheckOnlyPolicy(baselines.SB3Policy):
-    """An ``ego_check`` policy whose model sees the check alone."""
+class CheckOnlyModel:
+    """A model trained on :class:`CheckOnly` observations, acting on ``ego_check`` ones
+    (so :class:`~intent_decision.learning.baselines.SB3Policy` builds and tracks the check)."""
 
-    def act(self, table: np.ndarray) -> int:
-        obs = self._plan(table, state_matrix(table, self._sm_config))[:, N_STATE:]
-        action, _ = self.model.predict(obs, deterministic=True)
-        action = int(np.asarray(action).reshape(-1)[0])
-        self._plan.applied(action)
-        return action
+    def __init__(self, model) -> None:
+        self.model = model
+
+    def predict(self, observation: np.ndarray, deterministic: bool = True):
+        return self.model.predict(observation[:, N_STATE:], deterministic=deterministic)
 
 
 def train(scenario: str, inputs: str, steps: int, seed: int, run_dir: Path) -> Path:
@@ -92,9 +91,8 @@ def load(path: Path, scenario: str, inputs: str):
         return baselines.SB3Policy.from_checkpoint(path, scenario)
     from stable_baselines3 import PPO
 
-    return CheckOnlyPolicy(
-        PPO.load(path, device="cpu"), scenario, f"{METHOD}", observation="ego_check"
-    )
+    model = CheckOnlyModel(PPO.load(path, device="cpu"))
+    return baselines.SB3Policy(model, scenario, METHOD, observation="ego_check")
 
 
 def main() -> None:
