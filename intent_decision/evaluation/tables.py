@@ -39,6 +39,9 @@ PAIRS: tuple[tuple[str, str], ...] = (
     ("ours_plan_shield", "ours_shield"),
     ("ours_plan", "ppo_ablation_plan"),
     ("sb3_ppo_plan", "sb3_ppo"),
+    ("sb3_ppo_plan", "ppo_ablation_plan"),
+    ("sb3_ppo_plan", "ours_plan"),
+    ("sb3_ppo_plan", "ours_plan_shield"),
     ("ours_teacher", "ours_plan"),
     ("ours_teacher_shield", "ours_plan_shield"),
 )
