@@ -14,8 +14,10 @@ slower, i.e. what skipping the decoder saves). The modes take turns in blocks of
 decisions (each backend on its own drive), after 100 warm-up decisions each.
 
 Usage: ``python bench/bench_decision.py [CHECKPOINT.pt] [--decisions 1000]
-[--backends numpy torch onnx] [--split]`` (``--split``: the median cost of each stage of
-a numpy-backend decision, each timed alone) (without a checkpoint a randomly initialised
+[--backends numpy torch onnx] [--split] [--pause-ms 3 [--busy]]`` (``--split``: the
+median cost of each stage of a numpy-backend decision, each timed alone; ``--pause-ms``:
+a pause before each timed decision, asleep as a node between states, or spinning with
+``--busy``) (without a checkpoint a randomly initialised
 default-size model is used; latency does not depend on the weights). ``onnx`` is among
 the default backends when onnxruntime and onnx are installed.
 """
@@ -126,6 +128,8 @@ def measure(
     modes: tuple[Mode, ...] | None = None,
     block: int = 50,
     warmup: int = 100,
+    pause_s: float = 0.0,
+    busy: bool = False,
 ) -> dict[Mode, np.ndarray]:
     """Latencies [ms] of ``policy.act`` per mode ``(backend, decode_at_inference)``.
 
@@ -135,6 +139,8 @@ def measure(
     decisions, in forward and reverse order alternately (ABBA), so every mode sees the
     same machine: when the modes ran one after the other, the first one measured paid
     for the process still warming up (its p99 came out above the decoding mode's).
+    ``pause_s`` > 0: a pause before every timed decision, asleep (as a node waits for its
+    next state) or, with ``busy``, spinning on the clock.
     """
     if modes is None:
         modes = tuple((b, d) for b in policies for d in (False, True))
@@ -154,10 +160,22 @@ def measure(
             policy.decode_at_inference = mode[1]
             for _ in range(block):
                 table = next(stream)
+                if pause_s > 0.0:
+                    _pause(pause_s, busy)
                 t0 = time.perf_counter_ns()
                 policy.act(table)
                 out[mode].append((time.perf_counter_ns() - t0) / 1e6)
     return {m: np.asarray(v) for m, v in out.items()}
+
+
+def _pause(seconds: float, busy: bool) -> None:
+    """Sleep ``seconds``, or spin on the clock for as long with ``busy``."""
+    if not busy:
+        time.sleep(seconds)
+        return
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        pass
 
 
 def split(policy: IntentAgentPolicy, tables: list[np.ndarray], n: int = 2000) -> dict[str, float]:
@@ -225,9 +243,21 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="also print the median cost of each stage of a numpy-backend decision",
     )
+    parser.add_argument(
+        "--pause-ms",
+        type=float,
+        default=0.0,
+        help="pause before every timed decision [ms], asleep as a node between two "
+        "states (default 0: back to back)",
+    )
+    parser.add_argument(
+        "--busy", action="store_true", help="spin on the clock during --pause-ms instead"
+    )
     args = parser.parse_args(argv)
     if args.decisions < 1:
         parser.error("--decisions must be >= 1")
+    if args.pause_ms < 0.0:
+        parser.error("--pause-ms must be >= 0")
     if args.backends is None:
         args.backends = [b for b in BENCH_BACKENDS if b != "onnx" or _onnx_available()]
     backends = list(dict.fromkeys(args.backends))
@@ -253,10 +283,15 @@ def main(argv: list[str] | None = None) -> int:
     decisions = -(-args.decisions // block) * block  # whole blocks per mode
     n_svs = next(iter(policies.values())).agent.n_svs
     tables = synthetic_tables(2 * (decisions + 100), n_svs)
-    results = measure(policies, tables, block=block, warmup=100)
+    results = measure(
+        policies, tables, block=block, warmup=100, pause_s=args.pause_ms / 1e3, busy=args.busy
+    )
+    pause = ""
+    if args.pause_ms > 0.0:
+        pause = f", {'spinning' if args.busy else 'asleep'} {args.pause_ms:g} ms before each"
     print(
         f"per-decision latency, {n_svs} SVs, torch threads {torch.get_num_threads()}, "
-        f"{decisions} decisions per mode in alternating blocks of {block}"
+        f"{decisions} decisions per mode in alternating blocks of {block}{pause}"
     )
     for (backend, decode), lat in results.items():
         name = "decode at inference" if decode else "intentions only"

@@ -11,6 +11,13 @@ run so that the ratios compare like with like):
   maneuver: 3 hops).
 * ``fused``: decision_node (predictor and planner in one process and one callback, 2 hops).
 * ``one``: predictor_node and planner_node in one process and executor (still 3 hops).
+* ``noop``: decision_node with the model evaluation left out (every state is received,
+  decoded, checked and answered with maneuver 0): what the node costs over the bare trip
+  apart from the model (rclpy, the CDR decoding, the answer).
+
+``--stages`` also times the fused layout's callback in its process, stage by stage
+(decoding and checking the state, the SV histories, the model, the answer) and prints
+the medians [ms]: the stages as they run between two states, not in a tight loop.
 
 Every layout's servers run at once, each on its own topics (remapped under
 ``/bench/<layout>/``); the probe in this process sends one state to each layout in turn,
@@ -57,6 +64,7 @@ the fused layout: results/bench/ros_latency.txt.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -74,16 +82,19 @@ def _realtime(priority: int) -> None:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 
 
-LAYOUTS = ("bare", "separate", "fused", "one")
+LAYOUTS = ("bare", "separate", "fused", "one", "noop")
 #: the processes of each layout (comma: nodes sharing one process)
 GROUPS = {
     "bare": ["echo"],
     "separate": ["predictor", "planner"],
     "fused": ["decision"],
     "one": ["predictor,planner"],
+    "noop": ["noop"],
 }
 #: states subscribers each layout must have matched before the probe starts
-SUBSCRIBERS = {"bare": 1, "separate": 2, "fused": 1, "one": 2}
+SUBSCRIBERS = {"bare": 1, "separate": 2, "fused": 1, "one": 2, "noop": 1}
+#: the fused callback's stages timed by ``--stages``
+STAGES = ("decode", "histories", "model", "answer", "to answer")
 
 
 def _topics(layout: str) -> tuple[str, str]:
@@ -117,8 +128,10 @@ def _serve(
     priority: int = 0,
     backend: str = "",
     layout: str = "separate",
+    stages: str = "",
 ) -> None:
-    """Host the given nodes (configured + active) until SIGINT."""
+    """Host the given nodes (configured + active) until SIGINT; with ``stages`` (a path),
+    time the decision node's callback stages and write them there as JSON at exit."""
     _realtime(priority)
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -127,6 +140,7 @@ def _serve(
     from intent_decision.ros.common import make_executor
 
     rclpy.init(args=["--ros-args", *_remaps(layout)])
+    times = None
     if names == ["echo"]:
         nodes = [_echo_node(layout)]
     else:
@@ -139,11 +153,24 @@ def _serve(
             Parameter("scenario", value=SCENARIO),
             Parameter("backend", value=backend),
         ]
-        cls = {"predictor": PredictorNode, "planner": PlannerNode, "decision": DecisionNode}
+
+        class NoModelNode(DecisionNode):
+            """decision_node answering every accepted state with maneuver 0, no model."""
+
+            def _on_state(self, sm) -> None:
+                self._answer(sm, None, 0)
+
+        cls = {
+            "predictor": PredictorNode,
+            "planner": PlannerNode,
+            "decision": DecisionNode,
+            "noop": NoModelNode,
+        }
         nodes = [cls[n](parameter_overrides=params) for n in names]
         for n in nodes:
             n.trigger_configure()
             n.trigger_activate()
+        times = _time_stages(nodes[0]) if stages else None
     ex = make_executor(executor_kind, 2)
     for n in nodes:
         ex.add_node(n)
@@ -152,9 +179,54 @@ def _serve(
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if times is not None:
+            with open(stages, "w") as f:
+                json.dump(times, f)
         for n in nodes:
             n.destroy_node()
         rclpy.try_shutdown()
+
+
+def _time_stages(node) -> dict[str, list[float]]:
+    """Wrap decision_node ``node``'s callback stages with timers: ``{stage: [ms]}``.
+
+    decode: the state's CDR decoded and checked (``accept_states``); histories: the SV
+    histories (``PredictionStage.histories``); model: from the histories to the answer
+    (predictor, any check, policy); answer: hold, shield, the maneuver published; to
+    answer: the callback from its start to the maneuver published.
+    """
+    from intent_decision.ros import common
+
+    times: dict[str, list[float]] = {s: [] for s in STAGES}
+    marks: dict[str, float] = {}
+    clock = time.perf_counter
+
+    def timed(fn, stage, before=None, after=None):
+        def run(*args, **kwargs):
+            t0 = clock()
+            if before:
+                marks[before] = t0
+            out = fn(*args, **kwargs)
+            t1 = clock()
+            if after:
+                marks[after] = t1
+            times[stage].append((t1 - t0) * 1e3)
+            return out
+
+        return run
+
+    common.accept_states = timed(common.accept_states, "decode", before="start")
+    node.stage.histories = timed(node.stage.histories, "histories", after="histories")
+    answer = timed(node._answer, "answer", before="answer", after="answered")
+
+    def answer_and_mark(*args, **kwargs):
+        out = answer(*args, **kwargs)
+        times["model"].append((marks["answer"] - marks["histories"]) * 1e3)
+        times["to answer"].append((marks["answered"] - marks["start"]) * 1e3)
+        return out
+
+    node._answer = answer_and_mark
+    return times
 
 
 def _echo_node(layout: str):
@@ -297,9 +369,15 @@ def main() -> None:
         default="numpy",
         help="the nodes' inference backend (parameter backend)",
     )
+    ap.add_argument(
+        "--stages",
+        action="store_true",
+        help="time the fused layout's callback stage by stage in its process",
+    )
     ap.add_argument("--note", default="", help="appended to the header line (e.g. the load)")
     ap.add_argument("--serve", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--serve-layout", default="separate", help=argparse.SUPPRESS)
+    ap.add_argument("--serve-stages", default="", help=argparse.SUPPRESS)
     args = ap.parse_args()
     os.environ.setdefault("ROS_DOMAIN_ID", "71")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -311,6 +389,7 @@ def main() -> None:
             args.rt_priority,
             args.backend,
             args.serve_layout,
+            args.serve_stages,
         )
         return
     layouts = [lay for lay in args.layout.split(",") if lay]
@@ -328,8 +407,12 @@ def main() -> None:
         + (f" ({args.note})" if args.note else ""),
         flush=True,
     )
+    stages = os.path.join(tempfile.mkdtemp(), "stages.json") if args.stages else ""
     procs = [
-        subprocess.Popen([*serve, "--serve", group, "--serve-layout", layout])
+        subprocess.Popen(
+            [*serve, "--serve", group, "--serve-layout", layout]
+            + (["--serve-stages", stages] if stages and layout == "fused" else [])
+        )
         for layout in layouts
         for group in GROUPS[layout]
     ]
@@ -353,6 +436,14 @@ def main() -> None:
             f"{layout}, executor {args.executor}, rt priority {args.rt_priority}, "
             f"backend {args.backend}: median {summary[layout][0]:.2f} ms, "
             f"p99 {summary[layout][1]:.2f} ms (medians over repeats)"
+        )
+    if stages and os.path.exists(stages):
+        with open(stages) as f:
+            times = json.load(f)
+        warm = 20 * (args.repeats + 1)  # leave out the first steps, as the probe does
+        print(
+            "fused callback stages in its process, medians: "
+            + ", ".join(f"{s} {np.median(times[s][warm:]):.3f} ms" for s in STAGES)
         )
     if "bare" in summary:
         bm, bp = summary["bare"]

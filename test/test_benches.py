@@ -141,3 +141,40 @@ def test_profile_collection_script_splits_the_step():
     assert set(per) == {"env_step", "act_graph", "whole_step", "rest"}
     assert per["env_step"] > 0 and per["act_graph"] > 0
     assert per["whole_step"] >= per["env_step"] + per["act_graph"]
+
+
+def test_bench_decision_pauses_before_each_timed_decision(capsys):
+    bench = _bench("bench_decision")
+    assert bench.main(["--decisions", "50", "--backends", "numpy", "--pause-ms", "0.5"]) == 0
+    assert "asleep 0.5 ms before each" in capsys.readouterr().out
+    assert (
+        bench.main(["--decisions", "50", "--backends", "numpy", "--pause-ms", "0.5", "--busy"]) == 0
+    )
+    assert "spinning 0.5 ms before each" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exc:
+        bench.main(["--pause-ms", "-1"])
+    assert exc.value.code == 2
+
+
+def test_bench_ros_latency_noop_layout_and_fused_stages():
+    """The latency bench over real DDS, a few steps: the noop layout answers every state,
+    and --stages reports each stage of the fused callback as timed in its process."""
+    import os
+    import re
+    import subprocess
+    import sys
+
+    env = dict(os.environ, ROS_DOMAIN_ID="69", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    cmd = [sys.executable, str(ROOT / "bench" / "bench_ros_latency.py"), "--steps", "30"]
+    cmd += ["--repeats", "1", "--layout", "bare,fused,noop", "--stages"]
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
+    assert out.returncode == 0, out.stderr[-2000:]
+    stages = re.search(r"fused callback stages in its process, medians: (.*)", out.stdout)
+    assert stages is not None, out.stdout
+    times = {k.strip(): v for k, v in re.findall(r"([a-z ]+?) ([0-9.]+) ms", stages.group(1))}
+    assert set(times) == {"decode", "histories", "model", "answer", "to answer"}
+    assert all(float(v) > 0 for v in times.values())
+    parts = sum(float(times[s]) for s in ("decode", "histories", "model", "answer"))
+    assert float(times["to answer"]) >= 0.9 * parts  # the stages lie within the callback
+    assert re.search(r"layout noop, .*: median [0-9.]+ ms", out.stdout), out.stdout
+    assert re.search(r"ratio to bare .*: noop median [0-9.]+x", out.stdout), out.stdout
