@@ -645,3 +645,43 @@ def test_lane_branches_never_turn_back():
     assert len(approach) == 3  # right, straight on, left
     for path in approach:
         assert np.all(np.cos(np.diff(path.heading)) > 0)
+
+
+def test_plan_stage_follows_each_applied_maneuver_once():
+    """A node's plan stage tracks the maneuver applied after a state once: a state
+    checked but never answered (superseded while it waited for its intentions) makes the
+    next check follow nothing more."""
+    from types import SimpleNamespace
+
+    from intent_decision.models.agent import IntentAgent
+    from intent_decision.ros.common import PlanStage
+
+    agent = IntentAgent.load("checkpoints/straight_road/ours_plan_seed1.pt", "straight_road")
+    stage = PlanStage.for_agent(agent)
+    assert stage is not None
+
+    class Check:  # records what the stage asks of the candidates' check
+        def __init__(self) -> None:
+            self.calls: list = []
+
+        def reset(self) -> None:
+            self.calls.append("reset")
+
+        def follow(self, action: int) -> None:
+            self.calls.append(action)
+
+        def clearances(self, table, futures):
+            return np.zeros(5, np.float32)
+
+    stage.check = Check()
+    table = empty_table(agent.n_svs)
+    table[0, 0] = 1.0
+    state = SimpleNamespace(episode=0)
+    stage.plan(state, table)
+    stage.applied(2)
+    stage.plan(state, table)  # follows 2
+    stage.plan(state, table)  # the previous state got no answer: nothing to follow
+    stage.applied(3)
+    stage.plan(state, table)  # follows 3
+    stage.plan(SimpleNamespace(episode=1), table)  # a new episode starts afresh
+    assert stage.check.calls == ["reset", 2, 3, "reset"]

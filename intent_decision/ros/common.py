@@ -860,8 +860,9 @@ class PlanStage:
             self.episode, self._applied = sm.episode, None
             self.buffer.reset()
             self.check.reset()
-        elif self._applied is not None:
+        elif self._applied is not None:  # consumed: a state never answered follows nothing
             self.check.follow(self._applied)
+            self._applied = None
         if futures is None and self.decodes:
             self.buffer.push(table)
             hist, mask = self.agent.sv_histories(self.buffer, table)

@@ -25,6 +25,10 @@ Capacity: the checkpoint's ``n_svs`` SVs (8 for the shipped ones). A state with 
 is decided on ego and the ``n_svs`` SVs nearest to ego; the SVs left out are counted
 (``svs_beyond_capacity``).
 The maneuver is stamped with the state's stamp so the bridge can pair it in lockstep.
+What a decision needs besides the intentions (the padded table and, for a
+``plan_features`` checkpoint, the candidates' check on the planner's own SV futures) is
+made as soon as the state arrives, while the predictor works on the same state, so only
+the policy itself waits for the intentions.
 While someone subscribes to ``maneuver_marker`` (RViz), the maneuver's name is also
 published there as a text marker above the ego, after the maneuver itself.
 
@@ -61,7 +65,8 @@ class PlannerNode(DecidingNode, LifecycleNode):
         super().__init__(**kwargs)
         self.intention_timeout_s = 1.0  # read at configure
         self._lock = threading.RLock()
-        self._pending: dict[int, tuple[float, object]] = {}  # stamp -> (arrival, StateMessage)
+        # stamp -> (arrival, StateMessage, its padded table and plan features)
+        self._pending: dict[int, tuple[float, object, tuple]] = {}
         self._intentions: dict[int, object] = {}  # stamp -> IntentionMessage
         self._decided: set[int] = set()
         self._warn = Throttle(2.0)
@@ -110,7 +115,7 @@ class PlannerNode(DecidingNode, LifecycleNode):
     def _on_state(self, sm) -> None:
         now = time.monotonic()
         since = now  # when the planner began waiting for this episode's answer
-        stale = [k for k, (_, old) in self._pending.items() if old.episode == sm.episode]
+        stale = [k for k, (_, old, _) in self._pending.items() if old.episode == sm.episode]
         for stamp in stale:
             since = min(since, self._pending.pop(stamp)[0])  # superseded by this state
         while len(self._pending) > 8:
@@ -127,7 +132,7 @@ class PlannerNode(DecidingNode, LifecycleNode):
         else:
             # the newest state takes over the wait of the ones it superseded, so
             # without intentions a maneuver still comes every intention_timeout_s
-            self._pending[sm.stamp_ns] = (since, sm)
+            self._pending[sm.stamp_ns] = (since, sm, self._prepare(sm))
             if since == now or self._timer.is_canceled():
                 self._timer.reset()  # (re)arm the one-shot time-out
         for s in [s for s in self._intentions if s < sm.stamp_ns]:
@@ -155,7 +160,7 @@ class PlannerNode(DecidingNode, LifecycleNode):
             if entry is not None:
                 if not self._pending:
                     self._timer.cancel()
-                self._decide(entry[1], im)
+                self._decide(entry[1], im, entry[2])
             elif im.stamp_ns not in self._decided:
                 self._intentions[im.stamp_ns] = im
                 while len(self._intentions) > 50:
@@ -168,14 +173,14 @@ class PlannerNode(DecidingNode, LifecycleNode):
                 self._pending.clear()
                 return
             now = time.monotonic()
-            for stamp, (arrival, sm) in list(self._pending.items()):
+            for stamp, (arrival, sm, prepared) in list(self._pending.items()):
                 if now - arrival >= self.intention_timeout_s - 1e-3:
                     del self._pending[stamp]
-                    self._fallback(sm)
+                    self._fallback(sm, prepared)
             if self._pending:  # not due yet (re-armed late): wait for the rest
                 self._timer.reset()
 
-    def _fallback(self, sm) -> None:
+    def _fallback(self, sm, prepared: tuple | None = None) -> None:
         self.fallbacks += 1
         self.drops.extra["fallbacks_without_intentions"] = self.fallbacks
         if self._warn():
@@ -184,13 +189,20 @@ class PlannerNode(DecidingNode, LifecycleNode):
                 f"{self.intention_timeout_s} s: deciding from states alone "
                 f"({self.fallbacks} so far)"
             )
-        self._decide(sm, None)
+        self._decide(sm, None, prepared)
 
-    def _decide(self, sm, im) -> None:
+    def _prepare(self, sm) -> tuple:
+        """What state ``sm``'s decision needs besides the intentions: its padded table and,
+        for a ``plan_features`` checkpoint, the candidates' check (its own SV futures)."""
+        table = sm.padded(self.agent.n_svs)
+        return table, None if self.plan is None else self.plan.plan(sm, table)
+
+    def _decide(self, sm, im, prepared: tuple | None = None) -> None:
+        """Answer state ``sm`` with intentions ``im`` (None: from the states alone);
+        ``prepared``: :meth:`_prepare` of ``sm`` made while it waited, else made now."""
         agent = self.agent
-        table = sm.padded(agent.n_svs)
+        table, plan = prepared if prepared is not None else self._prepare(sm)
         intentions = None if im is None else im.for_table(table)
-        plan = None if self.plan is None else self.plan.plan(sm, table)
         action = agent.act(table, intentions, deterministic=True, plan=plan)
         action = self._answer(sm, table, action)
         self._show_maneuver(sm, action)
