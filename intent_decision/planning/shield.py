@@ -288,10 +288,14 @@ class PredictionShield:
         self._lane_id = min(max(self._lane_id, 0), n_lanes - 1)
         return (*lane[:2], self._lane_id)
 
-    def _speed_index(self, v: np.ndarray | float) -> np.ndarray:
+    def _speed_index(self, v: float) -> int:
+        """The index of the target speed nearest ``v`` [m/s] (MDPVehicle's
+        ``speed_to_index``), in plain float arithmetic: a scalar through numpy cost ~10 µs
+        here, ten times per check."""
         ts = self.target_speeds
-        x = (np.asarray(v) - ts[0]) / max(ts[-1] - ts[0], 1e-9)
-        return np.clip(np.round(x * (ts.size - 1)), 0, ts.size - 1).astype(np.int64)
+        n, lo = ts.size, float(ts[0])
+        x = (float(v) - lo) / max(float(ts[-1]) - lo, 1e-9)
+        return min(max(round(x * (n - 1)), 0), n - 1)  # round: half to even, as np.round
 
     def _apply_speed(self, index: int, action: int, v: float) -> int:
         """The target speed index after ``action`` (MDPVehicle semantics)."""
