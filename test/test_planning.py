@@ -685,3 +685,22 @@ def test_plan_stage_follows_each_applied_maneuver_once():
     stage.plan(state, table)  # follows 3
     stage.plan(SimpleNamespace(episode=1), table)  # a new episode starts afresh
     assert stage.check.calls == ["reset", 2, 3, "reset"]
+
+
+def test_shield_speed_index_is_the_nearest_target_speed_as_numpy_rounds():
+    """The scalar target-speed index equals numpy's half-to-even rounding of the speed's
+    position among the target speeds, clipped, on every scenario."""
+    from intent_decision.scenarios import scenario_names
+
+    rng = np.random.default_rng(0)
+    for scenario in scenario_names():
+        shield = PredictionShield(scenario, ShieldConfig())
+        ts = shield.target_speeds
+        grid = np.linspace(ts[0], ts[-1], 4 * (ts.size - 1) + 1)  # the halfway points too
+        speeds = np.concatenate([rng.uniform(ts[0] - 5, ts[-1] + 5, 2000), grid, [-1e9, 1e9]])
+        want = np.clip(
+            np.round((speeds - ts[0]) / (ts[-1] - ts[0]) * (ts.size - 1)), 0, ts.size - 1
+        )
+        got = [shield._speed_index(float(v)) for v in speeds]
+        assert got == want.astype(int).tolist(), scenario
+        assert all(isinstance(i, int) for i in got)
