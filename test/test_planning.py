@@ -650,7 +650,8 @@ def test_lane_branches_never_turn_back():
 def test_plan_stage_follows_each_applied_maneuver_once():
     """A node's plan stage tracks the maneuver applied after a state once: a state
     checked but never answered (superseded while it waited for its intentions) makes the
-    next check follow nothing more."""
+    next check follow nothing more, and an answer to an episode already left behind is
+    not followed in the next one."""
     from types import SimpleNamespace
 
     from intent_decision.models.agent import IntentAgent
@@ -678,13 +679,17 @@ def test_plan_stage_follows_each_applied_maneuver_once():
     table[0, 0] = 1.0
     state = SimpleNamespace(episode=0)
     stage.plan(state, table)
-    stage.applied(2)
+    stage.applied(2, 0)
     stage.plan(state, table)  # follows 2
     stage.plan(state, table)  # the previous state got no answer: nothing to follow
-    stage.applied(3)
+    stage.applied(3, 0)
     stage.plan(state, table)  # follows 3
     stage.plan(SimpleNamespace(episode=1), table)  # a new episode starts afresh
-    assert stage.check.calls == ["reset", 2, 3, "reset"]
+    stage.applied(4, 0)  # the answer to episode 0's last state, come after episode 1's first
+    stage.plan(SimpleNamespace(episode=1), table)  # follows nothing of episode 0
+    stage.applied(1, 1)
+    stage.plan(SimpleNamespace(episode=1), table)
+    assert stage.check.calls == ["reset", 2, 3, "reset", 1]
 
 
 def test_shield_speed_index_is_the_nearest_target_speed_as_numpy_rounds():

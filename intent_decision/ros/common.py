@@ -870,9 +870,13 @@ class PlanStage:
         self.futures = futures  # this state's, for the shield (ShieldStage.choose)
         return self.check.clearances(table, futures)
 
-    def applied(self, action: int) -> None:
-        """The maneuver the node published for the state of the last :meth:`plan`."""
-        self._applied = int(action)
+    def applied(self, action: int, episode: int) -> None:
+        """The maneuver the node published for a state of ``episode``, which the next
+        :meth:`plan` of that episode follows (planner_node checks a state when it arrives,
+        so the one answered may be older than the last one checked; an answer for an
+        episode the stage has left behind is ignored)."""
+        if episode == self.episode:
+            self._applied = int(action)
 
 
 # --------------------------------------------------------------------------- prediction stage
@@ -1291,7 +1295,7 @@ class DecidingNode(AgentNode):
             action = self.shield.choose(sm, table, action, futures)
             self.drops.extra["shield_vetoes"] = self.shield.vetoes
         if self.plan is not None:
-            self.plan.applied(action)
+            self.plan.applied(action, sm.episode)
         self.pub.publish(contracts.maneuver_cdr(action, sm.stamp_ns))
         self.decisions += 1
         return action
