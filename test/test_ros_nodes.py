@@ -4,8 +4,9 @@ Covers lifecycle transitions, the reload service, stamp pairing, every malformed
 (dropped + counted on /diagnostics + node alive), every documented counter present at 0
 from the first report, a burst of 500 states (newest wins, the rest counted), a state
 with 200 SVs (the nearest 8 kept, the rest counted), the fused decision_node, the
-planner's fallback when the predictor is silent, and the RViz markers (vehicle cubes,
-trajectories, the chosen maneuver's name).
+planner's fallback when the predictor is silent, its check made on a state's arrival
+and used for that state's answer, and the RViz markers (vehicle cubes, trajectories, the
+chosen maneuver's name).
 """
 
 from __future__ import annotations
@@ -661,3 +662,55 @@ def test_bridge_starts_its_run_at_activate_and_releases_at_cleanup(ros):
         assert _entities(bridge) == bare
     finally:
         bridge.destroy_node()
+
+
+def test_planner_answers_each_state_with_its_own_check_and_futures(ros):
+    """planner_node checks a state when it arrives; when an older state is answered after
+    a newer one was checked (an episode's last state, whose intentions come after the
+    next episode's first state), the policy and the shield still get the answered
+    state's own check and decoded futures (a real node, its callbacks driven directly)."""
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
+
+    from intent_decision.ros.planner_node import PlannerNode
+
+    planner = PlannerNode(
+        parameter_overrides=[
+            Parameter("checkpoint", value="checkpoints/straight_road/ours_plan_seed1.pt"),
+            Parameter("scenario", value=SCENARIO),
+            Parameter("shield", value=True),
+            Parameter("intention_timeout_s", value=30.0),
+        ]
+    )
+    try:
+        planner.trigger_configure()
+        planner.trigger_activate()
+        made: dict[int, object] = {}  # stamp -> the futures its check decoded
+        given: list[tuple[int, object]] = []  # (stamp, futures) the shield was given
+        plan, choose = planner.plan.plan, planner.shield.choose
+
+        def spy_plan(sm, table, futures=None):
+            out = plan(sm, table, futures)
+            made[sm.stamp_ns] = planner.plan.futures
+            return out
+
+        def spy_choose(sm, table, proposal, futures=None):
+            given.append((sm.stamp_ns, futures))
+            return choose(sm, table, proposal, futures)
+
+        planner.plan.plan, planner.shield.choose = spy_plan, spy_choose
+        dim = planner.agent.intention_dim
+        states = [(Stamps.next(), 0, 7), (Stamps.next(), 1, 0)]  # episode 0's last, 1's first
+        for seq, (stamp, episode, step) in enumerate(states, 1):
+            msg = serialize_message(c.table_to_states(_table(step), stamp, episode, step))
+            planner._on_states(msg, {"publication_sequence_number": seq})
+        assert set(made) == {stamp for stamp, _, _ in states} and given == []
+        for stamp, _, _ in states:  # the intentions come in order, after both states
+            ids = np.arange(1, 4)
+            planner._on_intentions(c.intentions_cdr(ids, np.zeros((3, dim)), stamp))
+        assert [stamp for stamp, _ in given] == [stamp for stamp, _, _ in states]
+        for stamp, futures in given:
+            assert futures is made[stamp]
+        assert made[states[0][0]] is not made[states[1][0]]
+    finally:
+        planner.destroy_node()

@@ -1285,13 +1285,14 @@ class DecidingNode(AgentNode):
         super()._forget()
         self.shield = self.plan = None
 
-    def _answer(self, sm, table, proposal: int) -> int:
+    def _answer(self, sm, table, proposal: int, futures=None) -> int:
         """Publish the maneuver answering state ``sm`` (``table``: its padded table) and
         return it: the policy's ``proposal`` where a decision is due (:meth:`_held`),
-        through the shield when it runs; the plan stage is told what was applied."""
+        through the shield when it runs (``futures``: the SVs' decoded futures of ``sm``
+        if the node has them, from its plan stage; else the shield decodes them); the plan
+        stage is told what was applied."""
         action = self._held(sm, proposal)
-        if self.shield is not None:  # the plan stage decoded this state's futures already
-            futures = None if self.plan is None else self.plan.futures
+        if self.shield is not None:
             action = self.shield.choose(sm, table, action, futures)
             self.drops.extra["shield_vetoes"] = self.shield.vetoes
         if self.plan is not None:

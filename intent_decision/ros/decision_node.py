@@ -63,6 +63,7 @@ class DecisionNode(PredictingNode, DecidingNode, LifecycleNode):
         agent = self.agent
         if agent.use_intentions:
             table, ids, hist, mask = self.stage.histories(sm)
+            futures = None  # decoded only for the check (the shield decodes its own)
             if self.plan is None:
                 intentions, action = agent.decide(table, hist, mask)
             else:  # the candidates' check on the decoded futures, then the policy
@@ -71,10 +72,10 @@ class DecisionNode(PredictingNode, DecidingNode, LifecycleNode):
                 action = agent.act(table, intentions, plan=plan)
         else:  # no predictor: the policy on the states (and the check on constant velocity)
             table = sm.padded(agent.n_svs)
-            ids, intentions, hist, mask = None, None, None, None
+            ids, intentions, hist, mask, futures = None, None, None, None, None
             plan = None if self.plan is None else self.plan.plan(sm, table)
             action = agent.act(table, None, deterministic=True, plan=plan)
-        action = self._answer(sm, table, action)
+        action = self._answer(sm, table, action, futures)
         if ids is not None:
             k = len(ids)
             self.pub_int.publish(contracts.intentions_cdr(ids, intentions[:k], sm.stamp_ns))

@@ -65,7 +65,7 @@ class PlannerNode(DecidingNode, LifecycleNode):
         super().__init__(**kwargs)
         self.intention_timeout_s = 1.0  # read at configure
         self._lock = threading.RLock()
-        # stamp -> (arrival, StateMessage, its padded table and plan features)
+        # stamp -> (arrival, StateMessage, its padded table, plan features and futures)
         self._pending: dict[int, tuple[float, object, tuple]] = {}
         self._intentions: dict[int, object] = {}  # stamp -> IntentionMessage
         self._decided: set[int] = set()
@@ -192,19 +192,22 @@ class PlannerNode(DecidingNode, LifecycleNode):
         self._decide(sm, None, prepared)
 
     def _prepare(self, sm) -> tuple:
-        """What state ``sm``'s decision needs besides the intentions: its padded table and,
-        for a ``plan_features`` checkpoint, the candidates' check (its own SV futures)."""
+        """What state ``sm``'s decision needs besides the intentions: ``(table, plan,
+        futures)``, its padded table and, for a ``plan_features`` checkpoint, the
+        candidates' check and the SV futures it decoded for it (the shield's too)."""
         table = sm.padded(self.agent.n_svs)
-        return table, None if self.plan is None else self.plan.plan(sm, table)
+        if self.plan is None:
+            return table, None, None
+        return table, self.plan.plan(sm, table), self.plan.futures
 
     def _decide(self, sm, im, prepared: tuple | None = None) -> None:
         """Answer state ``sm`` with intentions ``im`` (None: from the states alone);
         ``prepared``: :meth:`_prepare` of ``sm`` made while it waited, else made now."""
         agent = self.agent
-        table, plan = prepared if prepared is not None else self._prepare(sm)
+        table, plan, futures = prepared if prepared is not None else self._prepare(sm)
         intentions = None if im is None else im.for_table(table)
         action = agent.act(table, intentions, deterministic=True, plan=plan)
-        action = self._answer(sm, table, action)
+        action = self._answer(sm, table, action, futures)
         self._show_maneuver(sm, action)
         self._decided.add(sm.stamp_ns)
         if len(self._decided) > 200:
