@@ -714,3 +714,44 @@ def test_planner_answers_each_state_with_its_own_check_and_futures(ros):
         assert made[states[0][0]] is not made[states[1][0]]
     finally:
         planner.destroy_node()
+
+
+def test_planner_burst_checks_only_the_states_it_answers(ros):
+    """In a burst (each state superseding the one before it) the planner makes no check
+    for a state it never answers: only the first state, which superseded nothing, and
+    the newest, when its intentions come (a real node, its callbacks driven directly)."""
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
+
+    from intent_decision.ros.planner_node import PlannerNode
+
+    planner = PlannerNode(
+        parameter_overrides=[
+            Parameter("checkpoint", value="checkpoints/straight_road/ours_plan_seed1.pt"),
+            Parameter("scenario", value=SCENARIO),
+            Parameter("intention_timeout_s", value=30.0),
+        ]
+    )
+    try:
+        planner.trigger_configure()
+        planner.trigger_activate()
+        checked: list[int] = []
+        plan = planner.plan.plan
+
+        def spy_plan(sm, table, futures=None):
+            checked.append(sm.stamp_ns)
+            return plan(sm, table, futures)
+
+        planner.plan.plan = spy_plan
+        stamps = [Stamps.next() for _ in range(20)]
+        for step, stamp in enumerate(stamps):
+            msg = serialize_message(c.table_to_states(_table(step), stamp, 0, step))
+            planner._on_states(msg, {"publication_sequence_number": step + 1})
+        assert checked == [stamps[0]]
+        assert planner.superseded == 19
+        dim = planner.agent.intention_dim
+        planner._on_intentions(c.intentions_cdr(np.arange(1, 4), np.zeros((3, dim)), stamps[-1]))
+        assert checked == [stamps[0], stamps[-1]]
+        assert planner.decisions == 1
+    finally:
+        planner.destroy_node()

@@ -28,7 +28,8 @@ The maneuver is stamped with the state's stamp so the bridge can pair it in lock
 What a decision needs besides the intentions (the padded table and, for a
 ``plan_features`` checkpoint, the candidates' check on the planner's own SV futures) is
 made as soon as the state arrives, while the predictor works on the same state, so only
-the policy itself waits for the intentions.
+the policy itself waits for the intentions (in a burst, where a state supersedes others,
+only once it is answered).
 While someone subscribes to ``maneuver_marker`` (RViz), the maneuver's name is also
 published there as a text marker above the ego, after the maneuver itself.
 
@@ -65,8 +66,9 @@ class PlannerNode(DecidingNode, LifecycleNode):
         super().__init__(**kwargs)
         self.intention_timeout_s = 1.0  # read at configure
         self._lock = threading.RLock()
-        # stamp -> (arrival, StateMessage, its padded table, plan features and futures)
-        self._pending: dict[int, tuple[float, object, tuple]] = {}
+        # stamp -> (arrival, StateMessage, its padded table, plan features and futures,
+        # or None where they are made when it is answered)
+        self._pending: dict[int, tuple[float, object, tuple | None]] = {}
         self._intentions: dict[int, object] = {}  # stamp -> IntentionMessage
         self._decided: set[int] = set()
         self._warn = Throttle(2.0)
@@ -132,7 +134,10 @@ class PlannerNode(DecidingNode, LifecycleNode):
         else:
             # the newest state takes over the wait of the ones it superseded, so
             # without intentions a maneuver still comes every intention_timeout_s
-            self._pending[sm.stamp_ns] = (since, sm, self._prepare(sm))
+            # checked now while the planner keeps up; in a burst (this state superseded
+            # others) only when answered, so no check is made for a state never answered
+            prepared = None if stale else self._prepare(sm)
+            self._pending[sm.stamp_ns] = (since, sm, prepared)
             if since == now or self._timer.is_canceled():
                 self._timer.reset()  # (re)arm the one-shot time-out
         for s in [s for s in self._intentions if s < sm.stamp_ns]:
