@@ -1,6 +1,6 @@
 """Per-decision latency of predictor + planner (8 SVs, one CPU thread), per backend.
 
-One decision = what :class:`~intent_decision.models.agent.IntentAgentPolicy` does per
+One decision = what :class:`~intent_decision.planning.pipeline.IntentAgentPolicy` does per
 step: push the vehicle table into the trajectory buffer, build the 8 SV histories,
 spectrogram + spectrum attention net -> intentions, state matrix + actor -> maneuver;
 with ``decode_at_inference`` also the trajectory decoder + ISTFT. Prints median and p99
@@ -35,7 +35,8 @@ import torch
 from intent_decision.features.state_matrix import StateMatrixConfig
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.models import IntentModel, ModelConfig, save_checkpoint
-from intent_decision.models.agent import BACKENDS, IntentAgentPolicy, fit_rows
+from intent_decision.models.agent import BACKENDS, fit_rows
+from intent_decision.planning.pipeline import IntentAgentPolicy
 
 #: Backends this bench measures: the agent's, and the exported graph in onnxruntime.
 BENCH_BACKENDS: tuple[str, ...] = (*BACKENDS, "onnx")

@@ -1,10 +1,11 @@
 """Per-decision latency of ``ours_shield`` against ``ours`` (8 SVs, one CPU thread).
 
-One ``ours`` decision is what :class:`~intent_decision.models.agent.IntentAgentPolicy`
+One ``ours`` decision is what :class:`~intent_decision.planning.pipeline.IntentAgentPolicy`
 does per step (numpy backend, intentions + maneuver); one ``ours_shield`` decision adds
 the trajectory decoder and the shield's rollouts of all five maneuvers against the
 decoded and the constant-velocity futures
-(:class:`~intent_decision.planning.shield.ShieldedPolicy`). The tables are those of real
+(the prediction shield as the safety layer of
+:class:`~intent_decision.planning.pipeline.DecisionPipeline`). The tables are those of real
 episodes of the scenario (the shipped seed-1 checkpoint driving, seeds 900000..), replayed
 in order, each policy reset at every episode start; the two modes take turns in blocks of
 50 decisions after 100 warm-up decisions each. Target: p99 <= 2 ms with the shield.

@@ -14,8 +14,9 @@ at every episode start.
   :class:`~intent_decision.planning.lookahead.LookaheadPolicy`, the privileged ceiling
   that plans on copies of the simulator (evaluation and rendering only);
 * ``shield:CKPT[,horizon_s=2.0,margin=0.5,predictions=cv]``: the checkpoint's policy with
-  the prediction-based safety check
-  (:class:`~intent_decision.planning.shield.ShieldedPolicy`, row ``ours_shield``);
+  the prediction-based safety check (:class:`~intent_decision.planning.shield.PredictionShield`
+  as the safety layer of :class:`~intent_decision.planning.pipeline.IntentAgentPolicy`, row
+  ``ours_shield``);
 * a path ending in ``.pt``: a checkpoint of our method (or its ablation);
 * a path ending in ``.zip``: a Stable-Baselines3 baseline (DQN, A2C, PPO).
 """
@@ -160,8 +161,8 @@ def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
         except ValueError as exc:
             raise PolicySpecError(str(exc)) from None
     if spec.startswith("shield:"):
-        from intent_decision.models.agent import IntentAgentPolicy
-        from intent_decision.planning.shield import ShieldedPolicy, parse_shield_spec
+        from intent_decision.planning.pipeline import IntentAgentPolicy
+        from intent_decision.planning.shield import parse_shield_spec
 
         try:
             ckpt, config = parse_shield_spec(spec)
@@ -169,16 +170,15 @@ def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
             raise PolicySpecError(str(exc)) from None
         if not Path(ckpt).is_file():
             raise PolicySpecError(f"policy file not found: {ckpt}")
-        inner = IntentAgentPolicy.from_checkpoint(ckpt, scenario, backend)
         try:
-            return ShieldedPolicy(inner, config)
+            return IntentAgentPolicy.from_checkpoint(ckpt, scenario, backend, shield=config)
         except ValueError as exc:
             raise PolicySpecError(str(exc)) from None
     path = Path(spec)
     if path.suffix in (".pt", ".zip") and not path.is_file():
         raise PolicySpecError(f"policy file not found: {spec}")
     if path.suffix == ".pt":
-        from intent_decision.models.agent import IntentAgentPolicy
+        from intent_decision.planning.pipeline import IntentAgentPolicy
 
         return IntentAgentPolicy.from_checkpoint(path, scenario, backend)
     if path.suffix == ".zip":

@@ -10,7 +10,8 @@ import pytest
 
 from intent_decision.features.state_matrix import StateMatrixConfig
 from intent_decision.models import IntentModel, ModelConfig
-from intent_decision.models.agent import IntentAgent, IntentAgentPolicy
+from intent_decision.models.agent import IntentAgent
+from intent_decision.planning.pipeline import IntentAgentPolicy
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -18,7 +18,8 @@ from intent_decision.models import (
     prediction_loss,
     save_checkpoint,
 )
-from intent_decision.models.agent import IntentAgent, IntentAgentPolicy
+from intent_decision.models.agent import IntentAgent
+from intent_decision.planning.pipeline import IntentAgentPolicy
 
 SMALL = ModelConfig(d_model=16, n_heads=2, intention_dim=8, pred_hidden=32, policy_hidden=32)
 
@@ -282,7 +283,7 @@ def test_fast_paths_match_reference_default_size(tmp_path):
 
 _DETERMINISM_SCRIPT = """
 import sys, numpy as np
-from intent_decision.models.agent import IntentAgentPolicy
+from intent_decision.planning.pipeline import IntentAgentPolicy
 ref = np.load(sys.argv[1])
 pol = IntentAgentPolicy.from_checkpoint(sys.argv[2], None)
 pol.decode_at_inference = True

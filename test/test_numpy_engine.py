@@ -11,9 +11,10 @@ from intent_decision.features.spectral import normalize_history
 from intent_decision.features.state_matrix import StateMatrixConfig, state_matrix
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.models import IntentModel, ModelConfig, save_checkpoint
-from intent_decision.models.agent import IntentAgent, IntentAgentPolicy, fit_rows
+from intent_decision.models.agent import IntentAgent, fit_rows
 from intent_decision.models.backends import NumpyBackend, TorchBackend
 from intent_decision.models.numpy_engine import NumpyEngine, fill_history, softmax
+from intent_decision.planning.pipeline import IntentAgentPolicy
 
 SM = StateMatrixConfig()
 

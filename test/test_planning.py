@@ -647,21 +647,19 @@ def test_lane_branches_never_turn_back():
         assert np.all(np.cos(np.diff(path.heading)) > 0)
 
 
-def test_plan_stage_follows_each_applied_maneuver_once():
-    """A node's plan stage tracks the maneuver applied after a state once: a state
-    checked but never answered (superseded while it waited for its intentions) makes the
-    next check follow nothing more, and an answer to an episode already left behind is
-    not followed in the next one."""
-    from types import SimpleNamespace
-
+def test_pipeline_follows_each_applied_maneuver_once():
+    """The decision pipeline's plan check tracks the maneuver applied after a state once: a
+    state checked but never answered (superseded while it waited for its intentions)
+    makes the next check follow nothing more, and an answer to an episode already left
+    behind is not followed in the next one."""
     from intent_decision.models.agent import IntentAgent
-    from intent_decision.ros.common import PlanStage
+    from intent_decision.planning.pipeline import DecisionPipeline
 
     agent = IntentAgent.load("checkpoints/straight_road/ours_plan_seed1.pt", "straight_road")
-    stage = PlanStage.for_agent(agent)
-    assert stage is not None
+    pipeline = DecisionPipeline(agent)
+    assert pipeline.check is not None
 
-    class Check:  # records what the stage asks of the candidates' check
+    class Check:  # records what the pipeline asks of the candidates' check
         def __init__(self) -> None:
             self.calls: list = []
 
@@ -674,22 +672,22 @@ def test_plan_stage_follows_each_applied_maneuver_once():
         def clearances(self, table, futures):
             return np.zeros(5, np.float32)
 
-    stage.check = Check()
+    pipeline.check = Check()
     table = empty_table(agent.n_svs)
     table[0, 0] = 1.0
-    state = SimpleNamespace(episode=0)
-    stage.plan(state, table)
-    stage.applied(2, 0)
-    stage.plan(state, table)  # follows 2
-    stage.plan(state, table)  # the previous state got no answer: nothing to follow
-    stage.applied(3, 0)
-    stage.plan(state, table)  # follows 3
-    stage.plan(SimpleNamespace(episode=1), table)  # a new episode starts afresh
-    stage.applied(4, 0)  # the answer to episode 0's last state, come after episode 1's first
-    stage.plan(SimpleNamespace(episode=1), table)  # follows nothing of episode 0
-    stage.applied(1, 1)
-    stage.plan(SimpleNamespace(episode=1), table)
-    assert stage.check.calls == ["reset", 2, 3, "reset", 1]
+    first = pipeline.observe(table, 0, 0)
+    pipeline.applied(2, first.episode)
+    pipeline.observe(table, 0, 1)  # follows 2
+    pipeline.observe(table, 0, 2)  # the previous state got no answer: nothing to follow
+    pipeline.applied(3)
+    pipeline.observe(table, 0, 3)  # follows 3
+    pipeline.observe(table, 1, 0)  # a new episode starts afresh
+    pipeline.applied(4, first.episode)  # episode 0's last answer, come after 1's first state
+    pipeline.observe(table, 1, 1)  # follows nothing of episode 0
+    pipeline.applied(1)
+    pipeline.observe(table, 1, 2)
+    pipeline.observe(table, 1, 2)  # a step that does not increase: a restarted episode
+    assert pipeline.check.calls == ["reset", 2, 3, "reset", 1, "reset"]
 
 
 def test_shield_speed_index_is_the_nearest_target_speed_as_numpy_rounds():

@@ -685,33 +685,43 @@ def test_planner_answers_each_state_with_its_own_check_and_futures(ros):
     try:
         planner.trigger_configure()
         planner.trigger_activate()
-        made: dict[int, object] = {}  # stamp -> the futures its check decoded
-        given: list[tuple[int, object]] = []  # (stamp, futures) the shield was given
-        plan, choose = planner.plan.plan, planner.shield.choose
+        made: dict[int, object] = {}  # step -> the futures its check decoded
+        given: list[tuple[int, object]] = []  # (step, futures) the shield was given
+        pipeline = planner.pipeline
+        observe, choose = pipeline.observe, pipeline.safety.choose
+        answering: list[int] = []  # the step of the state being answered
 
-        def spy_plan(sm, table, futures=None):
-            out = plan(sm, table, futures)
-            made[sm.stamp_ns] = planner.plan.futures
-            return out
+        def spy_observe(table, episode, step, *args, **kwargs):
+            obs = observe(table, episode, step, *args, **kwargs)
+            made[step] = obs.futures
+            return obs
 
-        def spy_choose(sm, table, proposal, futures=None):
-            given.append((sm.stamp_ns, futures))
-            return choose(sm, table, proposal, futures)
+        def spy_apply(obs, proposal, apply=pipeline.apply):
+            answering.append(obs.step)
+            return apply(obs, proposal)
 
-        planner.plan.plan, planner.shield.choose = spy_plan, spy_choose
+        def spy_choose(table, futures, proposal):
+            given.append((answering[-1], futures))
+            return choose(table, futures, proposal)
+
+        pipeline.observe, pipeline.apply, pipeline.safety.choose = (
+            spy_observe,
+            spy_apply,
+            spy_choose,
+        )
         dim = planner.agent.intention_dim
         states = [(Stamps.next(), 0, 7), (Stamps.next(), 1, 0)]  # episode 0's last, 1's first
         for seq, (stamp, episode, step) in enumerate(states, 1):
             msg = serialize_message(c.table_to_states(_table(step), stamp, episode, step))
             planner._on_states(msg, {"publication_sequence_number": seq})
-        assert set(made) == {stamp for stamp, _, _ in states} and given == []
+        assert set(made) == {step for _, _, step in states} and given == []
         for stamp, _, _ in states:  # the intentions come in order, after both states
             ids = np.arange(1, 4)
             planner._on_intentions(c.intentions_cdr(ids, np.zeros((3, dim)), stamp))
-        assert [stamp for stamp, _ in given] == [stamp for stamp, _, _ in states]
-        for stamp, futures in given:
-            assert futures is made[stamp]
-        assert made[states[0][0]] is not made[states[1][0]]
+        assert [step for step, _ in given] == [step for _, _, step in states]
+        for step, futures in given:
+            assert futures is made[step]
+        assert made[7] is not made[0]
     finally:
         planner.destroy_node()
 
@@ -735,23 +745,23 @@ def test_planner_burst_checks_only_the_states_it_answers(ros):
     try:
         planner.trigger_configure()
         planner.trigger_activate()
-        checked: list[int] = []
-        plan = planner.plan.plan
+        checked: list[int] = []  # the steps the pipeline observed (and checked)
+        observe = planner.pipeline.observe
 
-        def spy_plan(sm, table, futures=None):
-            checked.append(sm.stamp_ns)
-            return plan(sm, table, futures)
+        def spy_observe(table, episode, step, *args, **kwargs):
+            checked.append(step)
+            return observe(table, episode, step, *args, **kwargs)
 
-        planner.plan.plan = spy_plan
+        planner.pipeline.observe = spy_observe
         stamps = [Stamps.next() for _ in range(20)]
         for step, stamp in enumerate(stamps):
             msg = serialize_message(c.table_to_states(_table(step), stamp, 0, step))
             planner._on_states(msg, {"publication_sequence_number": step + 1})
-        assert checked == [stamps[0]]
+        assert checked == [0]
         assert planner.superseded == 19
         dim = planner.agent.intention_dim
         planner._on_intentions(c.intentions_cdr(np.arange(1, 4), np.zeros((3, dim)), stamps[-1]))
-        assert checked == [stamps[0], stamps[-1]]
+        assert checked == [0, 19]
         assert planner.decisions == 1
     finally:
         planner.destroy_node()

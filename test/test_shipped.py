@@ -75,7 +75,7 @@ RESIDUAL = sorted((ROOT / "results" / "experiments" / "residual_cv" / "checkpoin
 @pytest.mark.parametrize("path", RESIDUAL, ids=lambda p: p.stem)
 def test_residual_cv_experiment_checkpoints_decode_alike_in_both_backends(path):
     """The side experiment's checkpoints (used by scripts/experiments/residual_cv_prediction.sh)."""
-    from intent_decision.models.agent import IntentAgentPolicy
+    from intent_decision.planning.pipeline import IntentAgentPolicy
 
     scenario = path.stem.rsplit("_ours", 1)[0]
     pols = [IntentAgentPolicy.from_checkpoint(path, scenario, b) for b in ("numpy", "torch")]

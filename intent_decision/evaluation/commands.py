@@ -196,7 +196,7 @@ class PredictionRecorder:
     def wrap(cls, policy, predictor=None):
         """A recorder around ``policy``, or ``None`` for a policy without a predictor
         when no ``predictor`` is given."""
-        from intent_decision.models.agent import IntentAgentPolicy
+        from intent_decision.planning.pipeline import IntentAgentPolicy
 
         if predictor is not None:
             return cls(policy, predictor)

@@ -133,7 +133,7 @@ class PredictionScorer:
 
     def __init__(self, policy, predictor=None) -> None:
         from intent_decision.features.trajectory_buffer import TrajectoryBuffer
-        from intent_decision.models.agent import IntentAgentPolicy
+        from intent_decision.planning.pipeline import IntentAgentPolicy
 
         self.policy = policy
         self.name = getattr(policy, "name", type(policy).__name__)

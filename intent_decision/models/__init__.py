@@ -5,8 +5,8 @@
   :func:`prediction_loss`;
 * :mod:`intent_decision.models.checkpoint`: :func:`save_checkpoint`, :func:`load_checkpoint`,
   :class:`CheckpointMismatchError`;
-* :mod:`intent_decision.models.agent`: :class:`IntentAgent` (ROS nodes) and
-  :class:`IntentAgentPolicy` (evaluation harness);
+* :mod:`intent_decision.models.agent`: :class:`IntentAgent` (a checkpoint at inference,
+  run by the decision pipeline of :mod:`intent_decision.planning.pipeline`);
 * :mod:`intent_decision.models.backends`: the :class:`InferenceBackend` protocol the agent
   runs the networks through, its ``numpy`` and ``torch`` implementations, ``BACKENDS``.
 """

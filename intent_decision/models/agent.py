@@ -1,9 +1,9 @@
 """The trained agent at inference time: intentions + maneuver from vehicle tables.
 
-Used by the evaluation harness (:class:`IntentAgentPolicy`, through
-:func:`intent_decision.policies.load_policy`) and by the ROS nodes (:class:`IntentAgent`:
-the predictor node calls :meth:`IntentAgent.intentions_for_table`, the planner node
-:meth:`IntentAgent.act`).
+Every host reaches it through the decision pipeline
+(:class:`~intent_decision.planning.pipeline.DecisionPipeline`: ``evaluate`` and the ROS
+nodes alike), which keeps the per-episode state; :class:`IntentAgent` itself is
+stateless between calls apart from its weights.
 
 The agent fits tables and intentions to the model's ``N`` rows, builds state matrices and
 takes the maneuver from the logits; the networks run in one
@@ -72,7 +72,8 @@ class IntentAgent:
         a ``plan_features`` ablation takes the plan alone).
     :ivar plan_features: the policy also takes the candidate maneuvers' prediction-based
         check (:meth:`act`'s ``plan``; ``ours_plan``).
-    :ivar decode_at_inference: whether :class:`IntentAgentPolicy` also decodes trajectories.
+    :ivar decode_at_inference: whether the evaluation policy also decodes trajectories
+        (:class:`~intent_decision.planning.pipeline.IntentAgentPolicy`).
     :ivar backend: the backend's name, ``numpy`` or ``torch`` (:data:`~.backends.BACKENDS`).
     :ivar runtime: the :class:`~.backends.InferenceBackend` that runs the networks.
     """
@@ -297,86 +298,3 @@ class ManeuverHold:
         if self.due(episode, step):
             self._episode, self._step, self._action = episode, int(step), int(proposal)
         return self._action
-
-
-class IntentAgentPolicy:
-    """The evaluation :class:`~intent_decision.policies.Policy` of our method (or ablation).
-
-    ``act`` pushes the table into its own :class:`TrajectoryBuffer`, predicts the SVs'
-    intentions and returns the deterministic maneuver. With ``decode_at_inference`` the
-    decoded future trajectories of rows 1..N are kept in :attr:`last_trajectories`
-    (``(N, H, 2)``, world frame; for display).
-    """
-
-    def __init__(self, agent: IntentAgent, decode_at_inference: bool | None = None) -> None:
-        self.agent = agent
-        self.name = {
-            (True, False): "ours",
-            (True, True): "ours_plan",
-            (False, False): "ppo_ablation",
-            (False, True): "ppo_ablation_plan",
-        }[(agent.use_intentions, agent.plan_features)]
-        self.buffer = TrajectoryBuffer(agent.horizon)
-        self.decode_at_inference = (
-            agent.decode_at_inference if decode_at_inference is None else decode_at_inference
-        )
-        self.last_intentions: np.ndarray | None = None
-        self.last_trajectories: np.ndarray | None = None
-        self._steps = 0  # tables seen since reset
-        self.hold = ManeuverHold(agent.decision_period)
-        # plan_features: the candidates' check on the decoded futures, tracking the
-        # maneuvers applied (as in training)
-        self.check = None
-        if agent.plan_features:
-            from intent_decision.planning.shield import plan_checker
-
-            self.check = plan_checker(agent.scenario, agent.model.config)
-        self._applied: int | None = None  # the maneuver applied after the last act
-
-    @classmethod
-    def from_checkpoint(
-        cls, path: str | Path, scenario: str | None, backend: str | None = None
-    ) -> IntentAgentPolicy:
-        return cls(IntentAgent.load(path, scenario, backend))
-
-    def reset(self, seed: int | None = None) -> None:
-        self.buffer.reset()
-        self.last_intentions = None
-        self.last_trajectories = None
-        self._steps = 0
-        self.hold.reset()
-        self._applied = None
-        if self.check is not None:
-            self.check.reset()
-
-    def applied(self, action: int) -> None:
-        """Tell the policy that ``action`` was applied instead of what :meth:`act`
-        returned (a shield on top; ``plan_features`` track the maneuvers applied)."""
-        self._applied = int(action)
-
-    def act(self, table: np.ndarray) -> int:
-        table = np.asarray(table, dtype=np.float32)
-        self.buffer.push(table)
-        tab = fit_rows(table, self.agent.n_svs)
-        hist, mask = self.agent.sv_histories(self.buffer, tab)
-        # predictor + planner (+ decoder) in one pass: the same numbers as
-        # predict_intentions (decode_trajectories) and act
-        if self.check is not None:  # predictor and decoder, the candidates' check, the policy
-            if self.agent.use_intentions:
-                out = self.agent.predict_and_decode(hist, mask)
-                self.last_intentions, self.last_trajectories = out
-            # else (no predictor): the check clears constant velocity alone
-            if self._applied is not None:
-                self.check.follow(self._applied)
-            plan = self.check.clearances(tab, self.last_trajectories)
-            action = self.agent.act(tab, self.last_intentions, plan=plan)
-        else:
-            out = self.agent.decide(tab, hist, mask, decode=self.decode_at_inference)
-            self.last_intentions, action = out[0], out[1]
-            if self.decode_at_inference:
-                self.last_trajectories = out[2]
-        # a held maneuver (decision_period > 1) repeats the last decision; the predictor
-        # still runs at every step (its intentions and trajectories stay current)
-        self._steps += 1
-        self._applied = self.hold.hold(0, self._steps - 1, action)
-        return self._applied

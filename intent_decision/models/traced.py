@@ -12,7 +12,7 @@ from_history`);
   the latest normalised history sample, is used by ``residual_cv`` decoders only);
 * ``decide(hist (N, H, 6), mask (N, H), table (1+N, 8)) -> (P (N, D), logits (1, 5))``:
   state matrix, predictor and actor in one graph (one decision of
-  :class:`~intent_decision.models.agent.IntentAgentPolicy`; the same ops as
+  :class:`~intent_decision.planning.pipeline.DecisionPipeline`; the same ops as
   ``predictor`` followed by ``actor``, so the same numbers), and
   ``decide_and_decode`` which also returns the decoded trajectories;
 * ``actor(state (B, 1+N, 7), P (B, N, D)) -> logits (B, 5)`` and

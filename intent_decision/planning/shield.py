@@ -4,7 +4,8 @@ At each decision the learned policy proposes a maneuver; the shield rolls every 
 maneuver out for ``horizon_s`` on the ego's own motion model against the surrounding
 vehicles' (SVs') futures decoded by our predictor, and vetoes a proposal whose rollout
 collides. It runs the same in ``intent-decision evaluate`` (policy spec ``shield:CKPT``)
-and in ``planner_node`` (parameter ``shield``).
+and in ``planner_node`` (parameter ``shield``), as the safety layer of the decision
+pipeline (:mod:`~intent_decision.planning.pipeline`).
 
 **Ego model** (highway-env's ``MDPVehicle``, which the scenarios drive): FASTER / SLOWER set
 the target speed one step above / below the target speed nearest the current speed, IDLE
@@ -747,46 +748,3 @@ def parse_shield_options(items: Sequence[str]) -> ShieldConfig:
         except ValueError:
             raise ValueError(f"shield option {key}: bad value {value!r}") from None
     return ShieldConfig(**kwargs)  # type: ignore[arg-type]
-
-
-class ShieldedPolicy:
-    """``ours_shield``: a checkpoint's policy with the :class:`PredictionShield` on top.
-
-    The agent decodes the SVs' futures at every decision (its trajectory decoder, run in
-    the same pass as the intentions and the maneuver); the shield vets the maneuver.
-    """
-
-    def __init__(self, inner, config: ShieldConfig = ShieldConfig()) -> None:
-        agent = inner.agent
-        if config.predictions != "cv" and not agent.use_intentions:
-            raise ValueError(
-                "this checkpoint has no predictor (PPO ablation): use the shield option "
-                "predictions=cv"
-            )
-        self.inner = inner
-        self.inner.decode_at_inference = config.predictions != "cv"
-        dt = float(agent.model.config.spectral.dt)
-        self.shield = PredictionShield(agent.scenario, config, dt=dt)
-        if self.shield.steps > agent.horizon:
-            raise ValueError(
-                f"shield horizon_s {config.horizon_s} s exceeds the predictor's horizon "
-                f"({agent.horizon} steps of {dt} s)"
-            )
-        self.name = f"{inner.name}_shield"
-
-    @property
-    def last_trajectories(self):
-        return self.inner.last_trajectories
-
-    def reset(self, seed: int | None = None) -> None:
-        self.inner.reset(seed)
-        self.shield.reset()
-
-    def act(self, table: np.ndarray) -> int:
-        from intent_decision.models.agent import fit_rows
-
-        proposal = self.inner.act(table)
-        tab = fit_rows(table, self.inner.agent.n_svs)
-        action = self.shield.choose(tab, self.inner.last_trajectories, proposal)
-        self.inner.applied(action)
-        return action

@@ -752,172 +752,26 @@ def _progress(value: str) -> bool | None:
     return None if value == "auto" else value == "true"
 
 
-class ShieldStage:
-    """The prediction shield between a node's policy and its maneuver (``shield:=true``).
+def shield_config(node):
+    """The :class:`~intent_decision.planning.shield.ShieldConfig` of the node's ``shield*``
+    parameters (read now, so a cleanup -> configure picks up new values); None with
+    ``shield:=false``.
 
-    It keeps its own SV histories (one per episode, reset when ``episode`` changes) and
-    decodes the SVs' futures from them, so a node gives the same maneuvers as ``evaluate
-    --policy shield:CKPT``; vetoes are counted on /diagnostics (``shield_vetoes``).
+    :raises ValueError: a parameter value the shield refuses.
     """
+    from intent_decision.planning.shield import ShieldConfig, auto_value
 
-    def __init__(self, node, agent) -> None:
-        from intent_decision.features.trajectory_buffer import TrajectoryBuffer
-        from intent_decision.planning.shield import PredictionShield, ShieldConfig, auto_value
-
-        config = ShieldConfig(
-            horizon_s=float(node.get_parameter("shield_horizon_s").value),
-            margin=float(node.get_parameter("shield_margin_m").value),
-            max_wait_s=float(node.get_parameter("shield_max_wait_s").value),
-            progress=_progress(str(node.get_parameter("shield_progress").value)),
-            predictions=str(node.get_parameter("shield_predictions").value),
-            keep_clear=bool(node.get_parameter("shield_keep_clear").value),
-            cv_lanes=auto_value(str(node.get_parameter("shield_cv_lanes").value)),
-        )
-        if config.predictions != "cv" and not agent.use_intentions:
-            raise ValueError("the checkpoint has no predictor: use shield_predictions:=cv")
-        dt = float(agent.model.config.spectral.dt)
-        self.shield = PredictionShield(agent.scenario, config, dt=dt)
-        if self.shield.steps > agent.horizon:
-            raise ValueError(f"shield_horizon_s exceeds the predictor's {agent.horizon * dt} s")
-        self.node, self.agent = node, agent
-        self.buffer = TrajectoryBuffer(agent.horizon)
-        self.episode: int | None = None
-        self._warn = Throttle(2.0)
-
-    @classmethod
-    def from_parameters(cls, node, agent) -> ShieldStage | None:
-        """The stage for the node's ``shield*`` parameters (read now, so a cleanup ->
-        configure picks up new values); None with ``shield:=false``.
-
-        :raises ValueError: parameters that do not fit the checkpoint.
-        """
-        if not node.get_parameter("shield").value:
-            return None
-        return cls(node, agent)
-
-    @property
-    def vetoes(self) -> int:
-        return self.shield.stats.vetoes
-
-    def choose(self, sm, table, proposal: int, futures=None) -> int:
-        """The shield's maneuver for the policy's ``proposal`` on state ``sm`` (``table``:
-        its padded table); ``futures``: the SVs' decoded futures of this state if the node
-        has them already (a ``plan_features`` checkpoint's :class:`PlanStage`), else
-        decoded here from the stage's own histories."""
-        if sm.episode != self.episode:  # a new episode: new histories, new tracking
-            self.episode = sm.episode
-            self.buffer.reset()
-            self.shield.reset()
-        if self.shield.config.predictions == "cv":
-            futures = None
-        elif futures is None:
-            self.buffer.push(table)
-            hist, mask = self.agent.sv_histories(self.buffer, table)
-            futures = self.agent.decode_trajectories(hist, mask)
-        vetoes = self.vetoes
-        action = self.shield.choose(table, futures, proposal)
-        if self.vetoes > vetoes and self._warn():
-            last = self.shield.stats.last
-            self.node.get_logger().info(
-                f"shield: {last['proposal']} vetoed for {last['action']} "
-                f"({self.vetoes} of {self.shield.stats.decisions} so far)"
-            )
-        return action
-
-
-class PlanStage:
-    """The candidates' check of a ``plan_features`` checkpoint (``ours_plan``) in a node.
-
-    Per episode (reset when ``episode`` changes) it keeps the SV histories, decodes the
-    SVs' futures from them (or takes the node's own), runs
-    :meth:`~intent_decision.planning.shield.PredictionShield.clearances` and tracks the
-    maneuver the node applied (:meth:`applied`): the numbers ``evaluate`` feeds the policy.
-    """
-
-    def __init__(self, agent) -> None:
-        from intent_decision.features.trajectory_buffer import TrajectoryBuffer
-        from intent_decision.planning.shield import plan_checker
-
-        self.check = plan_checker(agent.scenario, agent.model.config)
-        self.agent = agent
-        self.buffer = TrajectoryBuffer(agent.horizon)
-        self.episode: int | None = None
-        self._applied: int | None = None
-        self.futures = None  # the SVs' decoded futures of the last plan() [m]
-        # the check reads decoded futures (else constant velocity alone: none decoded)
-        self.decodes = agent.use_intentions and agent.model.config.plan_predictions != "cv"
-
-    @classmethod
-    def for_agent(cls, agent) -> PlanStage | None:
-        """The stage of a ``plan_features`` checkpoint; None for any other."""
-        return cls(agent) if agent.plan_features else None
-
-    def plan(self, sm, table, futures=None):
-        """The plan features ``(5,)`` of state ``sm`` (``table``: its padded table);
-        ``futures``: the SVs' decoded futures if the node has them (else decoded here; none
-        for a checkpoint without the predictor, whose check clears constant velocity)."""
-        if sm.episode != self.episode:  # a new episode: new histories, new tracking
-            self.episode, self._applied = sm.episode, None
-            self.buffer.reset()
-            self.check.reset()
-        elif self._applied is not None:  # consumed: a state never answered follows nothing
-            self.check.follow(self._applied)
-            self._applied = None
-        if futures is None and self.decodes:
-            self.buffer.push(table)
-            hist, mask = self.agent.sv_histories(self.buffer, table)
-            futures = self.agent.decode_trajectories(hist, mask)
-        self.futures = futures  # this state's, for the shield (ShieldStage.choose)
-        return self.check.clearances(table, futures)
-
-    def applied(self, action: int, episode: int) -> None:
-        """The maneuver the node published for a state of ``episode``, which the next
-        :meth:`plan` of that episode follows (planner_node checks a state when it arrives,
-        so the one answered may be older than the last one checked; an answer for an
-        episode the stage has left behind is ignored)."""
-        if episode == self.episode:
-            self._applied = int(action)
-
-
-# --------------------------------------------------------------------------- prediction stage
-class PredictionStage:
-    """SV histories and one batched forward pass per state (predictor_node, decision_node).
-
-    One :class:`TrajectoryBuffer` keyed by vehicle id, reset when a state starts a new
-    episode (its ``episode`` changes or its ``step`` does not increase). The model sees ego
-    and at most ``n_svs`` SVs (the nearest to ego beyond capacity, see
-    :meth:`contracts.StateMessage.kept`).
-    """
-
-    def __init__(self, agent) -> None:
-        from intent_decision.features.trajectory_buffer import TrajectoryBuffer
-
-        self.agent = agent
-        self.buffer = TrajectoryBuffer(agent.horizon)
-        self._episode: int | None = None
-        self._last_step = -1
-
-    def histories(self, sm):
-        """``(table, ids, hist, mask)`` of state ``sm`` after pushing it into the buffer:
-        the padded table, the ids of its present SVs and the model's ``(N, H, 6)``
-        histories with their masks."""
-        if sm.episode != self._episode or sm.step <= self._last_step:
-            self.buffer.reset()
-            self._episode = sm.episode
-        self._last_step = sm.step
-        agent = self.agent
-        kept = sm.kept(agent.n_svs)
-        table = contracts.pad_table(kept, agent.n_svs)
-        self.buffer.push(table)
-        hist, mask = agent.sv_histories(self.buffer, table)
-        return table, kept[1:, contracts.ID].astype("int64"), hist, mask
-
-    def __call__(self, sm):
-        """``(table, ids, intentions, hist, mask)``: :meth:`histories` and the ``(k, D)``
-        intentions of the k present SVs."""
-        table, ids, hist, mask = self.histories(sm)
-        intentions = self.agent.predict_intentions(hist, mask)
-        return table, ids, intentions[: len(ids)], hist, mask
+    if not node.get_parameter("shield").value:
+        return None
+    return ShieldConfig(
+        horizon_s=float(node.get_parameter("shield_horizon_s").value),
+        margin=float(node.get_parameter("shield_margin_m").value),
+        max_wait_s=float(node.get_parameter("shield_max_wait_s").value),
+        progress=_progress(str(node.get_parameter("shield_progress").value)),
+        predictions=str(node.get_parameter("shield_predictions").value),
+        keep_clear=bool(node.get_parameter("shield_keep_clear").value),
+        cv_lanes=auto_value(str(node.get_parameter("shield_cv_lanes").value)),
+    )
 
 
 # --------------------------------------------------------------------------- node shells
@@ -1005,7 +859,7 @@ class AgentNode(LifecycleShell):
 
     CONFIG_NAME: str  # the node's name and the section of its defaults (config/<name>.yaml)
     agent = None
-    hold = None
+    pipeline = None  # the DecisionPipeline of the loaded agent, while configured
     drops: DropCounter | None = None
 
     def __init__(self, **kwargs) -> None:
@@ -1016,7 +870,7 @@ class AgentNode(LifecycleShell):
         self._declare_parameters()
         declare_autostart(self)
         self.agent = None
-        self.hold = None
+        self.pipeline = None
         self.drops = None
         self._active = False
         self._entities: list = []
@@ -1044,6 +898,13 @@ class AgentNode(LifecycleShell):
     def _description(self) -> str:
         return str(self.checkpoint)
 
+    def _pipeline(self):
+        """The :class:`~intent_decision.planning.pipeline.DecisionPipeline` of the loaded
+        agent (a node that decides overrides it); raise ValueError."""
+        from intent_decision.planning.pipeline import DecisionPipeline
+
+        return DecisionPipeline(self.agent, decides=False)
+
     def _graphs(self) -> tuple[str, ...]:
         """Inference graphs to prepare at configure (traced with the torch backend, so the
         first message does not wait for it)."""
@@ -1064,6 +925,7 @@ class AgentNode(LifecycleShell):
             self, self.drops, superseded=self.superseded, svs_beyond_capacity=self.svs_beyond
         )
         try:
+            self.pipeline = self._pipeline()
             self._configure()
             graphs = self._graphs()
             if graphs:
@@ -1122,14 +984,14 @@ class AgentNode(LifecycleShell):
             destroy_entities(self, self._entities)
             if self.drops is not None:
                 self.drops.close()
-            self.agent = self.hold = None
+            self.agent = self.pipeline = None
             self._forget()
 
     # ------------------------------------------------------------------ the agent
     def _load_agent(self) -> bool:
         """Re-read ``backend``, resolve and load the checkpoint into ``self.agent``;
         False (logged) when it cannot, so ``on_configure`` fails and a retry may work."""
-        from intent_decision.models.agent import IntentAgent, ManeuverHold
+        from intent_decision.models.agent import IntentAgent
 
         self.backend = self.get_parameter("backend").value  # may change between configures
         try:
@@ -1140,7 +1002,6 @@ class AgentNode(LifecycleShell):
         except (ValueError, OSError) as exc:
             self.get_logger().error(f"cannot load checkpoint {self.checkpoint!r}: {exc}")
             return False
-        self.hold = ManeuverHold(self.agent.decision_period)
         return True
 
     def _answer_reload(self, request, response):
@@ -1159,11 +1020,6 @@ class AgentNode(LifecycleShell):
             response.success, response.message = False, str(exc).splitlines()[0]
         self.get_logger().info(f"reload: {response.message}")
         return response
-
-    def _held(self, sm, proposal: int) -> int:
-        """The maneuver for state ``sm``: ``proposal`` where the checkpoint's
-        ``decision_period`` makes a decision due, else the held one."""
-        return self.hold.hold(sm.episode, sm.step, proposal)
 
     def _supersede(self, n: int) -> None:
         """Count ``n`` states that get no answer because a newer one came."""
@@ -1203,25 +1059,18 @@ class AgentNode(LifecycleShell):
 
 class PredictingNode(AgentNode):
     """The :class:`AgentNode` of the nodes that publish the SVs' intentions
-    (predictor_node, decision_node): the :class:`PredictionStage`, the ``intentions``
-    publisher and, for display, ``predicted_trajectories``."""
-
-    stage: PredictionStage | None = None  # while configured
+    (predictor_node, decision_node): the ``intentions`` publisher and, for display,
+    ``predicted_trajectories``."""
 
     def _configure_prediction(self, qos) -> None:
-        """The prediction stage of the loaded agent and the publishers of ``intentions``
-        (the stream QoS ``qos``) and ``predicted_trajectories``."""
+        """The publishers of ``intentions`` (the stream QoS ``qos``) and
+        ``predicted_trajectories``."""
         from visualization_msgs.msg import MarkerArray
 
-        self.stage = PredictionStage(self.agent)
         self.pub_int = self._publisher(PointCloud2, contracts.TOPIC_INTENTIONS, qos)
         self.pub_markers = self._publisher(
             MarkerArray, contracts.TOPIC_TRAJECTORIES, contracts.QOS_RELIABLE
         )
-
-    def _forget(self) -> None:
-        super()._forget()
-        self.stage = None
 
     def _show_trajectories(self, sm, ids, hist, mask) -> None:
         """The decoded futures of the present SVs ``ids`` (their ``hist``/``mask`` rows
@@ -1243,37 +1092,38 @@ class PredictingNode(AgentNode):
 class DecidingNode(AgentNode):
     """The :class:`AgentNode` of the nodes that answer states with maneuvers
     (planner_node, decision_node): the ``shield*`` parameters (:func:`declare_shield`),
-    the stages between the policy and the maneuver (:class:`ShieldStage` with
-    ``shield:=true``, :class:`PlanStage` with a ``plan_features`` checkpoint), the
-    ``maneuver`` and, for display, ``maneuver_marker`` publishers and the answer
-    (:meth:`_answer`), counted in ``decisions``."""
+    which give the decision pipeline its safety layer, the ``maneuver`` and, for display,
+    ``maneuver_marker`` publishers and the answer (:meth:`_answer`), counted in
+    ``decisions``."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
-        self.shield: ShieldStage | None = None  # while configured with shield:=true
-        self.plan: PlanStage | None = None  # while configured with a plan_features checkpoint
         self.decisions = 0
+        self._veto_log = Throttle(2.0)
 
     def _declare_parameters(self) -> None:
         super()._declare_parameters()
         declare_shield(self)
 
-    def _configure_maneuver(self) -> None:
-        """The shield stage (the ``shield*`` parameters, read now) and the plan stage of
-        the loaded agent, the shield's vetoes on /diagnostics (``shield_vetoes``, while it
-        runs), and the publishers of ``maneuver`` and ``maneuver_marker``.
+    def _pipeline(self):
+        """The decision pipeline with the ``shield*`` parameters' safety layer (read now).
 
         :raises ValueError: ``shield*`` parameters that do not fit the checkpoint.
         """
-        from visualization_msgs.msg import Marker
+        from intent_decision.planning.pipeline import DecisionPipeline
 
         try:
-            self.shield = ShieldStage.from_parameters(self, self.agent)
+            return DecisionPipeline(self.agent, shield_config(self))
         except ValueError as exc:
             raise ValueError(f"the shield: {exc}") from None
-        self.plan = PlanStage.for_agent(self.agent)
-        if self.shield is not None:
-            self.drops.extra["shield_vetoes"] = self.shield.vetoes
+
+    def _configure_maneuver(self) -> None:
+        """The shield's vetoes on /diagnostics (``shield_vetoes``, while it runs) and the
+        publishers of ``maneuver`` and ``maneuver_marker``."""
+        from visualization_msgs.msg import Marker
+
+        if self.pipeline.safety is not None:
+            self.drops.extra["shield_vetoes"] = self.pipeline.vetoes
         else:
             self.drops.extra.pop("shield_vetoes", None)
         self.pub = self._publisher(Joy, contracts.TOPIC_MANEUVER, contracts.QOS_COMMAND)
@@ -1281,25 +1131,20 @@ class DecidingNode(AgentNode):
             Marker, contracts.TOPIC_MANEUVER_MARKER, contracts.QOS_RELIABLE
         )
 
-    def _forget(self) -> None:
-        super()._forget()
-        self.shield = self.plan = None
-
-    def _answer(self, sm, table, proposal: int, futures=None) -> int:
-        """Publish the maneuver answering state ``sm`` (``table``: its padded table) and
-        return it: the policy's ``proposal`` where a decision is due (:meth:`_held`),
-        through the shield when it runs (``futures``: the SVs' decoded futures of ``sm``
-        if the node has them, from its plan stage; else the shield decodes them); the plan
-        stage is told what was applied."""
-        action = self._held(sm, proposal)
-        if self.shield is not None:
-            action = self.shield.choose(sm, table, action, futures)
-            self.drops.extra["shield_vetoes"] = self.shield.vetoes
-        if self.plan is not None:
-            self.plan.applied(action, sm.episode)
+    def _answer(self, sm, action: int, vetoes: int) -> None:
+        """Publish ``action``, the pipeline's maneuver for state ``sm`` (``vetoes``: the
+        safety layer's count before it decided), and count it."""
+        if self.pipeline.safety is not None:
+            now = self.pipeline.vetoes
+            self.drops.extra["shield_vetoes"] = now
+            if now > vetoes and self._veto_log():
+                last = self.pipeline.shield.stats.last
+                self.get_logger().info(
+                    f"shield: {last['proposal']} vetoed for {last['action']} "
+                    f"({now} of {self.pipeline.shield.stats.decisions} so far)"
+                )
         self.pub.publish(contracts.maneuver_cdr(action, sm.stamp_ns))
         self.decisions += 1
-        return action
 
     def _show_maneuver(self, sm, action: int) -> None:
         """The name of ``action`` above the ego of state ``sm`` on ``maneuver_marker``,

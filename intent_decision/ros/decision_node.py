@@ -1,8 +1,9 @@
 """decision_node (lifecycle): vehicle states -> intentions + maneuver in one callback.
 
 predictor_node and planner_node fused: one process, one subscription callback per state
-(SV histories, then predictor and planner in one pass of the model, the same numbers as
-``evaluate`` computes in-process), one DDS hop fewer than the split pair. It still
+(:meth:`DecisionPipeline.step <intent_decision.planning.pipeline.DecisionPipeline.step>`:
+SV histories, then predictor and planner in one pass of the model, what ``evaluate``
+computes in-process), one DDS hop fewer than the split pair. It still
 publishes ``intentions`` (stamped with the state's stamp) for other consumers, after the
 maneuver, and while someone subscribes (RViz) ``predicted_trajectories`` with a cube per
 vehicle of the state and ``maneuver_marker`` (the maneuver's name above the ego). The
@@ -10,7 +11,7 @@ intentions are never missing, so there is no ``intention_timeout_s`` and no fall
 
 * Parameters: those of the predictor and the planner it replaces (``checkpoint``,
   ``scenario``, ``stream_qos``, ``backend``, the ``shield*`` parameters, which act as in
-  planner_node: :class:`~intent_decision.ros.common.ShieldStage`), ``autostart``. The
+  planner_node: the pipeline's safety layer), ``autostart``. The
   shipped defaults are ``config/predictor.yaml`` then ``config/planner.yaml``.
 * Capacity: the checkpoint's ``n_svs`` SVs; beyond it the nearest to ego are kept, the
   rest counted (``svs_beyond_capacity``).
@@ -60,28 +61,17 @@ class DecisionNode(PredictingNode, DecidingNode, LifecycleNode):
 
     # ------------------------------------------------------------------ the callback
     def _on_state(self, sm) -> None:
-        agent = self.agent
-        if agent.use_intentions:
-            table, ids, hist, mask = self.stage.histories(sm)
-            futures = None  # decoded only for the check (the shield decodes its own)
-            if self.plan is None:
-                intentions, action = agent.decide(table, hist, mask)
-            else:  # the candidates' check on the decoded futures, then the policy
-                intentions, futures = agent.predict_and_decode(hist, mask)
-                plan = self.plan.plan(sm, table, futures)
-                action = agent.act(table, intentions, plan=plan)
-        else:  # no predictor: the policy on the states (and the check on constant velocity)
-            table = sm.padded(agent.n_svs)
-            ids, intentions, hist, mask, futures = None, None, None, None, None
-            plan = None if self.plan is None else self.plan.plan(sm, table)
-            action = agent.act(table, None, deterministic=True, plan=plan)
-        action = self._answer(sm, table, action, futures)
-        if ids is not None:
+        agent, vetoes = self.agent, self.pipeline.vetoes
+        d = self.pipeline.step(sm.padded(agent.n_svs), sm.episode, sm.step)
+        self._answer(sm, d.action, vetoes)
+        ids = None
+        if d.intentions is not None:
+            ids = sm.kept(agent.n_svs)[1:, contracts.ID].astype("int64")
             k = len(ids)
-            self.pub_int.publish(contracts.intentions_cdr(ids, intentions[:k], sm.stamp_ns))
+            self.pub_int.publish(contracts.intentions_cdr(ids, d.intentions[:k], sm.stamp_ns))
         # display only, after the answer and only while someone subscribes
-        self._show_trajectories(sm, ids, hist, mask)
-        self._show_maneuver(sm, action)
+        self._show_trajectories(sm, ids, d.observation.hist, d.observation.mask)
+        self._show_maneuver(sm, d.action)
 
 
 def main(args: list[str] | None = None) -> int:

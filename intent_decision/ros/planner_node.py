@@ -25,11 +25,13 @@ Capacity: the checkpoint's ``n_svs`` SVs (8 for the shipped ones). A state with 
 is decided on ego and the ``n_svs`` SVs nearest to ego; the SVs left out are counted
 (``svs_beyond_capacity``).
 The maneuver is stamped with the state's stamp so the bridge can pair it in lockstep.
-What a decision needs besides the intentions (the padded table and, for a
-``plan_features`` checkpoint, the candidates' check on the planner's own SV futures) is
-made as soon as the state arrives, while the predictor works on the same state, so only
-the policy itself waits for the intentions (in a burst, where a state supersedes others,
-only once it is answered).
+Each state goes through the decision pipeline
+(:class:`~intent_decision.planning.pipeline.DecisionPipeline`, the one ``evaluate`` runs):
+what a decision needs besides the intentions (the padded table, the planner's own SV
+histories and decoded futures, for a ``plan_features`` checkpoint the candidates' check)
+is observed as soon as the state arrives, while the predictor works on the same state, so
+only the policy and the safety layer wait for the intentions (in a burst, where a state
+supersedes others, only once it is answered).
 While someone subscribes to ``maneuver_marker`` (RViz), the maneuver's name is also
 published there as a text marker above the ego, after the maneuver itself.
 
@@ -66,9 +68,9 @@ class PlannerNode(DecidingNode, LifecycleNode):
         super().__init__(**kwargs)
         self.intention_timeout_s = 1.0  # read at configure
         self._lock = threading.RLock()
-        # stamp -> (arrival, StateMessage, its padded table, plan features and futures,
-        # or None where they are made when it is answered)
-        self._pending: dict[int, tuple[float, object, tuple | None]] = {}
+        # stamp -> (arrival, StateMessage, its Observation of the decision pipeline, or
+        # None where it is observed when it is answered)
+        self._pending: dict[int, tuple[float, object, object]] = {}
         self._intentions: dict[int, object] = {}  # stamp -> IntentionMessage
         self._decided: set[int] = set()
         self._warn = Throttle(2.0)
@@ -185,7 +187,7 @@ class PlannerNode(DecidingNode, LifecycleNode):
             if self._pending:  # not due yet (re-armed late): wait for the rest
                 self._timer.reset()
 
-    def _fallback(self, sm, prepared: tuple | None = None) -> None:
+    def _fallback(self, sm, prepared=None) -> None:
         self.fallbacks += 1
         self.drops.extra["fallbacks_without_intentions"] = self.fallbacks
         if self._warn():
@@ -196,23 +198,20 @@ class PlannerNode(DecidingNode, LifecycleNode):
             )
         self._decide(sm, None, prepared)
 
-    def _prepare(self, sm) -> tuple:
-        """What state ``sm``'s decision needs besides the intentions: ``(table, plan,
-        futures)``, its padded table and, for a ``plan_features`` checkpoint, the
-        candidates' check and the SV futures it decoded for it (the shield's too)."""
-        table = sm.padded(self.agent.n_svs)
-        if self.plan is None:
-            return table, None, None
-        return table, self.plan.plan(sm, table), self.plan.futures
+    def _prepare(self, sm):
+        """State ``sm`` observed by the decision pipeline: its padded table, SV histories,
+        decoded futures and, for a ``plan_features`` checkpoint, the candidates' check
+        (everything its decision needs besides the intentions)."""
+        return self.pipeline.observe(sm.padded(self.agent.n_svs), sm.episode, sm.step)
 
-    def _decide(self, sm, im, prepared: tuple | None = None) -> None:
+    def _decide(self, sm, im, prepared=None) -> None:
         """Answer state ``sm`` with intentions ``im`` (None: from the states alone);
         ``prepared``: :meth:`_prepare` of ``sm`` made while it waited, else made now."""
-        agent = self.agent
-        table, plan, futures = prepared if prepared is not None else self._prepare(sm)
-        intentions = None if im is None else im.for_table(table)
-        action = agent.act(table, intentions, deterministic=True, plan=plan)
-        action = self._answer(sm, table, action, futures)
+        obs = prepared if prepared is not None else self._prepare(sm)
+        intentions = None if im is None else im.for_table(obs.table)
+        vetoes = self.pipeline.vetoes
+        action = self.pipeline.decide(obs, intentions)
+        self._answer(sm, action, vetoes)
         self._show_maneuver(sm, action)
         self._decided.add(sm.stamp_ns)
         if len(self._decided) > 200:

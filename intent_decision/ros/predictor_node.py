@@ -3,8 +3,10 @@
 * ``on_configure`` reads the parameters, loads the checkpoint and makes the publishers,
   the subscription and ``~/reload``; ``on_activate`` starts processing; ``on_cleanup`` /
   ``on_shutdown`` release them and the model (:class:`~intent_decision.ros.common.AgentNode`).
-* One :class:`TrajectoryBuffer` keyed by vehicle id, reset when a states message starts a
-  new episode (its ``episode`` field changes or ``step`` does not increase).
+* The SV histories of the decision pipeline
+  (:class:`~intent_decision.planning.pipeline.DecisionPipeline`, predicting only), reset
+  when a states message starts a new episode (its ``episode`` field changes or ``step``
+  does not increase).
 * One batched forward pass per message (all N SV rows, as in-process), intentions of the
   present SVs published stamped with the state's stamp. Capacity: the checkpoint's
   ``n_svs`` SVs (8 shipped); beyond it the ``n_svs`` nearest to ego are kept and the rest
@@ -58,9 +60,11 @@ class PredictorNode(PredictingNode, LifecycleNode):
 
     # ------------------------------------------------------------------ callbacks
     def _on_state(self, sm) -> None:
-        _, ids, intentions, hist, mask = self.stage(sm)
+        obs = self.pipeline.observe(sm.padded(self.agent.n_svs), sm.episode, sm.step)
+        ids = sm.kept(self.agent.n_svs)[1:, contracts.ID].astype("int64")
+        intentions = self.pipeline.intentions(obs)[: len(ids)]
         self.pub_int.publish(contracts.intentions_cdr(ids, intentions, sm.stamp_ns))
-        self._show_trajectories(sm, ids, hist, mask)
+        self._show_trajectories(sm, ids, obs.hist, obs.mask)
         self.processed += 1
 
 

@@ -32,6 +32,7 @@ from oracle_shield import true_futures
 
 from intent_decision.features.vehicle_table import COS, ID, PRESENCE, SIN, VX, VY, X, Y
 from intent_decision.models.agent import fit_rows
+from intent_decision.planning.pipeline import IntentAgentPolicy
 from intent_decision.policies import FASTER, load_policy, start_episode
 from intent_decision.scenarios import make_env
 from intent_decision.scenarios.envs import ID_ATTR
@@ -95,13 +96,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(exc))
 
     policy = load_policy(args.policy, args.scenario)
-    inner, shield = policy.inner, policy.shield
+    shield = policy.shield  # driven by hand below, after the unshielded proposal
+    inner = IntentAgentPolicy(policy.agent, decode_at_inference=shield.config.predictions != "cv")
     env = make_env(args.scenario)
     counts: Counter = Counter()
     collisions = []
     for seed in tqdm(range(args.seed, args.seed + args.episodes), desc="episodes"):
         table, info = env.reset(seed=seed)
-        start_episode(policy, env, seed)
+        start_episode(inner, env, seed)
+        shield.reset()
         sim = env.unwrapped
         while True:
             proposal = inner.act(table)

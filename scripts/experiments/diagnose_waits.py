@@ -28,7 +28,7 @@ from diagnose_policy import true_futures, write_summary
 
 from intent_decision.features.vehicle_table import COS, PRESENCE, SIN, VX, VY, X, Y
 from intent_decision.models.agent import fit_rows
-from intent_decision.planning.shield import LENGTH, STOPPED, ShieldedPolicy, rectangle_gap
+from intent_decision.planning.shield import LENGTH, STOPPED, rectangle_gap
 from intent_decision.policies import FASTER, load_policy, start_episode
 from intent_decision.scenarios import make_env, scenario_names
 
@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         report = json.loads(Path(args.timeouts_of).read_text())
         seeds = [e["seed"] for e in report["episodes"] if e["timeout"]]
     policy = load_policy(args.policy, args.scenario)
-    if not isinstance(policy, ShieldedPolicy):
+    if getattr(policy, "shield", None) is None:
         parser.error("the policy must be shield:CKPT")
     shield = policy.shield
     env = make_env(args.scenario)
@@ -125,8 +125,8 @@ def main(argv: list[str] | None = None) -> int:
         while True:
             action = policy.act(table)
             predicted.append(shield.stats.last["first_collision_step"]["FASTER"] < shield.steps)
-            tab = fit_rows(np.asarray(table, dtype=np.float64), policy.inner.agent.n_svs)
-            kinds.append(block_kind(shield, tab, policy.inner.last_trajectories))
+            tab = fit_rows(np.asarray(table, dtype=np.float64), policy.agent.n_svs)
+            kinds.append(block_kind(shield, tab, policy.last_trajectories))
             table, _, terminated, truncated, info = env.step(int(action))
             tables.append(table.copy())
             if terminated or truncated:

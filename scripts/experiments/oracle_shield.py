@@ -27,6 +27,7 @@ from intent_decision.evaluation.evaluate import run_episode
 from intent_decision.evaluation.metrics import format_summary, summarize, table_row
 from intent_decision.features.vehicle_table import ID, PRESENCE
 from intent_decision.models.agent import fit_rows
+from intent_decision.planning.pipeline import IntentAgentPolicy
 from intent_decision.policies import IDLE, load_policy
 from intent_decision.scenarios import get_scenario, make_env, scenario_names
 from intent_decision.scenarios.envs import ID_ATTR
@@ -57,19 +58,21 @@ class OracleShield:
     """``shield:CKPT`` whose SV futures are the true ones (:func:`true_futures`)."""
 
     def __init__(self, shielded) -> None:
-        self.shielded = shielded
-        self.shielded.inner.decode_at_inference = False  # the truth replaces the decoder
+        self.shield = shielded.shield  # driven here, after the unshielded proposal
+        # the truth replaces the decoder
+        self.inner = IntentAgentPolicy(shielded.agent, decode_at_inference=False)
         self.name = f"{shielded.name}_oracle"
         self._env = None
 
     def reset(self, seed: int | None = None) -> None:
-        self.shielded.reset(seed)
+        self.inner.reset(seed)
+        self.shield.reset()
 
     def attach_env(self, env) -> None:
         self._env = env.unwrapped
 
     def act(self, table: np.ndarray) -> int:
-        inner, shield = self.shielded.inner, self.shielded.shield
+        inner, shield = self.inner, self.shield
         proposal = inner.act(table)
         tab = fit_rows(table, inner.agent.n_svs)
         action = shield.choose(tab, true_futures(self._env, tab, shield.steps), proposal)
