@@ -21,7 +21,8 @@ import time
 import numpy as np
 import torch
 
-from intent_decision.policies import load_policy, start_episode
+from intent_decision.evaluation.policy_specs import load_policy
+from intent_decision.policies import start_episode
 from intent_decision.scenarios import make_env, scenario_names
 
 

@@ -16,7 +16,7 @@ from intent_decision import __version__
 COMMAND_MODULES: tuple[str, ...] = (
     "intent_decision.evaluation.commands",  # evaluate, render
     "intent_decision.learning.commands",  # train, plot
-    "intent_decision.evaluation.reproduce",  # reproduce
+    "intent_decision.distributed.reproduce",  # reproduce
     "intent_decision.distributed.sweep",  # sweep
     "intent_decision.ros.commands",  # stack, record, replay
     "intent_decision.export",  # export (ONNX)

@@ -1,36 +1,22 @@
 """One policy interface for the evaluation harness, rendering and the ROS nodes.
 
 A :class:`Policy` maps the current vehicle table (the scenario observation, see
-:mod:`intent_decision.features.vehicle_table`) to one of the five maneuvers. Policies
-may keep state across steps (e.g. a trajectory buffer), cleared by :meth:`Policy.reset`
-at every episode start.
+:mod:`intent_decision.features.vehicle_table`) to one of the five maneuvers
+(:mod:`intent_decision.maneuvers`). Policies may keep state across steps (e.g. a
+trajectory buffer), cleared by :meth:`Policy.reset` at every episode start.
 
-:func:`load_policy` turns a command-line spec into a policy:
-
-* ``random``: uniform over the 5 maneuvers (seeded per episode);
-* ``idle``: always maneuver 1 (keep lane and speed);
-* ``gap``: :class:`GapAcceptancePolicy`, a rule for the intersections;
-* ``lookahead`` / ``lookahead_cv`` (``lookahead:horizon=10,svs=cv,candidates=FASTER+IDLE``):
-  :class:`~intent_decision.planning.lookahead.LookaheadPolicy`, the privileged ceiling
-  that plans on copies of the simulator (evaluation and rendering only);
-* ``shield:CKPT[,horizon_s=2.0,margin=0.5,predictions=cv]``: the checkpoint's policy with
-  the prediction-based safety check (:class:`~intent_decision.planning.shield.PredictionShield`
-  as the safety layer of :class:`~intent_decision.planning.pipeline.IntentAgentPolicy`, row
-  ``ours_shield``);
-* a path ending in ``.pt``: a checkpoint of our method (or its ablation);
-* a path ending in ``.zip``: a Stable-Baselines3 baseline (DQN, A2C, PPO).
+The reference rules live here (``random``, ``idle``, ``gap``); a command-line spec is
+turned into any policy (checkpoints, the shield, the lookahead, SB3 baselines) by
+:func:`intent_decision.evaluation.policy_specs.load_policy`.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-#: The paper's five maneuvers, in highway-env DiscreteMetaAction order.
-MANEUVERS: tuple[str, ...] = ("LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")
-IDLE, FASTER, SLOWER = 1, 3, 4
+from intent_decision.maneuvers import FASTER, IDLE, MANEUVERS, SLOWER
 
 
 @runtime_checkable
@@ -130,20 +116,11 @@ class GapAcceptancePolicy:
         return SLOWER if conflict.any() else FASTER
 
 
-class PolicySpecError(ValueError):
-    """A policy spec that names nothing loadable."""
+def reference_policy(spec: str, scenario: str) -> Policy | None:
+    """The reference rule named by ``spec`` for ``scenario``: ``random``, ``idle`` or
+    ``gap``; None for any other spec.
 
-
-def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
-    """Build the policy named by ``spec`` for ``scenario``.
-
-    ``backend`` picks the inference backend of a ``.pt`` checkpoint (``numpy`` or
-    ``torch``; default: the checkpoint's, ``numpy`` unless it names one); other policies
-    ignore it.
-
-    :raises PolicySpecError: for an unknown spec or a missing file.
-    :raises intent_decision.models.checkpoint.CheckpointMismatchError: for a checkpoint of
-        another scenario or shape.
+    :raises ValueError: ``gap`` outside the intersections.
     """
     if spec == "random":
         return RandomPolicy()
@@ -151,41 +128,6 @@ def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
         return ConstantPolicy(IDLE)
     if spec == "gap":
         if not scenario.startswith("intersection"):
-            raise PolicySpecError(f"policy 'gap' is a rule for the intersections, not {scenario}")
+            raise ValueError(f"policy 'gap' is a rule for the intersections, not {scenario}")
         return GapAcceptancePolicy()
-    if spec.split(":", 1)[0] in ("lookahead", "lookahead_cv"):
-        from intent_decision.planning.lookahead import LookaheadConfig, LookaheadPolicy
-
-        try:
-            return LookaheadPolicy(scenario, LookaheadConfig.from_spec(spec))
-        except ValueError as exc:
-            raise PolicySpecError(str(exc)) from None
-    if spec.startswith("shield:"):
-        from intent_decision.planning.pipeline import IntentAgentPolicy
-        from intent_decision.planning.shield import parse_shield_spec
-
-        try:
-            ckpt, config = parse_shield_spec(spec)
-        except ValueError as exc:
-            raise PolicySpecError(str(exc)) from None
-        if not Path(ckpt).is_file():
-            raise PolicySpecError(f"policy file not found: {ckpt}")
-        try:
-            return IntentAgentPolicy.from_checkpoint(ckpt, scenario, backend, shield=config)
-        except ValueError as exc:
-            raise PolicySpecError(str(exc)) from None
-    path = Path(spec)
-    if path.suffix in (".pt", ".zip") and not path.is_file():
-        raise PolicySpecError(f"policy file not found: {spec}")
-    if path.suffix == ".pt":
-        from intent_decision.planning.pipeline import IntentAgentPolicy
-
-        return IntentAgentPolicy.from_checkpoint(path, scenario, backend)
-    if path.suffix == ".zip":
-        from intent_decision.learning.baselines import SB3Policy
-
-        return SB3Policy.from_checkpoint(path, scenario)
-    raise PolicySpecError(
-        f"unknown policy {spec!r}: use 'random', 'idle', 'gap', 'lookahead[_cv]', "
-        "a .pt checkpoint or an SB3 .zip"
-    )
+    return None

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from intent_decision.evaluation.evaluate import evaluate
+from intent_decision.evaluation.policy_specs import load_policy
 from intent_decision.learning import CSV_COLUMNS
 from intent_decision.learning import baselines as bl
 from intent_decision.models.checkpoint import CheckpointMismatchError
-from intent_decision.policies import load_policy
 from intent_decision.scenarios import get_scenario, make_env
 from intent_decision.seeding import TRAIN_SEED_BASE
 

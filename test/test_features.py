@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from intent_decision.evaluation.policy_specs import PolicySpecError, load_policy
 from intent_decision.features import (
     InvalidTableError,
     StateMatrixConfig,
@@ -14,7 +15,7 @@ from intent_decision.features import (
     validate_table,
 )
 from intent_decision.features.vehicle_table import ID, PRESENCE, VX, X, Y
-from intent_decision.policies import ConstantPolicy, PolicySpecError, RandomPolicy, load_policy
+from intent_decision.policies import ConstantPolicy, RandomPolicy
 from intent_decision.seeding import (
     TRAIN_SEED_BASE,
     check_eval_seeds,
@@ -129,7 +130,7 @@ def test_simple_policies_and_specs():
 
 
 def test_gap_acceptance_rule_waits_for_a_conflicting_arrival():
-    from intent_decision.policies import FASTER, SLOWER
+    from intent_decision.maneuvers import FASTER, SLOWER
 
     pol = load_policy("gap", "intersection_v0")
     table = np.zeros((3, 8), np.float32)

@@ -674,12 +674,12 @@ def test_teacher_warm_start_learns_the_labels_resumes_and_inits_ppo(tmp_path):
 def test_teacher_student_with_plan_features_learns_on_its_check(tmp_path):
     """An ``ours_plan`` student is fit on S_t, the intentions and the candidates' check
     (recorded per step, in [0, 1]), and PPO starts from it with the same features."""
+    from intent_decision.evaluation.policy_specs import load_policy
     from intent_decision.learning.joint_ppo import _scenario_info
     from intent_decision.learning.teacher import TeacherConfig, collect_episode, warm_start
     from intent_decision.models.checkpoint import load_checkpoint
     from intent_decision.models.networks import N_PLAN
     from intent_decision.models.traced import TracedGraphs
-    from intent_decision.policies import load_policy
     from intent_decision.scenarios import make_env
 
     model = {**SMALL, "decision_period": 2, "plan_features": True}

@@ -7,9 +7,10 @@ import csv
 import pytest
 
 from intent_decision import methods
+from intent_decision.distributed import plan
+from intent_decision.distributed import reproduce as rp
 from intent_decision.distributed.runs import RUN_METHODS, RunSpec, joint_config
-from intent_decision.evaluation import plan, tables
-from intent_decision.evaluation import reproduce as rp
+from intent_decision.evaluation import tables
 from intent_decision.learning import commands
 
 

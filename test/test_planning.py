@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from intent_decision.evaluation.evaluate import evaluate
+from intent_decision.evaluation.policy_specs import PolicySpecError, load_policy
 from intent_decision.features.vehicle_table import VX, VY, X, Y, empty_table
+from intent_decision.maneuvers import FASTER, IDLE, SLOWER
 from intent_decision.planning.lookahead import LookaheadConfig, LookaheadPolicy
 from intent_decision.planning.shield import (
     PredictionShield,
@@ -17,7 +19,6 @@ from intent_decision.planning.shield import (
     parse_shield_spec,
     rectangle_gap,
 )
-from intent_decision.policies import FASTER, IDLE, SLOWER, PolicySpecError, load_policy
 from intent_decision.scenarios import make_env
 
 

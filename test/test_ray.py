@@ -15,10 +15,10 @@ import torch
 from model_sizes import SMALL
 
 from intent_decision.cli import main
+from intent_decision.distributed import plan as pl
 from intent_decision.distributed import sweep as sw
 from intent_decision.distributed.executor import ClusterOptions, execute_runs, start_ray
 from intent_decision.distributed.runs import RunSpec, run_state
-from intent_decision.evaluation import plan as pl
 
 SCENARIO = "straight_road"
 #: ours with 64-step rollouts (2 envs x 32 steps), one epoch, a checkpoint per rollout
@@ -211,7 +211,7 @@ import sys
 import intent_decision
 from intent_decision.cli import build_parser
 build_parser()
-import intent_decision.evaluation.evaluate, intent_decision.evaluation.reproduce
+import intent_decision.evaluation.evaluate, intent_decision.distributed.reproduce
 import intent_decision.learning.joint_ppo, intent_decision.learning.collectors
 import intent_decision.distributed.executor, intent_decision.distributed.sweep
 import intent_decision.ros.sim_bridge_node, intent_decision.ros.predictor_node

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from intent_decision.cli import main
-from intent_decision.evaluation import plan as pl
-from intent_decision.evaluation import reproduce as rp
+from intent_decision.distributed import plan as pl
+from intent_decision.distributed import reproduce as rp
 from intent_decision.evaluation import tables
 from intent_decision.learning.baselines import train_baseline
 from intent_decision.methods import TRAINED

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from intent_decision.evaluation.policy_specs import load_policy
 from intent_decision.models.checkpoint import CheckpointMismatchError
-from intent_decision.policies import load_policy
 from intent_decision.resources import default_checkpoint
 from intent_decision.scenarios import make_env, scenario_names
 

@@ -139,8 +139,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
+    from intent_decision.evaluation.policy_specs import load_policy
     from intent_decision.evaluation.render import render_episode
-    from intent_decision.policies import load_policy
     from intent_decision.seeding import check_eval_seeds
 
     check_eval_seeds(args.seed, 1)

@@ -21,8 +21,9 @@ from intent_decision.evaluation.metrics import (
     summarize,
     table_row,
 )
+from intent_decision.evaluation.policy_specs import load_policy
 from intent_decision.evaluation.prediction import PredictionScorer
-from intent_decision.policies import Policy, load_policy, start_episode
+from intent_decision.policies import Policy, start_episode
 from intent_decision.scenarios import get_scenario, make_env
 from intent_decision.seeding import check_eval_seeds
 

@@ -27,7 +27,8 @@ import gymnasium
 import numpy as np
 from PIL import Image, ImageDraw
 
-from intent_decision.policies import Policy, load_policy, start_episode
+from intent_decision.evaluation.policy_specs import load_policy
+from intent_decision.policies import Policy, start_episode
 from intent_decision.scenarios import get_scenario, make_env
 from intent_decision.scenarios.envs import ID_ATTR
 

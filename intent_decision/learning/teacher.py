@@ -68,7 +68,9 @@ class TeacherConfig:
     """DAgger settings of the warm start (see the module docstring)."""
 
     teacher: str = "lookahead"
-    """Policy spec of the teacher (a privileged one may read the simulator)."""
+    """Spec of the teacher: a lookahead (``lookahead[_cv][:options]``, see
+    :class:`~intent_decision.planning.lookahead.LookaheadConfig`; it reads the simulator)
+    or a reference rule (``idle``, ``random``, ``gap``)."""
     rounds: int = 4
     """DAgger rounds (round 0 driven by the teacher alone)."""
     episodes_per_round: int = 40
@@ -336,7 +338,8 @@ def warm_start(
     names); returns its path. The per-round statistics go into the checkpoint's
     ``training["teacher"]``."""
     from intent_decision.learning.joint_ppo import _scenario_info, make_optimizers, seed_everything
-    from intent_decision.policies import load_policy
+    from intent_decision.planning.lookahead import LookaheadConfig, LookaheadPolicy
+    from intent_decision.policies import reference_policy
     from intent_decision.scenarios import make_env
 
     global _WORKER
@@ -348,7 +351,9 @@ def warm_start(
         opt.param_groups[0]["lr"] = teach.learning_rate
     graphs = TracedGraphs(model, n_svs, 1)
     env = make_env(config.scenario, None, **config.reward, **(env_overrides or {}))
-    teacher = load_policy(teach.teacher, config.scenario)
+    teacher = reference_policy(teach.teacher, config.scenario) or LookaheadPolicy(
+        config.scenario, LookaheadConfig.from_spec(teach.teacher)
+    )
     generator = torch.Generator().manual_seed(config.seed)
     data = Dataset()
     history: list[dict[str, Any]] = []

@@ -65,6 +65,12 @@ def with_plan(intentions: np.ndarray, plan: np.ndarray) -> np.ndarray:
     return np.concatenate([ego, intentions], axis=-2)
 
 
+PREDICTIONS: tuple[str, ...] = ("decoded", "cv", "both")
+"""Where a check's SV futures come from (the plan check's ``plan_predictions``, the
+shield's ``predictions``): the trajectory decoder, constant velocity, or both (a maneuver
+must clear each SV on both futures)."""
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """Shapes and architecture of predictor, decoder and policy (saved in checkpoints).
@@ -137,8 +143,6 @@ class ModelConfig:
             )
         if self.plan_features and self.intention_dim < N_PLAN:
             raise ValueError(f"plan_features needs intention_dim >= {N_PLAN}")
-        from intent_decision.planning.shield import PREDICTIONS
-
         if self.plan_predictions not in PREDICTIONS:
             raise ValueError(
                 f"plan_predictions must be one of {', '.join(PREDICTIONS)}, "

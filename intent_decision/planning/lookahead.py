@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from intent_decision.policies import FASTER, IDLE, MANEUVERS, SLOWER
+from intent_decision.maneuvers import FASTER, IDLE, MANEUVERS, SLOWER
 
 SV_MODELS: tuple[str, ...] = ("true", "cv", "route")
 """What the copies know of the SVs: their true models, constant velocity, or their true
@@ -82,6 +82,8 @@ class LookaheadConfig:
         :raises ValueError: for an unknown key or a bad value (one readable line).
         """
         name, _, args = spec.partition(":")
+        if name not in ("lookahead", "lookahead_cv"):
+            raise ValueError(f"not a lookahead spec: {spec!r} (lookahead[_cv][:key=value,...])")
         kwargs: dict[str, Any] = {"svs": "cv"} if name == "lookahead_cv" else {}
         for item in filter(None, args.split(",")):
             key, sep, value = item.partition("=")

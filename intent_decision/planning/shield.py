@@ -43,18 +43,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from intent_decision.features.vehicle_table import COS, ID, PRESENCE, SIN, VX, VY, X, Y
+from intent_decision.maneuvers import FASTER, IDLE, LANE_LEFT, LANE_RIGHT, MANEUVERS, SLOWER
+from intent_decision.models.networks import PREDICTIONS
 from intent_decision.planning.route import EgoRoute, LaneMap
-from intent_decision.policies import FASTER, IDLE, MANEUVERS, SLOWER
 from intent_decision.scenarios import get_scenario
 
-LANE_LEFT, LANE_RIGHT = 0, 2
 TAU_ACC = 0.6  # [s] highway-env ControlledVehicle speed lag
 LENGTH, WIDTH = 5.0, 2.0  # [m] highway-env vehicle size
 STOPPED = 0.5  # [m/s] below this the ego counts as standing still
 YIELD_DECEL = 4.0  # [m/s2] braking counted on from an SV with the ego ahead (IDM: up to 6)
-PREDICTIONS: tuple[str, ...] = ("decoded", "cv", "both")
-"""Where the SVs' futures come from: our predictor's decoder, constant velocity, or both
-(a maneuver must clear each SV on both futures)."""
 CV_LANES: tuple[str, ...] = ("straight", "nearest", "all", "contingent")
 """What the constant-velocity futures follow: a straight line, the lane branch nearest the
 decoded future, every lane branch, or every lane branch with the ego answering each once
@@ -382,7 +379,7 @@ class PredictionShield:
     # ------------------------------------------------------------------ features
     def clearances(self, table: np.ndarray, futures: np.ndarray | None) -> np.ndarray:
         """The check of the veto as an input (``plan_features`` policies): for each of the
-        five maneuvers (:data:`~intent_decision.policies.MANEUVERS` order), the time to its
+        five maneuvers (:data:`~intent_decision.maneuvers.MANEUVERS` order), the time to its
         rollout's first predicted collision as a fraction of ``horizon_s``, ``(5,)``
         float32 in ``[0, 1]`` (1: none within the horizon). Arguments as in
         :meth:`choose`; the tracked lane is updated as there, the target speed only by

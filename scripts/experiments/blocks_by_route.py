@@ -30,10 +30,12 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from oracle_shield import true_futures
 
+from intent_decision.evaluation.policy_specs import load_policy
 from intent_decision.features.vehicle_table import COS, ID, PRESENCE, SIN, VX, VY, X, Y
+from intent_decision.maneuvers import FASTER
 from intent_decision.models.agent import fit_rows
 from intent_decision.planning.pipeline import IntentAgentPolicy
-from intent_decision.policies import FASTER, load_policy, start_episode
+from intent_decision.policies import start_episode
 from intent_decision.scenarios import make_env
 from intent_decision.scenarios.envs import ID_ATTR
 from intent_decision.seeding import check_validation_seeds

@@ -28,10 +28,10 @@ import torch
 
 from intent_decision.features.state_matrix import state_matrix
 from intent_decision.features.vehicle_table import ID, PRESENCE
+from intent_decision.maneuvers import FASTER, MANEUVERS
 from intent_decision.models.agent import fit_intentions, fit_rows
 from intent_decision.planning.pipeline import IntentAgentPolicy
 from intent_decision.planning.shield import PredictionShield, ShieldConfig, rectangle_gap
-from intent_decision.policies import FASTER, MANEUVERS
 from intent_decision.scenarios import make_env, scenario_names
 
 

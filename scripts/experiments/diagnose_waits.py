@@ -26,10 +26,12 @@ from pathlib import Path
 import numpy as np
 from diagnose_policy import true_futures, write_summary
 
+from intent_decision.evaluation.policy_specs import load_policy
 from intent_decision.features.vehicle_table import COS, PRESENCE, SIN, VX, VY, X, Y
+from intent_decision.maneuvers import FASTER
 from intent_decision.models.agent import fit_rows
 from intent_decision.planning.shield import LENGTH, STOPPED, rectangle_gap
-from intent_decision.policies import FASTER, load_policy, start_episode
+from intent_decision.policies import start_episode
 from intent_decision.scenarios import make_env, scenario_names
 
 

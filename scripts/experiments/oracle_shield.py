@@ -25,10 +25,11 @@ from tqdm import tqdm
 
 from intent_decision.evaluation.evaluate import run_episode
 from intent_decision.evaluation.metrics import format_summary, summarize, table_row
+from intent_decision.evaluation.policy_specs import load_policy
 from intent_decision.features.vehicle_table import ID, PRESENCE
+from intent_decision.maneuvers import IDLE
 from intent_decision.models.agent import fit_rows
 from intent_decision.planning.pipeline import IntentAgentPolicy
-from intent_decision.policies import IDLE, load_policy
 from intent_decision.scenarios import get_scenario, make_env, scenario_names
 from intent_decision.scenarios.envs import ID_ATTR
 from intent_decision.seeding import check_validation_seeds

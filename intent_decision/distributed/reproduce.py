@@ -26,7 +26,7 @@ SHA-256), episodes and policy is reused. Outputs under ``--out``:
 * ``eval/<scenario>/<method>_seed<K>.json``: every evaluation report;
 * ``curves_<scenario>.png``: learning curves of all methods (where metrics exist).
 
-The plan, the run dirs and the checkpoint layout: :mod:`intent_decision.evaluation.plan`.
+The plan, the run dirs and the checkpoint layout: :mod:`intent_decision.distributed.plan`.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from intent_decision.evaluation.plan import (
+from intent_decision.distributed.plan import (
     find_checkpoints,
     load_plan,
     train_budget,

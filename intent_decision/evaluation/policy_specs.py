@@ -1,0 +1,83 @@
+"""Command-line policy specs: :func:`load_policy` turns a spec into a policy.
+
+* ``random``: uniform over the 5 maneuvers (seeded per episode);
+* ``idle``: always maneuver 1 (keep lane and speed);
+* ``gap``: :class:`~intent_decision.policies.GapAcceptancePolicy`, a rule for the
+  intersections;
+* ``lookahead`` / ``lookahead_cv`` (``lookahead:horizon=10,svs=cv,candidates=FASTER+IDLE``):
+  :class:`~intent_decision.planning.lookahead.LookaheadPolicy`, the privileged ceiling
+  that plans on copies of the simulator (evaluation and rendering only);
+* ``shield:CKPT[,horizon_s=2.0,margin=0.5,predictions=cv]``: the checkpoint's policy with
+  the prediction-based safety check as the decision pipeline's safety layer
+  (:class:`~intent_decision.planning.pipeline.IntentAgentPolicy`, row ``ours_shield``);
+* a path ending in ``.pt``: a checkpoint of our method (or its ablation);
+* a path ending in ``.zip``: a Stable-Baselines3 baseline (DQN, A2C, PPO).
+
+The factory sits above every kind of policy it builds (planning, learning), so nothing
+below the evaluation layer imports it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from intent_decision.policies import Policy, reference_policy
+
+
+class PolicySpecError(ValueError):
+    """A policy spec that names nothing loadable."""
+
+
+def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
+    """Build the policy named by ``spec`` for ``scenario``.
+
+    ``backend`` picks the inference backend of a ``.pt`` checkpoint (``numpy`` or
+    ``torch``; default: the checkpoint's, ``numpy`` unless it names one); other policies
+    ignore it.
+
+    :raises PolicySpecError: for an unknown spec or a missing file.
+    :raises intent_decision.models.checkpoint.CheckpointMismatchError: for a checkpoint of
+        another scenario or shape.
+    """
+    try:
+        rule = reference_policy(spec, scenario)
+    except ValueError as exc:
+        raise PolicySpecError(str(exc)) from None
+    if rule is not None:
+        return rule
+    if spec.split(":", 1)[0] in ("lookahead", "lookahead_cv"):
+        from intent_decision.planning.lookahead import LookaheadConfig, LookaheadPolicy
+
+        try:
+            return LookaheadPolicy(scenario, LookaheadConfig.from_spec(spec))
+        except ValueError as exc:
+            raise PolicySpecError(str(exc)) from None
+    if spec.startswith("shield:"):
+        from intent_decision.planning.pipeline import IntentAgentPolicy
+        from intent_decision.planning.shield import parse_shield_spec
+
+        try:
+            ckpt, config = parse_shield_spec(spec)
+        except ValueError as exc:
+            raise PolicySpecError(str(exc)) from None
+        if not Path(ckpt).is_file():
+            raise PolicySpecError(f"policy file not found: {ckpt}")
+        try:
+            return IntentAgentPolicy.from_checkpoint(ckpt, scenario, backend, shield=config)
+        except ValueError as exc:
+            raise PolicySpecError(str(exc)) from None
+    path = Path(spec)
+    if path.suffix in (".pt", ".zip") and not path.is_file():
+        raise PolicySpecError(f"policy file not found: {spec}")
+    if path.suffix == ".pt":
+        from intent_decision.planning.pipeline import IntentAgentPolicy
+
+        return IntentAgentPolicy.from_checkpoint(path, scenario, backend)
+    if path.suffix == ".zip":
+        from intent_decision.learning.baselines import SB3Policy
+
+        return SB3Policy.from_checkpoint(path, scenario)
+    raise PolicySpecError(
+        f"unknown policy {spec!r}: use 'random', 'idle', 'gap', 'lookahead[_cv]', "
+        "a .pt checkpoint or an SB3 .zip"
+    )
