@@ -47,6 +47,11 @@ class Method:
     """``derived``: the trained method whose checkpoints it evaluates."""
     policy_prefix: str = ""
     """``derived``: the policy-spec prefix put before the base checkpoint's path."""
+    algorithm: str = ""
+    """``sb3``: the Stable-Baselines3 algorithm (``DQN``, ``A2C``, ``PPO``)."""
+    plan_check: bool = False
+    """The policy also reads each maneuver's predicted time to collision (the candidates'
+    check, ``plan_features`` / an SB3 observation with the check)."""
     beyond_paper: bool = False
     """A row of ours beyond the paper's method (labelled so in the tables)."""
     summary: str = ""
@@ -68,13 +73,21 @@ PLAN_FEATURES: dict[str, Any] = {"model": {"plan_features": True}}
 REGISTRY: dict[str, Method] = {
     m.name: m
     for m in (
-        Method("sb3_a2c", "sb3", "A2C", summary="SB3 A2C on the flat state matrix"),
-        Method("sb3_dqn", "sb3", "DQN", summary="SB3 DQN on the flat state matrix"),
-        Method("sb3_ppo", "sb3", "PPO", summary="SB3 PPO on the flat state matrix"),
+        Method(
+            "sb3_a2c", "sb3", "A2C", algorithm="A2C", summary="SB3 A2C on the flat state matrix"
+        ),
+        Method(
+            "sb3_dqn", "sb3", "DQN", algorithm="DQN", summary="SB3 DQN on the flat state matrix"
+        ),
+        Method(
+            "sb3_ppo", "sb3", "PPO", algorithm="PPO", summary="SB3 PPO on the flat state matrix"
+        ),
         Method(
             "sb3_ppo_plan",
             "sb3",
             "PPO",
+            algorithm="PPO",
+            plan_check=True,
             beyond_paper=True,
             summary="SB3 PPO, the state matrix with each maneuver's time to collision with "
             "the SVs at constant velocity",
@@ -102,6 +115,7 @@ REGISTRY: dict[str, Method] = {
             "Ours",
             learner="ours",
             config=PLAN_FEATURES,
+            plan_check=True,
             beyond_paper=True,
             summary="ours, the policy also given each maneuver's predicted time to collision",
         ),
@@ -120,6 +134,7 @@ REGISTRY: dict[str, Method] = {
             "PPO",
             learner="ppo_ablation",
             config={"model": {"plan_features": True, "plan_predictions": "cv"}},
+            plan_check=True,
             beyond_paper=True,
             summary="the ablation, the policy given each maneuver's time to collision with the "
             "SVs at constant velocity",
@@ -138,6 +153,7 @@ REGISTRY: dict[str, Method] = {
                 "rounds": 4,
                 "episodes_per_round": {"default": 50, "straight_road": 20},
             },
+            plan_check=True,
             beyond_paper=True,
             summary="ours_plan warm-started by DAgger from the lookahead, then joint PPO",
         ),
@@ -158,6 +174,8 @@ METHODS: tuple[str, ...] = tuple(REGISTRY)
 TRAINED: tuple[str, ...] = tuple(n for n, m in REGISTRY.items() if m.trained)
 JOINT: tuple[str, ...] = tuple(n for n, m in REGISTRY.items() if m.family == "joint")
 SB3: tuple[str, ...] = tuple(n for n, m in REGISTRY.items() if m.family == "sb3")
+LEARNERS: tuple[str, ...] = tuple(dict.fromkeys(REGISTRY[n].learner for n in JOINT))
+"""The joint learner's variants (``JointPPOConfig.method``): ``ours``, ``ppo_ablation``."""
 DERIVED: tuple[str, ...] = tuple(n for n, m in REGISTRY.items() if m.family == "derived")
 
 

@@ -126,3 +126,17 @@ def test_train_command_of_a_method_with_a_teacher(tmp_path, monkeypatch, capsys)
     assert main([*argv, "--run-dir", str(tmp_path / "other"), "--workers", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["intent-decision train: error: --workers must be >= 1, got 0"]
+
+
+def test_method_attributes_agree_with_their_configs():
+    """``plan_check`` is what a joint method's model config says (``plan_features``) and
+    every SB3 method names its algorithm; the learners are the joint methods'."""
+    from intent_decision.learning import baselines
+    from intent_decision.methods import JOINT, LEARNERS, REGISTRY, SB3
+
+    for name in JOINT:
+        m = REGISTRY[name]
+        assert m.plan_check == bool(m.config.get("model", {}).get("plan_features", False))
+    assert all(REGISTRY[n].algorithm in ("DQN", "A2C", "PPO") for n in SB3)
+    assert baselines.METHODS == SB3 and baselines.PLAN_METHODS == ("sb3_ppo_plan",)
+    assert LEARNERS == ("ppo_ablation", "ours")

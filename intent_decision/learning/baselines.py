@@ -54,28 +54,22 @@ from intent_decision.features.state_matrix import (
     state_matrix,
 )
 from intent_decision.features.vehicle_table import N_COLUMNS as N_TABLE_COLUMNS
+from intent_decision.methods import REGISTRY, SB3
+
+# our checkpoints' mismatch error, so callers catch one exception for both kinds
+from intent_decision.models.checkpoint import CheckpointMismatchError as _MismatchBase
 from intent_decision.seeding import TrainingSeeds
 
-try:  # our checkpoints' mismatch error, so callers catch one exception for both kinds
-    from intent_decision.models.checkpoint import CheckpointMismatchError as _MismatchBase
-except ImportError:  # pragma: no cover - models package not there yet
-    _MismatchBase = ValueError
-
-#: Methods implemented here (names used by ``intent-decision train --method``).
-METHODS: tuple[str, ...] = ("sb3_dqn", "sb3_a2c", "sb3_ppo", "sb3_ppo_plan")
+#: Methods implemented here (the ``sb3`` family of :data:`~intent_decision.methods.REGISTRY`).
+METHODS: tuple[str, ...] = SB3
 #: The SB3 algorithm of each method.
-ALGORITHMS: dict[str, str] = {
-    "sb3_dqn": "DQN",
-    "sb3_a2c": "A2C",
-    "sb3_ppo": "PPO",
-    "sb3_ppo_plan": "PPO",
-}
+ALGORITHMS: dict[str, str] = {name: REGISTRY[name].algorithm for name in SB3}
 #: Keys of a method section consumed by the harness, not passed to the SB3 constructor.
 HARNESS_KEYS: tuple[str, ...] = ("n_envs", "vec_env", "net_arch", "reward", "observation")
 #: Sections of the YAML file that are not methods.
 NON_METHOD_SECTIONS: tuple[str, ...] = ("common", "reproduce")
 #: Methods whose model also reads the candidates' check (:class:`PlanInput`).
-PLAN_METHODS: tuple[str, ...] = ("sb3_ppo_plan",)
+PLAN_METHODS: tuple[str, ...] = tuple(name for name in SB3 if REGISTRY[name].plan_check)
 #: What a baseline's model observes (harness key ``observation``): the state matrix
 #: ``(1 + N, 7)``; the state matrix with the check on the ego's row ``(1 + N, 7 + 5)``; the
 #: ego's row with the check ``(1, 7 + 5)``. The last two are for :data:`PLAN_METHODS` only.

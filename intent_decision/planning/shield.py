@@ -65,12 +65,8 @@ PROGRESS_BY_SCENARIO: dict[str, bool] = {
     "intersection_v1": True,
     "roundabout": True,
 }
-"""``progress`` where the config leaves it None, chosen on validation episodes (seeds
-900000..900049, shipped seed-1 checkpoints): on the straight road it raises ``ours`` from
-the lowest target speed to 93 % efficiency at 30 of 30 successes (``ours_plan``, already
-fast, is unchanged); elsewhere it turned the learned policies' waiting into crossing
-(intersection_v0 76 -> 82 % success). On for every scenario; the table keeps the choice
-per scenario for a road where it would not pay."""
+"""``progress`` where the config leaves it None, per scenario (chosen on validation
+episodes: docs/planning.md, the shield's options)."""
 
 
 CV_LANES_BY_SCENARIO: dict[str, str] = {
@@ -79,12 +75,8 @@ CV_LANES_BY_SCENARIO: dict[str, str] = {
     "intersection_v1": "straight",
     "roundabout": "all",
 }
-"""``cv_lanes`` where the config leaves it None, chosen on validation episodes (seeds
-900000..900099, results/experiments/lane_futures): on the roundabout ``all`` removes every
-collision of three shipped checkpoints with the shield (``ours_plan`` seeds 1 and 2,
-``ours`` seed 1: 95-96 -> 97-98 % success, 100 % safety, 1-2 points of efficiency less);
-on the intersections the map cannot tell an SV's branch before it turns and neither
-``nearest`` nor ``all`` helps (intersection_v1 ``all``: 85 -> 70 %)."""
+"""``cv_lanes`` where the config leaves it None, per scenario (chosen on validation
+episodes: docs/planning.md and results/experiments/lane_futures)."""
 
 
 @dataclass(frozen=True)
@@ -119,11 +111,8 @@ class ShieldConfig:
     """Never stand in the junction: a rollout in which the ego stands still (below
     ``STOPPED``, not moving off) inside the intersection's box (:func:`junction_box`)
     counts as colliding from that step, as the SVs with the right of way do not yield to
-    a vehicle standing in their path. No effect on a road without a junction. Chosen on
-    100 validation episodes (seeds 900000..900099, seed-1 checkpoints): intersection_v1
-    +7 / +10 points of success for ``ours_plan`` / ``ours`` with the shield, fewer
-    collisions and timeouts; intersection_v0 +1 / 0. (On Table II's episodes
-    intersection_v1 success stays level and safety drops 2-4 points.)"""
+    a vehicle standing in their path. No effect on a road without a junction (chosen on
+    validation episodes: results/experiments/keep_clear)."""
 
     cv_lanes: str | None = None
     """What the constant-velocity future follows: ``straight`` (a straight line),

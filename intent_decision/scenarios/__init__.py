@@ -9,26 +9,7 @@ paper's order 0 LANE_LEFT, 1 IDLE, 2 LANE_RIGHT, 3 FASTER, 4 SLOWER. ``info`` ca
 ``outcome`` (None/"success"/"collision"/"offroad"/"timeout"), ``time`` [s],
 ``reward_terms``, ``crashed``, ``on_road``.
 
-Step cost (decision steps per second), random policy, one process on a shared 2-core CPU
-machine; policy 5 Hz, simulation 15 Hz, resets included. "loaded": load average ~4-5
-(seeds 10000..10011); "lighter": an earlier run at lower load (seeds 0..5):
-
-===============  ========  ========
-scenario         loaded    lighter
-===============  ========  ========
-straight_road    ~260      ~300
-intersection_v0  ~100      ~130
-intersection_v1  ~40-60    ~105
-roundabout       ~65-75    ~140
-===============  ========  ========
-
-(Measured before 0.4.0.) intersection_v1 was the slowest: highway-env's
-``get_closest_lane_index`` scans all 40 lanes of the two-lane network for every vehicle at
-every 15 Hz frame (~60 % of the time). Since 0.4.0 the scenarios run on
-:func:`~intent_decision.scenarios.roads.fast_road` (every lane at once, each vehicle's
-right-of-way path once per pass; the same episodes bit for bit): a step of intersection_v0
-/ intersection_v1 / the roundabout 2.1× / 3.1× / 1.9× faster (``bench/bench_env_step.py
---plain-road``).
+Step costs per scenario: ``bench/bench_env_step.py`` and docs/benchmarks.md.
 """
 
 from __future__ import annotations
