@@ -69,7 +69,7 @@ def test_shipped_checkpoint_loads_acts_and_refuses_other_scenarios(path):
     assert np.isfinite(table).all()
 
 
-RESIDUAL = sorted((ROOT / "results" / "experiments" / "residual_cv" / "checkpoints").glob("*.pt"))
+RESIDUAL = sorted((ROOT / "checkpoints" / "experiments" / "residual_cv").glob("*.pt"))
 
 
 @pytest.mark.parametrize("path", RESIDUAL, ids=lambda p: p.stem)

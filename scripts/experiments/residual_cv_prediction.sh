@@ -2,7 +2,7 @@
 # Side experiment residual_cv, prediction error: the residual-over-constant-velocity
 # predictor (trained by `scripts/experiments/experiment.sh ours S 1 N residual_cv ""
 # config/experiments/residual_cv.yaml`; its final.pt copied to
-# results/experiments/residual_cv/checkpoints/S_ours_s1.pt) scored on the same traffic as the shipped seed-1
+# checkpoints/experiments/residual_cv/S_ours_s1.pt) scored on the same traffic as the shipped seed-1
 # row of results/prediction.md: the shipped ours_seed1 policy drives the first 30 Table II
 # evaluation episodes (seeds 10000..10029) and `--predictor` scores the residual model's
 # predictor on them. Then a table beside the shipped predictor and constant velocity.
