@@ -207,3 +207,13 @@ def test_render_draws_another_predictor_beside_any_policy(tmp_path, monkeypatch,
     assert cli.main([*args, "--max-steps", "2", "--out", str(out)]) == 0 and out.is_file()
     assert cli.main([*args, "--no-predictions"]) == 2
     assert "exclude each other" in capsys.readouterr().err
+
+
+def test_override_option_reads_numeric_scenario_fields_only():
+    from intent_decision.evaluation.commands import scenario_overrides
+
+    assert scenario_overrides(["idm_scale=0.8", "n_svs=8"]) == {"idm_scale": 0.8, "n_svs": 8}
+    assert isinstance(scenario_overrides(["n_svs=8"])["n_svs"], int)
+    for bad in (["name=x"], ["idm_scale"], ["idm_scale=fast"], ["target_speeds=1"]):
+        with pytest.raises(ValueError):
+            scenario_overrides(bad)

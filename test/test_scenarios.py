@@ -223,3 +223,45 @@ def test_fast_road_leaves_episodes_unchanged(name):
         return np.concatenate(seen)
 
     assert np.array_equal(rollout(False), rollout(True))
+
+
+def test_traffic_perturbations_scale_the_svs_idm_and_the_right_of_way_period():
+    """``idm_scale`` gives the SVs a subclass with scaled IDM parameters (the scenario's
+    own class untouched), ``regulation_period_scale`` this road's rule period; both change
+    the traffic, and 1 leaves the scenario as it is."""
+    from highway_env.road.regulation import RegulatedRoad
+
+    from intent_decision.scenarios import make_env, vehicles
+    from intent_decision.scenarios.config import get_scenario
+
+    base = vehicles.IntersectionV0IDM
+    slow = vehicles.scaled(base, 0.8)
+    assert slow is vehicles.scaled(base, 0.8) and issubclass(slow, base)
+    for p in vehicles.IDM_PARAMETERS:
+        assert getattr(slow, p) == pytest.approx(0.8 * getattr(base, p))
+    assert base.COMFORT_ACC_MAX == 6.0 and vehicles.scaled(base, 1.0) is base
+    with pytest.raises(ValueError):
+        vehicles.scaled(base, 0.0)
+    default = get_scenario("intersection_v0")
+    assert default.with_overrides(idm_scale=1.0).env_config() == default.env_config()
+
+    def drive(**overrides):
+        env = make_env("intersection_v0", **overrides)
+        table, _ = env.reset(seed=900000)
+        road = env.unwrapped.road
+        tables = [table]
+        for _ in range(60):
+            tables.append(env.step(1)[0])
+        env.close()
+        return road, np.stack(tables)
+
+    road, plain = drive()
+    assert road.REGULATION_FREQUENCY == RegulatedRoad.REGULATION_FREQUENCY
+    road, later = drive(regulation_period_scale=1.2)
+    assert road.REGULATION_FREQUENCY == pytest.approx(RegulatedRoad.REGULATION_FREQUENCY / 1.2)
+    assert type(road).REGULATION_FREQUENCY == RegulatedRoad.REGULATION_FREQUENCY
+    road, scaled_idm = drive(idm_scale=1.2)
+    svs = [v for v in road.vehicles if isinstance(v, IDMVehicle)]
+    assert svs and all(type(v).__name__ == "IntersectionV0IDM_x1200" for v in svs)
+    assert not np.array_equal(plain, scaled_idm)
+    assert not np.array_equal(plain, later)

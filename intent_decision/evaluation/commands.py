@@ -57,6 +57,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "--prediction-error"
         ),
     )
+    ev.add_argument(
+        "--override",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help=(
+            "change a scenario field for this evaluation (repeatable), e.g. the traffic "
+            "perturbations of the robustness checks: idm_scale=0.8 (the SVs' IDM "
+            "accelerations, jam distance and headway x0.8), regulation_period_scale=1.2 "
+            "(the intersections' right-of-way rule every 1.2x its period); recorded in "
+            "the report's overrides"
+        ),
+    )
     _add_backend(ev)
     ev.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     ev.set_defaults(func=_evaluate)
@@ -109,6 +122,34 @@ def _add_backend(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def scenario_overrides(items: list[str]) -> dict[str, float | int]:
+    """``["field=value", ...]`` -> the numeric :class:`~intent_decision.scenarios.config.
+    ScenarioConfig` fields they set. :raises ValueError: an unknown or non-numeric field,
+    or a value that is not a number (one line)."""
+    import dataclasses
+
+    from intent_decision.scenarios.config import ScenarioConfig
+
+    numeric = {
+        f.name: int if f.type in ("int", int) else float
+        for f in dataclasses.fields(ScenarioConfig)
+        if f.type in ("float", "int", float, int)
+    }
+    out: dict[str, float | int] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in numeric:
+            raise ValueError(
+                f"--override {item!r}: use FIELD=VALUE with a numeric scenario field "
+                f"({', '.join(sorted(numeric))})"
+            )
+        try:
+            out[key] = numeric[key](value)
+        except ValueError:
+            raise ValueError(f"--override {key}: not a number: {value!r}") from None
+    return out
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     from intent_decision.evaluation.evaluate import evaluate
     from intent_decision.evaluation.metrics import format_summary
@@ -125,6 +166,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         prediction_error=args.prediction_error,
         predictor=args.predictor,
         backend=args.backend,
+        **scenario_overrides(args.override),
     )
     print(
         f"{args.scenario}, seeds {args.seed}..{args.seed + args.episodes - 1}: "

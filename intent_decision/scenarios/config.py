@@ -79,6 +79,14 @@ class ScenarioConfig:
     """Intersections: lanes per approach/exit (2 for intersection_v1)."""
     spawn_probability: float = 0.6
     """Intersections: probability per step to spawn an SV while fewer than ``n_svs``."""
+    # --- traffic perturbations (robustness checks; 1 = the scenario's own traffic) ---
+    idm_scale: float = 1.0
+    """The SVs' IDM parameters (maximum and comfort accelerations [m/s2], jam distance
+    [m], time headway [s]) times this factor, e.g. 0.8 / 1.2 for -/+20 %."""
+    regulation_period_scale: float = 1.0
+    """Intersections: the time between two passes of the right-of-way rule (highway-env's
+    ``RegulatedRoad``, 1/2 s rounded to whole frames: 7 frames at 15 Hz) times this
+    factor."""
     # --- reward weights ---
     w_rel: float = 5.0
     """r_Rel: task completion (paid once, at success)."""
@@ -121,7 +129,9 @@ class ScenarioConfig:
             "simulation_frequency": self.simulation_frequency,
             "policy_frequency": self.policy_frequency,
             "duration": self.duration,
-            "other_vehicles_type": vehicles.dotted_path(_IDM_CLASSES[self.name]),
+            "other_vehicles_type": vehicles.dotted_path(
+                vehicles.scaled(_IDM_CLASSES[self.name], self.idm_scale)
+            ),
             "offroad_terminal": True,
             "normalize_reward": False,
         }

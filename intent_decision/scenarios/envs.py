@@ -111,6 +111,16 @@ class ScenarioMixin:
     def _make_road(self) -> None:
         super()._make_road()  # type: ignore[misc]
         fast_road(self.road)
+        self._regulate()
+
+    def _regulate(self) -> None:
+        """The right-of-way rule's period times ``regulation_period_scale`` (on this road
+        only: an instance attribute over ``RegulatedRoad.REGULATION_FREQUENCY``)."""
+        scale = float(self.scenario.regulation_period_scale)
+        if not scale > 0:
+            raise ValueError(f"regulation_period_scale must be > 0, got {scale}")
+        if scale != 1.0 and isinstance(self.road, RegulatedRoad):
+            self.road.REGULATION_FREQUENCY = RegulatedRoad.REGULATION_FREQUENCY / scale
 
     def _create_road(self) -> None:
         super()._create_road()  # type: ignore[misc]
@@ -295,6 +305,7 @@ class ScenarioIntersectionEnv(ScenarioMixin, IntersectionEnv):
             neighbour_vehicles_connected_lanes=self.config["neighbour_vehicles_connected_lanes"],
         )
         fast_road(self.road)
+        self._regulate()
 
     def _svs(self) -> list[Vehicle]:
         return [v for v in self.road.vehicles if v not in self.controlled_vehicles]
