@@ -258,7 +258,8 @@ def test_traffic_perturbations_scale_the_svs_idm_and_the_right_of_way_period():
     road, plain = drive()
     assert road.REGULATION_FREQUENCY == RegulatedRoad.REGULATION_FREQUENCY
     road, later = drive(regulation_period_scale=1.2)
-    assert road.REGULATION_FREQUENCY == pytest.approx(RegulatedRoad.REGULATION_FREQUENCY / 1.2)
+    expected = RegulatedRoad.REGULATION_FREQUENCY / 1.2
+    assert abs(road.REGULATION_FREQUENCY - expected) < 1e-12
     assert type(road).REGULATION_FREQUENCY == RegulatedRoad.REGULATION_FREQUENCY
     road, scaled_idm = drive(idm_scale=1.2)
     svs = [v for v in road.vehicles if isinstance(v, IDMVehicle)]
