@@ -17,13 +17,23 @@ checkpoint, sidecar, ``metrics.csv``, ``config.yaml``, evaluation report), and t
 written where they are missing, so the results land on this machine's disk even without
 a shared filesystem. Progress: runs done / running / failed and env steps (from the
 running runs' ``metrics.csv``).
+
+The jobs log (:class:`JobsLog`, ``jobs_log``) gets a ``start`` line per attempt and an
+``end`` line for every attempt's end: ``end rc=0`` (done), ``end rc=1 .. <error>``
+(failed), ``end rc=130 .. interrupted (<why>)`` when the driver stops with runs in
+flight (Ctrl-C; SIGTERM, which Ray's driver turns into ``SystemExit`` when it runs in
+the main thread; an error of the driver's own). A driver killed outright writes
+nothing, so the next :func:`execute_runs` on the same log first closes each attempt
+left with a start line but no end line with an ``end unrecorded ..`` line.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
+import re
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -94,6 +104,104 @@ class RunsFailedError(RuntimeError):
         super().__init__(f"{len(failed)} of {len(reports)} run(s) failed: {names}")
 
 
+INTERRUPTED_RC = 130
+"""The ``rc`` of an attempt's end line when the driver stopped with it in flight."""
+
+_END = re.compile(
+    r"^\S+ end (?:rc=\S+|unrecorded) (?P<tag>\S+ \S+ s\S+ \S+)(?: wall_s=\S+)?(?P<rest>.*)$"
+)
+"""An ``end`` line: its run's tag, then (``rest``) label, error or start time."""
+_START = re.compile(r"^(?P<ts>\S+) start (?P<key>.+)$")
+"""A ``start`` line: its timestamp and attempt key (:func:`attempt_key`)."""
+
+
+def run_tag(spec: RunSpec) -> str:
+    """``<method> <scenario> s<seed> <timesteps>``: how the jobs log names a run."""
+    return f"{spec.method} {spec.scenario} s{spec.seed} {spec.timesteps}"
+
+
+def attempt_key(spec: RunSpec) -> str:
+    """What names an attempt of ``spec`` in the jobs log: its :func:`run_tag`, then the
+    sweep label if any."""
+    return f"{run_tag(spec)} {spec.label}" if spec.label else run_tag(spec)
+
+
+def unended_attempts(lines: Sequence[str]) -> list[tuple[str, str]]:
+    """``(start timestamp, attempt key)`` of every ``start`` line of a jobs log that no
+    later ``end`` line closes, in log order. An end line closes the oldest open start of
+    the longest key it begins with (its tag, then label and error follow)."""
+    open_starts: list[tuple[str, str]] = []
+    for line in lines:
+        line = line.rstrip("\n")
+        start = _START.match(line)
+        if start:
+            open_starts.append((start["ts"], start["key"]))
+            continue
+        end = _END.match(line)
+        if not end:
+            continue
+        text = end["tag"] + end["rest"]
+        fits = [
+            (len(key), -i)
+            for i, (_, key) in enumerate(open_starts)
+            if text == key or text.startswith(key + " ")
+        ]
+        if fits:
+            open_starts.pop(-max(fits)[1])
+    return open_starts
+
+
+class JobsLog:
+    """The jobs log of :func:`execute_runs` (module doc); ``path`` None: nothing written.
+
+    ``scripts/summarize_jobs.py`` reads its ``end rc=0`` lines.
+    """
+
+    def __init__(self, path: str | Path | None) -> None:
+        self.path = None if path is None else Path(path)
+
+    def write(self, line: str) -> None:
+        """Append ``<timestamp> <line>``."""
+        if self.path is None:
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with self.path.open("a") as fh:
+            fh.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S%z')} {line}\n")
+
+    def start(self, spec: RunSpec) -> None:
+        """An attempt of ``spec`` starts."""
+        self.write(f"start {attempt_key(spec)}")
+
+    def end(self, rc: int, spec: RunSpec, wall_s: float, error: str | None = None) -> None:
+        """An attempt of ``spec`` ended with ``rc`` (0 done) after ``wall_s`` seconds."""
+        extra = "".join(f" {x}" for x in (spec.label, error) if x)
+        self.write(f"end rc={rc} {run_tag(spec)} wall_s={wall_s:.0f}{extra}")
+
+    def interrupted(self, spec: RunSpec, wall_s: float, why: str) -> None:
+        """An attempt of ``spec`` was in flight when the driver stopped (it was cancelled;
+        the run resumes from its last checkpoint next time)."""
+        self.end(INTERRUPTED_RC, spec, wall_s, f"interrupted ({why})")
+
+    def close_unended(self) -> int:
+        """Close every attempt of the log left without an end line (its driver was killed
+        outright) with ``end unrecorded <key> started=<its start>``; returns how many."""
+        if self.path is None or not self.path.is_file():
+            return 0
+        missing = unended_attempts(self.path.read_text().splitlines())
+        for started, key in missing:
+            self.write(f"end unrecorded {key} started={started} (the driver left no end line)")
+        return len(missing)
+
+
+def _why(exc: BaseException) -> str:
+    """How an interruption of the driver is named in the jobs log."""
+    if isinstance(exc, KeyboardInterrupt):
+        return "KeyboardInterrupt"
+    if isinstance(exc, SystemExit):
+        return f"SystemExit {exc.code}"
+    return error_line(exc)
+
+
 def run_task(spec: dict[str, Any]) -> dict[str, Any]:
     """The body of one run's Ray task: train it, send its files back."""
     run = RunSpec(**spec)
@@ -143,8 +251,9 @@ def execute_runs(
 ) -> list[RunReport]:
     """Train every run of ``specs`` that is not finished, as Ray tasks (module doc).
 
-    :param jobs_log: append ``start`` / ``end rc=.. wall_s=..`` lines per run here
-        (``scripts/summarize_jobs.py`` reads them).
+    :param jobs_log: append ``start`` / ``end rc=.. wall_s=..`` lines per attempt here
+        (:class:`JobsLog`; ``scripts/summarize_jobs.py`` reads them); attempts an earlier
+        driver left without an end line are closed first.
     :param on_poll: called after every progress update with ``{"done", "running",
         "failed", "steps"}`` (run names and env steps).
     :return: one report per spec, in order; failed runs are reported, not raised.
@@ -156,6 +265,8 @@ def execute_runs(
         raise ValueError("two runs of the plan have the same name")
     for spec in specs:
         check_spec(spec)
+    jobs = JobsLog(jobs_log)
+    jobs.close_unended()
     reports = [RunReport(spec, "skipped") for spec in specs]
     todo = deque(i for i, spec in enumerate(specs) if run_state(spec) != "finished")
     for i in todo:
@@ -163,9 +274,31 @@ def execute_runs(
     if not todo:
         return reports
     import ray
-    from tqdm import tqdm
 
     started_ray = start_ray(options)
+    try:
+        _run_all(specs, reports, todo, options, jobs, progress, on_poll)
+    finally:
+        if started_ray:
+            ray.shutdown()
+    return reports
+
+
+def _run_all(
+    specs: list[RunSpec],
+    reports: list[RunReport],
+    todo: deque[int],
+    options: ClusterOptions,
+    jobs: JobsLog,
+    progress: bool,
+    on_poll: Callable[[dict[str, Any]], None] | None,
+) -> None:
+    """The loop of :func:`execute_runs` on a connected Ray: submit, wait, retry, report.
+    If it is left by an exception (the driver interrupted), the runs in flight are
+    cancelled and their attempts logged as interrupted."""
+    import ray
+    from tqdm import tqdm
+
     task = ray.remote(max_retries=0)(run_task)
     inflight: dict[Any, int] = {}
     begun: dict[int, float] = {}
@@ -180,20 +313,6 @@ def execute_runs(
         disable=not progress,
         dynamic_ncols=True,
     )
-
-    def log(line: str) -> None:
-        if jobs_log is not None:
-            Path(jobs_log).parent.mkdir(parents=True, exist_ok=True)
-            with Path(jobs_log).open("a") as fh:
-                fh.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S%z')} {line}\n")
-
-    def tag(spec: RunSpec) -> str:
-        return f"{spec.method} {spec.scenario} s{spec.seed} {spec.timesteps}"
-
-    def end(rc: int, spec: RunSpec, wall_s: float, error: str | None = None) -> None:
-        extra = "".join(f" {x}" for x in (spec.label, error) if x)
-        log(f"end rc={rc} {tag(spec)} wall_s={wall_s:.0f}{extra}")
-
     try:
         while todo or inflight:
             limit = _concurrency(options)
@@ -206,7 +325,7 @@ def execute_runs(
                 )
                 inflight[ref] = i
                 begun[i] = time.time()
-                log(f"start {tag(spec)}{' ' + spec.label if spec.label else ''}")
+                jobs.start(spec)
             ready, _ = ray.wait(list(inflight), num_returns=1, timeout=options.poll_s)
             for ref in ready:
                 i = inflight.pop(ref)
@@ -216,7 +335,7 @@ def execute_runs(
                     result = ray.get(ref)
                 except Exception as exc:  # the run's error, or its worker's death
                     report.error = error_line(exc)
-                    end(1, spec, report.wall_s, report.error)
+                    jobs.end(1, spec, report.wall_s, report.error)
                     if report.attempts <= options.max_retries:
                         todo.appendleft(i)  # again, from its last checkpoint
                     else:
@@ -228,7 +347,7 @@ def execute_runs(
                 report.status, report.error = "done", None
                 report.resumed_from = result.get("resumed_from")
                 done_now.append(i)
-                end(0, spec, report.wall_s)
+                jobs.end(0, spec, report.wall_s)
                 bar.update()
             steps = sum(
                 min(int(s.timesteps), steps_done(s)) if r.status == "pending" else int(s.timesteps)
@@ -249,15 +368,30 @@ def execute_runs(
                         "steps": steps,
                     }
                 )
-    except BaseException:
-        for ref in inflight:  # the runs keep their last checkpoints: a rerun resumes
-            ray.cancel(ref, force=True)
+    except BaseException as exc:
+        _cancel(inflight, specs, reports, begun, jobs, _why(exc))
         raise
     finally:
         bar.close()
-        if started_ray:
-            ray.shutdown()
-    return reports
+
+
+def _cancel(
+    inflight: dict[Any, int],
+    specs: list[RunSpec],
+    reports: list[RunReport],
+    begun: dict[int, float],
+    jobs: JobsLog,
+    why: str,
+) -> None:
+    """Cancel the runs in flight (they keep their last checkpoints: a rerun resumes) and
+    log each attempt's end as interrupted."""
+    import ray
+
+    for ref, i in inflight.items():
+        reports[i].wall_s = time.time() - begun[i]
+        with contextlib.suppress(Exception):  # every attempt gets its line
+            ray.cancel(ref, force=True)
+        jobs.interrupted(specs[i], reports[i].wall_s, why)
 
 
 def summary(reports: Sequence[RunReport]) -> str:

@@ -5,8 +5,10 @@
 A run is **finished** when its run dir holds the final checkpoint (``final.pt``, SB3:
 ``final.zip``) and ``metrics.csv``; it is then never trained again. A run of ``ours`` or
 ``ppo_ablation`` whose dir holds ``checkpoints/latest.pt`` but no final checkpoint was
-interrupted and **resumes** from that checkpoint (the step counter, optimizers, seed
-streams and RNG state continue; ``metrics.csv`` is appended). Any other partial run (an
+interrupted and **resumes** from that checkpoint exactly: weights, optimizers, counters,
+every random generator and every env mid-episode continue from it, the ``metrics.csv``
+rows logged after it are dropped and logged again, and the run ends as it would have
+uninterrupted (:mod:`~intent_decision.learning.joint_ppo`). Any other partial run (an
 SB3 baseline, which cannot resume, or a run stopped before its first checkpoint) starts
 over: its training outputs are removed first. Each run's console output goes to
 ``<run_dir>/train.log`` (appended, one header line per attempt).

@@ -33,12 +33,18 @@ losses/entropy             mean policy entropy
 losses/approx_kl           approximate KL(old || new), (r - 1) - log r estimator
 losses/clipfrac            fraction of ratios outside [1 - ε, 1 + ε]
 =========================  =============================================================
+
+``global_step`` strictly increases down the file: on ``--resume`` the logger first drops
+the rows logged after the checkpoint it resumes from (:func:`truncate_metrics`), which the
+resumed run logs again. :func:`increasing_rows` repairs a log that a resume of an earlier
+version left with repeated steps (the rows written last win).
 """
 
 from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -68,13 +74,25 @@ class MetricsLogger:
     :param run_dir: the run directory.
     :param tensorboard: also write TensorBoard events.
     :param append: keep an existing CSV (``--resume``) instead of starting a new one.
+    :param resume_step: with ``append``, the ``global_step`` of the checkpoint the run
+        resumes from: the CSV's rows after it are dropped first (:func:`truncate_metrics`)
+        and TensorBoard hides its events after it (``purge_step``), since the resumed run
+        logs those steps again.
     """
 
-    def __init__(self, run_dir: str | Path, tensorboard: bool = True, append: bool = False):
+    def __init__(
+        self,
+        run_dir: str | Path,
+        tensorboard: bool = True,
+        append: bool = False,
+        resume_step: int | None = None,
+    ):
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.csv_path = self.run_dir / METRICS_CSV
         new = not (append and self.csv_path.is_file())
+        if append and resume_step is not None and not new:
+            truncate_metrics(self.csv_path, resume_step)
         self._file = self.csv_path.open("w" if new else "a", newline="")
         self._csv = csv.writer(self._file)
         if new:
@@ -84,7 +102,8 @@ class MetricsLogger:
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 
-            self._tb = SummaryWriter(str(self.run_dir / "tb"))
+            purge = None if not append or resume_step is None else int(resume_step) + 1
+            self._tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=purge)
 
     def log(self, global_step: int, metrics: dict[str, Any]) -> None:
         """One row; unknown metric names go to TensorBoard only; None/NaN -> empty cell."""
@@ -103,6 +122,7 @@ class MetricsLogger:
             self._tb.flush()
 
     def close(self) -> None:
+        """Close the CSV and the TensorBoard writer."""
         self._file.close()
         if self._tb is not None:
             self._tb.close()
@@ -126,3 +146,65 @@ def read_metrics(path: str | Path) -> dict[str, list[float]]:
                 cell = row.get(name) or ""
                 cols[name].append(float(cell) if cell.strip() else math.nan)
     return cols
+
+
+def increasing_rows(steps: Sequence[float]) -> list[int]:
+    """Indices of the rows to keep so that ``steps`` strictly increase, a row being dropped
+    when a later one has the same or a smaller step (the later rows were logged again
+    after a resume: they win). A NaN step drops its row.
+
+    ``[512, 1024, 1536, 1536, 2048]`` keeps rows 0, 1, 3, 4.
+    """
+    keep: list[int] = []
+    for i, step in enumerate(steps):
+        if math.isnan(step):
+            continue
+        while keep and steps[keep[-1]] >= step:
+            keep.pop()
+        keep.append(i)
+    return keep
+
+
+def drop_superseded_rows(cols: dict[str, list[float]]) -> dict[str, list[float]]:
+    """The columns of :func:`read_metrics` with only the :func:`increasing_rows` (a copy)."""
+    keep = increasing_rows(cols["global_step"])
+    return {name: [values[i] for i in keep] for name, values in cols.items()}
+
+
+def _row_step(line: str, n_columns: int) -> float | None:
+    """``global_step`` of one CSV data line, None if the line is cut short or unreadable."""
+    cells = next(csv.reader([line]), [])
+    if len(cells) != n_columns or not line.endswith("\n"):
+        return None
+    try:
+        return float(cells[0])
+    except ValueError:
+        return None
+
+
+def truncate_metrics(path: str | Path, last_step: int) -> int:
+    """Keep only the rows of a ``metrics.csv`` up to ``global_step == last_step`` (what a
+    run resumed from the checkpoint of that step logs anew comes after), and of those the
+    :func:`increasing_rows`; a line cut short (a run killed mid-write) goes too. The kept
+    lines are unchanged; the file is replaced atomically.
+
+    :return: the number of data rows dropped.
+    """
+    path = Path(path)
+    with path.open(newline="") as fh:
+        lines = fh.read().splitlines(keepends=True)
+    if not lines:
+        return 0
+    header, rows = lines[0], lines[1:]
+    n_columns = len(next(csv.reader([header])))
+    steps = [_row_step(line, n_columns) for line in rows]
+    candidates = [i for i, s in enumerate(steps) if s is not None and s <= last_step]
+    kept = [candidates[j] for j in increasing_rows([float(steps[i]) for i in candidates])]
+    if len(kept) == len(rows):
+        return 0
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", newline="") as fh:
+        fh.write(header if header.endswith("\n") else header + "\r\n")  # csv's terminator
+        fh.writelines(rows[i] for i in kept)
+    tmp.replace(path)
+    return len(rows) - len(kept)

@@ -15,6 +15,13 @@ Same rollout as one process would collect: each env keeps its seed stream and
 ``env_index`` (``env_offset``), and the action-sampling uniforms are drawn in the
 learner for all envs and the whole rollout, then handed to each slice. Only float32
 rounding of batched matmuls can differ from another split.
+
+Checkpoints: :meth:`SlicedCollector.env_states` gathers every env's
+:class:`~intent_decision.learning.rollout.EnvState` from the processes (env order), and
+:meth:`SlicedCollector.load_env_states` hands each process those of its slice, so a
+resumed run continues every env where it stood. The collector processes draw no random
+numbers of their own (the uniforms come from the learner, an env's randomness is its own
+``np_random``, inside its state).
 """
 
 from __future__ import annotations
@@ -22,7 +29,7 @@ from __future__ import annotations
 import functools
 import multiprocessing as mp
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -30,7 +37,12 @@ import torch
 
 from intent_decision.features.state_matrix import StateMatrixConfig
 from intent_decision.learning.config import check_env_layout
-from intent_decision.learning.rollout import EpisodeRecord, RolloutBuffer, RolloutCollector
+from intent_decision.learning.rollout import (
+    EnvState,
+    EpisodeRecord,
+    RolloutBuffer,
+    RolloutCollector,
+)
 from intent_decision.learning.workers import EnvFactory, EnvWorkers, ForkedWorker, Handler
 from intent_decision.models.networks import IntentModel
 
@@ -68,6 +80,10 @@ def _setup(
             n_steps, uniforms = arg
             buf, episodes = collector.collect(n_steps, torch.from_numpy(uniforms))
             return buf, episodes, list(collector.seeds_used)
+        if cmd == "env_states":
+            return collector.env_states()
+        if cmd == "load_env_states":
+            return collector.load_env_states(arg)
         raise ValueError(f"unknown command {cmd!r}")
 
     return handle, collector.close
@@ -82,7 +98,8 @@ class SlicedCollector:
     seeds_used)`` in slice order).
 
     Same interface as :class:`~intent_decision.learning.rollout.RolloutCollector`:
-    :meth:`collect`, :attr:`seeds_used`, :meth:`close`.
+    :meth:`collect`, :attr:`seeds_used`, :meth:`env_states`, :meth:`load_env_states`,
+    :meth:`close`.
     """
 
     n_envs: int
@@ -113,6 +130,38 @@ class SlicedCollector:
 
     def _receive(self) -> list[tuple[RolloutBuffer, list[EpisodeRecord], list[int]]]:
         raise NotImplementedError
+
+    def _remote_env_states(self) -> list[list[EnvState]]:
+        """Every remote slice's env states, in slice order."""
+        raise NotImplementedError
+
+    def _load_remote_env_states(self, states: list[list[EnvState]]) -> None:
+        """Hand every remote slice its env states (slice order)."""
+        raise NotImplementedError
+
+    def env_states(self) -> list[EnvState]:
+        """Every env's state between rollouts (env order), for a checkpoint."""
+        assert self._local is not None
+        states = self._local.env_states()
+        for part in self._remote_env_states():
+            states.extend(part)
+        return states
+
+    def load_env_states(self, states: Sequence[EnvState]) -> None:
+        """Continue every env from its state (one per env of the run, in env order;
+        the slices need not be those that saved them).
+
+        :raises ValueError: for another number of envs (or as
+            :meth:`~intent_decision.learning.rollout.RolloutCollector.load_env_states`).
+        """
+        if len(states) != self.n_envs:
+            raise ValueError(f"{len(states)} env states for {self.n_envs} envs")
+        states = list(states)
+        first = self.slices[0]
+        assert self._local is not None
+        self._local.load_env_states(states[first.start : first.stop])
+        self._load_remote_env_states([states[sl.start : sl.stop] for sl in self.slices[1:]])
+        self.seeds_used = [int(s.seeds_used) for s in states]
 
     def collect(self, n_steps: int) -> tuple[RolloutBuffer, list[EpisodeRecord]]:
         """``n_steps`` steps of every env: the slices' rollouts as one buffer, and the
@@ -193,6 +242,17 @@ class ParallelCollector(SlicedCollector):
 
     def _receive(self) -> list[tuple[RolloutBuffer, list[EpisodeRecord], list[int]]]:
         return [worker.receive() for worker in self._workers]
+
+    def _remote_env_states(self) -> list[list[EnvState]]:
+        for worker in self._workers:
+            worker.send("env_states")
+        return [worker.receive() for worker in self._workers]
+
+    def _load_remote_env_states(self, states: list[list[EnvState]]) -> None:
+        for worker, part in zip(self._workers, states, strict=True):
+            worker.send("load_env_states", part)
+        for worker in self._workers:
+            worker.receive()
 
     def close(self) -> None:
         """Close every process's envs and end the collector processes."""

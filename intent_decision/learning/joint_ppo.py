@@ -26,13 +26,30 @@ Per iteration k:
    while b and c run here (:meth:`JointPPO.update`). With
    ``method="ppo_ablation"`` step 3a is skipped and the policy sees no intentions:
    plain PPO, same code.
+
+Checkpoints and exact resume. Every ``checkpoint_every`` updates the learner writes
+``checkpoints/step_<global_step>.pt`` and ``checkpoints/latest.pt``, both with the whole
+training state: weights, the three Adam states (the predictor's fetched from its
+subprocess), counters and seed counts in ``training``, and ``training["resume_state"]``
+(:func:`pack_state`): the generators of python ``random``, numpy's global one, torch's
+(learner and predictor subprocess), every env's
+:class:`~intent_decision.learning.rollout.EnvState` (the env mid-episode, its seed stream,
+histories, held maneuver, plan check) and the last episodes of the progress bar. A run
+resumed from it (:meth:`JointPPO._load_resume`, then :meth:`JointPPO.train`) continues
+exactly: with the same config and env layout (same split of the envs) it ends with the
+same weights and the same ``metrics.csv`` as the run never interrupted (wall-clock
+columns ``time`` and ``charts/sps`` aside), the rows logged after the checkpoint being
+dropped before the resumed ones are appended.
 """
 
 from __future__ import annotations
 
+import io
 import os
+import pickle
 import random
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +59,7 @@ from torch import nn
 
 from intent_decision.features.state_matrix import StateMatrixConfig
 from intent_decision.learning import MetricsLogger
-from intent_decision.learning.collectors import make_collector
+from intent_decision.learning.collectors import SlicedCollector, make_collector
 from intent_decision.learning.config import METHODS, JointPPOConfig, dump_config
 from intent_decision.learning.predictor_worker import (
     PredictorJob,
@@ -69,6 +86,25 @@ def seed_everything(seed: int) -> None:
     np.random.seed(seed % 2**32)
     torch.manual_seed(seed)
     torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+RESUME_STATE_VERSION = 1
+"""Version of the ``training["resume_state"]`` layout (:meth:`JointPPO._training_state`)."""
+
+
+def pack_state(state: Any) -> torch.Tensor:
+    """``state`` pickled into a uint8 tensor: checkpoints stay loadable with
+    ``torch.load(weights_only=True)`` (:func:`~intent_decision.models.checkpoint.load_checkpoint`),
+    which reads it as an opaque tensor."""
+    buf = io.BytesIO()
+    pickle.dump(state, buf, protocol=pickle.HIGHEST_PROTOCOL)
+    return torch.frombuffer(bytearray(buf.getvalue()), dtype=torch.uint8)
+
+
+def unpack_state(packed: torch.Tensor) -> Any:
+    """The object :func:`pack_state` packed (unpickled: read only checkpoints of your own
+    runs, as ``--resume`` does)."""
+    return pickle.loads(packed.numpy().tobytes())
 
 
 def ppo_clip_loss(
@@ -199,6 +235,9 @@ class JointPPO:
         self.seeds_used: list[int] = []
         self.history: list[dict[str, float]] = []
         self._pred_worker: PredictorWorker | None = None
+        self._collector: SlicedCollector | None = None
+        self._recent: list[EpisodeRecord] = []  # the last episodes (progress bar)
+        self._resume_state: dict[str, Any] | None = None  # what train() restores
         if resume:
             self._load_resume()
         elif config.init_checkpoint:
@@ -220,7 +259,27 @@ class JointPPO:
             "critic": self.critic_opt.state_dict(),
         }
 
-    def save(self, path: Path, with_optimizers: bool = True) -> Path:
+    def save(
+        self,
+        path: Path,
+        with_optimizers: bool = True,
+        resume_state: torch.Tensor | None = None,
+    ) -> Path:
+        """Write a checkpoint: weights and ``training`` metadata, the optimizers' states
+        if ``with_optimizers``, and ``resume_state`` (:meth:`_packed_training_state`)
+        under ``training["resume_state"]`` if given."""
+        training: dict[str, Any] = {
+            "global_step": self.global_step,
+            "n_updates": self.n_updates,
+            "episodes": self.n_episodes,
+            "seed": self.config.seed,
+            "seeds_used": list(self.seeds_used),
+            "config": self.config.to_dict(),
+            "saved_at": time.time(),
+            "torch_rng_state": torch.get_rng_state(),
+        }
+        if resume_state is not None:
+            training["resume_state"] = resume_state
         return save_checkpoint(
             path,
             self.model,
@@ -228,20 +287,40 @@ class JointPPO:
             method=self.config.method,
             state_matrix=self.state_matrix_config,
             inference={"torch_threads": 1, "decode_at_inference": self.config.decode_at_inference},
-            training={
-                "global_step": self.global_step,
-                "n_updates": self.n_updates,
-                "episodes": self.n_episodes,
-                "seed": self.config.seed,
-                "seeds_used": list(self.seeds_used),
-                "config": self.config.to_dict(),
-                "saved_at": time.time(),
-                "torch_rng_state": torch.get_rng_state(),
-            },
+            training=training,
             optimizers=self._optimizers() if with_optimizers else None,
         )
 
+    def _training_state(self) -> dict[str, Any]:
+        """What a resume restores beyond weights, optimizers and counters (module doc):
+        the random generators, every env's state and the recent episodes."""
+        assert self._collector is not None
+        worker = self._pred_worker
+        return {
+            "version": RESUME_STATE_VERSION,
+            "python_random": random.getstate(),
+            "numpy_random": np.random.get_state(),
+            "torch_rng": torch.get_rng_state(),
+            "predictor_rng": None if worker is None else worker.rng_state(),
+            "envs": self._collector.env_states(),
+            "recent": list(self._recent),
+        }
+
+    def _packed_training_state(self) -> torch.Tensor:
+        return pack_state(self._training_state())
+
+    def _checkpoint(self, periodic: bool) -> None:
+        """``latest.pt`` (and, ``periodic``, ``step_<global_step>.pt``) with the whole
+        training state, from which a resumed run continues exactly."""
+        state = self._packed_training_state()
+        if periodic:
+            self.save(self.ckpt_dir / f"step_{self.global_step}.pt", resume_state=state)
+        self.save(self.ckpt_dir / "latest.pt", resume_state=state)
+
     def _load_resume(self) -> None:
+        """Weights, optimizers and counters from ``checkpoints/latest.pt``; its resume
+        state (generators, envs) is kept for :meth:`train` to restore once the envs
+        exist."""
         path = self.ckpt_dir / "latest.pt"
         if not path.is_file():
             raise FileNotFoundError(f"--resume: no checkpoint at {path}")
@@ -258,8 +337,32 @@ class JointPPO:
         self.n_updates = int(tr.get("n_updates", 0))
         self.n_episodes = int(tr.get("episodes", 0))
         self.seeds_used = [int(s) for s in tr.get("seeds_used", [])]
-        if "torch_rng_state" in tr:
-            torch.set_rng_state(tr["torch_rng_state"])
+        self._resume_state = _resume_state(tr, path)
+        self._recent = list(self._resume_state.get("recent", [])) if self._resume_state else []
+
+    def _restore(self, collector: SlicedCollector) -> None:
+        """Put the resume state back (the envs built, the predictor subprocess started):
+        every env where it stood, then the generators as they were at the checkpoint."""
+        state, self._resume_state = self._resume_state, None
+        if state is None:
+            return
+        envs = state.get("envs")
+        if envs is not None and len(envs) == self.config.n_envs:
+            collector.load_env_states(envs)
+            self.seeds_used = list(collector.seeds_used)
+        elif envs is not None:
+            warnings.warn(
+                f"--resume: the checkpoint has {len(envs)} envs, the config "
+                f"{self.config.n_envs}: new episodes start (the resume is not exact)",
+                stacklevel=3,
+            )
+        if "python_random" in state:
+            random.setstate(state["python_random"])
+        if "numpy_random" in state:
+            np.random.set_state(state["numpy_random"])
+        torch.set_rng_state(state["torch_rng"])
+        if self._pred_worker is not None and state.get("predictor_rng") is not None:
+            self._pred_worker.set_rng_state(state["predictor_rng"])
 
     # ----------------------------------------------------------------------- update
     def update(self, buf: RolloutBuffer) -> dict[str, float]:
@@ -347,7 +450,10 @@ class JointPPO:
 
     # ------------------------------------------------------------------------ train
     def train(self) -> Path:
-        """Run until ``total_timesteps``; returns the path of ``final.pt``."""
+        """Run until ``total_timesteps``; returns the path of ``final.pt``.
+
+        A resumed learner first puts its checkpoint's envs and generators back and drops
+        the ``metrics.csv`` rows logged after that checkpoint (module doc)."""
         from tqdm import tqdm
 
         cfg = self.config
@@ -372,9 +478,8 @@ class JointPPO:
             self.seeds_used,
             layout=cfg.env_layout,
         )
-        logger = MetricsLogger(self.run_dir, tensorboard=self.tensorboard, append=self.resume)
-        start_time, start_step = time.time(), self.global_step
-        recent: list[EpisodeRecord] = []
+        self._collector = collector
+        logger: MetricsLogger | None = None
         pbar = tqdm(
             total=cfg.total_timesteps,
             initial=min(self.global_step, cfg.total_timesteps),
@@ -383,63 +488,121 @@ class JointPPO:
             dynamic_ncols=True,
         )
         try:
+            self._restore(collector)
+            logger = MetricsLogger(
+                self.run_dir,
+                tensorboard=self.tensorboard,
+                append=self.resume,
+                resume_step=self.global_step if self.resume else None,
+            )
+            start_time, start_step = time.time(), self.global_step
+            checkpointed = False
             while self.global_step < cfg.total_timesteps:
-                torch.set_num_threads(1)  # the envs use the other core(s) while collecting
-                self.model.eval()
-                t_collect = time.perf_counter()
-                buf, episodes = collector.collect(cfg.n_steps)
-                t_update = time.perf_counter()
-                self.seeds_used = list(collector.seeds_used)
-                self.global_step += cfg.n_steps * cfg.n_envs
-                buf.finalize(cfg.gamma, cfg.gae_lambda)
-                torch.set_num_threads(update_threads)
-                self.model.train()
-                losses = self.update(buf)
-                t_done = time.perf_counter()
-                self.n_updates += 1
-                self.n_episodes += len(episodes)
-                recent = (recent + episodes)[-20:]
-                elapsed = time.time() - start_time
-                metrics: dict[str, Any] = {
-                    "time": elapsed,
-                    "charts/episodes": self.n_episodes,
-                    "charts/sps": (self.global_step - start_step) / max(elapsed, 1e-9),
-                    # TensorBoard only (not CSV columns): where this iteration's time went
-                    "perf/collect_s": t_update - t_collect,
-                    "perf/update_s": t_done - t_update,
-                    **losses,
-                }
-                if episodes:
-                    metrics["charts/episodic_return"] = float(np.mean([e.ret for e in episodes]))
-                    metrics["charts/episodic_length"] = float(np.mean([e.length for e in episodes]))
-                    metrics["charts/success_rate"] = float(
-                        np.mean([e.outcome == "success" for e in episodes])
-                    )
-                logger.log(self.global_step, metrics)
-                self.history.append({"global_step": self.global_step, **metrics})
-                pbar.update(cfg.n_steps * cfg.n_envs)
-                post = {"ep": self.n_episodes}
-                if recent:
-                    post["succ"] = f"{np.mean([e.outcome == 'success' for e in recent]):.2f}"
-                    post["ret"] = f"{np.mean([e.ret for e in recent]):.2f}"
-                for key in ("losses/pred", "losses/policy", "losses/value"):
-                    if key in losses:
-                        post[key.split("/")[1]] = f"{losses[key]:.3g}"
-                pbar.set_postfix(post)
-                if cfg.checkpoint_every and self.n_updates % cfg.checkpoint_every == 0:
-                    self.save(self.ckpt_dir / f"step_{self.global_step}.pt", with_optimizers=False)
-                    self.save(self.ckpt_dir / "latest.pt")
-            if self._pred_worker is not None:  # for the final checkpoints, below
-                self.pred_opt.load_state_dict(self._pred_worker.optimizer_state())
+                self._iteration(collector, logger, pbar, update_threads, start_time, start_step)
+                checkpointed = bool(cfg.checkpoint_every) and (
+                    self.n_updates % cfg.checkpoint_every == 0
+                )
+                if checkpointed:
+                    self._checkpoint(periodic=True)
+            if not checkpointed:  # latest.pt as the run ends (already, if just written)
+                self._checkpoint(periodic=False)
+            final = self.save(self.run_dir / "final.pt", with_optimizers=False)
         finally:
             pbar.close()
             collector.close()
-            logger.close()
+            self._collector = None
+            if logger is not None:
+                logger.close()
             if self._pred_worker is not None:
                 self._pred_worker.close()
                 self._pred_worker = None
-        self.save(self.ckpt_dir / "latest.pt")
-        return self.save(self.run_dir / "final.pt", with_optimizers=False)
+        return final
+
+    def _iteration(
+        self,
+        collector: SlicedCollector,
+        logger: MetricsLogger,
+        pbar: Any,
+        update_threads: int,
+        start_time: float,
+        start_step: int,
+    ) -> None:
+        """One iteration of Algorithm 1: a rollout, an update, its metrics row."""
+        cfg = self.config
+        torch.set_num_threads(1)  # the envs use the other core(s) while collecting
+        self.model.eval()
+        t_collect = time.perf_counter()
+        buf, episodes = collector.collect(cfg.n_steps)
+        t_update = time.perf_counter()
+        self.seeds_used = list(collector.seeds_used)
+        self.global_step += cfg.n_steps * cfg.n_envs
+        buf.finalize(cfg.gamma, cfg.gae_lambda)
+        torch.set_num_threads(update_threads)
+        self.model.train()
+        losses = self.update(buf)
+        t_done = time.perf_counter()
+        self.n_updates += 1
+        self.n_episodes += len(episodes)
+        self._recent = (self._recent + episodes)[-20:]
+        elapsed = time.time() - start_time
+        metrics: dict[str, Any] = {
+            "time": elapsed,
+            "charts/episodes": self.n_episodes,
+            "charts/sps": (self.global_step - start_step) / max(elapsed, 1e-9),
+            # TensorBoard only (not CSV columns): where this iteration's time went
+            "perf/collect_s": t_update - t_collect,
+            "perf/update_s": t_done - t_update,
+            **losses,
+        }
+        if episodes:
+            metrics["charts/episodic_return"] = float(np.mean([e.ret for e in episodes]))
+            metrics["charts/episodic_length"] = float(np.mean([e.length for e in episodes]))
+            metrics["charts/success_rate"] = float(
+                np.mean([e.outcome == "success" for e in episodes])
+            )
+        logger.log(self.global_step, metrics)
+        self.history.append({"global_step": self.global_step, **metrics})
+        pbar.update(cfg.n_steps * cfg.n_envs)
+        pbar.set_postfix(self._postfix(losses))
+
+    def _postfix(self, losses: dict[str, float]) -> dict[str, Any]:
+        """The progress bar's summary: episodes, recent success and return, losses."""
+        post: dict[str, Any] = {"ep": self.n_episodes}
+        recent = self._recent
+        if recent:
+            post["succ"] = f"{np.mean([e.outcome == 'success' for e in recent]):.2f}"
+            post["ret"] = f"{np.mean([e.ret for e in recent]):.2f}"
+        for key in ("losses/pred", "losses/policy", "losses/value"):
+            if key in losses:
+                post[key.split("/")[1]] = f"{losses[key]:.3g}"
+        return post
+
+
+def _resume_state(training: dict[str, Any], path: Path) -> dict[str, Any] | None:
+    """The resume state of a checkpoint's ``training`` dict (:meth:`JointPPO._training_state`).
+    A checkpoint of an earlier version has only the torch generator's state, and so has
+    one whose state this code cannot read (saved by other versions of the classes in it):
+    the envs then start new episodes from their seed counts (a warning says so)."""
+    fallback = {"torch_rng": training["torch_rng_state"]} if "torch_rng_state" in training else None
+    if "resume_state" not in training:
+        return fallback
+    try:
+        state = unpack_state(training["resume_state"])
+    except Exception as exc:  # classes changed since: what pickle stored no longer fits
+        warnings.warn(
+            f"--resume: {path}: unreadable resume state ({exc}); new episodes start "
+            "(the resume is not exact)",
+            stacklevel=4,
+        )
+        return fallback
+    if not isinstance(state, dict) or state.get("version") != RESUME_STATE_VERSION:
+        warnings.warn(
+            f"--resume: {path}: resume state of another version; new episodes start "
+            "(the resume is not exact)",
+            stacklevel=4,
+        )
+        return fallback
+    return state
 
 
 def train_joint_ppo(

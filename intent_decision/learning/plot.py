@@ -1,7 +1,9 @@
 """Learning curves from run directories (paper Fig. 2 style).
 
-Reads each run's ``metrics.csv`` (format in :mod:`intent_decision.learning`), drops rows
-where the metric is empty, smooths with a Savitzky-Golay filter
+Reads each run's ``metrics.csv`` (format in :mod:`intent_decision.learning`), keeps only
+rows of strictly increasing ``global_step`` (a log that a resume of an earlier version
+left with repeated steps: the rows written last win, :func:`curve`), drops rows where the
+metric is empty, smooths with a Savitzky-Golay filter
 (``scipy.signal.savgol_filter``, polynomial order 2, window shrunk to the number of
 points) and draws episodic return and success rate against environment steps, one line
 per run (raw values faint behind the smoothed line); given the seconds an environment step
@@ -15,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from intent_decision.learning import read_metrics
+from intent_decision.learning import drop_superseded_rows, read_metrics
 
 PANELS: tuple[tuple[str, str], ...] = (
     ("charts/episodic_return", "episodic return"),
@@ -33,6 +35,17 @@ def smooth(values: np.ndarray, window: int = 21, polyorder: int = 2) -> np.ndarr
     if w < 3 or w <= polyorder:
         return values
     return savgol_filter(values, w, min(polyorder, w - 1))
+
+
+def curve(cols: dict[str, list[float]], column: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(steps, values)`` of ``column`` in the columns of a ``metrics.csv``: the rows of
+    strictly increasing steps (:func:`~intent_decision.learning.drop_superseded_rows`)
+    where the metric was measured; empty arrays if it never was."""
+    cols = drop_superseded_rows(cols)
+    x = np.asarray(cols["global_step"], dtype=float)
+    y = np.asarray(cols.get(column, [math.nan] * len(x)), dtype=float)
+    ok = ~np.isnan(y)
+    return x[ok], y[ok]
 
 
 def run_label(run_dir: Path) -> str:
@@ -78,11 +91,9 @@ def plot_groups(
         for name, runs in loaded.items():
             curves = []
             for cols in runs:
-                x = np.asarray(cols["global_step"], dtype=float)
-                y = np.asarray(cols.get(column, [math.nan] * len(x)), dtype=float)
-                ok = ~np.isnan(y)
-                if ok.any():
-                    curves.append((x[ok], y[ok]))
+                x, y = curve(cols, column)
+                if len(x):
+                    curves.append((x, y))
             if not curves:
                 continue
             legend = f"{name} (n={len(curves)})" if len(groups[name]) > 1 else name

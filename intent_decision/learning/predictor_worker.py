@@ -12,7 +12,10 @@ decoder parameters are the learner's own tensors, moved to shared memory: its op
 steps write them in place, the learner reads them after :meth:`PredictorWorker.result`
 (the next rollout is collected with the updated predictor, as in Algorithm 1). The
 worker owns the predictor's Adam state while it runs; :meth:`PredictorWorker.optimizer_state`
-fetches it for checkpoints.
+fetches it for checkpoints. The worker draws from no global generator (a job brings the
+seed of its own), but its torch generator is saved and restored with the checkpoints too
+(:meth:`PredictorWorker.rng_state`, :meth:`PredictorWorker.set_rng_state`), so that a
+resumed worker stands where the interrupted one stood.
 
 Both paths run :func:`run_predictor_steps` on the same :class:`PredictorJob` (same
 minibatches, same random generator), so they give the same numbers.
@@ -167,6 +170,10 @@ def _setup(
             return run_predictor_steps(model, optimizer, loss_graph, arg)
         if cmd == "state":
             return optimizer.state_dict()
+        if cmd == "rng_state":  # numpy: a pickled tensor would travel as a shared-memory handle
+            return torch.get_rng_state().numpy().copy()
+        if cmd == "set_rng_state":
+            return torch.set_rng_state(torch.from_numpy(arg))
         raise ValueError(f"unknown command {cmd!r}")
 
     return handle, None
@@ -219,9 +226,23 @@ class PredictorWorker:
 
     def optimizer_state(self) -> dict[str, Any]:
         """The predictor's current Adam ``state_dict`` (for a checkpoint)."""
-        if self._pending:
-            raise RuntimeError("the predictor subprocess is busy with an update")
+        self._check_idle()
         return self._worker.call("state")
 
+    def rng_state(self) -> torch.Tensor:
+        """The worker process's torch generator state (for a checkpoint)."""
+        self._check_idle()
+        return torch.from_numpy(self._worker.call("rng_state"))
+
+    def set_rng_state(self, state: torch.Tensor) -> None:
+        """Set the worker process's torch generator state (``--resume``)."""
+        self._check_idle()
+        self._worker.call("set_rng_state", state.numpy().copy())
+
+    def _check_idle(self) -> None:
+        if self._pending:
+            raise RuntimeError("the predictor subprocess is busy with an update")
+
     def close(self) -> None:
+        """End the subprocess."""
         self._worker.close()

@@ -15,6 +15,9 @@ Same rollout as the ``collectors`` layout: each env keeps its seed stream and
 for all envs and the whole rollout (``torch.rand(n_steps, n_envs)``, as
 :class:`~intent_decision.learning.collectors.ParallelCollector` draws them), then handed
 to each slice. Only float32 rounding of batched matmuls can differ from another split.
+Checkpoints gather and restore every env's state through the actors as the
+``collectors`` layout does through its processes
+(:meth:`~intent_decision.learning.collectors.SlicedCollector.env_states`).
 
 Ray is imported here only, when the layout is used. Outside a Ray task or driver, the
 collector connects (``ray.init()``: the cluster of ``RAY_ADDRESS`` if set, else one
@@ -27,6 +30,7 @@ declares one CPU.
 from __future__ import annotations
 
 import contextlib
+import copy
 import os
 from typing import Any
 
@@ -35,7 +39,12 @@ import torch
 
 from intent_decision.features.state_matrix import StateMatrixConfig
 from intent_decision.learning.collectors import SlicedCollector, env_slices
-from intent_decision.learning.rollout import EpisodeRecord, RolloutBuffer, RolloutCollector
+from intent_decision.learning.rollout import (
+    EnvState,
+    EpisodeRecord,
+    RolloutBuffer,
+    RolloutCollector,
+)
 from intent_decision.learning.workers import EnvFactory, EnvWorkers
 from intent_decision.models.networks import IntentModel, ModelConfig
 
@@ -82,6 +91,15 @@ class SliceCollector:
             self.model.load_state_dict(state)
         buf, episodes = self.collector.collect(n_steps, torch.from_numpy(uniforms))
         return buf, episodes, list(self.collector.seeds_used)
+
+    def env_states(self) -> list[EnvState]:
+        """The slice's env states (for the learner's checkpoint)."""
+        return self.collector.env_states()
+
+    def load_env_states(self, states: list[EnvState]) -> None:
+        """Continue the slice's envs from ``states`` (``--resume``): copies, since Ray
+        hands over the arrays read-only (zero-copy from its object store)."""
+        self.collector.load_env_states(copy.deepcopy(states))
 
     def close(self) -> None:
         """Close the envs."""
@@ -166,6 +184,21 @@ class RayCollector(SlicedCollector):
 
         pending, self._pending = self._pending, []
         return ray.get(pending)
+
+    def _remote_env_states(self) -> list[list[EnvState]]:
+        import ray
+
+        return ray.get([actor.env_states.remote() for actor in self._actors])
+
+    def _load_remote_env_states(self, states: list[list[EnvState]]) -> None:
+        import ray
+
+        ray.get(
+            [
+                actor.load_env_states.remote(part)
+                for actor, part in zip(self._actors, states, strict=True)
+            ]
+        )
 
     def close(self) -> None:
         """Close every slice's envs, end the actors (and the Ray this collector started)."""

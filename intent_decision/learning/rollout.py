@@ -26,11 +26,20 @@ in the table observed at ``t + k`` of the same env and episode, i.e. ``next_tabl
 masked if the id is not among that table's SV rows (vehicle left the N nearest / the
 scene), if an episode ended at a step in ``[t, t+k-2]``, or if ``t+k-1`` is past the end
 of the rollout (so the targets of the last H steps are partial).
+
+Checkpoints (``--resume``). Between two rollouts each env is fully described by an
+:class:`EnvState` (:meth:`RolloutCollector.env_states`): a deep copy of the env itself
+(mid-episode: the simulator, its vehicles, its ``np_random``), its seed stream, the
+episode's bookkeeping, its trajectory buffer, held maneuver and plan check. A collector
+given them back (:meth:`RolloutCollector.load_env_states`) continues every env exactly
+where it was, whichever process and slice it now runs in.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -261,6 +270,39 @@ class EpisodeRecord:
     outcome: str | None
 
 
+@dataclass
+class EnvState:
+    """One training env between two rollouts: what a checkpoint keeps so that the env
+    continues exactly (its episode mid-way, its seed stream, its histories).
+
+    Plain picklable objects (copies, not shared with the collector that made them): they
+    travel through the collector processes' pipes and Ray, and into the checkpoint.
+    """
+
+    env: Any
+    """A deep copy of the env (:meth:`~intent_decision.learning.workers.EnvWorkers.snapshot`)."""
+    seed_stream: TrainingSeeds
+    """A copy of the env's training-seed stream, at its next seed."""
+    seeds_used: int
+    """Training seeds the env consumed so far (its current episode's included)."""
+    episode_seed: int
+    """Seed of the current episode (0 before the first)."""
+    ep_return: float
+    """Undiscounted return of the current episode so far."""
+    ep_length: int
+    """Steps of the current episode so far."""
+    obs: np.ndarray | None
+    """The env's current observation (None before its first reset)."""
+    trajectory: TrajectoryBuffer
+    """A copy of the env's trajectory buffer (the SV histories)."""
+    phase: int
+    """Steps since the env's last decision (held maneuvers)."""
+    held: int
+    """The maneuver the env holds."""
+    check: PredictionShield | None
+    """A copy of the env's plan check (``plan_features``), else None."""
+
+
 class RolloutCollector:
     """Steps the training envs with the current model and fills :class:`RolloutBuffer` s.
 
@@ -461,6 +503,57 @@ class RolloutCollector:
     def close(self) -> None:
         """Close the envs."""
         self.envs.close()
+
+    def env_states(self) -> list[EnvState]:
+        """Every env's :class:`EnvState` now (between rollouts), copied: collecting on
+        does not change them."""
+        return [self._env_state(e) for e in range(self.n_envs)]
+
+    def _env_state(self, e: int) -> EnvState:
+        return EnvState(
+            env=self.envs.snapshot(e),
+            seed_stream=copy.deepcopy(self.seed_streams[e]),
+            seeds_used=int(self.seeds_used[e]),
+            episode_seed=int(self.episode_seed[e]),
+            ep_return=float(self.ep_return[e]),
+            ep_length=int(self.ep_length[e]),
+            obs=None if self.obs is None else self.obs[e].copy(),
+            trajectory=copy.deepcopy(self.buffers[e]),
+            phase=int(self.phase[e]),
+            held=int(self.held[e]),
+            check=None if self.checks is None else copy.deepcopy(self.checks[e]),
+        )
+
+    def load_env_states(self, states: Sequence[EnvState]) -> None:
+        """Continue every env from its :class:`EnvState` (one per env of this collector,
+        in order; taken over as they are: pass copies to load the same states twice).
+
+        :raises ValueError: for another number of envs, a plan check where the model has
+            none (or none where it has one), or only some envs started.
+        """
+        if len(states) != self.n_envs:
+            raise ValueError(f"{len(states)} env states for {self.n_envs} envs")
+        if any((s.check is None) != (self.checks is None) for s in states):
+            raise ValueError("the env states' plan checks do not match the model's")
+        started = [s.obs is not None for s in states]
+        if any(started) and not all(started):
+            raise ValueError("env states of started and unstarted envs mixed")
+        self.obs = np.stack([s.obs for s in states]).astype(np.float32) if all(started) else None
+        for e, state in enumerate(states):
+            self._load_env_state(e, state)
+
+    def _load_env_state(self, e: int, state: EnvState) -> None:
+        self.envs.restore(e, state.env)
+        self.seed_streams[e] = state.seed_stream
+        self.seeds_used[e] = int(state.seeds_used)
+        self.episode_seed[e] = int(state.episode_seed)
+        self.ep_return[e] = float(state.ep_return)
+        self.ep_length[e] = int(state.ep_length)
+        self.buffers[e] = state.trajectory
+        self.phase[e], self.held[e] = int(state.phase), int(state.held)
+        if self.checks is not None:
+            assert state.check is not None
+            self.checks[e] = state.check
 
     @torch.inference_mode()
     def collect(

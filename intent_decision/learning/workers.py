@@ -17,6 +17,7 @@ modes do not come into it at all.
 from __future__ import annotations
 
 import contextlib
+import copy
 import multiprocessing as mp
 import traceback
 from collections.abc import Callable
@@ -172,6 +173,24 @@ class EnvWorkers:
         if result is None:
             raise RuntimeError(f"env {e}: step_wait without step_async")
         return result
+
+    def snapshot(self, e: int) -> gymnasium.Env:
+        """A deep copy of env ``e`` as it stands (mid-episode: its simulator, vehicles and
+        random generator), for a checkpoint; the env itself is left untouched.
+
+        :raises RuntimeError: if env ``e`` has a step pending (its result not yet taken).
+        """
+        if self._pending[e] is not None:
+            raise RuntimeError(f"env {e}: snapshot with a step pending")
+        return copy.deepcopy(self._envs[e])
+
+    def restore(self, e: int, env: gymnasium.Env) -> None:
+        """Replace env ``e`` by ``env`` (a :meth:`snapshot`, kept as given: pass a copy to
+        restore the same snapshot twice); the replaced env is closed."""
+        old, self._envs[e] = self._envs[e], env
+        self._pending[e] = None
+        if old is not env:
+            old.close()
 
     def close(self) -> None:
         for env in self._envs:
