@@ -21,6 +21,28 @@ def version() -> str:
     return match.group(1)
 
 
+def requirements() -> tuple[list[str], dict[str, list[str]]]:
+    """``install_requires`` and ``extras_require`` from requirements.txt, the one place the
+    pins are written: its lines above ``# [train]`` are the runtime (the ``ros-jazzy-*``
+    wheels in the ``ros`` extra: a ROS install brings rclpy itself), the lines below the
+    ``train`` extra."""
+    path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "requirements.txt")
+    runtime: list[str] = []
+    extras: dict[str, list[str]] = {"ros": [], "train": []}
+    section = runtime
+    with open(path) as f:
+        for raw in f:
+            line = raw.strip()
+            if line == "# [train]":
+                section = extras["train"]
+            elif line and not line.startswith("#"):
+                (extras["ros"] if line.startswith("ros-jazzy-") else section).append(line)
+    return runtime, extras
+
+
+INSTALL_REQUIRES, EXTRAS_REQUIRE = requirements()
+
+
 def tree(folder: str) -> list[tuple[str, list[str]]]:
     """data_files entries installing ``folder`` recursively under share/<package>/."""
     entries = []
@@ -47,7 +69,8 @@ setup(
         *tree("checkpoints"),
     ],
     package_data={package_name: ["py.typed"]},
-    install_requires=["setuptools"],
+    install_requires=["setuptools", *INSTALL_REQUIRES],
+    extras_require=EXTRAS_REQUIRE,
     zip_safe=True,
     maintainer="intent_decision maintainers",
     maintainer_email="maintainers@users.noreply.github.com",

@@ -195,8 +195,8 @@ def split(policy: IntentAgentPolicy, tables: list[np.ndarray], n: int = 2000) ->
     for table in tables:
         policy.act(table)
     table = fit_rows(tables[-1], agent.n_svs)
-    hist, mask = agent.sv_histories(policy.buffer, table)
-    sc = agent.model.config.spectral
+    hist, mask = agent.sv_histories(policy.pipeline.buffer, table)
+    sc = agent.config.spectral
     u, _, valid = fill_history(hist, mask, sc)
     p = engine.predictor(hist, mask)[0]
     state = state_matrix(table, agent.state_matrix_config)[None]
@@ -205,7 +205,7 @@ def split(policy: IntentAgentPolicy, tables: list[np.ndarray], n: int = 2000) ->
         buffer.push(t)
     stages = {
         "trajectory buffer push": lambda: buffer.push(table),
-        "SV histories": lambda: agent.sv_histories(policy.buffer, table),
+        "SV histories": lambda: agent.sv_histories(policy.pipeline.buffer, table),
         "gap filling": lambda: fill_history(hist, mask, sc),
         "spectrum attention net": lambda: engine._intentions(u, mask, valid),
         "state matrix": lambda: state_matrix(table, agent.state_matrix_config),

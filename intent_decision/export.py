@@ -223,7 +223,7 @@ def check_onnx(path: str | Path, model, state_matrix_config, decode: bool = True
     """
     from intent_decision.models.numpy_engine import NumpyEngine
 
-    engine = NumpyEngine(model)
+    engine = NumpyEngine.from_model(model)
     cfg = model.config
     for seed in range(4):
         hist, mask, table = example_inputs(cfg.n_svs, cfg.horizon, seed)
@@ -244,7 +244,42 @@ def check_onnx(path: str | Path, model, state_matrix_config, decode: bool = True
 # --------------------------------------------------------------------------- CLI
 
 
+def export_runtime(checkpoint: str | Path, out: str | Path, scenario: str | None = None) -> Path:
+    """Write the runtime weight file (``.npz``, :mod:`~intent_decision.models.runtime`) of
+    a ``.pt`` checkpoint: the numpy engine's fused arrays with the checkpoint's configs,
+    read by the inference nodes without torch; checked by deciding on
+    :func:`example_inputs` with both and comparing (the same arrays: bit for bit)."""
+    from intent_decision.models.agent import IntentAgent
+    from intent_decision.models.checkpoint import load_checkpoint
+    from intent_decision.models.fusion import fuse
+    from intent_decision.models.runtime import save_runtime
+
+    ckpt = load_checkpoint(checkpoint, scenario)
+    path = save_runtime(
+        out,
+        fuse(ckpt.model),
+        scenario=ckpt.scenario,
+        method=ckpt.method,
+        model_config=ckpt.model_config,
+        state_matrix=ckpt.state_matrix,
+        inference={k: v for k, v in ckpt.inference.items() if k != "backend"},
+        source=Path(checkpoint).name,
+    )
+    agents = [IntentAgent.load(p, scenario, "numpy") for p in (checkpoint, path)]
+    hist, mask, table = example_inputs(ckpt.model_config.n_svs, ckpt.model_config.horizon)
+    got = [a.runtime.decide(hist, mask, table, True) for a in agents]
+    for name, a, b in zip(OUTPUT_NAMES, got[0], got[1], strict=True):
+        if not np.array_equal(a, b):
+            path.unlink()
+            raise ValueError(f"{path}: {name} differ from the checkpoint's numpy engine")
+    return path
+
+
 def _cmd_export(args: argparse.Namespace) -> int:
+    if Path(args.out).suffix == ".npz":
+        out = export_runtime(args.checkpoint, args.out, args.scenario)
+        print(f"wrote {out} (runtime weights: the numpy engine's, no torch needed to run them)")
+        return 0
     try:
         import onnx  # noqa: F401
     except ImportError as exc:
@@ -266,15 +301,19 @@ def register(subparsers) -> None:
     """The ``export`` sub-command."""
     p = subparsers.add_parser(
         "export",
-        help="export a checkpoint's decision graph to ONNX",
+        help="export a checkpoint to ONNX or to torch-free runtime weights (.npz)",
         description=(
-            "Export the decision graph of an agent checkpoint (.pt) to ONNX: inputs hist "
-            "(N, H, 6), mask (N, H) bool, table (1+N, 8); outputs intentions (N, D), "
-            "logits (1, 5) and the decoded trajectories (N, H, 2)."
+            "Export an agent checkpoint (.pt). To OUT ending in .npz: the runtime weights "
+            "the nodes run without torch (the numpy engine's fused arrays, the configs and "
+            "a CRC-32; checked to decide bit for bit as the checkpoint). Otherwise to ONNX, "
+            "the decision graph: inputs hist (N, H, 6), mask (N, H) bool, table (1+N, 8); "
+            "outputs intentions (N, D), logits (1, 5) and the decoded trajectories (N, H, 2)."
         ),
     )
     p.add_argument("checkpoint", help="agent checkpoint (.pt)")
-    p.add_argument("--out", required=True, help="ONNX file to write, e.g. planner.onnx")
+    p.add_argument(
+        "--out", required=True, help="file to write: planner.onnx, or weights.npz (runtime)"
+    )
     p.add_argument("--scenario", default=None, help="refuse a checkpoint of another scenario")
     p.add_argument("--no-decode", action="store_true", help="leave the decoded trajectories out")
     p.add_argument(

@@ -12,8 +12,9 @@ from intent_decision.features.state_matrix import StateMatrixConfig, state_matri
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.models import IntentModel, ModelConfig, save_checkpoint
 from intent_decision.models.agent import IntentAgent, fit_rows
-from intent_decision.models.backends import NumpyBackend, TorchBackend
+from intent_decision.models.backends import NumpyBackend
 from intent_decision.models.numpy_engine import NumpyEngine, fill_history, softmax
+from intent_decision.models.torch_backend import TorchBackend
 from intent_decision.planning.pipeline import IntentAgentPolicy
 
 SM = StateMatrixConfig()
@@ -68,7 +69,7 @@ def _table(seed=0, n_present=6):
 )
 def test_engine_matches_the_torch_modules(config):
     model = _model(config, seed=3)
-    engine = NumpyEngine(model)
+    engine = NumpyEngine.from_model(model)
     hist, mask = _histories()
     h, m = torch.from_numpy(hist), torch.from_numpy(mask)
     with torch.inference_mode():
@@ -130,7 +131,7 @@ def test_softmax_survives_rows_far_below_the_global_maximum():
 def test_engine_follows_in_place_weight_updates():
     """The snapshot is rebuilt when the parameters change in place, and only then."""
     model = _model(seed=1)
-    engine = NumpyEngine(model)
+    engine = NumpyEngine.from_model(model)
     hist, mask = _histories(seed=2)
     before = engine.predictor(hist, mask)[0]
     built = engine.w_samples

@@ -107,3 +107,42 @@ def test_colcon_build_and_ros2_run_lookup(tmp_path):
         text=True,
     )
     assert str(site) in where.stdout, "the installed copy, not the source tree, was imported"
+
+
+def test_setup_splits_requirements_into_runtime_and_train():
+    """``pip install .`` is the inference runtime (no torch, highway-env, SB3, Ray or
+    plotting), ``.[train]`` the full kit; together they are requirements.txt, line for
+    line (the one place the pins are written)."""
+    import setuptools
+
+    captured: dict = {}
+    real = setuptools.setup
+    setuptools.setup = lambda **kw: captured.update(kw)
+    try:
+        exec(
+            compile((ROOT / "setup.py").read_text(), "setup.py", "exec"),
+            {"__file__": str(ROOT / "setup.py"), "__name__": "setup"},
+        )
+    finally:
+        setuptools.setup = real
+    runtime = [r for r in captured["install_requires"] if r != "setuptools"]
+    extras = captured["extras_require"]
+    names = {r.split("=")[0].split(">")[0].split("[")[0] for r in runtime}
+    assert not names & {
+        "torch",
+        "highway-env",
+        "gymnasium",
+        "stable-baselines3",
+        "ray",
+        "matplotlib",
+    }
+    assert {"numpy", "pyyaml", "scipy"} <= names
+    assert "torch==2.13.0" in extras["train"] and all(
+        r.startswith("ros-jazzy-") for r in extras["ros"]
+    )
+    lines = [
+        ln.strip()
+        for ln in (ROOT / "requirements.txt").read_text().splitlines()
+        if ln.strip() and not ln.startswith("#")
+    ]
+    assert sorted(runtime + extras["ros"] + extras["train"]) == sorted(lines)

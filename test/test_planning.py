@@ -293,7 +293,7 @@ def test_plan_rows_in_the_policy_input():
             for x in (p, zero, plan)
         ]
     assert np.array_equal(out[0], out[1]) and not np.allclose(out[0], out[2])
-    engine = NumpyEngine(model)
+    engine = NumpyEngine.from_model(model)
     for x, ref in zip((p, zero, plan), out, strict=True):
         np.testing.assert_allclose(engine.actor(state, x), ref, rtol=1e-4, atol=1e-5)
     with pytest.raises(ValueError, match="use_intentions"):
@@ -400,7 +400,7 @@ def test_the_ablation_with_plan_features_trains_and_evaluates(tmp_path):
     logp = torch.log_softmax(logits, -1).gather(1, torch.from_numpy(buf.actions.reshape(-1, 1)))
     np.testing.assert_allclose(logp[:, 0].numpy(), buf.logprobs.reshape(-1), atol=1e-5)
     np.testing.assert_allclose(
-        NumpyEngine(model).actor(states.numpy(), p), logits.numpy(), rtol=1e-4, atol=1e-5
+        NumpyEngine.from_model(model).actor(states.numpy(), p), logits.numpy(), rtol=1e-4, atol=1e-5
     )
 
     run = tmp_path / "run"

@@ -366,7 +366,7 @@ def _onnx_vs_engine_on_an_episode(path, model, sm_config, scenario, steps, decod
     from intent_decision.models.numpy_engine import NumpyEngine
     from intent_decision.scenarios import make_env
 
-    engine = NumpyEngine(model)
+    engine = NumpyEngine.from_model(model)
     env = make_env(scenario)
     table, _ = env.reset(seed=seed)
     buffer = TrajectoryBuffer(model.config.horizon)

@@ -10,7 +10,8 @@
 * ``shield:CKPT[,horizon_s=2.0,margin=0.5,predictions=cv]``: the checkpoint's policy with
   the prediction-based safety check as the decision pipeline's safety layer
   (:class:`~intent_decision.planning.pipeline.IntentAgentPolicy`, row ``ours_shield``);
-* a path ending in ``.pt``: a checkpoint of our method (or its ablation);
+* a path ending in ``.pt``: a checkpoint of our method (or its ablation), or in ``.npz``:
+  its runtime weights (``intent-decision export CKPT --out W.npz``; the same decisions);
 * a path ending in ``.zip``: a Stable-Baselines3 baseline (DQN, A2C, PPO).
 
 The factory sits above every kind of policy it builds (planning, learning), so nothing
@@ -67,9 +68,9 @@ def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
         except ValueError as exc:
             raise PolicySpecError(str(exc)) from None
     path = Path(spec)
-    if path.suffix in (".pt", ".zip") and not path.is_file():
+    if path.suffix in (".pt", ".npz", ".zip") and not path.is_file():
         raise PolicySpecError(f"policy file not found: {spec}")
-    if path.suffix == ".pt":
+    if path.suffix in (".pt", ".npz"):
         from intent_decision.planning.pipeline import IntentAgentPolicy
 
         return IntentAgentPolicy.from_checkpoint(path, scenario, backend)
@@ -79,5 +80,5 @@ def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
         return SB3Policy.from_checkpoint(path, scenario)
     raise PolicySpecError(
         f"unknown policy {spec!r}: use 'random', 'idle', 'gap', 'lookahead[_cv]', "
-        "a .pt checkpoint or an SB3 .zip"
+        "a .pt checkpoint (or its .npz runtime weights) or an SB3 .zip"
     )

@@ -152,7 +152,7 @@ class PredictionScorer:
             self.agent = predictor
             self._buffer = TrajectoryBuffer(predictor.horizon)
         self.horizon = int(self.agent.horizon)
-        self.dt = float(self.agent.model.config.spectral.dt)  # [s]
+        self.dt = float(self.agent.config.spectral.dt)  # [s]
         self._positions: list[Positions] = []
         self._pred: list[tuple[np.ndarray, np.ndarray] | None] = []
         self._cv: list[tuple[np.ndarray, np.ndarray] | None] = []

@@ -11,9 +11,12 @@ scenario's origin) and the SV rows are relative to the ego; positions are divide
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
+
+if TYPE_CHECKING:
+    import torch
 
 from intent_decision.features.vehicle_table import COS, PRESENCE, SIN, VX, VY, X, Y
 
@@ -62,6 +65,8 @@ def state_matrix(table: np.ndarray, config: StateMatrixConfig = StateMatrixConfi
 def state_matrix_torch(table: torch.Tensor, config: StateMatrixConfig) -> torch.Tensor:
     """:func:`state_matrix` in torch, the same float32 operations (so the same bits):
     ``(..., 1 + N, 8)`` -> ``(..., 1 + N, 7)``. Used inside the traced decision graph."""
+    import torch  # training only: the module stays torch-free for the runtime
+
     ego = table[..., :1, :]
     presence = table[..., PRESENCE : PRESENCE + 1]
     pos = table[..., X : Y + 1] - ego[..., X : Y + 1]

@@ -8,33 +8,33 @@
 * :mod:`intent_decision.models.agent`: :class:`IntentAgent` (a checkpoint at inference,
   run by the decision pipeline of :mod:`intent_decision.planning.pipeline`);
 * :mod:`intent_decision.models.backends`: the :class:`InferenceBackend` protocol the agent
-  runs the networks through, its ``numpy`` and ``torch`` implementations, ``BACKENDS``.
+  runs the networks through, its ``numpy`` and ``torch`` implementations, ``BACKENDS``;
+* :mod:`intent_decision.models.runtime`: the torch-free weight files of the inference
+  runtime (the numpy engine's fused arrays with their configs and checksum).
 """
 
-from intent_decision.models.checkpoint import (
-    Checkpoint,
-    CheckpointMismatchError,
-    load_checkpoint,
-    save_checkpoint,
-)
-from intent_decision.models.networks import (
-    EgoAttentionNet,
-    IntentModel,
-    ModelConfig,
-    SpectrumAttentionNet,
-    TrajectoryDecoder,
-    prediction_loss,
-)
+from importlib import import_module
+from typing import Any
 
-__all__ = [
-    "Checkpoint",
-    "CheckpointMismatchError",
-    "EgoAttentionNet",
-    "IntentModel",
-    "ModelConfig",
-    "SpectrumAttentionNet",
-    "TrajectoryDecoder",
-    "load_checkpoint",
-    "prediction_loss",
-    "save_checkpoint",
-]
+_EXPORTS = {
+    "Checkpoint": "checkpoint",
+    "CheckpointMismatchError": "runtime",
+    "load_checkpoint": "checkpoint",
+    "save_checkpoint": "checkpoint",
+    "EgoAttentionNet": "networks",
+    "IntentModel": "networks",
+    "ModelConfig": "config",
+    "SpectrumAttentionNet": "networks",
+    "TrajectoryDecoder": "networks",
+    "prediction_loss": "networks",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    """The names above, imported on first use: importing a torch-free module of this
+    package (the numpy engine, the runtime weights, the config) does not import torch."""
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(import_module(f"{__name__}.{_EXPORTS[name]}"), name)

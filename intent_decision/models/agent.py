@@ -21,16 +21,36 @@ float32 tables therefore compute the same intentions and actions bit for bit.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from intent_decision.features.state_matrix import StateMatrixConfig, state_matrix
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.features.vehicle_table import N_COLUMNS, PRESENCE
 from intent_decision.models.backends import BACKENDS, InferenceBackend, make_backend
-from intent_decision.models.checkpoint import Checkpoint, CheckpointMismatchError, load_checkpoint
-from intent_decision.models.networks import IntentModel, with_plan
+from intent_decision.models.config import ModelConfig, with_plan
+from intent_decision.models.numpy_engine import softmax
+from intent_decision.models.runtime import SUFFIX as RUNTIME_SUFFIX
+from intent_decision.models.runtime import CheckpointMismatchError, RuntimeWeights, load_runtime
+
+if TYPE_CHECKING:
+    from intent_decision.models.checkpoint import Checkpoint
+    from intent_decision.models.networks import IntentModel
+
+
+def _load_checkpoint(path: str | Path, scenario: str | None) -> Checkpoint:
+    """:func:`~.checkpoint.load_checkpoint` (torch, imported here: a node running runtime
+    weights never imports it)."""
+    try:
+        from intent_decision.models.checkpoint import load_checkpoint
+    except ImportError as exc:
+        raise CheckpointMismatchError(
+            f"{path}: a .pt checkpoint needs torch ({exc}); install the full kit "
+            "(pip install 'intent_decision[train]') or convert it: intent-decision export "
+            f"{path} --out weights.npz"
+        ) from None
+    return load_checkpoint(path, scenario)
 
 
 def fit_rows(table: np.ndarray, n_svs: int) -> np.ndarray:
@@ -80,7 +100,7 @@ class IntentAgent:
 
     def __init__(
         self,
-        model: IntentModel,
+        model: IntentModel | None,
         *,
         scenario: str,
         state_matrix_config: StateMatrixConfig,
@@ -89,12 +109,29 @@ class IntentAgent:
         torch_threads: int = 1,
         path: Path | None = None,
         backend: str = BACKENDS[0],
+        weights: RuntimeWeights | None = None,
     ) -> None:
+        if (model is None) == (weights is None):
+            raise ValueError("an agent runs a torch model or runtime weights, one of the two")
+        self.config: ModelConfig = model.config if model is not None else weights.model_config
         # first: an unknown backend name raises ValueError before anything is set
-        self.runtime: InferenceBackend = make_backend(backend, model, state_matrix_config)
+        self.runtime: InferenceBackend = make_backend(
+            backend,
+            model,
+            state_matrix_config,
+            None if weights is None else weights.arrays,
+            self.config,
+        )
         self.backend = self.runtime.name
-        torch.set_num_threads(max(1, int(torch_threads)))
-        self.model = model.eval()
+        if model is not None:
+            import torch
+
+            torch.set_num_threads(max(1, int(torch_threads)))
+            model.eval()
+        self.model = model
+        """The torch model (None for runtime weights: :attr:`weights`)."""
+        self.weights = weights
+        """The runtime weights (``.npz``; None for a torch checkpoint)."""
         self.scenario = scenario
         self.method = method
         self.state_matrix_config = state_matrix_config
@@ -104,7 +141,7 @@ class IntentAgent:
         self._refresh_attributes()
 
     def _refresh_attributes(self) -> None:
-        cfg = self.model.config
+        cfg = self.config
         self.horizon = cfg.horizon
         self.intention_dim = cfg.intention_dim
         self.n_svs = cfg.n_svs
@@ -116,9 +153,23 @@ class IntentAgent:
     def load(
         cls, path: str | Path, scenario: str | None = None, backend: str | None = None
     ) -> IntentAgent:
-        """Load a ``.pt`` checkpoint (see :func:`~.checkpoint.load_checkpoint`); ``backend``
-        overrides the checkpoint's ``inference.backend`` (default ``numpy``)."""
-        ckpt = load_checkpoint(path, scenario)
+        """Load a ``.pt`` checkpoint (torch; :func:`~.checkpoint.load_checkpoint`) or a
+        ``.npz`` runtime file (no torch; :func:`~.runtime.load_runtime`); ``backend``
+        overrides the saved ``inference.backend`` (default ``numpy``; runtime files run on
+        ``numpy`` only)."""
+        if Path(path).suffix == RUNTIME_SUFFIX:
+            w = load_runtime(path, scenario)
+            return cls(
+                None,
+                scenario=w.scenario,
+                state_matrix_config=w.state_matrix,
+                method=w.method,
+                decode_at_inference=bool(w.inference.get("decode_at_inference", False)),
+                path=Path(path),
+                backend=backend or BACKENDS[0],
+                weights=w,
+            )
+        ckpt = _load_checkpoint(path, scenario)
         return cls(
             ckpt.model,
             scenario=ckpt.scenario,
@@ -130,27 +181,58 @@ class IntentAgent:
             backend=backend or str(ckpt.inference.get("backend", BACKENDS[0])),
         )
 
+    def weights_crc32(self) -> str:
+        """CRC-32 of the weights running now, as 8 hex digits: of the model's state dict
+        (:func:`~.checkpoint.weights_crc32`) or of the runtime file's arrays."""
+        if self.weights is not None:
+            return self.weights.crc32
+        from intent_decision.models.checkpoint import weights_crc32
+
+        return weights_crc32(self.model)
+
     def prepare(self, *graphs: str) -> None:
         """Build what the backend needs before the first call: the named traced graphs
         (:meth:`~.traced.TracedGraphs.prepare`) for ``torch``; nothing for ``numpy``
         (its fused weights are built with the agent)."""
         self.runtime.prepare(*graphs)
 
-    def reload(self, path: str | Path) -> None:
-        """Swap in the weights of another checkpoint of the same config, in place."""
-        self.apply_checkpoint(load_checkpoint(path, self.scenario), path)
+    def read(self, path: str | Path) -> Checkpoint | RuntimeWeights:
+        """Read and check the weights of ``path`` for this agent, without applying them
+        (the disk read: the ROS nodes read outside their lock and :meth:`apply` inside it).
 
-    def apply_checkpoint(self, ckpt: Checkpoint, path: str | Path) -> None:
-        """Swap in the weights of a loaded checkpoint (:meth:`reload` without the disk
-        read; the ROS nodes read outside their lock and apply inside it)."""
-        if ckpt.model_config != self.model.config:
+        :raises CheckpointMismatchError: weights of another scenario or model config, or of
+            the other kind (a ``.pt`` for an agent running a ``.npz`` or the reverse).
+        """
+        runtime = Path(path).suffix == RUNTIME_SUFFIX
+        if runtime != (self.weights is not None):
+            kinds = ("runtime weights (.npz)", "a torch checkpoint (.pt)")
+            raise CheckpointMismatchError(
+                f"{path}: {kinds[not runtime]} for an agent running "
+                f"{kinds[runtime]}; load it instead"
+            )
+        loaded = (
+            load_runtime(path, self.scenario) if runtime else _load_checkpoint(path, self.scenario)
+        )
+        if loaded.model_config != self.config:
             raise CheckpointMismatchError(
                 f"{path}: model config differs from the loaded agent's; load it instead"
             )
-        self.model.load_state_dict(ckpt.model.state_dict())
-        self.state_matrix_config = ckpt.state_matrix
-        self.runtime.refresh(ckpt.state_matrix)
+        return loaded
+
+    def apply(self, loaded: Checkpoint | RuntimeWeights, path: str | Path) -> None:
+        """Swap in weights :meth:`read` returned, in place."""
+        if isinstance(loaded, RuntimeWeights):
+            self.runtime.engine.load(loaded.arrays)
+            self.weights = loaded
+        else:
+            self.model.load_state_dict(loaded.model.state_dict())
+        self.state_matrix_config = loaded.state_matrix
+        self.runtime.refresh(loaded.state_matrix)
         self.path = Path(path)
+
+    def reload(self, path: str | Path) -> None:
+        """Swap in the weights of another checkpoint of the same config, in place."""
+        self.apply(self.read(path), path)
 
     # ----------------------------------------------------------------- predictor
     def _check_hist(self, hist: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -238,7 +320,7 @@ class IntentAgent:
     ) -> np.ndarray:
         """Probabilities of the 5 maneuvers ``(5,)`` float32."""
         logits = self._logits(table, intentions, plan)
-        return torch.softmax(torch.from_numpy(logits), dim=-1).numpy()
+        return softmax(logits.astype(np.float32), axis=-1)
 
     def act(
         self,
@@ -259,7 +341,8 @@ class IntentAgent:
         logits = self._logits(table, intentions, plan)
         if deterministic:
             return int(np.argmax(logits))
-        probs = torch.softmax(torch.from_numpy(logits).double(), dim=-1).numpy()
+        z = np.asarray(logits, dtype=np.float64)
+        probs = np.exp(z - z.max())
         rng = rng if rng is not None else np.random.default_rng(0)
         return int(rng.choice(len(probs), p=probs / probs.sum()))
 

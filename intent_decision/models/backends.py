@@ -19,28 +19,31 @@ Backends, by name (:data:`BACKENDS`, the first is the default; :func:`make_backe
   and token embedding in one matrix, and so on). About 2.5x faster per decision than
   ``torch`` at 8 SVs (``bench/bench_decision.py``); agrees with it to float32 rounding,
   not bit for bit.
-* ``torch`` (:class:`TorchBackend`): the TorchScript traces of the modules themselves
-  (:class:`~.traced.TracedGraphs`, built once for ``N`` rows; they share the model's
-  parameters, so new weights need no re-trace): the graphs that collect the training
-  rollouts, so an agent with this backend replays a training rollout's decisions bit
-  for bit.
+* ``torch`` (:class:`~.torch_backend.TorchBackend`): the TorchScript traces of the
+  modules themselves (:class:`~.traced.TracedGraphs`, built once for ``N`` rows; they
+  share the model's parameters, so new weights need no re-trace): the graphs that
+  collect the training rollouts, so an agent with this backend replays a training
+  rollout's decisions bit for bit.
 
-A backend holds the model (shared, not copied) and the scenario's state-matrix
-normalisation; :meth:`~InferenceBackend.refresh` follows new weights loaded into the
-model in place and a new state-matrix config.
+A backend holds the model (shared, not copied) or, for ``numpy``, the fused weights of a
+runtime file (no torch then), and the scenario's state-matrix normalisation;
+:meth:`~InferenceBackend.refresh` follows new weights loaded into the model in place and
+a new state-matrix config.
 """
 
 from __future__ import annotations
 
-from typing import ClassVar, Protocol
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, ClassVar, Protocol
 
 import numpy as np
-import torch
 
 from intent_decision.features.state_matrix import StateMatrixConfig
-from intent_decision.models.networks import IntentModel
+from intent_decision.models.config import ModelConfig
 from intent_decision.models.numpy_engine import NumpyEngine
-from intent_decision.models.traced import TracedGraphs, latest_sample
+
+if TYPE_CHECKING:
+    from intent_decision.models.networks import IntentModel
 
 
 class InferenceBackend(Protocol):
@@ -89,9 +92,14 @@ class NumpyBackend:
 
     name: ClassVar[str] = "numpy"
 
-    def __init__(self, model: IntentModel, state_matrix: StateMatrixConfig) -> None:
-        self.engine = NumpyEngine(model)
+    def __init__(self, engine: NumpyEngine, state_matrix: StateMatrixConfig) -> None:
+        self.engine = engine
         self.state_matrix = state_matrix
+
+    @classmethod
+    def of_model(cls, model: IntentModel, state_matrix: StateMatrixConfig) -> NumpyBackend:
+        """The backend of a torch model (re-fused when its weights change in place)."""
+        return cls(NumpyEngine.from_model(model), state_matrix)
 
     def prepare(self, *graphs: str) -> None:
         """Nothing: the fused weights are built with the backend."""
@@ -119,69 +127,33 @@ class NumpyBackend:
         return self.engine.actor(state, intentions)
 
 
-class TorchBackend:
-    """The ``torch`` backend: the TorchScript traces of :class:`~.traced.TracedGraphs`."""
-
-    name: ClassVar[str] = "torch"
-
-    def __init__(self, model: IntentModel, state_matrix: StateMatrixConfig) -> None:
-        self.model = model
-        self.state_matrix = state_matrix
-        self.graphs = TracedGraphs(model, model.config.n_svs, 1, state_matrix)
-
-    def prepare(self, *graphs: str) -> None:
-        self.graphs.prepare(*graphs)
-
-    def refresh(self, state_matrix: StateMatrixConfig) -> None:
-        """The traces share the parameters; only a new state matrix (baked into the
-        ``decide`` graphs) needs new ones."""
-        if state_matrix != self.state_matrix:
-            self.graphs = TracedGraphs(self.model, self.model.config.n_svs, 1, state_matrix)
-        self.state_matrix = state_matrix
-
-    def predict(self, hist: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        with torch.inference_mode():
-            p, _ref = self.graphs.predictor(torch.from_numpy(hist), torch.from_numpy(mask))
-        return p.numpy().astype(np.float32, copy=False)
-
-    def predict_and_decode(
-        self, hist: np.ndarray, mask: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        h, m = torch.from_numpy(hist), torch.from_numpy(mask)
-        with torch.inference_mode():
-            p, ref = self.graphs.predictor(h, m)
-            xy = self.graphs.decode_xy(p, ref, latest_sample(self.model.decoder, h, m))
-        return (
-            p.numpy().astype(np.float32, copy=False),
-            xy.numpy().astype(np.float32, copy=False),
-        )
-
-    def decide(
-        self, hist: np.ndarray, mask: np.ndarray, table: np.ndarray, decode: bool = False
-    ) -> tuple[np.ndarray, ...]:
-        args = (torch.from_numpy(hist), torch.from_numpy(mask), torch.from_numpy(table))
-        with torch.inference_mode():
-            graph = self.graphs.decide_and_decode if decode else self.graphs.decide
-            p, logits, *xy = graph(*args)
-        return (p.numpy(), logits[0].numpy(), *(x.numpy() for x in xy))
-
-    def actor(self, state: np.ndarray, intentions: np.ndarray) -> np.ndarray:
-        with torch.inference_mode():
-            return self.graphs.actor(torch.from_numpy(state), torch.from_numpy(intentions)).numpy()
-
-
-_TYPES: dict[str, type[NumpyBackend] | type[TorchBackend]] = {
-    b.name: b for b in (NumpyBackend, TorchBackend)
-}
-
 #: Inference backends by name (the first is the default).
-BACKENDS: tuple[str, ...] = tuple(_TYPES)
+BACKENDS: tuple[str, ...] = ("numpy", "torch")
 
 
 def make_backend(
-    name: str, model: IntentModel, state_matrix: StateMatrixConfig
+    name: str,
+    model: IntentModel | None,
+    state_matrix: StateMatrixConfig,
+    weights: Mapping[str, np.ndarray] | None = None,
+    config: ModelConfig | None = None,
 ) -> InferenceBackend:
-    """The backend ``name`` (one of :data:`BACKENDS`) of ``model``."""
-    if name not in _TYPES:
+    """The backend ``name`` (one of :data:`BACKENDS`) of ``model``, or, without a model,
+    of fused ``weights`` with their ``config`` (a runtime file: ``numpy`` only).
+
+    :raises ValueError: an unknown name, or ``torch`` without a model.
+    """
+    if name not in BACKENDS:
         raise ValueError(f"unknown inference backend {name!r} (valid: {', '.join(BACKENDS)})")
-    return _TYPES[name](model, state_matrix)
+    if model is None:
+        if name != "numpy" or weights is None or config is None:
+            raise ValueError(
+                "runtime weights (.npz) run on the numpy backend; backend torch needs the "
+                ".pt checkpoint"
+            )
+        return NumpyBackend(NumpyEngine(weights, config), state_matrix)
+    if name == "numpy":
+        return NumpyBackend.of_model(model, state_matrix)
+    from intent_decision.models.torch_backend import TorchBackend
+
+    return TorchBackend(model, state_matrix)

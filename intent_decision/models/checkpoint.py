@@ -26,6 +26,7 @@ key                    content
 from __future__ import annotations
 
 import dataclasses
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,12 +35,10 @@ import torch
 
 from intent_decision.features.state_matrix import StateMatrixConfig
 from intent_decision.models.networks import IntentModel, ModelConfig
+from intent_decision.models.runtime import CheckpointMismatchError as CheckpointMismatchError
+from intent_decision.models.runtime import check_fits
 
 FORMAT = "intent_decision/checkpoint-v1"
-
-
-class CheckpointMismatchError(ValueError):
-    """A checkpoint that does not fit the requested scenario or shapes (one-line message)."""
 
 
 @dataclass
@@ -89,18 +88,6 @@ def save_checkpoint(
     return path
 
 
-def _scenario_n_svs(scenario: str) -> int | None:
-    """``n_svs`` of a registered scenario, or None if the scenario registry is unavailable."""
-    try:
-        from intent_decision.scenarios import get_scenario
-    except ImportError:
-        return None
-    try:
-        return int(get_scenario(scenario).n_svs)
-    except (KeyError, ValueError):
-        return None
-
-
 def load_checkpoint(path: str | Path, scenario: str | None = None) -> Checkpoint:
     """Load a checkpoint, checking it against ``scenario`` (if given).
 
@@ -119,20 +106,11 @@ def load_checkpoint(path: str | Path, scenario: str | None = None) -> Checkpoint
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise CheckpointMismatchError(f"{path}: not an intent_decision checkpoint ({FORMAT})")
     saved = data["scenario"]
-    if scenario is not None and scenario != saved:
-        raise CheckpointMismatchError(
-            f"{path}: checkpoint was trained on scenario {saved!r}, not {scenario!r}"
-        )
     try:
         config = ModelConfig.from_dict(data["model_config"])
     except TypeError as exc:
         raise CheckpointMismatchError(f"{path}: unreadable model config ({exc})") from exc
-    n_svs = _scenario_n_svs(scenario or saved)
-    if n_svs is not None and n_svs != config.n_svs:
-        raise CheckpointMismatchError(
-            f"{path}: checkpoint expects {config.n_svs} SVs, scenario {scenario or saved!r} "
-            f"has {n_svs}"
-        )
+    check_fits(path, saved, scenario, config)
     model = IntentModel(config)
     try:
         model.load_state_dict(data["state_dict"], strict=True)
@@ -152,3 +130,13 @@ def load_checkpoint(path: str | Path, scenario: str | None = None) -> Checkpoint
         optimizers=data.get("optimizers"),
         path=path,
     )
+
+
+def weights_crc32(model: IntentModel) -> str:
+    """CRC-32 (8 hex digits) over a model's ``state_dict`` tensors, in key order: which
+    weights a node runs (/diagnostics ``weights_crc32``, the reload answer)."""
+    crc = 0
+    for key, value in model.state_dict().items():
+        crc = zlib.crc32(key.encode(), crc)
+        crc = zlib.crc32(value.detach().cpu().contiguous().numpy().tobytes(), crc)
+    return f"{crc:08x}"

@@ -43,36 +43,24 @@ from __future__ import annotations
 
 import math
 import operator
+from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 from scipy.special import erf
 
-from intent_decision.features.spectral import (
-    HVX,
-    HX,
-    HY,
-    SpectralConfig,
-    frame_validity_matrix,
-    istft_matrix,
-    stft_matrix,
-)
+from intent_decision.features.spectral_config import HVX, HX, HY, SpectralConfig
 from intent_decision.features.state_matrix import StateMatrixConfig, state_matrix
 from intent_decision.features.vehicle_table import PRESENCE
-from intent_decision.models.networks import N_KIN, EgoAttentionNet, IntentModel
+from intent_decision.models.config import N_KIN, ModelConfig
+
+if TYPE_CHECKING:
+    from intent_decision.models.networks import IntentModel
 
 _F32 = np.float32
 _SQRT_HALF = 1.0 / math.sqrt(2.0)
 _MEANS: dict[int, np.ndarray] = {}  # width -> its (width, 1) averaging vector
 _VERSION = operator.attrgetter("_version")
-
-
-def _np(t: torch.Tensor) -> np.ndarray:
-    return np.ascontiguousarray(t.detach().cpu().double().numpy())
-
-
-def _f32(a: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(a, dtype=_F32)
 
 
 def gelu(x: np.ndarray) -> np.ndarray:
@@ -149,23 +137,15 @@ def fill_history(
 
 
 class _Policy:
-    """Fused weights of one :class:`~.networks.EgoAttentionNet` (actor or critic)."""
+    """Fused weights of one :class:`~.networks.EgoAttentionNet` (actor or critic): the
+    arrays of :func:`~.fusion.fuse` under ``prefix``."""
 
-    def __init__(self, net: EgoAttentionNet) -> None:
-        self.takes_p = net.takes_p
-        self.n_heads, self.d_k = net.n_heads, net.d_k
-        enc0, enc2, head0, head2 = net._layers
-        self.w0, self.b0 = _f32(_np(enc0.weight).T), _f32(_np(enc0.bias))
-        self.w1, self.b1 = _f32(_np(enc2.weight).T), _f32(_np(enc2.bias))
-        self.wq = _f32(_np(net.q.weight).T / math.sqrt(net.d_k))
-        self.wkv = _f32(np.concatenate([_np(net.k.weight), _np(net.v.weight)]).T)
-        h = _np(enc2.weight).shape[0]
-        wh = _np(head0.weight)  # (h, 2h): [ego encoding | combined pooled vector]
-        wa, wb = wh[:, :h], wh[:, h:]
-        self.wa = _f32(wa.T)
-        self.wpool = _f32((wb @ _np(net.combine.weight)).T)  # combine, then head0
-        self.bh = _f32(_np(head0.bias) + wb @ _np(net.combine.bias))
-        self.w2, self.b2 = _f32(_np(head2.weight).T), _f32(_np(head2.bias))
+    def __init__(self, w: Mapping[str, np.ndarray], prefix: str, n_heads: int) -> None:
+        for name in ("w0", "b0", "w1", "b1", "wq", "wkv", "wa", "wpool", "bh", "w2", "b2"):
+            setattr(self, name, w[prefix + name])
+        self.takes_p = bool(w[prefix + "takes_p"])
+        self.n_heads = int(n_heads)
+        self.d_k = self.wq.shape[1] // self.n_heads
 
     def __call__(self, state: np.ndarray, intentions: np.ndarray | None) -> np.ndarray:
         """``(B, 1+N, 7)`` states and ``(B, N, D)`` intentions (or ``(B, 1+N, D)``, the
@@ -195,81 +175,67 @@ class _Policy:
 
 
 class NumpyEngine:
-    """Predictor, trajectory decoder and actor of ``model`` as fused numpy computations.
+    """Predictor, trajectory decoder and actor as fused numpy computations.
 
     The inference subset of :class:`~.traced.TracedGraphs`, on numpy arrays: every
-    method takes and returns float32 arrays (no torch tensors on the decision path).
+    method takes and returns float32 arrays (no torch on the decision path, none
+    imported: the inference runtime builds the engine from a weight file,
+    :mod:`~.runtime`).
 
-    :param model: the model whose weights are snapshotted (and re-snapshotted whenever
-        they change in place).
+    :param weights: the fused arrays (:func:`~.fusion.fuse`, or a runtime weight file).
+    :param config: the model's config.
     """
 
-    def __init__(self, model: IntentModel) -> None:
-        self.model = model
-        self._params = tuple(model.parameters())
+    def __init__(self, weights: Mapping[str, np.ndarray], config: ModelConfig) -> None:
+        self.config = config
+        self._model: IntentModel | None = None
         self._versions: tuple[int, ...] = ()
-        self.refresh()
+        self.load(weights)
+
+    @classmethod
+    def from_model(cls, model: IntentModel) -> NumpyEngine:
+        """The engine of ``model``'s current weights, re-fused whenever they change in
+        place (``load_state_dict``, an optimizer step: every call compares the
+        parameters' version counters with the ones it was fused from)."""
+        from intent_decision.models.fusion import fuse
+
+        engine = cls(fuse(model), model.config)
+        engine._model = model
+        engine._versions = engine._param_versions()
+        return engine
+
+    def load(self, weights: Mapping[str, np.ndarray]) -> None:
+        """Use ``weights`` (the arrays of :func:`~.fusion.fuse`) from now on."""
+        cfg = self.config
+        w = {k: np.asarray(v) for k, v in weights.items()}
+        for name in (
+            "w_samples", "w_mask", "tok_bias", "w_qkv", "b_qkv", "w_comb", "b_comb",
+            "w_f0", "b_f0", "w_f1", "b_f1", "w_d0", "b_d0", "w_d1", "b_d1",
+            "w_t0", "b_t0", "w_xy", "b_xy", "cv_steps",
+        ):  # fmt: skip
+            setattr(self, name, w[name])
+        self.ln1 = (w["ln1.weight"], w["ln1.bias"], float(w["ln1.eps"]))
+        self.ln2 = (w["ln2.weight"], w["ln2.bias"], float(w["ln2.eps"]))
+        self.n_heads, self.n_freq, self.d_model = cfg.n_heads, cfg.spectral.n_freq, cfg.d_model
+        self.d_k = cfg.d_model // cfg.n_heads
+        self.residual_cv = cfg.residual_cv
+        self.actor_net = _Policy(w, "actor.", cfg.policy_heads)
+        self.intention_dim, self.horizon, self.n_svs = cfg.intention_dim, cfg.horizon, cfg.n_svs
+        self.use_intentions = cfg.use_intentions
 
     def refresh(self) -> None:
-        """Rebuild the fused weights from the model's current parameters."""
-        m, cfg = self.model, self.model.config
-        sc = cfg.spectral
-        H, W, M, d = sc.horizon, sc.n_freq, sc.n_frames, cfg.d_model
-        pred = m.predictor
-        # STFT -> token layout -> embedding, as one (H·6, Ω·d) matrix on the samples
-        a = _np(stft_matrix(sc)).reshape(H, W, M, 2)
-        we = _np(pred.embed.weight)  # (d, 6·M·2 + M)
-        we_spec = we[:, : N_KIN * M * 2].reshape(d, N_KIN, M, 2)
-        w_samples = np.einsum("hwmc,jfmc->hfwj", a, we_spec)
-        scale = np.ones(N_KIN)
-        scale[HX : HY + 1] = 1.0 / sc.position_scale
-        scale[HVX : HVX + 2] = 1.0 / sc.velocity_scale
-        w_samples = w_samples * scale[None, :, None, None]
-        self.w_samples = _f32(w_samples.reshape(H * N_KIN, W * d))
-        fv = _np(frame_validity_matrix(sc))  # (H, M)
-        w_mask = fv @ we[:, N_KIN * M * 2 :].T  # (H, d), the same for every token
-        self.w_mask = _f32(np.tile(w_mask, (1, W)))
-        tok_bias = _np(pred.embed.bias)[None] + _np(pred.freq_emb)[0]  # (Ω, d)
-        self.tok_bias = _f32(tok_bias.reshape(W * d))
-        # attention across the frequency tokens
-        self.n_heads, self.d_k, self.n_freq, self.d_model = pred.n_heads, pred.d_k, W, d
-        s = 1.0 / math.sqrt(pred.d_k)
-        w_qkv = np.concatenate(
-            [_np(pred.L_q.weight) * s, _np(pred.L_k.weight), _np(pred.L_v.weight)]
-        )
-        b_qkv = np.concatenate([_np(pred.L_q.bias) * s, _np(pred.L_k.bias), _np(pred.L_v.bias)])
-        self.w_qkv, self.b_qkv = _f32(w_qkv.T), _f32(b_qkv)
-        self.w_comb, self.b_comb = _f32(_np(pred.combine.weight).T), _f32(_np(pred.combine.bias))
-        n1, n2 = pred.norm1, pred.norm2
-        self.ln1 = (_f32(_np(n1.weight)), _f32(_np(n1.bias)), n1.eps)
-        self.ln2 = (_f32(_np(n2.weight)), _f32(_np(n2.bias)), n2.eps)
-        ffn0, ffn2, dec0, dec2 = pred._layers
-        self.w_f0, self.b_f0 = _f32(_np(ffn0.weight).T), _f32(_np(ffn0.bias))
-        self.w_f1, self.b_f1 = _f32(_np(ffn2.weight).T), _f32(_np(ffn2.bias))
-        self.w_d0, self.b_d0 = _f32(_np(dec0.weight).T), _f32(_np(dec0.bias))
-        self.w_d1, self.b_d1 = _f32(_np(dec2.weight).T), _f32(_np(dec2.bias))
-        # trajectory decoder: last layer -> ISTFT -> de-normalised x, y as one matrix
-        mlp = m.decoder.mlp
-        self.w_t0, self.b_t0 = _f32(_np(mlp[0].weight).T), _f32(_np(mlp[0].bias))
-        q = W * M * 2
-        b_ist = _np(istft_matrix(sc))  # (Q, H)
-        w2 = _np(mlp[2].weight).reshape(N_KIN, q, -1)[: HY + 1]  # x, y only: (2, Q, hid)
-        b2 = _np(mlp[2].bias).reshape(N_KIN, q)[: HY + 1]
-        w_xy = np.einsum("fqj,qh->jfh", w2, b_ist) * sc.position_scale  # (hid, 2, H)
-        self.w_xy = _f32(w_xy.reshape(w_xy.shape[0], -1))
-        self.b_xy = _f32((b2 @ b_ist).reshape(-1) * sc.position_scale)
-        self.residual_cv = cfg.residual_cv
-        self.cv_steps = _f32((np.arange(1, H + 1) * sc.dt)[:, None])  # (H, 1) [s] ahead
-        self.actor_net = _Policy(m.actor)
-        self.intention_dim, self.horizon, self.n_svs = cfg.intention_dim, H, cfg.n_svs
-        self.use_intentions = cfg.use_intentions
-        self._versions = self._param_versions()
+        """Re-fuse the weights of the model the engine was made from (``from_model``)."""
+        if self._model is not None:
+            from intent_decision.models.fusion import fuse
+
+            self.load(fuse(self._model))
+            self._versions = self._param_versions()
 
     def _param_versions(self) -> tuple[int, ...]:
-        return tuple(map(_VERSION, self._params))
+        return tuple(map(_VERSION, self._model.parameters())) if self._model else ()
 
     def _check_fresh(self) -> None:
-        if self._param_versions() != self._versions:
+        if self._model is not None and self._param_versions() != self._versions:
             self.refresh()
 
     # ------------------------------------------------------------------ predictor
@@ -295,7 +261,7 @@ class NumpyEngine:
         if K == 0:
             empty = np.zeros((0, self.intention_dim), _F32)
             return empty, np.zeros((0, 2), _F32), np.zeros((0, H, N_KIN), _F32)
-        u, ref, valid = fill_history(hist, mask, self.model.config.spectral)
+        u, ref, valid = fill_history(hist, mask, self.config.spectral)
         return self._intentions(u, mask, valid), ref, u
 
     def predictor(self, hist: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -114,7 +114,7 @@ class DecisionPipeline:
         self.decides = bool(decides)
         self.check: PredictionShield | None = None
         if agent.plan_features and decides:
-            self.check = plan_checker(agent.scenario, agent.model.config)
+            self.check = plan_checker(agent.scenario, agent.config)
         self.safety: SafetyLayer | None = None
         self.shield_config = shield
         if shield is not None:
@@ -132,7 +132,7 @@ class DecisionPipeline:
             raise ValueError(
                 "this checkpoint has no predictor (PPO ablation): use the shield's predictions cv"
             )
-        dt = float(agent.model.config.spectral.dt)
+        dt = float(agent.config.spectral.dt)
         shield = PredictionShield(agent.scenario, config, dt=dt)
         if shield.steps > agent.horizon:
             raise ValueError(
@@ -155,7 +155,7 @@ class DecisionPipeline:
 
     def _check_decodes(self) -> bool:
         """The plan check reads decoded futures (else constant velocity alone)."""
-        cfg = self.agent.model.config
+        cfg = self.agent.config
         return self.check is not None and self.agent.use_intentions and cfg.plan_predictions != "cv"
 
     def _shield_decodes(self) -> bool:

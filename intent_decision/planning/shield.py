@@ -44,7 +44,7 @@ import numpy as np
 
 from intent_decision.features.vehicle_table import COS, ID, PRESENCE, SIN, VX, VY, X, Y
 from intent_decision.maneuvers import FASTER, IDLE, LANE_LEFT, LANE_RIGHT, MANEUVERS, SLOWER
-from intent_decision.models.networks import PREDICTIONS
+from intent_decision.models.config import PREDICTIONS
 from intent_decision.planning.route import EgoRoute, LaneMap
 from intent_decision.scenarios import get_scenario
 

@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from intent_decision.features.state_matrix import StateMatrixConfig
-from intent_decision.scenarios import vehicles
 
 
 @dataclass(frozen=True)
@@ -129,9 +128,7 @@ class ScenarioConfig:
             "simulation_frequency": self.simulation_frequency,
             "policy_frequency": self.policy_frequency,
             "duration": self.duration,
-            "other_vehicles_type": vehicles.dotted_path(
-                vehicles.scaled(_IDM_CLASSES[self.name], self.idm_scale)
-            ),
+            "other_vehicles_type": _sv_class_path(self.name, self.idm_scale),
             "offroad_terminal": True,
             "normalize_reward": False,
         }
@@ -158,12 +155,23 @@ class ScenarioConfig:
         return dataclasses.replace(self, **fields_)
 
 
-_IDM_CLASSES: dict[str, type] = {
-    "straight_road": vehicles.StraightRoadIDM,
-    "intersection_v0": vehicles.IntersectionV0IDM,
-    "intersection_v1": vehicles.IntersectionV1IDM,
-    "roundabout": vehicles.RoundaboutIDM,
+_IDM_CLASSES: dict[str, str] = {
+    "straight_road": "StraightRoadIDM",
+    "intersection_v0": "IntersectionV0IDM",
+    "intersection_v1": "IntersectionV1IDM",
+    "roundabout": "RoundaboutIDM",
 }
+"""The SV class of each scenario (in :mod:`~intent_decision.scenarios.vehicles`)."""
+
+
+def _sv_class_path(scenario: str, idm_scale: float) -> str:
+    """highway-env's ``other_vehicles_type`` of ``scenario``: the dotted path of its SV
+    class, scaled by ``idm_scale`` (highway-env is imported only here, when an env is
+    configured: the configs themselves are read without it)."""
+    from intent_decision.scenarios import vehicles
+
+    base = getattr(vehicles, _IDM_CLASSES[scenario])
+    return vehicles.dotted_path(vehicles.scaled(base, idm_scale))
 
 _INTERSECTION = dict(
     duration=20.0,
