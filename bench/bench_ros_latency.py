@@ -137,7 +137,7 @@ def _serve(
     from rclpy.executors import ExternalShutdownException
     from rclpy.parameter import Parameter
 
-    from intent_decision.ros.common import make_executor
+    from intent_decision.ros.runner import make_executor
 
     rclpy.init(args=["--ros-args", *_remaps(layout)])
     times = None
@@ -158,7 +158,7 @@ def _serve(
             """decision_node answering every accepted state with maneuver 0, no model."""
 
             def _on_state(self, sm) -> None:
-                self._answer(sm, None, 0)
+                self._answer(sm, 0, 0)
 
         cls = {
             "predictor": PredictorNode,
@@ -191,11 +191,11 @@ def _time_stages(node) -> dict[str, list[float]]:
     """Wrap decision_node ``node``'s callback stages with timers: ``{stage: [ms]}``.
 
     decode: the state's CDR decoded and checked (``accept_states``); histories: the SV
-    histories (``PredictionStage.histories``); model: from the histories to the answer
-    (predictor, any check, policy); answer: hold, shield, the maneuver published; to
-    answer: the callback from its start to the maneuver published.
+    histories (the decision pipeline's ``observe``); model: from the histories to the
+    answer (predictor, policy, held maneuver, safety layer); answer: the maneuver
+    published; to answer: the callback from its start to the maneuver published.
     """
-    from intent_decision.ros import common
+    from intent_decision.ros import agent_node
 
     times: dict[str, list[float]] = {s: [] for s in STAGES}
     marks: dict[str, float] = {}
@@ -215,8 +215,11 @@ def _time_stages(node) -> dict[str, list[float]]:
 
         return run
 
-    common.accept_states = timed(common.accept_states, "decode", before="start")
-    node.stage.histories = timed(node.stage.histories, "histories", after="histories")
+    # _intake looks accept_states up in agent_node's namespace; the pipeline (made at
+    # configure) calls its own observe
+    agent_node.accept_states = timed(agent_node.accept_states, "decode", before="start")
+    pipeline = node.pipeline
+    pipeline.observe = timed(pipeline.observe, "histories", after="histories")
     answer = timed(node._answer, "answer", before="answer", after="answered")
 
     def answer_and_mark(*args, **kwargs):

@@ -1,3 +1,7 @@
+# predictor_node's defaults, loaded first by `ros2 run intent_decision predictor_node` (a --params-file
+# or -p overrides them). Every value equals the node's declared default (its --help);
+# test/test_ros_params.py keeps the two equal: change both.
+# decision_node loads this file, then planner.yaml.
 predictor:
   ros__parameters:
     use_sim_time: true

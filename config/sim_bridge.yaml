@@ -1,3 +1,6 @@
+# sim_bridge_node's defaults, loaded first by `ros2 run intent_decision sim_bridge_node` (a --params-file
+# or -p overrides them). Every value equals the node's declared default (its --help);
+# test/test_ros_params.py keeps the two equal: change both.
 sim_bridge:
   ros__parameters:
     scenario: straight_road
@@ -7,7 +10,7 @@ sim_bridge:
     deadline_s: 5.0       # [s] wait for a maneuver before IDLE (realtime: min(deadline, 1/f))
     publish_frames: false
     stream_qos: reliable  # reliable (lockstep) | sensor_data (realtime)
-    wait_for_subscribers: 3
+    wait_for_subscribers: 3   # predictor, planner, trainer (the stack sets its own count)
     start_timeout_s: 30.0
     overrides: "{}"
     autostart: true       # configure + activate at start, run the episodes, exit

@@ -1,3 +1,6 @@
+# trainer_node's defaults, loaded first by `ros2 run intent_decision trainer_node` (a --params-file
+# or -p overrides them). Every value equals the node's declared default (its --help);
+# test/test_ros_params.py keeps the two equal: change both.
 trainer:
   ros__parameters:
     use_sim_time: true
@@ -8,4 +11,4 @@ trainer:
     output_dir: runs/trainer
     bags: [""]
     reload_nodes: predictor,planner  # set each node's `checkpoint` to the new file, then call its ~/reload
-    autostart: false
+    autostart: false  # true: configure + activate at start (else: ros2 lifecycle set / a lifecycle manager)

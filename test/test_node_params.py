@@ -82,6 +82,43 @@ def test_python_m_help(tmp_path, flag):
     assert "intention_timeout_s" in ran.stdout
 
 
+@pytest.mark.parametrize("name", NODES)
+def test_python_m_help_has_no_side_effects(tmp_path, name):
+    """Every node's ``--help`` answers from the class's declarations alone: no
+    ``rclpy.init`` (no log file in ``ROS_LOG_DIR``), no params file written (``TMPDIR``
+    stays empty), the table on stdout, exit 0."""
+    logs, tmp = tmp_path / "log", tmp_path / "tmp"
+    logs.mkdir()
+    tmp.mkdir()
+    env = dict(ENV, ROS_LOG_DIR=str(logs), TMPDIR=str(tmp))
+    ran = subprocess.run(
+        [sys.executable, "-m", f"intent_decision.ros.{name}", "--help"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert ran.returncode == 0, ran.stderr
+    assert ran.stdout.startswith(f"usage: python -m intent_decision.ros.{name} "), ran.stdout
+    assert "ROS parameters of node" in ran.stdout
+    assert any(line.split()[:1] == ["autostart"] for line in ran.stdout.splitlines())
+    assert _lines(ran.stderr) == []
+    assert sorted(p.name for p in logs.iterdir()) == [], "rclpy was initialised"
+    assert sorted(p.name for p in tmp.iterdir()) == []
+
+
+def test_bridge_errors_are_one_line_on_stderr_and_exit_2(tmp_path):
+    """sim_bridge_node runs through the same runner as the other nodes: a bad parameter
+    value (its own check at start) is one line on stderr, nothing on stdout, exit 2."""
+    cmd = [sys.executable, "-m", "intent_decision.ros.sim_bridge_node"]
+    ran = _run([*cmd, "--ros-args", "-p", "mode:=sometimes"], tmp_path)
+    assert ran.returncode == 2, ran.stderr
+    assert _lines(ran.stdout) == [], ran.stdout
+    lines = _lines(ran.stderr)
+    assert len(lines) == 1 and "mode must be one of" in lines[0], ran.stderr
+
+
 EXPECTED = {
     "sim_bridge_node": ("episodes", "integer", "[1, 100000]"),
     "predictor_node": ("checkpoint", "string", "''"),

@@ -110,7 +110,7 @@ def test_keep_nearest_svs_beyond_capacity():
 
 
 def test_sequence_gaps_per_publisher():
-    from intent_decision.ros.common import SequenceGaps
+    from intent_decision.ros.diagnostics import SequenceGaps
 
     g = SequenceGaps()
     assert [g.see(s) for s in (1, 2, 3, 5, 6, 9)] == [0, 0, 0, 1, 0, 2]

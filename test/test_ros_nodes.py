@@ -458,7 +458,7 @@ def _check_display(got: dict, stamp: int, table: np.ndarray, action: int) -> Non
     marker's text is the maneuver's name."""
     from visualization_msgs.msg import Marker
 
-    from intent_decision.policies import MANEUVERS
+    from intent_decision.maneuvers import MANEUVERS
 
     arr, text = got["markers"][stamp], got["maneuver"][stamp]
     cubes = {m.id: m for m in arr.markers if m.ns == "vehicles"}
@@ -570,7 +570,7 @@ def test_cleanup_then_configure_reads_a_new_checkpoint_and_shutdown_releases(ros
     from rclpy.parameter import Parameter
 
     from intent_decision.models.checkpoint import load_checkpoint
-    from intent_decision.ros.common import weights_checksum
+    from intent_decision.ros.checkpoints import weights_checksum
 
     module = importlib.import_module(f"intent_decision.ros.{kind}_node")
     cls = getattr(module, f"{kind.capitalize()}Node")

@@ -247,7 +247,7 @@ def test_trainer_updates_from_stack_bag_and_nodes_reload(closed_loop, tmp_path):
     from rclpy.parameter import Parameter
 
     from intent_decision.models.checkpoint import load_checkpoint
-    from intent_decision.ros.common import weights_checksum
+    from intent_decision.ros.checkpoints import weights_checksum
     from intent_decision.ros.planner_node import PlannerNode
     from intent_decision.ros.predictor_node import PredictorNode
     from intent_decision.ros.trainer_node import TrainerNode

@@ -36,7 +36,7 @@ from sensor_msgs.msg import Joy, PointCloud2
 from std_msgs.msg import String
 
 from intent_decision.features.vehicle_table import empty_table
-from intent_decision.policies import IDLE
+from intent_decision.maneuvers import IDLE
 from intent_decision.ros import bags
 from intent_decision.ros import contracts as c
 

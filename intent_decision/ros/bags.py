@@ -413,7 +413,7 @@ class Recorder:
     Subscriptions take raw CDR with :func:`recording_qos` (keep all) in one callback group
     of their own. Every message taken is written at once (under ``lock`` when given);
     holes in the publishers' sequence numbers are counted per topic
-    (:class:`~intent_decision.ros.common.SequenceGaps`: ``missing`` = lost or overwritten
+    (:class:`~intent_decision.ros.diagnostics.SequenceGaps`: ``missing`` = lost or overwritten
     before being taken + sent before the recorder matched). The counts go to /diagnostics
     (status ``<node>: recorder``, ``recorded/<topic>`` and ``missing/<topic>`` for every
     contract topic from the first report, at 0; level WARN once anything is missing) once a
@@ -428,7 +428,7 @@ class Recorder:
         from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
         from rclpy.clock import Clock, ClockType
 
-        from intent_decision.ros.common import SequenceGaps
+        from intent_decision.ros.diagnostics import SequenceGaps
 
         self.node, self.writer = node, writer
         self.on_message = on_message

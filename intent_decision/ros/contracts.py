@@ -40,7 +40,7 @@ from intent_decision.features.vehicle_table import (
     empty_table,
     validate_table,
 )
-from intent_decision.policies import MANEUVERS
+from intent_decision.maneuvers import MANEUVERS
 
 # --------------------------------------------------------------------------- topics
 NAMESPACE = "/intent_decision"

@@ -19,7 +19,7 @@ intentions are never missing, so there is no ``intention_timeout_s`` and no fall
   overwritten in that queue before they were taken are counted (``superseded``).
 * ``~/reload`` as the predictor's and the planner's; the lifecycle shell (parameters read
   at configure, everything made there released at cleanup and shutdown) is theirs:
-  :class:`~intent_decision.ros.common.AgentNode`.
+  :class:`~intent_decision.ros.agent_node.AgentNode`.
 """
 
 from __future__ import annotations
@@ -30,12 +30,14 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.lifecycle import LifecycleNode
 
 from intent_decision.ros import contracts
-from intent_decision.ros.common import DecidingNode, PredictingNode, run_node
+from intent_decision.ros.agent_node import DecidingNode, PredictingNode
+from intent_decision.ros.runner import run_node
 
 
 class DecisionNode(PredictingNode, DecidingNode, LifecycleNode):
     CONFIG_NAME = "decision"
     CONFIG_SECTIONS = ("predictor", "planner")  # defaults: the split pair's files
+    AUTOSTART = True  # as the planner's (planner.yaml, the later section, sets it)
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)

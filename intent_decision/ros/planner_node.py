@@ -35,7 +35,7 @@ supersedes others, only once it is answered).
 While someone subscribes to ``maneuver_marker`` (RViz), the maneuver's name is also
 published there as a text marker above the ego, after the maneuver itself.
 
-Lifecycle (:class:`~intent_decision.ros.common.AgentNode`): ``on_configure`` reads every
+Lifecycle (:class:`~intent_decision.ros.agent_node.AgentNode`): ``on_configure`` reads every
 parameter (a cleanup -> configure picks up a new ``checkpoint``, ``backend``,
 ``intention_timeout_s`` or ``shield*``), loads the model and makes the publishers,
 subscriptions, the time-out timer and ``~/reload``; ``on_cleanup`` / ``on_shutdown``
@@ -58,11 +58,16 @@ from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode
 
 from intent_decision.ros import contracts
-from intent_decision.ros.common import DecidingNode, Throttle, declare, decoded, run_node
+from intent_decision.ros.agent_node import DecidingNode
+from intent_decision.ros.diagnostics import Throttle
+from intent_decision.ros.intake import decoded
+from intent_decision.ros.parameters import declare
+from intent_decision.ros.runner import run_node
 
 
 class PlannerNode(DecidingNode, LifecycleNode):
     CONFIG_NAME = "planner"  # defaults: config/planner.yaml
+    AUTOSTART = True  # the plug-in command gives an active planner (planner.yaml repeats it)
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)

@@ -2,7 +2,7 @@
 
 * ``on_configure`` reads the parameters, loads the checkpoint and makes the publishers,
   the subscription and ``~/reload``; ``on_activate`` starts processing; ``on_cleanup`` /
-  ``on_shutdown`` release them and the model (:class:`~intent_decision.ros.common.AgentNode`).
+  ``on_shutdown`` release them and the model (:class:`~intent_decision.ros.agent_node.AgentNode`).
 * The SV histories of the decision pipeline
   (:class:`~intent_decision.planning.pipeline.DecisionPipeline`, predicting only), reset
   when a states message starts a new episode (its ``episode`` field changes or ``step``
@@ -33,11 +33,13 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.lifecycle import LifecycleNode
 
 from intent_decision.ros import contracts
-from intent_decision.ros.common import PredictingNode, run_node
+from intent_decision.ros.agent_node import PredictingNode
+from intent_decision.ros.runner import run_node
 
 
 class PredictorNode(PredictingNode, LifecycleNode):
     CONFIG_NAME = "predictor"  # defaults: config/predictor.yaml
+    AUTOSTART = False  # predictor.yaml repeats it
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)

@@ -137,7 +137,7 @@ def prediction_errors(states: list, checkpoint: str, scenario: str) -> dict:
     from intent_decision.models.agent import IntentAgent
 
     agent = IntentAgent.load(checkpoint, scenario)
-    H, dt = agent.horizon, float(agent.model.config.spectral.dt)
+    H, dt = agent.horizon, float(agent.config.spectral.dt)
     errors: dict[str, list[float]] = {"ade_m": [], "fde_m": [], "cv_ade_m": [], "cv_fde_m": []}
     for ep in _episodes(states):
         buf = TrajectoryBuffer(H)

@@ -33,15 +33,13 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, Joy, PointCloud2
 from std_msgs.msg import String
 
-from intent_decision.policies import IDLE
+from intent_decision.maneuvers import IDLE
 from intent_decision.ros import contracts
-from intent_decision.ros.common import (
-    DropCounter,
-    LifecycleShell,
-    declare,
-    decoded,
-    destroy_entities,
-)
+from intent_decision.ros.diagnostics import DropCounter
+from intent_decision.ros.intake import decoded
+from intent_decision.ros.lifecycle import LifecycleShell, destroy_entities
+from intent_decision.ros.parameters import DEFAULT_SCENARIO, declare, declare_autostart
+from intent_decision.ros.runner import run_node
 
 START_NS = 1_000_000_000
 MODES = ("lockstep", "realtime")
@@ -52,20 +50,20 @@ class SimBridgeNode(LifecycleShell, LifecycleNode):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("sim_bridge", **kwargs)
-        declare(self, "scenario", "straight_road", "scenario name (make_env)")
+        declare(self, "scenario", DEFAULT_SCENARIO, "scenario name (make_env)")
         declare(self, "episodes", 3, "episodes to run", lo=1, hi=100000)
         declare(self, "seed", 0, "first evaluation seed", lo=0, hi=999999)
         declare(self, "mode", "lockstep", "lockstep | realtime")
         declare(self, "deadline_s", 5.0, "wait for a maneuver before IDLE [s]", lo=0.001, hi=3600.0)
         declare(self, "publish_frames", False, "publish rendered frames")
         declare(self, "stream_qos", "reliable", "reliable | sensor_data")
-        declare(self, "wait_for_subscribers", 1, "states subscribers to wait for", lo=0, hi=100)
+        # 3: predictor, planner and trainer (``intent-decision stack`` sets its own count)
+        declare(self, "wait_for_subscribers", 3, "states subscribers to wait for", lo=0, hi=100)
         declare(self, "start_timeout_s", 30.0, "max wait for subscribers [s]", lo=0.0, hi=3600.0)
         declare(self, "overrides", "{}", "JSON ScenarioConfig overrides")
-        declare(
+        declare_autostart(
             self,
-            "autostart",
-            True,
+            True,  # sim_bridge.yaml repeats it
             "configure and activate at start, run the episodes and exit; false: wait for "
             "lifecycle_msgs/srv/ChangeState on ~/change_state",
         )
@@ -222,6 +220,8 @@ class SimBridgeNode(LifecycleShell, LifecycleNode):
         self.pub_events.publish(contracts.event_to_msg(event))
 
     def _run(self) -> None:
+        """The run (the thread started at activate): every episode of ``seeds``, then
+        the ``run_complete`` event and :meth:`_drain`; ends early when asked to stop."""
         import json
 
         from intent_decision.scenarios import get_scenario, make_env
@@ -235,87 +235,106 @@ class SimBridgeNode(LifecycleShell, LifecycleNode):
         self._wait_for_subscribers()
         # sim time one period before the first state, once the subscribers are matched
         # (published before, it would reach nobody and be missing from every bag)
-        self.pub_clock.publish(Clock(clock=contracts.ns_to_stamp(START_NS - period_ns)))
         stamp = START_NS - period_ns
-        period_s = period_ns / 1e9
+        self.pub_clock.publish(Clock(clock=contracts.ns_to_stamp(stamp)))
         try:
             for episode, seed in enumerate(self.seeds):
-                obs, info = env.reset(seed=seed)
-                self._event(
-                    event="start",
-                    episode=episode,
-                    seed=seed,
-                    scenario=self.scenario,
-                    stamp_ns=stamp + period_ns,
-                )
-                step, ret, misses_before = 0, 0.0, self.deadline_misses
-                while True:
-                    stamp += period_ns
-                    t0 = time.monotonic()
-                    with self._cv:
-                        self._awaited = stamp
-                    self._publish_state(obs, stamp, episode, step)
-                    if self.pub_frames is not None:
-                        self.pub_frames.publish(contracts.frame_to_image(env.render(), stamp))
-                    timeout = (
-                        self.deadline_s
-                        if self.mode == "lockstep"
-                        else min(self.deadline_s, period_s)
-                    )
-                    action = self._wait_answer(stamp, timeout)
-                    if self.done.is_set():
-                        return
-                    if action is None:
-                        action = IDLE
-                        self.deadline_misses += 1
-                        self.drops.extra["deadline_misses"] = self.deadline_misses
-                        self.get_logger().warning(
-                            f"no maneuver for stamp {stamp} within {timeout:.3f} s: IDLE"
-                        )
-                    obs, reward, terminated, truncated, info = env.step(action)
-                    ret += float(reward)
-                    self._event(
-                        event="step",
-                        episode=episode,
-                        step=step,
-                        stamp_ns=stamp,
-                        action=int(action),
-                        reward=float(reward),
-                        terminated=bool(terminated),
-                        truncated=bool(truncated),
-                    )
-                    step += 1
-                    if self.mode == "realtime":
-                        time.sleep(max(0.0, period_s - (time.monotonic() - t0)))
-                    if terminated or truncated:
-                        break
-                # the terminal state (future of the last step; nobody needs to answer it)
-                stamp += period_ns
-                with self._cv:
-                    self._awaited = None
-                self._publish_state(obs, stamp, episode, step)
-                outcome = info.get("outcome") or ("timeout" if truncated else "collision")
-                result = {
-                    "event": "end",
-                    "episode": episode,
-                    "seed": seed,
-                    "outcome": outcome,
-                    "time": float(info.get("time", step * period_s)),
-                    "return": ret,
-                    "steps": step,
-                    "stamp_ns": stamp,
-                    "deadline_misses": self.deadline_misses - misses_before,
-                }
-                self.results.append(result)
-                self.pub_events.publish(contracts.event_to_msg(result))
-                self.get_logger().info(
-                    f"episode {episode} (seed {seed}): {outcome} after {step} steps, "
-                    f"t={result['time']:.1f} s, return {ret:.3f}"
-                )
+                stamp = self._episode(env, episode, seed, stamp, period_ns)
+                if stamp is None:  # asked to stop
+                    return
             self._event(event="end", episode=-1, outcome="run_complete", episodes=len(self.seeds))
         finally:
             env.close()
         self._drain()
+
+    def _episode(self, env, episode: int, seed: int, stamp: int, period_ns: int) -> int | None:
+        """Episode ``episode`` from ``seed``, its states stamped every ``period_ns`` after
+        ``stamp``: the stamp of its terminal state, or None when the run was asked to stop
+        meanwhile."""
+        period_s = period_ns / 1e9
+        obs, info = env.reset(seed=seed)
+        self._event(
+            event="start",
+            episode=episode,
+            seed=seed,
+            scenario=self.scenario,
+            stamp_ns=stamp + period_ns,
+        )
+        step, ret, misses_before = 0, 0.0, self.deadline_misses
+        terminated = truncated = False
+        while not (terminated or truncated):
+            stamp += period_ns
+            t0 = time.monotonic()
+            action = self._maneuver_for(env, obs, stamp, episode, step, period_s)
+            if action is None:  # asked to stop
+                return None
+            obs, reward, terminated, truncated, info = env.step(action)
+            ret += float(reward)
+            self._event(
+                event="step",
+                episode=episode,
+                step=step,
+                stamp_ns=stamp,
+                action=int(action),
+                reward=float(reward),
+                terminated=bool(terminated),
+                truncated=bool(truncated),
+            )
+            step += 1
+            if self.mode == "realtime":
+                time.sleep(max(0.0, period_s - (time.monotonic() - t0)))
+        # the terminal state (future of the last step; nobody needs to answer it)
+        stamp += period_ns
+        with self._cv:
+            self._awaited = None
+        self._publish_state(obs, stamp, episode, step)
+        outcome = info.get("outcome") or ("timeout" if truncated else "collision")
+        self._end_episode(
+            {
+                "event": "end",
+                "episode": episode,
+                "seed": seed,
+                "outcome": outcome,
+                "time": float(info.get("time", step * period_s)),
+                "return": ret,
+                "steps": step,
+                "stamp_ns": stamp,
+                "deadline_misses": self.deadline_misses - misses_before,
+            }
+        )
+        return stamp
+
+    def _maneuver_for(
+        self, env, obs, stamp: int, episode: int, step: int, period_s: float
+    ) -> int | None:
+        """Publish state ``stamp`` (and its frame) and wait for the maneuver answering it
+        (lockstep: ``deadline_s``; realtime: at most one period): IDLE, counted, when none
+        comes in time; None when the run was asked to stop meanwhile."""
+        with self._cv:
+            self._awaited = stamp
+        self._publish_state(obs, stamp, episode, step)
+        if self.pub_frames is not None:
+            self.pub_frames.publish(contracts.frame_to_image(env.render(), stamp))
+        timeout = self.deadline_s if self.mode == "lockstep" else min(self.deadline_s, period_s)
+        action = self._wait_answer(stamp, timeout)
+        if self.done.is_set():
+            return None
+        if action is None:
+            action = IDLE
+            self.deadline_misses += 1
+            self.drops.extra["deadline_misses"] = self.deadline_misses
+            self.get_logger().warning(f"no maneuver for stamp {stamp} within {timeout:.3f} s: IDLE")
+        return action
+
+    def _end_episode(self, result: dict) -> None:
+        """An episode's ``end`` event ``result``: kept in :attr:`results`, published and
+        logged."""
+        self.results.append(result)
+        self.pub_events.publish(contracts.event_to_msg(result))
+        self.get_logger().info(
+            f"episode {result['episode']} (seed {result['seed']}): {result['outcome']} after "
+            f"{result['steps']} steps, t={result['time']:.1f} s, return {result['return']:.3f}"
+        )
 
     def _drain(self, timeout_s: float = 5.0) -> None:
         """Wait until every reliable subscriber (a recorder too) has acknowledged what was
@@ -329,41 +348,14 @@ class SimBridgeNode(LifecycleShell, LifecycleNode):
 
 
 def main(args: list[str] | None = None) -> int:
-    import sys
+    """The node program (:func:`~intent_decision.ros.runner.run_node`, as every node's):
+    its parameters checked at start (a bad one: one line on stderr, exit 2), autostart,
+    then it exits once the run is over (``done``)."""
+    return run_node(SimBridgeNode, args, check=SimBridgeNode.read_parameters, until=_run_over)
 
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
 
-    from intent_decision.ros.common import (
-        autostart,
-        executor_kind,
-        make_executor,
-        shutdown_lifecycle,
-        with_default_params,
-    )
-
-    argv = list(args if args is not None else sys.argv)
-    rclpy.init(args=with_default_params(argv, SimBridgeNode))
-    node = None
-    try:
-        node = SimBridgeNode()
-        executor = make_executor(executor_kind(), 2)
-        executor.add_node(node)
-        node.read_parameters()  # a bad value: ValueError, one line and status 2 below
-        autostart(node)
-        while rclpy.ok() and not node.done.is_set():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:
-        print(str(exc).splitlines()[0], flush=True)
-        return 2
-    finally:
-        if node is not None:
-            shutdown_lifecycle(node)
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+def _run_over(node: SimBridgeNode) -> bool:
+    return node.done.is_set()
 
 
 if __name__ == "__main__":

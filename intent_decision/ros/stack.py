@@ -23,6 +23,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
@@ -253,6 +254,257 @@ def _new_run_dir(base: Path) -> Path:
     raise RuntimeError(f"cannot create a run directory next to {base}")
 
 
+@dataclass(frozen=True)
+class StackSettings:
+    """What one closed-loop run uses: the arguments of :func:`run_stack`, else the
+    config's ``stack:`` section, else the defaults."""
+
+    scenario: str
+    episodes: int
+    seed: int
+    bag: str | None  # None: ``<run_dir>/bag``; '': no bag
+    layout: str
+    nodes: tuple[str, ...]
+    checkpoint: Path
+
+
+def stack_settings(
+    config: dict,
+    *,
+    scenario: str | None = None,
+    checkpoint: str | None = None,
+    episodes: int | None = None,
+    seed: int | None = None,
+    bag: str | None = None,
+    layout: str | None = None,
+) -> StackSettings:
+    """The run's settings, checked: a known layout and a checkpoint that exists and fits
+    the scenario (a one-line error otherwise, before anything starts)."""
+    from intent_decision.models.checkpoint import load_checkpoint
+
+    stack_cfg = dict(config.get("stack") or {})
+    scenario = scenario or stack_cfg.get("scenario", "straight_road")
+    episodes = int(episodes if episodes is not None else stack_cfg.get("episodes", 3))
+    seed = int(seed if seed is not None else stack_cfg.get("seed", 0))
+    bag = bag if bag is not None else stack_cfg.get("bag")
+    layout = layout or stack_cfg.get("layout", "split")
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout must be one of {sorted(LAYOUTS)}, got {layout!r}")
+    ckpt = checkpoint or stack_cfg.get("checkpoint") or str(default_checkpoint(scenario))
+    ckpt_path = Path(ckpt)
+    if not ckpt_path.is_file():
+        raise FileNotFoundError(
+            f"checkpoint not found: {ckpt} (train one with `intent-decision train --scenario "
+            f"{scenario} ...` or pass --checkpoint)"
+        )
+    load_checkpoint(ckpt_path, scenario)  # fail early with a one-line mismatch error
+    return StackSettings(
+        scenario=scenario,
+        episodes=episodes,
+        seed=seed,
+        bag=bag,
+        layout=layout,
+        nodes=LAYOUTS[layout],
+        checkpoint=ckpt_path,
+    )
+
+
+def _node_overrides(
+    config: dict, s: StackSettings, run_dir: Path, bag: str, bridge_overrides: dict | None
+) -> dict[str, dict]:
+    """The parameters the supervisor sets on each node over the config's: the run's
+    checkpoint, scenario and sim time, ``autostart:=false`` (the supervisor brings the
+    nodes up), the bridge's episodes in lockstep and the subscribers it waits for."""
+    agent_params = {
+        "checkpoint": str(s.checkpoint),
+        "scenario": s.scenario,
+        "use_sim_time": True,
+        "autostart": False,  # the supervisor brings them up
+    }
+    overrides = {
+        "sim_bridge": {
+            "scenario": s.scenario,
+            "episodes": s.episodes,
+            "seed": s.seed,
+            "mode": "lockstep",
+            "wait_for_subscribers": len(s.nodes) + (1 if bag else 0),
+            "overrides": json.dumps(bridge_overrides or {}),
+        },
+        "predictor": dict(agent_params),
+        "planner": dict(agent_params),
+        "decision": dict(agent_params),
+        "trainer": {
+            **agent_params,
+            "output_dir": str(run_dir / "trainer"),
+            "reload_nodes": ",".join(n for n in s.nodes if n != "trainer"),
+        },
+    }
+    if "reload_nodes" in ((config.get("trainer") or {}).get("ros__parameters") or {}):
+        del overrides["trainer"]["reload_nodes"]  # the config's own choice
+    return overrides
+
+
+def _stack_env(domain_id: int | None) -> dict[str, str]:
+    """The node processes' environment (``ROS_DOMAIN_ID``, localhost discovery), also
+    set in this process, whose supervisor and recorder must see the same DDS domain."""
+    env = dict(os.environ)
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.update(
+        {k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE") if k in env}
+    )
+    return env
+
+
+class _StackRun:
+    """The ROS side of one run in this process: the supervisor's node and executor, the
+    recorder's (with a bag), and the nodes, started as processes or in this process."""
+
+    def __init__(
+        self,
+        params: Path,
+        run_dir: Path,
+        nodes: tuple[str, ...],
+        bag: str,
+        stream_qos: str,
+        processes: bool,
+        env: dict[str, str],
+    ) -> None:
+        import rclpy
+        from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+
+        from intent_decision.ros import bags
+
+        self.params, self.run_dir, self.nodes = params, run_dir, nodes
+        self.processes, self.env = processes, env
+        bag_writer = bags.BagWriter(bag) if bag else None
+        self.procs: dict[str, subprocess.Popen] = {}
+        rclpy.init(args=["--ros-args", "--params-file", str(params)])
+        self.sup_node = rclpy.create_node("stack_supervisor")
+        self.recorder = self.rec_node = self.rec_executor = None
+        if bag_writer is not None:
+            self.rec_node = rclpy.create_node("stack_recorder")
+            self.recorder = bags.Recorder(self.rec_node, bag_writer, stream_qos)
+            self.rec_executor = SingleThreadedExecutor()
+            self.rec_executor.add_node(self.rec_node)
+        self.sup = Supervisor(self.sup_node, self.recorder, nodes)
+        self.executor = MultiThreadedExecutor(num_threads=4)
+        self.executor.add_node(self.sup_node)
+        self.in_proc: list = []
+        self._spin = threading.Thread(target=self.executor.spin, daemon=True)
+        self._rec_spin = threading.Thread(
+            target=self.rec_executor.spin if self.rec_executor is not None else (lambda: None),
+            daemon=True,
+        )
+
+    def start(self, name: str) -> None:
+        """Start node ``name``: a process with its log in the run directory, or a node in
+        this process's executor."""
+        if self.processes:
+            cmd = [sys.executable, "-m", CONSOLE[name], "--ros-args"]
+            cmd += ["--params-file", str(self.params)]
+            log = open(self.run_dir / f"{name}.log", "w")  # noqa: SIM115
+            self.procs[name] = subprocess.Popen(
+                cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT
+            )
+        else:
+            import importlib
+
+            from intent_decision.ros.lifecycle import autostart
+
+            node = getattr(importlib.import_module(CONSOLE[name]), CLASSES[name])()
+            self.in_proc.append(node)
+            self.executor.add_node(node)
+            autostart(node)  # the bridge (autostart true); the others wait for configure
+
+    def run(self, s: StackSettings, quiet: bool, timeout_s: float) -> None:
+        """Start the nodes, configure and activate them, start the bridge, wait for the
+        run to complete and for its last messages to be recorded."""
+        self._spin.start()
+        self._rec_spin.start()
+        for name in self.nodes:
+            self.start(name)
+        for name in self.nodes:
+            for label in ("configure", "activate"):
+                if not self.sup.transition(name, label):
+                    raise RuntimeError(f"{name}: lifecycle {label} failed (see {self.run_dir})")
+        if not quiet:
+            print(
+                f"stack: {s.scenario}, {s.episodes} episodes from seed {s.seed}, "
+                f"checkpoint {s.checkpoint}, lockstep, layout {s.layout}",
+                flush=True,
+            )
+        self.start("sim_bridge")
+        self._wait_for_run(timeout_s)
+        if "sim_bridge" in self.procs:  # it exits once its reliable messages are acknowledged
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.procs["sim_bridge"].wait(timeout=15.0)
+        self.sup.flush(timeout=15.0)
+
+    def _wait_for_run(self, timeout_s: float) -> None:
+        """Until the bridge's ``run_complete``; raises when the bridge process exits
+        without it, or after ``timeout_s``."""
+        end = time.monotonic() + timeout_s
+        sup = self.sup
+        while not sup.run_complete.is_set() and time.monotonic() < end:
+            bridge = self.procs.get("sim_bridge")
+            if bridge is not None and bridge.poll() is not None and not sup.run_complete.wait(2.0):
+                raise RuntimeError(f"sim_bridge exited early (see {self.run_dir}/sim_bridge.log)")
+            time.sleep(0.05)
+        if not sup.run_complete.is_set():
+            raise RuntimeError(f"stack timed out after {timeout_s} s")
+
+    def close(self) -> dict:
+        """Stop everything in an order that loses nothing (the processes newest first,
+        the recorder drained, then the nodes of this process); the bag's report
+        (``{}`` without a bag)."""
+        import rclpy
+
+        from intent_decision.ros.lifecycle import shutdown_lifecycle
+
+        bag_report: dict = {}
+        stop_processes(list(reversed(list(self.procs.values()))))
+        if self.recorder is not None:
+            self.recorder.wait_idle(0.3, 5.0)  # what the nodes sent while stopping
+            sup = self.sup
+            self.recorder.expected = sup.expected_counts() if sup.run_complete.is_set() else {}
+            bag_report = self.recorder.close()
+        self.executor.shutdown(timeout_sec=1.0)
+        if self.rec_executor is not None:
+            self.rec_executor.shutdown(timeout_sec=1.0)
+        for node in self.in_proc:
+            shutdown_lifecycle(node)  # on_shutdown releases what configure made
+            node.destroy_node()
+        if self.rec_node is not None:
+            self.rec_node.destroy_node()
+        self.sup_node.destroy_node()
+        rclpy.try_shutdown()
+        return bag_report
+
+
+def _print_report(
+    config: dict, s: StackSettings, bag: str, bag_report: dict, summary: dict, wall_s: float
+) -> None:
+    """The summary lines: the metrics, the bag's counts and the in-process command that
+    gives the same numbers."""
+    from intent_decision.evaluation.metrics import format_summary
+
+    print(f"summary ({wall_s:.1f} s wall): {format_summary(summary)}", flush=True)
+    if bag_report:
+        counts = ", ".join(f"{t} {n}" for t, n in bag_report["recorded"].items())
+        print(f"bag: {bag} ({counts}; missing {sum(bag_report['missing'].values())})", flush=True)
+    deciding = (config.get("planner" if s.layout == "split" else "decision") or {}).get(
+        "ros__parameters"
+    ) or {}
+    policy = f"shield:{s.checkpoint}" if deciding.get("shield") else str(s.checkpoint)
+    print(
+        f"same numbers in process: intent-decision evaluate --scenario {s.scenario} "
+        f"--policy {policy} --episodes {s.episodes} --seed {s.seed}",
+        flush=True,
+    )
+
+
 def run_stack(
     *,
     config_path: str | None = None,
@@ -274,157 +526,33 @@ def run_stack(
     ``layout``: ``split`` (predictor_node + planner_node, the default) or ``fused``
     (decision_node); default: the config's ``stack: layout:``, else ``split``.
     """
-    import rclpy
-    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
-
-    from intent_decision.ros import bags
-
     config = load_stack_config(config_path)
-    stack_cfg = dict(config.get("stack") or {})
-    scenario = scenario or stack_cfg.get("scenario", "straight_road")
-    episodes = int(episodes if episodes is not None else stack_cfg.get("episodes", 3))
-    seed = int(seed if seed is not None else stack_cfg.get("seed", 0))
-    bag = bag if bag is not None else stack_cfg.get("bag")
-    layout = layout or stack_cfg.get("layout", "split")
-    if layout not in LAYOUTS:
-        raise ValueError(f"layout must be one of {sorted(LAYOUTS)}, got {layout!r}")
-    nodes = LAYOUTS[layout]
-    ckpt = checkpoint or stack_cfg.get("checkpoint") or str(default_checkpoint(scenario))
-    ckpt_path = Path(ckpt)
-    if not ckpt_path.is_file():
-        raise FileNotFoundError(
-            f"checkpoint not found: {ckpt} (train one with `intent-decision train --scenario "
-            f"{scenario} ...` or pass --checkpoint)"
-        )
-    from intent_decision.models.checkpoint import load_checkpoint
-
-    load_checkpoint(ckpt_path, scenario)  # fail early with a one-line mismatch error
+    s = stack_settings(
+        config,
+        scenario=scenario,
+        checkpoint=checkpoint,
+        episodes=episodes,
+        seed=seed,
+        bag=bag,
+        layout=layout,
+    )
     run_dir = _new_run_dir(Path("runs") / "stack" / time.strftime("%Y%m%d-%H%M%S"))
-    if bag is None:
-        bag = str(run_dir / "bag")
-    agent_params = {
-        "checkpoint": str(ckpt_path),
-        "scenario": scenario,
-        "use_sim_time": True,
-        "autostart": False,  # the supervisor brings them up
-    }
-    overrides = {
-        "sim_bridge": {
-            "scenario": scenario,
-            "episodes": episodes,
-            "seed": seed,
-            "mode": "lockstep",
-            "wait_for_subscribers": len(nodes) + (1 if bag else 0),
-            "overrides": json.dumps(bridge_overrides or {}),
-        },
-        "predictor": dict(agent_params),
-        "planner": dict(agent_params),
-        "decision": dict(agent_params),
-        "trainer": {
-            **agent_params,
-            "output_dir": str(run_dir / "trainer"),
-            "reload_nodes": ",".join(n for n in nodes if n != "trainer"),
-        },
-    }
-    if "reload_nodes" in ((config.get("trainer") or {}).get("ros__parameters") or {}):
-        del overrides["trainer"]["reload_nodes"]  # the config's own choice
-    params = _params_file(config, overrides, run_dir / "params.yaml", nodes)
+    bag = s.bag if s.bag is not None else str(run_dir / "bag")
+    overrides = _node_overrides(config, s, run_dir, bag, bridge_overrides)
+    params = _params_file(config, overrides, run_dir / "params.yaml", s.nodes)
     stream_qos = str(
         ((config.get("sim_bridge") or {}).get("ros__parameters") or {}).get(
             "stream_qos", "reliable"
         )
     )
-    env = dict(os.environ)
-    if domain_id is not None:
-        env["ROS_DOMAIN_ID"] = str(domain_id)
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.update(
-        {k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE") if k in env}
-    )
-    bag_writer = bags.BagWriter(bag) if bag else None
-    procs: dict[str, subprocess.Popen] = {}
-    rclpy.init(args=["--ros-args", "--params-file", str(params)])
-    sup_node = rclpy.create_node("stack_supervisor")
-    recorder = rec_node = rec_executor = None
-    if bag_writer is not None:
-        rec_node = rclpy.create_node("stack_recorder")
-        recorder = bags.Recorder(rec_node, bag_writer, stream_qos)
-        rec_executor = SingleThreadedExecutor()
-        rec_executor.add_node(rec_node)
-    sup = Supervisor(sup_node, recorder, nodes)
-    executor = MultiThreadedExecutor(num_threads=4)
-    executor.add_node(sup_node)
-    in_proc = []
-    spin = threading.Thread(target=executor.spin, daemon=True)
-    rec_spin = threading.Thread(
-        target=rec_executor.spin if rec_executor is not None else (lambda: None), daemon=True
-    )
-
-    def start(name: str) -> None:
-        if processes:
-            cmd = [sys.executable, "-m", CONSOLE[name], "--ros-args", "--params-file", str(params)]
-            log = open(run_dir / f"{name}.log", "w")  # noqa: SIM115
-            procs[name] = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
-        else:
-            import importlib
-
-            from intent_decision.ros.common import autostart
-
-            node = getattr(importlib.import_module(CONSOLE[name]), CLASSES[name])()
-            in_proc.append(node)
-            executor.add_node(node)
-            autostart(node)  # the bridge (autostart true); the others wait for configure
-
+    stack = _StackRun(params, run_dir, s.nodes, bag, stream_qos, processes, _stack_env(domain_id))
     t_start = time.monotonic()
-    bag_report: dict = {}
     try:
-        spin.start()
-        rec_spin.start()
-        for name in nodes:
-            start(name)
-        for name in nodes:
-            for label in ("configure", "activate"):
-                if not sup.transition(name, label):
-                    raise RuntimeError(f"{name}: lifecycle {label} failed (see {run_dir})")
-        if not quiet:
-            print(
-                f"stack: {scenario}, {episodes} episodes from seed {seed}, "
-                f"checkpoint {ckpt_path}, lockstep, layout {layout}",
-                flush=True,
-            )
-        start("sim_bridge")
-        end = time.monotonic() + timeout_s
-        while not sup.run_complete.is_set() and time.monotonic() < end:
-            bridge = procs.get("sim_bridge")
-            if bridge is not None and bridge.poll() is not None and not sup.run_complete.wait(2.0):
-                raise RuntimeError(f"sim_bridge exited early (see {run_dir}/sim_bridge.log)")
-            time.sleep(0.05)
-        if not sup.run_complete.is_set():
-            raise RuntimeError(f"stack timed out after {timeout_s} s")
-        if "sim_bridge" in procs:  # it exits once its reliable messages are acknowledged
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                procs["sim_bridge"].wait(timeout=15.0)
-        sup.flush(timeout=15.0)
+        stack.run(s, quiet, timeout_s)
     finally:
-        stop_processes(list(reversed(list(procs.values()))))
-        if recorder is not None:
-            recorder.wait_idle(0.3, 5.0)  # what the nodes sent while stopping
-            recorder.expected = sup.expected_counts() if sup.run_complete.is_set() else {}
-            bag_report = recorder.close()
-        executor.shutdown(timeout_sec=1.0)
-        if rec_executor is not None:
-            rec_executor.shutdown(timeout_sec=1.0)
-        from intent_decision.ros.common import shutdown_lifecycle
-
-        for node in in_proc:
-            shutdown_lifecycle(node)  # on_shutdown releases what configure made
-            node.destroy_node()
-        if rec_node is not None:
-            rec_node.destroy_node()
-        sup_node.destroy_node()
-        rclpy.try_shutdown()
-    results = sorted(sup.results, key=lambda r: r["episode"])
-    summary = summarize_results(results, scenario)
+        bag_report = stack.close()
+    results = sorted(stack.sup.results, key=lambda r: r["episode"])
+    summary = summarize_results(results, s.scenario)
     missing = {t: n for t, n in bag_report.get("missing", {}).items() if n}
     if missing:
         print(
@@ -435,32 +563,12 @@ def run_stack(
             flush=True,
         )
     if not quiet:
-        from intent_decision.evaluation.metrics import format_summary
-
-        print(
-            f"summary ({time.monotonic() - t_start:.1f} s wall): {format_summary(summary)}",
-            flush=True,
-        )
-        if bag_report:
-            counts = ", ".join(f"{t} {n}" for t, n in bag_report["recorded"].items())
-            print(
-                f"bag: {bag} ({counts}; missing {sum(bag_report['missing'].values())})",
-                flush=True,
-            )
-        deciding = (config.get("planner" if layout == "split" else "decision") or {}).get(
-            "ros__parameters"
-        ) or {}
-        policy = f"shield:{ckpt_path}" if deciding.get("shield") else str(ckpt_path)
-        print(
-            f"same numbers in process: intent-decision evaluate --scenario {scenario} "
-            f"--policy {policy} --episodes {episodes} --seed {seed}",
-            flush=True,
-        )
+        _print_report(config, s, bag, bag_report, summary, time.monotonic() - t_start)
     return {
         "results": results,
         "summary": summary,
         "bag": bag,
         "bag_report": bag_report,
-        "layout": layout,
+        "layout": s.layout,
         "run_dir": str(run_dir),
     }

@@ -39,16 +39,12 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from intent_decision.ros import contracts
-from intent_decision.ros.common import (
-    DropCounter,
-    LifecycleShell,
-    declare,
-    declare_autostart,
-    decoded,
-    destroy_entities,
-    resolve_checkpoint,
-    run_node,
-)
+from intent_decision.ros.checkpoints import resolve_checkpoint
+from intent_decision.ros.diagnostics import DropCounter
+from intent_decision.ros.intake import decoded
+from intent_decision.ros.lifecycle import LifecycleShell, destroy_entities
+from intent_decision.ros.parameters import DEFAULT_SCENARIO, declare, declare_autostart
+from intent_decision.ros.runner import run_node
 
 
 class TrainerNode(LifecycleShell, LifecycleNode):
@@ -57,13 +53,13 @@ class TrainerNode(LifecycleShell, LifecycleNode):
     def __init__(self, **kwargs) -> None:
         super().__init__("trainer", **kwargs)
         declare(self, "checkpoint", "", "initial agent checkpoint (.pt)")
-        declare(self, "scenario", "", "scenario ('' = the checkpoint's)")
+        declare(self, "scenario", DEFAULT_SCENARIO, "scenario ('' = the checkpoint's)")
         declare(self, "stream_qos", "reliable", "reliable | sensor_data")
         declare(self, "batch_steps", 1024, "transitions per update", lo=1, hi=10_000_000)
         declare(self, "output_dir", "runs/trainer", "where checkpoints go")
-        self._declare_bags()
+        declare(self, "bags", [""], "bag directories to train from ([''] = live)")
         declare(self, "reload_nodes", "predictor,planner", "nodes to reload")
-        declare_autostart(self)
+        declare_autostart(self, False)  # trainer.yaml repeats it
         self._lock = threading.Lock()  # one update at a time
         self._data = threading.Lock()  # transitions, states: callbacks and the bag reader
         self._active = False
@@ -80,15 +76,6 @@ class TrainerNode(LifecycleShell, LifecycleNode):
         self._updater: threading.Thread | None = None
         self._stop_reading = threading.Event()
         self.bags_read = threading.Event()
-
-    def _declare_bags(self) -> None:
-        from rcl_interfaces.msg import ParameterDescriptor
-
-        self.declare_parameter(
-            "bags",
-            [""],
-            ParameterDescriptor(description="bag directories to train from ([''] = live)"),
-        )
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: State) -> TransitionCallbackReturn:

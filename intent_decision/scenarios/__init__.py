@@ -14,9 +14,7 @@ Step costs per scenario: ``bench/bench_env_step.py`` and docs/benchmarks.md.
 
 from __future__ import annotations
 
-from typing import Any
-
-import gymnasium
+from typing import TYPE_CHECKING, Any
 
 from intent_decision.scenarios.config import (
     SCENARIOS,
@@ -24,6 +22,9 @@ from intent_decision.scenarios.config import (
     get_scenario,
     scenario_names,
 )
+
+if TYPE_CHECKING:
+    import gymnasium
 
 __all__ = [
     "SCENARIOS",
