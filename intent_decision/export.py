@@ -251,22 +251,21 @@ def export_runtime(checkpoint: str | Path, out: str | Path, scenario: str | None
     :func:`example_inputs` with both and comparing (the same arrays: bit for bit)."""
     from intent_decision.models.agent import IntentAgent
     from intent_decision.models.checkpoint import load_checkpoint
-    from intent_decision.models.fusion import fuse
-    from intent_decision.models.runtime import save_runtime
+    from intent_decision.models.runtime import runtime_weights, save_runtime
 
-    ckpt = load_checkpoint(checkpoint, scenario)
+    w = runtime_weights(load_checkpoint(checkpoint, scenario))
     path = save_runtime(
         out,
-        fuse(ckpt.model),
-        scenario=ckpt.scenario,
-        method=ckpt.method,
-        model_config=ckpt.model_config,
-        state_matrix=ckpt.state_matrix,
-        inference={k: v for k, v in ckpt.inference.items() if k != "backend"},
+        w.arrays,
+        scenario=w.scenario,
+        method=w.method,
+        model_config=w.model_config,
+        state_matrix=w.state_matrix,
+        inference=w.inference,
         source=Path(checkpoint).name,
     )
     agents = [IntentAgent.load(p, scenario, "numpy") for p in (checkpoint, path)]
-    hist, mask, table = example_inputs(ckpt.model_config.n_svs, ckpt.model_config.horizon)
+    hist, mask, table = example_inputs(w.model_config.n_svs, w.model_config.horizon)
     got = [a.runtime.decide(hist, mask, table, True) for a in agents]
     for name, a, b in zip(OUTPUT_NAMES, got[0], got[1], strict=True):
         if not np.array_equal(a, b):

@@ -74,6 +74,18 @@ def test_bag_replay_round_trip(closed_loop):
     pred = rep["prediction"]
     assert pred["samples"] > 0 and pred["ade_m"] >= 0.0 and 0.0 < pred["cv_ade_m"] < 5.0
     assert rep["counts"][contracts.TOPIC_INTENTIONS] == rep["states"]
+    # /clock (msg_docs/clock.md): one period before the first state, then each state's stamp
+    contents = bags.read_bag(out["bag"])
+    clock = [
+        bags.deserialize(r).clock for r in contents.records if r.topic == contracts.TOPIC_CLOCK
+    ]
+    clock_ns = [c.sec * 10**9 + c.nanosec for c in clock]
+    stamps = sorted(
+        contracts.states_to_table(bags.deserialize(r)).stamp_ns
+        for r in contents.records
+        if r.topic == contracts.TOPIC_STATES
+    )
+    assert clock_ns == [stamps[0] - 200_000_000, *stamps] and stamps[0] == 10**9
 
 
 def _published(results: list[dict]) -> dict[str, int]:
@@ -522,7 +534,7 @@ def test_plan_features_over_ros_match_evaluate(tmp_path, layout, shield, predict
         checkpoint=ckpt,
         episodes=2,
         seed=3,
-        bag="",
+        bag=str(tmp_path / "bag") if shield else "",
         processes=True,
         domain_id=(78 if layout == "split" else 79)
         + (2 if shield else 0)
@@ -539,3 +551,7 @@ def test_plan_features_over_ros_match_evaluate(tmp_path, layout, shield, predict
     # the same weights without the checks drive otherwise
     paper = evaluate(scenario, paths[False], episodes=2, seed=3, progress=False, **overrides)
     assert [r["return"] for r in paper["episodes"]] != [r[3] for r in want]
+    if shield:  # replay scores what the stack ran: the shield over the checks, every state
+        rep = analyse_bag(tmp_path / "bag", scenario, None, f"shield:{ckpt}")
+        assert rep["agreement"]["compared"] == rep["states"] > 0
+        assert rep["agreement"]["agreement"] == 1.0

@@ -362,3 +362,22 @@ def test_predictor_killed_mid_run_planner_falls_back_and_uses_a_restarted_one(tm
         rclpy.try_shutdown()
         for f in logs.values():
             f.close()
+
+
+def test_replay_exits_2_on_a_missing_or_unreadable_bag(tmp_path):
+    """A missing path and a bag with nothing readable are errors (status 2, one line on
+    stderr); replay --help explains its arguments."""
+    junk = tmp_path / "junk"
+    junk.mkdir()
+    (junk / "junk_0.mcap").write_bytes(b"not an mcap file at all")
+    for bag in (tmp_path / "missing", junk):
+        res = subprocess.run(
+            [CLI, "replay", str(bag)], env=_env(), capture_output=True, text=True, timeout=60
+        )
+        assert res.returncode == 2, res.stdout + res.stderr
+        assert res.stderr.count("\n") == 1 and "error:" in res.stderr
+    res = subprocess.run([CLI, "replay", "--help"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0
+    for arg in ("--checkpoint", "--policy", "--scenario", "--republish", "--rate", "--json"):
+        assert arg in res.stdout
+    assert "shield:CKPT" in res.stdout and "status 2" in res.stdout

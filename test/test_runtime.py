@@ -70,9 +70,24 @@ def test_damaged_or_foreign_runtime_files_are_refused(runtime, tmp_path):
         load_runtime(tmp_path / "text.npz")
     with pytest.raises(FileNotFoundError):
         load_runtime(tmp_path / "missing.npz")
-    agent = IntentAgent.load(runtime)
+    torch_agent = IntentAgent.load(CKPT)
     with pytest.raises(CheckpointMismatchError, match="load it instead"):
-        agent.read(CKPT)  # a .pt for an agent running a .npz
+        torch_agent.read(runtime)  # a .npz for an agent running a .pt
+
+
+def test_runtime_agent_reloads_a_checkpoint_or_runtime_file(runtime):
+    """A runtime agent takes new weights from a .npz or a .pt (fused on reading), in place;
+    a checkpoint of another config is refused."""
+    agent = IntentAgent.load(runtime)
+    crc = agent.weights_crc32()
+    agent.reload(CKPT)
+    assert agent.weights_crc32() == crc  # the same weights, fused from the .pt
+    agent.reload(ROOT / "checkpoints" / "roundabout" / "ours_seed2.pt")
+    assert agent.weights_crc32() != crc
+    agent.reload(runtime)
+    assert agent.weights_crc32() == crc
+    with pytest.raises(CheckpointMismatchError, match="model config differs"):
+        agent.reload(ROOT / "checkpoints" / "roundabout" / "ours_plan_seed1.pt")
 
 
 def test_runtime_agent_runs_without_torch_or_highway_env(runtime):
@@ -96,3 +111,17 @@ print(actions, agent.weights_crc32())
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
     )
     assert out.stdout.strip().endswith(load_runtime(runtime).crc32)
+
+
+@pytest.mark.parametrize("node", ["predictor_node", "planner_node", "decision_node"])
+def test_inference_nodes_import_neither_torch_nor_highway_env(node):
+    """Importing an inference node (what ``ros2 run`` does before it loads anything)
+    brings in neither torch nor highway-env: on runtime weights they are never needed."""
+    code = (
+        f"import sys, intent_decision.ros.{node}; "
+        "print(sorted(m for m in ('torch', 'highway_env') if m in sys.modules))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    )
+    assert out.stdout.strip() == "[]"

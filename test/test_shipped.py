@@ -93,3 +93,23 @@ def test_residual_cv_experiment_checkpoints_decode_alike_in_both_backends(path):
     finally:
         env.close()
     np.testing.assert_allclose(pols[0].last_trajectories, pols[1].last_trajectories, atol=2e-3)
+
+
+@pytest.mark.parametrize(
+    "scenario", ["straight_road", "intersection_v0", "intersection_v1", "roundabout"]
+)
+def test_shipped_runtime_weights_are_their_checkpoints(scenario):
+    """The runtime weights the nodes load by default (``.npz`` beside the shipped ``.pt``)
+    are the fused arrays of that checkpoint, array for array (re-export them with
+    ``intent-decision export CKPT --out CKPT.npz`` after retraining)."""
+    from intent_decision.models.checkpoint import load_checkpoint
+    from intent_decision.models.runtime import load_runtime, runtime_weights
+    from intent_decision.resources import default_checkpoint
+    from intent_decision.ros.checkpoints import resolve_checkpoint
+
+    pt = default_checkpoint(scenario)
+    assert resolve_checkpoint("", scenario) == str(pt.with_suffix(".npz"))
+    shipped = load_runtime(pt.with_suffix(".npz"), scenario)
+    fresh = runtime_weights(load_checkpoint(pt, scenario))
+    assert shipped.crc32 == fresh.crc32 and shipped.source == pt.name
+    assert shipped.model_config == fresh.model_config

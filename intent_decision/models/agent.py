@@ -32,7 +32,12 @@ from intent_decision.models.backends import BACKENDS, InferenceBackend, make_bac
 from intent_decision.models.config import ModelConfig, with_plan
 from intent_decision.models.numpy_engine import softmax
 from intent_decision.models.runtime import SUFFIX as RUNTIME_SUFFIX
-from intent_decision.models.runtime import CheckpointMismatchError, RuntimeWeights, load_runtime
+from intent_decision.models.runtime import (
+    CheckpointMismatchError,
+    RuntimeWeights,
+    load_runtime,
+    runtime_weights,
+)
 
 if TYPE_CHECKING:
     from intent_decision.models.checkpoint import Checkpoint
@@ -199,20 +204,23 @@ class IntentAgent:
     def read(self, path: str | Path) -> Checkpoint | RuntimeWeights:
         """Read and check the weights of ``path`` for this agent, without applying them
         (the disk read: the ROS nodes read outside their lock and :meth:`apply` inside it).
+        An agent running runtime weights takes a ``.pt`` too (fused here: needs torch).
 
-        :raises CheckpointMismatchError: weights of another scenario or model config, or of
-            the other kind (a ``.pt`` for an agent running a ``.npz`` or the reverse).
+        :raises CheckpointMismatchError: weights of another scenario or model config, or a
+            ``.npz`` for an agent running a torch model.
         """
         runtime = Path(path).suffix == RUNTIME_SUFFIX
-        if runtime != (self.weights is not None):
-            kinds = ("runtime weights (.npz)", "a torch checkpoint (.pt)")
+        if runtime and self.weights is None:
             raise CheckpointMismatchError(
-                f"{path}: {kinds[not runtime]} for an agent running "
-                f"{kinds[runtime]}; load it instead"
+                f"{path}: runtime weights (.npz) for an agent running a torch checkpoint "
+                "(.pt); load it instead"
             )
-        loaded = (
-            load_runtime(path, self.scenario) if runtime else _load_checkpoint(path, self.scenario)
-        )
+        if runtime:
+            loaded: Checkpoint | RuntimeWeights = load_runtime(path, self.scenario)
+        else:
+            loaded = _load_checkpoint(path, self.scenario)
+            if self.weights is not None:  # the runtime engine runs its fused arrays
+                loaded = runtime_weights(loaded)
         if loaded.model_config != self.config:
             raise CheckpointMismatchError(
                 f"{path}: model config differs from the loaded agent's; load it instead"

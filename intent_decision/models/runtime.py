@@ -83,6 +83,25 @@ def check_fits(path: Path, saved: str, scenario: str | None, config: ModelConfig
         )
 
 
+def runtime_weights(ckpt: Any) -> RuntimeWeights:
+    """The runtime weights of a loaded checkpoint (:class:`~.checkpoint.Checkpoint`), in
+    memory: its fused arrays (torch: :func:`~.fusion.fuse`) with its configs."""
+    from intent_decision.models.fusion import fuse
+
+    arrays = fuse(ckpt.model)
+    return RuntimeWeights(
+        arrays=arrays,
+        scenario=ckpt.scenario,
+        method=ckpt.method,
+        model_config=ckpt.model_config,
+        state_matrix=ckpt.state_matrix,
+        inference={k: v for k, v in ckpt.inference.items() if k != "backend"},
+        source=Path(ckpt.path).name if ckpt.path else "",
+        crc32=arrays_crc32(arrays),
+        path=ckpt.path,
+    )
+
+
 def save_runtime(
     path: str | Path,
     arrays: Mapping[str, np.ndarray],

@@ -6,7 +6,9 @@ from __future__ import annotations
 
 
 def resolve_checkpoint(checkpoint: str, scenario: str) -> str:
-    """The ``checkpoint`` parameter, or the shipped default of ``scenario`` when it is ''.
+    """The ``checkpoint`` parameter, or the shipped default of ``scenario`` when it is '':
+    its runtime weights (``.npz`` beside the ``.pt``, the same decisions without torch)
+    where they ship, else the ``.pt``.
 
     :raises ValueError: when both are empty.
     """
@@ -16,7 +18,9 @@ def resolve_checkpoint(checkpoint: str, scenario: str) -> str:
         raise ValueError("set the 'checkpoint' parameter (or 'scenario' for its shipped weights)")
     from intent_decision.resources import default_checkpoint
 
-    return str(default_checkpoint(scenario))
+    path = default_checkpoint(scenario)
+    runtime = path.with_suffix(".npz")
+    return str(runtime if runtime.is_file() else path)
 
 
 def weights_checksum(model) -> str:

@@ -56,12 +56,43 @@ def register(subparsers) -> None:
     )
     r.set_defaults(func=_record)
 
-    q = subparsers.add_parser("replay", help="evaluate (and republish) a recorded bag")
-    q.add_argument("bag")
-    q.add_argument("--checkpoint", default=None, help="predictor/planner checkpoint to score")
-    q.add_argument("--scenario", default=None)
+    q = subparsers.add_parser(
+        "replay",
+        help="evaluate (and republish) a recorded bag",
+        description=(
+            "Evaluate a rosbag2 bag offline (mcap or sqlite3; a bag directory with its "
+            "metadata.yaml, or a single .mcap / .db3 file; split bags, compressed chunks or "
+            "files, bags written by other tools): the episodes' outcomes and Table II "
+            "metrics from episode_events, and with --checkpoint the predictor's ADE/FDE "
+            "[m] on vehicle_states beside constant velocity and the planner's agreement "
+            "with the recorded maneuvers. A damaged bag is read as far as it goes (the "
+            "report lists the problems); a missing path, or a bag with nothing readable, "
+            "exits with status 2."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    q.add_argument("bag", help="the bag: a directory (rosbag2) or an .mcap / .db3 file")
+    q.add_argument(
+        "--checkpoint",
+        default=None,
+        help="a .pt checkpoint (or .npz runtime weights) whose predictor is scored, and "
+        "whose planner is unless --policy names another",
+    )
+    q.add_argument(
+        "--policy",
+        default=None,
+        help="the planner to score against the recorded maneuvers, as evaluate --policy "
+        "takes a checkpoint: CKPT.pt, CKPT.npz or shield:CKPT[,options] (e.g. what "
+        "planner_node ran with shield:=true)",
+    )
+    q.add_argument(
+        "--scenario",
+        default=None,
+        help="the bag's scenario (default: the one its first episode start names, else "
+        "straight_road); checkpoints of another scenario are refused",
+    )
     q.add_argument("--republish", action="store_true", help="republish with recorded timing")
-    q.add_argument("--rate", type=float, default=1.0)
+    q.add_argument("--rate", type=float, default=1.0, help="republish speed factor")
     q.add_argument("--json", action="store_true", help="print the report as JSON")
     q.set_defaults(func=_replay)
 
@@ -152,7 +183,10 @@ def _record(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     from intent_decision.ros.replay import analyse_bag, republish
 
-    rep = analyse_bag(args.bag, args.scenario, args.checkpoint, args.checkpoint)
+    rep = analyse_bag(args.bag, args.scenario, args.checkpoint, args.policy or args.checkpoint)
+    if not rep["counts"]:
+        why = "; ".join(rep["problems"]) or "no messages"
+        raise ValueError(f"nothing readable in {args.bag}: {why}")
     if args.json:
         print(json.dumps(rep, indent=2, default=str))
     else:

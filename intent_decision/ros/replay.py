@@ -1,4 +1,13 @@
-"""Evaluation from a bag alone: outcomes/metrics, predictor ADE/FDE, planner agreement."""
+"""Evaluation from a bag alone: outcomes and metrics, predictor ADE/FDE, planner agreement.
+
+What it reads: ``episode_events`` (outcomes, metrics), ``vehicle_states`` (prediction
+errors, agreement) and ``maneuver`` (agreement); other topics are counted and ignored.
+The planner agreement replays the recorded states through the decision pipeline of any
+policy spec ``evaluate`` takes for a checkpoint (``CKPT.pt``, ``CKPT.npz``,
+``shield:CKPT[,options]``), each state at its recorded episode and step, telling the
+pipeline after each one the maneuver the bag says was applied (what the stack's planner
+itself followed).
+"""
 
 from __future__ import annotations
 
@@ -49,33 +58,21 @@ def summary_of(results: list, scenario: str, overrides: dict | None = None) -> d
     return dict(summarize(results, cfg.t_min, cfg.t_max))
 
 
-def _unused(results, scenario):  # pragma: no cover
-    try:
-        from intent_decision.evaluation import metrics
-        from intent_decision.scenarios import get_scenario
-
-        cfg = get_scenario(scenario)
-        t_min = getattr(cfg, "t_min", None)
-        t_max = getattr(cfg, "t_max", getattr(cfg, "duration", None))
-        return dict(metrics.summarize(results, t_min, t_max))
-    except ImportError:
-        n = max(1, len(results))
-        get = (lambda r, k: r[k]) if results and isinstance(results[0], dict) else getattr
-        return {
-            "episodes": len(results),
-            "success_rate": sum(get(r, "success") for r in results) / n,
-            "collision_rate": sum(get(r, "collision") for r in results) / n,
-            "mean_time": float(np.mean([get(r, "time") for r in results])) if results else 0.0,
-        }
-
-
 def analyse_bag(
     path: str | Path,
     scenario: str | None = None,
     predictor_checkpoint: str | None = None,
-    planner_checkpoint: str | None = None,
+    policy: str | None = None,
 ) -> dict:
-    """Everything that can be evaluated from a bag (never raises for a damaged bag)."""
+    """Everything that can be evaluated from a bag: ``counts`` per topic, ``malformed``
+    per reason, ``problems`` (a damaged or partial bag: what could not be read),
+    ``unknown_topics``, ``scenario``, ``episodes`` and ``summary`` (from the episode
+    events, as ``evaluate``), ``states`` and ``maneuvers`` read, and with a predictor
+    checkpoint ``prediction`` (ADE/FDE [m] beside constant velocity), with a policy
+    ``agreement``. Never raises for a damaged bag (its readable part is used).
+
+    :raises FileNotFoundError: no bag at ``path``.
+    """
     contents = bags.read_bag(path)
     report: dict = {
         "problems": list(contents.problems),
@@ -112,8 +109,8 @@ def analyse_bag(
     report["maneuvers"] = len(maneuvers)
     if predictor_checkpoint:
         report["prediction"] = prediction_errors(states, predictor_checkpoint, scenario)
-    if planner_checkpoint:
-        report["agreement"] = planner_agreement(states, maneuvers, planner_checkpoint, scenario)
+    if policy:
+        report["agreement"] = planner_agreement(states, maneuvers, policy, scenario)
     return report
 
 
@@ -165,25 +162,38 @@ def prediction_errors(states: list, checkpoint: str, scenario: str) -> dict:
     return out
 
 
-def planner_agreement(states: list, maneuvers: dict, checkpoint: str, scenario: str) -> dict:
-    """Share of recorded maneuvers the checkpoint (with its own predictor) reproduces."""
-    from intent_decision.features.trajectory_buffer import TrajectoryBuffer
-    from intent_decision.models.agent import IntentAgent
+def planner_agreement(states: list, maneuvers: dict, policy: str, scenario: str) -> dict:
+    """Share of the recorded maneuvers ``policy`` reproduces (see the module docstring):
+    ``compared`` states with a recorded maneuver, ``agreement`` in [0, 1].
 
-    agent = IntentAgent.load(checkpoint, scenario)
+    :raises ValueError: a spec that is not a checkpoint's (``.pt``, ``.npz``, ``shield:``).
+    """
+    from intent_decision.evaluation.policy_specs import load_policy
+    from intent_decision.planning.pipeline import IntentAgentPolicy
+
+    pol = load_policy(policy, scenario)
+    if not isinstance(pol, IntentAgentPolicy):
+        raise ValueError(
+            f"replay scores a checkpoint's planner: {policy!r} is not one (CKPT.pt, CKPT.npz "
+            "or shield:CKPT)"
+        )
+    pipeline = pol.pipeline
     same = total = 0
     for ep in _episodes(states):
-        buf = TrajectoryBuffer(agent.horizon)
+        pipeline.reset()
         for sm in ep:
-            table = sm.padded(agent.n_svs)
-            buf.push(table)
-            if sm.stamp_ns not in maneuvers:
+            action = pipeline.step(sm.padded(pol.agent.n_svs), sm.episode, sm.step).action
+            recorded = maneuvers.get(sm.stamp_ns)
+            if recorded is None:
                 continue
-            hist, mask = agent.sv_histories(buf, table)
-            action = agent.act(table, agent.predict_intentions(hist, mask))
-            same += int(action == maneuvers[sm.stamp_ns])
+            pipeline.applied(recorded)  # what the stack applied, as its planner followed
+            same += int(action == recorded)
             total += 1
-    return {"compared": total, "agreement": same / total if total else float("nan")}
+    return {
+        "policy": str(policy),
+        "compared": total,
+        "agreement": same / total if total else float("nan"),
+    }
 
 
 def republish(path: str | Path, rate: float = 1.0, discovery_s: float = 5.0) -> int:

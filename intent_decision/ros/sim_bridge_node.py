@@ -8,9 +8,11 @@ Modes:
   answering the current state is used if it arrives within ``min(deadline_s, period)``,
   else IDLE (counted).
 
-Sim time: ``/clock`` starts at 1 s and advances by exactly ``1 / policy_frequency`` per
-published state over the whole run (never reset between episodes), so stamps are unique
-and increasing and every node can pair messages by stamp.
+Sim time: ``/clock`` is published once one period before the first state (1 s − 1 /
+``policy_frequency``, when the subscribers are matched), then with each state's stamp:
+1 s for the first, advancing by exactly ``1 / policy_frequency`` per published state over
+the whole run (never reset between episodes), so stamps are unique and increasing and
+every node can pair messages by stamp.
 
 Lifecycle (as ros2/demos' lifecycle_py talker): ``on_configure`` reads every parameter and
 makes the publishers, the maneuver subscription and the /diagnostics counter;
