@@ -4,7 +4,7 @@ stack:
   episodes: 3
   seed: 0
   layout: split   # split: predictor_node + planner_node; fused: decision_node (one process, one callback)
-  # checkpoint: path/to/ours.pt   (default: the shipped checkpoints/<scenario>/<method>_seed1.pt: ours on the roundabout, ours_plan elsewhere)
+  # checkpoint: path/to/ours.pt   (default: the shipped runtime weights checkpoints/<scenario>/<method>_seed1.npz: ours on the roundabout, ours_plan elsewhere; the trainer learns from the .pt beside them)
 sim_bridge:
   ros__parameters:
     mode: lockstep

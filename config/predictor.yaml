@@ -5,7 +5,7 @@
 predictor:
   ros__parameters:
     use_sim_time: true
-    checkpoint: ""   # "" = the shipped weights of `scenario` (checkpoints/<scenario>/<method>_seed1.pt: ours on the roundabout, ours_plan elsewhere)
+    checkpoint: ""   # "" = the shipped runtime weights of `scenario` (checkpoints/<scenario>/<method>_seed1.npz, no torch needed: ours on the roundabout, ours_plan elsewhere); a .pt needs torch
     scenario: straight_road
     stream_qos: reliable
     backend: ""      # inference backend: numpy | torch ("" = the checkpoint's: numpy)

@@ -20,6 +20,11 @@ _POLICY_HELP = (
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``evaluate`` and ``render`` to the CLI."""
+    _register_evaluate(subparsers)
+    _register_render(subparsers)
+
+
+def _register_evaluate(subparsers: argparse._SubParsersAction) -> None:
     ev = subparsers.add_parser(
         "evaluate",
         help="score a policy on a scenario (success rate, efficiency, safety)",
@@ -74,6 +79,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     ev.set_defaults(func=_evaluate)
 
+
+def _register_render(subparsers: argparse._SubParsersAction) -> None:
     rd = subparsers.add_parser(
         "render",
         help="render one episode to a GIF (trajectories coloured by speed, as Fig. 3)",

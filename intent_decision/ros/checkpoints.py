@@ -5,10 +5,10 @@ and the in-place weight swap of ``~/reload``."""
 from __future__ import annotations
 
 
-def resolve_checkpoint(checkpoint: str, scenario: str) -> str:
+def resolve_checkpoint(checkpoint: str, scenario: str, runtime: bool = True) -> str:
     """The ``checkpoint`` parameter, or the shipped default of ``scenario`` when it is '':
-    its runtime weights (``.npz`` beside the ``.pt``, the same decisions without torch)
-    where they ship, else the ``.pt``.
+    with ``runtime`` its runtime weights (``.npz`` beside the ``.pt``, the same decisions
+    without torch) where they ship, else (and for the trainer, which learns) the ``.pt``.
 
     :raises ValueError: when both are empty.
     """
@@ -19,8 +19,8 @@ def resolve_checkpoint(checkpoint: str, scenario: str) -> str:
     from intent_decision.resources import default_checkpoint
 
     path = default_checkpoint(scenario)
-    runtime = path.with_suffix(".npz")
-    return str(runtime if runtime.is_file() else path)
+    weights = path.with_suffix(".npz")
+    return str(weights if runtime and weights.is_file() else path)
 
 
 def weights_checksum(model) -> str:

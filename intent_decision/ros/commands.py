@@ -7,20 +7,50 @@ import json
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("stack", help="run the ROS 2 stack in lockstep")
+    """Add ``stack``, ``record`` and ``replay`` to the CLI."""
+    _register_stack(subparsers)
+    _register_record(subparsers)
+    _register_replay(subparsers)
+
+
+def _register_stack(subparsers) -> None:
+    p = subparsers.add_parser(
+        "stack",
+        help="run the ROS 2 stack in lockstep",
+        description=(
+            "Run sim_bridge_node, predictor_node and planner_node (or decision_node) as "
+            "separate processes over DDS on localhost, in lockstep, for EPISODES episodes; "
+            "print each episode's outcome and the summary (the metrics of evaluate on the "
+            "same seeds) and record a bag. Each node's log is written beside the bag, in "
+            "the run directory (--run-dir; default a new runs/stack/<date-time>)."
+        ),
+    )
     p.add_argument("--config", default=None, help="stack YAML (e.g. config/demo.yaml)")
-    p.add_argument("--scenario", default=None)
+    p.add_argument(
+        "--scenario", default=None, help="scenario (default: the config's, else straight_road)"
+    )
     p.add_argument(
         "--checkpoint",
         default=None,
         help=(
-            "agent checkpoint (default: the shipped checkpoints/<scenario>/<method>_seed1.pt:"
-            " ours on the roundabout, ours_plan elsewhere)"
+            "agent checkpoint, .pt or .npz runtime weights (default: the shipped runtime "
+            "weights checkpoints/<scenario>/<method>_seed1.npz: ours on the roundabout, "
+            "ours_plan elsewhere)"
         ),
     )
-    p.add_argument("--episodes", type=int, default=None)
+    p.add_argument("--episodes", type=int, default=None, help="episodes (default: the config's)")
     p.add_argument("--seed", type=int, default=None, help="first evaluation seed")
-    p.add_argument("--bag", default=None, help="bag directory to record ('' = none)")
+    p.add_argument(
+        "--bag",
+        default=None,
+        help="bag directory to record ('' = none; default: RUN_DIR/bag)",
+    )
+    p.add_argument(
+        "--run-dir",
+        default=None,
+        help="where the node logs, their parameters file and the bag go (default: a new "
+        "runs/stack/<date-time>)",
+    )
     p.add_argument(
         "--layout",
         choices=("split", "fused"),
@@ -44,9 +74,22 @@ def register(subparsers) -> None:
     )
     p.set_defaults(func=_stack)
 
-    r = subparsers.add_parser("record", help="record the contract topics into a bag")
+
+def _register_record(subparsers) -> None:
+    r = subparsers.add_parser(
+        "record",
+        help="record the contract topics into a bag",
+        description=(
+            "Record the contract topics (vehicle_states, intentions, maneuver, "
+            "episode_events, /clock, /diagnostics) of a running stack into a rosbag2 bag, "
+            "with keep-all subscriptions; Ctrl-C writes what is still queued and closes the "
+            "bag; what was missed is reported per topic."
+        ),
+    )
     r.add_argument("out", help="bag directory to create")
-    r.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    r.add_argument(
+        "--storage", choices=("mcap", "sqlite3"), default="mcap", help="rosbag2 storage format"
+    )
     r.add_argument("--duration", type=float, default=0.0, help="seconds (0 = until Ctrl-C)")
     r.add_argument(
         "--stream-qos",
@@ -56,6 +99,8 @@ def register(subparsers) -> None:
     )
     r.set_defaults(func=_record)
 
+
+def _register_replay(subparsers) -> None:
     q = subparsers.add_parser(
         "replay",
         help="evaluate (and republish) a recorded bag",
@@ -109,6 +154,7 @@ def _stack(args: argparse.Namespace) -> int:
         bag=args.bag,
         processes=args.processes,
         layout=args.layout,
+        run_dir=args.run_dir,
     )
     return 0
 

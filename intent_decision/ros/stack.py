@@ -28,7 +28,6 @@ from pathlib import Path
 
 import yaml
 
-from intent_decision.resources import default_checkpoint
 from intent_decision.ros import contracts
 
 NODES = ("predictor", "planner", "trainer")
@@ -280,7 +279,8 @@ def stack_settings(
 ) -> StackSettings:
     """The run's settings, checked: a known layout and a checkpoint that exists and fits
     the scenario (a one-line error otherwise, before anything starts)."""
-    from intent_decision.models.checkpoint import load_checkpoint
+    from intent_decision.models.runtime import load_runtime
+    from intent_decision.ros.checkpoints import resolve_checkpoint
 
     stack_cfg = dict(config.get("stack") or {})
     scenario = scenario or stack_cfg.get("scenario", "straight_road")
@@ -290,14 +290,21 @@ def stack_settings(
     layout = layout or stack_cfg.get("layout", "split")
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {sorted(LAYOUTS)}, got {layout!r}")
-    ckpt = checkpoint or stack_cfg.get("checkpoint") or str(default_checkpoint(scenario))
+    # default: the shipped runtime weights the nodes load by default (no torch in them)
+    ckpt = checkpoint or stack_cfg.get("checkpoint") or resolve_checkpoint("", scenario)
     ckpt_path = Path(ckpt)
     if not ckpt_path.is_file():
         raise FileNotFoundError(
             f"checkpoint not found: {ckpt} (train one with `intent-decision train --scenario "
             f"{scenario} ...` or pass --checkpoint)"
         )
-    load_checkpoint(ckpt_path, scenario)  # fail early with a one-line mismatch error
+    # fail early with a one-line mismatch error
+    if ckpt_path.suffix == ".npz":
+        load_runtime(ckpt_path, scenario)
+    else:
+        from intent_decision.models.checkpoint import load_checkpoint
+
+        load_checkpoint(ckpt_path, scenario)
     return StackSettings(
         scenario=scenario,
         episodes=episodes,
@@ -335,6 +342,7 @@ def _node_overrides(
         "decision": dict(agent_params),
         "trainer": {
             **agent_params,
+            "checkpoint": str(_trainable(s.checkpoint)),
             "output_dir": str(run_dir / "trainer"),
             "reload_nodes": ",".join(n for n in s.nodes if n != "trainer"),
         },
@@ -342,6 +350,14 @@ def _node_overrides(
     if "reload_nodes" in ((config.get("trainer") or {}).get("ros__parameters") or {}):
         del overrides["trainer"]["reload_nodes"]  # the config's own choice
     return overrides
+
+
+def _trainable(checkpoint: Path) -> Path:
+    """The checkpoint the trainer learns from: ``checkpoint``, or for runtime weights
+    (``.npz``, what the inference nodes run) the ``.pt`` they were exported from, beside
+    them (the trainer's reloads then swap its new weights into the nodes' engines)."""
+    pt = checkpoint.with_suffix(".pt")
+    return pt if checkpoint.suffix == ".npz" and pt.is_file() else checkpoint
 
 
 def _stack_env(domain_id: int | None) -> dict[str, str]:
@@ -519,12 +535,15 @@ def run_stack(
     quiet: bool = False,
     timeout_s: float = 3600.0,
     layout: str | None = None,
+    run_dir: str | None = None,
 ) -> dict:
     """Run the closed loop; returns ``{"results": [...], "summary": {...}, "bag": path,
     "bag_report": {"recorded": {topic: n}, "missing": {topic: n}}, "run_dir": ...}``.
 
     ``layout``: ``split`` (predictor_node + planner_node, the default) or ``fused``
     (decision_node); default: the config's ``stack: layout:``, else ``split``.
+    ``run_dir``: where the node logs, the parameters file and (without ``bag``) the bag go
+    (created; default: a new ``runs/stack/<date-time>``).
     """
     config = load_stack_config(config_path)
     s = stack_settings(
@@ -536,7 +555,11 @@ def run_stack(
         bag=bag,
         layout=layout,
     )
-    run_dir = _new_run_dir(Path("runs") / "stack" / time.strftime("%Y%m%d-%H%M%S"))
+    if run_dir is None:
+        run_dir = _new_run_dir(Path("runs") / "stack" / time.strftime("%Y%m%d-%H%M%S"))
+    else:
+        run_dir = Path(run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
     bag = s.bag if s.bag is not None else str(run_dir / "bag")
     overrides = _node_overrides(config, s, run_dir, bag, bridge_overrides)
     params = _params_file(config, overrides, run_dir / "params.yaml", s.nodes)

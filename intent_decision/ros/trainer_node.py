@@ -90,7 +90,7 @@ class TrainerNode(LifecycleShell, LifecycleNode):
         self.reload_nodes = str(self.get_parameter("reload_nodes").value)
         try:
             qos = contracts.stream_qos(self.stream_qos)
-            self.checkpoint = resolve_checkpoint(self.checkpoint, self.scenario)
+            self.checkpoint = resolve_checkpoint(self.checkpoint, self.scenario, runtime=False)
             self.ckpt = load_checkpoint(self.checkpoint, self.scenario or None)
         except (ValueError, OSError) as exc:
             self.get_logger().error(f"cannot load checkpoint {self.checkpoint!r}: {exc}")
