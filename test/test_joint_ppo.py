@@ -10,18 +10,15 @@ from model_sizes import SMALL
 
 from intent_decision.learning import CSV_COLUMNS, read_metrics
 from intent_decision.learning.config import JointPPOConfig, load_config
-from intent_decision.learning.joint_ppo import JointPPO, ppo_clip_loss
+from intent_decision.learning.joint_ppo import JointPPO
+from intent_decision.learning.ppo_update import JointUpdate, make_optimizers, ppo_clip_loss
 from intent_decision.learning.predictor_worker import (
     PredictorJob,
     PredictorWorker,
     subprocess_supported,
 )
-from intent_decision.learning.rollout import (
-    RolloutCollector,
-    compute_gae,
-    prediction_targets,
-    scenario_env_factory,
-)
+from intent_decision.learning.rollout import RolloutCollector, scenario_env_factory
+from intent_decision.learning.targets import compute_gae, prediction_targets
 from intent_decision.learning.workers import EnvWorkers
 from intent_decision.models import IntentModel, ModelConfig
 from intent_decision.models.agent import IntentAgent
@@ -273,7 +270,7 @@ def _random_transitions(scenario: str, episodes: int) -> list[dict]:
 
 def test_update_from_transitions(tmp_path):
     from intent_decision.features.state_matrix import StateMatrixConfig
-    from intent_decision.learning.joint_ppo import update_from_transitions
+    from intent_decision.learning.transitions import update_from_transitions
     from intent_decision.models import load_checkpoint, save_checkpoint
 
     torch.manual_seed(0)
@@ -311,7 +308,7 @@ def test_update_from_a_shipped_checkpoint_with_a_flat_config(tmp_path, scenario,
     """Shipped checkpoints trained before the nested config keep their training config in
     the flat form (architecture fields beside the others): read as the nested one, and
     the ROS trainer's update runs on them."""
-    from intent_decision.learning.joint_ppo import update_from_transitions
+    from intent_decision.learning.transitions import update_from_transitions
     from intent_decision.models import load_checkpoint
     from intent_decision.resources import package_file
 
@@ -338,7 +335,7 @@ def test_update_from_a_shipped_checkpoint_with_a_flat_config(tmp_path, scenario,
 
 
 def test_clip_grad_norms_matches_torch_per_group():
-    from intent_decision.learning.joint_ppo import clip_grad_norms_
+    from intent_decision.learning.predictor_worker import clip_grad_norms_
 
     torch.manual_seed(0)
     groups = [[torch.nn.Parameter(torch.randn(4, 3)) for _ in range(3)] for _ in range(2)]
@@ -401,9 +398,9 @@ def _small_rollout(model, steps=40):
 
 
 @pytest.mark.skipif(not subprocess_supported(), reason="the predictor subprocess needs fork")
-def test_update_with_predictor_subprocess_equals_inline(tmp_path):
+def test_update_with_predictor_subprocess_equals_inline():
     """The predictor's steps give the same parameters bit for bit whether they run in the
-    learner's process after the policy's or in the subprocess beside them; predictor and
+    net's process after the policy's or in the subprocess beside them; predictor and
     policy both moved; the subprocess's Adam state comes back for checkpoints."""
     torch.manual_seed(0)
     cfg = JointPPOConfig(n_epochs=2, batch_size=16, pred_max_svs=32, model=SMALL)
@@ -412,23 +409,22 @@ def test_update_with_predictor_subprocess_equals_inline(tmp_path):
     init = {k: v.clone() for k, v in model.state_dict().items()}
     results, pred_losses = [], []
     for run in ("inline", "subprocess"):
-        learner = JointPPO(cfg, tmp_path / run, tensorboard=False)
-        learner.model.load_state_dict(init)
+        net = IntentModel(cfg.model_config(8, 0.2))
+        net.load_state_dict(init)
+        update = JointUpdate(net, cfg, make_optimizers(net, cfg))
         if run == "subprocess":
-            learner._pred_worker = PredictorWorker(
-                learner.model, learner.pred_opt, rows=cfg.pred_max_svs
-            )
+            update.worker = PredictorWorker(net, update.optimizers.pred, rows=cfg.pred_max_svs)
         try:
             torch.manual_seed(123)
-            losses = learner.update(buf)
-            opt_state = learner._optimizers()["pred"]
+            losses = update(buf)
+            opt_state = update.optimizer_states()["pred"]
         finally:
-            if learner._pred_worker is not None:
-                learner._pred_worker.close()
+            if update.worker is not None:
+                update.worker.close()
         assert losses["losses/pred"] > 0 and "losses/approx_kl" in losses
         assert opt_state["state"], "the predictor's Adam state is empty"
         pred_losses.append(losses["losses/pred"])
-        results.append({k: v.clone() for k, v in learner.model.state_dict().items()})
+        results.append({k: v.clone() for k, v in net.state_dict().items()})
     assert pred_losses[0] == pred_losses[1]
     for k, v in results[0].items():
         assert torch.equal(v, results[1][k]), k

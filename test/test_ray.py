@@ -213,6 +213,7 @@ from intent_decision.cli import build_parser
 build_parser()
 import intent_decision.evaluation.evaluate, intent_decision.distributed.reproduce
 import intent_decision.learning.joint_ppo, intent_decision.learning.collectors
+import intent_decision.learning.transitions
 import intent_decision.distributed.executor, intent_decision.distributed.sweep
 import intent_decision.ros.sim_bridge_node, intent_decision.ros.predictor_node
 import intent_decision.ros.planner_node, intent_decision.ros.decision_node

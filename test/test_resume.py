@@ -34,7 +34,8 @@ from intent_decision.learning import (
     truncate_metrics,
 )
 from intent_decision.learning.config import JointPPOConfig
-from intent_decision.learning.joint_ppo import JointPPO, unpack_state
+from intent_decision.learning.joint_ppo import JointPPO
+from intent_decision.learning.learner_checkpoint import unpack_state
 from intent_decision.models.checkpoint import load_checkpoint
 
 SCENARIO = "straight_road"

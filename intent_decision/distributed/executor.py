@@ -299,12 +299,7 @@ def _run_all(
     import ray
     from tqdm import tqdm
 
-    task = ray.remote(max_retries=0)(run_task)
-    inflight: dict[Any, int] = {}
-    begun: dict[int, float] = {}
-    failed: list[int] = []
-    done_now: list[int] = []
-    total_steps = sum(int(s.timesteps) for s in specs)
+    runs = _Runs(specs, reports, todo, jobs, ray.remote(max_retries=0)(run_task))
     bar = tqdm(
         total=len(specs),
         initial=len(specs) - len(todo),
@@ -314,65 +309,98 @@ def _run_all(
         dynamic_ncols=True,
     )
     try:
-        while todo or inflight:
-            limit = _concurrency(options)
-            while todo and len(inflight) < limit:
-                i = todo.popleft()
-                spec = specs[i]
-                reports[i].attempts += 1
-                ref = task.options(num_cpus=options.cpus_per_run, name=spec.name).remote(
-                    spec.to_dict()
-                )
-                inflight[ref] = i
-                begun[i] = time.time()
-                jobs.start(spec)
-            ready, _ = ray.wait(list(inflight), num_returns=1, timeout=options.poll_s)
+        while todo or runs.inflight:
+            runs.submit(_concurrency(options), options.cpus_per_run)
+            ready, _ = ray.wait(list(runs.inflight), num_returns=1, timeout=options.poll_s)
             for ref in ready:
-                i = inflight.pop(ref)
-                spec, report = specs[i], reports[i]
-                report.wall_s = time.time() - begun[i]
-                try:
-                    result = ray.get(ref)
-                except Exception as exc:  # the run's error, or its worker's death
-                    report.error = error_line(exc)
-                    jobs.end(1, spec, report.wall_s, report.error)
-                    if report.attempts <= options.max_retries:
-                        todo.appendleft(i)  # again, from its last checkpoint
-                    else:
-                        report.status = "failed"
-                        failed.append(i)
-                        bar.update()
-                    continue
-                write_output_files(result.pop("files", {}))
-                report.status, report.error = "done", None
-                report.resumed_from = result.get("resumed_from")
-                done_now.append(i)
-                jobs.end(0, spec, report.wall_s)
-                bar.update()
-            steps = sum(
-                min(int(s.timesteps), steps_done(s)) if r.status == "pending" else int(s.timesteps)
-                for s, r in zip(specs, reports, strict=True)
-                if r.status != "failed"
-            )
-            running = [specs[i].name for i in inflight.values()]
+                if runs.receive(ref, options.max_retries):
+                    bar.update()
+            poll = runs.poll()
             bar.set_postfix_str(
-                f"running {len(running)}, failed {len(failed)}, "
-                f"steps {steps / 1000:.1f}k/{total_steps / 1000:.1f}k"
+                f"running {len(poll['running'])}, failed {len(poll['failed'])}, "
+                f"steps {poll['steps'] / 1000:.1f}k/{runs.total_steps / 1000:.1f}k"
             )
             if on_poll is not None:
-                on_poll(
-                    {
-                        "done": [specs[i].name for i in done_now],
-                        "running": running,
-                        "failed": [specs[i].name for i in failed],
-                        "steps": steps,
-                    }
-                )
+                on_poll(poll)
     except BaseException as exc:
-        _cancel(inflight, specs, reports, begun, jobs, _why(exc))
+        _cancel(runs.inflight, specs, reports, runs.begun, jobs, _why(exc))
         raise
     finally:
         bar.close()
+
+
+class _Runs:
+    """The runs of one :func:`_run_all`: those to submit (``todo``, indices into ``specs``
+    and ``reports``), those in flight (Ray object ref -> index), the failed and done."""
+
+    def __init__(
+        self,
+        specs: list[RunSpec],
+        reports: list[RunReport],
+        todo: deque[int],
+        jobs: JobsLog,
+        task: Any,
+    ) -> None:
+        self.specs, self.reports, self.todo, self.jobs, self.task = specs, reports, todo, jobs, task
+        self.inflight: dict[Any, int] = {}
+        self.begun: dict[int, float] = {}
+        self.failed: list[int] = []
+        self.done_now: list[int] = []
+        self.total_steps = sum(int(s.timesteps) for s in specs)
+
+    def submit(self, limit: int, cpus_per_run: float) -> None:
+        """Start runs of ``todo`` until ``limit`` are in flight."""
+        while self.todo and len(self.inflight) < limit:
+            i = self.todo.popleft()
+            spec = self.specs[i]
+            self.reports[i].attempts += 1
+            ref = self.task.options(num_cpus=cpus_per_run, name=spec.name).remote(spec.to_dict())
+            self.inflight[ref] = i
+            self.begun[i] = time.time()
+            self.jobs.start(spec)
+
+    def receive(self, ref: Any, max_retries: int) -> bool:
+        """The end of the attempt of ``ref``: its files written (done), or the run back in
+        ``todo`` (retried from its last checkpoint) or failed; True if the run ended (done
+        or failed)."""
+        import ray
+
+        i = self.inflight.pop(ref)
+        spec, report = self.specs[i], self.reports[i]
+        report.wall_s = time.time() - self.begun[i]
+        try:
+            result = ray.get(ref)
+        except Exception as exc:  # the run's error, or its worker's death
+            report.error = error_line(exc)
+            self.jobs.end(1, spec, report.wall_s, report.error)
+            if report.attempts <= max_retries:
+                self.todo.appendleft(i)  # again, from its last checkpoint
+                return False
+            report.status = "failed"
+            self.failed.append(i)
+            return True
+        write_output_files(result.pop("files", {}))
+        report.status, report.error = "done", None
+        report.resumed_from = result.get("resumed_from")
+        self.done_now.append(i)
+        self.jobs.end(0, spec, report.wall_s)
+        return True
+
+    def poll(self) -> dict[str, Any]:
+        """``{"done", "running", "failed", "steps"}``: run names and env steps (the
+        pending runs' from their ``metrics.csv``)."""
+        specs = self.specs
+        steps = sum(
+            min(int(s.timesteps), steps_done(s)) if r.status == "pending" else int(s.timesteps)
+            for s, r in zip(specs, self.reports, strict=True)
+            if r.status != "failed"
+        )
+        return {
+            "done": [specs[i].name for i in self.done_now],
+            "running": [specs[i].name for i in self.inflight.values()],
+            "failed": [specs[i].name for i in self.failed],
+            "steps": steps,
+        }
 
 
 def _cancel(

@@ -1,5 +1,33 @@
 """Training: joint PPO + spectrum-attention learner, baselines, learning-curve plots.
 
+Modules (each imports only those above it in this list, and the layers below learning):
+
+* :mod:`~intent_decision.learning.config`: the run config (:class:`JointPPOConfig`);
+* :mod:`~intent_decision.learning.workers`, :mod:`~intent_decision.learning.targets`,
+  :mod:`~intent_decision.learning.rollout`: the envs, what a rollout trains on (GAE,
+  prediction targets), one process's rollout collection and storage;
+* :mod:`~intent_decision.learning.sliced_collector`,
+  :mod:`~intent_decision.learning.ray_collectors`,
+  :mod:`~intent_decision.learning.collectors`: the run's envs split between processes or
+  Ray actors, and :func:`~intent_decision.learning.collectors.make_collector`;
+* :mod:`~intent_decision.learning.predictor_worker`,
+  :mod:`~intent_decision.learning.ppo_update`: the joint update of Algorithm 1
+  (:class:`~intent_decision.learning.ppo_update.JointUpdate`, its predictor's steps in a
+  subprocess);
+* :mod:`~intent_decision.learning.learner_checkpoint`: the learner's checkpoints and
+  resume state;
+* :mod:`~intent_decision.learning.joint_ppo`: the learner
+  (:class:`~intent_decision.learning.joint_ppo.JointPPO`: rollouts, updates, logging,
+  checkpoints, exact resume);
+* :mod:`~intent_decision.learning.transitions`: the same update on the ROS trainer
+  node's recorded transitions;
+* :mod:`~intent_decision.learning.teacher`: the DAgger warm start of ``ours_teacher``;
+* :mod:`~intent_decision.learning.sb3_observations`,
+  :mod:`~intent_decision.learning.sb3_policy`, :mod:`~intent_decision.learning.baselines`:
+  the Stable-Baselines3 baselines (observations, trained policy, training);
+* :mod:`~intent_decision.learning.plot`, :mod:`~intent_decision.learning.commands`: the
+  learning curves, the ``train`` / ``teach`` / ``plot`` commands.
+
 Run directory layout (ours and the SB3 baselines alike)::
 
     <run_dir>/config.yaml        the full run config

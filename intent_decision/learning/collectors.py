@@ -16,12 +16,19 @@ Same rollout as one process would collect: each env keeps its seed stream and
 learner for all envs and the whole rollout, then handed to each slice. Only float32
 rounding of batched matmuls can differ from another split.
 
-Checkpoints: :meth:`SlicedCollector.env_states` gathers every env's
-:class:`~intent_decision.learning.rollout.EnvState` from the processes (env order), and
-:meth:`SlicedCollector.load_env_states` hands each process those of its slice, so a
-resumed run continues every env where it stood. The collector processes draw no random
-numbers of their own (the uniforms come from the learner, an env's randomness is its own
-``np_random``, inside its state).
+Checkpoints: :meth:`~intent_decision.learning.sliced_collector.SlicedCollector.env_states`
+gathers every env's :class:`~intent_decision.learning.rollout.EnvState` from the
+processes (env order), and
+:meth:`~intent_decision.learning.sliced_collector.SlicedCollector.load_env_states` hands
+each process those of its slice, so a resumed run continues every env where it stood. The
+collector processes draw no random numbers of their own (the uniforms come from the
+learner, an env's randomness is its own ``np_random``, inside its state).
+
+:func:`make_collector` builds the collector of a run's env layout: a
+:class:`ParallelCollector` here, or a
+:class:`~intent_decision.learning.ray_collectors.RayCollector` (the ``ray`` layout; Ray
+itself is imported only once one is built). What both share, the slices and the
+learner's own slice, is :mod:`~intent_decision.learning.sliced_collector`.
 """
 
 from __future__ import annotations
@@ -29,35 +36,23 @@ from __future__ import annotations
 import functools
 import multiprocessing as mp
 import os
-from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable
+from typing import Any
 
-import numpy as np
 import torch
 
 from intent_decision.features.state_matrix import StateMatrixConfig
 from intent_decision.learning.config import check_env_layout
+from intent_decision.learning.ray_collectors import RayCollector
 from intent_decision.learning.rollout import (
     EnvState,
     EpisodeRecord,
     RolloutBuffer,
     RolloutCollector,
 )
+from intent_decision.learning.sliced_collector import SlicedCollector, env_slices
 from intent_decision.learning.workers import EnvFactory, EnvWorkers, ForkedWorker, Handler
 from intent_decision.models.networks import IntentModel
-
-if TYPE_CHECKING:
-    from intent_decision.learning.ray_collectors import RayCollector
-
-
-def env_slices(n_envs: int, processes: int) -> list[range]:
-    """``n_envs`` env indices in ``processes`` contiguous slices, sizes differing by at
-    most one (the first slices the larger)."""
-    processes = max(1, min(int(processes), int(n_envs)))
-    bounds = np.linspace(0, n_envs, processes + 1).round().astype(int)
-    sizes = sorted(np.diff(bounds).tolist(), reverse=True)
-    starts = np.concatenate([[0], np.cumsum(sizes)]).tolist()
-    return [range(starts[i], starts[i + 1]) for i in range(processes)]
 
 
 def _setup(
@@ -87,102 +82,6 @@ def _setup(
         raise ValueError(f"unknown command {cmd!r}")
 
     return handle, collector.close
-
-
-class SlicedCollector:
-    """What the multi-process collectors share: the run's envs in contiguous
-    :attr:`slices`, the first collected here by a
-    :class:`~intent_decision.learning.rollout.RolloutCollector` of this process's own,
-    each other one elsewhere (a forked process, a Ray actor: :meth:`_send` starts its
-    rollout, :meth:`_receive` returns every remote slice's ``(buffer, episodes,
-    seeds_used)`` in slice order).
-
-    Same interface as :class:`~intent_decision.learning.rollout.RolloutCollector`:
-    :meth:`collect`, :attr:`seeds_used`, :meth:`env_states`, :meth:`load_env_states`,
-    :meth:`close`.
-    """
-
-    n_envs: int
-    slices: list[range]
-    seeds_used: list[int]
-    _local: RolloutCollector | None = None
-
-    def _start_local(
-        self,
-        factory: EnvFactory,
-        model: IntentModel,
-        state_matrix_config: StateMatrixConfig,
-        run_seed: int,
-    ) -> None:
-        """The collector of the first slice, in this process, its graphs traced."""
-        first = self.slices[0]
-        self._local = RolloutCollector(
-            EnvWorkers(factory, len(first)),
-            model,
-            state_matrix_config,
-            run_seed,
-            self.seeds_used[first.start : first.stop],
-        )
-        self._local.prepare()
-
-    def _send(self, n_steps: int, uniforms: torch.Tensor) -> None:
-        raise NotImplementedError
-
-    def _receive(self) -> list[tuple[RolloutBuffer, list[EpisodeRecord], list[int]]]:
-        raise NotImplementedError
-
-    def _remote_env_states(self) -> list[list[EnvState]]:
-        """Every remote slice's env states, in slice order."""
-        raise NotImplementedError
-
-    def _load_remote_env_states(self, states: list[list[EnvState]]) -> None:
-        """Hand every remote slice its env states (slice order)."""
-        raise NotImplementedError
-
-    def env_states(self) -> list[EnvState]:
-        """Every env's state between rollouts (env order), for a checkpoint."""
-        assert self._local is not None
-        states = self._local.env_states()
-        for part in self._remote_env_states():
-            states.extend(part)
-        return states
-
-    def load_env_states(self, states: Sequence[EnvState]) -> None:
-        """Continue every env from its state (one per env of the run, in env order;
-        the slices need not be those that saved them).
-
-        :raises ValueError: for another number of envs (or as
-            :meth:`~intent_decision.learning.rollout.RolloutCollector.load_env_states`).
-        """
-        if len(states) != self.n_envs:
-            raise ValueError(f"{len(states)} env states for {self.n_envs} envs")
-        states = list(states)
-        first = self.slices[0]
-        assert self._local is not None
-        self._local.load_env_states(states[first.start : first.stop])
-        self._load_remote_env_states([states[sl.start : sl.stop] for sl in self.slices[1:]])
-        self.seeds_used = [int(s.seeds_used) for s in states]
-
-    def collect(self, n_steps: int) -> tuple[RolloutBuffer, list[EpisodeRecord]]:
-        """``n_steps`` steps of every env: the slices' rollouts as one buffer, and the
-        episodes that ended (the learner's slice first)."""
-        uniforms = torch.rand(n_steps, self.n_envs)
-        self._send(n_steps, uniforms)
-        first = self.slices[0]
-        assert self._local is not None
-        buf, episodes = self._local.collect(n_steps, uniforms[:, first.start : first.stop])
-        parts, seeds = [buf], list(self._local.seeds_used)
-        for part, part_episodes, part_seeds in self._receive():
-            parts.append(part)
-            episodes.extend(part_episodes)
-            seeds.extend(part_seeds)
-        self.seeds_used = seeds
-        return RolloutBuffer.concat_envs(parts), episodes
-
-    def _close_local(self) -> None:
-        if self._local is not None:
-            self._local.close()
-            self._local = None
 
 
 class ParallelCollector(SlicedCollector):
@@ -276,6 +175,5 @@ def make_collector(
     Fork before any thread starts (the learner does it before its logger's)."""
     if check_env_layout(layout) == "collectors":
         return ParallelCollector(factory, n_envs, model, state_matrix_config, run_seed, seeds_used)
-    from intent_decision.learning.ray_collectors import RayCollector  # Ray: imported here only
-
+    # Ray itself is imported by the RayCollector's methods only
     return RayCollector(factory, n_envs, model, state_matrix_config, run_seed, seeds_used)

@@ -1,14 +1,18 @@
-"""``train`` and ``plot`` sub-commands of ``intent-decision``.
+"""``train``, ``teach`` and ``plot`` sub-commands of ``intent-decision``.
 
 ``train --scenario S --timesteps N --seed K [--config file.yaml] [--method M]
 [--run-dir DIR] [--no-intention] [--decode-at-inference] [--resume]
-[--reward WEIGHT=VALUE ...]``: the ``joint`` methods of
-:data:`~intent_decision.methods.REGISTRY` (``ours``, ``ours_plan``, ``ppo_ablation``) run
-:class:`~intent_decision.learning.joint_ppo.JointPPO`; ``sb3_dqn``,
+[--reward WEIGHT=VALUE ...] [--workers W]``: the ``joint`` methods of
+:data:`~intent_decision.methods.REGISTRY` (``ours``, ``ppo_ablation`` and their variants)
+run :class:`~intent_decision.learning.joint_ppo.JointPPO`, a method with a teacher
+(``ours_teacher``) after its DAgger warm start
+(:func:`~intent_decision.learning.teacher.warm_started`); ``sb3_dqn``,
 ``sb3_a2c``, ``sb3_ppo``, ``sb3_ppo_plan`` dispatch to
 ``intent_decision.learning.baselines.train_baseline(method, scenario, timesteps, seed,
 run_dir, config)``, ``config`` the parameters of ``--config``
 (:func:`~intent_decision.learning.baselines.read_overrides`) and ``--reward``.
+``teach --scenario S --out PATH ...`` runs that warm start alone
+(:func:`~intent_decision.learning.teacher.warm_start`).
 ``plot RUN_DIR... --out fig.png`` draws the learning curves of the runs.
 """
 
@@ -134,6 +138,12 @@ def _plot(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """Add ``train``, ``teach`` and ``plot``."""
+    _add_train(subparsers)
+    _add_teach(subparsers)
+    _add_plot(subparsers)
+
+
+def _add_train(subparsers) -> None:
     p = subparsers.add_parser(
         "train",
         help="train our method (joint spectrum attention + PPO), its ablation or an SB3 baseline",
@@ -182,6 +192,8 @@ def register(subparsers) -> None:
     )
     p.set_defaults(func=_train)
 
+
+def _add_teach(subparsers) -> None:
     t = subparsers.add_parser(
         "teach",
         help="teacher warm start of ours_teacher: DAgger from the lookahead",
@@ -219,6 +231,8 @@ def register(subparsers) -> None:
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=_teach)
 
+
+def _add_plot(subparsers) -> None:
     q = subparsers.add_parser(
         "plot",
         help="learning curves (return, success rate) of run dirs",

@@ -31,9 +31,9 @@ from typing import Any
 import yaml
 
 from intent_decision.features.spectral import SpectralConfig
+from intent_decision.methods import LEARNERS
 from intent_decision.models.networks import ModelConfig
 
-METHODS = ("ours", "ppo_ablation")
 #: Where the training envs and their inference run
 #: (:func:`~intent_decision.learning.collectors.make_collector`).
 ENV_LAYOUTS = ("collectors", "ray")
@@ -54,8 +54,9 @@ class JointPPOConfig:
     scenario: str = "straight_road"
     """Scenario name (see :mod:`intent_decision.scenarios`)."""
     method: str = "ours"
-    """``ours`` (intentions fed to the policy, predictor trained jointly) or
-    ``ppo_ablation`` (same code, no intentions, no predictor update)."""
+    """The learner's variant (:data:`~intent_decision.methods.LEARNERS`): ``ours``
+    (intentions fed to the policy, predictor trained jointly) or ``ppo_ablation`` (same
+    code, no intentions, no predictor update)."""
     total_timesteps: int = 200_000
     """Environment steps (decisions, summed over all envs) to train for."""
     seed: int = 0
@@ -146,8 +147,8 @@ class JointPPOConfig:
         for path, value in _derived_values(self.model).items():
             if value != _DERIVED_DEFAULTS[path]:
                 raise ValueError(_derived_error("model", path))
-        if self.method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.method not in LEARNERS:
+            raise ValueError(f"method must be one of {LEARNERS}, got {self.method!r}")
         for name in ("n_envs", "n_steps", "batch_size", "n_epochs", "total_timesteps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

@@ -2,7 +2,7 @@
 stepped on the cores of several machines.
 
 The run's envs are split into contiguous slices as in the ``collectors`` layout
-(:func:`~intent_decision.learning.collectors.env_slices`): the learner's process collects
+(:func:`~intent_decision.learning.sliced_collector.env_slices`): the learner's process collects
 the first slice with a :class:`~intent_decision.learning.rollout.RolloutCollector` of its
 own, and each other slice is collected by a Ray actor holding its envs (in-process), a
 copy of the model and a :class:`~intent_decision.learning.rollout.RolloutCollector` over
@@ -17,7 +17,7 @@ for all envs and the whole rollout (``torch.rand(n_steps, n_envs)``, as
 to each slice. Only float32 rounding of batched matmuls can differ from another split.
 Checkpoints gather and restore every env's state through the actors as the
 ``collectors`` layout does through its processes
-(:meth:`~intent_decision.learning.collectors.SlicedCollector.env_states`).
+(:meth:`~intent_decision.learning.sliced_collector.SlicedCollector.env_states`).
 
 Ray is imported here only, when the layout is used. Outside a Ray task or driver, the
 collector connects (``ray.init()``: the cluster of ``RAY_ADDRESS`` if set, else one
@@ -38,13 +38,13 @@ import numpy as np
 import torch
 
 from intent_decision.features.state_matrix import StateMatrixConfig
-from intent_decision.learning.collectors import SlicedCollector, env_slices
 from intent_decision.learning.rollout import (
     EnvState,
     EpisodeRecord,
     RolloutBuffer,
     RolloutCollector,
 )
+from intent_decision.learning.sliced_collector import SlicedCollector, env_slices
 from intent_decision.learning.workers import EnvFactory, EnvWorkers
 from intent_decision.models.networks import IntentModel, ModelConfig
 

@@ -1,4 +1,6 @@
-"""Rollout collection for joint PPO: vectorised envs, storage, GAE, prediction targets.
+"""Rollout collection for joint PPO: one process's training envs stepped with the current
+model (:class:`RolloutCollector`) into a rollout's storage (:class:`RolloutBuffer`), and
+each env's state between rollouts for the checkpoints (:class:`EnvState`).
 
 Envs and autoreset. A :class:`RolloutCollector` steps its envs
 (:class:`~intent_decision.learning.workers.EnvWorkers`, in its own process; each process
@@ -16,16 +18,17 @@ env's trajectory buffer to get its intentions first); termination (success, coll
 off-road) does not. :meth:`RolloutCollector.collect` says how the steps and the
 inference interleave.
 
-Storage (``T = n_steps`` per env, ``E = n_envs``, ``N`` SV rows, ``H`` horizon, ``D``
-intention width), all numpy, see :class:`RolloutBuffer`.
+Held maneuvers and plan features. With a ``decision_period`` > 1 the policy decides at
+an episode's first step and every ``decision_period`` steps after it; the steps between
+repeat its maneuver and are stored with ``decision`` False (no transition of the
+policy's). A ``plan_features`` model's policy also reads each env's check of the
+candidate maneuvers (:func:`~intent_decision.planning.shield.plan_checker`) against the
+decoded futures, tracked over the episode, in front of the intentions.
 
-Prediction targets (:func:`prediction_targets`): for the SV with id ``i`` in row ``j`` at
-step ``t`` of env ``e``, the target sample ``k`` (1..H) is the kinematics of the same id
-in the table observed at ``t + k`` of the same env and episode, i.e. ``next_tables[t+k-1]``
-(the observation returned by step ``t+k-1``, the final obs at an episode end). It is
-masked if the id is not among that table's SV rows (vehicle left the N nearest / the
-scene), if an episode ended at a step in ``[t, t+k-2]``, or if ``t+k-1`` is past the end
-of the rollout (so the targets of the last H steps are partial).
+Storage (``T = n_steps`` per env, ``E = n_envs``, ``N`` SV rows, ``H`` horizon, ``D``
+intention width), all numpy, see :class:`RolloutBuffer`; :meth:`RolloutBuffer.finalize`
+adds what the update trains on (:mod:`~intent_decision.learning.targets`: GAE advantages
+and returns, the prediction targets).
 
 Checkpoints (``--resume``). Between two rollouts each env is fully described by an
 :class:`EnvState` (:meth:`RolloutCollector.env_states`): a deep copy of the env itself
@@ -48,7 +51,8 @@ import torch
 
 from intent_decision.features.state_matrix import StateMatrixConfig, state_matrix
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
-from intent_decision.features.vehicle_table import ID, KINEMATICS, PRESENCE
+from intent_decision.features.vehicle_table import ID, PRESENCE
+from intent_decision.learning.targets import compute_gae, prediction_targets
 from intent_decision.learning.workers import EnvFactory, EnvWorkers
 from intent_decision.models.networks import IntentModel, with_plan
 from intent_decision.models.traced import TracedGraphs, latest_sample, sample_maneuver
@@ -164,99 +168,6 @@ class RolloutBuffer:
             self.terminated | self.truncated,
             self.hist.shape[-2],
         )
-
-
-def compute_gae(
-    rewards: np.ndarray,
-    values: np.ndarray,
-    terminated: np.ndarray,
-    truncated: np.ndarray,
-    final_values: np.ndarray,
-    last_values: np.ndarray,
-    gamma: float,
-    gae_lambda: float,
-    decision: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """GAE(λ) over ``(T, E)`` arrays with correct episode ends, over the steps where the
-    policy decided (``decision``; default every step).
-
-    With a decision at every step, ``V_next(t)`` is ``values[t+1]`` (``last_values``
-    after the last step) inside an episode, ``final_values[t]`` (V of the final obs)
-    where step t truncated, and 0 where it terminated; the λ-recursion is cut at every
-    episode end::
-
-        δ_t = r_t + γ V_next(t) − V(s_t)
-        A_t = δ_t + γ λ (1 − done_t) A_{t+1}
-
-    With held maneuvers (a semi-MDP), a decision at ``t`` whose maneuver runs for the
-    ``Δ`` steps ``t .. t+Δ-1`` (up to the next decision, the episode's end or the
-    rollout's) gets ``R_t = Σ_j γ^j r_{t+j}``, ``δ_t = R_t + γ^Δ V_next − V(s_t)`` and
-    ``A_t = δ_t + γ^Δ λ A_{t+Δ}`` (0 across an episode end); ``V_next`` is the next
-    decision's value, or as above at an episode's or the rollout's end. Steps without a
-    decision get advantage 0 and return ``values``: PPO does not train on them.
-
-    :return: ``(advantages, returns = advantages + values)`` float32.
-    """
-    T = rewards.shape[0]
-    done = terminated | truncated
-    if decision is None:
-        decision = np.ones(rewards.shape, bool)
-    adv = np.zeros_like(rewards, dtype=np.float64)
-    # carried backwards from the next decision: discounted reward sum, its discount,
-    # the value and advantage it bootstraps from
-    acc = np.zeros(rewards.shape[1:], dtype=np.float64)
-    disc = np.ones(rewards.shape[1:], dtype=np.float64)
-    v_next = last_values.astype(np.float64)
-    a_next = np.zeros(rewards.shape[1:], dtype=np.float64)
-    for t in reversed(range(T)):
-        v_end = np.where(terminated[t], 0.0, final_values[t])
-        v_next = np.where(done[t], v_end, v_next)
-        a_next = np.where(done[t], 0.0, a_next)
-        acc = rewards[t] + gamma * np.where(done[t], 0.0, acc)
-        disc = gamma * np.where(done[t], 1.0, disc)
-        delta = acc + disc * v_next - values[t]
-        here = delta + disc * gae_lambda * a_next
-        d = decision[t]
-        adv[t] = np.where(d, here, 0.0)
-        acc = np.where(d, 0.0, acc)
-        disc = np.where(d, 1.0, disc)
-        v_next = np.where(d, values[t], v_next)
-        a_next = np.where(d, here, a_next)
-    adv32 = adv.astype(np.float32)
-    return adv32, (adv + values).astype(np.float32)
-
-
-def prediction_targets(
-    next_tables: np.ndarray,
-    ids: np.ndarray,
-    present: np.ndarray,
-    dones: np.ndarray,
-    horizon: int,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Future kinematics ``(T, E, N, H, 6)`` and mask ``(T, E, N, H)`` (see module doc)."""
-    T, E = dones.shape
-    N = ids.shape[2]
-    fut = np.zeros((T, E, N, horizon, 6), np.float32)
-    fmask = np.zeros((T, E, N, horizon), bool)
-    # cum[t] = number of episode ends in steps 0..t-1
-    cum = np.concatenate([np.zeros((1, E), np.int64), np.cumsum(dones, axis=0)], axis=0)
-    t_idx = np.arange(T)
-    for k in range(1, horizon + 1):
-        src = t_idx + k - 1
-        in_range = src < T
-        srcc = np.minimum(src, T - 1)
-        # no episode end in steps t .. t+k-2
-        same_ep = (cum[np.minimum(t_idx + k - 1, T)] - cum[t_idx]) == 0  # (T, E)
-        cand = next_tables[srcc]  # (T, E, 1+N, 8)
-        c_ids = cand[:, :, 1:, ID].astype(np.int64)  # (T, E, N)
-        c_pres = cand[:, :, 1:, PRESENCE] > 0.5
-        eq = (ids[:, :, :, None] == c_ids[:, :, None, :]) & c_pres[:, :, None, :]
-        found = eq.any(-1) & present & (in_range[:, None] & same_ep)[:, :, None]
-        j = eq.argmax(-1)  # (T, E, N)
-        kin = np.take_along_axis(cand[:, :, 1:, KINEMATICS], j[..., None], axis=2)
-        fut[:, :, :, k - 1] = np.where(found[..., None], kin, 0.0)
-        fmask[:, :, :, k - 1] = found
-    return fut, fmask
 
 
 @dataclass

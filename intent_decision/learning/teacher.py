@@ -41,12 +41,13 @@ from intent_decision.features.state_matrix import state_matrix
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.features.vehicle_table import ID, PRESENCE
 from intent_decision.learning.config import JointPPOConfig
+from intent_decision.learning.ppo_update import Optimizers, make_optimizers
 from intent_decision.learning.predictor_worker import (
     PredictorJob,
     run_predictor_steps,
     warm_loss_graph,
 )
-from intent_decision.learning.rollout import prediction_targets
+from intent_decision.learning.targets import prediction_targets
 from intent_decision.models.agent import ManeuverHold
 from intent_decision.models.checkpoint import save_checkpoint
 from intent_decision.models.networks import IntentModel, with_plan
@@ -195,6 +196,23 @@ def collect_episode(
         if terminated or truncated:
             outcome = info.get("outcome") or ("timeout" if truncated else "collision")
             break
+    assert len(rows["label"]) == t
+    return _episode_arrays(rows, rewards, nexts, horizon, config.gamma, check is not None, outcome)
+
+
+def _episode_arrays(
+    rows: dict[str, list],
+    rewards: list[float],
+    nexts: list[np.ndarray],
+    horizon: int,
+    gamma: float,
+    has_plan: bool,
+    outcome: str | None,
+) -> dict[str, Any]:
+    """What :func:`collect_episode` returns, from the per-step ``rows`` it recorded, the
+    rewards and the tables each step returned: adds the prediction targets and the
+    discounted returns."""
+    t = len(rewards)
     tables = np.stack(rows["table"])
     ids = tables[:, 1:, ID].astype(np.int64)[:, None]
     present = (tables[:, 1:, PRESENCE] > 0.5)[:, None]
@@ -206,9 +224,8 @@ def collect_episode(
     returns = np.zeros(t, np.float32)
     acc = 0.0
     for k in reversed(range(t)):
-        acc = rewards[k] + config.gamma * acc
+        acc = rewards[k] + gamma * acc
         returns[k] = acc
-    assert len(rows["label"]) == t
     return {
         "hist": np.stack(rows["hist"]),
         "hist_mask": np.stack(rows["mask"]),
@@ -219,7 +236,7 @@ def collect_episode(
         "states": np.stack(rows["state"]),
         "labels": np.asarray(rows["label"], np.int64),
         "returns": returns,
-        "plan": np.stack(rows["plan"]) if check is not None else np.zeros((t, 0), np.float32),
+        "plan": np.stack(rows["plan"]) if has_plan else np.zeros((t, 0), np.float32),
         "outcome": outcome,
     }
 
@@ -336,8 +353,10 @@ def warm_start(
     """Run the DAgger warm start for ``config`` (its scenario, model, decision period and
     seed) and save the student as a checkpoint at ``out`` (what ``init_checkpoint``
     names); returns its path. The per-round statistics go into the checkpoint's
-    ``training["teacher"]``."""
-    from intent_decision.learning.joint_ppo import _scenario_info, make_optimizers, seed_everything
+    ``training["teacher"]``. Resumable: the state after each finished round is kept
+    beside ``out`` (``<out>.rounds.pt``), and a rerun with the same settings goes on after
+    the last round it holds."""
+    from intent_decision.learning.joint_ppo import _scenario_info, seed_everything
     from intent_decision.planning.lookahead import LookaheadConfig, LookaheadPolicy
     from intent_decision.policies import reference_policy
     from intent_decision.scenarios import make_env
@@ -346,8 +365,8 @@ def warm_start(
     seed_everything(config.seed)
     n_svs, dt, sm = _scenario_info(config.scenario)
     model = IntentModel(config.model_config(n_svs, dt))
-    pred_opt, actor_opt, critic_opt = make_optimizers(model, config)
-    for opt in (actor_opt, critic_opt):
+    optimizers = make_optimizers(model, config)
+    for opt in (optimizers.actor, optimizers.critic):
         opt.param_groups[0]["lr"] = teach.learning_rate
     graphs = TracedGraphs(model, n_svs, 1)
     env = make_env(config.scenario, None, **config.reward, **(env_overrides or {}))
@@ -355,98 +374,27 @@ def warm_start(
         config.scenario, LookaheadConfig.from_spec(teach.teacher)
     )
     generator = torch.Generator().manual_seed(config.seed)
-    data = Dataset()
-    history: list[dict[str, Any]] = []
     pred_graph = warm_loss_graph(model, config.pred_max_svs) if config.use_intentions else None
-    # resumable: the state after each finished round is kept beside ``out``
     state_path = Path(str(out) + ".rounds.pt")
     state_path.parent.mkdir(parents=True, exist_ok=True)
-    first_round = 0
-    if state_path.is_file():
-        saved = torch.load(state_path, weights_only=False)
-        same = {**saved["teach"], "rounds": teach.rounds} == dataclasses.asdict(teach)
-        if same and _same_config(saved["config"], config):  # (more rounds may follow)
-            model.load_state_dict(saved["model"])
-            for opt, key in ((pred_opt, "pred"), (actor_opt, "actor"), (critic_opt, "critic")):
-                opt.load_state_dict(saved["optimizers"][key])
-            data = Dataset(**saved["data"])
-            history = saved["history"]
-            generator.set_state(saved["generator"])
-            first_round = len(history)
-    total = teach.rounds * teach.episodes_per_round
+    data, history = _load_rounds(state_path, teach, config, model, optimizers, generator)
+    first_round = len(history)
     bar = tqdm(
-        total=total,
+        total=teach.rounds * teach.episodes_per_round,
         initial=first_round * teach.episodes_per_round,
         desc="teacher",
         unit="ep",
         disable=not progress,
     )
     try:
+        _WORKER = (env, teacher, graphs, config, sm)  # what forked workers inherit
         for r in range(first_round, teach.rounds):
-            beta = teach.beta_decay**r
-            seeds = TrainingSeeds(config.seed, TEACHER_STREAM + r)
-            jobs = [
-                (seeds.next(), beta, (config.seed, r, k)) for k in range(teach.episodes_per_round)
-            ]
-            outcomes: list[str] = []
-            model.eval()
-            _WORKER = (env, teacher, graphs, config, sm)  # what forked workers inherit
-            for ep in _episodes(jobs, workers):
-                outcomes.append(str(ep.pop("outcome")))
-                for key, value in ep.items():
-                    getattr(data, key).append(value)
-                bar.update(1)
-                bar.set_postfix(round=r, succ=f"{outcomes.count('success') / len(outcomes):.2f}")
-            model.train()
-            stats: dict[str, Any] = {
-                "round": r,
-                "beta": beta,
-                "episodes": len(outcomes),
-                "success_rate": outcomes.count("success") / len(outcomes),
-                "decisions": data.n_decisions,
-                "label_counts": np.bincount(
-                    data.cat("labels")[data.cat("decision")], minlength=5
-                ).tolist(),
-            }
-            if pred_graph is not None:
-                hist = data.cat("hist")
-                job = PredictorJob(
-                    hist=hist,
-                    hist_mask=data.cat("hist_mask"),
-                    future=data.cat("future"),
-                    future_mask=data.cat("future_mask"),
-                    sv_present=data.cat("present"),
-                    perms=[
-                        torch.randperm(len(hist), generator=generator)
-                        for _ in range(teach.pred_epochs)
-                    ],
-                    seed=int(torch.randint(0, 2**62, (1,), generator=generator)),
-                    batch_size=config.batch_size,
-                    max_svs=config.pred_max_svs,
-                    max_grad_norm=config.max_grad_norm,
-                )
-                pred_losses = run_predictor_steps(model, pred_opt, pred_graph, job)
-                stats["teacher/loss_pred"] = float(np.mean(pred_losses[-20:]))
-            stats.update(fit_policy(model, data, teach, (actor_opt, critic_opt), generator))
+            student = (model, optimizers, pred_graph, generator)
+            stats = _dagger_round(r, teach, config, workers, student, data, bar)
             history.append(stats)
-            torch.save(
-                {
-                    "teach": dataclasses.asdict(teach),
-                    "config": config.to_dict(),
-                    "model": model.state_dict(),
-                    "optimizers": {
-                        "pred": pred_opt.state_dict(),
-                        "actor": actor_opt.state_dict(),
-                        "critic": critic_opt.state_dict(),
-                    },
-                    "data": dataclasses.asdict(data),
-                    "history": history,
-                    "generator": generator.get_state(),
-                },
-                state_path,
-            )
+            _save_rounds(state_path, teach, config, model, optimizers, data, history, generator)
             bar.write(
-                f"round {r}: beta {beta:.2f}, success {stats['success_rate']:.2f}, "
+                f"round {r}: beta {stats['beta']:.2f}, success {stats['success_rate']:.2f}, "
                 f"{stats['decisions']} decisions {stats['label_counts']}, "
                 f"accuracy {stats['teacher/accuracy']:.3f}"
             )
@@ -465,6 +413,114 @@ def warm_start(
             "teacher": {"config": dataclasses.asdict(teach), "rounds": history},
             "seed": config.seed,
         },
+    )
+
+
+def _dagger_round(
+    r: int,
+    teach: TeacherConfig,
+    config: JointPPOConfig,
+    workers: int,
+    student: tuple[IntentModel, Optimizers, Any, torch.Generator],
+    data: Dataset,
+    bar: Any,
+) -> dict[str, Any]:
+    """Round ``r`` of the warm start: its episodes collected (by the teacher with
+    probability ``beta_decay ** r``) into ``data``, then the student (``(model,
+    optimizers, L_pred graph or None, generator)``) fitted to all of ``data``; returns the
+    round's statistics."""
+    model, optimizers, pred_graph, generator = student
+    beta = teach.beta_decay**r
+    seeds = TrainingSeeds(config.seed, TEACHER_STREAM + r)
+    jobs = [(seeds.next(), beta, (config.seed, r, k)) for k in range(teach.episodes_per_round)]
+    outcomes: list[str] = []
+    model.eval()
+    for ep in _episodes(jobs, workers):
+        outcomes.append(str(ep.pop("outcome")))
+        for key, value in ep.items():
+            getattr(data, key).append(value)
+        bar.update(1)
+        bar.set_postfix(round=r, succ=f"{outcomes.count('success') / len(outcomes):.2f}")
+    model.train()
+    stats: dict[str, Any] = {
+        "round": r,
+        "beta": beta,
+        "episodes": len(outcomes),
+        "success_rate": outcomes.count("success") / len(outcomes),
+        "decisions": data.n_decisions,
+        "label_counts": np.bincount(data.cat("labels")[data.cat("decision")], minlength=5).tolist(),
+    }
+    if pred_graph is not None:
+        hist = data.cat("hist")
+        job = PredictorJob(
+            hist=hist,
+            hist_mask=data.cat("hist_mask"),
+            future=data.cat("future"),
+            future_mask=data.cat("future_mask"),
+            sv_present=data.cat("present"),
+            perms=[
+                torch.randperm(len(hist), generator=generator) for _ in range(teach.pred_epochs)
+            ],
+            seed=int(torch.randint(0, 2**62, (1,), generator=generator)),
+            batch_size=config.batch_size,
+            max_svs=config.pred_max_svs,
+            max_grad_norm=config.max_grad_norm,
+        )
+        pred_losses = run_predictor_steps(model, optimizers.pred, pred_graph, job)
+        stats["teacher/loss_pred"] = float(np.mean(pred_losses[-20:]))
+    stats.update(fit_policy(model, data, teach, (optimizers.actor, optimizers.critic), generator))
+    return stats
+
+
+def _load_rounds(
+    state_path: Path,
+    teach: TeacherConfig,
+    config: JointPPOConfig,
+    model: IntentModel,
+    optimizers: Optimizers,
+    generator: torch.Generator,
+) -> tuple[Dataset, list[dict[str, Any]]]:
+    """``(data, history)`` of the rounds ``state_path`` holds, the student, its optimizers
+    and the generator put back as they were after them, if it was saved with these settings
+    (more rounds may follow); else empty ones, everything left as it is."""
+    if state_path.is_file():
+        saved = torch.load(state_path, weights_only=False)
+        same = {**saved["teach"], "rounds": teach.rounds} == dataclasses.asdict(teach)
+        if same and _same_config(saved["config"], config):
+            model.load_state_dict(saved["model"])
+            for opt, key in zip(optimizers, ("pred", "actor", "critic"), strict=True):
+                opt.load_state_dict(saved["optimizers"][key])
+            generator.set_state(saved["generator"])
+            return Dataset(**saved["data"]), saved["history"]
+    return Dataset(), []
+
+
+def _save_rounds(
+    state_path: Path,
+    teach: TeacherConfig,
+    config: JointPPOConfig,
+    model: IntentModel,
+    optimizers: Optimizers,
+    data: Dataset,
+    history: list[dict[str, Any]],
+    generator: torch.Generator,
+) -> None:
+    """The warm start's state after a finished round (what :func:`_load_rounds` reads)."""
+    torch.save(
+        {
+            "teach": dataclasses.asdict(teach),
+            "config": config.to_dict(),
+            "model": model.state_dict(),
+            "optimizers": {
+                "pred": optimizers.pred.state_dict(),
+                "actor": optimizers.actor.state_dict(),
+                "critic": optimizers.critic.state_dict(),
+            },
+            "data": dataclasses.asdict(data),
+            "history": history,
+            "generator": generator.get_state(),
+        },
+        state_path,
     )
 
 

@@ -2,7 +2,7 @@
 
 Transitions come from the live topics (vehicle states + maneuvers + episode ``step``
 events carrying the reward) or from bag files (parameter ``bags``). When ``batch_steps``
-transitions are collected, the update of :mod:`intent_decision.learning.joint_ppo` runs
+transitions are collected, the update of :mod:`intent_decision.learning.transitions` runs
 (this node holds no learning logic) in a worker thread, and a checkpoint is written to
 ``<output_dir>/update_<k>.pt``.
 
@@ -275,9 +275,9 @@ class TrainerNode(LifecycleShell, LifecycleNode):
             previous.join()
         with self._lock:
             try:
-                from intent_decision.learning import joint_ppo
+                from intent_decision.learning import transitions
 
-                path = joint_ppo.update_from_transitions(  # the learner's entry point
+                path = transitions.update_from_transitions(  # the learner's entry point
                     self.ckpt, batch, output_dir=self.output_dir, update_index=self.updates
                 )
             except Exception as exc:
