@@ -458,3 +458,23 @@ def test_export_cli(tmp_path):
         timeout=300,
     )
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
+
+
+def test_every_guarantee_names_a_test_that_exists():
+    """docs/ros.md's Guarantees table: each row names tests of this suite that exist."""
+    import re
+
+    doc = (ROOT / "docs" / "ros.md").read_text()
+    table = doc.split("## Guarantees", 1)[1].split("\n## ", 1)[0]
+    rows = [line for line in table.splitlines() if line.startswith("| ") and "`test_" in line]
+    assert len(rows) >= 8
+    for row in rows:
+        module = None
+        for ref in re.findall(r"`((?:test_\w+\.py)?::?\w*)`", row.split("|")[-2]):
+            if ".py::" in ref:
+                module, name = ref.split("::")
+            else:
+                name = ref.lstrip(":")
+            assert module is not None, row
+            source = (ROOT / "test" / module).read_text()
+            assert f"def {name}(" in source, f"{module}::{name}"

@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -403,6 +404,19 @@ def test_reload_swaps_weights_and_service_answers(ros):
     assert time.monotonic() - t0 < 5.0
     stamp = Stamps.next()
     ros["probe"].pub_states.publish(c.table_to_states(_table(13), stamp, 1, 13))
+    assert wait_for(lambda: stamp in ros["probe"].maneuvers, 5.0)
+    # a corrupt checkpoint: the answer says why, the weights running stay as they were
+    corrupt = Path(str(ros["ckpt2"]) + ".corrupt.pt")
+    corrupt.write_bytes(Path(ros["ckpt2"]).read_bytes()[:1000])
+    crc = pred.agent.weights_crc32()
+    pred.set_parameters([Parameter("checkpoint", value=str(corrupt))])
+    future = client.call_async(Trigger.Request())
+    assert wait_for(future.done, 10.0)
+    assert not future.result().success and "not a readable checkpoint" in future.result().message
+    assert pred.agent.weights_crc32() == crc
+    pred.set_parameters([Parameter("checkpoint", value=str(ros["ckpt2"]))])
+    stamp = Stamps.next()
+    ros["probe"].pub_states.publish(c.table_to_states(_table(14), stamp, 1, 14))
     assert wait_for(lambda: stamp in ros["probe"].maneuvers, 5.0)
 
 
