@@ -68,7 +68,7 @@ setup(
         ("share/" + package_name + "/results", glob("results/paper_table2.csv")),
         *tree("checkpoints"),
     ],
-    package_data={package_name: ["py.typed"]},
+    package_data={package_name: ["py.typed", "maps/data/*.osm"]},
     install_requires=["setuptools", *INSTALL_REQUIRES],
     extras_require=EXTRAS_REQUIRE,
     zip_safe=True,

@@ -172,6 +172,7 @@ ROSDEP_KEYS: dict[str, str | None] = {
     "stable-baselines3": None,
     "rosbags": None,
     "mcap": None,
+    "lanelet2": None,
     "tensorboard": None,
     "onnx": None,
     "onnxruntime": None,
