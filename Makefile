@@ -23,9 +23,10 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/intent-decision stack --config config/demo.yaml
 
-## Tests: lint + format check + the whole pytest suite (what CI runs).
+## Tests: lint + format check + the whole pytest suite (what CI runs), in 3 workers (one
+## test module per worker at a time; each DDS module has its own ROS_DOMAIN_ID).
 test: $(STAMP) lint
-	$(PY) -m pytest -q test
+	$(PY) -m pytest -q -n 3 --dist loadfile test
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

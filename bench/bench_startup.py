@@ -131,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint", default="", help="default: the shipped runtime weights")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--nodes", nargs="+", choices=NODES, default=list(NODES))
-    parser.add_argument("--domain", type=int, default=83, help="ROS_DOMAIN_ID of the run")
+    parser.add_argument("--domain", type=int, default=90, help="ROS_DOMAIN_ID of the run")
     args = parser.parse_args(argv)
     import rclpy
 

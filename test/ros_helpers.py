@@ -41,3 +41,33 @@ def spin_in_background(node) -> Callable[[float], None]:
         thread.join(timeout=join_timeout_s)
 
     return stop
+
+
+def published_counts(results: list[dict]) -> dict[str, int]:
+    """What a lockstep run publishes per topic, from its end events (the contracts)."""
+    from intent_decision.ros import contracts
+
+    states = sum(r["steps"] + 1 for r in results)  # + one terminal state per episode
+    return {
+        contracts.TOPIC_STATES: states,
+        contracts.TOPIC_CLOCK: states + 1,  # + sim time one period before the first state
+        contracts.TOPIC_EPISODE_EVENTS: sum(r["steps"] + 2 for r in results) + 1,
+        contracts.TOPIC_INTENTIONS: states,
+        contracts.TOPIC_MANEUVER: states,
+    }
+
+
+def assert_bag_complete(out: dict) -> None:
+    """The bag of a :func:`~intent_decision.ros.stack.run_stack` result holds every message
+    the run published on the contract topics (and the recorder's report says so)."""
+    from intent_decision.ros import bags, contracts
+
+    report = out["bag_report"]
+    assert report["missing"] == {t: 0 for t in bags.CONTRACT_TOPICS}, report
+    counts: dict[str, int] = {}
+    for rec in bags.read_bag(out["bag"]).records:
+        counts[rec.topic] = counts.get(rec.topic, 0) + 1
+    assert counts == report["recorded"]
+    for topic, n in published_counts(out["results"]).items():
+        assert counts[topic] == n, (topic, counts[topic], n)
+    assert counts[contracts.TOPIC_DIAGNOSTICS] > 0

@@ -270,7 +270,7 @@ def test_realtime_bridge_without_planner_applies_idle_and_counts():
     assert abs(float(np.median(gaps)) - 0.2) < 0.03, gaps  # waits one period, not deadline_s
 
 
-FAULT_DOMAIN = 69
+FAULT_DOMAIN = 70
 
 
 def _node_process(module: str, params: dict, log) -> subprocess.Popen:
