@@ -204,3 +204,40 @@ def test_plan_features_over_ros_match_evaluate(tmp_path, layout, shield, predict
         rep = analyse_bag(tmp_path / "bag", scenario, None, f"shield:{ckpt}")
         assert rep["agreement"]["compared"] == rep["states"] > 0
         assert rep["agreement"]["agreement"] == 1.0
+
+
+def test_interactive_planner_over_ros_matches_evaluate(tmp_path):
+    """planner_node with ``interactive:=true`` (the interactive planner as the pipeline's
+    safety layer, the checkpoint proposing) drives the episodes of ``evaluate --policy
+    interactive:CKPT``."""
+    import yaml
+
+    from intent_decision.evaluation.evaluate import evaluate
+
+    scenario, ckpt, overrides = (
+        "intersection_v0",
+        "checkpoints/intersection_v0/ours_plan_seed1.pt",
+        {"duration": 6.0},
+    )
+    config = tmp_path / "interactive.yaml"
+    config.write_text(
+        yaml.safe_dump(
+            {"planner": {"ros__parameters": {"interactive": True, "intention_timeout_s": 5.0}}}
+        )
+    )
+    out = run_stack(
+        config_path=str(config),
+        scenario=scenario,
+        checkpoint=ckpt,
+        episodes=2,
+        seed=5,
+        bag="",
+        processes=True,
+        domain_id=86,
+        bridge_overrides=overrides,
+        quiet=True,
+        timeout_s=240,
+    )
+    rep = evaluate(scenario, f"interactive:{ckpt}", episodes=2, seed=5, progress=False, **overrides)
+    want = [(r["seed"], r["outcome"], r["steps"], r["return"]) for r in rep["episodes"]]
+    assert _episodes(out) == want

@@ -10,6 +10,9 @@
 * ``shield:CKPT[,horizon_s=2.0,margin=0.5,predictions=cv]``: the checkpoint's policy with
   the prediction-based safety check as the decision pipeline's safety layer
   (:class:`~intent_decision.planning.pipeline.IntentAgentPolicy`, row ``ours_shield``);
+* ``interactive:CKPT[,hypotheses=false,...]``: the checkpoint's policy proposing, the
+  interactive planner (:mod:`~intent_decision.planning.interactive`: maneuver sequences
+  against SVs that react, over their route hypotheses) deciding;
 * a path ending in ``.pt``: a checkpoint of our method (or its ablation), or in ``.npz``:
   its runtime weights (``intent-decision export CKPT --out W.npz``; the same decisions);
 * a path ending in ``.zip``: a Stable-Baselines3 baseline (DQN, A2C, PPO).
@@ -67,6 +70,19 @@ def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
             return IntentAgentPolicy.from_checkpoint(ckpt, scenario, backend, shield=config)
         except ValueError as exc:
             raise PolicySpecError(str(exc)) from None
+    if spec.startswith("interactive:"):
+        from intent_decision.planning.pipeline import IntentAgentPolicy
+
+        try:
+            ckpt, config = parse_interactive_spec(spec)
+        except ValueError as exc:
+            raise PolicySpecError(str(exc)) from None
+        if not Path(ckpt).is_file():
+            raise PolicySpecError(f"policy file not found: {ckpt}")
+        try:
+            return IntentAgentPolicy.from_checkpoint(ckpt, scenario, backend, planner=config)
+        except ValueError as exc:
+            raise PolicySpecError(str(exc)) from None
     path = Path(spec)
     if path.suffix in (".pt", ".npz", ".zip") and not path.is_file():
         raise PolicySpecError(f"policy file not found: {spec}")
@@ -82,3 +98,41 @@ def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
         f"unknown policy {spec!r}: use 'random', 'idle', 'gap', 'lookahead[_cv]', "
         "a .pt checkpoint (or its .npz runtime weights) or an SB3 .zip"
     )
+
+
+def parse_interactive_spec(spec: str):
+    """``interactive:CKPT[,key=value...]`` -> (checkpoint path, the planner's
+    :class:`~intent_decision.planning.interactive.InteractiveConfig`); keys: its numeric and
+    boolean fields (e.g. ``hypotheses=false``, ``horizon_s=3.0``).
+
+    :raises ValueError: a missing checkpoint, an unknown key or a bad value (one line).
+    """
+    import dataclasses
+
+    from intent_decision.planning.interactive import InteractiveConfig
+
+    path, *items = spec.split(":", 1)[1].split(",")
+    if not path:
+        raise ValueError("policy 'interactive:CKPT' needs a .pt or .npz checkpoint after it")
+    kinds = {
+        f.name: f.type
+        for f in dataclasses.fields(InteractiveConfig)
+        if f.type in ("float", "int", "bool")
+    }
+    kwargs: dict[str, object] = {}
+    for item in filter(None, items):
+        key, sep, value = item.partition("=")
+        if not sep or key not in kinds:
+            raise ValueError(
+                f"interactive option {item!r}: use key=value with key in {', '.join(kinds)}"
+            )
+        try:
+            if kinds[key] == "bool":
+                if value.lower() not in ("true", "false"):
+                    raise ValueError
+                kwargs[key] = value.lower() == "true"
+            else:
+                kwargs[key] = int(value) if kinds[key] == "int" else float(value)
+        except ValueError:
+            raise ValueError(f"interactive option {key}: bad value {value!r}") from None
+    return path, InteractiveConfig(**kwargs)

@@ -32,13 +32,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.models.agent import IntentAgent, ManeuverHold, fit_rows
 from intent_decision.planning.shield import PredictionShield, ShieldConfig, plan_checker
+
+if TYPE_CHECKING:
+    from intent_decision.planning.interactive import InteractiveConfig
 
 
 class SafetyLayer(Protocol):
@@ -51,6 +54,33 @@ class SafetyLayer(Protocol):
     def choose(self, table: np.ndarray, futures: np.ndarray | None, proposal: int) -> int:
         """The maneuver to send for the padded table ``(1+N, 8)``, the SVs' decoded
         futures ``(N, H, 2)`` (or None) and the policy's ``proposal``."""
+
+
+@dataclass
+class _Vetoes:
+    vetoes: int = 0
+
+
+class PlannerLayer:
+    """The interactive planner (:class:`~.interactive.InteractivePlanner`: ego maneuver
+    sequences against SVs that react, over their route hypotheses) as the pipeline's
+    safety layer: it reads the table (and the map), not the decoded futures; the policy's
+    proposal breaks its ties. :attr:`stats` counts its overrides as ``vetoes``."""
+
+    def __init__(self, scenario: str, config: InteractiveConfig, dt: float) -> None:
+        from intent_decision.planning.interactive import InteractivePlanner
+
+        self.planner = InteractivePlanner(scenario, config, dt=dt)
+
+    @property
+    def stats(self) -> _Vetoes:
+        return _Vetoes(int(self.planner.stats.overrides))
+
+    def reset(self) -> None:
+        self.planner.reset()
+
+    def choose(self, table: np.ndarray, futures: np.ndarray | None, proposal: int) -> int:
+        return int(self.planner.choose(table, int(proposal)))
 
 
 @dataclass
@@ -96,8 +126,11 @@ class DecisionPipeline:
         the prediction error of ``evaluate``).
     :param decides: False for a host that only predicts (predictor_node): histories and
         intentions, no plan check, no safety layer.
+    :param planner: the interactive planner's config, the safety layer instead of a shield
+        (:class:`PlannerLayer`).
     :raises ValueError: a shield that does not fit the checkpoint (decoded futures without
-        a predictor, a horizon beyond the predictor's), or a shield where nothing decides.
+        a predictor, a horizon beyond the predictor's), a safety layer where nothing
+        decides, or both a shield and a planner.
     """
 
     def __init__(
@@ -106,9 +139,12 @@ class DecisionPipeline:
         shield: ShieldConfig | None = None,
         decode: bool = False,
         decides: bool = True,
+        planner: InteractiveConfig | None = None,
     ) -> None:
-        if shield is not None and not decides:
+        if (shield is not None or planner is not None) and not decides:
             raise ValueError("a pipeline that only predicts has no safety layer")
+        if shield is not None and planner is not None:
+            raise ValueError("one safety layer: the shield or the interactive planner")
         self.agent = agent
         self.decode = bool(decode)
         self.decides = bool(decides)
@@ -119,6 +155,8 @@ class DecisionPipeline:
         self.shield_config = shield
         if shield is not None:
             self.safety = self._shield(shield)
+        if planner is not None:
+            self.safety = PlannerLayer(agent.scenario, planner, float(agent.config.spectral.dt))
         self.buffer = TrajectoryBuffer(agent.horizon)
         self.hold = ManeuverHold(agent.decision_period)
         self._episode = -1  # pipeline episode of the last observed state
@@ -278,17 +316,19 @@ class IntentAgentPolicy:
         agent: IntentAgent,
         decode_at_inference: bool | None = None,
         shield: ShieldConfig | None = None,
+        planner: InteractiveConfig | None = None,
     ) -> None:
         self.agent = agent
         decode = agent.decode_at_inference if decode_at_inference is None else decode_at_inference
-        self.pipeline = DecisionPipeline(agent, shield, decode=bool(decode))
+        self.pipeline = DecisionPipeline(agent, shield, decode=bool(decode), planner=planner)
         base = {
             (True, False): "ours",
             (True, True): "ours_plan",
             (False, False): "ppo_ablation",
             (False, True): "ppo_ablation_plan",
         }[(agent.use_intentions, agent.plan_features)]
-        self.name = f"{base}_shield" if shield is not None else base
+        layer = "_shield" if shield is not None else "_interactive" if planner is not None else ""
+        self.name = base + layer
         self.last_intentions: np.ndarray | None = None
         self.last_trajectories: np.ndarray | None = None
         self._steps = 0  # tables seen since reset
@@ -300,8 +340,9 @@ class IntentAgentPolicy:
         scenario: str | None,
         backend: str | None = None,
         shield: ShieldConfig | None = None,
+        planner: InteractiveConfig | None = None,
     ) -> IntentAgentPolicy:
-        return cls(IntentAgent.load(path, scenario, backend), shield=shield)
+        return cls(IntentAgent.load(path, scenario, backend), shield=shield, planner=planner)
 
     @property
     def decode_at_inference(self) -> bool:

@@ -299,16 +299,22 @@ class DecidingNode(AgentNode):
         declare_shield(self)
 
     def _pipeline(self):
-        """The decision pipeline with the ``shield*`` parameters' safety layer (read now).
+        """The decision pipeline with the safety layer of the ``shield*`` parameters or of
+        ``interactive`` (read now).
 
-        :raises ValueError: ``shield*`` parameters that do not fit the checkpoint.
+        :raises ValueError: ``shield*`` parameters that do not fit the checkpoint, or both.
         """
         from intent_decision.planning.pipeline import DecisionPipeline
 
+        planner = None
+        if self.get_parameter("interactive").value:
+            from intent_decision.planning.interactive import InteractiveConfig
+
+            planner = InteractiveConfig()
         try:
-            return DecisionPipeline(self.agent, shield_config(self))
+            return DecisionPipeline(self.agent, shield_config(self), planner=planner)
         except ValueError as exc:
-            raise ValueError(f"the shield: {exc}") from None
+            raise ValueError(f"the safety layer: {exc}") from None
 
     def _configure_maneuver(self) -> None:
         """The shield's vetoes on /diagnostics (``shield_vetoes``, while it runs) and the
@@ -330,12 +336,16 @@ class DecidingNode(AgentNode):
         if self.pipeline.safety is not None:
             now = self.pipeline.vetoes
             self.drops.extra["shield_vetoes"] = now
+            shield = self.pipeline.shield
             if now > vetoes and self._veto_log():
-                last = self.pipeline.shield.stats.last
-                self.get_logger().info(
-                    f"shield: {last['proposal']} vetoed for {last['action']} "
-                    f"({now} of {self.pipeline.shield.stats.decisions} so far)"
-                )
+                if shield is not None:
+                    last = shield.stats.last
+                    self.get_logger().info(
+                        f"shield: {last['proposal']} vetoed for {last['action']} "
+                        f"({now} of {shield.stats.decisions} so far)"
+                    )
+                else:
+                    self.get_logger().info(f"interactive planner: {now} proposals replaced")
         self.pub.publish(contracts.maneuver_cdr(action, sm.stamp_ns))
         self.decisions += 1
 

@@ -188,9 +188,16 @@ def declare_agent_parameters(node) -> None:
 
 def declare_shield(node) -> None:
     """The ``shield*`` parameters of planner_node and decision_node (defaults: those of
-    :class:`~intent_decision.planning.shield.ShieldConfig`)."""
+    :class:`~intent_decision.planning.shield.ShieldConfig`), and ``interactive``."""
     from intent_decision.planning.shield import ShieldConfig as C
 
+    declare(
+        node,
+        "interactive",
+        False,
+        "the interactive planner as the safety layer instead of the shield: maneuver "
+        "sequences against SVs that react, over their route hypotheses; the policy proposes",
+    )
     declare(
         node,
         "shield",

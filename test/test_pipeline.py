@@ -1,0 +1,54 @@
+"""The decision pipeline's safety layers (planning/pipeline.py): the interactive planner
+lands in every host through it, as the shield does."""
+
+from __future__ import annotations
+
+import pytest
+
+from intent_decision.evaluation.policy_specs import PolicySpecError, load_policy
+from intent_decision.planning.interactive import InteractivePolicy
+from intent_decision.policies import start_episode
+from intent_decision.scenarios import make_env
+
+CKPT = "checkpoints/intersection_v0/ours_plan_seed1.pt"
+
+
+def _drive(policy, seed: int, steps: int = 40) -> list[int]:
+    env = make_env("intersection_v0")
+    table, _ = env.reset(seed=seed)
+    start_episode(policy, env, seed)
+    out = []
+    for _ in range(steps):
+        out.append(int(policy.act(table)))
+        table, _, terminated, truncated, _ = env.step(out[-1])
+        if terminated or truncated:
+            break
+    env.close()
+    return out
+
+
+def test_interactive_spec_decides_as_the_planner_over_its_proposer():
+    """``interactive:CKPT`` (the pipeline: the checkpoint proposes, held, the planner as the
+    safety layer) sends the maneuvers of the planner driven by hand over the same proposer."""
+    pipeline = load_policy(f"interactive:{CKPT}", "intersection_v0")
+    assert pipeline.name == "ours_plan_interactive"
+    by_hand = InteractivePolicy("intersection_v0", load_policy(CKPT, "intersection_v0"))
+    got, want = _drive(pipeline, 900002), _drive(by_hand, 900002)
+    assert got == want and len(got) > 5
+    assert pipeline.pipeline.vetoes == by_hand.planner.stats.overrides
+
+
+def test_interactive_spec_options_and_errors():
+    pol = load_policy(f"interactive:{CKPT},hypotheses=false,horizon_s=3", "intersection_v0")
+    planner = pol.pipeline.safety.planner
+    assert planner.config.hypotheses is False and planner.config.horizon_s == 3.0
+    for bad in ("interactive:", f"interactive:{CKPT},nope=1", f"interactive:{CKPT},reactive=2"):
+        with pytest.raises(PolicySpecError):
+            load_policy(bad, "intersection_v0")
+    from intent_decision.models.agent import IntentAgent
+    from intent_decision.planning.interactive import InteractiveConfig
+    from intent_decision.planning.pipeline import DecisionPipeline
+    from intent_decision.planning.shield import ShieldConfig
+
+    with pytest.raises(ValueError, match="one safety layer"):
+        DecisionPipeline(IntentAgent.load(CKPT), ShieldConfig(), planner=InteractiveConfig())
