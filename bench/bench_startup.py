@@ -10,8 +10,11 @@ answers from the states alone at once). Reported per node and repeat: the second
 read from ``/proc`` right after it; also whether the process imported torch or
 highway-env (from its ``/proc/<pid>/maps``). Targets: <= 1.5 s and <= 120 MB per node.
 
+The planner and decision nodes plan on the scenario's shipped Lanelet2 map by default
+(``--map ''``: on the road highway-env builds, which imports it).
+
 Usage: ``python bench/bench_startup.py [--scenario roundabout] [--repeats 3]
-[--checkpoint W.npz]``
+[--checkpoint W.npz] [--map shipped|''|PATH]``
 """
 
 from __future__ import annotations
@@ -47,7 +50,9 @@ def _mapped(pid: int, name: str) -> bool:
         return False
 
 
-def measure(node_name: str, checkpoint: str, scenario: str, domain: int) -> dict:
+def measure(
+    node_name: str, checkpoint: str, scenario: str, domain: int, map_path: str = ""
+) -> dict:
     """Start ``node_name`` and time its first answer (see the module docstring)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -67,6 +72,8 @@ def measure(node_name: str, checkpoint: str, scenario: str, domain: int) -> dict
         cmd += ["-p", f"{key}:={value}"]
     if node_name == "planner_node":
         cmd += ["-p", "intention_timeout_s:=0.0"]
+    if map_path and node_name != "predictor_node":
+        cmd += ["-p", f"map:={map_path}"]
     got: list[float] = []
     node = rclpy.create_node(f"startup_probe_{node_name}")
     executor = SingleThreadedExecutor()
@@ -130,6 +137,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", default="roundabout")
     parser.add_argument("--checkpoint", default="", help="default: the shipped runtime weights")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--map",
+        default="shipped",
+        help="planner/decision map parameter: 'shipped' (the scenario's shipped Lanelet2 "
+        "map, no highway-env), '' (the scenario's road, built with highway-env) or a path",
+    )
     parser.add_argument("--nodes", nargs="+", choices=NODES, default=list(NODES))
     parser.add_argument("--domain", type=int, default=90, help="ROS_DOMAIN_ID of the run")
     args = parser.parse_args(argv)
@@ -138,13 +151,22 @@ def main(argv: list[str] | None = None) -> int:
     from intent_decision.ros.checkpoints import resolve_checkpoint
 
     checkpoint = resolve_checkpoint(args.checkpoint, args.scenario)
+    map_path = args.map
+    if map_path == "shipped":
+        from intent_decision.maps import shipped_map
+
+        map_path = str(shipped_map(args.scenario))
     os.environ.update(ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     rclpy.init()
     try:
-        print(f"checkpoint {checkpoint}, scenario {args.scenario}, {os.cpu_count()} cores")
+        print(
+            f"checkpoint {checkpoint}, scenario {args.scenario}, map {map_path or 'none'}, "
+            f"{os.cpu_count()} cores"
+        )
         for name in args.nodes:
             runs = [
-                measure(name, checkpoint, args.scenario, args.domain) for _ in range(args.repeats)
+                measure(name, checkpoint, args.scenario, args.domain, map_path)
+                for _ in range(args.repeats)
             ]
             for r in runs:
                 print(

@@ -52,3 +52,27 @@ def test_interactive_spec_options_and_errors():
 
     with pytest.raises(ValueError, match="one safety layer"):
         DecisionPipeline(IntentAgent.load(CKPT), ShieldConfig(), planner=InteractiveConfig())
+
+
+def test_planning_on_the_shipped_map_gives_the_same_episodes(tmp_path):
+    """route.use_map: the shield and the plan check on the shipped Lanelet2 map of
+    intersection_v0 drive the episodes they drive on the scenario's own road; a map that
+    does not load is refused in one line, and None goes back to the scenario's road."""
+    from intent_decision.maps import shipped_map
+    from intent_decision.planning import route
+
+    spec = f"shield:{CKPT}"
+    want = [_drive(load_policy(spec, "intersection_v0"), s) for s in (900003, 900004)]
+    route.use_map("intersection_v0", str(shipped_map("intersection_v0")))
+    try:
+        assert type(route.road_network("intersection_v0")).__name__ == "MapRoad"
+        got = [_drive(load_policy(spec, "intersection_v0"), s) for s in (900003, 900004)]
+    finally:
+        route.use_map("intersection_v0", None)
+    assert got == want
+    assert type(route.road_network("intersection_v0")).__name__ != "MapRoad"
+    bad = tmp_path / "bad.osm"
+    bad.write_text("<osm></osm>")
+    with pytest.raises(ValueError):
+        route.use_map("intersection_v0", str(bad))
+    assert type(route.road_network("intersection_v0")).__name__ != "MapRoad"

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import sys
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -40,9 +41,39 @@ class Path:
         return np.stack([x, y], axis=-1), np.interp(s, self.s, self.heading)
 
 
-@lru_cache(maxsize=8)
+_MAPS: dict[str, str] = {}  # scenario -> the Lanelet2 map planned on instead of its road
+
+
+def use_map(scenario: str, path: str | None) -> None:
+    """Plan on the Lanelet2 map at ``path`` (``.osm``, :mod:`intent_decision.maps`)
+    wherever this process plans for ``scenario`` (the plan check, the shield, the ego's
+    and the SVs' lanes); None: the scenario's own road, the one ``evaluate`` builds. The
+    ROS nodes call it at configure with their ``map`` parameter (one scenario per node).
+    The map is loaded (and checked) now.
+
+    :raises ValueError: a map that does not load (one line).
+    """
+    if path:
+        from intent_decision.maps.lanelet_map import load_road
+
+        load_road(path)  # fail now, with the map's own error
+        _MAPS[scenario] = str(path)
+    else:
+        _MAPS.pop(scenario, None)
+
+
 def road_network(scenario: str) -> Any:
-    """The highway-env road network of ``scenario`` (static: built once per process)."""
+    """The road the planners plan on for ``scenario``: the map :func:`use_map` set, else
+    the scenario's highway-env road network (static: each built once per process)."""
+    return _road(scenario, _MAPS.get(scenario))
+
+
+@lru_cache(maxsize=8)
+def _road(scenario: str, map_path: str | None) -> Any:
+    if map_path is not None:
+        from intent_decision.maps.lanelet_map import load_road
+
+        return load_road(map_path)
     from intent_decision.scenarios import make_env
 
     env = make_env(scenario)
@@ -51,6 +82,14 @@ def road_network(scenario: str) -> Any:
         return env.unwrapped.road.network
     finally:
         env.close()
+
+
+def _highway_lanes() -> tuple[type, type, type] | None:
+    """highway-env's (StraightLane, SineLane, CircularLane) where highway-env is imported,
+    else None: then no lane is one of theirs (a map road's lanes), and highway-env is not
+    imported for the question."""
+    module = sys.modules.get("highway_env.road.lane")
+    return None if module is None else (module.StraightLane, module.SineLane, module.CircularLane)
 
 
 class EgoRoute:
@@ -317,8 +356,8 @@ def lane_frame(lane: Any) -> Any:
     same numbers as the lane's ``local_coordinates``, ``heading_at`` and ``width_at`` for
     highway-env's straight, sine and circular lanes, at a fraction of their cost (others:
     those methods)."""
-    from highway_env.road.lane import CircularLane, SineLane, StraightLane
-
+    kinds = _highway_lanes()
+    StraightLane, SineLane, CircularLane = kinds or (type(None),) * 3
     if isinstance(lane, StraightLane):
         sx, sy = (float(v) for v in lane.start)
         dx, dy = (float(v) for v in lane.direction)
@@ -367,8 +406,7 @@ def build_path(network: Any, lanes: list[tuple], step: float, length: float) -> 
     """The centre line from the start of ``lanes[0]`` through the following ``lanes`` (each
     starting where the one before ends), sampled every ``step`` metres, at most
     ``length`` m, reaching ``EgoRoute.BACK`` m straight back before the start."""
-    from highway_env.road.lane import StraightLane
-
+    StraightLane = (_highway_lanes() or (type(None),))[0]
     net = network
     s_all, xy_all, h_all = [], [], []
     offset, start, end = 0.0, 0.0, None

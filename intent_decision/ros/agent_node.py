@@ -305,7 +305,12 @@ class DecidingNode(AgentNode):
         :raises ValueError: ``shield*`` parameters that do not fit the checkpoint, or both.
         """
         from intent_decision.planning.pipeline import DecisionPipeline
+        from intent_decision.planning.route import use_map
 
+        try:
+            use_map(self.agent.scenario, str(self.get_parameter("map").value) or None)
+        except (ValueError, OSError, RuntimeError) as exc:
+            raise ValueError(f"the map: {str(exc).splitlines()[0]}") from None
         planner = None
         if self.get_parameter("interactive").value:
             from intent_decision.planning.interactive import InteractiveConfig

@@ -188,9 +188,16 @@ def declare_agent_parameters(node) -> None:
 
 def declare_shield(node) -> None:
     """The ``shield*`` parameters of planner_node and decision_node (defaults: those of
-    :class:`~intent_decision.planning.shield.ShieldConfig`), and ``interactive``."""
+    :class:`~intent_decision.planning.shield.ShieldConfig`), ``map`` and ``interactive``."""
     from intent_decision.planning.shield import ShieldConfig as C
 
+    declare(
+        node,
+        "map",
+        "",
+        "Lanelet2 map (.osm) the plan check, the shield and the planner plan on ('' = the "
+        "scenario's road, as evaluate; shipped: intent_decision/maps/data/<scenario>.osm)",
+    )
     declare(
         node,
         "interactive",
