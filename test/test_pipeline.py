@@ -4,27 +4,16 @@ lands in every host through it, as the shield does."""
 from __future__ import annotations
 
 import pytest
+from episodes import drive
 
 from intent_decision.evaluation.policy_specs import PolicySpecError, load_policy
 from intent_decision.planning.interactive import InteractivePolicy
-from intent_decision.policies import start_episode
-from intent_decision.scenarios import make_env
 
 CKPT = "checkpoints/intersection_v0/ours_plan_seed1.pt"
 
 
-def _drive(policy, seed: int, steps: int = 40) -> list[int]:
-    env = make_env("intersection_v0")
-    table, _ = env.reset(seed=seed)
-    start_episode(policy, env, seed)
-    out = []
-    for _ in range(steps):
-        out.append(int(policy.act(table)))
-        table, _, terminated, truncated, _ = env.step(out[-1])
-        if terminated or truncated:
-            break
-    env.close()
-    return out
+def _drive(policy, seed: int) -> list[int]:
+    return drive(policy, "intersection_v0", seed, 40)
 
 
 def test_interactive_spec_decides_as_the_planner_over_its_proposer():

@@ -17,21 +17,12 @@ from model_sizes import SMALL
 from intent_decision.cli import main
 from intent_decision.distributed import plan as pl
 from intent_decision.distributed import sweep as sw
-from intent_decision.distributed.executor import ClusterOptions, execute_runs, start_ray
+from intent_decision.distributed.executor import ClusterOptions, execute_runs
 from intent_decision.distributed.runs import RunSpec, run_state
 
 SCENARIO = "straight_road"
 #: ours with 64-step rollouts (2 envs x 32 steps), one epoch, a checkpoint per rollout
 TINY_OURS = {"model": SMALL, "n_steps": 32, "n_epochs": 1, "checkpoint_every": 1}
-
-
-@pytest.fixture(scope="module")
-def local_ray():
-    ray = pytest.importorskip("ray")
-    started = start_ray(ClusterOptions(num_cpus=2))
-    yield ray
-    if started:
-        ray.shutdown()
 
 
 def _steps(run_dir) -> list[int]:

@@ -22,7 +22,6 @@ from intent_decision.distributed.executor import (
     JobsLog,
     attempt_key,
     execute_runs,
-    start_ray,
     unended_attempts,
 )
 from intent_decision.distributed.runs import RunSpec
@@ -258,15 +257,6 @@ def test_jobs_log_closes_attempts_left_without_an_end_line(tmp_path):
     assert closing[0].startswith(f"end unrecorded {attempt_key(a)} started=")
     assert closing[1].startswith(f"end unrecorded {attempt_key(c)} started=")
     assert JobsLog(log.path).close_unended() == 0  # nothing left to close
-
-
-@pytest.fixture(scope="module")
-def local_ray():
-    ray = pytest.importorskip("ray")
-    started = start_ray(ClusterOptions(num_cpus=2))
-    yield ray
-    if started:
-        ray.shutdown()
 
 
 def test_interrupted_run_in_the_ray_layout_resumes_exactly(local_ray, tmp_path):

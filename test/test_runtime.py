@@ -7,14 +7,13 @@ import sys
 from pathlib import Path
 
 import pytest
+from episodes import drive
 
 from intent_decision.evaluation.policy_specs import load_policy
 from intent_decision.export import export_runtime
 from intent_decision.models.agent import IntentAgent
 from intent_decision.models.runtime import CheckpointMismatchError, load_runtime
 from intent_decision.planning.pipeline import IntentAgentPolicy
-from intent_decision.policies import start_episode
-from intent_decision.scenarios import make_env
 
 ROOT = Path(__file__).resolve().parents[1]
 CKPT = ROOT / "checkpoints" / "roundabout" / "ours_seed1.pt"
@@ -26,34 +25,20 @@ def runtime(tmp_path_factory) -> Path:
     return export_runtime(CKPT, tmp_path_factory.mktemp("rt") / "ours.npz")
 
 
-def _drive(policy, scenario: str, seed: int, steps: int = 60) -> list[int]:
-    env = make_env(scenario)
-    table, _ = env.reset(seed=seed)
-    start_episode(policy, env, seed)
-    actions = []
-    for _ in range(steps):
-        actions.append(int(policy.act(table)))
-        table, _, terminated, truncated, _ = env.step(actions[-1])
-        if terminated or truncated:
-            break
-    env.close()
-    return actions
-
-
 def test_runtime_weights_decide_as_their_checkpoint(runtime, tmp_path):
     """The same maneuvers in a whole episode from the .npz as from the .pt, with the
     shield too, and for a plan_features checkpoint (ours_plan)."""
     w = load_runtime(runtime, "roundabout")
     assert w.source == CKPT.name and w.model_config.n_svs == 8 and len(w.crc32) == 8
     for spec in (str(runtime), f"shield:{runtime}"):
-        got = _drive(load_policy(spec, "roundabout"), "roundabout", 900000)
-        want = _drive(
+        got = drive(load_policy(spec, "roundabout"), "roundabout", 900000)
+        want = drive(
             load_policy(spec.replace(str(runtime), str(CKPT)), "roundabout"), "roundabout", 900000
         )
         assert got == want and len(got) > 10
     plan_rt = export_runtime(PLAN, tmp_path / "plan.npz")
     runs = [IntentAgentPolicy(IntentAgent.load(p)) for p in (plan_rt, PLAN)]
-    assert _drive(runs[0], "intersection_v1", 900001) == _drive(runs[1], "intersection_v1", 900001)
+    assert drive(runs[0], "intersection_v1", 900001) == drive(runs[1], "intersection_v1", 900001)
 
 
 def test_damaged_or_foreign_runtime_files_are_refused(runtime, tmp_path):

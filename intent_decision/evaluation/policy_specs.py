@@ -56,32 +56,20 @@ def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
             return LookaheadPolicy(scenario, LookaheadConfig.from_spec(spec))
         except ValueError as exc:
             raise PolicySpecError(str(exc)) from None
-    if spec.startswith("shield:"):
+    layers = {"shield": "shield", "interactive": "planner"}  # spec prefix -> safety layer
+    prefix = spec.split(":", 1)[0]
+    if ":" in spec and prefix in layers:
         from intent_decision.planning.pipeline import IntentAgentPolicy
         from intent_decision.planning.shield import parse_shield_spec
 
+        parse = parse_shield_spec if prefix == "shield" else parse_interactive_spec
         try:
-            ckpt, config = parse_shield_spec(spec)
-        except ValueError as exc:
-            raise PolicySpecError(str(exc)) from None
-        if not Path(ckpt).is_file():
-            raise PolicySpecError(f"policy file not found: {ckpt}")
-        try:
-            return IntentAgentPolicy.from_checkpoint(ckpt, scenario, backend, shield=config)
-        except ValueError as exc:
-            raise PolicySpecError(str(exc)) from None
-    if spec.startswith("interactive:"):
-        from intent_decision.planning.pipeline import IntentAgentPolicy
-
-        try:
-            ckpt, config = parse_interactive_spec(spec)
-        except ValueError as exc:
-            raise PolicySpecError(str(exc)) from None
-        if not Path(ckpt).is_file():
-            raise PolicySpecError(f"policy file not found: {ckpt}")
-        try:
-            return IntentAgentPolicy.from_checkpoint(ckpt, scenario, backend, planner=config)
-        except ValueError as exc:
+            ckpt, config = parse(spec)
+            if not Path(ckpt).is_file():
+                raise PolicySpecError(f"policy file not found: {ckpt}")
+            layer = {layers[prefix]: config}
+            return IntentAgentPolicy.from_checkpoint(ckpt, scenario, backend, **layer)
+        except ValueError as exc:  # PolicySpecError too
             raise PolicySpecError(str(exc)) from None
     path = Path(spec)
     if path.suffix in (".pt", ".npz", ".zip") and not path.is_file():
