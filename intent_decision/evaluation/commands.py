@@ -115,7 +115,7 @@ def _register_render(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _add_backend(parser: argparse.ArgumentParser) -> None:
-    from intent_decision.models.agent import BACKENDS
+    from intent_decision.models.config import BACKENDS
 
     parser.add_argument(
         "--backend",

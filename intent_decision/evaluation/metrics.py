@@ -22,8 +22,6 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from scipy import stats
-
 Z95 = 1.959963984540054
 
 
@@ -98,6 +96,8 @@ def t_interval(values: Sequence[float]) -> tuple[float, float] | None:
     if n == 1:
         return (mean, mean)
     var = sum((v - mean) ** 2 for v in values) / (n - 1)
+    from scipy import stats  # here: importing it costs ~1 s, the CLI starts without it
+
     half = float(stats.t.ppf(0.975, n - 1)) * math.sqrt(var / n)
     return (max(0.0, mean - half), min(1.0, mean + half))
 

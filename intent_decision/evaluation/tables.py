@@ -26,8 +26,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from scipy import stats
-
 from intent_decision.methods import METHODS, REGISTRY
 
 #: Paired comparisons of the table (over the same evaluation episodes): (a, b) -> a - b.
@@ -110,6 +108,8 @@ def aggregate(values: Sequence[float], single_ci: Sequence[float] | None = None)
         lo, hi = single_ci if single_ci is not None else (mean, mean)
     else:
         std = statistics.stdev(vals)
+        from scipy import stats  # here: importing it costs ~1 s at the CLI's start
+
         half = float(stats.t.ppf(0.975, n - 1)) * std / math.sqrt(n)
         lo, hi = mean - half, mean + half
     return {"mean": mean, "std": std, "ci_low": max(0.0, lo), "ci_high": min(100.0, hi)}

@@ -39,7 +39,7 @@ from typing import TYPE_CHECKING, ClassVar, Protocol
 import numpy as np
 
 from intent_decision.features.state_matrix import StateMatrixConfig
-from intent_decision.models.config import ModelConfig
+from intent_decision.models.config import BACKENDS, ModelConfig
 from intent_decision.models.numpy_engine import NumpyEngine
 
 if TYPE_CHECKING:
@@ -125,10 +125,6 @@ class NumpyBackend:
 
     def actor(self, state: np.ndarray, intentions: np.ndarray) -> np.ndarray:
         return self.engine.actor(state, intentions)
-
-
-#: Inference backends by name (the first is the default).
-BACKENDS: tuple[str, ...] = ("numpy", "torch")
 
 
 def make_backend(

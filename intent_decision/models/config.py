@@ -12,6 +12,9 @@ import numpy as np
 
 from intent_decision.features.spectral_config import SpectralConfig
 
+#: Inference backends by name (the first is the default; :mod:`~.backends`).
+BACKENDS: tuple[str, ...] = ("numpy", "torch")
+
 N_ACTIONS = 5
 STATE_DIM = 7
 N_KIN = 6

@@ -15,6 +15,7 @@ events say were published) and reported in the summary and on /diagnostics.
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import json
 import os
@@ -336,6 +337,7 @@ def _node_overrides(
             "mode": "lockstep",
             "wait_for_subscribers": len(s.nodes) + (1 if bag else 0),
             "overrides": json.dumps(bridge_overrides or {}),
+            "autostart": False,  # configured beside the others, activated after them
         },
         "predictor": dict(agent_params),
         "planner": dict(agent_params),
@@ -404,7 +406,7 @@ class _StackRun:
             self.recorder = bags.Recorder(self.rec_node, bag_writer, stream_qos)
             self.rec_executor = SingleThreadedExecutor()
             self.rec_executor.add_node(self.rec_node)
-        self.sup = Supervisor(self.sup_node, self.recorder, nodes)
+        self.sup = Supervisor(self.sup_node, self.recorder, (*nodes, "sim_bridge"))
         self.executor = MultiThreadedExecutor(num_threads=4)
         self.executor.add_node(self.sup_node)
         self.in_proc: list = []
@@ -432,26 +434,38 @@ class _StackRun:
             node = getattr(importlib.import_module(CONSOLE[name]), CLASSES[name])()
             self.in_proc.append(node)
             self.executor.add_node(node)
-            autostart(node)  # the bridge (autostart true); the others wait for configure
+            autostart(node)  # none: the supervisor configures and activates each (autostart:=false)
 
     def run(self, s: StackSettings, quiet: bool, timeout_s: float) -> None:
         """Start the nodes, configure and activate them, start the bridge, wait for the
         run to complete and for its last messages to be recorded."""
         self._spin.start()
         self._rec_spin.start()
-        for name in self.nodes:
+        for name in (*self.nodes, "sim_bridge"):
             self.start(name)
-        for name in self.nodes:
-            for label in ("configure", "activate"):
+        t0 = time.monotonic()
+
+        def bring_up(name: str) -> str | None:  # the failed transition, or None
+            labels = ("configure",) if name == "sim_bridge" else ("configure", "activate")
+            for label in labels:
                 if not self.sup.transition(name, label):
-                    raise RuntimeError(f"{name}: lifecycle {label} failed (see {self.run_dir})")
-        if not quiet:
-            print(
-                f"stack: {s.scenario}, {s.episodes} episodes from seed {s.seed}, "
-                f"checkpoint {s.checkpoint}, lockstep, layout {s.layout}",
-                flush=True,
-            )
-        self.start("sim_bridge")
+                    return label
+            if not quiet:
+                state = "configured" if name == "sim_bridge" else "active"
+                print(f"stack: {name} {state} ({time.monotonic() - t0:.1f} s)", flush=True)
+            return None
+
+        # every node loads its weights, maps and scenario at once, each in its own process;
+        # the bridge starts its run (at activate) once the others answer
+        names = (*self.nodes, "sim_bridge")
+        with concurrent.futures.ThreadPoolExecutor(max_workers=len(names)) as pool:
+            failed = dict(zip(names, pool.map(bring_up, names), strict=True))
+        failed["sim_bridge"] = failed["sim_bridge"] or (
+            None if self.sup.transition("sim_bridge", "activate") else "activate"
+        )
+        for name, label in failed.items():
+            if label is not None:
+                raise RuntimeError(f"{name}: lifecycle {label} failed (see {self.run_dir})")
         self._wait_for_run(timeout_s)
         if "sim_bridge" in self.procs:  # it exits once its reliable messages are acknowledged
             with contextlib.suppress(subprocess.TimeoutExpired):
@@ -568,6 +582,13 @@ def run_stack(
             "stream_qos", "reliable"
         )
     )
+    if not quiet:
+        print(
+            f"stack: {s.scenario}, {s.episodes} episodes from seed {s.seed}, checkpoint "
+            f"{s.checkpoint}, lockstep, layout {s.layout}; starting "
+            f"{', '.join([*s.nodes, 'sim_bridge'])} (logs in {run_dir})",
+            flush=True,
+        )
     stack = _StackRun(params, run_dir, s.nodes, bag, stream_qos, processes, _stack_env(domain_id))
     t_start = time.monotonic()
     try:
