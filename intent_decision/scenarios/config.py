@@ -173,6 +173,7 @@ def _sv_class_path(scenario: str, idm_scale: float) -> str:
     base = getattr(vehicles, _IDM_CLASSES[scenario])
     return vehicles.dotted_path(vehicles.scaled(base, idm_scale))
 
+
 _INTERSECTION = dict(
     duration=20.0,
     t_min=8.0,
