@@ -518,8 +518,3 @@ class Recorder:
         """``{"recorded": {topic: n}, "missing": {topic: n}}``."""
         with self.lock:
             return {"recorded": dict(self.recorded), "missing": self.missing()}
-
-
-def record_contract_topics(node, writer, on_message=None, stream_qos: str = "reliable"):
-    """A :class:`Recorder` of every contract topic on ``node`` into ``writer``."""
-    return Recorder(node, writer, stream_qos, on_message)
