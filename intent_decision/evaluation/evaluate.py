@@ -110,17 +110,7 @@ def evaluate(
     finally:
         env.close()
     wall = _time.perf_counter() - started
-    summary = summarize(results, config.t_min, config.t_max)
-    report: dict[str, Any] = {
-        "scenario": scenario,
-        "policy": str(spec),
-        "method": method,
-        "seeds": {"first": int(seed), "count": int(episodes)},
-        "overrides": {k: _jsonable(v) for k, v in env_overrides.items()},
-        "summary": summary,
-        "episodes": [r.to_dict() for r in results],
-        "table_row": table_row(method, summary),
-    }
+    report = _report(scenario, str(spec), method, seed, episodes, env_overrides, results, config)
     if scorer is not None:
         report["prediction"] = scorer.summary()
         if predictor is not None:
@@ -176,6 +166,21 @@ class _Partial:
 
     def remove(self) -> None:
         self.path.unlink(missing_ok=True)
+
+
+def _report(scenario, spec, method, seed, episodes, overrides, results, config) -> dict:
+    """The evaluation report of ``results`` (see :func:`evaluate`'s return value)."""
+    summary = summarize(results, config.t_min, config.t_max)
+    return {
+        "scenario": scenario,
+        "policy": spec,
+        "method": method,
+        "seeds": {"first": int(seed), "count": int(episodes)},
+        "overrides": {k: _jsonable(v) for k, v in overrides.items()},
+        "summary": summary,
+        "episodes": [r.to_dict() for r in results],
+        "table_row": table_row(method, summary),
+    }
 
 
 def write_report(report: dict[str, Any], out: str | Path) -> Path:

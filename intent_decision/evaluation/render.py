@@ -56,6 +56,24 @@ def _draw_polyline(draw: ImageDraw.ImageDraw, pix: np.ndarray, colours, width: i
         draw.line([tuple(pix[k]), tuple(pix[k + 1])], fill=colour, width=width)
 
 
+def _draw_histories(draw, env, history: dict, v_max: float, colormap: str) -> None:
+    """Each vehicle's driven path so far, coloured by its speed."""
+    for points in history.values():
+        if len(points) > 1:
+            arr = np.array(points)
+            pix = world_to_pixels(env, arr[:, :2])
+            _draw_polyline(draw, pix, _speed_colours(arr[:-1, 2], v_max, colormap), 2)
+
+
+def _draw_predictions(draw, env, preds) -> None:
+    """Predicted futures as white dotted lines."""
+    for traj in preds:
+        pix = world_to_pixels(env, np.asarray(traj)[:, :2])
+        _draw_polyline(draw, pix, [(255, 255, 255)], 1)
+        for px, py in pix:
+            draw.ellipse([px - 1.5, py - 1.5, px + 1.5, py + 1.5], fill=(255, 255, 255))
+
+
 def render_episode(
     scenario: str,
     policy: str | Policy,
@@ -98,22 +116,14 @@ def render_episode(
         img = Image.fromarray(np.ascontiguousarray(image))
         draw = ImageDraw.Draw(img)
         if trajectories:
-            for points in history.values():
-                if len(points) > 1:
-                    arr = np.array(points)
-                    pix = world_to_pixels(env, arr[:, :2])
-                    _draw_polyline(draw, pix, _speed_colours(arr[:-1, 2], v_max, colormap), 2)
+            _draw_histories(draw, env, history, v_max, colormap)
         if predicted is not None:
             preds = (
                 predicted(env, step)
                 if callable(predicted)
                 else (predicted[step] if step < len(predicted) else [])
             )
-            for traj in preds:
-                pix = world_to_pixels(env, np.asarray(traj)[:, :2])
-                _draw_polyline(draw, pix, [(255, 255, 255)], 1)
-                for px, py in pix:
-                    draw.ellipse([px - 1.5, py - 1.5, px + 1.5, py + 1.5], fill=(255, 255, 255))
+            _draw_predictions(draw, env, preds)
         array = np.array(img)
         if overlay is not None:
             result = overlay(array, env, step)

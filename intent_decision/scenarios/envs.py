@@ -391,6 +391,79 @@ class ScenarioIntersectionEnv(ScenarioMixin, IntersectionEnv):
         )
 
 
+def _add_approach_lanes(
+    net: RoadNetwork, corner: int, k: int, n_lanes: int, w: float, D: float, access: float
+) -> None:
+    """Lane ``k`` of approach ``corner`` of :func:`multi_lane_intersection`: incoming, the
+    right turn, the left turn, straight on, and the exit to its right."""
+    n, c, s = LineType.NONE, LineType.CONTINUOUS, LineType.STRIPED
+    angle = np.radians(90 * corner)
+    priority = 3 if corner % 2 else 1
+    rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    off = w / 2 + k * w
+    inner, outer = k == 0, k == n_lanes - 1
+    net.add_lane(  # incoming
+        f"o{corner}",
+        f"ir{corner}",
+        StraightLane(
+            rot @ np.array([off, access + D]),
+            rot @ np.array([off, D]),
+            line_types=[s if inner else n, c if outer else s],
+            priority=priority,
+            speed_limit=10.0,
+        ),
+    )
+    net.add_lane(  # right turn
+        f"ir{corner}",
+        f"il{(corner - 1) % 4}",
+        CircularLane(
+            rot @ np.array([D, D]),
+            D - off,
+            angle + np.radians(180),
+            angle + np.radians(270),
+            line_types=[n, c if outer else n],
+            priority=priority,
+            speed_limit=10.0,
+        ),
+    )
+    net.add_lane(  # left turn
+        f"ir{corner}",
+        f"il{(corner + 1) % 4}",
+        CircularLane(
+            rot @ np.array([-D, D]),
+            D + off,
+            angle,
+            angle + np.radians(-90),
+            clockwise=False,
+            line_types=[n, n],
+            priority=priority - 1,
+            speed_limit=10.0,
+        ),
+    )
+    net.add_lane(  # straight
+        f"ir{corner}",
+        f"il{(corner + 2) % 4}",
+        StraightLane(
+            rot @ np.array([off, D]),
+            rot @ np.array([off, -D]),
+            line_types=[s if inner else n, n],
+            priority=priority,
+            speed_limit=10.0,
+        ),
+    )
+    net.add_lane(  # exit
+        f"il{(corner - 1) % 4}",
+        f"o{(corner - 1) % 4}",
+        StraightLane(
+            rot @ np.array([D, off]),
+            rot @ np.array([access + D, off]),
+            line_types=[n, c if outer else s],
+            priority=priority,
+            speed_limit=10.0,
+        ),
+    )
+
+
 def multi_lane_intersection(n_lanes: int = 2, access_length: float = 100.0) -> RoadNetwork:
     """A 4-way intersection with ``n_lanes`` parallel lanes per approach, connection and exit.
 
@@ -403,79 +476,9 @@ def multi_lane_intersection(n_lanes: int = 2, access_length: float = 100.0) -> R
     w = AbstractLane.DEFAULT_WIDTH
     D = n_lanes * w + 5.0  # half size of the intersection box [m]
     net = RoadNetwork()
-    n, c, s = LineType.NONE, LineType.CONTINUOUS, LineType.STRIPED
     for corner in range(4):
-        angle = np.radians(90 * corner)
-        priority = 3 if corner % 2 else 1
-        rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
         for k in range(n_lanes):
-            off = w / 2 + k * w
-            inner, outer = k == 0, k == n_lanes - 1
-            # incoming
-            net.add_lane(
-                f"o{corner}",
-                f"ir{corner}",
-                StraightLane(
-                    rot @ np.array([off, access_length + D]),
-                    rot @ np.array([off, D]),
-                    line_types=[s if inner else n, c if outer else s],
-                    priority=priority,
-                    speed_limit=10.0,
-                ),
-            )
-            # right turn
-            net.add_lane(
-                f"ir{corner}",
-                f"il{(corner - 1) % 4}",
-                CircularLane(
-                    rot @ np.array([D, D]),
-                    D - off,
-                    angle + np.radians(180),
-                    angle + np.radians(270),
-                    line_types=[n, c if outer else n],
-                    priority=priority,
-                    speed_limit=10.0,
-                ),
-            )
-            # left turn
-            net.add_lane(
-                f"ir{corner}",
-                f"il{(corner + 1) % 4}",
-                CircularLane(
-                    rot @ np.array([-D, D]),
-                    D + off,
-                    angle,
-                    angle + np.radians(-90),
-                    clockwise=False,
-                    line_types=[n, n],
-                    priority=priority - 1,
-                    speed_limit=10.0,
-                ),
-            )
-            # straight
-            net.add_lane(
-                f"ir{corner}",
-                f"il{(corner + 2) % 4}",
-                StraightLane(
-                    rot @ np.array([off, D]),
-                    rot @ np.array([off, -D]),
-                    line_types=[s if inner else n, n],
-                    priority=priority,
-                    speed_limit=10.0,
-                ),
-            )
-            # exit
-            net.add_lane(
-                f"il{(corner - 1) % 4}",
-                f"o{(corner - 1) % 4}",
-                StraightLane(
-                    rot @ np.array([D, off]),
-                    rot @ np.array([access_length + D, off]),
-                    line_types=[n, c if outer else s],
-                    priority=priority,
-                    speed_limit=10.0,
-                ),
-            )
+            _add_approach_lanes(net, corner, k, n_lanes, w, D, access_length)
     return net
 
 
