@@ -13,12 +13,8 @@ from intent_decision.evaluation.policy_specs import PolicySpecError, load_policy
 from intent_decision.features.vehicle_table import VX, VY, X, Y, empty_table
 from intent_decision.maneuvers import FASTER, IDLE, SLOWER
 from intent_decision.planning.lookahead import LookaheadConfig, LookaheadPolicy
-from intent_decision.planning.shield import (
-    PredictionShield,
-    ShieldConfig,
-    parse_shield_spec,
-    rectangle_gap,
-)
+from intent_decision.planning.shield import PredictionShield, rectangle_gap
+from intent_decision.planning.shield_config import ShieldConfig, parse_shield_spec
 from intent_decision.scenarios import make_env
 
 

@@ -60,7 +60,7 @@ def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
     prefix = spec.split(":", 1)[0]
     if ":" in spec and prefix in layers:
         from intent_decision.planning.pipeline import IntentAgentPolicy
-        from intent_decision.planning.shield import parse_shield_spec
+        from intent_decision.planning.shield_config import parse_shield_spec
 
         parse = parse_shield_spec if prefix == "shield" else parse_interactive_spec
         try:

@@ -256,7 +256,7 @@ def shield_config(node):
 
     :raises ValueError: a parameter value the shield refuses.
     """
-    from intent_decision.planning.shield import ShieldConfig, auto_value
+    from intent_decision.planning.shield_config import ShieldConfig, auto_value
 
     if not node.get_parameter("shield").value:
         return None

@@ -19,7 +19,8 @@ from intent_decision.evaluation.evaluate import evaluate
 from intent_decision.evaluation.metrics import format_summary
 from intent_decision.learning.baselines import SB3Policy
 from intent_decision.models.agent import fit_rows
-from intent_decision.planning.shield import PredictionShield, parse_shield_options
+from intent_decision.planning.shield import PredictionShield
+from intent_decision.planning.shield_config import parse_shield_options
 from intent_decision.scenarios import get_scenario, scenario_names
 from intent_decision.seeding import check_validation_seeds
 
