@@ -155,6 +155,14 @@ class PolylineLane:
                 ]
             )
         ]
+        self._ends(heading, lat_axis, seg)
+        self._s_list = [float(v) for v in s]
+        self._h_list = [float(v) for v in heading]
+        self._uniform_width = bool(np.all(self.widths == self.widths[0]))
+
+    def _ends(self, heading: np.ndarray, lat_axis: np.ndarray, seg: np.ndarray) -> None:
+        """How the lane goes on beyond its two ends (tangents, stations per metre, and arcs
+        of the ends' curvature)."""
         # the two ends: tangent and stations per metre of the end segments
         self._tangent = [
             np.array([math.cos(heading[0]), math.sin(heading[0])]),
@@ -182,9 +190,6 @@ class PolylineLane:
             min(self.EXTEND, 1.0 / max(abs(c), abs(w), 1e-12)) if c or w else math.inf
             for c, w in zip(self._curvature, self._spin, strict=True)
         ]
-        self._s_list = [float(v) for v in s]
-        self._h_list = [float(v) for v in heading]
-        self._uniform_width = bool(np.all(self.widths == self.widths[0]))
 
     # ------------------------------------------------------------------ queries
     def _segment(self, s: float) -> int:

@@ -535,6 +535,16 @@ def _print_report(
     )
 
 
+def _print_start(s: StackSettings, run_dir: Path) -> None:
+    """The first line: what runs, what starts, where the logs go."""
+    print(
+        f"stack: {s.scenario}, {s.episodes} episodes from seed {s.seed}, checkpoint "
+        f"{s.checkpoint}, lockstep, layout {s.layout}; starting "
+        f"{', '.join([*s.nodes, 'sim_bridge'])} (logs in {run_dir})",
+        flush=True,
+    )
+
+
 def run_stack(
     *,
     config_path: str | None = None,
@@ -583,12 +593,7 @@ def run_stack(
         )
     )
     if not quiet:
-        print(
-            f"stack: {s.scenario}, {s.episodes} episodes from seed {s.seed}, checkpoint "
-            f"{s.checkpoint}, lockstep, layout {s.layout}; starting "
-            f"{', '.join([*s.nodes, 'sim_bridge'])} (logs in {run_dir})",
-            flush=True,
-        )
+        _print_start(s, run_dir)
     stack = _StackRun(params, run_dir, s.nodes, bag, stream_qos, processes, _stack_env(domain_id))
     t_start = time.monotonic()
     try:
