@@ -381,3 +381,93 @@ def test_replay_exits_2_on_a_missing_or_unreadable_bag(tmp_path):
     for arg in ("--checkpoint", "--policy", "--scenario", "--republish", "--rate", "--json"):
         assert arg in res.stdout
     assert "shield:CKPT" in res.stdout and "status 2" in res.stdout
+
+
+def test_planner_killed_mid_run_bridge_counts_deadline_misses_and_a_restarted_one_answers(
+    tmp_path,
+):
+    """The planner killed (SIGKILL) mid-run: the real-time bridge applies IDLE at every
+    decision it misses, counts them (``deadline_misses``) and keeps stepping; a planner
+    started again answers, and the misses stop."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from intent_decision.resources import default_checkpoint
+    from intent_decision.ros.stack import stop_processes
+
+    domain = 72
+    ckpt = str(default_checkpoint("straight_road"))
+    agent = {"checkpoint": ckpt, "scenario": "straight_road", "use_sim_time": "true"}
+    logs = {n: open(tmp_path / f"{n}.log", "w") for n in ("pred", "plan1", "plan2", "bridge")}  # noqa: SIM115
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    rclpy.init()
+    node = rclpy.create_node("planner_fault_probe")
+    steps: list[float] = []
+    maneuvers: list[float] = []
+    diag: dict[str, dict[str, str]] = {}
+    node.create_subscription(
+        String,
+        c.TOPIC_EPISODE_EVENTS,
+        lambda m: c.msg_to_event(m)["event"] == "step" and steps.append(time.monotonic()),
+        c.QOS_EVENTS,
+    )
+    node.create_subscription(Joy, c.TOPIC_MANEUVER, lambda m: maneuvers.append(1.0), c.QOS_COMMAND)
+    node.create_subscription(
+        DiagnosticArray,
+        c.TOPIC_DIAGNOSTICS,
+        lambda m: diag.update(c.diagnostics_counts(m)),
+        c.QOS_DIAGNOSTICS,
+    )
+    stop_spinning = spin_in_background(node)
+
+    def misses() -> int:
+        return int(diag.get("sim_bridge: contracts", {}).get("deadline_misses", -1))
+
+    def start(module: str, params: dict, log) -> subprocess.Popen:
+        cmd = [sys.executable, "-m", f"intent_decision.ros.{module}", "--ros-args"]
+        for name, value in params.items():
+            cmd += ["-p", f"{name}:={value}"]
+        env = dict(_env(), ROS_DOMAIN_ID=str(domain))
+        return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
+
+    procs: list[subprocess.Popen] = []
+    try:
+        procs.append(start("predictor_node", {**agent, "autostart": "true"}, logs["pred"]))
+        plan = start("planner_node", agent, logs["plan1"])
+        procs.append(plan)
+        assert wait_for(lambda: "planner: contracts" in diag, 180.0), "no planner"
+        bridge = start(
+            "sim_bridge_node",
+            {
+                "mode": "realtime",
+                "episodes": 20,
+                "wait_for_subscribers": 2,
+                "overrides": "'{\"duration\": 40.0}'",
+            },
+            logs["bridge"],
+        )
+        procs.append(bridge)
+        assert wait_for(lambda: len(steps) >= 10 and len(maneuvers) >= 10, 120.0)
+        assert wait_for(lambda: misses() >= 0, 10.0)
+        m0 = misses()
+        plan.kill()  # SIGKILL mid-run
+        plan.wait(timeout=10)
+        n_kill = len(steps)
+        assert wait_for(lambda: len(steps) >= n_kill + 15, 30.0), "bridge stopped stepping"
+        assert wait_for(lambda: misses() >= m0 + 10, 30.0), diag.get("sim_bridge: contracts")
+        n_man = len(maneuvers)
+        procs.append(start("planner_node", agent, logs["plan2"]))
+        assert wait_for(lambda: len(maneuvers) >= n_man + 10, 180.0), "no maneuvers again"
+        time.sleep(1.5)  # one diagnostics period
+        d0, s0 = misses(), len(steps)
+        assert wait_for(lambda: len(steps) >= s0 + 20, 60.0), "bridge stopped stepping"
+        time.sleep(1.5)
+        d1, s1 = misses(), len(steps)
+        assert d1 - d0 < (s1 - s0) / 2, (d0, d1, s0, s1)  # answered again
+        assert bridge.poll() is None  # the run went on
+    finally:
+        stop_processes(list(reversed(procs)))
+        stop_spinning(5.0)
+        node.destroy_node()
+        rclpy.try_shutdown()
+        for f in logs.values():
+            f.close()
