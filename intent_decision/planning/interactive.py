@@ -1,0 +1,609 @@
+"""An interactive planner: ego maneuver sequences against SVs that react, robust over
+their route hypotheses (no simulator: only the vehicle table and the static map).
+
+At every decision the planner
+
+1. updates the SVs' route hypotheses (:class:`~.traffic.RouteBelief`: the branches of
+   the lanes each SV may be on, with probabilities from the map prior and the SV's
+   observed offset and heading),
+2. forms joint hypotheses ("worlds", :func:`~.traffic.build_worlds`): every SV on its
+   most likely branch (the default, ``hypotheses=False``: this world only), and with
+   ``hypotheses=True`` for each SV each other hypothesis above ``p_min`` with the
+   others on their most likely one; an SV whose branches do not part within the
+   horizon counts once,
+3. rolls out a set of ego maneuver *sequences* over ``horizon_s`` (a first maneuver held
+   for ``k`` decisions, then a second one held to the end; FASTER / IDLE / SLOWER and
+   the lane changes the road has) on the ego's model (highway-env's ``MDPVehicle``: the
+   target speed steps with FASTER / SLOWER from the one nearest the current speed, the
+   speed follows with a first-order lag ``TAU_ACC`` integrated at the simulation
+   frequency, along the centre line of the target lane on the ego's route),
+4. rolls the SVs out against each sequence in every world (:class:`~.traffic.ReactiveTraffic`:
+   IDM behind the nearest vehicle ahead on their lane, the ego included, and the
+   junction's right of way) and tests for collisions at every simulation frame
+   (``frame_check``: positions interpolated between the 0.2 s steps, as highway-env
+   tests at 15 Hz),
+5. picks, lexicographically: no predicted collision (one world; with hypotheses and
+   ``contingent``: safe in world 0 and, for every other world, some sequence agreeing
+   with it until that world's SV has visibly taken its other route is safe there; else
+   safe in every world); then the most progress (distance travelled plus
+   ``terminal_speed_s`` times the final speed, within ``progress_tol``; contingent: the
+   worst world's best continuation); then the policy's proposal as the first maneuver;
+   then comfort (fewest target-speed changes). Where every sequence collides somewhere,
+   the one whose first collision comes last (larger clearance on ties); contingent,
+   where no sequence covers every world, the one leaving the least probability
+   uncovered.
+
+It sends the chosen sequence's first maneuver and tracks the ego's target speed and lane
+from what it sends, as :class:`~.shield.PredictionShield` does.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from intent_decision.features.vehicle_table import COS, SIN, VX, VY, X, Y
+from intent_decision.planning.route import EgoRoute
+from intent_decision.planning.shield import STOPPED, TAU_ACC, junction_box
+from intent_decision.planning.traffic import (
+    LENGTH,
+    WIDTH,
+    BeliefParams,
+    EgoPlan,
+    ReactiveTraffic,
+    RoadModel,
+    RouteBelief,
+    SVHypotheses,
+    TrafficParams,
+    build_worlds,
+    rect_gap,
+)
+
+try:
+    from intent_decision.maneuvers import FASTER, IDLE, MANEUVERS, SLOWER
+except ImportError:  # pragma: no cover - older layout
+    from intent_decision.policies import FASTER, IDLE, MANEUVERS, SLOWER
+from intent_decision.scenarios import get_scenario
+
+LANE_LEFT, LANE_RIGHT = 0, 2
+
+
+@dataclass(frozen=True)
+class InteractiveConfig:
+    """Parameters of :class:`InteractivePlanner`."""
+
+    horizon_s: float = 4.0
+    """Length of a rollout [s]."""
+    holds: tuple[int, ...] = (1, 3, 8)
+    """For how many decisions a sequence holds its first maneuver before its second [-]."""
+    margin: float = 0.3
+    """Clearance between the ego's and an SV's rectangles that still counts as a
+    collision [m]."""
+    tau_lateral: float = 0.8
+    """Time constant of the ego's lateral offset decay onto its target lane [s]."""
+    terminal_speed_s: float = 0.0
+    """Progress counts the final speed times this on top of the distance travelled [s]."""
+    progress_tol: float = 0.5
+    """Sequences this close to the best progress count as equal [m]."""
+    frame_check: bool = True
+    """Test collisions at every simulation frame (positions interpolated between the
+    rollout's steps) as highway-env does; False: at the 0.2 s steps only (iteration 1)."""
+    contingent: bool = True
+    """With hypotheses: a sequence is acceptable if it is safe in world 0 (every SV on its
+    most likely route) and, for every other world, some sequence that agrees with it
+    until that world's SV has visibly taken its other route (:attr:`part_distance`,
+    :attr:`reveal_delay`) is safe there; its value is the worst world's best such
+    sequence's progress. False: one sequence safe in every world (iteration 1)."""
+    part_distance: float = 1.5
+    """Branches of an SV are told apart once its positions on them differ by this [m]."""
+    reveal_delay: int = 1
+    """Decisions after the branches part before the planner may act on it [-]."""
+    regulation_offset: int | None = None
+    """Simulation frames before the first decision (highway-env's intersection reset
+    simulates 3 s at 15 Hz), which with the decision count gives the phase of the right
+    of way checks; None: unknown (the fixed ``TrafficParams.regulation_phase``)."""
+    yield_state: bool = False
+    """Infer which SVs are yielding now (:meth:`InteractivePlanner._yielding`); False:
+    none until the first check (iteration 1)."""
+    yield_decel: float = 4.5
+    """Braking harder than this since the last decision counts as yielding [m/s2]."""
+    estimate_targets: bool = False
+    """Estimate each SV's IDM target speed from its observed acceleration (see
+    :meth:`InteractivePlanner._targets`); False: its observed speed (iteration 1)."""
+    target_acc_min: float = 0.3
+    """Accelerations below this do not raise an SV's target speed estimate [m/s2]."""
+    keep_clear: bool = True
+    """A rollout in which the ego stands still (below ``STOPPED``, not moving off) inside
+    the junction's box (:func:`~.shield.junction_box`) counts as colliding from then on:
+    the SVs with the right of way pass by a vehicle standing there, not always clear of
+    it. No effect on a road without a junction."""
+    reactive: bool = True
+    """SVs answer the ego (IDM behind it, right of way); False: constant speed along
+    their branches (ablation)."""
+    hypotheses: bool = False
+    """Route hypotheses per SV (one world per other hypothesis, see :attr:`contingent`);
+    False (the default since iteration 2, best on validation): each SV on its most
+    likely branch only."""
+    max_worlds: int = 17
+    """At most this many joint hypotheses per decision (the most probable) [-]."""
+    p_min: float = 0.05
+    """Route hypotheses below this probability are dropped [-]."""
+    reach_slack: float = 15.0
+    """An SV's branches count as one while they part more than its speed times the
+    horizon plus this ahead of it [m]."""
+    traffic: TrafficParams | None = None
+    """The SVs' model; None: :meth:`TrafficParams.for_scenario`."""
+    belief: BeliefParams = field(default_factory=BeliefParams)
+    """How route probabilities follow the SVs' motion (its ``p_min`` is replaced by
+    :attr:`p_min`)."""
+
+    @classmethod
+    def for_scenario(cls, scenario: str, **overrides) -> InteractiveConfig:
+        """The defaults with :data:`CONFIG_BY_SCENARIO`'s entries for ``scenario``, then
+        ``overrides``, applied."""
+        return cls(**{**CONFIG_BY_SCENARIO.get(scenario, {}), **overrides})
+
+    def __post_init__(self) -> None:
+        if not self.horizon_s > 0:
+            raise ValueError(f"horizon_s must be > 0 s, got {self.horizon_s}")
+        if self.margin < 0:
+            raise ValueError(f"margin must be >= 0 m, got {self.margin}")
+        if not self.holds or min(self.holds) < 1:
+            raise ValueError(f"holds must be >= 1 decisions, got {self.holds}")
+
+
+CONFIG_BY_SCENARIO: dict[str, dict] = {}
+"""Where a scenario's best configuration differs from :class:`InteractiveConfig`'s
+defaults (the intersections'), chosen on validation episodes (see
+``results/experiments/interactive_planner/README.md``); used by
+:meth:`InteractiveConfig.for_scenario` and by ``InteractivePlanner(scenario)``."""
+
+
+@dataclass
+class PlannerStats:
+    """What the planner did so far (per object, across episodes)."""
+
+    decisions: int = 0
+    overrides: int = 0
+    """Decisions whose maneuver differs from the proposal."""
+    all_unsafe: int = 0
+    """Decisions where every sequence collided in some world (contingent: in world 0)."""
+    uncovered: int = 0
+    """Contingent planning: decisions where no first maneuver covered every world (the
+    least uncovered probability was taken)."""
+    worlds: int = 0
+    """Joint hypotheses rolled out, summed over decisions."""
+    latency_s: list[float] = field(default_factory=list)
+    """Wall time of each decision [s]."""
+    last: dict = field(default_factory=dict)
+    """The last decision: proposal, action, the chosen sequence, safe sequences."""
+
+
+class InteractivePlanner:
+    """See the module docstring.
+
+    :param scenario: scenario name (road, target speeds, frequencies, destination).
+    :param config: the planner's parameters.
+    :param dt: decision period [s].
+    """
+
+    def __init__(
+        self, scenario: str, config: InteractiveConfig | None = None, dt: float = 0.2
+    ) -> None:
+        sc = get_scenario(scenario)
+        config = config if config is not None else InteractiveConfig.for_scenario(scenario)
+        self.scenario, self.config = scenario, config
+        self.dt = float(dt)  # [s]
+        self.frames = max(1, round(self.dt * sc.simulation_frequency))
+        self.frame_dt = self.dt / self.frames  # [s]
+        self.steps = max(1, round(config.horizon_s / self.dt))
+        self.target_speeds = np.asarray(sc.target_speeds, dtype=np.float64)  # [m/s]
+        self.destination = sc.destination
+        self.road = RoadModel(scenario)
+        self.route = EgoRoute(scenario)
+        params = config.traffic or TrafficParams.for_scenario(scenario)
+        self.traffic = ReactiveTraffic(self.road, params, self.dt, self.steps)
+        belief = BeliefParams(**{**config.belief.__dict__, "p_min": config.p_min})
+        self.belief = RouteBelief(self.road, belief)
+        self.multi_lane = any(
+            len(lanes) > 1 for to in self.road.network.graph.values() for lanes in to.values()
+        )
+        self.sequences = self._sequences()
+        self.box = junction_box(self.road.network) if config.keep_clear else None  # [m]
+        self.stats = PlannerStats()
+        self.reset()
+
+    # ------------------------------------------------------------------ tracking
+    def reset(self) -> None:
+        """Forget the tracked target speed, lane and SVs (call at every episode start)."""
+        self.route.reset()
+        self.belief.reset()
+        self._actual: int | None = None  # target speed index the ego drives to
+        self._segment: tuple | None = None
+        self._lane_id = 0
+        self._k = 0  # decisions since the episode start
+        self._sv_speed: dict[int, float] = {}  # [m/s] at the last decision
+        self._sv_target: dict[int, float] = {}  # estimated IDM target speeds [m/s]
+
+    def _speed_index(self, v: float) -> int:
+        """Index of the target speed nearest ``v`` [m/s] (``MDPVehicle.speed_to_index``)."""
+        ts = self.target_speeds
+        n, lo = ts.size, float(ts[0])
+        x = (float(v) - lo) / max(float(ts[-1]) - lo, 1e-9)
+        return min(max(round(x * (n - 1)), 0), n - 1)
+
+    def _apply_speed(self, index: int, action: int, v: float) -> int:
+        """The target speed index after ``action`` at speed ``v`` (MDPVehicle)."""
+        n = self.target_speeds.size
+        if action == FASTER:
+            return min(self._speed_index(v) + 1, n - 1)
+        if action == SLOWER:
+            return max(self._speed_index(v) - 1, 0)
+        return int(index)
+
+    def _track(self, pos: np.ndarray, heading: float, v: float) -> tuple:
+        lane = self.route.lane_of(pos, heading)
+        if self._actual is None:
+            self._actual = self._speed_index(v)
+        if lane[:2] != self._segment:
+            self._segment, self._lane_id = lane[:2], int(lane[2])
+        n_lanes = len(self.road.network.graph[lane[0]][lane[1]])
+        self._lane_id = min(max(self._lane_id, 0), n_lanes - 1)
+        return (*lane[:2], self._lane_id)
+
+    # ------------------------------------------------------------------ candidates
+    def _sequences(self) -> list[tuple[int, int, int]]:
+        """``(first, hold, second)`` maneuver sequences (the first held ``hold``
+        decisions), distinct ones only."""
+        speeds = (FASTER, IDLE, SLOWER)
+        firsts = speeds + ((LANE_LEFT, LANE_RIGHT) if self.multi_lane else ())
+        out = [(m, self.steps, m) for m in speeds]
+        for m in firsts:
+            for k in self.config.holds:
+                if k >= self.steps:
+                    continue
+                for m2 in speeds:
+                    if m2 != m or m in (LANE_LEFT, LANE_RIGHT):
+                        out.append((m, k, m2))
+        if self.multi_lane:
+            out += [(m, self.steps, IDLE) for m in (LANE_LEFT, LANE_RIGHT)]
+        return list(dict.fromkeys(out))
+
+    def _ego_plans(
+        self, table: np.ndarray, lane: tuple, v: float
+    ) -> tuple[EgoPlan, list[int], list[tuple], np.ndarray]:
+        """The rollouts of every distinct sequence: the plan, each sequence's row in it,
+        each row's target lane, and each row's number of target-speed changes."""
+        pos = table[0, X : Y + 1]
+        ts = [float(x) for x in self.target_speeds]
+        k_a = self.frame_dt / TAU_ACC
+        rows: dict[tuple, int] = {}
+        back, lanes, dist, speed, changes = [], [], [], [], []
+        for first, hold, second in self.sequences:
+            target_lane = lane
+            if first in (LANE_LEFT, LANE_RIGHT):
+                other = self.route.neighbour(lane, -1 if first == LANE_LEFT else 1)
+                target_lane = other if other is not None else lane
+            idx, vv, d = int(self._actual), float(v), 0.0
+            targets, d_row, v_row = [], [], []
+            for j in range(self.steps):
+                m = first if j < hold else second
+                if m in (FASTER, SLOWER):
+                    idx = self._apply_speed(idx, m, vv)
+                targets.append(idx)
+                for _ in range(self.frames):
+                    d += vv * self.frame_dt
+                    vv += k_a * (ts[idx] - vv)
+                d_row.append(d)
+                v_row.append(vv)
+            key = (target_lane, tuple(targets))
+            if key not in rows:
+                rows[key] = len(lanes)
+                lanes.append(target_lane)
+                dist.append(d_row)
+                speed.append(v_row)
+                changes.append(int(np.count_nonzero(np.diff([self._actual, *targets]))))
+            back.append(rows[key])
+        keys = sorted(rows, key=rows.get)
+        tg = np.array([k[1] for k in keys])  # (C, T) target speed indices
+        same = (tg[:, None] == tg[None]).astype(np.int64)
+        prefix = np.cumprod(same, axis=-1).sum(axis=-1)  # leading equal decisions
+        lane_eq = np.array([[a[0] == b[0] for b in keys] for a in keys])
+        self._prefix = np.where(lane_eq, prefix, 0)  # (C, C)
+        dist_a, speed_a = np.asarray(dist), np.asarray(speed)  # (C, T)
+        t = self.dt * np.arange(1, self.steps + 1)
+        decay = np.exp(-t / self.config.tau_lateral)
+        c_n = len(lanes)
+        xy, hd, s = (
+            np.empty((c_n, self.steps, 2)),
+            np.empty((c_n, self.steps)),
+            np.empty((c_n, self.steps)),
+        )
+        branch = np.empty(c_n, dtype=np.int64)
+        psi0 = float(np.arctan2(table[0, SIN], table[0, COS]))  # [rad]
+        for i, ln in enumerate(lanes):
+            lid = self.road.index[ln]
+            b = self.road.route(lid, self.destination)
+            s0, lat0 = self.road.local(np.array(lid), pos)
+            s[i] = float(s0) + dist_a[i]
+            p, h = self.road.positions(np.full(self.steps, b), s[i])
+            xy[i] = p + (float(lat0) * decay)[:, None] * np.stack([-np.sin(h), np.cos(h)], -1)
+            h0 = float(self.road.positions(np.array(b), np.array(float(s0)))[1])
+            hd[i] = h + ((psi0 - h0 + np.pi) % (2 * np.pi) - np.pi) * decay
+            branch[i] = b
+        plan = EgoPlan(xy=xy, heading=hd, speed=speed_a, branch=branch, s=s)
+        return plan, back, lanes, np.asarray(changes)
+
+    # ------------------------------------------------------------------ decision
+    def _collapse(self, hyps: list[SVHypotheses]) -> list[SVHypotheses]:
+        """Hypotheses of an SV whose branches all start on one lane and part beyond what
+        it can reach in the horizon count as one (they predict the same)."""
+        out = []
+        horizon = self.steps * self.dt
+        for h in hyps:
+            if len(h.branches) > 1:
+                firsts = {self.road.branch_list[b].lanes[0] for b in h.branches}
+                if len(firsts) == 1:
+                    lid = next(iter(firsts))
+                    reach = max(h.speed, 10.0) * horizon + self.config.reach_slack
+                    if float(h.s0[0]) + reach < float(self.road.length[lid]):
+                        h = SVHypotheses(
+                            h.row, h.vid, h.branches[:1], np.ones(1), h.s0[:1], h.lat0[:1], h.speed
+                        )
+            out.append(h)
+        return out
+
+    def choose(self, table: np.ndarray, proposal: int) -> int:
+        """The maneuver to send for vehicle table ``table`` ``(1+N, 8)`` when the policy
+        proposes ``proposal``; updates the tracked target speed and lane."""
+        started = time.perf_counter()
+        cfg = self.config
+        table = np.asarray(table, dtype=np.float64)
+        ego = table[0]
+        pos = ego[X : Y + 1].copy()
+        v = float(np.hypot(ego[VX], ego[VY]))  # [m/s]
+        lane = self._track(pos, float(np.arctan2(ego[SIN], ego[COS])), v)
+        plan, back, lanes, changes = self._ego_plans(table, lane, v)
+        hyps, off_map = self.belief.update(table)
+        hyps = self._collapse(hyps)
+        c_n, t_n = plan.xy.shape[0], self.steps
+        n_worlds = 0
+        psi0 = float(np.arctan2(ego[SIN], ego[COS]))  # [rad]
+        e_xy, e_h = self._frames(
+            np.broadcast_to(pos, (c_n, 2)), plan.xy, np.full(c_n, psi0), plan.heading
+        )
+        hit_cw = np.full((c_n, 1), t_n)  # first colliding step per (candidate, world)
+        clr_cw = np.full((c_n, 1), np.inf)  # [m]
+        world, sv_xy = None, None
+        if hyps:
+            world = build_worlds(hyps, cfg.hypotheses, cfg.max_worlds)
+            if cfg.yield_state:
+                world.yielding0 = self._yielding(hyps)
+            if cfg.estimate_targets:
+                world.v_target = self._targets(hyps)
+            self._sv_speed = {h.vid: h.speed for h in hyps}
+            n_worlds = world.branch.shape[0]
+            sv_xy, sv_h, _ = self.traffic.rollout(plan, world, cfg.reactive, self._checks())
+            rows = table[[h.row for h in hyps]]
+            x0 = np.broadcast_to(rows[:, X : Y + 1], (*sv_xy.shape[:3], 2))
+            h0 = np.broadcast_to(np.arctan2(rows[:, SIN], rows[:, COS]), sv_xy.shape[:3])
+            f_xy, f_h = self._frames(x0, sv_xy, h0, sv_h)
+            d = f_xy - e_xy[:, None, None]  # (C, W, N, F T, 2)
+            gaps = rect_gap(d, e_h[:, None, None], f_h, LENGTH, WIDTH, LENGTH, WIDTH)
+            hit_cw, clr_cw = self._first_hit(gaps)
+        if off_map:  # SVs on no lane: constant velocity, no reaction
+            rows = table[off_map]
+            n_s = e_xy.shape[1]  # samples: steps, or steps x frames
+            t = (self.dt * t_n / n_s) * np.arange(1, n_s + 1)
+            cv = rows[:, None, X : Y + 1] + t[None, :, None] * rows[:, None, VX : VY + 1]
+            h = np.arctan2(rows[:, SIN], rows[:, COS])[:, None]
+            d = cv[None] - e_xy[:, None]
+            gaps = rect_gap(d, e_h[:, None], h[None], LENGTH, WIDTH, LENGTH, WIDTH)
+            hit_o, clr_o = self._first_hit(gaps[:, None])
+            hit_cw, clr_cw = np.minimum(hit_cw, hit_o), np.minimum(clr_cw, clr_o)
+        hit_t, clearance = hit_cw.min(axis=1), clr_cw.min(axis=1)
+        box_t = np.full(c_n, t_n)  # first step standing in the junction
+        if self.box is not None:
+            stands = self._stands_in_box(plan)
+            box_t = np.where(stands.any(axis=1), stands.argmax(axis=1), t_n)
+        # score the sequences
+        progress = plan.s[:, -1] - plan.s[:, 0] + cfg.terminal_speed_s * plan.speed[:, -1]
+        prog = progress[back]
+        firsts = np.array([s[0] for s in self.sequences])
+        seq_hit, seq_box = hit_t[back], box_t[back]
+        contingent = cfg.contingent and hit_cw.shape[1] > 1
+        fallback = ""
+        if contingent:
+            ok_cw = (hit_cw >= t_n) & (box_t >= t_n)[:, None]  # (C, W)
+            commit = self._commit(world, sv_xy)  # (C, W) decisions shared with world 0
+            cover = (self._prefix[:, :, None] >= commit[:, None, :]) & ok_cw[None]  # (C, C', W)
+            covered = cover.any(axis=1)  # (C, W)
+            value = np.where(cover, progress[None, :, None], -np.inf).max(axis=1).min(axis=1)
+            accept = (ok_cw[:, 0] & covered.all(axis=1))[back]
+            risk = ((~covered[:, 1:]) * world.prob[1:]).sum(axis=1)[back]
+            score, safe = value[back], accept
+        else:
+            safe = (seq_hit >= t_n) & (seq_box >= t_n)
+            score = prog
+        if safe.any():
+            best = score[safe].max()
+            near = np.flatnonzero(safe & (score >= best - cfg.progress_tol))
+            pick = min(
+                near,
+                key=lambda i: (firsts[i] != proposal, changes[back[i]], -score[i], i),
+            )
+        elif contingent and ok_cw[:, 0][back].any():
+            # no first maneuver covers every world: the least likely uncovered mass
+            fallback = "risk"
+            self.stats.uncovered += 1
+            cand = np.flatnonzero(ok_cw[:, 0][back])
+            pick = min(cand, key=lambda i: (risk[i], firsts[i] != proposal, -prog[i], i))
+        else:
+            fallback = "unsafe"
+            self.stats.all_unsafe += 1
+            pick = max(
+                range(len(self.sequences)),
+                key=lambda i: (
+                    seq_hit[i],
+                    seq_box[i],
+                    clearance[back[i]],
+                    prog[i],
+                    firsts[i] == proposal,
+                ),
+            )
+        action = int(self.sequences[pick][0])
+        self._actual = self._apply_speed(self._actual, action, v)
+        self._lane_id = int(lanes[back[pick]][2])
+        self.stats.decisions += 1
+        self.stats.overrides += int(action != int(proposal))
+        self.stats.worlds += n_worlds
+        self.stats.last = {
+            "proposal": MANEUVERS[int(proposal)],
+            "action": MANEUVERS[action],
+            "sequence": tuple(self.sequences[pick]),
+            "safe": int(safe.sum()),
+            "worlds": n_worlds,
+            "first_collision_step": int(seq_hit[pick]),
+            "fallback": fallback,
+        }
+        self._k += 1
+        self.stats.latency_s.append(time.perf_counter() - started)
+        return action
+
+    def _stands_in_box(self, plan: EgoPlan) -> np.ndarray:
+        """``(C, T)``: the ego of rollout ``c`` stands still inside the junction's box at
+        step ``t`` (below ``STOPPED`` and not speeding up)."""
+        speed = plan.speed
+        rising = np.zeros_like(speed, dtype=bool)
+        rising[:, :-1] = speed[:, 1:] > speed[:, :-1] + 1e-6
+        rising[:, -1] = rising[:, -2] if speed.shape[1] > 1 else False
+        inside = (np.abs(plan.xy) < self.box).all(axis=-1)
+        return inside & (speed < STOPPED) & ~rising
+
+    def _frames(
+        self, x0: np.ndarray, x: np.ndarray, h0: np.ndarray, h: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Positions ``(..., T, 2)`` and headings ``(..., T)`` at the rollout's steps, from
+        ``x0`` ``(..., 2)`` / ``h0`` ``(...)`` now, interpolated at every simulation frame:
+        ``(..., frames T, 2)`` and ``(..., frames T)``. highway-env tests collisions at
+        every frame (15 Hz); at the 0.2 s steps alone two vehicles crossing at 8 m/s each
+        can overlap in between and be > 0.5 m apart at both samples."""
+        f = self.frames
+        if f == 1 or not self.config.frame_check:
+            return x, h
+        xp = np.concatenate([x0[..., None, :], x[..., :-1, :]], axis=-2)
+        hp = np.concatenate([h0[..., None], h[..., :-1]], axis=-1)
+        frac = np.arange(1, f + 1) / f  # (F,)
+        dx = x - xp
+        dh = (h - hp + np.pi) % (2 * np.pi) - np.pi
+        xs = xp[..., None, :] + frac[:, None] * dx[..., None, :]  # (..., T, F, 2)
+        hs = hp[..., None] + frac * dh[..., None]
+        return xs.reshape(*x.shape[:-2], -1, 2), hs.reshape(*h.shape[:-1], -1)
+
+    def _yielding(self, hyps: list[SVHypotheses]) -> np.ndarray:
+        """``(N,)``: SVs taken to be yielding now: standing (below ``STOPPED``) or braking
+        harder than IDM's comfort since the last decision (highway-env's yielding SVs
+        brake at ``ACC_MAX`` = 6 m/s2 until the next check)."""
+        out = np.zeros(len(hyps), dtype=bool)
+        for i, h in enumerate(hyps):
+            prev = self._sv_speed.get(h.vid)
+            braking = prev is not None and (prev - h.speed) / self.dt > self.config.yield_decel
+            out[i] = h.speed < STOPPED or braking
+        return out
+
+    def _targets(self, hyps: list[SVHypotheses]) -> np.ndarray:
+        """Each SV's IDM target speed [m/s] from its observed acceleration since the last
+        decision: inverting IDM's free-road law ``a = a_max (1 - (v / v0)^delta)``; kept
+        at the largest estimate per SV (an SV's target only changes when it is released
+        from yielding, to the lane's limit, which the rollout clips to)."""
+        p = self.traffic.params
+        out = np.empty(len(hyps))
+        for i, h in enumerate(hyps):
+            prev = self._sv_speed.get(h.vid)
+            est = self._sv_target.get(h.vid, h.speed)
+            if prev is not None:
+                acc = (h.speed - prev) / self.dt  # [m/s2]
+                if acc > self.config.target_acc_min:
+                    ratio = 1.0 - min(acc / p.comfort_acc_max, 0.95)
+                    est = max(est, h.speed / ratio ** (1.0 / p.delta))
+            self._sv_target[h.vid] = est
+            out[i] = est
+        return out
+
+    def _first_hit(self, gaps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Gaps ``(C, W, N, S)`` [m] (``S`` = T steps, or T x frames samples) -> the first
+        colliding step ``(C, W)`` (T: none) and the clearance ``(C, W)`` [m]."""
+        hit = gaps < self.config.margin
+        per = gaps.shape[-1] // self.steps
+        first = np.where(hit.any(axis=-1), hit.argmax(axis=-1) // per, self.steps)
+        return first.min(axis=2), gaps.min(axis=(2, 3))
+
+    def _checks(self) -> set[int] | None:
+        """The rollout steps at which the right of way is checked, from the decision count
+        (highway-env's ``RegulatedRoad`` checks every ``int(15 / 2)`` = 7 frames, counted
+        from the road's creation; the intersection's reset runs ``regulation_offset``
+        frames before the first decision); None: :class:`TrafficParams`' fixed phase."""
+        off = self.config.regulation_offset
+        if off is None or not self.traffic.params.regulated:
+            return None
+        period = max(1, round(self.traffic.params.regulation_period / self.frame_dt))
+        f0 = int(off) + self.frames * self._k
+        frames = np.arange(1, self.frames * self.steps + 1)
+        hits = frames[(f0 + frames) % period == 0]
+        # braking starts the frame after the check: the step containing that frame
+        return {int(m // self.frames) for m in hits if m // self.frames < self.steps}
+
+    def _commit(self, world, sv_xy: np.ndarray) -> np.ndarray:
+        """``(C, W)``: for how many decisions a plan for world ``w`` must agree with the
+        plan for world 0 under candidate ``c``: until the SV that world ``w`` puts on
+        another branch is ``part_distance`` away from where world 0 has it, plus
+        ``reveal_delay`` decisions to see it (world 0 itself: the whole horizon)."""
+        cfg, t_n = self.config, self.steps
+        c_n, w_n = sv_xy.shape[:2]
+        out = np.full((c_n, w_n), t_n)
+        for w in range(1, w_n):
+            dev = np.flatnonzero(world.branch[w] != world.branch[0])
+            if dev.size == 0:
+                continue
+            sep = np.linalg.norm(sv_xy[:, w, dev] - sv_xy[:, 0, dev], axis=-1).max(axis=1)
+            parted = sep > cfg.part_distance  # (C, T)
+            tau = np.where(parted.any(axis=1), parted.argmax(axis=1), t_n)
+            out[:, w] = np.minimum(tau + 1 + cfg.reveal_delay, t_n)
+        return out
+
+
+class InteractivePolicy:
+    """A proposer (any policy with ``act``; ``applied`` is called where it has one, or
+    None: IDLE) with the :class:`InteractivePlanner` choosing what is sent."""
+
+    def __init__(
+        self, scenario: str, proposer=None, config: InteractiveConfig | None = None
+    ) -> None:
+        self.proposer = proposer
+        self.planner = InteractivePlanner(scenario, config)
+        base = getattr(proposer, "name", "idle") if proposer is not None else "idle"
+        self.name = f"{base}_interactive"
+
+    def reset(self, seed: int | None = None) -> None:
+        if self.proposer is not None:
+            self.proposer.reset(seed)
+        self.planner.reset()
+
+    def act(self, table: np.ndarray) -> int:
+        proposal = int(self.proposer.act(table)) if self.proposer is not None else IDLE
+        action = self.planner.choose(table, proposal)
+        applied = getattr(self.proposer, "applied", None)
+        if applied is not None:
+            applied(action)
+        return action
+
+
+__all__ = [
+    "CONFIG_BY_SCENARIO",
+    "InteractiveConfig",
+    "InteractivePlanner",
+    "InteractivePolicy",
+    "PlannerStats",
+]

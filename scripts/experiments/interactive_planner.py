@@ -1,0 +1,154 @@
+"""Evaluate the interactive planner (route hypotheses + reactive SVs) with a proposer.
+
+Drives episodes with a proposer (a ``.pt`` checkpoint, or ``idle`` for none: IDLE is
+proposed at every decision) whose proposal the
+:class:`~intent_decision.planning.interactive.InteractivePlanner` replaces by the first
+maneuver of its best maneuver sequence (the proposal only breaks ties). No simulator copy,
+no true routes: the planner sees the vehicle table and the static map.
+
+Usage::
+
+    python scripts/experiments/interactive_planner.py CKPT|idle --scenario intersection_v0 \\
+        --episodes 100 [--seed 900000] [--table2] [--no-reactions] [--no-hypotheses] \\
+        [--hypotheses] \\
+        [--set key=value ...] [--out OUT.json]
+
+``--set`` overrides :class:`InteractiveConfig` fields (numbers, booleans, tuples of ints
+as ``1:3:8``). Without ``--table2`` the seeds must be validation seeds
+(:func:`~intent_decision.seeding.check_validation_seeds`); with it, Table II's
+10000..10099.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from intent_decision.evaluation.evaluate import run_episode
+from intent_decision.evaluation.metrics import format_summary, summarize, table_row
+from intent_decision.planning.interactive import InteractiveConfig, InteractivePolicy
+
+try:  # the policy specs moved out of intent_decision.policies
+    from intent_decision.evaluation.policy_specs import load_policy
+except ImportError:  # pragma: no cover - older layout
+    from intent_decision.policies import load_policy  # type: ignore[attr-defined,no-redef]
+from intent_decision.scenarios import get_scenario, make_env, scenario_names
+from intent_decision.seeding import TABLE2_SEEDS, check_eval_seeds, check_validation_seeds
+
+
+def parse_sets(items: list[str]) -> dict:
+    """``["key=value", ...]`` -> InteractiveConfig keyword arguments."""
+    fields = {f.name: f for f in dataclasses.fields(InteractiveConfig)}
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in fields:
+            raise ValueError(f"--set {item!r}: use key=value with key in {', '.join(fields)}")
+        default = getattr(InteractiveConfig(), key)
+        if isinstance(default, bool):
+            out[key] = value.lower() in ("1", "true", "yes")
+        elif isinstance(default, tuple):
+            out[key] = tuple(int(x) for x in value.split(":"))
+        elif isinstance(default, int):
+            out[key] = int(value)
+        else:
+            out[key] = float(value)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("proposer", help="a .pt checkpoint, or 'idle' (no proposer)")
+    parser.add_argument("--scenario", required=True, choices=scenario_names())
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument(
+        "--seed", type=int, default=None, help="first seed (900000; --table2: 10000)"
+    )
+    parser.add_argument("--table2", action="store_true", help="Table II's seeds 10000..")
+    parser.add_argument("--no-reactions", action="store_true", help="SVs at constant speed")
+    parser.add_argument("--no-hypotheses", action="store_true", help="most likely route only")
+    parser.add_argument(
+        "--hypotheses", action="store_true", help="route hypotheses (contingent, see --set)"
+    )
+    parser.add_argument("--set", nargs="*", default=[], help="InteractiveConfig key=value")
+    parser.add_argument("--out", default=None, help="write the report JSON here")
+    args = parser.parse_args(argv)
+    seed = args.seed if args.seed is not None else (TABLE2_SEEDS.start if args.table2 else 900000)
+    try:
+        if args.table2:
+            check_eval_seeds(seed, args.episodes)
+        else:
+            check_validation_seeds(seed, args.episodes)
+        overrides = parse_sets(args.set)
+    except ValueError as exc:
+        parser.error(str(exc))
+    if args.no_reactions:
+        overrides["reactive"] = False
+    if args.no_hypotheses:
+        overrides["hypotheses"] = False
+    if args.hypotheses:
+        overrides["hypotheses"] = True
+    config = InteractiveConfig.for_scenario(args.scenario, **overrides)
+    proposer = None if args.proposer == "idle" else load_policy(args.proposer, args.scenario)
+    policy = InteractivePolicy(args.scenario, proposer, config)
+    sc = get_scenario(args.scenario)
+    env = make_env(args.scenario)
+    seeds = range(seed, seed + args.episodes)
+    started = time.perf_counter()
+    results = []
+    bar = tqdm(seeds, desc=f"interactive {args.scenario}", file=sys.stderr)
+    for s in bar:
+        results.append(run_episode(env, policy, s))
+        outcomes = [r.outcome for r in results]
+        bar.set_postfix(succ=outcomes.count("success"), col=outcomes.count("collision"))
+    env.close()
+    wall = time.perf_counter() - started
+    summary = summarize(results, sc.t_min, sc.t_max)
+    stats = policy.planner.stats
+    lat = np.asarray(stats.latency_s) * 1e3  # [ms]
+    latency = {
+        "mean_ms": float(lat.mean()),
+        "p50_ms": float(np.percentile(lat, 50)),
+        "p99_ms": float(np.percentile(lat, 99)),
+        "max_ms": float(lat.max()),
+    }
+    print(format_summary(summary))
+    print(table_row(policy.name, summary))
+    print(
+        f"decisions {stats.decisions}, overrides {stats.overrides}, all-unsafe "
+        f"{stats.all_unsafe}, worlds/decision {stats.worlds / max(stats.decisions, 1):.2f}, "
+        f"latency mean {latency['mean_ms']:.1f} p50 {latency['p50_ms']:.1f} "
+        f"p99 {latency['p99_ms']:.1f} ms, wall {wall:.0f} s"
+    )
+    if args.out:
+        cfg = dataclasses.asdict(config)
+        report = {
+            "proposer": args.proposer,
+            "scenario": args.scenario,
+            "seeds": {"first": seed, "count": args.episodes},
+            "config": cfg,
+            "summary": summary,
+            "table_row": table_row(policy.name, summary),
+            "planner": {
+                "decisions": stats.decisions,
+                "overrides": stats.overrides,
+                "all_unsafe": stats.all_unsafe,
+                "worlds_per_decision": stats.worlds / max(stats.decisions, 1),
+                "latency": latency,
+            },
+            "episodes": [r.to_dict() for r in results],
+        }
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(report, indent=1, default=str) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
