@@ -273,68 +273,94 @@ def test_realtime_bridge_without_planner_applies_idle_and_counts():
 FAULT_DOMAIN = 70
 
 
-def _node_process(module: str, params: dict, log) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", f"intent_decision.ros.{module}", "--ros-args"]
-    for name, value in params.items():
-        cmd += ["-p", f"{name}:={value}"]
-    env = dict(_env(), ROS_DOMAIN_ID=str(FAULT_DOMAIN))
-    return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
+class _FaultRun:
+    """Node processes on their own DDS domain and a probe of what they publish (the
+    bridge's steps, maneuvers, intentions, /diagnostics), for the kill tests."""
+
+    def __init__(self, tmp_path, domain: int) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from intent_decision.resources import default_checkpoint
+
+        self.tmp_path, self.domain = tmp_path, domain
+        ckpt = str(default_checkpoint("straight_road"))
+        self.agent = {"checkpoint": ckpt, "scenario": "straight_road", "use_sim_time": "true"}
+        self.procs: list[subprocess.Popen] = []
+        self.logs: list = []
+        self.steps: list[float] = []
+        self.intentions: list[float] = []
+        self.maneuvers: list[float] = []
+        self.diag: dict[str, dict[str, str]] = {}
+        os.environ["ROS_DOMAIN_ID"] = str(domain)
+        rclpy.init()
+        self.node = node = rclpy.create_node("fault_probe")
+        node.create_subscription(
+            String,
+            c.TOPIC_EPISODE_EVENTS,
+            lambda m: c.msg_to_event(m)["event"] == "step" and self.steps.append(time.monotonic()),
+            c.QOS_EVENTS,
+        )
+        node.create_subscription(
+            PointCloud2, c.TOPIC_INTENTIONS, lambda m: self.intentions.append(time.monotonic()), 10
+        )
+        node.create_subscription(
+            Joy, c.TOPIC_MANEUVER, lambda m: self.maneuvers.append(time.monotonic()), c.QOS_COMMAND
+        )
+        node.create_subscription(
+            DiagnosticArray,
+            c.TOPIC_DIAGNOSTICS,
+            lambda m: self.diag.update(c.diagnostics_counts(m)),
+            c.QOS_DIAGNOSTICS,
+        )
+        self._stop_spinning = spin_in_background(node)
+
+    def counter(self, status: str, key: str) -> int:
+        return int(self.diag.get(status, {}).get(key, -1))
+
+    def start(self, module: str, params: dict, log: str) -> subprocess.Popen:
+        cmd = [sys.executable, "-m", f"intent_decision.ros.{module}", "--ros-args"]
+        for name, value in params.items():
+            cmd += ["-p", f"{name}:={value}"]
+        self.logs.append(open(self.tmp_path / f"{log}.log", "w"))  # noqa: SIM115
+        env = dict(_env(), ROS_DOMAIN_ID=str(self.domain))
+        proc = subprocess.Popen(cmd, env=env, stdout=self.logs[-1], stderr=subprocess.STDOUT)
+        self.procs.append(proc)
+        return proc
+
+    def start_bridge(self) -> subprocess.Popen:
+        params = {
+            "mode": "realtime",
+            "episodes": 20,
+            "wait_for_subscribers": 2,
+            "overrides": "'{\"duration\": 40.0}'",
+        }
+        return self.start("sim_bridge_node", params, "bridge")
+
+    def close(self) -> None:
+        from intent_decision.ros.stack import stop_processes
+
+        stop_processes(list(reversed(self.procs)))
+        self._stop_spinning(5.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown()
+        for f in self.logs:
+            f.close()
 
 
 def test_predictor_killed_mid_run_planner_falls_back_and_uses_a_restarted_one(tmp_path):
-    from diagnostic_msgs.msg import DiagnosticArray
-
-    from intent_decision.resources import default_checkpoint
-    from intent_decision.ros.stack import stop_processes
-
-    ckpt = str(default_checkpoint("straight_road"))
-    agent = {"checkpoint": ckpt, "scenario": "straight_road", "use_sim_time": "true"}
-    logs = {n: open(tmp_path / f"{n}.log", "w") for n in ("pred1", "pred2", "plan", "bridge")}  # noqa: SIM115
-    os.environ["ROS_DOMAIN_ID"] = str(FAULT_DOMAIN)
-    rclpy.init()
-    node = rclpy.create_node("fault_probe")
-    steps: list[float] = []
-    intentions: list[float] = []
-    diag: dict[str, dict[str, str]] = {}
-    node.create_subscription(
-        String,
-        c.TOPIC_EPISODE_EVENTS,
-        lambda m: c.msg_to_event(m)["event"] == "step" and steps.append(time.monotonic()),
-        c.QOS_EVENTS,
-    )
-    node.create_subscription(
-        PointCloud2, c.TOPIC_INTENTIONS, lambda m: intentions.append(time.monotonic()), 10
-    )
-    node.create_subscription(
-        DiagnosticArray,
-        c.TOPIC_DIAGNOSTICS,
-        lambda m: diag.update(c.diagnostics_counts(m)),
-        c.QOS_DIAGNOSTICS,
-    )
-    stop_spinning = spin_in_background(node)
+    run = _FaultRun(tmp_path, FAULT_DOMAIN)
+    steps, intentions = run.steps, run.intentions
 
     def fallbacks() -> int:
-        return int(diag.get("planner: contracts", {}).get("fallbacks_without_intentions", -1))
+        return run.counter("planner: contracts", "fallbacks_without_intentions")
 
-    procs: list[subprocess.Popen] = []
     try:
-        pred = _node_process("predictor_node", {**agent, "autostart": "true"}, logs["pred1"])
-        plan = _node_process("planner_node", {**agent, "intention_timeout_s": 0.12}, logs["plan"])
-        procs += [pred, plan]
+        pred = run.start("predictor_node", {**run.agent, "autostart": "true"}, "pred1")
+        plan = run.start("planner_node", {**run.agent, "intention_timeout_s": 0.12}, "plan")
         assert wait_for(
-            lambda: "predictor: contracts" in diag and "planner: contracts" in diag, 180.0
+            lambda: "predictor: contracts" in run.diag and "planner: contracts" in run.diag, 180.0
         ), "predictor/planner did not configure themselves (autostart)"
-        bridge = _node_process(
-            "sim_bridge_node",
-            {
-                "mode": "realtime",
-                "episodes": 20,
-                "wait_for_subscribers": 2,
-                "overrides": "'{\"duration\": 40.0}'",
-            },
-            logs["bridge"],
-        )
-        procs.append(bridge)
+        bridge = run.start_bridge()
         assert wait_for(lambda: len(steps) >= 10 and len(intentions) >= 10, 120.0)
         assert wait_for(lambda: fallbacks() >= 0, 10.0)
         fb_before = fallbacks()
@@ -342,11 +368,10 @@ def test_predictor_killed_mid_run_planner_falls_back_and_uses_a_restarted_one(tm
         pred.wait(timeout=10)
         n_kill = len(steps)
         assert wait_for(lambda: len(steps) >= n_kill + 15, 30.0), "bridge stopped stepping"
-        assert wait_for(lambda: fallbacks() >= fb_before + 10, 30.0), diag.get("planner: contracts")
+        assert wait_for(lambda: fallbacks() >= fb_before + 10, 30.0), run.diag
         # restart the predictor alone: the planner (never restarted) pairs its intentions
         n_int = len(intentions)
-        pred2 = _node_process("predictor_node", {**agent, "autostart": "true"}, logs["pred2"])
-        procs.append(pred2)
+        run.start("predictor_node", {**run.agent, "autostart": "true"}, "pred2")
         assert wait_for(lambda: len(intentions) >= n_int + 10, 180.0), "no intentions again"
         time.sleep(1.5)  # one diagnostics period
         fb0, s0 = fallbacks(), len(steps)
@@ -356,12 +381,46 @@ def test_predictor_killed_mid_run_planner_falls_back_and_uses_a_restarted_one(tm
         assert fb1 - fb0 < (s1 - s0) / 2, (fb0, fb1, s0, s1)  # decided with intentions again
         assert plan.poll() is None and bridge.poll() is None  # neither was restarted
     finally:
-        stop_processes(list(reversed(procs)))
-        stop_spinning(5.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
-        for f in logs.values():
-            f.close()
+        run.close()
+
+
+def test_planner_killed_mid_run_bridge_counts_deadline_misses_and_a_restarted_one_answers(
+    tmp_path,
+):
+    """The planner killed (SIGKILL) mid-run: the real-time bridge applies IDLE at every
+    decision it misses, counts them (``deadline_misses``) and keeps stepping; a planner
+    started again answers, and the misses stop."""
+    run = _FaultRun(tmp_path, 72)
+    steps, maneuvers = run.steps, run.maneuvers
+
+    def misses() -> int:
+        return run.counter("sim_bridge: contracts", "deadline_misses")
+
+    try:
+        run.start("predictor_node", {**run.agent, "autostart": "true"}, "pred")
+        plan = run.start("planner_node", run.agent, "plan1")
+        assert wait_for(lambda: "planner: contracts" in run.diag, 180.0), "no planner"
+        bridge = run.start_bridge()
+        assert wait_for(lambda: len(steps) >= 10 and len(maneuvers) >= 10, 120.0)
+        assert wait_for(lambda: misses() >= 0, 10.0)
+        m0 = misses()
+        plan.kill()  # SIGKILL mid-run
+        plan.wait(timeout=10)
+        n_kill = len(steps)
+        assert wait_for(lambda: len(steps) >= n_kill + 15, 30.0), "bridge stopped stepping"
+        assert wait_for(lambda: misses() >= m0 + 10, 30.0), run.diag.get("sim_bridge: contracts")
+        n_man = len(maneuvers)
+        run.start("planner_node", run.agent, "plan2")
+        assert wait_for(lambda: len(maneuvers) >= n_man + 10, 180.0), "no maneuvers again"
+        time.sleep(1.5)  # one diagnostics period
+        d0, s0 = misses(), len(steps)
+        assert wait_for(lambda: len(steps) >= s0 + 20, 60.0), "bridge stopped stepping"
+        time.sleep(1.5)
+        d1, s1 = misses(), len(steps)
+        assert d1 - d0 < (s1 - s0) / 2, (d0, d1, s0, s1)  # answered again
+        assert bridge.poll() is None  # the run went on
+    finally:
+        run.close()
 
 
 def test_replay_exits_2_on_a_missing_or_unreadable_bag(tmp_path):
@@ -381,93 +440,3 @@ def test_replay_exits_2_on_a_missing_or_unreadable_bag(tmp_path):
     for arg in ("--checkpoint", "--policy", "--scenario", "--republish", "--rate", "--json"):
         assert arg in res.stdout
     assert "shield:CKPT" in res.stdout and "status 2" in res.stdout
-
-
-def test_planner_killed_mid_run_bridge_counts_deadline_misses_and_a_restarted_one_answers(
-    tmp_path,
-):
-    """The planner killed (SIGKILL) mid-run: the real-time bridge applies IDLE at every
-    decision it misses, counts them (``deadline_misses``) and keeps stepping; a planner
-    started again answers, and the misses stop."""
-    from diagnostic_msgs.msg import DiagnosticArray
-
-    from intent_decision.resources import default_checkpoint
-    from intent_decision.ros.stack import stop_processes
-
-    domain = 72
-    ckpt = str(default_checkpoint("straight_road"))
-    agent = {"checkpoint": ckpt, "scenario": "straight_road", "use_sim_time": "true"}
-    logs = {n: open(tmp_path / f"{n}.log", "w") for n in ("pred", "plan1", "plan2", "bridge")}  # noqa: SIM115
-    os.environ["ROS_DOMAIN_ID"] = str(domain)
-    rclpy.init()
-    node = rclpy.create_node("planner_fault_probe")
-    steps: list[float] = []
-    maneuvers: list[float] = []
-    diag: dict[str, dict[str, str]] = {}
-    node.create_subscription(
-        String,
-        c.TOPIC_EPISODE_EVENTS,
-        lambda m: c.msg_to_event(m)["event"] == "step" and steps.append(time.monotonic()),
-        c.QOS_EVENTS,
-    )
-    node.create_subscription(Joy, c.TOPIC_MANEUVER, lambda m: maneuvers.append(1.0), c.QOS_COMMAND)
-    node.create_subscription(
-        DiagnosticArray,
-        c.TOPIC_DIAGNOSTICS,
-        lambda m: diag.update(c.diagnostics_counts(m)),
-        c.QOS_DIAGNOSTICS,
-    )
-    stop_spinning = spin_in_background(node)
-
-    def misses() -> int:
-        return int(diag.get("sim_bridge: contracts", {}).get("deadline_misses", -1))
-
-    def start(module: str, params: dict, log) -> subprocess.Popen:
-        cmd = [sys.executable, "-m", f"intent_decision.ros.{module}", "--ros-args"]
-        for name, value in params.items():
-            cmd += ["-p", f"{name}:={value}"]
-        env = dict(_env(), ROS_DOMAIN_ID=str(domain))
-        return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
-
-    procs: list[subprocess.Popen] = []
-    try:
-        procs.append(start("predictor_node", {**agent, "autostart": "true"}, logs["pred"]))
-        plan = start("planner_node", agent, logs["plan1"])
-        procs.append(plan)
-        assert wait_for(lambda: "planner: contracts" in diag, 180.0), "no planner"
-        bridge = start(
-            "sim_bridge_node",
-            {
-                "mode": "realtime",
-                "episodes": 20,
-                "wait_for_subscribers": 2,
-                "overrides": "'{\"duration\": 40.0}'",
-            },
-            logs["bridge"],
-        )
-        procs.append(bridge)
-        assert wait_for(lambda: len(steps) >= 10 and len(maneuvers) >= 10, 120.0)
-        assert wait_for(lambda: misses() >= 0, 10.0)
-        m0 = misses()
-        plan.kill()  # SIGKILL mid-run
-        plan.wait(timeout=10)
-        n_kill = len(steps)
-        assert wait_for(lambda: len(steps) >= n_kill + 15, 30.0), "bridge stopped stepping"
-        assert wait_for(lambda: misses() >= m0 + 10, 30.0), diag.get("sim_bridge: contracts")
-        n_man = len(maneuvers)
-        procs.append(start("planner_node", agent, logs["plan2"]))
-        assert wait_for(lambda: len(maneuvers) >= n_man + 10, 180.0), "no maneuvers again"
-        time.sleep(1.5)  # one diagnostics period
-        d0, s0 = misses(), len(steps)
-        assert wait_for(lambda: len(steps) >= s0 + 20, 60.0), "bridge stopped stepping"
-        time.sleep(1.5)
-        d1, s1 = misses(), len(steps)
-        assert d1 - d0 < (s1 - s0) / 2, (d0, d1, s0, s1)  # answered again
-        assert bridge.poll() is None  # the run went on
-    finally:
-        stop_processes(list(reversed(procs)))
-        stop_spinning(5.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
-        for f in logs.values():
-            f.close()

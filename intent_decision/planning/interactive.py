@@ -89,13 +89,13 @@ class InteractiveConfig:
     """Sequences this close to the best progress count as equal [m]."""
     frame_check: bool = True
     """Test collisions at every simulation frame (positions interpolated between the
-    rollout's steps) as highway-env does; False: at the 0.2 s steps only (iteration 1)."""
+    rollout's steps) as highway-env does; False: at the decision steps only."""
     contingent: bool = True
     """With hypotheses: a sequence is acceptable if it is safe in world 0 (every SV on its
     most likely route) and, for every other world, some sequence that agrees with it
     until that world's SV has visibly taken its other route (:attr:`part_distance`,
     :attr:`reveal_delay`) is safe there; its value is the worst world's best such
-    sequence's progress. False: one sequence safe in every world (iteration 1)."""
+    sequence's progress. False: one sequence safe in every world."""
     part_distance: float = 1.5
     """Branches of an SV are told apart once its positions on them differ by this [m]."""
     reveal_delay: int = 1
@@ -106,12 +106,12 @@ class InteractiveConfig:
     of way checks; None: unknown (the fixed ``TrafficParams.regulation_phase``)."""
     yield_state: bool = False
     """Infer which SVs are yielding now (:meth:`InteractivePlanner._yielding`); False:
-    none until the first check (iteration 1)."""
+    none until the first check."""
     yield_decel: float = 4.5
     """Braking harder than this since the last decision counts as yielding [m/s2]."""
     estimate_targets: bool = False
     """Estimate each SV's IDM target speed from its observed acceleration (see
-    :meth:`InteractivePlanner._targets`); False: its observed speed (iteration 1)."""
+    :meth:`InteractivePlanner._targets`); False: its observed speed."""
     target_acc_min: float = 0.3
     """Accelerations below this do not raise an SV's target speed estimate [m/s2]."""
     keep_clear: bool = True
@@ -124,8 +124,8 @@ class InteractiveConfig:
     their branches (ablation)."""
     hypotheses: bool = False
     """Route hypotheses per SV (one world per other hypothesis, see :attr:`contingent`);
-    False (the default since iteration 2, best on validation): each SV on its most
-    likely branch only."""
+    False (the default, best on validation: results/experiments/interactive_planner):
+    each SV on its most likely branch only."""
     max_worlds: int = 17
     """At most this many joint hypotheses per decision (the most probable) [-]."""
     p_min: float = 0.05

@@ -1,5 +1,5 @@
 #!/bin/bash
-# Iteration 2, final Table II runs (InteractiveConfig defaults = the best validation config).
+# The final Table II runs of the interactive planner (InteractiveConfig defaults = the best validation config).
 # Two lanes in parallel (2-core machine), each run nice -n 10, logs next to the reports.
 cd "$(dirname "$0")/../.." || exit 1
 export PYTHONHASHSEED=0
