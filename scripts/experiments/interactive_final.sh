@@ -1,6 +1,6 @@
 #!/bin/bash
 # The final Table II runs of the interactive planner (InteractiveConfig defaults = the best validation config).
-# Two lanes in parallel (2-core machine), each run nice -n 10, logs next to the reports.
+# Two lanes in parallel (2-core machine), each run nice -n 10, logs under runs/interactive_planner/.
 cd "$(dirname "$0")/../.." || exit 1
 export PYTHONHASHSEED=0
 S=scripts/experiments/interactive_planner.py
