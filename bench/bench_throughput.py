@@ -105,12 +105,12 @@ def sb3_sps(scenario: str, steps: int, variant: str = "default") -> tuple[float,
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
-    from intent_decision.learning.baselines import build_model, load_config
+    from intent_decision.learning.baselines import build_model, load_method_params
     from intent_decision.scenarios import make_env
 
     t0 = time.perf_counter()
     if variant == "table2":
-        model = build_model("sb3_ppo", scenario, 1, load_config("sb3_ppo"))
+        model = build_model("sb3_ppo", scenario, 1, load_method_params("sb3_ppo"))
         venv = model.get_env()
     else:
         venv = make_vec_env(

@@ -46,19 +46,19 @@ def trained(tmp_path_factory):
 
 def test_table1_hyperparameters():
     for method in bl.METHODS:
-        cfg = bl.load_config(method)
+        cfg = bl.load_method_params(method)
         assert cfg["gamma"] == 0.99 and cfg["learning_rate"] == 5e-4
-    dqn = bl.load_config("sb3_dqn")
+    dqn = bl.load_method_params("sb3_dqn")
     assert dqn["batch_size"] == 64
     assert dqn["exploration_final_eps"] == 0.1
     assert dqn["target_update_interval"] == 5000
     for method in ("sb3_a2c", "sb3_ppo"):
-        cfg = bl.load_config(method)
+        cfg = bl.load_method_params(method)
         assert (cfg["ent_coef"], cfg["vf_coef"], cfg["n_steps"]) == (0.0, 0.5, 1024)
-    assert bl.load_config("sb3_ppo")["batch_size"] == 64
-    assert bl.load_config("sb3_a2c")["use_rms_prop"] is False  # Adam
+    assert bl.load_method_params("sb3_ppo")["batch_size"] == 64
+    assert bl.load_method_params("sb3_a2c")["use_rms_prop"] is False  # Adam
     with pytest.raises(ValueError):
-        bl.load_config("sb3_sac")
+        bl.load_method_params("sb3_sac")
 
 
 def test_wrappers_state_matrix_and_training_seeds():

@@ -28,9 +28,9 @@ def test_interactive_spec_decides_as_the_planner_over_its_proposer():
 
 
 def test_interactive_spec_options_and_errors():
-    pol = load_policy(f"interactive:{CKPT},hypotheses=false,horizon_s=3", "intersection_v0")
+    pol = load_policy(f"interactive:{CKPT},hypotheses=true,horizon_s=3", "intersection_v0")
     planner = pol.pipeline.safety.planner
-    assert planner.config.hypotheses is False and planner.config.horizon_s == 3.0
+    assert planner.config.hypotheses is True and planner.config.horizon_s == 3.0  # not defaults
     for bad in ("interactive:", f"interactive:{CKPT},nope=1", f"interactive:{CKPT},reactive=2"):
         with pytest.raises(PolicySpecError):
             load_policy(bad, "intersection_v0")

@@ -574,7 +574,11 @@ def test_contingent_branches_are_told_apart_and_never_stricter_than_all():
 
 def test_cv_lanes_per_scenario_and_the_plan_check_keeps_the_straight_line():
     from intent_decision.models.networks import ModelConfig
-    from intent_decision.planning.shield import CV_LANES_BY_SCENARIO, plan_check, plan_checker
+    from intent_decision.planning.shield import (
+        CV_LANES_BY_SCENARIO,
+        pinned_check_config,
+        plan_checker,
+    )
     from intent_decision.scenarios import scenario_names
 
     assert set(CV_LANES_BY_SCENARIO) == set(scenario_names())
@@ -585,13 +589,13 @@ def test_cv_lanes_per_scenario_and_the_plan_check_keeps_the_straight_line():
     assert plan_checker("roundabout", ModelConfig()).cv_lanes == "straight"
     # the plan features' check is pinned, not the shield's defaults (keep_clear is on
     # there, off in the check the shipped ours_plan checkpoints were trained with)
-    assert ShieldConfig().keep_clear and not plan_check().keep_clear
+    assert ShieldConfig().keep_clear and not pinned_check_config().keep_clear
     kept = plan_checker("intersection_v0", ModelConfig(plan_keep_clear=True))
-    assert kept.config == plan_check(True) and kept.box is not None
+    assert kept.config == pinned_check_config(True) and kept.box is not None
     assert plan_checker("intersection_v0", ModelConfig()).box is None
     assert plan_checker("intersection_v0", ModelConfig()).config.predictions == "both"
     cv = plan_checker("intersection_v0", ModelConfig(plan_predictions="cv"))
-    assert cv.config == plan_check(False, "cv")
+    assert cv.config == pinned_check_config(False, "cv")
     with pytest.raises(ValueError, match="plan_predictions must be one of"):
         ModelConfig(plan_predictions="oracle")
     # a decoded future that stops in the ego's lane 30 m ahead: only "both" clears it

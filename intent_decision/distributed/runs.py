@@ -167,11 +167,11 @@ def check_spec(spec: RunSpec) -> None:
         raise ValueError(f"{spec.name}: a JointPPOConfig file does not apply to {spec.method}")
     import inspect
 
-    from intent_decision.learning.baselines import HARNESS_KEYS, algorithm_class, load_config
+    from intent_decision.learning.baselines import HARNESS_KEYS, algorithm_class, load_method_params
 
     known = set(inspect.signature(algorithm_class(spec.method).__init__).parameters)
     known -= {"self", "policy", "env", "seed", "device", "verbose", "_init_setup_model"}
-    known |= set(HARNESS_KEYS) | set(load_config(spec.method)) | {"reward"}
+    known |= set(HARNESS_KEYS) | set(load_method_params(spec.method)) | {"reward"}
     unknown = sorted(set(spec.config) - known)
     if unknown:
         raise ValueError(f"{spec.name}: unknown {spec.method} parameter(s): {', '.join(unknown)}")

@@ -5,7 +5,7 @@ Each baseline trains on exactly the environment our method trains on
 (:mod:`~intent_decision.learning.sb3_observations`: the paper's state matrix ``S_t``,
 with the candidates' check for ``sb3_ppo_plan``). Hyperparameters come from
 ``config/baselines.yaml`` (Table I of the paper plus documented choices, see that file):
-:func:`load_config`, :func:`read_overrides`.
+:func:`load_method_params`, :func:`read_overrides`.
 
 Training episodes are reset with seeds from :class:`intent_decision.seeding.TrainingSeeds`
 (:class:`TrainingSeedReset`), so no training episode ever uses an evaluation seed.
@@ -89,7 +89,7 @@ def load_yaml(path: str | Path | None = None) -> dict[str, Any]:
     return data
 
 
-def load_config(method: str, path: str | Path | None = None) -> dict[str, Any]:
+def load_method_params(method: str, path: str | Path | None = None) -> dict[str, Any]:
     """The parameters of ``method`` (one of :data:`METHODS`)."""
     if method not in METHODS:
         raise ValueError(f"unknown baseline {method!r}: choose from {', '.join(METHODS)}")
@@ -111,7 +111,7 @@ def read_overrides(method: str, path: str | Path) -> dict[str, Any]:
         raise ValueError(f"{path}: {err}") from None
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a mapping of {method} parameters")
-    known = set(load_config(method)) | set(HARNESS_KEYS)
+    known = set(load_method_params(method)) | set(HARNESS_KEYS)
     unknown = sorted(set(data) - known)
     if unknown:
         raise ValueError(
@@ -372,7 +372,7 @@ def train_baseline(
 
     from intent_decision.scenarios import get_scenario
 
-    params = load_config(method, config_path)
+    params = load_method_params(method, config_path)
     params.update(config or {})
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)

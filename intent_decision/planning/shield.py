@@ -47,7 +47,7 @@ from intent_decision.planning.shield_config import (
     PROGRESS_BY_SCENARIO,
     ShieldConfig,
     ShieldStats,
-    plan_check,
+    pinned_check_config,
 )
 from intent_decision.scenarios import get_scenario
 
@@ -63,7 +63,7 @@ def plan_checker(scenario: str, model_config) -> PredictionShield:
     training and at inference alike (``model_config``: its ``ModelConfig``)."""
     return PredictionShield(
         scenario,
-        plan_check(model_config.plan_keep_clear, model_config.plan_predictions),
+        pinned_check_config(model_config.plan_keep_clear, model_config.plan_predictions),
         dt=float(model_config.spectral.dt),
     )
 

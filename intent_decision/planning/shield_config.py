@@ -1,5 +1,5 @@
 """The prediction shield's configuration (:class:`ShieldConfig`), its per-scenario
-defaults, the pinned check of the ``plan_features`` policies (:func:`plan_check`), its
+defaults, the pinned check of the ``plan_features`` policies (:func:`pinned_check_config`), its
 statistics and the ``shield:CKPT[,key=value...]`` spec parser; the shield itself is
 :mod:`~intent_decision.planning.shield`.
 """
@@ -123,7 +123,7 @@ class ShieldStats:
     """The last decision: proposal, command, action, first colliding step per candidate."""
 
 
-def plan_check(keep_clear: bool = False, predictions: str = "both") -> ShieldConfig:
+def pinned_check_config(keep_clear: bool = False, predictions: str = "both") -> ShieldConfig:
     """The check behind ``ours_plan``'s plan features (:meth:`PredictionShield.clearances`),
     every field pinned (a later change of the shield's defaults must not change what a
     trained policy reads): the check the shipped ``ours_plan`` checkpoints were trained
