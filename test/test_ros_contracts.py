@@ -7,6 +7,7 @@ import pytest
 from sensor_msgs.msg import Joy, PointField
 
 from intent_decision.features.vehicle_table import empty_table
+from intent_decision.ros import cdr, markers
 from intent_decision.ros import contracts as c
 
 
@@ -148,18 +149,18 @@ def test_serialized_fast_path_decodes_as_rclpy(present):
     from sensor_msgs.msg import PointCloud2
 
     msg = c.table_to_states(_table(present=present), 1_234_567_891, episode=3, step=7)
-    raw = _scribble_padding(_serialized(msg), c._STATE_CDR)
-    assert c._STATE_CDR.parse(raw) is not None  # the fast path, garbage padding and all
-    a, b = c.states_to_table(msg), c.states_from_cdr(raw)
+    raw = _scribble_padding(_serialized(msg), cdr._STATE_CDR)
+    assert cdr._STATE_CDR.parse(raw) is not None  # the fast path, garbage padding and all
+    a, b = c.states_to_table(msg), cdr.states_from_cdr(raw)
     assert (a.stamp_ns, a.episode, a.step) == (b.stamp_ns, b.episode, b.step)
     np.testing.assert_array_equal(a.table, b.table)
     ids, vec = np.array([4, 9, 2]), np.arange(48, dtype=np.float32).reshape(3, 16) / 7
-    raw = c.intentions_cdr(ids, vec, 5)
+    raw = cdr.intentions_cdr(ids, vec, 5)
     assert deserialize_message(raw, PointCloud2) == c.intentions_to_msg(ids, vec, 5)
-    im = c.intentions_from_cdr(_scribble_padding(raw, c._intention_layout(16)), 16)
+    im = cdr.intentions_from_cdr(_scribble_padding(raw, cdr._intention_layout(16)), 16)
     assert im.stamp_ns == 5 and im.ids.tolist() == [4, 9, 2]
     np.testing.assert_array_equal(im.intentions, vec)
-    empty = c.intentions_from_cdr(c.intentions_cdr([], np.zeros((0, 16)), 5), 16)
+    empty = cdr.intentions_from_cdr(cdr.intentions_cdr([], np.zeros((0, 16)), 5), 16)
     assert empty.intentions.shape == (0, 16)
 
 
@@ -167,15 +168,15 @@ def test_serialized_maneuver_is_the_message():
     from rclpy.serialization import deserialize_message
 
     for a in range(5):
-        assert deserialize_message(c.maneuver_cdr(a, 77), Joy) == c.maneuver_to_msg(a, 77)
+        assert deserialize_message(cdr.maneuver_cdr(a, 77), Joy) == c.maneuver_to_msg(a, 77)
     with pytest.raises(c.ContractError):
-        c.maneuver_cdr(5, 77)
+        cdr.maneuver_cdr(5, 77)
 
 
 @pytest.mark.parametrize("kind", ["field_layout", "non_finite", "duplicate_ids", "zero_vehicles"])
 def test_serialized_malformed_states_give_the_same_reason(kind):
     with pytest.raises(c.ContractError) as err:
-        c.states_from_cdr(_serialized(_bad(kind)))
+        cdr.states_from_cdr(_serialized(_bad(kind)))
     assert err.value.reason == kind
 
 
@@ -191,7 +192,7 @@ def test_markers_show_vehicles_trajectories_and_the_maneuver():
     t = _table(present=4)
     ids = t[1:4, 1].astype(np.int64)
     traj = np.arange(3 * 5 * 2, dtype=np.float32).reshape(3, 5, 2)
-    arr = c.trajectories_to_markers(ids, traj, 123, vehicles=t)
+    arr = markers.trajectories_to_markers(ids, traj, 123, vehicles=t)
     assert arr.markers[0].action == Marker.DELETEALL
     lines = [m for m in arr.markers[1:] if m.ns == "predicted"]
     cubes = [m for m in arr.markers[1:] if m.ns == "vehicles"]
@@ -204,11 +205,11 @@ def test_markers_show_vehicles_trajectories_and_the_maneuver():
         assert np.isclose(np.cos(_yaw(m.pose.orientation)), row[7], atol=1e-6)
         assert (m.scale.x, m.scale.y) == (5.0, 2.0)
     assert cubes[0].color != cubes[1].color == cubes[2].color  # ego in its own colour
-    assert all(m.ns != "vehicles" for m in c.trajectories_to_markers(ids, traj, 1).markers)
+    assert all(m.ns != "vehicles" for m in markers.trajectories_to_markers(ids, traj, 1).markers)
     for action, name in enumerate(("LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")):
-        m = c.maneuver_marker(action, t, 456)
+        m = markers.maneuver_marker(action, t, 456)
         assert (m.type, m.ns, m.text) == (Marker.TEXT_VIEW_FACING, "maneuver", name)
         assert (m.pose.position.x, m.pose.position.y) == pytest.approx((t[0, 2], t[0, 3]))
         assert m.pose.position.z > 0 and m.header.stamp == c.ns_to_stamp(456)
     with pytest.raises(c.ContractError, match="maneuver 5"):
-        c.maneuver_marker(5, t, 0)
+        markers.maneuver_marker(5, t, 0)

@@ -30,6 +30,7 @@ from sensor_msgs.msg import Joy, PointCloud2, PointField
 from std_srvs.srv import Trigger
 
 from intent_decision.features.vehicle_table import empty_table
+from intent_decision.ros import cdr, markers
 from intent_decision.ros import contracts as c
 from intent_decision.ros.stack import make_untrained_checkpoint
 
@@ -553,7 +554,7 @@ def test_rviz_markers_show_vehicles_and_the_chosen_maneuver(ros, monkeypatch):
     assert wait_for(lambda: plan.pub_maneuver_marker.get_subscription_count() == 0, 20.0)
     built = []
     for name in ("trajectories_to_markers", "maneuver_marker", "vehicle_markers"):
-        monkeypatch.setattr(c, name, lambda *a, name=name: built.append(name))
+        monkeypatch.setattr(markers, name, lambda *a, name=name: built.append(name))
     stamp = Stamps.next()
     probe.pub_states.publish(c.table_to_states(_heading_table(3), stamp, 72, 0))
     assert wait_for(lambda: stamp in probe.maneuvers and stamp in probe.intentions, 5.0)
@@ -731,7 +732,7 @@ def test_planner_answers_each_state_with_its_own_check_and_futures(ros):
         assert set(made) == {step for _, _, step in states} and given == []
         for stamp, _, _ in states:  # the intentions come in order, after both states
             ids = np.arange(1, 4)
-            planner._on_intentions(c.intentions_cdr(ids, np.zeros((3, dim)), stamp))
+            planner._on_intentions(cdr.intentions_cdr(ids, np.zeros((3, dim)), stamp))
         assert [step for step, _ in given] == [step for _, _, step in states]
         for step, futures in given:
             assert futures is made[step]
@@ -774,7 +775,7 @@ def test_planner_burst_checks_only_the_states_it_answers(ros):
         assert checked == [0]
         assert planner.superseded == 19
         dim = planner.agent.intention_dim
-        planner._on_intentions(c.intentions_cdr(np.arange(1, 4), np.zeros((3, dim)), stamps[-1]))
+        planner._on_intentions(cdr.intentions_cdr(np.arange(1, 4), np.zeros((3, dim)), stamps[-1]))
         assert checked == [0, 19]
         assert planner.decisions == 1
     finally:

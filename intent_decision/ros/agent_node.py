@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from sensor_msgs.msg import Joy, PointCloud2
 
-from intent_decision.ros import contracts
+from intent_decision.ros import cdr, contracts, markers
 from intent_decision.ros.checkpoints import reload_agent, resolve_checkpoint
 from intent_decision.ros.diagnostics import DropCounter, SequenceGaps, Throttle
 from intent_decision.ros.intake import accept_states
@@ -163,7 +163,7 @@ class AgentNode(LifecycleShell):
     def _subscribe_cdr(self, topic: str, callback, qos, group) -> None:
         """Subscribe ``callback`` to the PointCloud2 stream ``topic`` in callback group
         ``group``, serialized (a raw subscription: the callback decodes the CDR with
-        :func:`contracts.states_from_cdr` / :func:`contracts.intentions_from_cdr`)."""
+        :func:`cdr.states_from_cdr` / :func:`cdr.intentions_from_cdr`)."""
         self._own(
             self.create_subscription(
                 PointCloud2, topic, callback, qos, callback_group=group, raw=True
@@ -277,9 +277,7 @@ class PredictingNode(AgentNode):
         else:
             k = len(ids)
             traj = self.agent.decode_trajectories(hist[:k], mask[:k])
-        self.pub_markers.publish(
-            contracts.trajectories_to_markers(ids, traj, sm.stamp_ns, sm.table)
-        )
+        self.pub_markers.publish(markers.trajectories_to_markers(ids, traj, sm.stamp_ns, sm.table))
 
 
 class DecidingNode(AgentNode):
@@ -351,13 +349,11 @@ class DecidingNode(AgentNode):
                     )
                 else:
                     self.get_logger().info(f"interactive planner: {now} proposals replaced")
-        self.pub.publish(contracts.maneuver_cdr(action, sm.stamp_ns))
+        self.pub.publish(cdr.maneuver_cdr(action, sm.stamp_ns))
         self.decisions += 1
 
     def _show_maneuver(self, sm, action: int) -> None:
         """The name of ``action`` above the ego of state ``sm`` on ``maneuver_marker``,
         only while someone subscribes (display only, after the answer)."""
         if self.pub_maneuver_marker.get_subscription_count() > 0:
-            self.pub_maneuver_marker.publish(
-                contracts.maneuver_marker(action, sm.table, sm.stamp_ns)
-            )
+            self.pub_maneuver_marker.publish(markers.maneuver_marker(action, sm.table, sm.stamp_ns))

@@ -29,7 +29,7 @@ import threading
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.lifecycle import LifecycleNode
 
-from intent_decision.ros import contracts
+from intent_decision.ros import cdr, contracts
 from intent_decision.ros.agent_node import DecidingNode, PredictingNode
 from intent_decision.ros.runner import run_node
 
@@ -70,7 +70,7 @@ class DecisionNode(PredictingNode, DecidingNode, LifecycleNode):
         if d.intentions is not None:
             ids = sm.kept(agent.n_svs)[1:, contracts.ID].astype("int64")
             k = len(ids)
-            self.pub_int.publish(contracts.intentions_cdr(ids, d.intentions[:k], sm.stamp_ns))
+            self.pub_int.publish(cdr.intentions_cdr(ids, d.intentions[:k], sm.stamp_ns))
         # display only, after the answer and only while someone subscribes
         self._show_trajectories(sm, ids, d.observation.hist, d.observation.mask)
         self._show_maneuver(sm, d.action)

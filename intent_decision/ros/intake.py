@@ -7,7 +7,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TypeVar
 
-from intent_decision.ros import contracts
+from intent_decision.ros import cdr, contracts
 from intent_decision.ros.diagnostics import DropCounter
 
 T = TypeVar("T")
@@ -22,7 +22,7 @@ def accept_states(msg, monotonic, drops):
     """
     try:
         if isinstance(msg, bytes | bytearray | memoryview):  # a raw subscription's CDR
-            states = contracts.states_from_cdr(msg)
+            states = cdr.states_from_cdr(msg)
         else:
             states = contracts.states_to_table(msg)
         if states.episode == 0 and states.step == 0:

@@ -57,7 +57,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode
 
-from intent_decision.ros import contracts
+from intent_decision.ros import cdr, contracts
 from intent_decision.ros.agent_node import DecidingNode
 from intent_decision.ros.diagnostics import Throttle
 from intent_decision.ros.intake import decoded
@@ -162,7 +162,7 @@ class PlannerNode(DecidingNode, LifecycleNode):
         agent = self.agent
         if not self._active or agent is None:
             return
-        im = decoded(self.drops, contracts.intentions_from_cdr, msg, agent.intention_dim)
+        im = decoded(self.drops, cdr.intentions_from_cdr, msg, agent.intention_dim)
         if im is None:
             return
         with self._lock:

@@ -32,7 +32,7 @@ import threading
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.lifecycle import LifecycleNode
 
-from intent_decision.ros import contracts
+from intent_decision.ros import cdr, contracts
 from intent_decision.ros.agent_node import PredictingNode
 from intent_decision.ros.runner import run_node
 
@@ -65,7 +65,7 @@ class PredictorNode(PredictingNode, LifecycleNode):
         obs = self.pipeline.observe(sm.padded(self.agent.n_svs), sm.episode, sm.step)
         ids = sm.kept(self.agent.n_svs)[1:, contracts.ID].astype("int64")
         intentions = self.pipeline.intentions(obs)[: len(ids)]
-        self.pub_int.publish(contracts.intentions_cdr(ids, intentions, sm.stamp_ns))
+        self.pub_int.publish(cdr.intentions_cdr(ids, intentions, sm.stamp_ns))
         self._show_trajectories(sm, ids, obs.hist, obs.mask)
         self.processed += 1
 

@@ -36,7 +36,7 @@ from sensor_msgs.msg import Image, Joy, PointCloud2
 from std_msgs.msg import String
 
 from intent_decision.maneuvers import IDLE
-from intent_decision.ros import contracts
+from intent_decision.ros import contracts, markers
 from intent_decision.ros.diagnostics import DropCounter
 from intent_decision.ros.intake import decoded
 from intent_decision.ros.lifecycle import LifecycleShell, destroy_entities
@@ -316,7 +316,7 @@ class SimBridgeNode(LifecycleShell, LifecycleNode):
             self._awaited = stamp
         self._publish_state(obs, stamp, episode, step)
         if self.pub_frames is not None:
-            self.pub_frames.publish(contracts.frame_to_image(env.render(), stamp))
+            self.pub_frames.publish(markers.frame_to_image(env.render(), stamp))
         timeout = self.deadline_s if self.mode == "lockstep" else min(self.deadline_s, period_s)
         action = self._wait_answer(stamp, timeout)
         if self.done.is_set():
