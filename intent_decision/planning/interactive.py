@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from intent_decision.features.vehicle_table import COS, SIN, VX, VY, X, Y
+from intent_decision.maneuvers import FASTER, IDLE, MANEUVERS, SLOWER
 from intent_decision.planning.route import EgoRoute
 from intent_decision.planning.shield import STOPPED, TAU_ACC, junction_box
 from intent_decision.planning.traffic import (
@@ -57,14 +58,10 @@ from intent_decision.planning.traffic import (
     RouteBelief,
     SVHypotheses,
     TrafficParams,
+    World,
     build_worlds,
     rect_gap,
 )
-
-try:
-    from intent_decision.maneuvers import FASTER, IDLE, MANEUVERS, SLOWER
-except ImportError:  # pragma: no cover - older layout
-    from intent_decision.policies import FASTER, IDLE, MANEUVERS, SLOWER
 from intent_decision.scenarios import get_scenario
 
 LANE_LEFT, LANE_RIGHT = 0, 2
@@ -126,6 +123,12 @@ class InteractiveConfig:
     """Route hypotheses per SV (one world per other hypothesis, see :attr:`contingent`);
     False (the default, best on validation: results/experiments/interactive_planner):
     each SV on its most likely branch only."""
+    risk_budget: float | None = None
+    """With hypotheses: accept a sequence whose collision probability is at most this
+    (per SV, the probability mass of its route hypotheses under which the sequence meets
+    it, over world 0 and that SV's own deviations; SVs taken as independent) instead of
+    the contingent or strict test; the safest sequence where none is within it. None:
+    :attr:`contingent` decides."""
     max_worlds: int = 17
     """At most this many joint hypotheses per decision (the most probable) [-]."""
     p_min: float = 0.05
@@ -171,14 +174,33 @@ class PlannerStats:
     all_unsafe: int = 0
     """Decisions where every sequence collided in some world (contingent: in world 0)."""
     uncovered: int = 0
-    """Contingent planning: decisions where no first maneuver covered every world (the
-    least uncovered probability was taken)."""
+    """Contingent planning: decisions where no first maneuver covered every world; with a
+    risk budget: where none was within it (the least uncovered probability, or risk, was
+    taken)."""
     worlds: int = 0
     """Joint hypotheses rolled out, summed over decisions."""
     latency_s: list[float] = field(default_factory=list)
     """Wall time of each decision [s]."""
     last: dict = field(default_factory=dict)
     """The last decision: proposal, action, the chosen sequence, safe sequences."""
+
+
+@dataclass
+class _Outlook:
+    """What the SVs do against every candidate: ``C`` candidates, ``W`` worlds, ``N``
+    SVs (those on no lane last, the same in every world)."""
+
+    hit: np.ndarray
+    """First step at which candidate ``c`` meets SV ``n`` in world ``w`` ``(C, W, N)``
+    (``T``: never)."""
+    clearance: np.ndarray
+    """Least gap to any SV ``(C, W)`` [m]."""
+    weight: np.ndarray
+    """How much each world weighs in each SV's collision probability ``(W, N)``."""
+    world: World | None
+    """The joint hypotheses (None: no SV on a lane)."""
+    sv_xy: np.ndarray | None
+    """The SVs' rolled-out positions ``(C, W, N_lane, T, 2)`` [m]."""
 
 
 class InteractivePlanner:
@@ -359,23 +381,50 @@ class InteractivePlanner:
         """The maneuver to send for vehicle table ``table`` ``(1+N, 8)`` when the policy
         proposes ``proposal``; updates the tracked target speed and lane."""
         started = time.perf_counter()
-        cfg = self.config
         table = np.asarray(table, dtype=np.float64)
         ego = table[0]
         pos = ego[X : Y + 1].copy()
         v = float(np.hypot(ego[VX], ego[VY]))  # [m/s]
-        lane = self._track(pos, float(np.arctan2(ego[SIN], ego[COS])), v)
+        psi0 = float(np.arctan2(ego[SIN], ego[COS]))  # [rad]
+        lane = self._track(pos, psi0, v)
         plan, back, lanes, changes = self._ego_plans(table, lane, v)
+        outlook = self._predict(table, plan, pos, psi0)
+        pick, fallback, n_safe, first_hit = self._pick(plan, back, changes, outlook, proposal)
+        action = int(self.sequences[pick][0])
+        self._actual = self._apply_speed(self._actual, action, v)
+        self._lane_id = int(lanes[back[pick]][2])
+        n_worlds = 0 if outlook.world is None else int(outlook.world.branch.shape[0])
+        self.stats.decisions += 1
+        self.stats.overrides += int(action != int(proposal))
+        self.stats.worlds += n_worlds
+        self.stats.all_unsafe += int(fallback == "unsafe")
+        self.stats.uncovered += int(fallback == "risk")
+        self.stats.last = {
+            "proposal": MANEUVERS[int(proposal)],
+            "action": MANEUVERS[action],
+            "sequence": tuple(self.sequences[pick]),
+            "safe": n_safe,
+            "worlds": n_worlds,
+            "first_collision_step": first_hit,
+            "fallback": fallback,
+        }
+        self._k += 1
+        self.stats.latency_s.append(time.perf_counter() - started)
+        return action
+
+    def _predict(self, table: np.ndarray, plan: EgoPlan, pos: np.ndarray, psi0: float) -> _Outlook:
+        """Roll the SVs out against every candidate in every world and find, per
+        candidate, world and SV, the first step at which they meet."""
+        cfg = self.config
         hyps, off_map = self.belief.update(table)
         hyps = self._collapse(hyps)
-        c_n, t_n = plan.xy.shape[0], self.steps
-        n_worlds = 0
-        psi0 = float(np.arctan2(ego[SIN], ego[COS]))  # [rad]
+        c_n = plan.xy.shape[0]
         e_xy, e_h = self._frames(
             np.broadcast_to(pos, (c_n, 2)), plan.xy, np.full(c_n, psi0), plan.heading
         )
-        hit_cw = np.full((c_n, 1), t_n)  # first colliding step per (candidate, world)
-        clr_cw = np.full((c_n, 1), np.inf)  # [m]
+        hit = np.full((c_n, 1, 0), self.steps, dtype=np.int64)
+        clearance = np.full((c_n, 1), np.inf)  # [m]
+        weight = np.ones((1, 0))
         world, sv_xy = None, None
         if hyps:
             world = build_worlds(hyps, cfg.hypotheses, cfg.max_worlds)
@@ -384,7 +433,6 @@ class InteractivePlanner:
             if cfg.estimate_targets:
                 world.v_target = self._targets(hyps)
             self._sv_speed = {h.vid: h.speed for h in hyps}
-            n_worlds = world.branch.shape[0]
             sv_xy, sv_h, _ = self.traffic.rollout(plan, world, cfg.reactive, self._checks())
             rows = table[[h.row for h in hyps]]
             x0 = np.broadcast_to(rows[:, X : Y + 1], (*sv_xy.shape[:3], 2))
@@ -392,57 +440,93 @@ class InteractivePlanner:
             f_xy, f_h = self._frames(x0, sv_xy, h0, sv_h)
             d = f_xy - e_xy[:, None, None]  # (C, W, N, F T, 2)
             gaps = rect_gap(d, e_h[:, None, None], f_h, LENGTH, WIDTH, LENGTH, WIDTH)
-            hit_cw, clr_cw = self._first_hit(gaps)
-        if off_map:  # SVs on no lane: constant velocity, no reaction
+            hit, clearance = self._first_hit(gaps)
+            weight = self._world_weights(world, hyps)
+        if off_map:  # SVs on no lane: constant velocity, no reaction, in every world
             rows = table[off_map]
             n_s = e_xy.shape[1]  # samples: steps, or steps x frames
-            t = (self.dt * t_n / n_s) * np.arange(1, n_s + 1)
+            t = (self.dt * self.steps / n_s) * np.arange(1, n_s + 1)
             cv = rows[:, None, X : Y + 1] + t[None, :, None] * rows[:, None, VX : VY + 1]
             h = np.arctan2(rows[:, SIN], rows[:, COS])[:, None]
-            d = cv[None] - e_xy[:, None]
-            gaps = rect_gap(d, e_h[:, None], h[None], LENGTH, WIDTH, LENGTH, WIDTH)
+            gaps = rect_gap(
+                cv[None] - e_xy[:, None], e_h[:, None], h[None], LENGTH, WIDTH, LENGTH, WIDTH
+            )
             hit_o, clr_o = self._first_hit(gaps[:, None])
-            hit_cw, clr_cw = np.minimum(hit_cw, hit_o), np.minimum(clr_cw, clr_o)
-        hit_t, clearance = hit_cw.min(axis=1), clr_cw.min(axis=1)
-        box_t = np.full(c_n, t_n)  # first step standing in the junction
+            w_n = hit.shape[1]
+            hit = np.concatenate([hit, np.broadcast_to(hit_o, (c_n, w_n, len(off_map)))], axis=2)
+            clearance = np.minimum(clearance, clr_o)
+            w_o = np.zeros((w_n, len(off_map)))
+            w_o[0] = 1.0
+            weight = np.concatenate([weight, w_o], axis=1)
+        return _Outlook(hit=hit, clearance=clearance, weight=weight, world=world, sv_xy=sv_xy)
+
+    @staticmethod
+    def _world_weights(world: World, hyps: list[SVHypotheses]) -> np.ndarray:
+        """``(W, N)``: for each SV, the probability of each world that bears on it (world
+        0 with its most likely route, and the worlds that put it on another), normalised
+        over those; 0 elsewhere."""
+        w_n, n = world.branch.shape
+        weight = np.zeros((w_n, n))
+        weight[0] = [h.probs[0] for h in hyps]
+        for w in range(1, w_n):
+            dev = np.flatnonzero(world.branch[w] != world.branch[0])
+            if dev.size:
+                weight[w, dev[0]] = world.prob[w]
+        total = weight.sum(axis=0)
+        return weight / np.where(total > 0, total, 1.0)
+
+    def _pick(
+        self,
+        plan: EgoPlan,
+        back: list[int],
+        changes: np.ndarray,
+        outlook: _Outlook,
+        proposal: int,
+    ) -> tuple[int, str, int, int]:
+        """The sequence to follow (lexicographic, see the module docstring), the fallback
+        taken (``""``, ``"risk"`` or ``"unsafe"``), how many sequences were acceptable, and
+        the chosen one's first predicted collision step."""
+        cfg, t_n = self.config, self.steps
+        hit_cw = outlook.hit.min(axis=2, initial=t_n)  # (C, W)
+        box_t = np.full(plan.xy.shape[0], t_n)  # first step standing in the junction
         if self.box is not None:
             stands = self._stands_in_box(plan)
             box_t = np.where(stands.any(axis=1), stands.argmax(axis=1), t_n)
-        # score the sequences
         progress = plan.s[:, -1] - plan.s[:, 0] + cfg.terminal_speed_s * plan.speed[:, -1]
         prog = progress[back]
         firsts = np.array([s[0] for s in self.sequences])
-        seq_hit, seq_box = hit_t[back], box_t[back]
-        contingent = cfg.contingent and hit_cw.shape[1] > 1
-        fallback = ""
-        if contingent:
+        seq_hit, seq_box = hit_cw.min(axis=1)[back], box_t[back]
+        clearance = outlook.clearance.min(axis=1)
+        several = hit_cw.shape[1] > 1
+        risk = np.zeros(len(back))
+        fallback_ok = np.zeros(len(back), dtype=bool)
+        if cfg.risk_budget is not None:
+            r_n = (outlook.weight[None] * (outlook.hit < t_n)).sum(axis=1)  # (C, N)
+            p_hit = 1.0 - np.prod(1.0 - np.clip(r_n, 0.0, 1.0), axis=1)
+            risk = p_hit[back] + (seq_box < t_n)
+            safe, score = risk <= cfg.risk_budget, prog
+            fallback_ok = np.ones(len(back), dtype=bool)
+        elif cfg.contingent and several:
             ok_cw = (hit_cw >= t_n) & (box_t >= t_n)[:, None]  # (C, W)
-            commit = self._commit(world, sv_xy)  # (C, W) decisions shared with world 0
+            commit = self._commit(outlook.world, outlook.sv_xy)  # (C, W)
             cover = (self._prefix[:, :, None] >= commit[:, None, :]) & ok_cw[None]  # (C, C', W)
             covered = cover.any(axis=1)  # (C, W)
             value = np.where(cover, progress[None, :, None], -np.inf).max(axis=1).min(axis=1)
-            accept = (ok_cw[:, 0] & covered.all(axis=1))[back]
-            risk = ((~covered[:, 1:]) * world.prob[1:]).sum(axis=1)[back]
-            score, safe = value[back], accept
+            safe = (ok_cw[:, 0] & covered.all(axis=1))[back]
+            risk = ((~covered[:, 1:]) * outlook.world.prob[1:]).sum(axis=1)[back]
+            score, fallback_ok = value[back], ok_cw[:, 0][back]
         else:
-            safe = (seq_hit >= t_n) & (seq_box >= t_n)
-            score = prog
+            safe, score = (seq_hit >= t_n) & (seq_box >= t_n), prog
         if safe.any():
             best = score[safe].max()
             near = np.flatnonzero(safe & (score >= best - cfg.progress_tol))
-            pick = min(
-                near,
-                key=lambda i: (firsts[i] != proposal, changes[back[i]], -score[i], i),
-            )
-        elif contingent and ok_cw[:, 0][back].any():
-            # no first maneuver covers every world: the least likely uncovered mass
-            fallback = "risk"
-            self.stats.uncovered += 1
-            cand = np.flatnonzero(ok_cw[:, 0][back])
+            pick = min(near, key=lambda i: (firsts[i] != proposal, changes[back[i]], -score[i], i))
+            fallback = ""
+        elif fallback_ok.any():  # the least probability left uncovered
+            cand = np.flatnonzero(fallback_ok)
             pick = min(cand, key=lambda i: (risk[i], firsts[i] != proposal, -prog[i], i))
+            fallback = "risk"
         else:
-            fallback = "unsafe"
-            self.stats.all_unsafe += 1
             pick = max(
                 range(len(self.sequences)),
                 key=lambda i: (
@@ -453,24 +537,8 @@ class InteractivePlanner:
                     firsts[i] == proposal,
                 ),
             )
-        action = int(self.sequences[pick][0])
-        self._actual = self._apply_speed(self._actual, action, v)
-        self._lane_id = int(lanes[back[pick]][2])
-        self.stats.decisions += 1
-        self.stats.overrides += int(action != int(proposal))
-        self.stats.worlds += n_worlds
-        self.stats.last = {
-            "proposal": MANEUVERS[int(proposal)],
-            "action": MANEUVERS[action],
-            "sequence": tuple(self.sequences[pick]),
-            "safe": int(safe.sum()),
-            "worlds": n_worlds,
-            "first_collision_step": int(seq_hit[pick]),
-            "fallback": fallback,
-        }
-        self._k += 1
-        self.stats.latency_s.append(time.perf_counter() - started)
-        return action
+            fallback = "unsafe"
+        return int(pick), fallback, int(safe.sum()), int(seq_hit[pick])
 
     def _stands_in_box(self, plan: EgoPlan) -> np.ndarray:
         """``(C, T)``: the ego of rollout ``c`` stands still inside the junction's box at
@@ -534,11 +602,11 @@ class InteractivePlanner:
 
     def _first_hit(self, gaps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Gaps ``(C, W, N, S)`` [m] (``S`` = T steps, or T x frames samples) -> the first
-        colliding step ``(C, W)`` (T: none) and the clearance ``(C, W)`` [m]."""
+        colliding step ``(C, W, N)`` (T: none) and the clearance ``(C, W)`` [m]."""
         hit = gaps < self.config.margin
         per = gaps.shape[-1] // self.steps
         first = np.where(hit.any(axis=-1), hit.argmax(axis=-1) // per, self.steps)
-        return first.min(axis=2), gaps.min(axis=(2, 3))
+        return first, gaps.min(axis=(2, 3))
 
     def _checks(self) -> set[int] | None:
         """The rollout steps at which the right of way is checked, from the decision count
