@@ -6,14 +6,11 @@ import numpy as np
 import pytest
 
 from intent_decision.planning.interactive import InteractiveConfig, InteractivePlanner
+from intent_decision.planning.road_model import LENGTH, WIDTH, RoadModel
+from intent_decision.planning.route_belief import RouteBelief, SVHypotheses
 from intent_decision.planning.traffic import (
-    LENGTH,
-    WIDTH,
     EgoPlan,
     ReactiveTraffic,
-    RoadModel,
-    RouteBelief,
-    SVHypotheses,
     TrafficParams,
     World,
     build_worlds,

@@ -2,7 +2,7 @@
 
 :class:`PolylineLane` and :class:`MapRoad` answer what the planners
 (:mod:`intent_decision.planning.route`, :mod:`~intent_decision.planning.shield`,
-:mod:`~intent_decision.planning.traffic`) ask highway-env's ``AbstractLane`` and
+:mod:`~intent_decision.planning.road_model`) ask highway-env's ``AbstractLane`` and
 ``RoadNetwork``, with the same names and conventions, so a road loaded from a map
 (:func:`intent_decision.maps.load_road`) is a drop-in for the network highway-env builds:
 

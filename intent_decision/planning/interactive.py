@@ -46,17 +46,13 @@ import numpy as np
 
 from intent_decision.features.vehicle_table import COS, SIN, VX, VY, X, Y
 from intent_decision.maneuvers import FASTER, IDLE, MANEUVERS, SLOWER
+from intent_decision.planning.road_model import LENGTH, WIDTH, RoadModel
 from intent_decision.planning.route import EgoRoute
+from intent_decision.planning.route_belief import BeliefParams, RouteBelief, SVHypotheses
 from intent_decision.planning.shield import STOPPED, TAU_ACC, junction_box
 from intent_decision.planning.traffic import (
-    LENGTH,
-    WIDTH,
-    BeliefParams,
     EgoPlan,
     ReactiveTraffic,
-    RoadModel,
-    RouteBelief,
-    SVHypotheses,
     TrafficParams,
     World,
     build_worlds,

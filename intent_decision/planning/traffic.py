@@ -1,14 +1,15 @@
 """What the surrounding vehicles (SVs) may do, and how they answer the ego: a traffic model
 built from the static map only (no simulator, no true routes, no true futures).
 
-Three parts, used by :class:`~intent_decision.planning.interactive.InteractivePlanner`:
+Three parts, used by :class:`~intent_decision.planning.interactive.InteractivePlanner`
+(the first two in modules of their own):
 
-* :class:`RoadModel` -- the road from the scenario's static road network: every lane as
+* :class:`~.road_model.RoadModel` -- the road from the scenario's static road network: every lane as
   arrays (geometry, width, length, right-of-way ``priority``), where each lane leads
-  (:meth:`RoadModel.branches`: every sequence of lanes continuing it, straight on or
-  turning, as a :class:`Branch` with its centre line), the ego's own route, and
+  (:meth:`~.road_model.RoadModel.branches`: every sequence of lanes continuing it, straight on or
+  turning, as a :class:`~.road_model.Branch` with its centre line), the ego's own route, and
   vectorised lane-local coordinates.
-* :class:`RouteBelief` -- route hypotheses per SV: the branches reachable from the
+* :class:`~.route_belief.RouteBelief` -- route hypotheses per SV: the branches reachable from the
   lane(s) the SV may be on (tracked by id with :class:`~.route.LaneMap`), with a
   probability each: a uniform map prior over the branches, carried from one decision to
   the next and updated by the SV's observed lateral offset and heading with respect to
@@ -28,15 +29,12 @@ Three parts, used by :class:`~intent_decision.planning.interactive.InteractivePl
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from intent_decision.features.vehicle_table import COS, ID, PRESENCE, SIN, VX, VY, X, Y
-from intent_decision.planning.route import LaneMap, Path, build_path, next_lane_on, road_network
-
-LENGTH, WIDTH = 5.0, 2.0  # [m] highway-env vehicle size
-_STRAIGHT, _SINE, _CIRCLE = 0, 1, 2
+from intent_decision.planning.road_model import LENGTH, WIDTH, RoadModel
+from intent_decision.planning.route_belief import SVHypotheses
 
 
 # --------------------------------------------------------------------------------------
@@ -96,363 +94,6 @@ class TrafficParams:
             target_speed_min=0.0,
             regulated=False,
         )
-
-
-# --------------------------------------------------------------------------------------
-# road
-# --------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Branch:
-    """A sequence of lanes (ids of :class:`RoadModel`) with its centre line."""
-
-    lanes: tuple[int, ...]
-    """Lane ids, each continuing the one before."""
-    starts: np.ndarray
-    """Arc length along :attr:`path` of each lane's start ``(K,)`` [m]."""
-    path: Path
-    """The centre line, arc length 0 at the start of the first lane."""
-
-
-class RoadModel:
-    """The scenario's static road as arrays (see the module docstring).
-
-    :param step: spacing of the branch samples [m].
-    :param reach: how far a branch reaches beyond the end of its first lane [m].
-    """
-
-    MAX_LANES = 8
-    """Lanes per branch kept in the padded arrays."""
-
-    def __init__(self, scenario: str, step: float = 1.0, reach: float = 100.0) -> None:
-        from highway_env.road.lane import CircularLane, SineLane, StraightLane
-
-        self.scenario = scenario
-        self.network = net = road_network(scenario)
-        self.step, self.reach = float(step), float(reach)
-        self.lanes: list[tuple] = [
-            (a, b, k) for a, to in net.graph.items() for b, ls in to.items() for k in range(len(ls))
-        ]
-        self.index = {lane: i for i, lane in enumerate(self.lanes)}
-        n = len(self.lanes)
-        self.kind = np.full(n, _STRAIGHT)
-        self.origin = np.zeros((n, 2))  # straight/sine: start; circle: centre [m]
-        self.direction = np.zeros((n, 2))
-        self.lateral = np.zeros((n, 2))
-        self.amplitude = np.zeros(n)  # [m]
-        self.pulsation = np.zeros(n)  # [rad/m]
-        self.phase = np.zeros(n)  # [rad]
-        self.radius = np.ones(n)  # [m]
-        self.start_phase = np.zeros(n)  # [rad]
-        self.turn = np.ones(n)  # +1 clockwise
-        self.length = np.zeros(n)  # [m]
-        self.width = np.zeros(n)  # [m]
-        self.priority = np.zeros(n, dtype=np.int64)  # right of way, higher goes first
-        self.speed_limit = np.full(n, np.inf)  # [m/s]
-        for k, index in enumerate(self.lanes):
-            lane = net.get_lane(index)
-            if isinstance(lane, CircularLane):
-                self.kind[k] = _CIRCLE
-                self.origin[k] = lane.center
-                self.radius[k] = lane.radius
-                self.start_phase[k] = lane.start_phase
-                self.turn[k] = lane.direction
-            elif isinstance(lane, StraightLane):
-                self.origin[k] = lane.start
-                self.direction[k] = lane.direction
-                self.lateral[k] = lane.direction_lateral
-                if isinstance(lane, SineLane):
-                    self.kind[k] = _SINE
-                    self.amplitude[k] = lane.amplitude
-                    self.pulsation[k] = lane.pulsation
-                    self.phase[k] = lane.phase
-            else:  # pragma: no cover - no other lane type on our maps
-                raise TypeError(f"unsupported lane type {type(lane).__name__}")
-            self.length[k] = lane.length
-            self.width[k] = lane.width_at(0.0)
-            self.priority[k] = int(getattr(lane, "priority", 0))
-            if getattr(lane, "speed_limit", None) is not None:
-                self.speed_limit[k] = float(lane.speed_limit)
-        self._has_sine = bool((self.kind == _SINE).any())
-        self._has_circle = bool((self.kind == _CIRCLE).any())
-        self.branch_list: list[Branch] = []
-        self._branches: dict[int, list[int]] = {}
-        self._routes: dict[tuple[int, str | None], int] = {}
-        self._joined: tuple | None = None
-        for lid in range(n):  # built now, not in the middle of a decision
-            self.branches(lid)
-
-    # ------------------------------------------------------------------ geometry
-    def local(self, lane: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Arc length along and lateral offset from lanes ``lane`` (ids, any shape) of
-        positions ``xy`` ``(..., 2)`` (broadcast), as highway-env's
-        ``lane.local_coordinates`` [m]."""
-        dx = xy[..., 0] - self.origin[lane, 0]
-        dy = xy[..., 1] - self.origin[lane, 1]
-        s = dx * self.direction[lane, 0] + dy * self.direction[lane, 1]
-        lat = dx * self.lateral[lane, 0] + dy * self.lateral[lane, 1]
-        kind = self.kind[lane]
-        if self._has_sine:
-            wave = self.pulsation[lane] * s + self.phase[lane]
-            lat = np.where(kind == _SINE, lat - self.amplitude[lane] * np.sin(wave), lat)
-        if self._has_circle:
-            start, turn, radius = self.start_phase[lane], self.turn[lane], self.radius[lane]
-            phi = start + (np.arctan2(dy, dx) - start + np.pi) % (2 * np.pi) - np.pi
-            circle = kind == _CIRCLE
-            s = np.where(circle, turn * (phi - start) * radius, s)
-            lat = np.where(circle, turn * (radius - np.hypot(dx, dy)), lat)
-        return s, lat
-
-    def successors(self, lid: int) -> list[int]:
-        """The lanes a vehicle on lane ``lid`` may take next (no turning back)."""
-        index = self.lanes[lid]
-        last = self.network.get_lane(index)
-        out = []
-        for b in self.network.graph.get(index[1], {}):
-            nxt = next_lane_on(self.network, index, b)
-            turn = self.network.get_lane(nxt).heading_at(0.0) - last.heading_at(last.length)
-            if math.cos(turn) >= 0.0:
-                out.append(self.index[nxt])
-        return out
-
-    def branches(self, lid: int) -> list[int]:
-        """Ids (into :attr:`branch_list`) of every branch from the start of lane ``lid``
-        on through the lanes after it, ``reach`` beyond its end (or to the map's end)."""
-        lid = int(lid)
-        if lid not in self._branches:
-            first = float(self.length[lid])
-            sequences, stack = [], [([lid], first)]
-            while stack:
-                seq, length = stack.pop()
-                nexts = self.successors(seq[-1]) if length < first + self.reach else []
-                if not nexts or len(seq) >= self.MAX_LANES:
-                    sequences.append(seq)
-                    continue
-                for nxt in nexts:
-                    stack.append(([*seq, nxt], length + float(self.length[nxt])))
-            self._branches[lid] = [self._add(seq) for seq in sequences]
-        return self._branches[lid]
-
-    def route(self, lid: int, destination: str | None) -> int:
-        """Id of the branch from lane ``lid`` to ``destination`` (the ego's route: the
-        shortest path, lanes by highway-env's ``next_lane`` rule; straight on without a
-        destination)."""
-        key = (int(lid), destination)
-        if key not in self._routes:
-            net, index = self.network, self.lanes[int(lid)]
-            if destination is not None:
-                nodes = net.shortest_path(index[1], destination) or [index[1]]
-            else:
-                nodes = [index[1]]
-                while len(nodes) < 20 and net.graph.get(nodes[-1]):
-                    nodes.append(next(iter(net.graph[nodes[-1]])))
-            seq, prev = [int(lid)], index
-            for b in nodes[1:]:
-                prev = next_lane_on(net, prev, b)
-                seq.append(self.index[prev])
-            self._routes[key] = self._add(seq, length=250.0)
-        return self._routes[key]
-
-    def _add(self, seq: list[int], length: float | None = None) -> int:
-        lanes = [self.lanes[i] for i in seq]
-        reach = float(self.length[seq[0]]) + self.reach if length is None else length
-        path = build_path(self.network, lanes, self.step, reach)
-        self.branch_list.append(Branch(tuple(seq), self._starts(lanes), path))
-        self._joined = None
-        return len(self.branch_list) - 1
-
-    def _starts(self, lanes: list[tuple]) -> np.ndarray:
-        """Arc length of each lane's start along :func:`build_path`'s centre line."""
-        offset, end, out = 0.0, None, []
-        for index in lanes:
-            lane = self.network.get_lane(index)
-            if end is not None:
-                start = float(np.clip(lane.local_coordinates(end)[0], 0.0, lane.length))
-                offset += float(np.linalg.norm(lane.position(start, 0.0) - end)) - start
-            out.append(offset)
-            offset += lane.length
-            end = lane.position(lane.length, 0.0)
-        return np.asarray(out)
-
-    def tables(self) -> tuple[np.ndarray, ...]:
-        """The branches as arrays (rebuilt after a new branch): the joined arc-length
-        axis, positions and headings of all centre lines laid end to end, each branch's
-        offset on it and arc-length range, and its lanes and lane starts padded to
-        ``MAX_LANES`` ``(B, K)`` (starts padded with +inf, lanes with the last one)."""
-        if self._joined is None:
-            paths = [b.path for b in self.branch_list]
-            offsets = np.cumsum([0.0] + [p.s[-1] - p.s[0] + 10.0 for p in paths])
-            k = self.MAX_LANES
-            lanes = np.array(
-                [list(b.lanes) + [b.lanes[-1]] * (k - len(b.lanes)) for b in self.branch_list]
-            )
-            starts = np.full((len(paths), k), np.inf)
-            for i, b in enumerate(self.branch_list):
-                starts[i, : len(b.lanes)] = b.starts
-            self._joined = (
-                np.concatenate([p.s - p.s[0] + o for p, o in zip(paths, offsets, strict=False)]),
-                np.concatenate([p.xy for p in paths]),
-                np.concatenate([p.heading for p in paths]),
-                offsets[:-1],
-                np.array([p.s[0] for p in paths]),
-                np.array([p.s[-1] for p in paths]),
-                lanes,
-                starts,
-            )
-        return self._joined
-
-    def positions(self, bid: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Positions ``(..., 2)`` [m] and headings ``(...)`` [rad] at arc lengths ``s``
-        along branches ``bid`` (broadcast; clamped to each branch)."""
-        axis, xy, heading, offset, lo, hi = self.tables()[:6]
-        q = np.clip(s, lo[bid], hi[bid]) - lo[bid] + offset[bid]
-        return (
-            np.stack([np.interp(q, axis, xy[:, 0]), np.interp(q, axis, xy[:, 1])], axis=-1),
-            np.interp(q, axis, heading),
-        )
-
-    def lane_at(self, bid: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The lane id, lane-local arc length [m] and index in its branch of arc length
-        ``s`` along branches ``bid`` (broadcast)."""
-        lanes, starts = self.tables()[6:]
-        s = np.asarray(s, dtype=np.float64)
-        bid = np.broadcast_to(bid, np.broadcast_shapes(np.shape(bid), s.shape))
-        s = np.broadcast_to(s, bid.shape)
-        st = starts[bid]  # (..., K)
-        seg = (s[..., None] >= st[..., 1:]).sum(axis=-1)
-        lane = np.take_along_axis(lanes[bid], seg[..., None], axis=-1)[..., 0]
-        start = np.take_along_axis(st, seg[..., None], axis=-1)[..., 0]
-        return lane, s - start, seg
-
-
-# --------------------------------------------------------------------------------------
-# route hypotheses
-# --------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class BeliefParams:
-    """How route probabilities follow an SV's motion."""
-
-    sigma_lat: float = 0.6
-    """Spread of an SV's lateral offset from the centre line of the branch it takes [m]."""
-    sigma_heading: float = 0.12
-    """Spread of its heading about the centre line's [rad]."""
-    forget: float = 0.05
-    """Weight of the uniform prior mixed into the carried belief at every decision [-]."""
-    p_min: float = 0.05
-    """Hypotheses below this probability are dropped (the rest renormalised) [-]."""
-    prior: dict[str, float] = field(default_factory=dict)
-    """Map prior weight per branch kind (``straight``, ``left``, ``right``; missing: 1)."""
-
-
-@dataclass
-class SVHypotheses:
-    """The route hypotheses of one SV row of the vehicle table."""
-
-    row: int
-    """Row of the SV in the table (1..N)."""
-    vid: int
-    """Its id."""
-    branches: list[int]
-    """Branch ids, most likely first."""
-    probs: np.ndarray
-    """Their probabilities ``(H,)`` (sum 1)."""
-    s0: np.ndarray
-    """Arc length of the SV along each branch ``(H,)`` [m]."""
-    lat0: np.ndarray
-    """Lateral offset from each branch ``(H,)`` [m] (left positive as highway-env)."""
-    speed: float
-    """Observed speed [m/s]."""
-
-
-class RouteBelief:
-    """Route hypotheses per SV (see the module docstring); one object per episode stream
-    (call :meth:`reset` at each episode start)."""
-
-    def __init__(self, road: RoadModel, params: BeliefParams = BeliefParams()) -> None:
-        self.road = road
-        self.params = params
-        self.lane_map = LaneMap(road.scenario)
-        self._post: dict[int, dict[tuple[int, ...], float]] = {}
-
-    def reset(self) -> None:
-        """Forget every SV."""
-        self.lane_map.reset()
-        self._post = {}
-
-    def kind(self, bid: int) -> str:
-        """``straight``, ``left`` or ``right``: the branch's net heading change."""
-        h = self.road.branch_list[bid].path.heading
-        turn = float(h[-1] - h[0])
-        return "straight" if abs(turn) < math.radians(30) else ("right" if turn > 0 else "left")
-
-    def update(self, table: np.ndarray) -> tuple[list[SVHypotheses], list[int]]:
-        """The hypotheses of every present SV on the map, and the rows of present SVs
-        on no lane (to be predicted at constant velocity)."""
-        p = self.params
-        out, off_map = [], []
-        post_new: dict[int, dict[tuple[int, ...], float]] = {}
-        for row in range(1, table.shape[0]):
-            r = table[row]
-            if r[PRESENCE] < 0.5:
-                continue
-            vid = int(r[ID])
-            heading = float(np.arctan2(r[SIN], r[COS]))
-            fits = self.lane_map.lanes_of(vid, r[X : Y + 1], heading)
-            if not fits:
-                off_map.append(row)
-                continue
-            cands: list[tuple[int, float, float, float]] = []  # branch, s, lat, log-lik
-            for index, s, lat in fits:
-                lid = self.road.index[tuple(index)]
-                lane = self.road.network.get_lane(tuple(index))
-                dh = (heading - float(lane.heading_at(s)) + math.pi) % (2 * math.pi) - math.pi
-                loglik = -0.5 * (lat / p.sigma_lat) ** 2 - 0.5 * (dh / p.sigma_heading) ** 2
-                for b in self.road.branches(lid):
-                    cands.append((b, float(s), float(lat), loglik))
-            old = self._post.get(vid, {})
-            prior = np.array([p.prior.get(self.kind(c[0]), 1.0) for c in cands])
-            prior = prior / prior.sum()
-            carried = np.array([self._carried(old, c[0]) for c in cands])
-            if carried.sum() > 0:
-                prior = (1 - p.forget) * carried / carried.sum() + p.forget * prior
-            loglik = np.array([c[3] for c in cands])
-            w = prior * np.exp(loglik - loglik.max())
-            w = w / w.sum()
-            post_new[vid] = {
-                self.road.branch_list[c[0]].lanes: float(x) for c, x in zip(cands, w, strict=True)
-            }
-            keep = np.flatnonzero(w >= p.p_min)
-            if keep.size == 0:
-                keep = np.array([int(np.argmax(w))])
-            order = keep[np.argsort(-w[keep], kind="stable")]
-            probs = w[order] / w[order].sum()
-            out.append(
-                SVHypotheses(
-                    row=row,
-                    vid=vid,
-                    branches=[cands[i][0] for i in order],
-                    probs=probs,
-                    s0=np.array([cands[i][1] for i in order]),
-                    lat0=np.array([cands[i][2] for i in order]),
-                    speed=float(np.hypot(r[VX], r[VY])),
-                )
-            )
-        self._post = post_new
-        return out, off_map
-
-    def _carried(self, old: dict[tuple[int, ...], float], bid: int) -> float:
-        """The belief mass of the last decision on the routes consistent with branch
-        ``bid`` (an old branch through the new one's first lane, agreeing after it)."""
-        lanes = self.road.branch_list[bid].lanes
-        mass = 0.0
-        for seq, w in old.items():
-            if lanes[0] not in seq:
-                continue
-            k = seq.index(lanes[0])
-            rest, mine = seq[k:], lanes
-            m = min(len(rest), len(mine))
-            if rest[:m] == mine[:m]:
-                mass += w
-        return mass
 
 
 # --------------------------------------------------------------------------------------
@@ -553,15 +194,7 @@ class ReactiveTraffic:
         bid = world.branch  # (W, N)
         decay = np.exp(-self.t / p.tau_lateral)  # (T,)
         if not reactive or n_n == 0:
-            s = world.s0[..., None] + world.v0[None, :, None] * self.t  # (W, N, T)
-            xy, hd = road.positions(bid[..., None], s)
-            xy = xy + self._offset(world.lat0[..., None] * decay, hd)
-            shape = (c_n, w_n, n_n, t_n)
-            return (
-                np.broadcast_to(xy, (c_n, *xy.shape)),
-                np.broadcast_to(hd, shape),
-                np.zeros(shape[:3], dtype=bool),
-            )
+            return self._constant_speed(world, c_n)
         shape = (c_n, w_n, n_n)
         s = np.broadcast_to(world.s0, shape).copy()
         v = np.broadcast_to(world.v0, shape).copy()
@@ -578,7 +211,6 @@ class ReactiveTraffic:
         xs = np.empty((*shape, t_n, 2))
         hs = np.empty((*shape, t_n))
         ab = 2.0 * math.sqrt(-p.comfort_acc_max * p.comfort_acc_min)
-        eye = np.eye(n_n, dtype=bool)
         ego_xy0 = ego.xy[:, 0] - ego.speed[:, 0, None] * self.dt * np.stack(
             [np.cos(ego.heading[:, 0]), np.sin(ego.heading[:, 0])], axis=-1
         )
@@ -597,37 +229,7 @@ class ReactiveTraffic:
                 target = np.where(released, limit, target)
                 yielding = y_now
                 ever |= y_now
-            # leaders: the ego on this SV's lane ahead of it ...
-            e_s, e_lat = road.local(lane, e_xy[:, None, None, :])
-            on = (
-                (np.abs(e_lat) <= road.width[lane] / 2 + p.on_lane_margin)
-                & (e_s >= -p.lane_extension)
-                & (e_s < road.length[lane] + p.lane_extension)
-                & (e_s >= s_l)
-            )
-            gap = np.where(on, e_s - s_l, np.inf)
-            lead_v = e_v[:, None, None] * np.cos(e_h[:, None, None] - hd)
-            # ... or an SV on its lane (or the first metres of the next) ahead of it
-            if n_n > 1:
-                lanes_pad = road.tables()[6]
-                nxt = np.take_along_axis(
-                    np.broadcast_to(lanes_pad[bid], (*shape, RoadModel.MAX_LANES)),
-                    np.minimum(seg + 1, RoadModel.MAX_LANES - 1)[..., None],
-                    -1,
-                )[..., 0]
-                same = (lane[..., None, :] == lane[..., :, None]) & ~eye
-                d_sv = np.where(same, s_l[..., None, :] - s_l[..., :, None], np.inf)
-                d_sv = np.where(d_sv >= 0, d_sv, np.inf)
-                follow = (lane[..., None, :] == nxt[..., :, None]) & (
-                    s_l[..., None, :] < p.lane_extension
-                )
-                d_nx = road.length[lane][..., :, None] - s_l[..., :, None] + s_l[..., None, :]
-                d_sv = np.minimum(d_sv, np.where(follow & ~eye, d_nx, np.inf))
-                k = d_sv.argmin(axis=-1)
-                g_sv = np.take_along_axis(d_sv, k[..., None], -1)[..., 0]
-                closer = g_sv < gap
-                gap = np.where(closer, g_sv, gap)
-                lead_v = np.where(closer, np.take_along_axis(v, k, -1), lead_v)
+            gap, lead_v = self._leader(lane, s_l, seg, hd, v, bid, e_xy, e_h, e_v)
             acc = p.comfort_acc_max * (1.0 - (v / np.maximum(target, 1e-2)) ** p.delta)
             d_star = p.distance_wanted + v * p.time_wanted + v * (v - lead_v) / ab
             has = np.isfinite(gap)
@@ -643,6 +245,71 @@ class ReactiveTraffic:
             xs[..., j, :] = xy
             hs[..., j] = hd
         return xs, hs, ever
+
+    def _constant_speed(self, world: World, c_n: int) -> tuple[np.ndarray, ...]:
+        """:meth:`rollout` without reactions: every SV at its speed along its branch."""
+        w_n, n_n = world.branch.shape
+        decay = np.exp(-self.t / self.params.tau_lateral)  # (T,)
+        s = world.s0[..., None] + world.v0[None, :, None] * self.t  # (W, N, T)
+        xy, hd = self.road.positions(world.branch[..., None], s)
+        xy = xy + self._offset(world.lat0[..., None] * decay, hd)
+        shape = (c_n, w_n, n_n, self.steps)
+        return (
+            np.broadcast_to(xy, (c_n, *xy.shape)),
+            np.broadcast_to(hd, shape),
+            np.zeros(shape[:3], dtype=bool),
+        )
+
+    def _leader(
+        self,
+        lane: np.ndarray,
+        s_l: np.ndarray,
+        seg: np.ndarray,
+        hd: np.ndarray,
+        v: np.ndarray,
+        bid: np.ndarray,
+        e_xy: np.ndarray,
+        e_h: np.ndarray,
+        e_v: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Each SV's gap to its leader [m] (inf: none) and the leader's speed along its
+        lane [m/s], ``(C, W, N)``: the nearest of the ego (on the SV's lane, ahead of it)
+        and the SVs on its lane or the first metres of the next one ahead of it."""
+        p, road = self.params, self.road
+        shape, n_n = lane.shape, lane.shape[-1]
+        eye = np.eye(n_n, dtype=bool)
+        # leaders: the ego on this SV's lane ahead of it ...
+        e_s, e_lat = road.local(lane, e_xy[:, None, None, :])
+        on = (
+            (np.abs(e_lat) <= road.width[lane] / 2 + p.on_lane_margin)
+            & (e_s >= -p.lane_extension)
+            & (e_s < road.length[lane] + p.lane_extension)
+            & (e_s >= s_l)
+        )
+        gap = np.where(on, e_s - s_l, np.inf)
+        lead_v = e_v[:, None, None] * np.cos(e_h[:, None, None] - hd)
+        # ... or an SV on its lane (or the first metres of the next) ahead of it
+        if n_n > 1:
+            lanes_pad = road.tables()[6]
+            nxt = np.take_along_axis(
+                np.broadcast_to(lanes_pad[bid], (*shape, RoadModel.MAX_LANES)),
+                np.minimum(seg + 1, RoadModel.MAX_LANES - 1)[..., None],
+                -1,
+            )[..., 0]
+            same = (lane[..., None, :] == lane[..., :, None]) & ~eye
+            d_sv = np.where(same, s_l[..., None, :] - s_l[..., :, None], np.inf)
+            d_sv = np.where(d_sv >= 0, d_sv, np.inf)
+            follow = (lane[..., None, :] == nxt[..., :, None]) & (
+                s_l[..., None, :] < p.lane_extension
+            )
+            d_nx = road.length[lane][..., :, None] - s_l[..., :, None] + s_l[..., None, :]
+            d_sv = np.minimum(d_sv, np.where(follow & ~eye, d_nx, np.inf))
+            k = d_sv.argmin(axis=-1)
+            g_sv = np.take_along_axis(d_sv, k[..., None], -1)[..., 0]
+            closer = g_sv < gap
+            gap = np.where(closer, g_sv, gap)
+            lead_v = np.where(closer, np.take_along_axis(v, k, -1), lead_v)
+        return gap, lead_v
 
     @staticmethod
     def _offset(lat: np.ndarray, heading: np.ndarray) -> np.ndarray:

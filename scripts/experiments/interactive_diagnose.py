@@ -28,7 +28,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from interactive_planner import parse_sets
 
 from intent_decision.planning import interactive as ip
-from intent_decision.planning.traffic import LENGTH, WIDTH, rect_gap
+from intent_decision.planning.road_model import LENGTH, WIDTH
+from intent_decision.planning.traffic import rect_gap
 from intent_decision.scenarios import make_env
 
 

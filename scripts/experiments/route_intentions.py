@@ -9,7 +9,7 @@ and per SV on a lane:
   and the junction's lanes part; negative once past it) [s];
 * route probabilities per kind from three sources: the **map prior** (uniform over the
   branches reachable from the lanes the SV may be on), the planner's **kinematic belief**
-  (:class:`~intent_decision.planning.traffic.RouteBelief`: the map prior times the
+  (:class:`~intent_decision.planning.route_belief.RouteBelief`: the map prior times the
   likelihood of the SV's lateral offset and heading, carried over decisions), and a
   **learned route head** on the spectrum attention net's intentions (a softmax layer on
   the intention tensor ``P`` of a trained checkpoint, masked to the kinds the map still
@@ -48,14 +48,8 @@ from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.features.vehicle_table import COS, ID, PRESENCE, SIN, VX, VY, X, Y
 from intent_decision.models.agent import IntentAgent, fit_rows
 from intent_decision.planning.interactive import InteractiveConfig, InteractivePolicy
-from intent_decision.planning.traffic import (
-    BeliefParams,
-    EgoPlan,
-    ReactiveTraffic,
-    RouteBelief,
-    World,
-    build_worlds,
-)
+from intent_decision.planning.route_belief import BeliefParams, RouteBelief
+from intent_decision.planning.traffic import EgoPlan, ReactiveTraffic, World, build_worlds
 from intent_decision.scenarios import make_env
 from intent_decision.scenarios.envs import ID_ATTR
 from intent_decision.seeding import check_validation_seeds, training_episode_seeds
