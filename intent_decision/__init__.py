@@ -25,6 +25,7 @@ ENV_STEPS: dict[str, int] = {
     "intersection_v0": 100,
     "intersection_v1": 100,
     "roundabout": 125,
+    "on_ramp": 300,
 }
 
 

@@ -30,7 +30,7 @@ from intent_decision.maps.export import export_map, main
 from intent_decision.maps.lanelet_map import projector, read_lanelet_map
 from intent_decision.planning.shield import PredictionShield, ShieldConfig
 from intent_decision.policies import start_episode
-from intent_decision.scenarios import make_env
+from intent_decision.scenarios import checkpoint_scenarios, make_env, scenario_names
 
 POSITION_TOL = 2e-3  # [m] on a lane (the chords leave the arcs by 1 mm at most)
 PATH_TOL = 5e-3  # [m] along a path (its 20 m straight back: a heading 1e-4 rad off)
@@ -192,7 +192,8 @@ def _shield(scenario: str, road, config: ShieldConfig, monkeypatch) -> Predictio
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_the_shield_decides_the_same_on_the_map_road(scenario, monkeypatch):
-    """Two recorded episodes each of ``idle`` and the scenario's ``ours`` checkpoint: a
+    """Two recorded episodes each of ``idle`` and the scenario's ``ours`` checkpoint (on
+    the evaluation-only on_ramp: the straight road's, as evaluated there): a
     shield on highway-env's road and one on the shipped map's choose the same maneuvers
     with the same first collision step per candidate, and give the same clearances, at
     every step (constant-velocity futures; along the lanes as well at the intersections,
@@ -202,9 +203,10 @@ def test_the_shield_decides_the_same_on_the_map_road(scenario, monkeypatch):
     by 2.4 m), the shield ranks them by clearance, and their clearances there differ by
     0.03 mm on highway-env's road: the map's sub-millimetre chords pick FASTER, not SLOWER.
     """
+    trained = checkpoint_scenarios(scenario)[-1]  # on_ramp: the straight road's, zero-shot
     episodes = [
         ep
-        for spec in ("idle", f"checkpoints/{scenario}/ours_seed1.pt")
+        for spec in ("idle", f"checkpoints/{trained}/ours_seed1.pt")
         for ep in _record(scenario, spec)
     ]
     road, _ = shipped_road(scenario), route.road_network(scenario)  # built unpatched
@@ -262,6 +264,7 @@ def test_the_export_command(tmp_path, capsys):
 
 
 def test_shipped_map_names_the_scenarios():
+    assert tuple(scenario_names(include_evaluation_only=True)) == SCENARIOS
     for scenario in SCENARIOS:
         assert shipped_map(scenario).is_file()
     with pytest.raises(ValueError, match="no shipped map"):

@@ -11,6 +11,7 @@ from intent_decision.features.vehicle_table import ID, PRESENCE, X, Y, validate_
 from intent_decision.scenarios import (
     SCENARIOS,
     ScenarioConfig,
+    checkpoint_scenarios,
     get_scenario,
     gym_id,
     make_env,
@@ -22,15 +23,24 @@ IDLE, LANE_LEFT, LANE_RIGHT, FASTER = 1, 0, 2, 3
 IDM_DEFAULTS = (IDMVehicle.DISTANCE_WANTED, IDMVehicle.COMFORT_ACC_MAX, IDMVehicle.COMFORT_ACC_MIN)
 
 
+TRAINED = ["straight_road", "intersection_v0", "intersection_v1", "roundabout"]
+ALL = scenario_names(include_evaluation_only=True)
+
+
 def test_registry():
-    assert scenario_names() == ["straight_road", "intersection_v0", "intersection_v1", "roundabout"]
+    assert scenario_names() == TRAINED
+    assert [*TRAINED, "on_ramp"] == ALL == list(SCENARIOS)
     assert all(isinstance(c, ScenarioConfig) and c.n_svs == 8 for c in SCENARIOS.values())
+    assert [n for n in ALL if SCENARIOS[n].evaluation_only] == ["on_ramp"]
+    assert checkpoint_scenarios("on_ramp") == ("on_ramp", "straight_road")
+    assert checkpoint_scenarios("roundabout") == ("roundabout",)
+    assert checkpoint_scenarios("highway") == ("highway",)
     assert get_scenario("roundabout").policy_frequency == 5
     with pytest.raises(ValueError, match="straight_road, intersection_v0"):
         get_scenario("highway")
 
 
-@pytest.mark.parametrize("name", scenario_names())
+@pytest.mark.parametrize("name", ALL)
 def test_reset_and_step(name):
     env = make_env(name)
     assert env.action_space == gymnasium.spaces.Discrete(5)
@@ -113,7 +123,7 @@ def test_ids_stable_while_vehicles_move():
 
 
 def test_no_idm_class_attribute_leak():
-    for name in ("intersection_v0", "intersection_v1", "straight_road", "roundabout"):
+    for name in ("intersection_v0", "intersection_v1", "straight_road", "roundabout", "on_ramp"):
         make_env(name).reset(seed=0)
     assert IDM_DEFAULTS[:2] == (IDMVehicle.DISTANCE_WANTED, IDMVehicle.COMFORT_ACC_MAX)
     assert IDM_DEFAULTS[0] == sv_classes.StraightRoadIDM.DISTANCE_WANTED
@@ -124,6 +134,11 @@ def test_no_idm_class_attribute_leak():
     others = [v for v in env.unwrapped.road.vehicles if v is not env.unwrapped.vehicle]
     assert all(type(v) is sv_classes.StraightRoadIDM for v in others)
     assert all(IDM_DEFAULTS[0] == v.DISTANCE_WANTED for v in others)
+    env = make_env("on_ramp")
+    env.reset(seed=0)
+    others = [v for v in env.unwrapped.road.vehicles if v is not env.unwrapped.vehicle]
+    assert all(type(v) is sv_classes.OnRampIDM for v in others)
+    assert all(IDM_DEFAULTS[1] == v.COMFORT_ACC_MAX for v in others)
 
 
 def _run(env, action=IDLE, limit=400):
@@ -176,7 +191,7 @@ def test_forced_offroad():
     assert info["outcome"] == "offroad" and terminated and not info["on_road"]
 
 
-@pytest.mark.parametrize("name", ["intersection_v0", "intersection_v1", "roundabout"])
+@pytest.mark.parametrize("name", ["intersection_v0", "intersection_v1", "roundabout", "on_ramp"])
 def test_indexed_lanes_answer_as_highway_env(name):
     """The vectorised closest-lane search gives highway-env's lane for points on, beside,
     before and past every lane, with and without a heading."""
@@ -199,7 +214,7 @@ def test_indexed_lanes_answer_as_highway_env(name):
                 )
 
 
-@pytest.mark.parametrize("name", scenario_names())
+@pytest.mark.parametrize("name", ALL)
 def test_fast_road_leaves_episodes_unchanged(name):
     """Random-maneuver episodes are bit for bit the same with highway-env's own closest
     lane scan and right-of-way pass."""
@@ -266,3 +281,68 @@ def test_traffic_perturbations_scale_the_svs_idm_and_the_right_of_way_period():
     assert svs and all(type(v).__name__ == "IntersectionV0IDM_x1200" for v in svs)
     assert not np.array_equal(plain, scaled_idm)
     assert not np.array_equal(plain, later)
+
+
+# ------------------------------------------------------------------------ on_ramp
+def test_on_ramp_builds_steps_and_its_map_loads():
+    """The evaluation-only road: three main lanes and an on-ramp, 8 SVs (2 or 3 on the
+    ramp), the state matrix of the straight road's shape and scales, the ego kept off the
+    acceleration lane, and its shipped map loads with highway-env's lane indices."""
+    from intent_decision.features.state_matrix import state_matrix
+    from intent_decision.maps import shipped_map, shipped_road
+
+    sc = get_scenario("on_ramp")
+    straight = get_scenario("straight_road")
+    assert sc.evaluation_only and not straight.evaluation_only
+    for field in ("duration", "t_min", "t_max", "success_distance", "target_speeds"):
+        assert getattr(sc, field) == getattr(straight, field), field
+    assert sc.state_matrix == straight.state_matrix
+    env = make_env("on_ramp")
+    ramp_counts = set()
+    for seed in range(4):
+        table, _ = env.reset(seed=seed)
+        road = env.unwrapped.road
+        ego = env.unwrapped.vehicle
+        svs = [v for v in road.vehicles if v is not ego]
+        assert len(svs) == 8 and all(isinstance(v, sv_classes.OnRampIDM) for v in svs)
+        ramp_counts.add(sum(v.lane_index[:2] == ("j", "k") for v in svs))
+        assert ego.lane_index[:2] == ("a", "b") and ego.lane_index[2] in (0, 1, 2)
+        assert state_matrix(table, sc.state_matrix).shape == (9, 7)
+        assert table[:, PRESENCE].sum() == 9
+    assert ramp_counts <= {2, 3} and ramp_counts
+    network = road.network
+    assert len(network.graph["b"]["c"]) == 4 and network.get_lane(("b", "c", 3)).forbidden
+    # the ego cannot enter the acceleration lane: LANE_RIGHT from the rightmost lane
+    env.reset(seed=0)
+    ego = env.unwrapped.vehicle
+    ego.position = network.get_lane(("b", "c", 2)).position(10.0, 0.0)
+    ego.lane_index = ego.target_lane_index = ("b", "c", 2)
+    env.step(LANE_RIGHT)
+    assert ego.target_lane_index[2] == 2
+    road_map = shipped_road("on_ramp")
+    assert shipped_map("on_ramp").is_file()
+    assert road_map.get_lane(("k", "b", 0)).length == pytest.approx(
+        network.get_lane(("k", "b", 0)).length
+    )
+    assert [tuple(i) for i in _indices(road_map)] == _indices(network)
+
+
+def _indices(network) -> list[tuple]:
+    return [
+        (a, b, k) for a, to in network.graph.items() for b, ls in to.items() for k in range(len(ls))
+    ]
+
+
+def test_on_ramp_runs_the_straight_roads_checkpoints_only():
+    """Zero-shot: a straight-road checkpoint loads on on_ramp (and plans on its road: the
+    agent's scenario is on_ramp); another scenario's is refused, and so is the straight
+    road's on the other trained scenarios."""
+    from intent_decision.evaluation.policy_specs import load_policy
+    from intent_decision.models import CheckpointMismatchError
+
+    policy = load_policy("checkpoints/straight_road/ours_seed1.pt", "on_ramp")
+    assert policy.agent.scenario == "on_ramp"
+    with pytest.raises(CheckpointMismatchError, match="trained on scenario 'roundabout'"):
+        load_policy("checkpoints/roundabout/ours_seed1.pt", "on_ramp")
+    with pytest.raises(CheckpointMismatchError, match="not 'roundabout'"):
+        load_policy("checkpoints/straight_road/ours_seed1.pt", "roundabout")

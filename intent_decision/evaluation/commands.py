@@ -38,7 +38,7 @@ def _register_evaluate(subparsers: argparse._SubParsersAction) -> None:
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    ev.add_argument("--scenario", required=True, choices=scenario_names(), help="scenario")
+    ev.add_argument("--scenario", required=True, choices=scenario_names(True), help="scenario")
     ev.add_argument("--policy", required=True, help=_POLICY_HELP)
     ev.add_argument("--episodes", type=int, default=100, help="number of episodes")
     ev.add_argument("--seed", type=int, default=10000, help="seed of the first episode")
@@ -91,7 +91,7 @@ def _register_render(subparsers: argparse._SubParsersAction) -> None:
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    rd.add_argument("--scenario", required=True, choices=scenario_names(), help="scenario")
+    rd.add_argument("--scenario", required=True, choices=scenario_names(True), help="scenario")
     rd.add_argument("--policy", required=True, help=_POLICY_HELP)
     rd.add_argument("--seed", type=int, default=10000, help="episode seed")
     rd.add_argument("--out", default="episode.gif", help="output .gif or .mp4")

@@ -58,7 +58,8 @@ ROAD_SUBTYPES = ("road", "highway")
 JOIN = 1e-3
 """[m] bound ends this close count as shared when their points differ (successors)."""
 
-SCENARIOS = ("straight_road", "intersection_v0", "intersection_v1", "roundabout")
+SCENARIOS = ("straight_road", "intersection_v0", "intersection_v1", "roundabout", "on_ramp")
+"""The scenarios with a shipped map: every registered one (``test/test_maps.py`` checks)."""
 DATA = Path(__file__).resolve().parent / "data"
 
 

@@ -89,7 +89,7 @@ def fit_intentions(intentions: np.ndarray | None, n_svs: int, dim: int) -> np.nd
 class IntentAgent:
     """Spectrum attention net + PPO planner loaded from one checkpoint.
 
-    :ivar scenario: scenario the checkpoint was trained on.
+    :ivar scenario: scenario it runs on: the checkpoint's, or the one :meth:`load` names.
     :ivar horizon: H, history length (and prediction horizon) in steps.
     :ivar intention_dim: D, width of one SV's intention vector.
     :ivar n_svs: N, SV rows the planner expects.
@@ -166,7 +166,7 @@ class IntentAgent:
             w = load_runtime(path, scenario)
             return cls(
                 None,
-                scenario=w.scenario,
+                scenario=scenario or w.scenario,
                 state_matrix_config=w.state_matrix,
                 method=w.method,
                 decode_at_inference=bool(w.inference.get("decode_at_inference", False)),
@@ -177,7 +177,7 @@ class IntentAgent:
         ckpt = _load_checkpoint(path, scenario)
         return cls(
             ckpt.model,
-            scenario=ckpt.scenario,
+            scenario=scenario or ckpt.scenario,
             state_matrix_config=ckpt.state_matrix,
             method=ckpt.method,
             decode_at_inference=bool(ckpt.inference.get("decode_at_inference", False)),

@@ -66,11 +66,12 @@ def check_fits(path: Path, saved: str, scenario: str | None, config: ModelConfig
 
     :raises CheckpointMismatchError: with one line naming both.
     """
-    if scenario is not None and scenario != saved:
+    from intent_decision.scenarios import checkpoint_scenarios, get_scenario
+
+    if scenario is not None and saved not in checkpoint_scenarios(scenario):
         raise CheckpointMismatchError(
             f"{path}: checkpoint was trained on scenario {saved!r}, not {scenario!r}"
         )
-    from intent_decision.scenarios import get_scenario
 
     try:
         n_svs = int(get_scenario(scenario or saved).n_svs)

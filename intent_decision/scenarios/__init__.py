@@ -1,4 +1,6 @@
-"""The four evaluation scenarios (highway-env 1.12.1), the ground truth of every number.
+"""The scenarios (highway-env 1.12.1), the ground truth of every number: the paper's four
+and the evaluation-only ``on_ramp`` (:func:`scenario_names` lists the trained ones unless
+asked for all; a scenario's :func:`checkpoint_scenarios` say whose checkpoints run on it).
 
 ``make_env(name)`` builds a scenario; each is also a gymnasium id
 ``intent_decision/<name>-v0`` (registered by ``import intent_decision``, with the time limit
@@ -19,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 from intent_decision.scenarios.config import (
     SCENARIOS,
     ScenarioConfig,
+    checkpoint_scenarios,
     get_scenario,
     scenario_names,
 )
@@ -29,6 +32,7 @@ if TYPE_CHECKING:
 __all__ = [
     "SCENARIOS",
     "ScenarioConfig",
+    "checkpoint_scenarios",
     "get_scenario",
     "gym_id",
     "make_env",

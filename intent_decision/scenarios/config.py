@@ -1,4 +1,5 @@
-"""Typed description of the four evaluation scenarios (the paper's Section IV-A).
+"""Typed description of the scenarios: the paper's four (Section IV-A) and an
+evaluation-only fifth road.
 
 Every number that shapes an episode lives in a :class:`ScenarioConfig`: the number of
 surrounding vehicles (SVs), frequencies, duration, the efficiency thresholds
@@ -15,7 +16,14 @@ straight_road      20 s    60 s    600 m at the top target speed 30 m/s; time li
 intersection_v0    8 s     20 s    fastest unobstructed left turn at 9 m/s; time limit
 intersection_v1    8 s     20 s    same route and speeds as v0
 roundabout         7 s     25 s    fastest passage (FASTER from the start, ~7.2 s); limit
+on_ramp            20 s    60 s    as straight_road (the same task on another road)
 =================  ======  ======  ==================================================
+
+``on_ramp`` is **evaluation-only** (:attr:`ScenarioConfig.evaluation_only`): highway-env's
+``merge-v0`` road with three main lanes, 8 SVs of which 2 or 3 come up the on-ramp, the
+straight road's task. Nothing is trained on it: :func:`scenario_names` lists the trained
+scenarios only unless asked for the others, and the checkpoints that run on it are the
+straight road's (:attr:`ScenarioConfig.checkpoints_from`, zero-shot).
 """
 
 from __future__ import annotations
@@ -57,6 +65,12 @@ class ScenarioConfig:
     """Completion time that scores efficiency 1 [s]."""
     t_max: float
     """Completion time that scores efficiency 0 [s]."""
+    evaluation_only: bool = False
+    """Not trained on: no training config, no shipped checkpoints, no Table II row (left
+    out of :func:`scenario_names` unless ``include_evaluation_only``)."""
+    checkpoints_from: str | None = None
+    """The trained scenario whose checkpoints run on this one (zero-shot; the checkpoint
+    check accepts them: :func:`checkpoint_scenarios`)."""
     n_svs: int = 8
     """Number of surrounding vehicles (also the number of SV rows of the observation)."""
     policy_frequency: int = 5
@@ -160,6 +174,7 @@ _IDM_CLASSES: dict[str, str] = {
     "intersection_v0": "IntersectionV0IDM",
     "intersection_v1": "IntersectionV1IDM",
     "roundabout": "RoundaboutIDM",
+    "on_ramp": "OnRampIDM",
 }
 """The SV class of each scenario (in :mod:`~intent_decision.scenarios.vehicles`)."""
 
@@ -174,35 +189,57 @@ def _sv_class_path(scenario: str, idm_scale: float) -> str:
     return vehicles.dotted_path(vehicles.scaled(base, idm_scale))
 
 
+_HIGHWAY = dict(
+    duration=60.0,
+    t_min=20.0,
+    t_max=60.0,
+    target_speeds=(20.0, 25.0, 30.0),
+    success_distance=600.0,
+    w_right=0.05,
+    w_lc=-0.05,
+    reward_speed_range=(20.0, 30.0),
+    speed_limit=30.0,
+    state_matrix=StateMatrixConfig(position_scale=100.0, velocity_scale=30.0),
+)
+"""The highway task (straight_road, on_ramp): drive 600 m in 60 s, keep right."""
+
+_JUNCTION = dict(
+    col_speed_gain=0.5,
+    w_offroad=-1.0,
+    state_matrix=StateMatrixConfig(position_scale=100.0, velocity_scale=20.0),
+)
+"""What the junctions (intersections, roundabout) share: the collision penalty grows with
+the ego's speed, leaving the road is penalised, velocities scaled by 20 m/s."""
+
 _INTERSECTION = dict(
+    _JUNCTION,
     duration=20.0,
     t_min=8.0,
     t_max=20.0,
     target_speeds=(0.0, 4.5, 9.0),
     destination="o1",
     exit_distance=25.0,
-    col_speed_gain=0.5,
     reward_speed_range=(7.0, 9.0),
     speed_limit=10.0,
-    w_offroad=-1.0,
-    state_matrix=StateMatrixConfig(position_scale=100.0, velocity_scale=20.0),
 )
+
+ON_RAMP_ROAD: dict[str, int] = {
+    "lanes_count": 3,
+    "before_merge_length": 150,
+    "converge_merge_length": 80,
+    "parallel_merge_length": 80,
+    "after_merge_length": 500,
+}
+"""highway-env's ``MergeGenericEnv`` road of ``on_ramp`` [m]: three main lanes (y = 0, 4,
+8 m) from x = 0 to 810 m; the ramp runs at y = 18.5 m to x = 150 m, bends (a sine) onto
+y = 12 m by x = 230 m and is an acceleration lane beside the main lanes to x = 310 m."""
 
 SCENARIOS: dict[str, ScenarioConfig] = {
     "straight_road": ScenarioConfig(
         name="straight_road",
         base_env="highway-v0",
-        duration=60.0,
-        t_min=20.0,
-        t_max=60.0,
-        target_speeds=(20.0, 25.0, 30.0),
-        success_distance=600.0,
-        w_right=0.05,
-        w_lc=-0.05,
-        reward_speed_range=(20.0, 30.0),
-        speed_limit=30.0,
-        state_matrix=StateMatrixConfig(position_scale=100.0, velocity_scale=30.0),
         highway_config={"lanes_count": 4, "vehicles_density": 1.0, "ego_spacing": 1.5},
+        **_HIGHWAY,
     ),
     "intersection_v0": ScenarioConfig(
         name="intersection_v0", base_env="intersection-v0", **_INTERSECTION
@@ -223,16 +260,22 @@ SCENARIOS: dict[str, ScenarioConfig] = {
         target_speeds=(0.0, 8.0, 16.0),
         destination="nxr",
         exit_distance=5.0,
-        col_speed_gain=0.5,
         w_lc=-0.05,
         reward_speed_range=(8.0, 16.0),
         speed_limit=16.5,
-        w_offroad=-1.0,
         w_timeout=-2.0,
-        state_matrix=StateMatrixConfig(position_scale=100.0, velocity_scale=20.0),
+        **_JUNCTION,
+    ),
+    "on_ramp": ScenarioConfig(
+        name="on_ramp",
+        base_env="merge-v0 (MergeGenericEnv: three main lanes, a longer road)",
+        evaluation_only=True,
+        checkpoints_from="straight_road",
+        highway_config=dict(ON_RAMP_ROAD),
+        **_HIGHWAY,
     ),
 }
-"""The four scenarios of the paper, by name."""
+"""Every scenario, by name: the paper's four, then the evaluation-only ``on_ramp``."""
 
 
 REWARD_FIELDS: tuple[str, ...] = (
@@ -266,9 +309,20 @@ def check_reward_overrides(overrides: dict[str, Any]) -> dict[str, float]:
     return out
 
 
-def scenario_names() -> list[str]:
-    """Names of the registered scenarios, in the paper's order."""
-    return list(SCENARIOS)
+def scenario_names(include_evaluation_only: bool = False) -> list[str]:
+    """Names of the trained scenarios, in the paper's order (what every loop over training
+    configs, checkpoints or Table II rows wants); with ``include_evaluation_only`` the
+    evaluation-only ones after them (every scenario ``evaluate`` runs)."""
+    return [
+        name for name, sc in SCENARIOS.items() if include_evaluation_only or not sc.evaluation_only
+    ]
+
+
+def checkpoint_scenarios(name: str) -> tuple[str, ...]:
+    """The scenarios whose checkpoints run on scenario ``name``: itself and its
+    :attr:`~ScenarioConfig.checkpoints_from` (``(name,)`` for an unknown name)."""
+    source = SCENARIOS[name].checkpoints_from if name in SCENARIOS else None
+    return (name,) if source is None else (name, source)
 
 
 def get_scenario(name: str) -> ScenarioConfig:

@@ -45,6 +45,11 @@ class RoundaboutIDM(IDMVehicle):
     """Surrounding vehicle of ``roundabout`` (highway-env defaults)."""
 
 
+class OnRampIDM(IDMVehicle):
+    """Surrounding vehicle of ``on_ramp`` (highway-env defaults; MOBIL merges the ramp's
+    vehicles from the acceleration lane)."""
+
+
 def dotted_path(cls: type) -> str:
     """``module.Class`` path of ``cls``, as highway-env's ``other_vehicles_type`` wants."""
     return f"{cls.__module__}.{cls.__qualname__}"
