@@ -9,6 +9,7 @@ planner:
     scenario: straight_road
     stream_qos: reliable
     backend: ""      # inference backend: numpy | torch ("" = the checkpoint's: numpy)
+    frame_id: world  # header.frame_id of the vehicle_states taken (others dropped: reason frame_id) and of what it publishes; e.g. map
     intention_timeout_s: 1.0   # [s] wall time to wait for intentions before deciding without
     autostart: true   # configure + activate at start (false: bring-up by ros2 lifecycle set / a lifecycle manager)
     map: ""   # Lanelet2 map (.osm) to plan on ("" = the scenario's road, as evaluate; shipped: intent_decision/maps/data/<scenario>.osm; docs/maps.md)

@@ -9,4 +9,5 @@ predictor:
     scenario: straight_road
     stream_qos: reliable
     backend: ""      # inference backend: numpy | torch ("" = the checkpoint's: numpy)
+    frame_id: world  # header.frame_id of the vehicle_states taken (others dropped: reason frame_id) and of what it publishes; e.g. map
     autostart: false  # true: configure + activate at start (else: ros2 lifecycle set / a lifecycle manager)

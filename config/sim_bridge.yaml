@@ -13,4 +13,5 @@ sim_bridge:
     wait_for_subscribers: 3   # predictor, planner, trainer (the stack sets its own count)
     start_timeout_s: 30.0
     overrides: "{}"
+    frame_id: world       # header.frame_id of the vehicle_states published (the nodes taking them: the same)
     autostart: true       # configure + activate at start, run the episodes, exit

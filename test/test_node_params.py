@@ -149,11 +149,15 @@ def test_python_m_decision_node_help(tmp_path):
         assert any(line.split()[:1] == [name] for line in ran.stdout.splitlines()), name
 
 
-@pytest.mark.parametrize("module", ["planner_node", "decision_node"])
-def test_plug_in_command_runs_with_sim_time_and_autostart(tmp_path, module):
-    """The documented plug-in command, as written (only checkpoint and scenario given):
-    the node loads the shipped config (use_sim_time, autostart), configures and activates
-    itself and answers a state with a maneuver."""
+@pytest.mark.parametrize(
+    ("module", "frame"),
+    [("planner_node", None), ("decision_node", None), ("decision_node", "map")],
+)
+def test_plug_in_command_runs_with_sim_time_and_autostart(tmp_path, module, frame):
+    """The documented plug-in command, as written (only checkpoint and scenario given,
+    and ``frame_id:=map`` for states in map): the node loads the shipped config
+    (use_sim_time, autostart), configures and activates itself and answers a state with a
+    maneuver; in map, states in world are dropped (no maneuver)."""
     import time
 
     import rclpy
@@ -169,6 +173,8 @@ def test_plug_in_command_runs_with_sim_time_and_autostart(tmp_path, module):
     ckpt = default_checkpoint("straight_road")
     cmd = [sys.executable, "-m", f"intent_decision.ros.{module}", "--ros-args"]
     cmd += ["-p", f"checkpoint:={ckpt}", "-p", "scenario:=straight_road"]
+    if frame is not None:
+        cmd += ["-p", f"frame_id:={frame}"]
     proc = subprocess.Popen(
         cmd, cwd=tmp_path, env=ENV, stdout=subprocess.PIPE, text=True, stderr=subprocess.STDOUT
     )
@@ -177,11 +183,16 @@ def test_plug_in_command_runs_with_sim_time_and_autostart(tmp_path, module):
     node = rclpy.create_node("plug_in_probe")
     stop_spinning = spin_in_background(node)
     got: dict[int, int] = {}
+    frames: set[str] = set()
+    in_world: list[int] = []
     try:
         pub = node.create_publisher(PointCloud2, c.TOPIC_STATES, c.QOS_RELIABLE)
         clock = node.create_publisher(Clock, c.TOPIC_CLOCK, c.QOS_CLOCK)
         node.create_subscription(
-            Joy, c.TOPIC_MANEUVER, lambda m: got.update([c.msg_to_maneuver(m)]), c.QOS_COMMAND
+            Joy,
+            c.TOPIC_MANEUVER,
+            lambda m: (got.update([c.msg_to_maneuver(m)]), frames.add(m.header.frame_id)),
+            c.QOS_COMMAND,
         )
         end = time.monotonic() + 120
         while pub.get_subscription_count() < 1 and time.monotonic() < end:
@@ -192,21 +203,39 @@ def test_plug_in_command_runs_with_sim_time_and_autostart(tmp_path, module):
         stamp = 1_000_000_000
         for _ in range(100):  # until the activation has happened too
             stamp += 200_000_000
+            step = (stamp - 1_200_000_000) // 100_000_000
+            if frame is not None:  # a state in world first: dropped
+                in_world.append(stamp)
+                pub.publish(c.table_to_states(t, stamp, 0, step))
+                stamp += 100_000_000
             clock.publish(Clock(clock=c.ns_to_stamp(stamp)))
-            pub.publish(c.table_to_states(t, stamp, 0, (stamp - 1_200_000_000) // 200_000_000))
+            pub.publish(c.table_to_states(t, stamp, 0, step + 1, frame or c.FRAME_ID))
             if got:
                 break
             time.sleep(0.5)
         assert got, "no maneuver"
+        if frame is not None:  # active now: a state in world, then one in map
+            in_world.append(stamp + 100_000_000)
+            pub.publish(c.table_to_states(t, in_world[-1], 0, 1000))
+            pub.publish(c.table_to_states(t, stamp + 200_000_000, 0, 1001, frame))
+            end = time.monotonic() + 30
+            while stamp + 200_000_000 not in got and time.monotonic() < end:
+                time.sleep(0.05)
+            assert stamp + 200_000_000 in got, "no maneuver for a state in map"
         name = "planner" if module == "planner_node" else "decision"
         client = node.create_client(GetParameters, f"/{name}/get_parameters")
         assert client.wait_for_service(timeout_sec=30.0)
-        future = client.call_async(GetParameters.Request(names=["use_sim_time", "autostart"]))
+        names = ["use_sim_time", "autostart", "frame_id"]
+        future = client.call_async(GetParameters.Request(names=names))
         end = time.monotonic() + 30
         while not future.done() and time.monotonic() < end:
             time.sleep(0.05)
-        values = [v.bool_value for v in future.result().values]
-        assert values == [True, True]
+        values = future.result().values
+        assert [v.bool_value for v in values[:2]] == [True, True]
+        assert values[2].string_value == (frame or "world")
+        # each world state came before a state in map that got its maneuver: dropped
+        assert frames == {frame or "world"}
+        assert not set(in_world) & set(got), (in_world, got)
     finally:
         stop_spinning(5.0)
         node.destroy_node()

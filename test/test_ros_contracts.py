@@ -149,8 +149,8 @@ def test_serialized_fast_path_decodes_as_rclpy(present):
     from sensor_msgs.msg import PointCloud2
 
     msg = c.table_to_states(_table(present=present), 1_234_567_891, episode=3, step=7)
-    raw = _scribble_padding(_serialized(msg), cdr._STATE_CDR)
-    assert cdr._STATE_CDR.parse(raw) is not None  # the fast path, garbage padding and all
+    raw = _scribble_padding(_serialized(msg), cdr._state_layout())
+    assert cdr._state_layout().parse(raw) is not None  # the fast path, garbage padding and all
     a, b = c.states_to_table(msg), cdr.states_from_cdr(raw)
     assert (a.stamp_ns, a.episode, a.step) == (b.stamp_ns, b.episode, b.step)
     np.testing.assert_array_equal(a.table, b.table)
@@ -178,6 +178,106 @@ def test_serialized_malformed_states_give_the_same_reason(kind):
     with pytest.raises(c.ContractError) as err:
         cdr.states_from_cdr(_serialized(_bad(kind)))
     assert err.value.reason == kind
+
+
+def _padding(msg) -> set[int]:
+    """Offsets of the padding bytes of a serialized PointCloud2 or Joy ``msg`` (plain CDR,
+    aligned from the end of the 4-byte encapsulation header): any value on the wire."""
+    pos, pad = 12, set()  # encapsulation + stamp
+
+    def align(n: int) -> None:
+        nonlocal pos
+        k = (-(pos - 4)) % n
+        pad.update(range(pos, pos + k))
+        pos += k
+
+    def string(text: str) -> None:
+        nonlocal pos
+        align(4)
+        pos += 4 + len(text.encode()) + 1
+
+    string(msg.header.frame_id)
+    align(4)
+    if isinstance(msg, Joy):
+        return pad  # axes and buttons: 4-byte items from here on
+    pos += 12  # height, width, len(fields)
+    for f in msg.fields:
+        string(f.name)
+        align(4)
+        pos += 5  # offset, datatype
+        align(4)
+        pos += 4  # count
+    pos += 1  # is_bigendian
+    align(4)
+    return pad
+
+
+def _assert_rclpy_bytes(raw: bytes, msg) -> None:
+    """``raw`` is the rclpy serializer's bytes of ``msg``, byte for byte but the padding."""
+    from rclpy.serialization import serialize_message
+
+    want = serialize_message(msg)
+    assert len(raw) == len(want)
+    pad = _padding(msg)
+    differ = [i for i in range(len(raw)) if raw[i] != want[i] and i not in pad]
+    assert differ == [], differ
+
+
+@pytest.mark.parametrize("frame", ["map", "m", "odom", "base_link", "utm_zone_32N"])
+def test_serialized_fast_path_in_another_frame_matches_rclpy(frame):
+    """The fast path's layouts follow the frame (its length moves the alignment): states
+    parsed and intentions and maneuvers serialized in ``frame`` as rclpy does, and a
+    message in another frame refused as ``frame_id`` by both paths."""
+    msg = c.table_to_states(_table(present=5), 1_234_567_891, episode=3, step=7, frame_id=frame)
+    assert msg.header.frame_id == frame
+    raw = _scribble_padding(_serialized(msg), cdr._state_layout(frame))
+    assert cdr._state_layout(frame).parse(raw) is not None  # the fast path, not rclpy's
+    a, b = c.states_to_table(msg, frame), cdr.states_from_cdr(raw, frame)
+    assert (b.stamp_ns, b.episode, b.step) == (1_234_567_891, 3, 7)
+    assert (a.stamp_ns, a.episode, a.step) == (b.stamp_ns, b.episode, b.step)
+    np.testing.assert_array_equal(a.table, b.table)
+    in_world = _serialized(c.table_to_states(_table(), 10, 0, 0))
+    for data, expected in ((raw, "world"), (in_world, frame)):  # the frame differs
+        assert cdr._state_layout(expected).parse(data) is None
+        with pytest.raises(c.ContractError) as err:
+            cdr.states_from_cdr(data, expected)
+        assert err.value.reason == "frame_id" and "\n" not in str(err.value)
+        with pytest.raises(c.ContractError) as err:
+            c.states_to_table(_deserialized(data), expected)
+        assert err.value.reason == "frame_id"
+    ids, vec = np.array([4, 9, 2]), np.arange(48, dtype=np.float32).reshape(3, 16) / 7
+    for k in (ids, ids[:0]):
+        raw = cdr.intentions_cdr(k, vec[: len(k)], 5, frame)
+        _assert_rclpy_bytes(raw, c.intentions_to_msg(k, vec[: len(k)], 5, frame))
+        im = cdr.intentions_from_cdr(
+            _scribble_padding(raw, cdr._intention_layout(16, frame)), 16, frame
+        )
+        assert im.stamp_ns == 5 and im.ids.tolist() == k.tolist()
+        np.testing.assert_array_equal(im.intentions, vec[: len(k)])
+    assert (
+        cdr._intention_layout(16, frame).parse(cdr.intentions_cdr(ids, vec, 5, frame)) is not None
+    )
+    assert cdr._intention_layout(16).parse(cdr.intentions_cdr(ids, vec, 5, frame)) is None
+    for action in range(5):
+        raw = cdr.maneuver_cdr(action, 77, frame)
+        _assert_rclpy_bytes(raw, c.maneuver_to_msg(action, 77, frame))
+        assert _deserialized(raw, Joy).header.frame_id == frame
+
+
+def test_serialized_default_frame_is_world_byte_for_byte():
+    ids, vec = np.array([4, 9, 2]), np.arange(48, dtype=np.float32).reshape(3, 16) / 7
+    _assert_rclpy_bytes(cdr.intentions_cdr(ids, vec, 5), c.intentions_to_msg(ids, vec, 5))
+    assert cdr.intentions_cdr(ids, vec, 5) == cdr.intentions_cdr(ids, vec, 5, "world")
+    for action in range(5):
+        _assert_rclpy_bytes(cdr.maneuver_cdr(action, 77), c.maneuver_to_msg(action, 77))
+        assert c.maneuver_to_msg(action, 77).header.frame_id == "world"
+
+
+def _deserialized(raw: bytes, msg_type=None):
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import PointCloud2
+
+    return deserialize_message(raw, msg_type or PointCloud2)
 
 
 def _yaw(q) -> float:
@@ -213,3 +313,15 @@ def test_markers_show_vehicles_trajectories_and_the_maneuver():
         assert m.pose.position.z > 0 and m.header.stamp == c.ns_to_stamp(456)
     with pytest.raises(c.ContractError, match="maneuver 5"):
         markers.maneuver_marker(5, t, 0)
+
+
+def test_markers_are_stamped_with_the_frame_given():
+    t = _table(present=4)
+    ids, traj = t[1:4, 1].astype(np.int64), np.zeros((3, 5, 2), np.float32)
+    arr = markers.trajectories_to_markers(ids, traj, 123, t, "map")
+    assert len(arr.markers) == 1 + 3 + 4
+    assert {m.header.frame_id for m in arr.markers} == {"map"}
+    assert markers.maneuver_marker(1, t, 456, "map").header.frame_id == "map"
+    assert {
+        m.header.frame_id for m in markers.trajectories_to_markers(ids, traj, 1, t).markers
+    } == {"world"}

@@ -378,6 +378,140 @@ def test_fused_decision_node_answers_as_the_split_pair(ros):
         _remove_decision_node(ros, node)
 
 
+def _bridge_run(ros, params: list) -> list[dict]:
+    """One short lockstep episode of a sim_bridge_node with ``params`` (the nodes under
+    test answer it): its end events."""
+    from rclpy.parameter import Parameter
+
+    from intent_decision.ros.sim_bridge_node import SimBridgeNode
+
+    bridge = SimBridgeNode(
+        parameter_overrides=[
+            Parameter("episodes", value=1),
+            Parameter("overrides", value='{"duration": 2.0}'),
+            Parameter("wait_for_subscribers", value=1),
+            Parameter("deadline_s", value=3.0),
+            Parameter("autostart", value=False),
+            *params,
+        ]
+    )
+    ros["executor"].add_node(bridge)
+    try:
+        bridge.trigger_configure()
+        bridge.trigger_activate()
+        assert wait_for(bridge.done.is_set, 120.0), "the bridge's run did not end"
+        return list(bridge.results)
+    finally:
+        if bridge._state_machine.current_state[1] == "active":
+            bridge.trigger_deactivate()
+        ros["executor"].remove_node(bridge)
+        bridge.destroy_node()
+
+
+@pytest.mark.parametrize("layout", ["split", "fused"])
+def test_nodes_in_another_frame_answer_its_states_and_drop_world_ones(ros, layout):
+    """Started with ``frame_id:=map``, predictor + planner (or decision_node) answer states
+    in ``map`` with intentions, a maneuver and markers stamped ``map``, and drop states
+    in ``world`` (counted as ``frame_id``)."""
+    from rclpy.parameter import Parameter
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from intent_decision.ros.decision_node import DecisionNode
+    from intent_decision.ros.planner_node import PlannerNode
+    from intent_decision.ros.predictor_node import PredictorNode
+
+    probe, pred, plan, node = ros["probe"], ros["predictor"], ros["planner"], ros["node"]
+    params = [
+        Parameter("checkpoint", value=str(ros["ckpt"])),
+        Parameter("scenario", value=SCENARIO),
+        Parameter("frame_id", value="map"),
+    ]
+    if layout == "fused":
+        nodes = [DecisionNode(parameter_overrides=params)]
+    else:  # beside the fixture's (inactive) pair of the same names
+        nodes = [
+            PredictorNode(parameter_overrides=params, namespace="in_map"),
+            PlannerNode(parameter_overrides=params, namespace="in_map"),
+        ]
+    frames: dict[str, dict[int, str]] = {}
+
+    def keep(topic: str, header_of):
+        def on(msg) -> None:
+            h = header_of(msg)
+            frames.setdefault(topic, {})[c.stamp_to_ns(h.stamp)] = h.frame_id
+
+        return on
+
+    heads = {
+        c.TOPIC_STATES: (PointCloud2, lambda m: m.header),
+        c.TOPIC_INTENTIONS: (PointCloud2, lambda m: m.header),
+        c.TOPIC_MANEUVER: (Joy, lambda m: m.header),
+        c.TOPIC_TRAJECTORIES: (MarkerArray, lambda m: m.markers[0].header),
+        c.TOPIC_MANEUVER_MARKER: (Marker, lambda m: m.header),
+    }
+    subs = [
+        node.create_subscription(ty, topic, keep(topic, head), c.QOS_RELIABLE)
+        for topic, (ty, head) in heads.items()
+    ]
+    pred.trigger_deactivate()
+    plan.trigger_deactivate()
+    try:
+        for n in nodes:
+            ros["executor"].add_node(n)
+            n.trigger_configure()
+            n.trigger_activate()
+            assert n.frame_id == "map"
+        assert wait_for(lambda: probe.pub_states.get_subscription_count() >= 2 + len(nodes), 20.0)
+        shows = [
+            getattr(n, pub)
+            for n in nodes
+            for pub in ("pub_markers", "pub_maneuver_marker")
+            if hasattr(n, pub)
+        ]
+        assert wait_for(lambda: all(p.get_subscription_count() >= 1 for p in shows), 20.0)
+        for k in range(3):
+            in_world, in_map = Stamps.next(), Stamps.next()
+            dropped = [n.drops.counts["frame_id"] for n in nodes]
+            probe.pub_states.publish(c.table_to_states(_table(k), in_world, 80, 2 * k))
+            probe.pub_states.publish(
+                c.table_to_states(_table(k), in_map, 80, 2 * k + 1, frame_id="map")
+            )
+            assert wait_for(lambda s=in_map: all(s in frames.get(t, {}) for t in heads), 10.0), {
+                t: in_map in frames.get(t, {}) for t in heads
+            }
+            assert in_map in probe.maneuvers and in_map in probe.intentions
+            assert {t: frames[t][in_map] for t in heads} == dict.fromkeys(heads, "map")
+            assert [n.drops.counts["frame_id"] for n in nodes] == [d + 1 for d in dropped]
+            assert in_world not in probe.maneuvers and in_world not in probe.intentions
+        assert all(n.fallbacks == 0 for n in nodes if hasattr(n, "fallbacks"))  # paired
+        if layout == "fused":  # and on /diagnostics
+            assert wait_for(
+                lambda: int(probe.diag["decision: contracts"]["dropped/frame_id"]) >= 3, 5.0
+            ), probe.diag.get("decision: contracts")
+            # the whole loop in map: the bridge's states answered in lockstep, no miss
+            frames.clear()
+            results = _bridge_run(ros, [Parameter("frame_id", value="map")])
+            assert len(results) == 1 and results[0]["deadline_misses"] == 0, results
+            assert set(frames[c.TOPIC_STATES].values()) == {"map"}
+            answered = set(frames[c.TOPIC_MANEUVER])
+            assert len(answered) >= results[0]["steps"] and set(
+                frames[c.TOPIC_MANEUVER].values()
+            ) == {"map"}
+    finally:
+        for sub in subs:
+            node.destroy_subscription(sub)
+        for n in nodes:
+            if n._state_machine.current_state[1] == "active":
+                n.trigger_deactivate()
+            ros["executor"].remove_node(n)
+            n.destroy_node()
+        pred.trigger_activate()
+        plan.trigger_activate()
+    stamp = Stamps.next()  # the fixture's pair, in world, answers again
+    probe.pub_states.publish(c.table_to_states(_table(3), stamp, 81, 0))
+    assert wait_for(lambda: stamp in probe.maneuvers and stamp in probe.intentions, 5.0)
+
+
 def test_reload_swaps_weights_and_service_answers(ros):
     pred, node = ros["predictor"], ros["node"]
     before = {k: v.clone() for k, v in pred.agent.model.state_dict().items()}

@@ -16,6 +16,7 @@ from intent_decision.ros.parameters import (
     declare_agent_parameters,
     declare_autostart,
     declare_shield,
+    frame_id,
     shield_config,
 )
 from intent_decision.ros.runner import freeze_gc
@@ -65,6 +66,7 @@ class AgentNode(LifecycleShell):
         self.agent = None
         self.pipeline = None
         self.drops = None
+        self.frame_id = contracts.FRAME_ID  # read at configure
         self._active = False
         self._entities: list = []
         self._mono = contracts.StampMonotonicity()
@@ -118,6 +120,7 @@ class AgentNode(LifecycleShell):
             self, self.drops, superseded=self.superseded, svs_beyond_capacity=self.svs_beyond
         )
         try:
+            self.frame_id = frame_id(self)
             self.pipeline = self._pipeline()
             self._configure()
             graphs = self._graphs()
@@ -228,7 +231,7 @@ class AgentNode(LifecycleShell):
             return None
         if skipped:
             self._supersede(skipped)  # overwritten in the queue before they were taken
-        sm = accept_states(msg, self._mono, self.drops)
+        sm = accept_states(msg, self._mono, self.drops, self.frame_id)
         agent = self.agent
         if sm is None or agent is None:  # dropped, or released meanwhile
             return None
@@ -277,7 +280,9 @@ class PredictingNode(AgentNode):
         else:
             k = len(ids)
             traj = self.agent.decode_trajectories(hist[:k], mask[:k])
-        self.pub_markers.publish(markers.trajectories_to_markers(ids, traj, sm.stamp_ns, sm.table))
+        self.pub_markers.publish(
+            markers.trajectories_to_markers(ids, traj, sm.stamp_ns, sm.table, self.frame_id)
+        )
 
 
 class DecidingNode(AgentNode):
@@ -349,11 +354,13 @@ class DecidingNode(AgentNode):
                     )
                 else:
                     self.get_logger().info(f"interactive planner: {now} proposals replaced")
-        self.pub.publish(cdr.maneuver_cdr(action, sm.stamp_ns))
+        self.pub.publish(cdr.maneuver_cdr(action, sm.stamp_ns, self.frame_id))
         self.decisions += 1
 
     def _show_maneuver(self, sm, action: int) -> None:
         """The name of ``action`` above the ego of state ``sm`` on ``maneuver_marker``,
         only while someone subscribes (display only, after the answer)."""
         if self.pub_maneuver_marker.get_subscription_count() > 0:
-            self.pub_maneuver_marker.publish(markers.maneuver_marker(action, sm.table, sm.stamp_ns))
+            self.pub_maneuver_marker.publish(
+                markers.maneuver_marker(action, sm.table, sm.stamp_ns, self.frame_id)
+            )

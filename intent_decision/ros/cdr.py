@@ -3,6 +3,8 @@ and intentions / maneuvers encoded to, the CDR bytes rclpy would give or publish
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import PointCloud2, PointField
@@ -72,14 +74,15 @@ def _stamp_bytes(stamp_ns: int) -> bytes:
 
 
 class _CloudLayout:
-    """The serialized form of one PointCloud2 layout (frame ``world``, height 1)."""
+    """The serialized form of one PointCloud2 layout in frame ``frame_id`` (height 1)."""
 
-    def __init__(self, fields: list[PointField]) -> None:
+    def __init__(self, fields: list[PointField], frame_id: str = FRAME_ID) -> None:
         self.fields = fields
+        self.frame_id = frame_id
         self.dtype = _struct_dtype(fields)
         w = _CdrWriter()
         w.buf += b"\0" * 8  # stamp
-        w.string(FRAME_ID)
+        w.string(frame_id)
         w.u32(1)  # height
         self.width_at = len(w.buf)
         w.u32(0)  # width
@@ -140,15 +143,15 @@ class _CloudLayout:
         return bytes(out)
 
 
-_STATE_CDR = _CloudLayout(STATE_FIELDS)
-_INTENTION_CDR: dict[int, _CloudLayout] = {}
+# built once per frame (and intention size) a node uses: a node has one frame_id
+@lru_cache(maxsize=16)
+def _state_layout(frame_id: str = FRAME_ID) -> _CloudLayout:
+    return _CloudLayout(STATE_FIELDS, frame_id)
 
 
-def _intention_layout(dim: int) -> _CloudLayout:
-    layout = _INTENTION_CDR.get(dim)
-    if layout is None:
-        layout = _INTENTION_CDR[dim] = _CloudLayout(intention_fields(dim))
-    return layout
+@lru_cache(maxsize=64)
+def _intention_layout(dim: int, frame_id: str = FRAME_ID) -> _CloudLayout:
+    return _CloudLayout(intention_fields(dim), frame_id)
 
 
 def _deserialize(raw, msg_type):
@@ -157,12 +160,13 @@ def _deserialize(raw, msg_type):
     return deserialize_message(bytes(raw), msg_type)
 
 
-def states_from_cdr(raw) -> StateMessage:
-    """:func:`states_to_table` of a serialized vehicle_states message (the same checks,
-    reasons and messages; raises :class:`ContractError`)."""
-    rec = _STATE_CDR.parse(raw)
+def states_from_cdr(raw, frame_id: str = FRAME_ID) -> StateMessage:
+    """:func:`states_to_table` of a serialized vehicle_states message that must be in
+    frame ``frame_id`` (the same checks, reasons and messages; raises
+    :class:`ContractError`)."""
+    rec = _state_layout(frame_id).parse(raw)
     if rec is None:
-        return states_to_table(_deserialize(raw, PointCloud2))
+        return states_to_table(_deserialize(raw, PointCloud2), frame_id)
     return _state_message(rec, stamp_to_ns(Time(**_stamp_of(raw))))
 
 
@@ -173,9 +177,10 @@ def _stamp_of(raw) -> dict:
     }
 
 
-def intentions_from_cdr(raw, dim: int) -> IntentionMessage:
-    """:func:`msg_to_intentions` of a serialized intentions message with D = ``dim``."""
-    layout = _intention_layout(int(dim))
+def intentions_from_cdr(raw, dim: int, frame_id: str = FRAME_ID) -> IntentionMessage:
+    """:func:`msg_to_intentions` of a serialized intentions message with D = ``dim`` (the
+    fast path takes those in frame ``frame_id``, any other goes the slow path)."""
+    layout = _intention_layout(int(dim), frame_id)
     rec = layout.parse(raw)
     if rec is None:
         return msg_to_intentions(_deserialize(raw, PointCloud2), dim)
@@ -189,39 +194,40 @@ def intentions_from_cdr(raw, dim: int) -> IntentionMessage:
     return IntentionMessage(stamp["sec"] * 1_000_000_000 + stamp["nanosec"], ids, vec)
 
 
-def intentions_cdr(ids: np.ndarray, intentions: np.ndarray, stamp_ns: int) -> bytes:
+def intentions_cdr(
+    ids: np.ndarray, intentions: np.ndarray, stamp_ns: int, frame_id: str = FRAME_ID
+) -> bytes:
     """:func:`intentions_to_msg`, serialized (the bytes rclpy would publish)."""
     intentions = np.asarray(intentions, dtype=np.float32)
     ids = np.asarray(ids).reshape(-1)
     if intentions.ndim != 2 or intentions.shape[0] != len(ids) or intentions.shape[1] < 1:
         raise ContractError("field_layout", f"intentions: bad shape {intentions.shape}")
-    layout = _intention_layout(intentions.shape[1])
+    layout = _intention_layout(intentions.shape[1], frame_id)
     rec = np.zeros(len(ids), dtype=layout.dtype)
     rec["id"] = ids.astype(np.uint32)
     rec["intention"] = intentions
     return layout.serialize(rec, stamp_ns)
 
 
-def _maneuver_tails() -> list[bytes]:
+@lru_cache(maxsize=16)
+def _maneuver_tails(frame_id: str = FRAME_ID) -> tuple[bytes, ...]:
+    """What follows the stamp in a serialized maneuver in frame ``frame_id``, per action."""
     tails = []
     for action in range(len(MANEUVERS)):
         w = _CdrWriter()
         w.buf += b"\0" * 8  # stamp
-        w.string(FRAME_ID)
+        w.string(frame_id)
         w.u32(0)  # axes: float32[0]
         w.u32(len(MANEUVERS))
         for k in range(len(MANEUVERS)):
             w.u32(1 if k == action else 0)  # buttons: int32, one-hot
         tails.append(bytes(w.buf[12:]))
-    return tails
+    return tuple(tails)
 
 
-_MANEUVER_TAILS = _maneuver_tails()
-
-
-def maneuver_cdr(action: int, stamp_ns: int) -> bytes:
+def maneuver_cdr(action: int, stamp_ns: int, frame_id: str = FRAME_ID) -> bytes:
     """:func:`maneuver_to_msg`, serialized (the bytes rclpy would publish)."""
     action = int(action)
     if not 0 <= action < len(MANEUVERS):
         raise ContractError("bad_maneuver", f"maneuver {action} not in 0..{len(MANEUVERS) - 1}")
-    return _CDR_LE + _stamp_bytes(stamp_ns) + _MANEUVER_TAILS[action]
+    return _CDR_LE + _stamp_bytes(stamp_ns) + _maneuver_tails(frame_id)[action]

@@ -57,7 +57,8 @@ TOPIC_CLOCK = "/clock"
 TOPIC_DIAGNOSTICS = "/diagnostics"
 WORLD_FRAME = "world"
 
-#: The frame of every table-like message.
+#: The default frame of every table-like message: the states a node takes must carry its
+#: ``frame_id`` parameter (this by default), and what it publishes is stamped with it.
 FRAME_ID = WORLD_FRAME
 
 
@@ -304,12 +305,13 @@ def table_to_states(
     return _cloud(Header(stamp=ns_to_stamp(stamp_ns), frame_id=frame_id), STATE_FIELDS, rec)
 
 
-def states_to_table(msg: PointCloud2) -> StateMessage:
-    """Decode and validate a states message (raises :class:`ContractError`)."""
+def states_to_table(msg: PointCloud2, frame_id: str = FRAME_ID) -> StateMessage:
+    """Decode and validate a states message whose ``header.frame_id`` must be
+    ``frame_id`` (raises :class:`ContractError`)."""
     rec = _records(msg, STATE_FIELDS, "vehicle_states")
-    if msg.header.frame_id != FRAME_ID:
+    if msg.header.frame_id != frame_id:
         raise ContractError(
-            "frame_id", f"vehicle_states: frame_id {msg.header.frame_id!r} != {FRAME_ID!r}"
+            "frame_id", f"vehicle_states: frame_id {msg.header.frame_id!r} != {frame_id!r}"
         )
     return _state_message(rec, stamp_to_ns(msg.header.stamp))
 
@@ -399,13 +401,14 @@ def msg_to_intentions(msg: PointCloud2, dim: int | None = None) -> IntentionMess
 
 
 # --------------------------------------------------------------------------- maneuver
-def maneuver_to_msg(action: int, stamp_ns: int) -> Joy:
-    """A maneuver answering the state stamped ``stamp_ns``: one-hot ``buttons`` of 5."""
+def maneuver_to_msg(action: int, stamp_ns: int, frame_id: str = FRAME_ID) -> Joy:
+    """A maneuver answering the state stamped ``stamp_ns`` (in frame ``frame_id``):
+    one-hot ``buttons`` of 5."""
     action = int(action)
     if not 0 <= action < len(MANEUVERS):
         raise ContractError("bad_maneuver", f"maneuver {action} not in 0..{len(MANEUVERS) - 1}")
     msg = Joy()
-    msg.header = Header(stamp=ns_to_stamp(stamp_ns), frame_id=FRAME_ID)
+    msg.header = Header(stamp=ns_to_stamp(stamp_ns), frame_id=frame_id)
     buttons = [0] * len(MANEUVERS)
     buttons[action] = 1
     msg.buttons = buttons

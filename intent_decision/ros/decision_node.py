@@ -10,9 +10,9 @@ vehicle of the state and ``maneuver_marker`` (the maneuver's name above the ego)
 intentions are never missing, so there is no ``intention_timeout_s`` and no fallback.
 
 * Parameters: those of the predictor and the planner it replaces (``checkpoint``,
-  ``scenario``, ``stream_qos``, ``backend``, the ``shield*`` parameters, which act as in
-  planner_node: the pipeline's safety layer), ``autostart``. The
-  shipped defaults are ``config/predictor.yaml`` then ``config/planner.yaml``.
+  ``scenario``, ``stream_qos``, ``backend``, ``frame_id``, the ``shield*`` parameters,
+  which act as in planner_node: the pipeline's safety layer), ``autostart``. The shipped
+  defaults are ``config/predictor.yaml`` then ``config/planner.yaml``.
 * Capacity: the checkpoint's ``n_svs`` SVs; beyond it the nearest to ego are kept, the
   rest counted (``svs_beyond_capacity``).
 * Bursts: every state taken from the subscription (reliable depth 50) is answered; states
@@ -69,8 +69,8 @@ class DecisionNode(PredictingNode, DecidingNode, LifecycleNode):
         ids = None
         if d.intentions is not None:
             ids = sm.kept(agent.n_svs)[1:, contracts.ID].astype("int64")
-            k = len(ids)
-            self.pub_int.publish(cdr.intentions_cdr(ids, d.intentions[:k], sm.stamp_ns))
+            raw = cdr.intentions_cdr(ids, d.intentions[: len(ids)], sm.stamp_ns, self.frame_id)
+            self.pub_int.publish(raw)
         # display only, after the answer and only while someone subscribes
         self._show_trajectories(sm, ids, d.observation.hist, d.observation.mask)
         self._show_maneuver(sm, d.action)

@@ -13,18 +13,18 @@ from intent_decision.ros.diagnostics import DropCounter
 T = TypeVar("T")
 
 
-def accept_states(msg, monotonic, drops):
-    """Decode a ``vehicle_states`` message (or its serialized CDR bytes), or drop and count
-    it (``None``).
+def accept_states(msg, monotonic, drops, frame_id: str = contracts.FRAME_ID):
+    """Decode a ``vehicle_states`` message (or its serialized CDR bytes) in frame
+    ``frame_id`` (the node's ``frame_id`` parameter), or drop and count it (``None``).
 
     Checks the contract (:func:`contracts.states_to_table`) and that stamps increase
     (``monotonic``); episode 0 step 0 starts a new run, so the stamp order restarts there.
     """
     try:
         if isinstance(msg, bytes | bytearray | memoryview):  # a raw subscription's CDR
-            states = cdr.states_from_cdr(msg)
+            states = cdr.states_from_cdr(msg, frame_id)
         else:
-            states = contracts.states_to_table(msg)
+            states = contracts.states_to_table(msg, frame_id)
         if states.episode == 0 and states.step == 0:
             monotonic.reset()
         monotonic.check(states.stamp_ns)

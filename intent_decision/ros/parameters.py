@@ -1,7 +1,7 @@
 """Node parameters: :func:`declare` (a descriptor, a range for numbers, one-line
 :class:`ParameterError` for a bad override), the shipped defaults each node program loads
 first (:func:`with_default_params`: ``config/<node>.yaml``) and the parameter sets several
-nodes share (``autostart``, the agent's, the shield's).
+nodes share (``autostart``, ``frame_id``, the agent's, the shield's).
 
 Every default is written in the node's declaration here or in its module, and the
 shipped ``config/<node>.yaml`` repeats it with the same value (``ros2 run`` loads that
@@ -14,8 +14,18 @@ from __future__ import annotations
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.node import Node
 
+from intent_decision.ros.contracts import FRAME_ID
+
 #: the ``scenario`` default of every node (``config/<node>.yaml`` repeats it)
 DEFAULT_SCENARIO = "straight_road"
+#: the ``frame_id`` default of every node that takes or publishes vehicle states
+#: (``config/<node>.yaml`` repeats it)
+DEFAULT_FRAME_ID = FRAME_ID
+
+FRAME_ID_TEXT = (
+    "frame of the vehicle_states taken (header.frame_id; others are dropped and counted, "
+    "reason frame_id) and of the intentions, maneuvers and markers published"
+)
 
 AUTOSTART_TEXT = (
     "configure and activate this lifecycle node at start (as nav2's lifecycle manager "
@@ -177,13 +187,31 @@ def declare_autostart(node, default: bool = False, description: str = AUTOSTART_
     return declare(node, "autostart", default, description)
 
 
+def declare_frame_id(node, description: str = FRAME_ID_TEXT) -> str:
+    """``frame_id`` (default :data:`DEFAULT_FRAME_ID`), read by :func:`frame_id`."""
+    return declare(node, "frame_id", DEFAULT_FRAME_ID, description)
+
+
+def frame_id(node) -> str:
+    """The node's ``frame_id`` parameter (read now, so a cleanup -> configure picks up a new
+    value).
+
+    :raises ValueError: an empty frame id (one line).
+    """
+    value = str(node.get_parameter("frame_id").value)
+    if not value:
+        raise ValueError("frame_id must name a frame (e.g. world or map), got ''")
+    return value
+
+
 def declare_agent_parameters(node) -> None:
-    """``checkpoint``, ``scenario``, ``stream_qos`` and ``backend`` (predictor, planner,
-    decision_node)."""
+    """``checkpoint``, ``scenario``, ``stream_qos``, ``backend`` and ``frame_id``
+    (predictor, planner, decision_node)."""
     declare(node, "checkpoint", "", "agent checkpoint (.pt; '' = the shipped weights of scenario)")
     declare(node, "scenario", DEFAULT_SCENARIO, "expected scenario ('' = any)")
     declare(node, "stream_qos", "reliable", "reliable | sensor_data")
     declare(node, "backend", "", "inference backend: numpy | torch ('' = the checkpoint's: numpy)")
+    declare_frame_id(node)
 
 
 def declare_shield(node) -> None:

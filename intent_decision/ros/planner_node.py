@@ -162,7 +162,7 @@ class PlannerNode(DecidingNode, LifecycleNode):
         agent = self.agent
         if not self._active or agent is None:
             return
-        im = decoded(self.drops, cdr.intentions_from_cdr, msg, agent.intention_dim)
+        im = decoded(self.drops, cdr.intentions_from_cdr, msg, agent.intention_dim, self.frame_id)
         if im is None:
             return
         with self._lock:

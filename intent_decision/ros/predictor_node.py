@@ -65,7 +65,7 @@ class PredictorNode(PredictingNode, LifecycleNode):
         obs = self.pipeline.observe(sm.padded(self.agent.n_svs), sm.episode, sm.step)
         ids = sm.kept(self.agent.n_svs)[1:, contracts.ID].astype("int64")
         intentions = self.pipeline.intentions(obs)[: len(ids)]
-        self.pub_int.publish(cdr.intentions_cdr(ids, intentions, sm.stamp_ns))
+        self.pub_int.publish(cdr.intentions_cdr(ids, intentions, sm.stamp_ns, self.frame_id))
         self._show_trajectories(sm, ids, obs.hist, obs.mask)
         self.processed += 1
 

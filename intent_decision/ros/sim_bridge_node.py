@@ -40,7 +40,13 @@ from intent_decision.ros import contracts, markers
 from intent_decision.ros.diagnostics import DropCounter
 from intent_decision.ros.intake import decoded
 from intent_decision.ros.lifecycle import LifecycleShell, destroy_entities
-from intent_decision.ros.parameters import DEFAULT_SCENARIO, declare, declare_autostart
+from intent_decision.ros.parameters import (
+    DEFAULT_SCENARIO,
+    declare,
+    declare_autostart,
+    declare_frame_id,
+    frame_id,
+)
 from intent_decision.ros.runner import run_node
 
 START_NS = 1_000_000_000
@@ -63,6 +69,11 @@ class SimBridgeNode(LifecycleShell, LifecycleNode):
         declare(self, "wait_for_subscribers", 3, "states subscribers to wait for", lo=0, hi=100)
         declare(self, "start_timeout_s", 30.0, "max wait for subscribers [s]", lo=0.0, hi=3600.0)
         declare(self, "overrides", "{}", "JSON ScenarioConfig overrides")
+        declare_frame_id(
+            self,
+            "header.frame_id of the vehicle_states published (the scenario's road frame by "
+            "that name; the nodes taking them must have the same frame_id)",
+        )
         declare_autostart(
             self,
             True,  # sim_bridge.yaml repeats it
@@ -86,8 +97,8 @@ class SimBridgeNode(LifecycleShell, LifecycleNode):
     def read_parameters(self) -> None:
         """Every parameter into its attribute (at each configure).
 
-        :raises ValueError: a ``mode``, ``seed`` + ``episodes`` or ``stream_qos`` that
-            cannot run (one line).
+        :raises ValueError: a ``mode``, ``seed`` + ``episodes``, ``stream_qos`` or
+            ``frame_id`` that cannot run (one line).
         """
         from intent_decision.seeding import check_eval_seeds
 
@@ -101,6 +112,7 @@ class SimBridgeNode(LifecycleShell, LifecycleNode):
         self.wait_subscribers = int(get("wait_for_subscribers"))
         self.start_timeout_s = float(get("start_timeout_s"))
         self.overrides = str(get("overrides"))
+        self.frame_id = frame_id(self)
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         self.seeds = check_eval_seeds(self.seed, self.episodes)
@@ -216,7 +228,9 @@ class SimBridgeNode(LifecycleShell, LifecycleNode):
 
     def _publish_state(self, table: np.ndarray, stamp: int, episode: int, step: int) -> None:
         self.pub_clock.publish(Clock(clock=contracts.ns_to_stamp(stamp)))
-        self.pub_states.publish(contracts.table_to_states(table, stamp, episode, step))
+        self.pub_states.publish(
+            contracts.table_to_states(table, stamp, episode, step, self.frame_id)
+        )
 
     def _event(self, **event) -> None:
         self.pub_events.publish(contracts.event_to_msg(event))
