@@ -21,4 +21,4 @@ planner:
     shield_progress: auto     # FASTER whenever safe: auto (per scenario) | true | false
     shield_predictions: both  # decoded | cv | both
     shield_keep_clear: true   # standing still inside an intersection counts as a collision
-    shield_cv_lanes: auto     # constant-velocity futures along: auto (per scenario) | straight | nearest (lane branch) | all (every branch) | contingent (every branch, answered once it shows)
+    shield_cv_lanes: auto     # constant-velocity futures along: auto (per scenario) | straight | nearest (lane branch) | all (every branch)

@@ -411,25 +411,6 @@ def test_the_ablation_with_plan_features_trains_and_evaluates(tmp_path):
     assert pol.check.config.predictions == "cv" and pol.last_trajectories is None
 
 
-def test_yielding_counts_on_an_sv_that_can_brake_for_the_ego():
-    """A lane change in front of a faster SV on the target lane: a collision for the
-    kinematic check; with ``yielding`` safe when the SV has room to shed its closing
-    speed, and still a collision when it is too close to."""
-    plain = ShieldConfig(predictions="cv")
-    yielding = ShieldConfig(predictions="cv", yielding=True)
-    with_room = _road_table([(80.0, 0.0, 30.0)])  # 20 m behind on the left lane, +5 m/s
-    for config, safe in ((plain, False), (yielding, True)):
-        shield = PredictionShield("straight_road", config)
-        shield.choose(with_room, None, IDLE)
-        first = shield.stats.last["first_collision_step"]["LANE_LEFT"]
-        assert (first == shield.steps) == safe, (config, first)
-    too_close = _road_table([(93.0, 0.0, 30.0)])  # 7 m behind: no room to brake
-    shield = PredictionShield("straight_road", yielding)
-    shield.choose(too_close, None, IDLE)
-    assert shield.stats.last["first_collision_step"]["LANE_LEFT"] < shield.steps
-    assert parse_shield_spec("shield:x.pt,yielding=true")[1].yielding
-
-
 def test_keep_clear_moves_off_where_the_ego_would_stand_in_the_junction():
     """``keep_clear``: standing still inside intersection_v0's box (11 m around the
     centre) counts as a collision, so an ego standing there is sent FASTER; standing at
@@ -492,84 +473,23 @@ def test_cv_lanes_follows_the_turn_the_decoded_future_points_to():
     shield = PredictionShield("intersection_v0", ShieldConfig(**config), dt=0.2)
     cv = table[1, X : Y + 1] + t[:, None] * table[1, VX : VY + 1]
     cvs = np.broadcast_to(cv, (8, 16, 2)).copy()
-    owner, along, _ = shield._along_lanes(table[1:], cvs, decoded, t)
+    owner, along = shield._along_lanes(table[1:], cvs, decoded, t)
     assert owner.tolist() == list(range(8))
     on_turn = t * speed <= entry.length - s0
     assert np.abs(along[0] - left)[on_turn].max() < 0.05  # on the left turn, at its speed
     assert min(net.get_lane(("ir1", "il2", 0)).local_coordinates(p)[1] ** 2 for p in cv[-3:]) > 4
     plain = PredictionShield("intersection_v0", ShieldConfig(predictions="cv", cv_lanes="nearest"))
-    _, straight, _ = plain._along_lanes(table[1:], cvs, None, t)
+    _, straight = plain._along_lanes(table[1:], cvs, None, t)
     s_lane = net.get_lane(("ir1", "il3", 0))  # straight on
     assert max(abs(s_lane.local_coordinates(p)[1]) for p in straight[0]) < 0.5
     every = PredictionShield("intersection_v0", ShieldConfig(predictions="cv", cv_lanes="all"))
-    owner, branches, _ = every._along_lanes(table[1:], cvs, None, t)
+    owner, branches = every._along_lanes(table[1:], cvs, None, t)
     assert (owner == 0).sum() >= 3  # straight on, left, right
     assert np.abs(branches[owner == 0] - left)[:, on_turn].max(axis=(1, 2)).min() < 0.05
     assert parse_shield_spec("shield:ckpt.pt,cv_lanes=all")[1].cv_lanes == "all"
     assert parse_shield_spec("shield:ckpt.pt,cv_lanes=auto")[1].cv_lanes is None
     with pytest.raises(ValueError, match="cv_lanes"):
         ShieldConfig(cv_lanes="curved")
-
-
-def test_contingent_branches_are_told_apart_and_never_stricter_than_all():
-    """``cv_lanes: contingent``: an SV approaching intersection_v0's junction has one
-    future per branch, each braked against from the decision after it parts from the
-    others (before the horizon's end); an SV on a turn has one branch, cleared with the
-    candidate held. Holding is one of the answers to a branch, so on real states no
-    candidate's first predicted collision comes sooner than with ``all``, and some later."""
-    from intent_decision.planning.route import LaneMap
-
-    net = LaneMap("intersection_v0").network
-    approach = net.get_lane(("o1", "ir1", 0))
-    turn = net.get_lane(("ir2", "il1", 0))  # corner 2's right turn
-    table = empty_table(8)
-    table[0, :8] = (1.0, 0, 2.0, 60.0, 0.0, 0.0, -1.0, 0.0)
-    speed = 8.0  # [m/s]
-    for row, (vid, lane, s0) in enumerate(
-        ((3, approach, approach.length - 6.0), (4, turn, 8.0)), 1
-    ):
-        pos, h = lane.position(s0, 0.0), lane.heading_at(s0)
-        table[row, :8] = (
-            1.0,
-            vid,
-            *pos,
-            speed * np.cos(h),
-            speed * np.sin(h),
-            np.sin(h),
-            np.cos(h),
-        )
-    shield = PredictionShield(
-        "intersection_v0", ShieldConfig(predictions="cv", cv_lanes="contingent"), dt=0.2
-    )
-    t = 0.2 * np.arange(1, shield.steps + 1)  # [s]
-    cv = table[1:, None, X : Y + 1] + t[None, :, None] * table[1:, None, VX : VY + 1]
-    owner, _, switch = shield._along_lanes(table[1:], cv, None, t)
-    assert (owner == 0).sum() == 3  # straight on, left, right
-    assert ((switch[owner == 0] > 2) & (switch[owner == 0] < shield.steps)).all()
-    assert (owner == 1).sum() == 1 and switch[owner == 1][0] == shield.steps
-    # the ego's answers: braking from step m covers the same ground until m, less after it
-    held = shield._longitudinal(9.0, [FASTER])
-    braked = shield._longitudinal(9.0, [FASTER], then=(5, -1))
-    assert np.allclose(held[0, :5], braked[0, :5]) and (braked[0, 6:] < held[0, 6:]).all()
-
-    env = make_env("intersection_v0")
-    table, _ = env.reset(seed=900007)
-    every = PredictionShield("intersection_v0", ShieldConfig(predictions="cv", cv_lanes="all"))
-    later = 0
-    for _ in range(60):
-        a = every.clearances(table, None)
-        b = shield.clearances(table, None)
-        assert (b >= a).all(), (a, b)
-        later += int((b > a).any())
-        action = FASTER if a[FASTER] >= 1.0 else SLOWER  # go where every branch is clear
-        every.follow(action)
-        shield.follow(action)
-        table, _, terminated, truncated, _ = env.step(action)
-        if terminated or truncated:
-            break
-    env.close()
-    assert later > 0
-    assert parse_shield_spec("shield:ckpt.pt,cv_lanes=contingent")[1].cv_lanes == "contingent"
 
 
 def test_cv_lanes_per_scenario_and_the_plan_check_keeps_the_straight_line():

@@ -54,8 +54,6 @@ from intent_decision.scenarios import get_scenario
 TAU_ACC = 0.6  # [s] highway-env ControlledVehicle speed lag
 LENGTH, WIDTH = 5.0, 2.0  # [m] highway-env vehicle size
 STOPPED = 0.5  # [m/s] below this the ego counts as standing still
-YIELD_DECEL = 4.0  # [m/s2] braking counted on from an SV with the ego ahead (IDM: up to 6)
-PARTED = 1.5  # [m] branches this far apart tell an SV's branch (LaneMap.AMBIGUITY + 0.5)
 
 
 def plan_checker(scenario: str, model_config) -> PredictionShield:
@@ -269,7 +267,7 @@ class PredictionShield:
         of ``order``, with each candidate's target speed index and lane."""
         lanes = [self._lane_target(lane, a) for a in order]
         targets = [self._apply_speed(self._actual, a, v) for a in order]
-        sv_xy, sv_h, relevant, switch = self._sv_futures(table, futures)
+        sv_xy, sv_h, relevant = self._sv_futures(table, futures)
         if not relevant.any() and self.box is None:
             return np.full(len(order), self.steps), np.full(len(order), np.inf), targets, lanes
         # candidates that drive the same rollout (a lane change where there is no lane is
@@ -282,27 +280,10 @@ class PredictionShield:
         rep = [order[keys.index(k)] for k in unique]
         pos0, rep_lanes = table[0, X : Y + 1], [k[2] for k in unique]
         xy, hd = self._rollout(pos0, v, rep, rep_lanes)
-        sv_xy, sv_h, switch = sv_xy[relevant], sv_h[relevant], switch[relevant]
+        sv_xy, sv_h = sv_xy[relevant], sv_h[relevant]
         if relevant.any():
             d = sv_xy[None] - xy[:, None]  # (U, K, T, 2)
-            gaps = rectangle_gap(d, hd[:, None], sv_h[None])  # (U, K, T) [m]
-            if self.config.yielding:
-                yields = self._yields(d, gaps < self.config.margin, sv_h)
-                gaps = np.where(yields[..., None], np.inf, gaps)
-            shows = np.unique(switch[switch < self.steps]) if self.cv_lanes == "contingent" else []
-            for m in shows:  # contingent: from step m on,
-                sel = switch == m  # the best of holding, braking and speeding up
-                options = [gaps[:, sel]]
-                for change in (-1, 1):
-                    xb, hb = self._rollout(pos0, v, rep, rep_lanes, then=(int(m), change))
-                    d_b = sv_xy[sel][None] - xb[:, None]
-                    options.append(rectangle_gap(d_b, hb[:, None], sv_h[sel][None]))
-                stack = np.stack(options)  # (3, U, k, T) [m]
-                hits = stack < self.config.margin
-                first_hit = np.where(hits.any(axis=-1), hits.argmax(axis=-1), self.steps)
-                best = first_hit.argmax(axis=0)  # (U, k): the response that hits last
-                gaps[:, sel] = np.take_along_axis(stack, best[None, ..., None], axis=0)[0]
-            gap = gaps.min(axis=1)  # (U, T) [m]
+            gap = rectangle_gap(d, hd[:, None], sv_h[None]).min(axis=1)  # (U, T) [m]
         else:
             gap = np.full(xy.shape[:2], np.inf)
         hit = gap < self.config.margin
@@ -325,31 +306,6 @@ class PredictionShield:
         inside = (np.abs(xy) < self.box).all(axis=-1)
         return inside & (speed < STOPPED) & ~rising
 
-    def _yields(self, d: np.ndarray, hits: np.ndarray, sv_h: np.ndarray) -> np.ndarray:
-        """``(U, K)``: whether SV ``k`` brakes in time for rollout ``u`` (``yielding``).
-
-        ``d`` ``(U, K, T, 2)``: SV minus ego positions, ``hits`` ``(U, K, T)``, ``sv_h``
-        ``(K, T)``: the SVs' predicted headings. The SV yields when the ego is ahead of it
-        on its path (more than half a length ahead, within a width aside) at their first
-        hit, and at the first step the ego is there the gap between them is at least the
-        distance the SV needs, at ``YIELD_DECEL``, to shed its closing speed."""
-        c, s = np.cos(sv_h)[None], np.sin(sv_h)[None]  # (1, K, T)
-        fwd = -(d[..., 0] * c + d[..., 1] * s)  # [m] ego ahead of the SV along its heading
-        lat = d[..., 0] * s - d[..., 1] * c  # [m] ego aside of the SV
-        ahead = (fwd > LENGTH / 2) & (np.abs(lat) < WIDTH)  # (U, K, T)
-        closing = -np.diff(fwd, axis=-1, append=fwd[..., -1:]) / self.dt  # (U, K, T) [m/s]
-        if fwd.shape[-1] > 1:
-            closing[..., -1] = closing[..., -2]
-        t_hit = hits.argmax(axis=-1)[..., None]  # (U, K, 1): first hit (0 where none)
-        t_in = ahead.argmax(axis=-1)[..., None]  # first step the ego is ahead of the SV
-
-        def at(a: np.ndarray, t: np.ndarray) -> np.ndarray:
-            return np.take_along_axis(a, t, axis=-1)[..., 0]
-
-        room = at(fwd, t_in) - LENGTH - self.config.margin  # [m] bumper to bumper
-        stop = np.maximum(at(closing, t_in), 0.0) ** 2 / (2 * YIELD_DECEL)  # [m]
-        return hits.any(axis=-1) & at(ahead, t_hit) & (room >= stop)
-
     def ego_rollout(self, table: np.ndarray, actions: list[int]) -> tuple[np.ndarray, np.ndarray]:
         """The ego's predicted positions ``(C, T, 2)`` [m] and headings ``(C, T)`` [rad]
         at ``dt, 2 dt, ...`` with each of ``actions`` held, from the tracked state (what
@@ -362,12 +318,11 @@ class PredictionShield:
         return self._rollout(ego[X : Y + 1], v, list(actions), lanes)
 
     def _rollout(
-        self, pos0: np.ndarray, v: float, order: list, lanes: list, then: tuple | None = None
+        self, pos0: np.ndarray, v: float, order: list, lanes: list
     ) -> tuple[np.ndarray, np.ndarray]:
         """The ego's positions ``(C, T, 2)`` and headings ``(C, T)`` with each candidate of
-        ``order`` held on its lane of ``lanes`` (``then=(m, change)``: from step ``m`` on,
-        SLOWER (``change`` -1) or FASTER (+1) at every decision instead)."""
-        dist = self._longitudinal(v, order, then)  # (C, T) distance travelled [m]
+        ``order`` held on its lane of ``lanes``."""
+        dist = self._longitudinal(v, order)  # (C, T) distance travelled [m]
         t = self.dt * np.arange(1, self.steps + 1)  # [s]
         xy = np.empty((len(order), self.steps, 2))
         hd = np.empty((len(order), self.steps))
@@ -380,14 +335,12 @@ class PredictionShield:
             hd[i] = h
         return xy, hd
 
-    def _longitudinal(self, v0: float, order: list, then: tuple | None = None) -> np.ndarray:
-        """Distance travelled ``(C, T)`` [m] with each candidate held (``then``: see
-        :meth:`_rollout`), first-order speed.
+    def _longitudinal(self, v0: float, order: list) -> np.ndarray:
+        """Distance travelled ``(C, T)`` [m] with each candidate held, first-order speed.
 
         Plain float arithmetic (the numpy version of these few hundred scalar steps cost
         five times as much), once per distinct speed rule: FASTER, SLOWER, or a fixed
         target (IDLE and the lane changes)."""
-        switch, change = (self.steps, 0) if then is None else (int(then[0]), int(then[1]))
         ts = [float(x) for x in self.target_speeds]
         n, lo, span = len(ts), ts[0], max(ts[-1] - ts[0], 1e-9)
         fdt, k_a = self.frame_dt, self.frame_dt / TAU_ACC
@@ -401,9 +354,7 @@ class PredictionShield:
             if rule not in rows:
                 step, fixed = rule
                 v, dist, row = float(v0), 0.0, []
-                for j in range(self.steps):
-                    if j >= switch:
-                        step = change
+                for _ in range(self.steps):
                     if step:
                         idx = min(max(round((v - lo) / span * (n - 1)), 0), n - 1)
                         idx = min(max(idx + step, 0), n - 1)
@@ -421,11 +372,8 @@ class PredictionShield:
     def _sv_futures(
         self, table: np.ndarray, futures: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The SV futures to clear: positions ``(K, T, 2)``, headings ``(K, T)``, which
-        count ``(K,)`` and the step from which the ego may answer each ``(K,)``, holding,
-        braking or speeding up (``steps``: it holds the candidate throughout; below only
-        with ``cv_lanes: contingent``), K futures of the N SVs (N or 2 N, more with
-        ``cv_lanes: all``)."""
+        """The SV futures to clear: positions ``(K, T, 2)``, headings ``(K, T)`` and which
+        count ``(K,)``, K futures of the N SVs (N or 2 N, more with ``cv_lanes: all``)."""
         svs = table[1:]
         n = svs.shape[0]
         pos = svs[:, X : Y + 1]
@@ -444,18 +392,16 @@ class PredictionShield:
             decoded = f[:n, : self.steps]
         # the futures to clear, each with the SV it belongs to
         own = np.arange(n)
-        held = np.full(n, self.steps)
         if self.lanes is not None and (decoded is None or mode == "both"):  # cv is used
-            cv_own, cv, cv_switch = self._along_lanes(svs, cv, decoded, t)
+            cv_own, cv = self._along_lanes(svs, cv, decoded, t)
         else:
-            cv_own, cv_switch = own, held
+            cv_own = own
         if decoded is None:
-            owner, xy, switch = cv_own, cv, cv_switch
+            owner, xy = cv_own, cv
         elif mode == "both":
             owner, xy = np.concatenate([own, cv_own]), np.concatenate([decoded, cv])
-            switch = np.concatenate([held, cv_switch])
         else:
-            owner, xy, switch = own, decoded, held
+            owner, xy = own, decoded
         pos, head0 = pos[owner], head0[owner]
         prev = np.concatenate([pos[:, None, :], xy[:, :-1]], axis=1)
         step = xy - prev
@@ -469,17 +415,15 @@ class PredictionShield:
         same_way = svs[:, COS] * ego[COS] + svs[:, SIN] * ego[SIN] > np.cos(np.radians(30))
         follower = (fwd < -LENGTH / 2) & (np.abs(lat) < WIDTH) & same_way
         relevant = (svs[:, PRESENCE] > 0.5) & ~follower
-        return xy, heading, relevant[owner], switch
+        return xy, heading, relevant[owner]
 
     def _along_lanes(
         self, svs: np.ndarray, cv: np.ndarray, decoded: np.ndarray | None, t: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray]:
         """``cv_lanes``: each present SV's futures at its speed along its lane's centre
         line: on the branch nearest its decoded future (else its straight-line one
-        ``cv``), or on every branch (``all``, ``contingent``); the straight line where the
-        SV is on no lane. Returns the SV of each future ``(K,)``, the futures ``(K, T,
-        2)`` [m] and the step from which the ego may answer each ``(K,)`` (see
-        :meth:`_sv_futures`)."""
+        ``cv``), or on every branch (``all``); the straight line where the SV is on no
+        lane. Returns the SV of each future ``(K,)`` and the futures ``(K, T, 2)`` [m]."""
         rows, lanes, starts, lats, speeds = [], [], [], [], []  # one per (SV, branch)
         plain = []  # SVs on no lane: the straight line
         for k in range(svs.shape[0]):
@@ -497,16 +441,15 @@ class PredictionShield:
                     starts.append(s0)
                     lats.append(lat0)
                     speeds.append(float(np.hypot(row[VX], row[VY])))
-        held = self.steps
         if not rows:
-            return np.arange(svs.shape[0]), cv, np.full(svs.shape[0], held)
+            return np.arange(svs.shape[0]), cv
         rows_a = np.asarray(rows)
         s = np.asarray(starts)[:, None] + np.asarray(speeds)[:, None] * t[None]  # [m]
         p, h = self.lanes.positions(np.asarray(lanes), s)  # (P, T, 2), (P, T)
         normal = np.stack([-np.sin(h), np.cos(h)], axis=-1)
         decay = np.exp(-t / self.config.tau_lateral)
         p = p + (np.asarray(lats)[:, None] * decay[None])[..., None] * normal
-        if self.cv_lanes in ("all", "contingent"):  # branches parting beyond the horizon: once
+        if self.cv_lanes == "all":  # branches parting beyond the horizon: once
             end = np.round(p[:, -1] / 0.5).astype(np.int64) + 10**6  # [0.5 m] cells
             key = (rows_a * 10**7 + end[:, 0]) * 10**7 + end[:, 1]  # (SV, end cell)
             chosen = np.unique(key, return_index=True)[1]
@@ -519,31 +462,8 @@ class PredictionShield:
             chosen = order[first]
         keep = np.zeros(len(rows), dtype=bool)
         keep[chosen] = True
-        switch = np.full(int(keep.sum()), held)
-        if self.cv_lanes == "contingent":
-            switch = self._told_apart(rows_a[keep], p[keep])
         owner = np.concatenate([rows_a[keep], np.asarray(plain, dtype=np.int64)])
-        out = np.concatenate([p[keep], cv[plain]])
-        return owner, out, np.concatenate([switch, np.full(len(plain), held)])
-
-    def _told_apart(self, owner: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """``contingent``: for each branch future ``p`` ``(B, T, 2)`` of SV ``owner``
-        ``(B,)``, the step from which the ego may answer it: the decision after the
-        first step at which it is ``PARTED`` from each other branch of its SV; ``steps``
-        where the SV has no other branch (its branch is known) or it parts from some
-        other only beyond the horizon."""
-        out = np.full(owner.size, self.steps)
-        for k in np.unique(owner):
-            idx = np.flatnonzero(owner == k)
-            if idx.size < 2:
-                continue
-            q = p[idx]  # (b, T, 2)
-            dist = np.hypot(*(q[:, None] - q[None]).transpose(3, 0, 1, 2))  # (b, b, T) [m]
-            dist[np.arange(idx.size), np.arange(idx.size)] = np.inf
-            parted = dist.min(axis=1) > PARTED  # (b, T)
-            first = np.where(parted.any(axis=1), parted.argmax(axis=1) + 2, self.steps)
-            out[idx] = np.minimum(first, self.steps)
-        return out
+        return owner, np.concatenate([p[keep], cv[plain]])
 
 
 def junction_box(network) -> float | None:

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 from intent_decision.models.config import PREDICTIONS
 
-CV_LANES: tuple[str, ...] = ("straight", "nearest", "all", "contingent")
+CV_LANES: tuple[str, ...] = ("straight", "nearest", "all")
 """What the constant-velocity futures follow: a straight line, the lane branch nearest the
 decoded future, every lane branch, or every lane branch with the ego answering each once
 it shows (:attr:`ShieldConfig.cv_lanes`)."""
@@ -57,13 +57,6 @@ class ShieldConfig:
     predictions: str = "both"
     """SV futures: ``decoded`` (the trajectory decoder), ``cv`` (constant velocity) or
     ``both`` (a maneuver must clear each SV on both)."""
-    yielding: bool = False
-    """Count on SVs braking for the ego: a predicted collision in which the SV runs into
-    the ego (the ego ahead of it on its path when they meet) is not counted when the SV,
-    braking at ``YIELD_DECEL`` from the first step the ego is ahead of it, sheds its
-    closing speed in the gap (highway-env's IDM vehicles brake for whatever is on their
-    lane ahead). An ``evaluate`` option (``shield:CKPT,yielding=true``), not a node
-    parameter."""
     keep_clear: bool = True
     """Never stand in the junction: a rollout in which the ego stands still (below
     ``STOPPED``, not moving off) inside the intersection's box (:func:`junction_box`)
@@ -77,14 +70,8 @@ class ShieldConfig:
     it is on, :class:`~.route.LaneMap`, through the roads after it on the branch nearest
     its decoded future, with ``predictions: cv`` nearest the straight line) or ``all``
     (along the lane, one future per branch: straight on, turning, leaving; a maneuver
-    must clear them all) or ``contingent`` (the branches of ``all``, but the ego need not
-    clear a branch the SV may still not take with the candidate held: a branch is told
-    apart from the others once it is ``PARTED`` from each of them, and from the next
-    decision on the ego may answer it: the branch is cleared if the candidate held, or
-    braking (SLOWER at every decision) or speeding up (FASTER) from then on, clears it; a
-    branch the SV is known to be on is cleared with the candidate held, as by ``all``).
-    The lateral offset decays with ``tau_lateral``; a straight line where an SV is on no
-    lane. None: :data:`CV_LANES_BY_SCENARIO`."""
+    must clear them all). The lateral offset decays with ``tau_lateral``; a straight
+    line where an SV is on no lane. None: :data:`CV_LANES_BY_SCENARIO`."""
 
     def __post_init__(self) -> None:
         if not self.horizon_s > 0:
@@ -137,7 +124,6 @@ def pinned_check_config(keep_clear: bool = False, predictions: str = "both") -> 
         max_wait_s=0.0,
         progress=None,
         predictions=str(predictions),
-        yielding=False,
         keep_clear=bool(keep_clear),
         cv_lanes="straight",
     )
@@ -175,7 +161,6 @@ def parse_shield_options(items: Sequence[str]) -> ShieldConfig:
         "max_wait_s": float,
         "progress": _boolean,
         "predictions": str,
-        "yielding": _boolean,
         "keep_clear": _boolean,
         "cv_lanes": auto_value,
     }

@@ -265,8 +265,7 @@ def declare_shield(node) -> None:
         "shield_cv_lanes",
         "auto",
         "shield: the SVs' constant-velocity futures follow auto (per scenario) | straight | "
-        "nearest (the lane branch nearest the decoded future) | all (every lane branch) | "
-        "contingent (every lane branch, answered once it shows)",
+        "nearest (the lane branch nearest the decoded future) | all (every lane branch)",
     )
 
 
