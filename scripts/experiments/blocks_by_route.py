@@ -16,7 +16,6 @@ Usage: ``python scripts/experiments/blocks_by_route.py shield:CKPT[,options]
 
 from __future__ import annotations
 
-import argparse
 import copy
 import dataclasses
 import json
@@ -28,6 +27,7 @@ import numpy as np
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import episode_parser, parse_shield_args
 from oracle_shield import true_futures
 
 from intent_decision.evaluation.policy_specs import load_policy
@@ -38,7 +38,6 @@ from intent_decision.planning.pipeline import IntentAgentPolicy
 from intent_decision.policies import start_episode
 from intent_decision.scenarios import make_env
 from intent_decision.scenarios.envs import ID_ATTR
-from intent_decision.seeding import check_validation_seeds
 
 SLOW = 1.0  # [m/s] the ego counts as held back below this
 
@@ -83,20 +82,9 @@ def blocks(shield, probe, table, futures, truth) -> list[tuple[int, bool]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("policy", help="shield:CKPT[,options]")
-    parser.add_argument("--scenario", required=True, choices=["intersection_v0", "intersection_v1"])
-    parser.add_argument("--episodes", type=int, default=40)
-    parser.add_argument("--seed", type=int, default=900000)
-    parser.add_argument("--out", default=None, help="write the counts as JSON here")
-    args = parser.parse_args(argv)
-    if not args.policy.startswith("shield:"):
-        parser.error("the policy must be a shield:CKPT spec")
-    try:
-        check_validation_seeds(args.seed, args.episodes)
-    except ValueError as exc:
-        parser.error(str(exc))
-
+    scenarios = ["intersection_v0", "intersection_v1"]
+    parser = episode_parser(__doc__, "policy", "shield:CKPT[,options]", scenarios, episodes=40)
+    args = parse_shield_args(parser, argv, "write the counts as JSON here")
     policy = load_policy(args.policy, args.scenario)
     shield = policy.shield  # driven by hand below, after the unshielded proposal
     inner = IntentAgentPolicy(policy.agent, decode_at_inference=shield.config.predictions != "cv")

@@ -15,13 +15,16 @@ Usage: ``python scripts/experiments/oracle_shield.py shield:CKPT,predictions=dec
 
 from __future__ import annotations
 
-import argparse
 import copy
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import episode_parser, parse_shield_args
 
 from intent_decision.evaluation.evaluate import run_episode
 from intent_decision.evaluation.metrics import format_summary, summarize, table_row
@@ -30,9 +33,8 @@ from intent_decision.features.vehicle_table import ID, PRESENCE
 from intent_decision.maneuvers import IDLE
 from intent_decision.models.agent import fit_rows
 from intent_decision.planning.pipeline import IntentAgentPolicy
-from intent_decision.scenarios import get_scenario, make_env, scenario_names
+from intent_decision.scenarios import get_scenario, make_env
 from intent_decision.scenarios.envs import ID_ATTR
-from intent_decision.seeding import check_validation_seeds
 
 FAR = 1e4  # [m] where an SV that left the road is put
 
@@ -82,20 +84,8 @@ class OracleShield:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("policy", help="shield:CKPT[,options]")
-    parser.add_argument("--scenario", required=True, choices=scenario_names())
-    parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--seed", type=int, default=900000)
-    parser.add_argument("--out", default=None, help="write the report JSON here")
-    args = parser.parse_args(argv)
-    if not args.policy.startswith("shield:"):
-        parser.error("the policy must be a shield:CKPT spec")
-    try:
-        check_validation_seeds(args.seed, args.episodes)
-    except ValueError as exc:
-        parser.error(str(exc))
-
+    parser = episode_parser(__doc__, "policy", "shield:CKPT[,options]")
+    args = parse_shield_args(parser, argv, "write the report JSON here")
     policy = OracleShield(load_policy(args.policy, args.scenario))
     sc = get_scenario(args.scenario)
     env = make_env(args.scenario)
