@@ -305,3 +305,36 @@ def test_sv_target_speed_and_yielding_from_its_motion() -> None:
     held, _, _ = traffic.rollout(plan, world, True, checks={5})
     step4 = lambda xs: float(np.linalg.norm(xs[0, 0, 0, 4] - xs[0, 0, 0, 0]))  # noqa: E731
     assert step4(held) < 0.05 < 0.5 < step4(moving)
+
+
+def test_risk_budget_trades_collision_probability_for_progress() -> None:
+    """With route hypotheses and a risk budget: a budget of 0 vetoes FASTER into a
+    crossing SV (the ego already at its top speed: IDLE is the proposal), a budget of 1
+    accepts every sequence and keeps the proposal, which makes the most progress."""
+    for budget, expected in ((0.0, SLOWER), (1.0, IDLE)):
+        config = InteractiveConfig(hypotheses=True, contingent=False, risk_budget=budget)
+        planner = InteractivePlanner("intersection_v0", config)
+        assert planner.choose(crossing_table(planner.road), IDLE) == expected, budget
+
+
+def test_pruned_hypotheses_change_no_decision() -> None:
+    """Hypotheses that cannot bring an SV near the ego get no world: fewer worlds, the
+    same maneuvers on a real episode."""
+    from intent_decision.scenarios import make_env
+
+    env = make_env("intersection_v0")
+    tables = []
+    table, _ = env.reset(seed=900321)
+    for _ in range(15):
+        tables.append(table)
+        table, *_ = env.step(IDLE)
+    env.close()
+    runs = {}
+    for prune in (None, 10.0):
+        config = InteractiveConfig(
+            hypotheses=True, contingent=False, risk_budget=0.25, prune_distance=prune
+        )
+        planner = InteractivePlanner("intersection_v0", config)
+        runs[prune] = ([planner.choose(t, IDLE) for t in tables], planner.stats.worlds)
+    assert runs[None][0] == runs[10.0][0]
+    assert runs[10.0][1] < runs[None][1]

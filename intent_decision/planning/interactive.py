@@ -125,6 +125,11 @@ class InteractiveConfig:
     it, over world 0 and that SV's own deviations; SVs taken as independent) instead of
     the contingent or strict test; the safest sequence where none is within it. None:
     :attr:`contingent` decides."""
+    prune_distance: float | None = 10.0
+    """With hypotheses: an SV's other route hypothesis gets no world of its own where its
+    branch, as far as the SV can drive in the horizon, stays farther than this from every
+    candidate's ego positions (it cannot bring the SV to the ego; its probability counts
+    as safe) [m]. None: every hypothesis above ``p_min`` gets one."""
     max_worlds: int = 17
     """At most this many joint hypotheses per decision (the most probable) [-]."""
     p_min: float = 0.05
@@ -414,6 +419,8 @@ class InteractivePlanner:
         cfg = self.config
         hyps, off_map = self.belief.update(table)
         hyps = self._collapse(hyps)
+        if cfg.hypotheses and cfg.prune_distance is not None:
+            hyps = self._prune(hyps, plan)
         c_n = plan.xy.shape[0]
         e_xy, e_h = self._frames(
             np.broadcast_to(pos, (c_n, 2)), plan.xy, np.full(c_n, psi0), plan.heading
@@ -456,11 +463,49 @@ class InteractivePlanner:
             weight = np.concatenate([weight, w_o], axis=1)
         return _Outlook(hit=hit, clearance=clearance, weight=weight, world=world, sv_xy=sv_xy)
 
+    def _prune(self, hyps: list[SVHypotheses], plan: EgoPlan) -> list[SVHypotheses]:
+        """Each SV's hypotheses without the other routes that cannot bring it near the
+        ego (:attr:`InteractiveConfig.prune_distance`); probabilities are kept as they
+        are (the dropped mass counts as safe)."""
+        horizon = self.steps * self.dt  # [s]
+        ego = plan.xy.reshape(-1, 2)[:: max(1, plan.xy.shape[1] // 10)]  # (P, 2) [m]
+        reach = np.linspace(0.0, 1.0, 25)
+        out = []
+        for h in hyps:
+            if len(h.branches) < 2:
+                out.append(h)
+                continue
+            keep = [0]
+            fastest = max(h.speed, self.traffic.params.target_speed_min)
+            limit = float(self.road.speed_limit[self.road.branch_list[h.branches[0]].lanes[0]])
+            span = max(fastest, limit if np.isfinite(limit) else fastest) * horizon + LENGTH
+            for k in range(1, len(h.branches)):
+                xy, _ = self.road.positions(
+                    np.full(reach.size, h.branches[k]), h.s0[k] + reach * span
+                )
+                d = np.linalg.norm(xy[:, None] - ego[None], axis=-1).min()
+                if d <= self.config.prune_distance:
+                    keep.append(k)
+            if len(keep) < len(h.branches):
+                idx = np.array(keep)
+                h = SVHypotheses(
+                    h.row,
+                    h.vid,
+                    [h.branches[k] for k in keep],
+                    h.probs[idx],
+                    h.s0[idx],
+                    h.lat0[idx],
+                    h.speed,
+                )
+            out.append(h)
+        return out
+
     @staticmethod
     def _world_weights(world: World, hyps: list[SVHypotheses]) -> np.ndarray:
         """``(W, N)``: for each SV, the probability of each world that bears on it (world
-        0 with its most likely route, and the worlds that put it on another), normalised
-        over those; 0 elsewhere."""
+        0 with its most likely route, and the worlds that put it on another route); 0
+        elsewhere. A hypothesis without a world (pruned, or beyond ``max_worlds``)
+        counts as safe."""
         w_n, n = world.branch.shape
         weight = np.zeros((w_n, n))
         weight[0] = [h.probs[0] for h in hyps]
@@ -468,8 +513,7 @@ class InteractivePlanner:
             dev = np.flatnonzero(world.branch[w] != world.branch[0])
             if dev.size:
                 weight[w, dev[0]] = world.prob[w]
-        total = weight.sum(axis=0)
-        return weight / np.where(total > 0, total, 1.0)
+        return weight
 
     def _pick(
         self,
