@@ -31,7 +31,15 @@ def test_interactive_spec_options_and_errors():
     pol = load_policy(f"interactive:{CKPT},hypotheses=true,horizon_s=3", "intersection_v0")
     planner = pol.pipeline.safety.planner
     assert planner.config.hypotheses is True and planner.config.horizon_s == 3.0  # not defaults
-    for bad in ("interactive:", f"interactive:{CKPT},nope=1", f"interactive:{CKPT},reactive=2"):
+    spec = f"interactive:{CKPT},risk_budget=0.2,prune_distance=none"
+    config = load_policy(spec, "intersection_v0").pipeline.safety.planner.config
+    assert config.risk_budget == 0.2 and config.prune_distance is None
+    for bad in (
+        "interactive:",
+        f"interactive:{CKPT},nope=1",
+        f"interactive:{CKPT},reactive=2",
+        f"interactive:{CKPT},reactive=none",
+    ):
         with pytest.raises(PolicySpecError):
             load_policy(bad, "intersection_v0")
     from intent_decision.models.agent import IntentAgent

@@ -91,7 +91,8 @@ def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
 def parse_interactive_spec(spec: str):
     """``interactive:CKPT[,key=value...]`` -> (checkpoint path, the planner's
     :class:`~intent_decision.planning.interactive.InteractiveConfig`); keys: its numeric and
-    boolean fields (e.g. ``hypotheses=false``, ``horizon_s=3.0``).
+    boolean fields (e.g. ``hypotheses=false``, ``horizon_s=3.0``; ``none`` for an optional
+    one, e.g. ``risk_budget=none``).
 
     :raises ValueError: a missing checkpoint, an unknown key or a bad value (one line).
     """
@@ -103,10 +104,11 @@ def parse_interactive_spec(spec: str):
     if not path:
         raise ValueError("policy 'interactive:CKPT' needs a .pt or .npz checkpoint after it")
     kinds = {
-        f.name: f.type
+        f.name: f.type.replace(" | None", "")
         for f in dataclasses.fields(InteractiveConfig)
-        if f.type in ("float", "int", "bool")
+        if f.type.replace(" | None", "") in ("float", "int", "bool")
     }
+    optional = {f.name for f in dataclasses.fields(InteractiveConfig) if "None" in f.type}
     kwargs: dict[str, object] = {}
     for item in filter(None, items):
         key, sep, value = item.partition("=")
@@ -115,7 +117,9 @@ def parse_interactive_spec(spec: str):
                 f"interactive option {item!r}: use key=value with key in {', '.join(kinds)}"
             )
         try:
-            if kinds[key] == "bool":
+            if key in optional and value.lower() == "none":
+                kwargs[key] = None
+            elif kinds[key] == "bool":
                 if value.lower() not in ("true", "false"):
                     raise ValueError
                 kwargs[key] = value.lower() == "true"
