@@ -10,11 +10,13 @@ Usage::
 
     python scripts/experiments/interactive_planner.py CKPT|idle --scenario intersection_v0 \\
         --episodes 100 [--seed 900000] [--table2] [--no-reactions] [--no-hypotheses] \\
-        [--hypotheses] \\
+        [--hypotheses] [--true-routes] \\
         [--set key=value ...] [--out OUT.json]
 
 ``--set`` overrides :class:`InteractiveConfig` fields (numbers, booleans, tuples of ints
-as ``1:3:8``). Without ``--table2`` the seeds must be validation seeds
+as ``1:3:8``). ``--true-routes`` is a privileged diagnostic: each SV's route hypotheses are
+replaced by its true route, read from the simulator at every decision (a row to read
+beside ``lookahead``, not a planner). Without ``--table2`` the seeds must be validation seeds
 (:func:`~intent_decision.seeding.check_validation_seeds`); with it, Table II's
 10000..10099.
 """
@@ -33,12 +35,8 @@ from tqdm import tqdm
 
 from intent_decision.evaluation.evaluate import run_episode
 from intent_decision.evaluation.metrics import format_summary, summarize, table_row
+from intent_decision.evaluation.policy_specs import load_policy
 from intent_decision.planning.interactive import InteractiveConfig, InteractivePolicy
-
-try:  # the policy specs moved out of intent_decision.policies
-    from intent_decision.evaluation.policy_specs import load_policy
-except ImportError:  # pragma: no cover - older layout
-    from intent_decision.policies import load_policy  # type: ignore[attr-defined,no-redef]
 from intent_decision.scenarios import get_scenario, make_env, scenario_names
 from intent_decision.seeding import TABLE2_SEEDS, check_eval_seeds, check_validation_seeds
 
@@ -63,6 +61,48 @@ def parse_sets(items: list[str]) -> dict:
     return out
 
 
+class TrueRoutes:
+    """Privileged: wraps a planner's route belief so that each SV's hypotheses are its
+    true route only (the simulator's ``route``, read from ``env`` at every decision)."""
+
+    def __init__(self, planner, env) -> None:
+        from intent_decision.scenarios.envs import ID_ATTR
+
+        self.belief, self.env, self.id_attr = planner.belief, env, ID_ATTR
+        self.road = planner.road
+        self._update = planner.belief.update
+        planner.belief.update = self.update
+
+    def update(self, table: np.ndarray):
+        hyps, off_map = self._update(table)
+        vehicles = {
+            int(getattr(v, self.id_attr)): v
+            for v in self.env.unwrapped.road.vehicles
+            if getattr(v, self.id_attr, None) is not None
+        }
+        out = []
+        for h in hyps:
+            route = getattr(vehicles.get(h.vid), "route", None)
+            dest = route[-1][1] if route else None
+            lanes = [
+                [self.road.lanes[x][1] for x in self.road.branch_list[b].lanes] for b in h.branches
+            ]
+            match = [k for k, nodes in enumerate(lanes) if dest in nodes]
+            if match:
+                k = match[0]
+                h = type(h)(
+                    h.row,
+                    h.vid,
+                    [h.branches[k]],
+                    np.ones(1),
+                    h.s0[k : k + 1],
+                    h.lat0[k : k + 1],
+                    h.speed,
+                )
+            out.append(h)
+        return out, off_map
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("proposer", help="a .pt checkpoint, or 'idle' (no proposer)")
@@ -76,6 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-hypotheses", action="store_true", help="most likely route only")
     parser.add_argument(
         "--hypotheses", action="store_true", help="route hypotheses (contingent, see --set)"
+    )
+    parser.add_argument(
+        "--true-routes", action="store_true", help="privileged: each SV on its true route"
     )
     parser.add_argument("--set", nargs="*", default=[], help="InteractiveConfig key=value")
     parser.add_argument("--out", default=None, help="write the report JSON here")
@@ -100,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     policy = InteractivePolicy(args.scenario, proposer, config)
     sc = get_scenario(args.scenario)
     env = make_env(args.scenario)
+    if args.true_routes:
+        TrueRoutes(policy.planner, env)
     seeds = range(seed, seed + args.episodes)
     started = time.perf_counter()
     results = []
@@ -131,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = dataclasses.asdict(config)
         report = {
             "proposer": args.proposer,
+            "true_routes": bool(args.true_routes),
             "scenario": args.scenario,
             "seeds": {"first": seed, "count": args.episodes},
             "config": cfg,
