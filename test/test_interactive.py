@@ -338,3 +338,23 @@ def test_pruned_hypotheses_change_no_decision() -> None:
         runs[prune] = ([planner.choose(t, IDLE) for t in tables], planner.stats.worlds)
     assert runs[None][0] == runs[10.0][0]
     assert runs[10.0][1] < runs[None][1]
+
+
+def test_bench_interactive_times_each_configuration(capsys) -> None:
+    """``bench/bench_interactive.py``: a short run prints a line per configuration; a bad
+    option or a zero count is refused (exit status 2)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "bench" / "bench_interactive.py"
+    spec = importlib.util.spec_from_file_location("bench_interactive", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    argv = ["--scenario", "intersection_v0", "--decisions", "5"]
+    assert bench.main([*argv, "--compare", "hypotheses=true,risk_budget=0.2"]) == 0
+    out = capsys.readouterr().out
+    assert "default" in out and "hypotheses=true,risk_budget=0.2" in out and "p99" in out
+    for bad in (["--decisions", "0"], ["--compare", "nope=1"]):
+        with pytest.raises(SystemExit) as exc:
+            bench.main(bad)
+        assert exc.value.code == 2
