@@ -1,6 +1,8 @@
 """ROS 2 shells over the core: topic contracts, the five nodes, bags and the bring-up.
 
-:mod:`intent_decision.ros.contracts` is the only module that knows message layouts.
+:mod:`intent_decision.ros.contracts` (with :mod:`~intent_decision.ros.cdr`, its
+serialized fast path, and :mod:`~intent_decision.ros.markers`) is the only code that knows
+message layouts.
 What the nodes share, one purpose a module:
 
 * :mod:`~intent_decision.ros.parameters`: ``declare`` (one-line errors), the shipped
