@@ -125,6 +125,9 @@ class InteractiveConfig:
     it, over world 0 and that SV's own deviations; SVs taken as independent) instead of
     the contingent or strict test; the safest sequence where none is within it. None:
     :attr:`contingent` decides."""
+    risk_horizon_s: float | None = None
+    """With a risk budget: a predicted collision later than this counts as no risk (the
+    ego decides again before it, once the SVs' routes show) [s]; None: the whole horizon."""
     prune_distance: float | None = 10.0
     """With hypotheses: an SV's other route hypothesis gets no world of its own where its
     branch, as far as the SV can drive in the horizon, stays farther than this from every
@@ -541,7 +544,10 @@ class InteractivePlanner:
         risk = np.zeros(len(back))
         fallback_ok = np.zeros(len(back), dtype=bool)
         if cfg.risk_budget is not None:
-            r_n = (outlook.weight[None] * (outlook.hit < t_n)).sum(axis=1)  # (C, N)
+            until = t_n
+            if cfg.risk_horizon_s is not None:
+                until = min(t_n, max(1, round(cfg.risk_horizon_s / self.dt)))
+            r_n = (outlook.weight[None] * (outlook.hit < until)).sum(axis=1)  # (C, N)
             p_hit = 1.0 - np.prod(1.0 - np.clip(r_n, 0.0, 1.0), axis=1)
             risk = p_hit[back] + (seq_box < t_n)
             safe, score = risk <= cfg.risk_budget, prog
