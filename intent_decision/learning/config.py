@@ -32,6 +32,7 @@ import yaml
 
 from intent_decision.features.spectral import SpectralConfig
 from intent_decision.methods import LEARNERS
+from intent_decision.models.config import check_at_least_one
 from intent_decision.models.networks import ModelConfig
 
 #: Where the training envs and their inference run
@@ -149,9 +150,7 @@ class JointPPOConfig:
                 raise ValueError(_derived_error("model", path))
         if self.method not in LEARNERS:
             raise ValueError(f"method must be one of {LEARNERS}, got {self.method!r}")
-        for name in ("n_envs", "n_steps", "batch_size", "n_epochs", "total_timesteps"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        check_at_least_one(self, ("n_envs", "n_steps", "batch_size", "n_epochs", "total_timesteps"))
         check_env_layout(self.env_layout)
         model = self.model
         if model.plan_features and not self.use_intentions and model.plan_predictions != "cv":
@@ -348,6 +347,21 @@ def merge_config(
     return _merge(base, nest_keys(updates), "", source)
 
 
+def read_mapping_file(path: str | Path, kind: str, keys: str) -> dict[str, Any]:
+    """The mapping of the YAML file ``path`` (an empty file: ``{}``).
+
+    :raises FileNotFoundError: ``"<kind> file not found: <path>"``.
+    :raises ValueError: a file of something else, ``"<path>: expected a mapping of <keys>"``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{kind} file not found: {path}")
+    data = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a mapping of {keys}")
+    return data
+
+
 def load_config(
     path: str | Path | None = None, overrides: Mapping[str, Any] | None = None
 ) -> JointPPOConfig:
@@ -356,13 +370,8 @@ def load_config(
     are skipped)."""
     config = JointPPOConfig()
     if path is not None:
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"config file not found: {path}")
-        data = yaml.safe_load(path.read_text()) or {}
-        if not isinstance(data, dict):
-            raise ValueError(f"{path}: expected a mapping of config keys")
-        config = merge_config(config, data, str(path))
+        data = read_mapping_file(path, "config", "config keys")
+        config = merge_config(config, data, str(Path(path)))
     if overrides:
         config = merge_config(config, {k: v for k, v in overrides.items() if v is not None})
     return config

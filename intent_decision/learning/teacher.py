@@ -50,6 +50,7 @@ from intent_decision.learning.predictor_worker import (
 from intent_decision.learning.targets import prediction_targets
 from intent_decision.models.agent import ManeuverHold
 from intent_decision.models.checkpoint import save_checkpoint
+from intent_decision.models.config import check_at_least_one
 from intent_decision.models.networks import IntentModel, with_plan
 from intent_decision.models.traced import TracedGraphs, latest_sample
 from intent_decision.planning.shield import plan_checker
@@ -90,9 +91,9 @@ class TeacherConfig:
     """Label weights ``(1 / frequency) ** power`` (0: unweighted, 1: balanced)."""
 
     def __post_init__(self) -> None:
-        for name in ("rounds", "episodes_per_round", "epochs", "batch_size"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"teacher {name} must be >= 1, got {getattr(self, name)}")
+        check_at_least_one(
+            self, ("rounds", "episodes_per_round", "epochs", "batch_size"), "teacher "
+        )
         if not 0.0 <= self.beta_decay <= 1.0:
             raise ValueError(f"teacher beta_decay must be in [0, 1], got {self.beta_decay}")
 

@@ -32,6 +32,14 @@ def with_plan(intentions: np.ndarray, plan: np.ndarray) -> np.ndarray:
     return np.concatenate([ego, intentions], axis=-2)
 
 
+def check_at_least_one(config: object, names: tuple[str, ...], prefix: str = "") -> None:
+    """A config's check of its counts: each field of ``names`` at least 1, else the
+    one-line ``ValueError`` ``"<prefix><name> must be >= 1, got <value>"``."""
+    for name in names:
+        if int(getattr(config, name)) < 1:
+            raise ValueError(f"{prefix}{name} must be >= 1, got {getattr(config, name)}")
+
+
 PREDICTIONS: tuple[str, ...] = ("decoded", "cv", "both")
 """Where a check's SV futures come from (the plan check's ``plan_predictions``, the
 shield's ``predictions``): the trajectory decoder, constant velocity, or both (a maneuver
@@ -101,8 +109,7 @@ class ModelConfig:
     velocity alone: what the check is worth without the predictor's futures)."""
 
     def __post_init__(self) -> None:
-        if int(self.decision_period) < 1:
-            raise ValueError(f"decision_period must be >= 1, got {self.decision_period}")
+        check_at_least_one(self, ("decision_period",))
         if self.plan_features and not self.use_intentions and self.plan_predictions != "cv":
             raise ValueError(
                 "plan_features without the predictor (use_intentions false) check constant "
