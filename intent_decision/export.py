@@ -34,6 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
+from intent_decision.cli_args import Command, add_commands
+
 #: Input and output names of the exported graph.
 INPUT_NAMES: tuple[str, ...] = ("hist", "mask", "table")
 OUTPUT_NAMES: tuple[str, ...] = ("intentions", "logits", "trajectories")
@@ -298,17 +300,10 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """The ``export`` sub-command."""
-    p = subparsers.add_parser(
-        "export",
-        help="export a checkpoint to ONNX or to torch-free runtime weights (.npz)",
-        description=(
-            "Export an agent checkpoint (.pt). To OUT ending in .npz: the runtime weights "
-            "the nodes run without torch (the numpy engine's fused arrays, the configs and "
-            "a CRC-32; checked to decide bit for bit as the checkpoint). Otherwise to ONNX, "
-            "the decision graph: inputs hist (N, H, 6), mask (N, H) bool, table (1+N, 8); "
-            "outputs intentions (N, D), logits (1, 5) and the decoded trajectories (N, H, 2)."
-        ),
-    )
+    add_commands(subparsers, EXPORT)
+
+
+def _export_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("checkpoint", help="agent checkpoint (.pt)")
     p.add_argument(
         "--out", required=True, help="file to write: planner.onnx, or weights.npz (runtime)"
@@ -318,4 +313,18 @@ def register(subparsers) -> None:
     p.add_argument(
         "--no-check", action="store_true", help="skip the onnxruntime check against numpy"
     )
-    p.set_defaults(func=_cmd_export)
+
+
+EXPORT = Command(
+    "export",
+    help="export a checkpoint to ONNX or to torch-free runtime weights (.npz)",
+    description=(
+        "Export an agent checkpoint (.pt). To OUT ending in .npz: the runtime weights "
+        "the nodes run without torch (the numpy engine's fused arrays, the configs and "
+        "a CRC-32; checked to decide bit for bit as the checkpoint). Otherwise to ONNX, "
+        "the decision graph: inputs hist (N, H, 6), mask (N, H) bool, table (1+N, 8); "
+        "outputs intentions (N, D), logits (1, 5) and the decoded trajectories (N, H, 2)."
+    ),
+    arguments=_export_arguments,
+    run=_cmd_export,
+)

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from intent_decision.cli_args import forwarded
 from intent_decision.distributed.runs import (
     RunSpec,
     check_spec,
@@ -484,10 +485,5 @@ def cluster_options(args: argparse.Namespace) -> ClusterOptions:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
     if args.max_retries < 0:
         raise ValueError(f"--max-retries must be >= 0, got {args.max_retries}")
-    return ClusterOptions(
-        address=args.address,
-        num_cpus=args.num_cpus,
-        cpus_per_run=args.cpus_per_run,
-        max_concurrent=args.max_concurrent,
-        max_retries=args.max_retries,
-    )
+    names = ("address", "num_cpus", "cpus_per_run", "max_concurrent", "max_retries")
+    return ClusterOptions(**forwarded(args, *names))

@@ -39,6 +39,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from intent_decision.cli_args import Command, add_commands, forwarded
 from intent_decision.distributed.plan import (
     find_checkpoints,
     load_plan,
@@ -280,22 +281,13 @@ def reproduce(
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``reproduce`` sub-command."""
+    add_commands(subparsers, REPRODUCE)
+
+
+def _arguments(p: argparse.ArgumentParser) -> None:
     from intent_decision.distributed.executor import add_cluster_arguments
     from intent_decision.scenarios import scenario_names
 
-    p = subparsers.add_parser(
-        "reproduce",
-        help="train and evaluate every method (Table II), or re-evaluate checkpoints (--quick)",
-        description=(
-            "Reproduce the paper's Table II. Full mode trains every method x scenario x seed "
-            "of the plan in config/baselines.yaml, each run a Ray task (a local Ray, or "
-            "--address to join a cluster; finished runs are reused, interrupted ones resume "
-            "from their last checkpoint) and evaluates the final checkpoints; --quick only "
-            "re-evaluates the checkpoints under "
-            "--checkpoints. Writes <out>/table2.csv, <out>/table2.md (next to the paper's "
-            "numbers) and learning curves."
-        ),
-    )
     p.add_argument("--quick", action="store_true", help="evaluate shipped checkpoints only")
     p.add_argument(
         "--scenarios",
@@ -340,7 +332,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     add_cluster_arguments(p)
-    p.set_defaults(func=_main)
 
 
 def _main(args: argparse.Namespace) -> int:
@@ -357,20 +348,33 @@ def _main(args: argparse.Namespace) -> int:
     return 0
 
 
+#: The options that :func:`reproduce` takes by the same name.
+_SAME_NAMES = ("quick", "scenarios", "episodes", "seed", "out", "checkpoints", "runs", "methods")
+_SAME_NAMES += ("config", "jobs")
+
+
 def _reproduce(args: argparse.Namespace) -> dict[str, Any]:
     from intent_decision.distributed.executor import cluster_options
 
     return reproduce(
-        quick=args.quick,
-        scenarios=args.scenarios,
-        episodes=args.episodes,
-        seed=args.seed,
-        out=args.out,
-        checkpoints=args.checkpoints,
-        runs=args.runs,
-        methods=args.methods,
-        config=args.config,
+        **forwarded(args, *_SAME_NAMES),
         progress=not args.no_progress,
-        jobs=args.jobs,
         cluster=cluster_options(args),
     )
+
+
+REPRODUCE = Command(
+    "reproduce",
+    help="train and evaluate every method (Table II), or re-evaluate checkpoints (--quick)",
+    description=(
+        "Reproduce the paper's Table II. Full mode trains every method x scenario x seed "
+        "of the plan in config/baselines.yaml, each run a Ray task (a local Ray, or "
+        "--address to join a cluster; finished runs are reused, interrupted ones resume "
+        "from their last checkpoint) and evaluates the final checkpoints; --quick only "
+        "re-evaluates the checkpoints under "
+        "--checkpoints. Writes <out>/table2.csv, <out>/table2.md (next to the paper's "
+        "numbers) and learning curves."
+    ),
+    arguments=_arguments,
+    run=_main,
+)

@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING, Any
 
 import yaml
 
+from intent_decision.cli_args import Command, add_commands
 from intent_decision.distributed.runs import RUN_METHODS, RunSpec
 
 if TYPE_CHECKING:
@@ -186,14 +187,12 @@ def parse_axis(item: str, flag: str) -> tuple[str, list[Any]]:
 
 def load_grid(path: str | Path | None) -> Grid:
     """A grid file (see module doc); an empty grid without a file."""
+    from intent_decision.learning.config import read_mapping_file
+
     if path is None:
         return Grid()
+    data = read_mapping_file(path, "grid", ", ".join(GRID_KEYS))
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"grid file not found: {path}")
-    data = yaml.safe_load(path.read_text()) or {}
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: expected a mapping of {', '.join(GRID_KEYS)}")
     unknown = sorted(set(data) - set(GRID_KEYS))
     if unknown:
         raise ValueError(f"{path}: unknown grid key(s): {', '.join(unknown)}")
@@ -337,39 +336,32 @@ def write_summary(rows: Sequence[dict[str, Any]], grid: Grid, out_dir: Path) -> 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``sweep`` sub-command."""
+    add_commands(subparsers, SWEEP)
+
+
+def _add_axis(p: argparse.ArgumentParser, flag: str, metavar: str, help: str) -> None:
+    """A repeatable option of one axis of the grid, ``KEY=V1,V2``."""
+    p.add_argument(flag, action="append", default=[], metavar=metavar, help=help)
+
+
+def _arguments(p: argparse.ArgumentParser) -> None:
     from intent_decision.distributed.executor import add_cluster_arguments
 
-    p = subparsers.add_parser(
-        "sweep",
-        help="train (and evaluate) a grid of runs on Ray: config fields, reward weights, "
-        "scenarios, methods, seeds",
-        description=(
-            "Train every point of a grid (config fields x reward weights x scenarios x "
-            "methods x seeds) as Ray tasks, evaluate each final checkpoint on validation "
-            "episodes, and write <out>/<tag>/sweep.{csv,md}. Finished runs are skipped, "
-            "interrupted ones resume."
-        ),
-    )
     p.add_argument("--grid", default=None, help="grid YAML (keys: " + ", ".join(GRID_KEYS) + ")")
     p.add_argument("--tag", default=None, help="sweep name (default: the grid's, or sweep)")
     p.add_argument("--scenarios", nargs="+", default=None, help="scenarios")
     p.add_argument("--methods", nargs="+", default=None, help="methods (default: ours)")
     p.add_argument("--seeds", nargs="+", type=int, default=None, help="training seeds (default 1)")
     p.add_argument("--timesteps", type=int, default=None, help="environment steps per run")
-    p.add_argument(
+    _add_axis(
+        p,
         "--set",
-        action="append",
-        default=[],
-        metavar="FIELD=V1,V2",
-        help="a config axis (JointPPOConfig field, a model field by its dotted key, or an "
+        "FIELD=V1,V2",
+        "a config axis (JointPPOConfig field, a model field by its dotted key, or an "
         "SB3 parameter), e.g. ent_coef=0,0.01 or model.policy_hidden=64,128",
     )
-    p.add_argument(
-        "--reward",
-        action="append",
-        default=[],
-        metavar="WEIGHT=V1,V2",
-        help="a training-only reward-weight axis, e.g. w_col=-5,-20",
+    _add_axis(
+        p, "--reward", "WEIGHT=V1,V2", "a training-only reward-weight axis, e.g. w_col=-5,-20"
     )
     p.add_argument("--config", default=None, help="base JointPPOConfig YAML (ours, ablation)")
     p.add_argument(
@@ -393,7 +385,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dry-run", action="store_true", help="list the runs and exit")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     add_cluster_arguments(p)
-    p.set_defaults(func=_main)
 
 
 def sweep(
@@ -436,3 +427,18 @@ def _main(args: argparse.Namespace) -> int:
         print(f"intent-decision sweep: {len(failed)} run(s) failed", file=sys.stderr)
         return 1
     return 0
+
+
+SWEEP = Command(
+    "sweep",
+    help="train (and evaluate) a grid of runs on Ray: config fields, reward weights, "
+    "scenarios, methods, seeds",
+    description=(
+        "Train every point of a grid (config fields x reward weights x scenarios x "
+        "methods x seeds) as Ray tasks, evaluate each final checkpoint on validation "
+        "episodes, and write <out>/<tag>/sweep.{csv,md}. Finished runs are skipped, "
+        "interrupted ones resume."
+    ),
+    arguments=_arguments,
+    run=_main,
+)

@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 
+from intent_decision.cli_args import Command, add_commands
 from intent_decision.scenarios import scenario_names
 
 _POLICY_HELP = (
@@ -20,31 +21,22 @@ _POLICY_HELP = (
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``evaluate`` and ``render`` to the CLI."""
-    _register_evaluate(subparsers)
-    _register_render(subparsers)
+    add_commands(subparsers, EVALUATE, RENDER)
 
 
-def _register_evaluate(subparsers: argparse._SubParsersAction) -> None:
-    ev = subparsers.add_parser(
-        "evaluate",
-        help="score a policy on a scenario (success rate, efficiency, safety)",
-        description=(
-            "Run EPISODES evaluation episodes of SCENARIO seeded SEED, SEED+1, ... (seeds "
-            "must stay below 1,000,000, the training range starts there) and report the "
-            "paper's Table II metrics with 95% confidence intervals: success rate and "
-            "safety (Wilson), efficiency (t_max - t)/(t_max - t_min) over successes "
-            "(Student t). Same seeds and policy give identical numbers. Writes the JSON "
-            "to --out and a markdown Table II row next to it (.md)."
-        ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    ev.add_argument("--scenario", required=True, choices=scenario_names(True), help="scenario")
-    ev.add_argument("--policy", required=True, help=_POLICY_HELP)
-    ev.add_argument("--episodes", type=int, default=100, help="number of episodes")
-    ev.add_argument("--seed", type=int, default=10000, help="seed of the first episode")
-    ev.add_argument("--out", default=None, help="result JSON path, e.g. results/x.json")
-    ev.add_argument("--method", default=None, help="name in the table row (default: policy)")
-    ev.add_argument(
+def _add_episode_source(p: argparse.ArgumentParser) -> None:
+    """``--scenario`` and ``--policy``: what runs the episodes (evaluate, render)."""
+    p.add_argument("--scenario", required=True, choices=scenario_names(True), help="scenario")
+    p.add_argument("--policy", required=True, help=_POLICY_HELP)
+
+
+def _evaluate_arguments(p: argparse.ArgumentParser) -> None:
+    _add_episode_source(p)
+    p.add_argument("--episodes", type=int, default=100, help="number of episodes")
+    p.add_argument("--seed", type=int, default=10000, help="seed of the first episode")
+    p.add_argument("--out", default=None, help="result JSON path, e.g. results/x.json")
+    p.add_argument("--method", default=None, help="name in the table row (default: policy)")
+    p.add_argument(
         "--prediction-error",
         action="store_true",
         help=(
@@ -52,7 +44,7 @@ def _register_evaluate(subparsers: argparse._SubParsersAction) -> None:
             "futures against what each SV then did, beside a constant-velocity reference"
         ),
     )
-    ev.add_argument(
+    p.add_argument(
         "--predictor",
         default=None,
         metavar="CKPT",
@@ -62,7 +54,7 @@ def _register_evaluate(subparsers: argparse._SubParsersAction) -> None:
             "--prediction-error"
         ),
     )
-    ev.add_argument(
+    p.add_argument(
         "--override",
         action="append",
         default=[],
@@ -75,33 +67,21 @@ def _register_evaluate(subparsers: argparse._SubParsersAction) -> None:
             "the report's overrides"
         ),
     )
-    _add_backend(ev)
-    ev.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    ev.set_defaults(func=_evaluate)
+    _add_backend(p)
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
-def _register_render(subparsers: argparse._SubParsersAction) -> None:
-    rd = subparsers.add_parser(
-        "render",
-        help="render one episode to a GIF (trajectories coloured by speed, as Fig. 3)",
-        description=(
-            "Run one episode of SCENARIO with POLICY from SEED and write an animation: "
-            "ego green, SVs blue, trajectories coloured purple (slow) to yellow (fast). "
-            "GIF, or MP4 where imageio-ffmpeg is installed (else .mp4 becomes .gif)."
-        ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    rd.add_argument("--scenario", required=True, choices=scenario_names(True), help="scenario")
-    rd.add_argument("--policy", required=True, help=_POLICY_HELP)
-    rd.add_argument("--seed", type=int, default=10000, help="episode seed")
-    rd.add_argument("--out", default="episode.gif", help="output .gif or .mp4")
-    rd.add_argument("--max-steps", type=int, default=None, help="stop after N decisions")
-    rd.add_argument(
+def _render_arguments(p: argparse.ArgumentParser) -> None:
+    _add_episode_source(p)
+    p.add_argument("--seed", type=int, default=10000, help="episode seed")
+    p.add_argument("--out", default="episode.gif", help="output .gif or .mp4")
+    p.add_argument("--max-steps", type=int, default=None, help="stop after N decisions")
+    p.add_argument(
         "--no-predictions",
         action="store_true",
         help="do not draw our predictor's decoded trajectories (drawn by default for .pt)",
     )
-    rd.add_argument(
+    p.add_argument(
         "--predictor",
         default=None,
         metavar="CKPT",
@@ -110,8 +90,7 @@ def _register_render(subparsers: argparse._SubParsersAction) -> None:
             "on the episode POLICY drives (any policy, e.g. idle)"
         ),
     )
-    _add_backend(rd)
-    rd.set_defaults(func=_render)
+    _add_backend(p)
 
 
 def _add_backend(parser: argparse.ArgumentParser) -> None:
@@ -276,3 +255,32 @@ class PredictionRecorder:
         if self._trajectories is None or self._present is None:
             return []
         return [t for t, ok in zip(self._trajectories, self._present, strict=False) if ok]
+
+
+EVALUATE = Command(
+    "evaluate",
+    help="score a policy on a scenario (success rate, efficiency, safety)",
+    description=(
+        "Run EPISODES evaluation episodes of SCENARIO seeded SEED, SEED+1, ... (seeds "
+        "must stay below 1,000,000, the training range starts there) and report the "
+        "paper's Table II metrics with 95% confidence intervals: success rate and "
+        "safety (Wilson), efficiency (t_max - t)/(t_max - t_min) over successes "
+        "(Student t). Same seeds and policy give identical numbers. Writes the JSON "
+        "to --out and a markdown Table II row next to it (.md)."
+    ),
+    arguments=_evaluate_arguments,
+    run=_evaluate,
+    show_defaults=True,
+)
+RENDER = Command(
+    "render",
+    help="render one episode to a GIF (trajectories coloured by speed, as Fig. 3)",
+    description=(
+        "Run one episode of SCENARIO with POLICY from SEED and write an animation: "
+        "ego green, SVs blue, trajectories coloured purple (slow) to yellow (fast). "
+        "GIF, or MP4 where imageio-ffmpeg is installed (else .mp4 becomes .gif)."
+    ),
+    arguments=_render_arguments,
+    run=_render,
+    show_defaults=True,
+)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from intent_decision.cli_args import Command, add_commands, check_workers
 from intent_decision.methods import JOINT, SB3, TRAINED, get_method
 
 #: The methods ``teach`` can fit a student of: our learner's, without a teacher of their own.
@@ -89,8 +90,7 @@ def _train(args: argparse.Namespace) -> int:
     get_scenario(config.scenario)  # unknown scenario -> ValueError
     if (run_dir / "metrics.csv").exists() and not args.resume:
         raise ValueError(f"run dir {run_dir} already holds a run (use --resume or --run-dir)")
-    if args.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    check_workers(args.workers)
     teacher = get_method(method).teacher
     if teacher is not None and config.init_checkpoint:
         raise ValueError(f"{method} starts from its teacher's student: no init_checkpoint")
@@ -117,8 +117,7 @@ def _teach(args: argparse.Namespace) -> int:
         episodes_per_round=args.episodes,
         class_weight_power=args.class_weight_power,
     )
-    if args.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    check_workers(args.workers)
     path = warm_start(config, teach, args.out, progress=not args.no_progress, workers=args.workers)
     print(f"saved {path} (train from it with init_checkpoint: {path})")
     return 0
@@ -138,18 +137,10 @@ def _plot(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """Add ``train``, ``teach`` and ``plot``."""
-    _add_train(subparsers)
-    _add_teach(subparsers)
-    _add_plot(subparsers)
+    add_commands(subparsers, TRAIN, TEACH, PLOT)
 
 
-def _add_train(subparsers) -> None:
-    p = subparsers.add_parser(
-        "train",
-        help="train our method (joint spectrum attention + PPO), its ablation or an SB3 baseline",
-        description="Train on a scenario; writes metrics.csv, tb/, checkpoints/ and final.pt "
-        "(SB3: final.zip) into the run dir.",
-    )
+def _train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", required=True, help="scenario name, e.g. straight_road")
     p.add_argument("--timesteps", type=int, required=True, help="environment steps to train")
     p.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
@@ -190,64 +181,75 @@ def _add_train(subparsers) -> None:
         help="processes collecting the teacher's episodes of a method with a teacher "
         "(ours_teacher; default 1)",
     )
-    p.set_defaults(func=_train)
 
 
-def _add_teach(subparsers) -> None:
-    t = subparsers.add_parser(
-        "teach",
-        help="teacher warm start of ours_teacher: DAgger from the lookahead",
-        description="Collect training episodes driven by the lookahead teacher and then "
-        "more and more by the student, label every decision with the teacher's maneuver "
-        "and fit our model to them (predictor by L_pred, actor by weighted cross-entropy, "
-        "critic by the returns); writes a checkpoint that `train` starts from with "
-        "init_checkpoint: PATH in its --config.",
-    )
-    t.add_argument("--scenario", required=True, help="scenario name, e.g. intersection_v0")
-    t.add_argument(
+def _teach_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", required=True, help="scenario name, e.g. intersection_v0")
+    p.add_argument(
         "--method",
         choices=STUDENTS,
         default="ours",
         help="the student: ours (S_t and the intentions) or ours_plan (also each "
         "maneuver's predicted time to collision); train it on with the same --method",
     )
-    t.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
-    t.add_argument("--config", default=None, help="YAML file of JointPPOConfig fields")
-    t.add_argument("--out", required=True, help="checkpoint to write, e.g. runs/teach.pt")
-    t.add_argument("--teacher", default="lookahead", help="teacher policy spec")
-    t.add_argument("--rounds", type=int, default=4, help="DAgger rounds (default 4)")
-    t.add_argument(
+    p.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
+    p.add_argument("--config", default=None, help="YAML file of JointPPOConfig fields")
+    p.add_argument("--out", required=True, help="checkpoint to write, e.g. runs/teach.pt")
+    p.add_argument("--teacher", default="lookahead", help="teacher policy spec")
+    p.add_argument("--rounds", type=int, default=4, help="DAgger rounds (default 4)")
+    p.add_argument(
         "--episodes", type=int, default=40, help="training episodes per round (default 40)"
     )
-    t.add_argument(
+    p.add_argument(
         "--class-weight-power",
         type=float,
         default=0.5,
         help="label weights (1/frequency)**power (default 0.5)",
     )
-    t.add_argument(
+    p.add_argument(
         "--workers", type=int, default=1, help="processes collecting episodes (default 1)"
     )
-    t.add_argument("--no-progress", action="store_true", help="no progress bar")
-    t.set_defaults(func=_teach)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def _add_plot(subparsers) -> None:
-    q = subparsers.add_parser(
-        "plot",
-        help="learning curves (return, success rate) of run dirs",
-        description=(
-            "Savitzky-Golay smoothed episodic return and success rate vs env steps "
-            "(and simulated time with --scenario)."
-        ),
-    )
-    q.add_argument("run_dirs", nargs="+", help="run directories (each with metrics.csv)")
-    q.add_argument("--out", required=True, help="output image, e.g. fig.png")
-    q.add_argument("--window", type=int, default=21, help="Savitzky-Golay window (default 21)")
-    q.add_argument("--title", default=None, help="figure title")
-    q.add_argument(
+def _plot_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run_dirs", nargs="+", help="run directories (each with metrics.csv)")
+    p.add_argument("--out", required=True, help="output image, e.g. fig.png")
+    p.add_argument("--window", type=int, default=21, help="Savitzky-Golay window (default 21)")
+    p.add_argument("--title", default=None, help="figure title")
+    p.add_argument(
         "--scenario",
         default=None,
         help="the runs' scenario: adds an axis of simulated time (steps / policy frequency)",
     )
-    q.set_defaults(func=_plot)
+
+
+TRAIN = Command(
+    "train",
+    help="train our method (joint spectrum attention + PPO), its ablation or an SB3 baseline",
+    description="Train on a scenario; writes metrics.csv, tb/, checkpoints/ and final.pt "
+    "(SB3: final.zip) into the run dir.",
+    arguments=_train_arguments,
+    run=_train,
+)
+TEACH = Command(
+    "teach",
+    help="teacher warm start of ours_teacher: DAgger from the lookahead",
+    description="Collect training episodes driven by the lookahead teacher and then "
+    "more and more by the student, label every decision with the teacher's maneuver "
+    "and fit our model to them (predictor by L_pred, actor by weighted cross-entropy, "
+    "critic by the returns); writes a checkpoint that `train` starts from with "
+    "init_checkpoint: PATH in its --config.",
+    arguments=_teach_arguments,
+    run=_teach,
+)
+PLOT = Command(
+    "plot",
+    help="learning curves (return, success rate) of run dirs",
+    description=(
+        "Savitzky-Golay smoothed episodic return and success rate vs env steps "
+        "(and simulated time with --scenario)."
+    ),
+    arguments=_plot_arguments,
+    run=_plot,
+)

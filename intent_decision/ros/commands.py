@@ -5,26 +5,15 @@ from __future__ import annotations
 import argparse
 import json
 
+from intent_decision.cli_args import Command, add_commands, forwarded
+
 
 def register(subparsers) -> None:
     """Add ``stack``, ``record`` and ``replay`` to the CLI."""
-    _register_stack(subparsers)
-    _register_record(subparsers)
-    _register_replay(subparsers)
+    add_commands(subparsers, STACK, RECORD, REPLAY)
 
 
-def _register_stack(subparsers) -> None:
-    p = subparsers.add_parser(
-        "stack",
-        help="run the ROS 2 stack in lockstep",
-        description=(
-            "Run sim_bridge_node, predictor_node and planner_node (or decision_node) as "
-            "separate processes over DDS on localhost, in lockstep, for EPISODES episodes; "
-            "print each episode's outcome and the summary (the metrics of evaluate on the "
-            "same seeds) and record a bag. Each node's log is written beside the bag, in "
-            "the run directory (--run-dir; default a new runs/stack/<date-time>)."
-        ),
-    )
+def _stack_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=None, help="stack YAML (e.g. config/demo.yaml)")
     p.add_argument(
         "--scenario", default=None, help="scenario (default: the config's, else straight_road)"
@@ -72,90 +61,53 @@ def _register_stack(subparsers) -> None:
         action="store_false",
         help="all nodes in one process / executor",
     )
-    p.set_defaults(func=_stack)
 
 
-def _register_record(subparsers) -> None:
-    r = subparsers.add_parser(
-        "record",
-        help="record the contract topics into a bag",
-        description=(
-            "Record the contract topics (vehicle_states, intentions, maneuver, "
-            "episode_events, /clock, /diagnostics) of a running stack into a rosbag2 bag, "
-            "with keep-all subscriptions; Ctrl-C writes what is still queued and closes the "
-            "bag; what was missed is reported per topic."
-        ),
-    )
-    r.add_argument("out", help="bag directory to create")
-    r.add_argument(
+def _record_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("out", help="bag directory to create")
+    p.add_argument(
         "--storage", choices=("mcap", "sqlite3"), default="mcap", help="rosbag2 storage format"
     )
-    r.add_argument("--duration", type=float, default=0.0, help="seconds (0 = until Ctrl-C)")
-    r.add_argument(
+    p.add_argument("--duration", type=float, default=0.0, help="seconds (0 = until Ctrl-C)")
+    p.add_argument(
         "--stream-qos",
         choices=("reliable", "sensor_data"),
         default="reliable",
         help="the publishers' stream_qos of states/intentions (sensor_data: best effort)",
     )
-    r.set_defaults(func=_record)
 
 
-def _register_replay(subparsers) -> None:
-    q = subparsers.add_parser(
-        "replay",
-        help="evaluate (and republish) a recorded bag",
-        description=(
-            "Evaluate a rosbag2 bag offline (mcap or sqlite3; a bag directory with its "
-            "metadata.yaml, or a single .mcap / .db3 file; split bags, compressed chunks or "
-            "files, bags written by other tools): the episodes' outcomes and Table II "
-            "metrics from episode_events, and with --checkpoint the predictor's ADE/FDE "
-            "[m] on vehicle_states beside constant velocity and the planner's agreement "
-            "with the recorded maneuvers. A damaged bag is read as far as it goes (the "
-            "report lists the problems); a missing path, or a bag with nothing readable, "
-            "exits with status 2."
-        ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    q.add_argument("bag", help="the bag: a directory (rosbag2) or an .mcap / .db3 file")
-    q.add_argument(
+def _replay_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("bag", help="the bag: a directory (rosbag2) or an .mcap / .db3 file")
+    p.add_argument(
         "--checkpoint",
         default=None,
         help="a .pt checkpoint (or .npz runtime weights) whose predictor is scored, and "
         "whose planner is unless --policy names another",
     )
-    q.add_argument(
+    p.add_argument(
         "--policy",
         default=None,
         help="the planner to score against the recorded maneuvers, as evaluate --policy "
         "takes a checkpoint: CKPT.pt, CKPT.npz or shield:CKPT[,options] (e.g. what "
         "planner_node ran with shield:=true)",
     )
-    q.add_argument(
+    p.add_argument(
         "--scenario",
         default=None,
         help="the bag's scenario (default: the one its first episode start names, else "
         "straight_road); checkpoints of another scenario are refused",
     )
-    q.add_argument("--republish", action="store_true", help="republish with recorded timing")
-    q.add_argument("--rate", type=float, default=1.0, help="republish speed factor")
-    q.add_argument("--json", action="store_true", help="print the report as JSON")
-    q.set_defaults(func=_replay)
+    p.add_argument("--republish", action="store_true", help="republish with recorded timing")
+    p.add_argument("--rate", type=float, default=1.0, help="republish speed factor")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
 
 
 def _stack(args: argparse.Namespace) -> int:
     from intent_decision.ros.stack import run_stack
 
-    run_stack(
-        config_path=args.config,
-        scenario=args.scenario,
-        checkpoint=args.checkpoint,
-        episodes=args.episodes,
-        seed=args.seed,
-        bag=args.bag,
-        processes=args.processes,
-        layout=args.layout,
-        run_dir=args.run_dir,
-    )
+    names = ("scenario", "checkpoint", "episodes", "seed", "bag", "processes", "layout", "run_dir")
+    run_stack(**forwarded(args, *names, config_path="config"))
     return 0
 
 
@@ -254,3 +206,47 @@ def _replay(args: argparse.Namespace) -> int:
         n = republish(args.bag, args.rate)
         print(f"republished {n} messages")
     return 0
+
+
+STACK = Command(
+    "stack",
+    help="run the ROS 2 stack in lockstep",
+    description=(
+        "Run sim_bridge_node, predictor_node and planner_node (or decision_node) as "
+        "separate processes over DDS on localhost, in lockstep, for EPISODES episodes; "
+        "print each episode's outcome and the summary (the metrics of evaluate on the "
+        "same seeds) and record a bag. Each node's log is written beside the bag, in "
+        "the run directory (--run-dir; default a new runs/stack/<date-time>)."
+    ),
+    arguments=_stack_arguments,
+    run=_stack,
+)
+RECORD = Command(
+    "record",
+    help="record the contract topics into a bag",
+    description=(
+        "Record the contract topics (vehicle_states, intentions, maneuver, "
+        "episode_events, /clock, /diagnostics) of a running stack into a rosbag2 bag, "
+        "with keep-all subscriptions; Ctrl-C writes what is still queued and closes the "
+        "bag; what was missed is reported per topic."
+    ),
+    arguments=_record_arguments,
+    run=_record,
+)
+REPLAY = Command(
+    "replay",
+    help="evaluate (and republish) a recorded bag",
+    description=(
+        "Evaluate a rosbag2 bag offline (mcap or sqlite3; a bag directory with its "
+        "metadata.yaml, or a single .mcap / .db3 file; split bags, compressed chunks or "
+        "files, bags written by other tools): the episodes' outcomes and Table II "
+        "metrics from episode_events, and with --checkpoint the predictor's ADE/FDE "
+        "[m] on vehicle_states beside constant velocity and the planner's agreement "
+        "with the recorded maneuvers. A damaged bag is read as far as it goes (the "
+        "report lists the problems); a missing path, or a bag with nothing readable, "
+        "exits with status 2."
+    ),
+    arguments=_replay_arguments,
+    run=_replay,
+    show_defaults=True,
+)
