@@ -37,11 +37,13 @@ import functools
 import multiprocessing as mp
 import os
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 
 from intent_decision.features.state_matrix import StateMatrixConfig
+from intent_decision.learning.collector_inputs import CollectorInputs
 from intent_decision.learning.config import check_env_layout
 from intent_decision.learning.ray_collectors import RayCollector
 from intent_decision.learning.rollout import (
@@ -84,50 +86,44 @@ def _setup(
     return handle, collector.close
 
 
-class ParallelCollector(SlicedCollector):
+@dataclass(eq=False, repr=False)
+class ParallelCollector(CollectorInputs, SlicedCollector):
     """The run's ``n_envs`` envs collected by ``processes`` processes (this one included),
     each stepping its slice of envs and computing their actions (see module doc).
 
-    :param processes: how many (default: one per core, at most one per env); with 1,
-        everything runs in this process.
+    The arguments: those of :class:`~intent_decision.learning.collector_inputs.
+    CollectorInputs`, then ``processes``.
     """
 
-    def __init__(
-        self,
-        factory: EnvFactory,
-        n_envs: int,
-        model: IntentModel,
-        state_matrix_config: StateMatrixConfig,
-        run_seed: int,
-        seeds_used: list[int] | None = None,
-        processes: int | None = None,
-    ) -> None:
-        self.n_envs = int(n_envs)
-        self.slices = env_slices(self.n_envs, processes or os.cpu_count() or 1)
-        seeds = (list(seeds_used or []) + [0] * self.n_envs)[: self.n_envs]
-        self.seeds_used = seeds
-        """Per env of the run, training seeds consumed so far (for ``--resume``)."""
+    processes: int | None = None
+    """How many (default: one per core, at most one per env); with 1, everything runs in
+    this process."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.slices = env_slices(self.n_envs, self.processes or os.cpu_count() or 1)
+        seeds = self.seeds_used
         self._workers: list[ForkedWorker] = []
         if len(self.slices) > 1 and "fork" not in mp.get_all_start_methods():
             self.slices = env_slices(self.n_envs, 1)  # no fork (not Linux): one process
         if len(self.slices) > 1:
-            for p in model.parameters():  # in place: every holder keeps seeing them
+            for p in self.model.parameters():  # in place: every holder keeps seeing them
                 p.share_memory_()
         try:
             for sl in self.slices[1:]:
                 setup = functools.partial(
                     _setup,
-                    factory,
-                    model,
-                    state_matrix_config,
-                    run_seed,
+                    self.factory,
+                    self.model,
+                    self.state_matrix_config,
+                    self.run_seed,
                     seeds[sl.start : sl.stop],
                     sl,
                 )
                 self._workers.append(
                     ForkedWorker(f"the collector of envs {list(sl)}", setup, start_method="fork")
                 )
-            self._start_local(factory, model, state_matrix_config, run_seed)
+            self._start_local(self.factory, self.model, self.state_matrix_config, self.run_seed)
             for worker in self._workers:
                 worker.receive()  # envs built, graphs traced (or the error raised)
         except BaseException:
@@ -173,7 +169,6 @@ def make_collector(
     """The training envs and their collector in the env layout ``layout`` (see
     :data:`~intent_decision.learning.config.ENV_LAYOUTS`); close it with ``close()``.
     Fork before any thread starts (the learner does it before its logger's)."""
-    if check_env_layout(layout) == "collectors":
-        return ParallelCollector(factory, n_envs, model, state_matrix_config, run_seed, seeds_used)
     # Ray itself is imported by the RayCollector's methods only
-    return RayCollector(factory, n_envs, model, state_matrix_config, run_seed, seeds_used)
+    kind = ParallelCollector if check_env_layout(layout) == "collectors" else RayCollector
+    return kind(factory, n_envs, model, state_matrix_config, run_seed, seeds_used)

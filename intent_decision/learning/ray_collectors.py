@@ -32,12 +32,14 @@ from __future__ import annotations
 import contextlib
 import copy
 import os
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
 from intent_decision.features.state_matrix import StateMatrixConfig
+from intent_decision.learning.collector_inputs import CollectorInputs
 from intent_decision.learning.rollout import (
     EnvState,
     EpisodeRecord,
@@ -113,56 +115,48 @@ def free_cpus() -> int:
     return int(ray.available_resources().get("CPU", 0))
 
 
-class RayCollector(SlicedCollector):
+@dataclass(eq=False, repr=False)
+class RayCollector(CollectorInputs, SlicedCollector):
     """The run's ``n_envs`` envs collected by the learner (the first slice) and Ray actors
     (the others), each stepping its slice with the current weights (see module doc).
 
-    :param actors: how many actors (default: one per free CPU of the cluster, at most one
-        per env beyond the learner's); with 0, everything runs in this process.
+    The arguments: those of :class:`~intent_decision.learning.collector_inputs.
+    CollectorInputs`, then ``actors``.
     """
 
-    def __init__(
-        self,
-        factory: EnvFactory,
-        n_envs: int,
-        model: IntentModel,
-        state_matrix_config: StateMatrixConfig,
-        run_seed: int,
-        seeds_used: list[int] | None = None,
-        actors: int | None = None,
-    ) -> None:
+    actors: int | None = None
+    """How many actors (default: one per free CPU of the cluster, at most one per env
+    beyond the learner's); with 0, everything runs in this process."""
+
+    def __post_init__(self) -> None:
         import ray
 
-        self.n_envs = int(n_envs)
-        self.model = model
+        super().__post_init__()
         self._own_ray = False
         if not ray.is_initialized():
             if not os.environ.get("RAY_ADDRESS"):
                 os.environ.setdefault("RAY_AUTH_MODE", "disabled")
             ray.init(include_dashboard=False, log_to_driver=False)
             self._own_ray = True
-        if actors is None:
-            actors = free_cpus()
+        actors = free_cpus() if self.actors is None else self.actors
         self.slices = env_slices(self.n_envs, 1 + max(0, int(actors)))
-        seeds = (list(seeds_used or []) + [0] * self.n_envs)[: self.n_envs]
-        self.seeds_used = seeds
-        """Per env of the run, training seeds consumed so far (for ``--resume``)."""
+        seeds = self.seeds_used
         self._actors: list[Any] = []
         self._pending: list[Any] = []
         try:
             remote = ray.remote(num_cpus=1, max_restarts=0)(SliceCollector)
             self._actors = [
                 remote.remote(
-                    factory,
-                    model.config,
-                    state_matrix_config,
-                    run_seed,
+                    self.factory,
+                    self.model.config,
+                    self.state_matrix_config,
+                    self.run_seed,
                     seeds[sl.start : sl.stop],
                     sl,
                 )
                 for sl in self.slices[1:]
             ]
-            self._start_local(factory, model, state_matrix_config, run_seed)
+            self._start_local(self.factory, self.model, self.state_matrix_config, self.run_seed)
             ray.get([actor.ready.remote() for actor in self._actors])  # or the error raised
         except BaseException:
             self.close()
