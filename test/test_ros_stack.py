@@ -28,22 +28,18 @@ SCENARIO = "straight_road"
 OVERRIDES = {"duration": 4.0}
 
 
+def _stack(ckpt, bag, **kwargs) -> dict:
+    """:func:`run_stack` of :data:`SCENARIO` with ``ckpt``, recording ``bag``: the nodes in
+    processes, the bridge's :data:`OVERRIDES`, quiet, at most 150 s."""
+    common = {"processes": True, "bridge_overrides": OVERRIDES, "quiet": True, "timeout_s": 150}
+    return run_stack(scenario=SCENARIO, checkpoint=str(ckpt), bag=str(bag), **common, **kwargs)
+
+
 @pytest.fixture(scope="module")
 def closed_loop(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("stack")
     ckpt = make_untrained_checkpoint(tmp / "ours.pt", SCENARIO, seed=0)
-    out = run_stack(
-        scenario=SCENARIO,
-        checkpoint=str(ckpt),
-        episodes=3,
-        seed=0,
-        bag=str(tmp / "bag"),
-        processes=True,
-        domain_id=73,
-        bridge_overrides=OVERRIDES,
-        quiet=True,
-        timeout_s=150,
-    )
+    out = _stack(ckpt, tmp / "bag", episodes=3, seed=0, domain_id=73)
     return out, ckpt, tmp
 
 
@@ -97,18 +93,8 @@ def test_every_published_message_is_in_the_bag_over_repeated_runs(closed_loop, t
     out, ckpt, _ = closed_loop
     assert_bag_complete(out)
     for k, layout in enumerate(("split", "fused")):
-        run = run_stack(
-            scenario=SCENARIO,
-            checkpoint=str(ckpt),
-            episodes=2,
-            seed=3,
-            bag=str(tmp_path / f"bag_{layout}"),
-            processes=True,
-            bridge_overrides=OVERRIDES,
-            quiet=True,
-            timeout_s=150,
-            layout=layout,
-            domain_id=74,
+        run = _stack(
+            ckpt, tmp_path / f"bag_{layout}", episodes=2, seed=3, layout=layout, domain_id=74
         )
         assert run["layout"] == layout
         assert_bag_complete(run)
@@ -226,11 +212,27 @@ def test_sqlite3_bag_and_unknown_topic(tmp_path):
     assert rep["episodes"][0]["outcome"] == "success"
 
 
+def _diagnostics_probe(name: str):
+    """A node of that name and what it hears on /diagnostics (``{status: {key: value}}``,
+    the latest per status)."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    probe = rclpy.create_node(name)
+    diag: dict[str, dict[str, str]] = {}
+    probe.create_subscription(
+        DiagnosticArray,
+        contracts.TOPIC_DIAGNOSTICS,
+        lambda m: diag.update(contracts.diagnostics_counts(m)),
+        contracts.QOS_DIAGNOSTICS,
+    )
+    return probe, diag
+
+
 def test_trainer_updates_from_stack_bag_and_nodes_reload(closed_loop, tmp_path):
     """Trainer fed the stack's bag: one update when the batch is full, a new checkpoint,
     predictor and planner pointed at it and reloaded (new weights crc on /diagnostics)."""
     import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import MultiThreadedExecutor
     from rclpy.parameter import Parameter
 
@@ -256,14 +258,7 @@ def test_trainer_updates_from_stack_bag_and_nodes_reload(closed_loop, tmp_path):
             Parameter("output_dir", value=str(tmp_path / "trainer")),
         ]
     )
-    probe = rclpy.create_node("trainer_probe")
-    diag: dict[str, dict[str, str]] = {}
-    probe.create_subscription(
-        DiagnosticArray,
-        contracts.TOPIC_DIAGNOSTICS,
-        lambda m: diag.update(contracts.diagnostics_counts(m)),
-        contracts.QOS_DIAGNOSTICS,
-    )
+    probe, diag = _diagnostics_probe("trainer_probe")
 
     def runs_weights(crc: str) -> bool:
         """Predictor and planner both report the weights ``crc`` on /diagnostics."""

@@ -11,42 +11,45 @@ acknowledged, the recorder drains its queues and waits for every recorded state'
 answers, then the other nodes stop, the recorder drains again and the bag is closed.
 What the bag still misses is counted per topic (sequence holes, and the messages the end
 events say were published) and reported in the summary and on /diagnostics.
+
+:func:`run_stack` runs it; the run's settings and the nodes' parameters are
+:mod:`~intent_decision.ros.stack_config`'s, the supervisor
+:mod:`~intent_decision.ros.supervisor`'s, the processes and executors
+:mod:`~intent_decision.ros.stack_run`'s (their names are importable from here too).
 """
 
 from __future__ import annotations
 
-import concurrent.futures
-import contextlib
-import json
-import os
-import signal
-import subprocess
 import sys
-import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
+from intent_decision.ros.stack_config import (
+    LAYOUTS,
+    NODES,
+    StackSettings,
+    load_stack_config,
+    node_overrides,
+    stack_settings,
+    write_params_file,
+)
+from intent_decision.ros.stack_run import CLASSES, CONSOLE, StackRun, stack_env, stop_processes
+from intent_decision.ros.supervisor import Supervisor
 
-from intent_decision.ros import contracts
-
-NODES = ("predictor", "planner", "trainer")
-LAYOUTS = {"split": NODES, "fused": ("decision", "trainer")}
-CONSOLE = {
-    "sim_bridge": "intent_decision.ros.sim_bridge_node",
-    "predictor": "intent_decision.ros.predictor_node",
-    "planner": "intent_decision.ros.planner_node",
-    "decision": "intent_decision.ros.decision_node",
-    "trainer": "intent_decision.ros.trainer_node",
-}
-CLASSES = {
-    "sim_bridge": "SimBridgeNode",
-    "predictor": "PredictorNode",
-    "planner": "PlannerNode",
-    "decision": "DecisionNode",
-    "trainer": "TrainerNode",
-}
+__all__ = [
+    "CLASSES",
+    "CONSOLE",
+    "LAYOUTS",
+    "NODES",
+    "StackSettings",
+    "Supervisor",
+    "load_stack_config",
+    "make_untrained_checkpoint",
+    "run_stack",
+    "stack_settings",
+    "stop_processes",
+    "summarize_results",
+]
 
 
 def make_untrained_checkpoint(path: str | Path, scenario: str, seed: int = 0) -> Path:
@@ -72,168 +75,6 @@ def make_untrained_checkpoint(path: str | Path, scenario: str, seed: int = 0) ->
     )
 
 
-def stop_processes(procs: list[subprocess.Popen], timeout: float = 10.0) -> None:
-    """Ctrl-C each still-running process (in the given order), then wait; kill stragglers."""
-    for p in procs:
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-    for p in procs:
-        try:
-            p.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            p.kill()
-
-
-def load_stack_config(path: str | None) -> dict:
-    """The ``stack:`` section plus per-node ``ros__parameters`` of a demo-style YAML."""
-    if not path:
-        return {}
-    data = yaml.safe_load(Path(path).read_text()) or {}
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: expected a mapping")
-    return data
-
-
-def _params_file(
-    config: dict, overrides: dict[str, dict], out: Path, nodes: tuple[str, ...] = NODES
-) -> Path:
-    """Write a ROS params YAML (node: ros__parameters) merging config and overrides.
-
-    decision_node takes the predictor's, then the planner's, then its own section (the
-    fused node runs with the settings of the pair it replaces)."""
-    sections = {"decision": ("predictor", "planner", "decision")}
-    params: dict[str, dict] = {}
-    for node in ("sim_bridge", *nodes):
-        p: dict = {}
-        for section in sections.get(node, (node,)):
-            p.update((config.get(section) or {}).get("ros__parameters", {}))
-        p.update(overrides.get(node, {}))
-        params[node] = {"ros__parameters": p}
-    out.write_text(yaml.safe_dump(params))
-    return out
-
-
-class Supervisor:
-    """Lifecycle client + event listener in its own node; the bag's recorder in another."""
-
-    def __init__(self, node, recorder=None, nodes: tuple[str, ...] = NODES) -> None:
-        from lifecycle_msgs.srv import ChangeState
-        from std_msgs.msg import String
-
-        self.node = node
-        self.results: list[dict] = []
-        self.run_complete = threading.Event()
-        self.recorder = recorder
-        self._recorded: dict[str, set[int]] = {
-            t: set()
-            for t in (contracts.TOPIC_STATES, contracts.TOPIC_INTENTIONS, contracts.TOPIC_MANEUVER)
-        }
-        self._clients = {n: node.create_client(ChangeState, f"/{n}/change_state") for n in nodes}
-        node.create_subscription(
-            String, contracts.TOPIC_EPISODE_EVENTS, self._on_event, contracts.QOS_EVENTS
-        )
-        if recorder is not None:
-            recorder.on_message = self._record
-
-    def _record(self, topic: str, raw: bytes) -> None:
-        """Called by the recorder (under its lock) for every message it wrote."""
-        if topic in self._recorded:
-            stamp = _cdr_header_stamp_ns(raw)
-            if stamp is not None:
-                self._recorded[topic].add(stamp)
-
-    def unanswered(self) -> int:
-        """Recorded states still lacking their recorded intentions or maneuver."""
-        if self.recorder is None:
-            return 0
-        with self.recorder.lock:
-            states = self._recorded[contracts.TOPIC_STATES]
-            return len(states - self._recorded[contracts.TOPIC_INTENTIONS]) + len(
-                states - self._recorded[contracts.TOPIC_MANEUVER]
-            )
-
-    def flush(self, timeout: float = 5.0) -> bool:
-        """Wait until the recorder's queues are drained and every recorded state has its
-        intentions and maneuver in the bag.
-
-        The planner also answers each episode's terminal state (the bridge ignores it), and
-        those last answers are still in flight when ``run_complete`` arrives; shutting the
-        nodes down before they are recorded would cut them from the bag.
-        """
-        if self.recorder is None:
-            return True
-        end = time.monotonic() + timeout
-        self.recorder.wait_idle(0.3, timeout)
-        while self.unanswered() and time.monotonic() < end:
-            time.sleep(0.02)
-        self.recorder.wait_idle(0.3, max(0.0, end - time.monotonic()))
-        return self.unanswered() == 0
-
-    def expected_counts(self) -> dict[str, int]:
-        """What the bridge published and the answers it asked for, from the end events:
-        per episode ``steps + 1`` states (the terminal one included), one ``/clock`` per
-        state + the one before the first, ``steps + 2`` events + ``run_complete``; one
-        intentions and one maneuver message per state."""
-        states = sum(int(r["steps"]) + 1 for r in self.results)
-        return {
-            contracts.TOPIC_STATES: states,
-            contracts.TOPIC_CLOCK: states + 1,
-            contracts.TOPIC_EPISODE_EVENTS: sum(int(r["steps"]) + 2 for r in self.results) + 1,
-            contracts.TOPIC_INTENTIONS: states,
-            contracts.TOPIC_MANEUVER: states,
-        }
-
-    def _on_event(self, msg) -> None:
-        try:
-            ev = contracts.msg_to_event(msg)
-        except contracts.ContractError:
-            return
-        if ev["event"] != "end":
-            return
-        if ev.get("outcome") == "run_complete":
-            self.run_complete.set()
-            return
-        if any(r["episode"] == ev["episode"] for r in self.results):
-            return
-        self.results.append(ev)
-        print(
-            f"episode {ev['episode']:3d}  seed {ev['seed']:6d}  {ev['outcome']:9s}  "
-            f"t={ev['time']:6.1f} s  steps={ev['steps']:4d}  return={ev['return']:8.3f}",
-            flush=True,
-        )
-
-    def transition(self, node: str, label: str, timeout: float = 60.0) -> bool:
-        from lifecycle_msgs.msg import Transition
-        from lifecycle_msgs.srv import ChangeState
-
-        ids = {
-            "configure": Transition.TRANSITION_CONFIGURE,
-            "activate": Transition.TRANSITION_ACTIVATE,
-            "deactivate": Transition.TRANSITION_DEACTIVATE,
-            "cleanup": Transition.TRANSITION_CLEANUP,
-        }
-        client = self._clients[node]
-        if not client.wait_for_service(timeout_sec=timeout):
-            raise RuntimeError(f"{node}: lifecycle service not available after {timeout} s")
-        req = ChangeState.Request()
-        req.transition.id = ids[label]
-        future = client.call_async(req)
-        end = time.monotonic() + timeout
-        while not future.done() and time.monotonic() < end:
-            time.sleep(0.01)
-        return bool(future.done() and future.result().success)
-
-
-def _cdr_header_stamp_ns(raw: bytes) -> int | None:
-    """``header.stamp`` [ns] of a CDR message whose first field is a std_msgs/Header."""
-    import struct
-
-    if len(raw) < 12 or raw[1] not in (0, 1):
-        return None
-    sec, nsec = struct.unpack_from("<iI" if raw[1] == 1 else ">iI", raw, 4)
-    return sec * 1_000_000_000 + nsec
-
-
 def summarize_results(results: list[dict], scenario: str) -> dict:
     """The evaluation summary of end events (the same summarize as ``evaluate``)."""
     from intent_decision.ros.replay import episode_results, summary_of
@@ -252,265 +93,6 @@ def _new_run_dir(base: Path) -> Path:
         except FileExistsError:
             continue
     raise RuntimeError(f"cannot create a run directory next to {base}")
-
-
-@dataclass(frozen=True)
-class StackSettings:
-    """What one closed-loop run uses: the arguments of :func:`run_stack`, else the
-    config's ``stack:`` section, else the defaults."""
-
-    scenario: str
-    episodes: int
-    seed: int
-    bag: str | None  # None: ``<run_dir>/bag``; '': no bag
-    layout: str
-    nodes: tuple[str, ...]
-    checkpoint: Path
-
-
-def stack_settings(
-    config: dict,
-    *,
-    scenario: str | None = None,
-    checkpoint: str | None = None,
-    episodes: int | None = None,
-    seed: int | None = None,
-    bag: str | None = None,
-    layout: str | None = None,
-) -> StackSettings:
-    """The run's settings, checked: a known layout and a checkpoint that exists and fits
-    the scenario (a one-line error otherwise, before anything starts)."""
-    from intent_decision.models.runtime import load_runtime
-    from intent_decision.ros.checkpoints import resolve_checkpoint
-
-    stack_cfg = dict(config.get("stack") or {})
-    scenario = scenario or stack_cfg.get("scenario", "straight_road")
-    episodes = int(episodes if episodes is not None else stack_cfg.get("episodes", 3))
-    seed = int(seed if seed is not None else stack_cfg.get("seed", 0))
-    bag = bag if bag is not None else stack_cfg.get("bag")
-    layout = layout or stack_cfg.get("layout", "split")
-    if layout not in LAYOUTS:
-        raise ValueError(f"layout must be one of {sorted(LAYOUTS)}, got {layout!r}")
-    # default: the shipped runtime weights the nodes load by default (no torch in them)
-    ckpt = checkpoint or stack_cfg.get("checkpoint") or resolve_checkpoint("", scenario)
-    ckpt_path = Path(ckpt)
-    if not ckpt_path.is_file():
-        raise FileNotFoundError(
-            f"checkpoint not found: {ckpt} (train one with `intent-decision train --scenario "
-            f"{scenario} ...` or pass --checkpoint)"
-        )
-    # fail early with a one-line mismatch error
-    if ckpt_path.suffix == ".npz":
-        load_runtime(ckpt_path, scenario)
-    else:
-        from intent_decision.models.checkpoint import load_checkpoint
-
-        load_checkpoint(ckpt_path, scenario)
-    return StackSettings(
-        scenario=scenario,
-        episodes=episodes,
-        seed=seed,
-        bag=bag,
-        layout=layout,
-        nodes=LAYOUTS[layout],
-        checkpoint=ckpt_path,
-    )
-
-
-def _node_overrides(
-    config: dict, s: StackSettings, run_dir: Path, bag: str, bridge_overrides: dict | None
-) -> dict[str, dict]:
-    """The parameters the supervisor sets on each node over the config's: the run's
-    checkpoint, scenario and sim time, ``autostart:=false`` (the supervisor brings the
-    nodes up), the bridge's episodes in lockstep and the subscribers it waits for."""
-    agent_params = {
-        "checkpoint": str(s.checkpoint),
-        "scenario": s.scenario,
-        "use_sim_time": True,
-        "autostart": False,  # the supervisor brings them up
-    }
-    overrides = {
-        "sim_bridge": {
-            "scenario": s.scenario,
-            "episodes": s.episodes,
-            "seed": s.seed,
-            "mode": "lockstep",
-            "wait_for_subscribers": len(s.nodes) + (1 if bag else 0),
-            "overrides": json.dumps(bridge_overrides or {}),
-            "autostart": False,  # configured beside the others, activated after them
-        },
-        "predictor": dict(agent_params),
-        "planner": dict(agent_params),
-        "decision": dict(agent_params),
-        "trainer": {
-            **agent_params,
-            "checkpoint": str(_trainable(s.checkpoint)),
-            "output_dir": str(run_dir / "trainer"),
-            "reload_nodes": ",".join(n for n in s.nodes if n != "trainer"),
-        },
-    }
-    if "reload_nodes" in ((config.get("trainer") or {}).get("ros__parameters") or {}):
-        del overrides["trainer"]["reload_nodes"]  # the config's own choice
-    return overrides
-
-
-def _trainable(checkpoint: Path) -> Path:
-    """The checkpoint the trainer learns from: ``checkpoint``, or for runtime weights
-    (``.npz``, what the inference nodes run) the ``.pt`` they were exported from, beside
-    them (the trainer's reloads then swap its new weights into the nodes' engines)."""
-    pt = checkpoint.with_suffix(".pt")
-    return pt if checkpoint.suffix == ".npz" and pt.is_file() else checkpoint
-
-
-def _stack_env(domain_id: int | None) -> dict[str, str]:
-    """The node processes' environment (``ROS_DOMAIN_ID``, localhost discovery), also
-    set in this process, whose supervisor and recorder must see the same DDS domain."""
-    env = dict(os.environ)
-    if domain_id is not None:
-        env["ROS_DOMAIN_ID"] = str(domain_id)
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.update(
-        {k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE") if k in env}
-    )
-    return env
-
-
-class _StackRun:
-    """The ROS side of one run in this process: the supervisor's node and executor, the
-    recorder's (with a bag), and the nodes, started as processes or in this process."""
-
-    def __init__(
-        self,
-        params: Path,
-        run_dir: Path,
-        nodes: tuple[str, ...],
-        bag: str,
-        stream_qos: str,
-        processes: bool,
-        env: dict[str, str],
-    ) -> None:
-        import rclpy
-        from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
-
-        from intent_decision.ros import bags
-
-        self.params, self.run_dir, self.nodes = params, run_dir, nodes
-        self.processes, self.env = processes, env
-        bag_writer = bags.BagWriter(bag) if bag else None
-        self.procs: dict[str, subprocess.Popen] = {}
-        rclpy.init(args=["--ros-args", "--params-file", str(params)])
-        self.sup_node = rclpy.create_node("stack_supervisor")
-        self.recorder = self.rec_node = self.rec_executor = None
-        if bag_writer is not None:
-            self.rec_node = rclpy.create_node("stack_recorder")
-            self.recorder = bags.Recorder(self.rec_node, bag_writer, stream_qos)
-            self.rec_executor = SingleThreadedExecutor()
-            self.rec_executor.add_node(self.rec_node)
-        self.sup = Supervisor(self.sup_node, self.recorder, (*nodes, "sim_bridge"))
-        self.executor = MultiThreadedExecutor(num_threads=4)
-        self.executor.add_node(self.sup_node)
-        self.in_proc: list = []
-        self._spin = threading.Thread(target=self.executor.spin, daemon=True)
-        self._rec_spin = threading.Thread(
-            target=self.rec_executor.spin if self.rec_executor is not None else (lambda: None),
-            daemon=True,
-        )
-
-    def start(self, name: str) -> None:
-        """Start node ``name``: a process with its log in the run directory, or a node in
-        this process's executor."""
-        if self.processes:
-            cmd = [sys.executable, "-m", CONSOLE[name], "--ros-args"]
-            cmd += ["--params-file", str(self.params)]
-            log = open(self.run_dir / f"{name}.log", "w")  # noqa: SIM115
-            self.procs[name] = subprocess.Popen(
-                cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT
-            )
-        else:
-            import importlib
-
-            from intent_decision.ros.lifecycle import autostart
-
-            node = getattr(importlib.import_module(CONSOLE[name]), CLASSES[name])()
-            self.in_proc.append(node)
-            self.executor.add_node(node)
-            autostart(node)  # none: the supervisor configures and activates each (autostart:=false)
-
-    def run(self, s: StackSettings, quiet: bool, timeout_s: float) -> None:
-        """Start the nodes, configure and activate them, start the bridge, wait for the
-        run to complete and for its last messages to be recorded."""
-        self._spin.start()
-        self._rec_spin.start()
-        for name in (*self.nodes, "sim_bridge"):
-            self.start(name)
-        t0 = time.monotonic()
-
-        def bring_up(name: str) -> str | None:  # the failed transition, or None
-            labels = ("configure",) if name == "sim_bridge" else ("configure", "activate")
-            for label in labels:
-                if not self.sup.transition(name, label):
-                    return label
-            if not quiet:
-                state = "configured" if name == "sim_bridge" else "active"
-                print(f"stack: {name} {state} ({time.monotonic() - t0:.1f} s)", flush=True)
-            return None
-
-        # every node loads its weights, maps and scenario at once, each in its own process;
-        # the bridge starts its run (at activate) once the others answer
-        names = (*self.nodes, "sim_bridge")
-        with concurrent.futures.ThreadPoolExecutor(max_workers=len(names)) as pool:
-            failed = dict(zip(names, pool.map(bring_up, names), strict=True))
-        failed["sim_bridge"] = failed["sim_bridge"] or (
-            None if self.sup.transition("sim_bridge", "activate") else "activate"
-        )
-        for name, label in failed.items():
-            if label is not None:
-                raise RuntimeError(f"{name}: lifecycle {label} failed (see {self.run_dir})")
-        self._wait_for_run(timeout_s)
-        if "sim_bridge" in self.procs:  # it exits once its reliable messages are acknowledged
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                self.procs["sim_bridge"].wait(timeout=15.0)
-        self.sup.flush(timeout=15.0)
-
-    def _wait_for_run(self, timeout_s: float) -> None:
-        """Until the bridge's ``run_complete``; raises when the bridge process exits
-        without it, or after ``timeout_s``."""
-        end = time.monotonic() + timeout_s
-        sup = self.sup
-        while not sup.run_complete.is_set() and time.monotonic() < end:
-            bridge = self.procs.get("sim_bridge")
-            if bridge is not None and bridge.poll() is not None and not sup.run_complete.wait(2.0):
-                raise RuntimeError(f"sim_bridge exited early (see {self.run_dir}/sim_bridge.log)")
-            time.sleep(0.05)
-        if not sup.run_complete.is_set():
-            raise RuntimeError(f"stack timed out after {timeout_s} s")
-
-    def close(self) -> dict:
-        """Stop everything in an order that loses nothing (the processes newest first,
-        the recorder drained, then the nodes of this process); the bag's report
-        (``{}`` without a bag)."""
-        import rclpy
-
-        from intent_decision.ros.lifecycle import shutdown_lifecycle
-
-        bag_report: dict = {}
-        stop_processes(list(reversed(list(self.procs.values()))))
-        if self.recorder is not None:
-            self.recorder.wait_idle(0.3, 5.0)  # what the nodes sent while stopping
-            sup = self.sup
-            self.recorder.expected = sup.expected_counts() if sup.run_complete.is_set() else {}
-            bag_report = self.recorder.close()
-        self.executor.shutdown(timeout_sec=1.0)
-        if self.rec_executor is not None:
-            self.rec_executor.shutdown(timeout_sec=1.0)
-        for node in self.in_proc:
-            shutdown_lifecycle(node)  # on_shutdown releases what configure made
-            node.destroy_node()
-        if self.rec_node is not None:
-            self.rec_node.destroy_node()
-        self.sup_node.destroy_node()
-        rclpy.try_shutdown()
-        return bag_report
 
 
 def _print_report(
@@ -585,8 +167,8 @@ def run_stack(
         run_dir = Path(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
     bag = s.bag if s.bag is not None else str(run_dir / "bag")
-    overrides = _node_overrides(config, s, run_dir, bag, bridge_overrides)
-    params = _params_file(config, overrides, run_dir / "params.yaml", s.nodes)
+    overrides = node_overrides(config, s, run_dir, bag, bridge_overrides)
+    params = write_params_file(config, overrides, run_dir / "params.yaml", s.nodes)
     stream_qos = str(
         ((config.get("sim_bridge") or {}).get("ros__parameters") or {}).get(
             "stream_qos", "reliable"
@@ -594,7 +176,7 @@ def run_stack(
     )
     if not quiet:
         _print_start(s, run_dir)
-    stack = _StackRun(params, run_dir, s.nodes, bag, stream_qos, processes, _stack_env(domain_id))
+    stack = StackRun(params, run_dir, s.nodes, bag, stream_qos, processes, stack_env(domain_id))
     t_start = time.monotonic()
     try:
         stack.run(s, quiet, timeout_s)
