@@ -227,7 +227,7 @@ def _stats(lat: np.ndarray) -> tuple[float, float]:
     return float(np.median(lat)), float(np.percentile(lat, 99))
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parse(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint", nargs="?", default=None)
     parser.add_argument("--decisions", type=int, default=1000, help="per mode")
@@ -261,6 +261,22 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--pause-ms must be >= 0")
     if args.backends is None:
         args.backends = [b for b in BENCH_BACKENDS if b != "onnx" or _onnx_available()]
+    return args
+
+
+def _print_results(results: dict, backends: list[str]) -> None:
+    """Per backend and mode the median and p99, then the ratios between them."""
+    for (backend, decode), lat in results.items():
+        name = "decode at inference" if decode else "intentions only"
+        med, p99 = _stats(lat)
+        print(f"  {backend:5s} {name:20s} median {med:.3f} ms  p99 {p99:.3f} ms")
+    for backend in backends:
+        (m0, q0), (m1, q1) = _stats(results[backend, False]), _stats(results[backend, True])
+        print(f"  {backend}: decode / intentions-only: median x{m1 / m0:.2f}, p99 x{q1 / q0:.2f}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parse(argv)
     backends = list(dict.fromkeys(args.backends))
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
@@ -294,13 +310,7 @@ def main(argv: list[str] | None = None) -> int:
         f"per-decision latency, {n_svs} SVs, torch threads {torch.get_num_threads()}, "
         f"{decisions} decisions per mode in alternating blocks of {block}{pause}"
     )
-    for (backend, decode), lat in results.items():
-        name = "decode at inference" if decode else "intentions only"
-        med, p99 = _stats(lat)
-        print(f"  {backend:5s} {name:20s} median {med:.3f} ms  p99 {p99:.3f} ms")
-    for backend in backends:
-        (m0, q0), (m1, q1) = _stats(results[backend, False]), _stats(results[backend, True])
-        print(f"  {backend}: decode / intentions-only: median x{m1 / m0:.2f}, p99 x{q1 / q0:.2f}")
+    _print_results(results, backends)
     if args.split and "numpy" in policies:
         print("  numpy decision, each stage alone (median of 2000 calls):")
         for name, us in split(policies["numpy"], tables[:200]).items():

@@ -118,28 +118,79 @@ def layout_run(scenario: str, steps: int, layout: str, run_dir: Path) -> dict[st
     }
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parse(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+
+    def count(flag: str, default: int, help: str) -> None:  # a whole number of something
+        p.add_argument(flag, type=int, default=default, help=help)
+
     p.add_argument("--scenario", default="straight_road")
-    p.add_argument("--steps", type=int, default=8192, help="env steps per plan run (default 8192)")
-    p.add_argument(
-        "--layout-steps",
-        type=int,
-        default=4096,
-        help="env steps per env-layout run (default 4096)",
-    )
-    p.add_argument("--cpus", type=int, default=2, help="CPUs of the local Ray (default 2)")
-    p.add_argument(
-        "--rounds",
-        type=int,
-        default=2,
-        help="plan rounds, the order alternating (default 2: direct, ray, ray, direct)",
-    )
+    count("--steps", 8192, "env steps per plan run (default 8192)")
+    count("--layout-steps", 4096, "env steps per env-layout run (default 4096)")
+    count("--cpus", 2, "CPUs of the local Ray (default 2)")
+    count("--rounds", 2, "plan rounds, the order alternating (default 2: direct, ray, ray, direct)")
     p.add_argument("--out", default=None, help="also write the output here")
     p.add_argument("--note", default="", help="a line about the machine (e.g. shared)")
     args = p.parse_args(argv)
     if min(args.steps, args.layout_steps, args.cpus, args.rounds) < 1:
         p.error("--steps, --layout-steps, --cpus and --rounds must be >= 1")
+    return args
+
+
+def _plan_rounds(args: argparse.Namespace, root: Path, say) -> None:
+    """The plan's two runs directly and as Ray tasks, ``--rounds`` times (ABBA)."""
+    say(f"plan: 2 runs of ours, {args.scenario}, {args.steps} env steps each")
+    walls: dict[str, list[float]] = {"direct": [], "ray": []}
+    for k in range(args.rounds):
+        order = ("direct", "ray") if k % 2 == 0 else ("ray", "direct")  # ABBA: drift
+        specs = {}
+        for how in order:
+            specs[how] = plan_specs(root / f"{how}{k}", args.scenario, args.steps)
+            if how == "direct":
+                walls[how].append(direct_wall(specs[how]))
+            else:
+                walls[how].append(ray_wall(specs[how], args.cpus))
+        same = "yes" if same_weights(specs["direct"], specs["ray"]) else "no"
+        d, r = walls["direct"][-1], walls["ray"][-1]
+        say(
+            f"  round {k + 1} ({' then '.join(order)}): direct (2 local processes at once) "
+            f"{d:.1f} s; ray (local Ray, {args.cpus} CPUs, 1 per run, its start "
+            f"included) {r:.1f} s; ray / direct = {r / d:.3f}; same final weights: {same}"
+        )
+    ratio = sum(walls["ray"]) / sum(walls["direct"])
+    say(f"  ray / direct over {args.rounds} round(s) = {ratio:.3f} (target <= 1.10)")
+
+
+def _env_layouts(args: argparse.Namespace, root: Path, say) -> None:
+    """One run in the ``collectors`` env layout and one in ``ray``."""
+    from intent_decision.distributed.executor import ClusterOptions, start_ray
+
+    steps = args.layout_steps
+    say(f"env layouts: one run of ours each, {args.scenario}, {steps} env steps")
+    results = {"collectors": layout_run(args.scenario, steps, "collectors", root / "c")}
+    import ray
+
+    started = start_ray(ClusterOptions(num_cpus=args.cpus))
+    try:
+        results["ray"] = layout_run(args.scenario, steps, "ray", root / "r")
+    finally:
+        if started:
+            ray.shutdown()
+    for layout, r in results.items():
+        collect = ", ".join(f"{c:.2f}" for c in r["collect"])
+        update = ", ".join(f"{u:.2f}" for u in r["update"])
+        say(
+            f"  {layout:10s} {r['sps']:6.1f} env steps/s; per rollout: collect {collect} s;"
+            f" update {update} s"
+        )
+    c, r = results["collectors"], results["ray"]
+    say(f"  ray / collectors = {r['sps'] / c['sps']:.3f} (whole runs)")
+    ratio = sum(c["collect"]) / max(sum(r["collect"]), 1e-9)
+    say(f"  collection: collectors / ray time = {ratio:.3f}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parse(argv)
     lines: list[str] = []
 
     def say(text: str) -> None:
@@ -156,52 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.note:
         say(f"# {args.note}")
     with tempfile.TemporaryDirectory() as tmp:
-        root = Path(tmp)
-        say(f"plan: 2 runs of ours, {args.scenario}, {args.steps} env steps each")
-        walls: dict[str, list[float]] = {"direct": [], "ray": []}
-        for k in range(args.rounds):
-            order = ("direct", "ray") if k % 2 == 0 else ("ray", "direct")  # ABBA: drift
-            specs = {}
-            for how in order:
-                specs[how] = plan_specs(root / f"{how}{k}", args.scenario, args.steps)
-                if how == "direct":
-                    walls[how].append(direct_wall(specs[how]))
-                else:
-                    walls[how].append(ray_wall(specs[how], args.cpus))
-            same = "yes" if same_weights(specs["direct"], specs["ray"]) else "no"
-            d, r = walls["direct"][-1], walls["ray"][-1]
-            say(
-                f"  round {k + 1} ({' then '.join(order)}): direct (2 local processes at once) "
-                f"{d:.1f} s; ray (local Ray, {args.cpus} CPUs, 1 per run, its start "
-                f"included) {r:.1f} s; ray / direct = {r / d:.3f}; same final weights: {same}"
-            )
-        ratio = sum(walls["ray"]) / sum(walls["direct"])
-        say(f"  ray / direct over {args.rounds} round(s) = {ratio:.3f} (target <= 1.10)")
-
-        from intent_decision.distributed.executor import ClusterOptions, start_ray
-
-        steps = args.layout_steps
-        say(f"env layouts: one run of ours each, {args.scenario}, {steps} env steps")
-        results = {"collectors": layout_run(args.scenario, steps, "collectors", root / "c")}
-        import ray
-
-        started = start_ray(ClusterOptions(num_cpus=args.cpus))
-        try:
-            results["ray"] = layout_run(args.scenario, steps, "ray", root / "r")
-        finally:
-            if started:
-                ray.shutdown()
-        for layout, r in results.items():
-            collect = ", ".join(f"{c:.2f}" for c in r["collect"])
-            update = ", ".join(f"{u:.2f}" for u in r["update"])
-            say(
-                f"  {layout:10s} {r['sps']:6.1f} env steps/s; per rollout: collect {collect} s;"
-                f" update {update} s"
-            )
-        c, r = results["collectors"], results["ray"]
-        say(f"  ray / collectors = {r['sps'] / c['sps']:.3f} (whole runs)")
-        ratio = sum(c["collect"]) / max(sum(r["collect"]), 1e-9)
-        say(f"  collection: collectors / ray time = {ratio:.3f}")
+        _plan_rounds(args, Path(tmp), say)
+        _env_layouts(args, Path(tmp), say)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text("\n".join(lines) + "\n")

@@ -263,20 +263,14 @@ def _table(k: int) -> np.ndarray:
     return t
 
 
-def _probe(
-    layouts: list[str], steps: int, repeats: int, priority: int = 0
-) -> dict[str, list[np.ndarray]]:
-    """``{layout: [latencies [ms] of each repeat]}``, the layouts interleaved step by step."""
-    _realtime(priority)
-    import gc
-
+def _probe_node(layouts: list[str]) -> tuple:
+    """The probe's node, its publisher of states per layout and ``{(layout, stamp): when
+    the answer arrived}``, filled by its subscriptions to the answers."""
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import Joy, PointCloud2
 
     from intent_decision.ros import contracts as c
 
-    rclpy.init()
     probe = rclpy.create_node("latency_probe")
     got: dict[tuple[str, int], float] = {}
     pubs = {}
@@ -301,6 +295,23 @@ def _probe(
                 ),
                 c.QOS_COMMAND,
             )
+    return probe, pubs, got
+
+
+def _probe(
+    layouts: list[str], steps: int, repeats: int, priority: int = 0
+) -> dict[str, list[np.ndarray]]:
+    """``{layout: [latencies [ms] of each repeat]}``, the layouts interleaved step by step."""
+    _realtime(priority)
+    import gc
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from intent_decision.ros import contracts as c
+
+    rclpy.init()
+    probe, pubs, got = _probe_node(layouts)
     ex = SingleThreadedExecutor()
     ex.add_node(probe)
     end = time.monotonic() + 180.0
@@ -349,7 +360,7 @@ def _probe(
     return out
 
 
-def main() -> None:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--repeats", type=int, default=3)
@@ -381,6 +392,11 @@ def main() -> None:
     ap.add_argument("--serve", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--serve-layout", default="separate", help=argparse.SUPPRESS)
     ap.add_argument("--serve-stages", default="", help=argparse.SUPPRESS)
+    return ap
+
+
+def main() -> None:
+    ap = _parser()
     args = ap.parse_args()
     os.environ.setdefault("ROS_DOMAIN_ID", "71")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -399,7 +415,8 @@ def main() -> None:
     bad = [lay for lay in layouts if lay not in LAYOUTS]
     if bad or not layouts:
         ap.error(f"--layout: unknown {bad}; choose from {', '.join(LAYOUTS)}")
-    from intent_decision.ros.stack import make_untrained_checkpoint, stop_processes
+    from intent_decision.ros.stack import make_untrained_checkpoint
+    from intent_decision.ros.stack_run import stop_processes
 
     ckpt = args.checkpoint or str(make_untrained_checkpoint(tempfile.mkdtemp() + "/a.pt", SCENARIO))
     serve = [sys.executable, __file__, "--checkpoint", ckpt, "--executor", args.executor]
@@ -423,6 +440,12 @@ def main() -> None:
         runs = _probe(layouts, args.steps, args.repeats, args.rt_priority)
     finally:
         stop_processes(procs)
+    _report(args, layouts, runs, stages)
+
+
+def _report(args: argparse.Namespace, layouts: list[str], runs: dict, stages: str) -> None:
+    """Per layout each repeat's and the summary's latencies, the fused callback's stages
+    (``--stages``), and the ratios to the bare round trip with their targets."""
     summary: dict[str, tuple[float, float]] = {}
     for layout in layouts:
         med, p99 = [], []

@@ -16,59 +16,19 @@ Usage: ``python bench/bench_shield.py [--scenario intersection_v1] [--decisions 
 from __future__ import annotations
 
 import argparse
-import time
+import functools
+import sys
+from pathlib import Path
 
 import numpy as np
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _blocks import alternating_blocks, episode_tables
+
 from intent_decision.evaluation.policy_specs import load_policy
 from intent_decision.policies import start_episode
-from intent_decision.scenarios import make_env, scenario_names
-
-
-def episode_tables(scenario: str, policy, n: int) -> list[tuple[bool, np.ndarray]]:
-    """At least ``n`` tables ``(episode_start, table)`` of episodes ``policy`` drives."""
-    env = make_env(scenario)
-    out: list[tuple[bool, np.ndarray]] = []
-    seed = 900000
-    while len(out) < n:
-        table, _ = env.reset(seed=seed)
-        start_episode(policy, env, seed)
-        first = True
-        while True:
-            out.append((first, table.copy()))
-            first = False
-            table, _, term, trunc, _ = env.step(policy.act(table))
-            if term or trunc:
-                break
-        seed += 1
-    env.close()
-    return out
-
-
-def measure(policies: dict, tables: list, decisions: int, block: int = 50) -> dict:
-    """Latencies [ms] per mode, the modes taking turns in blocks of ``block``."""
-    lat = {name: [] for name in policies}
-    pos = dict.fromkeys(policies, 0)
-
-    def run(name: str, count: int, keep: bool) -> None:
-        pol = policies[name]
-        for _ in range(count):
-            start, table = tables[pos[name] % len(tables)]
-            pos[name] += 1
-            if start:
-                pol.reset(0)
-            t0 = time.perf_counter()
-            pol.act(table)
-            if keep:
-                lat[name].append((time.perf_counter() - t0) * 1e3)
-
-    for name in policies:
-        run(name, 100, keep=False)
-    while min(len(v) for v in lat.values()) < decisions:
-        for name in policies:
-            run(name, block, keep=True)
-    return {k: np.asarray(v[:decisions]) for k, v in lat.items()}
+from intent_decision.scenarios import scenario_names
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -90,8 +50,11 @@ def main(argv: list[str] | None = None) -> int:
     }
     if args.compare:
         policies[args.compare] = load_policy(f"shield:{ckpt},{args.compare}", args.scenario)
-    tables = episode_tables(args.scenario, load_policy(f"shield:{ckpt}", args.scenario), 400)
-    lat = measure(policies, tables, args.decisions)
+    driver = load_policy(f"shield:{ckpt}", args.scenario)
+    start = functools.partial(start_episode, driver)
+    tables = episode_tables(args.scenario, start, driver.act, 400)
+    deciders = {name: (functools.partial(p.reset, 0), p.act) for name, p in policies.items()}
+    lat = alternating_blocks(deciders, tables, args.decisions)
     print(f"{args.scenario}, 8 SVs, {args.decisions} decisions per mode, {len(tables)} tables")
     for name, x in lat.items():
         print(f"  {name:12s} median {np.median(x):.3f} ms  p99 {np.percentile(x, 99):.3f} ms")

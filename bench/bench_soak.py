@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -63,7 +64,16 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.minutes <= 0 or args.window_s <= 0 or args.sample_s <= 0:
         parser.error("--minutes, --window-s and --sample-s must be > 0")
+    report = _report(args, *_soak(args))
+    print(report)
+    if args.out:
+        Path(args.out).write_text(report + "\n")
+    return 0
 
+
+def _soak(args: argparse.Namespace) -> tuple:
+    """Run the stack for ``--minutes``: ``(checkpoint, t0, arrived, answered, diag,
+    samples)``, what :func:`_report` reports."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
@@ -71,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from intent_decision.ros import contracts as c
     from intent_decision.ros.checkpoints import resolve_checkpoint
+    from intent_decision.ros.stack_run import stop_processes
 
     env = dict(
         os.environ, ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"
@@ -128,16 +139,16 @@ def main(argv: list[str] | None = None) -> int:
         for _ in range(40):  # the last diagnostics
             executor.spin_once(timeout_sec=0.05)
     finally:
-        for proc in nodes.values():
-            proc.terminate()
-        for proc in nodes.values():
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        stop_processes(list(nodes.values()), sig=signal.SIGTERM)
         executor.shutdown()
         probe.destroy_node()
         rclpy.try_shutdown()
+    return ckpt, t0, arrived, answered, diag, samples
+
+
+def _report(args, ckpt, t0, arrived, answered, diag, samples) -> str:
+    """The report's lines: the run, the latency per window, each node's memory and CPU,
+    the nodes' counters."""
     load = " ".join(Path("/proc/loadavg").read_text().split()[:3])
     lines = [
         f"soak: {args.layout} layout, {args.scenario}, {args.minutes:g} min real time at 5 Hz, "
@@ -168,11 +179,7 @@ def main(argv: list[str] | None = None) -> int:
             k: v for k, v in values.items() if k.startswith("dropped/") or k == "superseded"
         }
         lines.append(f"{status}: {counters}")
-    report = "\n".join(lines)
-    print(report)
-    if args.out:
-        Path(args.out).write_text(report + "\n")
-    return 0
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

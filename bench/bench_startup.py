@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -60,6 +61,7 @@ def measure(
 
     from intent_decision.features.vehicle_table import empty_table
     from intent_decision.ros import contracts as c
+    from intent_decision.ros.stack_run import stop_processes
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     cmd = [sys.executable, "-m", f"intent_decision.ros.{node_name}", "--ros-args"]
@@ -123,11 +125,7 @@ def measure(
             "torch": _mapped(proc.pid, "torch"),
         }
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_processes([proc], sig=signal.SIGTERM)
         executor.shutdown()
         node.destroy_node()
 
