@@ -64,7 +64,7 @@ def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
 
         parse = parse_shield_spec if prefix == "shield" else parse_interactive_spec
         try:
-            ckpt, config = parse(spec)
+            ckpt, config = parse(spec) if prefix == "shield" else parse(spec, scenario)
             if not Path(ckpt).is_file():
                 raise PolicySpecError(f"policy file not found: {ckpt}")
             layer = {layers[prefix]: config}
@@ -88,9 +88,11 @@ def load_policy(spec: str, scenario: str, backend: str | None = None) -> Policy:
     )
 
 
-def parse_interactive_spec(spec: str):
+def parse_interactive_spec(spec: str, scenario: str | None = None):
     """``interactive:CKPT[,key=value...]`` -> (checkpoint path, the planner's
-    :class:`~intent_decision.planning.interactive.InteractiveConfig`); keys: its numeric and
+    :class:`~intent_decision.planning.interactive.InteractiveConfig`: the scenario's
+    configuration, :meth:`~intent_decision.planning.interactive.InteractiveConfig.for_scenario`,
+    or the defaults without a scenario, with the options set); keys: its numeric and
     boolean fields (e.g. ``hypotheses=false``, ``horizon_s=3.0``; ``none`` for an optional
     one, e.g. ``risk_budget=none``).
 
@@ -127,4 +129,6 @@ def parse_interactive_spec(spec: str):
                 kwargs[key] = int(value) if kinds[key] == "int" else float(value)
         except ValueError:
             raise ValueError(f"interactive option {key}: bad value {value!r}") from None
-    return path, InteractiveConfig(**kwargs)
+    if scenario is None:
+        return path, InteractiveConfig(**kwargs)
+    return path, InteractiveConfig.for_scenario(scenario, **kwargs)

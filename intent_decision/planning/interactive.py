@@ -161,11 +161,16 @@ class InteractiveConfig:
             raise ValueError(f"holds must be >= 1 decisions, got {self.holds}")
 
 
-CONFIG_BY_SCENARIO: dict[str, dict] = {}
+CONFIG_BY_SCENARIO: dict[str, dict] = {
+    "intersection_v0": {"hypotheses": True, "contingent": False, "risk_budget": 0.4},
+}
 """Where a scenario's best configuration differs from :class:`InteractiveConfig`'s
-defaults (the intersections'), chosen on validation episodes (see
-``results/experiments/interactive_planner/README.md``); used by
-:meth:`InteractiveConfig.for_scenario` and by ``InteractivePlanner(scenario)``."""
+defaults, chosen on validation episodes (seeds 900050..900099; see
+``results/experiments/interactive_planner/README.md``): on intersection_v0 route
+hypotheses with a risk budget of 0.4 (88 % success against 80 % on the most likely route
+alone), elsewhere the most likely route (intersection_v1: 88 % against 84 %). Used by
+:meth:`InteractiveConfig.for_scenario`, ``InteractivePlanner(scenario)``, ``interactive:``
+policy specs and the nodes' ``interactive`` parameter."""
 
 
 @dataclass

@@ -318,7 +318,7 @@ class DecidingNode(AgentNode):
         if self.get_parameter("interactive").value:
             from intent_decision.planning.interactive import InteractiveConfig
 
-            planner = InteractiveConfig()
+            planner = InteractiveConfig.for_scenario(self.agent.scenario)
         try:
             return DecisionPipeline(self.agent, shield_config(self), planner=planner)
         except ValueError as exc:
