@@ -129,6 +129,16 @@ REGISTRY: dict[str, Method] = {
             summary="ours_plan with the prediction-based veto at inference",
         ),
         Method(
+            "ours_plan_interactive",
+            "derived",
+            "Ours",
+            base="ours_plan",
+            policy_prefix="interactive:",
+            beyond_paper=True,
+            summary="ours_plan proposing, the interactive planner deciding: maneuver "
+            "sequences against SVs that react, over their route hypotheses",
+        ),
+        Method(
             "ppo_ablation_plan",
             "joint",
             "PPO",

@@ -5,17 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from intent_decision.planning import traffic
 from intent_decision.planning.interactive import InteractiveConfig, InteractivePlanner
 from intent_decision.planning.road_model import LENGTH, WIDTH, RoadModel
 from intent_decision.planning.route_belief import RouteBelief, SVHypotheses
-from intent_decision.planning.traffic import (
-    EgoPlan,
-    ReactiveTraffic,
-    TrafficParams,
-    World,
-    build_worlds,
-    rect_gap,
+
+EgoPlan, ReactiveTraffic, TrafficParams = (
+    traffic.EgoPlan,
+    traffic.ReactiveTraffic,
+    traffic.TrafficParams,
 )
+World, build_worlds, rect_gap = traffic.World, traffic.build_worlds, traffic.rect_gap
 
 FASTER, IDLE, SLOWER = 3, 1, 4
 DT, STEPS = 0.2, 20
@@ -163,6 +163,20 @@ def crossing_table(road: RoadModel) -> np.ndarray:
     )
 
 
+def idle_tables(seed: int, n: int) -> list[np.ndarray]:
+    """The first ``n`` vehicle tables of intersection_v0's episode ``seed``, ego IDLE."""
+    from intent_decision.scenarios import make_env
+
+    env = make_env("intersection_v0")
+    tables = []
+    table, _ = env.reset(seed=seed)
+    for _ in range(n):
+        tables.append(table)
+        table, *_ = env.step(IDLE)
+    env.close()
+    return tables
+
+
 def test_planner_vetoes_a_colliding_proposal() -> None:
     planner = InteractivePlanner("intersection_v0", InteractiveConfig())
     table = crossing_table(planner.road)
@@ -174,15 +188,7 @@ def test_planner_vetoes_a_colliding_proposal() -> None:
 
 
 def test_planner_is_deterministic() -> None:
-    from intent_decision.scenarios import make_env
-
-    env = make_env("intersection_v0")
-    tables = []
-    table, _ = env.reset(seed=900123)
-    for _ in range(12):
-        tables.append(table)
-        table, *_ = env.step(IDLE)
-    env.close()
+    tables = idle_tables(900123, 12)
     choices = []
     for _ in range(2):
         planner = InteractivePlanner("intersection_v0", InteractiveConfig())
@@ -320,15 +326,7 @@ def test_risk_budget_trades_collision_probability_for_progress() -> None:
 def test_pruned_hypotheses_change_no_decision() -> None:
     """Hypotheses that cannot bring an SV near the ego get no world: fewer worlds, the
     same maneuvers on a real episode."""
-    from intent_decision.scenarios import make_env
-
-    env = make_env("intersection_v0")
-    tables = []
-    table, _ = env.reset(seed=900321)
-    for _ in range(15):
-        tables.append(table)
-        table, *_ = env.step(IDLE)
-    env.close()
+    tables = idle_tables(900321, 15)
     runs = {}
     for prune in (None, 10.0):
         config = InteractiveConfig(
