@@ -78,6 +78,8 @@ class TrafficParams:
     """Centres closer than this at a prediction time may conflict [m]."""
     conflict_scale: tuple[float, float] = (1.5, 0.9)
     """Length and width factors of the rectangles whose overlap is a conflict [-]."""
+    sv_leaders: bool = True
+    """IDM behind the SVs ahead on an SV's lane too (False: behind the ego only)."""
     sv_sv_rules: bool = True
     """Also resolve the SVs' conflicts with each other (evaluated once per world, on the
     first candidate's rollout: the SVs' mutual right of way barely depends on the ego)."""
@@ -289,7 +291,7 @@ class ReactiveTraffic:
         gap = np.where(on, e_s - s_l, np.inf)
         lead_v = e_v[:, None, None] * np.cos(e_h[:, None, None] - hd)
         # ... or an SV on its lane (or the first metres of the next) ahead of it
-        if n_n > 1:
+        if n_n > 1 and p.sv_leaders:
             lanes_pad = road.tables()[6]
             nxt = np.take_along_axis(
                 np.broadcast_to(lanes_pad[bid], (*shape, RoadModel.MAX_LANES)),

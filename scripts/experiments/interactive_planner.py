@@ -37,6 +37,7 @@ from intent_decision.evaluation.evaluate import run_episode
 from intent_decision.evaluation.metrics import format_summary, summarize, table_row
 from intent_decision.evaluation.policy_specs import load_policy
 from intent_decision.planning.interactive import InteractiveConfig, InteractivePolicy
+from intent_decision.planning.traffic import TrafficParams
 from intent_decision.scenarios import get_scenario, make_env, scenario_names
 from intent_decision.seeding import TABLE2_SEEDS, check_eval_seeds, check_validation_seeds
 
@@ -103,6 +104,19 @@ class TrueRoutes:
         return out, off_map
 
 
+def parse_traffic(items: list[str]) -> dict:
+    """``["key=value", ...]`` -> TrafficParams keyword arguments (numbers, booleans)."""
+    fields = {f.name for f in dataclasses.fields(TrafficParams)}
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in fields:
+            raise ValueError(f"--traffic {item!r}: use key=value with key in {', '.join(fields)}")
+        default = getattr(TrafficParams(), key)
+        out[key] = value.lower() in ("1", "true") if isinstance(default, bool) else float(value)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("proposer", help="a .pt checkpoint, or 'idle' (no proposer)")
@@ -121,6 +135,9 @@ def main(argv: list[str] | None = None) -> int:
         "--true-routes", action="store_true", help="privileged: each SV on its true route"
     )
     parser.add_argument("--set", nargs="*", default=[], help="InteractiveConfig key=value")
+    parser.add_argument(
+        "--traffic", nargs="*", default=[], help="TrafficParams key=value (the SVs' model)"
+    )
     parser.add_argument("--out", default=None, help="write the report JSON here")
     args = parser.parse_args(argv)
     seed = args.seed if args.seed is not None else (TABLE2_SEEDS.start if args.table2 else 900000)
@@ -130,6 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             check_validation_seeds(seed, args.episodes)
         overrides = parse_sets(args.set)
+        traffic = parse_traffic(args.traffic)
     except ValueError as exc:
         parser.error(str(exc))
     if args.no_reactions:
@@ -138,6 +156,10 @@ def main(argv: list[str] | None = None) -> int:
         overrides["hypotheses"] = False
     if args.hypotheses:
         overrides["hypotheses"] = True
+    if traffic:
+        overrides["traffic"] = dataclasses.replace(
+            TrafficParams.for_scenario(args.scenario), **traffic
+        )
     config = InteractiveConfig.for_scenario(args.scenario, **overrides)
     proposer = None if args.proposer == "idle" else load_policy(args.proposer, args.scenario)
     policy = InteractivePolicy(args.scenario, proposer, config)
@@ -177,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         report = {
             "proposer": args.proposer,
             "true_routes": bool(args.true_routes),
+            "traffic": args.traffic,
             "scenario": args.scenario,
             "seeds": {"first": seed, "count": args.episodes},
             "config": cfg,

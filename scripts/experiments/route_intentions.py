@@ -35,6 +35,7 @@ seeds refused).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import json
 import sys
@@ -57,7 +58,23 @@ from intent_decision.seeding import check_validation_seeds, training_episode_see
 KINDS = ("left", "straight", "right")
 HORIZONS = (1.0, 2.0, 3.0)  # [s]
 BINS = (-np.inf, -1.0, 0.0, 1.0, 2.0, 4.0, np.inf)  # time to the branch point [s]
-MODELS = ("cv", "decoder", "reactive_ml", "reactive_true", "nonreactive_ml")
+MODELS = (
+    "cv",
+    "decoder",
+    "reactive_ml",
+    "reactive_true",
+    "nonreactive_ml",
+    "nonreactive_true",
+    "reactive_ml_no_right_of_way",
+    "reactive_ml_observed_speed",
+    "reactive_true_without_ego",
+    "reactive_true_no_right_of_way",
+    "reactive_true_15hz",
+    "reactive_true_yields_only",
+    "reactive_true_no_gap_term",
+    "reactive_true_ego_leader_observed",
+    "reactive_ml_ego_leader_observed",
+)
 
 
 @dataclass
@@ -132,8 +149,28 @@ def truth_of(env, road, belief: RouteBelief, hyps_map) -> dict[int, tuple[int, f
 
 def reactive_errors(traffic: ReactiveTraffic, planner, steps: list[dict], k_h: list[int]) -> None:
     """Rule-based model errors (filled into each step's ``pred``) against the ego's actual
-    future: most likely and true routes, with and without reactions."""
+    future: most likely and true routes, with and without reactions, and two variants on
+    the most likely route (no right of way; IDM target speed = the observed speed)."""
     road, t_n = planner.road, traffic.steps
+    params = traffic.params
+    variants = {
+        "reactive_ml_no_right_of_way": ReactiveTraffic(
+            road, dataclasses.replace(params, regulated=False), traffic.dt, t_n
+        ),
+        "reactive_ml_observed_speed": ReactiveTraffic(
+            road, dataclasses.replace(params, target_speed_min=0.0), traffic.dt, t_n
+        ),
+        "reactive_15hz": ReactiveTraffic(road, params, traffic.dt / 3, 3 * t_n),
+        "reactive_true_yields_only": ReactiveTraffic(
+            road, dataclasses.replace(params, comfort_acc_max=1e-6), traffic.dt, t_n
+        ),
+        "reactive_true_no_gap_term": ReactiveTraffic(
+            road, dataclasses.replace(params, distance_wanted=0.0, time_wanted=0.0), traffic.dt, t_n
+        ),
+    }
+    ego_leader = dataclasses.replace(params, target_speed_min=0.0, sv_leaders=False)
+    for name in ("reactive_true_ego_leader_observed", "reactive_ml_ego_leader_observed"):
+        variants[name] = ReactiveTraffic(road, ego_leader, traffic.dt, t_n)
     for t, st in enumerate(steps):
         if t + t_n >= len(steps) or not st["hyps"]:
             continue
@@ -168,10 +205,46 @@ def reactive_errors(traffic: ReactiveTraffic, planner, steps: list[dict], k_h: l
             "reactive_ml": traffic.rollout(plan, ml, True)[0],
             "reactive_true": traffic.rollout(plan, true, True)[0],
             "nonreactive_ml": traffic.rollout(plan, ml, False)[0],
+            "nonreactive_true": traffic.rollout(plan, true, False)[0],
         }
+        for name, variant in variants.items():
+            runs[name] = variant.rollout(plan, ml, True)[0]
+        far = EgoPlan(
+            xy=plan.xy + 1e4, heading=plan.heading, speed=plan.speed, branch=plan.branch, s=plan.s
+        )
+        runs["reactive_true_without_ego"] = traffic.rollout(far, true, True)[0]
+        runs["reactive_true_no_right_of_way"] = variants["reactive_ml_no_right_of_way"].rollout(
+            plan, true, True
+        )[0]
+        # the same model integrated at the simulation's 15 Hz (the ego's future interpolated)
+        fine = variants["reactive_15hz"]
+        f = round(traffic.dt / fine.dt)
+        tq = np.arange(1, fine.steps + 1) / f  # in 0.2 s steps
+        tp = np.arange(0, t_n + 1)
+        x0 = st["table"][0]
+        exy = np.vstack([x0[X : Y + 1], xy[0]])
+        eh = np.concatenate([[np.arctan2(x0[SIN], x0[COS])], heading[0]])
+        ev = np.concatenate([[np.hypot(x0[VX], x0[VY])], speed[0]])
+        es = np.concatenate([[float(s0)], float(s0) + dist])
+        fplan = EgoPlan(
+            xy=np.stack([np.interp(tq, tp, exy[:, 0]), np.interp(tq, tp, exy[:, 1])], -1)[None],
+            heading=np.interp(tq, tp, np.unwrap(eh))[None],
+            speed=np.interp(tq, tp, ev)[None],
+            branch=plan.branch,
+            s=np.interp(tq, tp, es)[None],
+        )
+        for name in (
+            "reactive_true_yields_only",
+            "reactive_true_no_gap_term",
+            "reactive_true_ego_leader_observed",
+            "reactive_ml_ego_leader_observed",
+        ):
+            world = true if "_true_" in name else ml
+            runs[name] = variants[name].rollout(plan, world, True)[0]
+        runs["reactive_true_15hz"] = fine.rollout(fplan, true, True)[0][:, :, :, f - 1 :: f]
         for n, h in enumerate(hyps):
             for name, sv_xy in runs.items():
-                if name == "reactive_true" and not known[n]:
+                if name.endswith("_true") and not known[n]:
                     continue
                 st["pred"].setdefault(h.vid, {})[name] = sv_xy[0, 0, n, [k - 1 for k in k_h]]
 
