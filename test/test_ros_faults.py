@@ -407,12 +407,13 @@ def test_lossy_slow_link_every_loss_is_counted_and_no_stale_state_is_decided(tmp
     assert len(unanswered) + len(surely_late) <= misses <= len(unanswered) + len(maybe_late)
     assert all(steps[s] == IDLE for s in unanswered)  # IDLE applied instead
 
-    # the recorder of the relay's output: missing = what the relay dropped, exactly (and
-    # nothing of the answers; /clock, events and /diagnostics do not pass the link)
+    # the recorder of the relay's output: missing = what the relay dropped, exactly; of the
+    # answers (which do not pass the link) at most the first, when it was sent before the
+    # recorder had matched its publisher (as for /clock, events and /diagnostics)
     got = bags.read_bag(bag)
     missing = got.recorder["missing"]
     assert missing[STATES] == len(log.dropped), got.recorder
-    assert missing[c.TOPIC_INTENTIONS] == missing[c.TOPIC_MANEUVER] == 0, got.recorder
+    assert missing[c.TOPIC_INTENTIONS] <= 1 and missing[c.TOPIC_MANEUVER] <= 1, got.recorder
     assert f"missing from the bag: {STATES}={len(log.dropped)}" in rec_out, rec_out
     assert sum(r.topic == STATES for r in got.records) == len(log.published)
     assert got.recorder["recorded"][STATES] == len(log.published) == n_states - len(log.dropped)
