@@ -191,18 +191,19 @@ DERIVED: tuple[str, ...] = tuple(n for n, m in REGISTRY.items() if m.family == "
 
 SHIPPED: dict[str, str] = {
     "straight_road": "ours_plan_shield",
-    "intersection_v0": "ours_plan_shield",
-    "intersection_v1": "ours_plan_shield",
-    "roundabout": "ours_shield",
+    "intersection_v0": "ours_plan_interactive",
+    "intersection_v1": "ours_plan_interactive",
+    "roundabout": "ours_plan_interactive",
 }
-"""The row the shipped planner is per scenario: the best of Table II by success, then
-safety, then efficiency (``results/table2.md``, 3 training seeds x 100 evaluation
-episodes): on the straight road both rows at 100 % success and safety, ``ours_plan_shield``
-at 96.3 % efficiency against 90.2 %; on the intersections ``ours_plan_shield`` 77.7 /
-76.7 % against 75.3 / 72.7 %; on the roundabout ``ours_shield`` 97.7 % against 96.3 %.
-The nodes
-load the checkpoints of its trained base by default (:func:`shipped_checkpoint_method`);
-the shield is the planner's ``shield`` parameter (on in ``config/demo.yaml``)."""
+"""The row the shipped planner is per scenario: the best of Table II among the rows a
+planner node runs (``ours_shield``, ``ours_plan_shield``, ``ours_plan_interactive``) by
+success, then safety, then efficiency (``results/table2.md``, 3 training seeds x 100
+evaluation episodes): ``ours_plan_interactive`` on the intersections and the roundabout,
+``ours_plan_shield`` on the straight road (100 % against 99.7 %; see
+docs/planning.md#the-shipped-planner). The nodes load the checkpoints of its trained
+base by default (:func:`shipped_checkpoint_method`); the safety layer is the planner's
+``interactive`` parameter for the interactive row, ``shield`` for the shield rows (on in
+``config/demo.yaml``)."""
 
 
 def shipped_checkpoint_method(scenario: str) -> str:

@@ -31,7 +31,7 @@ def test_the_nodes_default_to_the_best_table_row_of_each_scenario():
     from intent_decision import methods
 
     rows = list(csv.DictReader((ROOT / "results" / "table2.csv").open()))
-    candidates = ("ours_shield", "ours_plan_shield")
+    candidates = ("ours_shield", "ours_plan_shield", "ours_plan_interactive")
     for scenario in scenario_names():
         scored = {
             r["method"]: (

@@ -42,6 +42,8 @@ PAIRS: tuple[tuple[str, str], ...] = (
     ("sb3_ppo_plan", "ours_plan_shield"),
     ("ours_teacher", "ours_plan"),
     ("ours_teacher_shield", "ours_plan_shield"),
+    ("ours_plan_interactive", "ours_plan_shield"),
+    ("ours_plan_interactive", "ours_plan"),
 )
 #: Reference policies shown beside the learned rows (``results/reference/``).
 REFERENCES: tuple[str, ...] = ("idle", "gap", "lookahead", "lookahead_cv")

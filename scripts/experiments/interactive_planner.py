@@ -51,7 +51,9 @@ def parse_sets(items: list[str]) -> dict:
         if not sep or key not in fields:
             raise ValueError(f"--set {item!r}: use key=value with key in {', '.join(fields)}")
         default = getattr(InteractiveConfig(), key)
-        if isinstance(default, bool):
+        if value.lower() == "none" and "None" in str(fields[key].type):
+            out[key] = None
+        elif isinstance(default, bool):
             out[key] = value.lower() in ("1", "true", "yes")
         elif isinstance(default, tuple):
             out[key] = tuple(int(x) for x in value.split(":"))
