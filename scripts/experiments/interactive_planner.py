@@ -42,15 +42,16 @@ from intent_decision.scenarios import get_scenario, make_env, scenario_names
 from intent_decision.seeding import TABLE2_SEEDS, check_eval_seeds, check_validation_seeds
 
 
-def parse_sets(items: list[str]) -> dict:
-    """``["key=value", ...]`` -> InteractiveConfig keyword arguments."""
-    fields = {f.name: f for f in dataclasses.fields(InteractiveConfig)}
+def parse_fields(items: list[str], cls, flag: str) -> dict:
+    """``["key=value", ...]`` -> keyword arguments of dataclass ``cls`` (numbers,
+    booleans, ``none`` for an optional field, tuples of ints as ``1:3:8``)."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
     out: dict = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or key not in fields:
-            raise ValueError(f"--set {item!r}: use key=value with key in {', '.join(fields)}")
-        default = getattr(InteractiveConfig(), key)
+            raise ValueError(f"{flag} {item!r}: use key=value with key in {', '.join(fields)}")
+        default = getattr(cls(), key)
         if value.lower() == "none" and "None" in str(fields[key].type):
             out[key] = None
         elif isinstance(default, bool):
@@ -62,6 +63,11 @@ def parse_sets(items: list[str]) -> dict:
         else:
             out[key] = float(value)
     return out
+
+
+def parse_sets(items: list[str]) -> dict:
+    """``["key=value", ...]`` -> InteractiveConfig keyword arguments."""
+    return parse_fields(items, InteractiveConfig, "--set")
 
 
 class TrueRoutes:
@@ -107,16 +113,8 @@ class TrueRoutes:
 
 
 def parse_traffic(items: list[str]) -> dict:
-    """``["key=value", ...]`` -> TrafficParams keyword arguments (numbers, booleans)."""
-    fields = {f.name for f in dataclasses.fields(TrafficParams)}
-    out: dict = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or key not in fields:
-            raise ValueError(f"--traffic {item!r}: use key=value with key in {', '.join(fields)}")
-        default = getattr(TrafficParams(), key)
-        out[key] = value.lower() in ("1", "true") if isinstance(default, bool) else float(value)
-    return out
+    """``["key=value", ...]`` -> TrafficParams keyword arguments."""
+    return parse_fields(items, TrafficParams, "--traffic")
 
 
 def main(argv: list[str] | None = None) -> int:
