@@ -37,7 +37,7 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from rosbags.rosbag2 import ReaderError
+from rosbags.rosbag2 import Reader, ReaderError
 from sensor_msgs.msg import Joy, PointCloud2
 from std_msgs.msg import String
 
@@ -183,7 +183,7 @@ def test_recorder_killed_leaves_a_readable_bag_that_says_what_it_missed(tmp_path
     assert proc.returncode == -signal.SIGKILL
     assert not (out / "metadata.yaml").exists()  # what only close() writes
     with pytest.raises((FileNotFoundError, ReaderError)):  # rosbags needs a closed bag
-        bags.Reader(out).open()
+        Reader(out).open()
 
     got = bags.read_bag(out)
     states = [c.states_to_table(bags.deserialize(r)) for r in got.records if r.topic == STATES]
@@ -231,7 +231,7 @@ def test_recorder_killed_leaves_a_readable_bag_that_says_what_it_missed(tmp_path
     )
     assert res.returncode == 0, res.stdout + res.stderr
     assert f"wrote {fixed}: {len(got.records)} messages" in res.stdout
-    reader = bags.Reader(fixed)  # rosbags opens the rewritten bag
+    reader = Reader(fixed)  # rosbags opens the rewritten bag
     reader.open()
     try:
         assert sum(conn.msgcount for conn in reader.connections) == len(got.records)
