@@ -213,6 +213,27 @@ def shipped_checkpoint_method(scenario: str) -> str:
     return method.base or method.name
 
 
+def policy_name(uses_intentions: bool, plan_features: bool, layer: str = "") -> str:
+    """The row a joint checkpoint's policy is, from what it reads (intentions, the plan
+    check) and its safety layer (``""``, ``"shield"`` or ``"interactive"``): the registered
+    joint method without a teacher, then the derived row of that layer over it
+    (``<base>_<layer>`` where none is registered)."""
+    learner = "ours" if uses_intentions else "ppo_ablation"
+    base = next(
+        n
+        for n, m in REGISTRY.items()
+        if m.family == "joint"
+        and m.learner == learner
+        and m.plan_check == plan_features
+        and m.teacher is None
+    )
+    if not layer:
+        return base
+    prefix = f"{layer}:"
+    derived = (n for n, m in REGISTRY.items() if m.base == base and m.policy_prefix == prefix)
+    return next(derived, f"{base}_{layer}")
+
+
 def get_method(name: str) -> Method:
     """The registered method ``name``; a one-line ``ValueError`` naming the known ones."""
     try:

@@ -140,3 +140,18 @@ def test_method_attributes_agree_with_their_configs():
     assert all(REGISTRY[n].algorithm in ("DQN", "A2C", "PPO") for n in SB3)
     assert baselines.METHODS == SB3 and baselines.PLAN_METHODS == ("sb3_ppo_plan",)
     assert LEARNERS == ("ppo_ablation", "ours")
+
+
+def test_checkpoint_policy_names_come_from_the_registry():
+    """``IntentAgentPolicy.name``: the registered row of what the checkpoint reads and its
+    safety layer; ``<base>_<layer>`` where no row is registered."""
+    from intent_decision.methods import REGISTRY, policy_name
+
+    assert policy_name(True, False) == "ours" and policy_name(True, True) == "ours_plan"
+    assert policy_name(False, True) == "ppo_ablation_plan"
+    assert policy_name(True, True, "shield") == "ours_plan_shield"
+    assert policy_name(True, True, "interactive") == "ours_plan_interactive"
+    assert policy_name(False, False, "shield") == "ppo_ablation_shield" not in REGISTRY
+    for name in ("ours_shield", "ours_plan_shield", "ours_plan_interactive"):
+        m = REGISTRY[name]
+        assert policy_name(True, m.base == "ours_plan", m.policy_prefix[:-1]) == name

@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
+from intent_decision.methods import policy_name
 from intent_decision.models.agent import IntentAgent, ManeuverHold, fit_rows
 from intent_decision.planning.shield import PredictionShield, ShieldConfig, plan_checker
 
@@ -321,14 +322,8 @@ class IntentAgentPolicy:
         self.agent = agent
         decode = agent.decode_at_inference if decode_at_inference is None else decode_at_inference
         self.pipeline = DecisionPipeline(agent, shield, decode=bool(decode), planner=planner)
-        base = {
-            (True, False): "ours",
-            (True, True): "ours_plan",
-            (False, False): "ppo_ablation",
-            (False, True): "ppo_ablation_plan",
-        }[(agent.use_intentions, agent.plan_features)]
-        layer = "_shield" if shield is not None else "_interactive" if planner is not None else ""
-        self.name = base + layer
+        layer = "shield" if shield is not None else "interactive" if planner is not None else ""
+        self.name = policy_name(agent.use_intentions, agent.plan_features, layer)
         self.last_intentions: np.ndarray | None = None
         self.last_trajectories: np.ndarray | None = None
         self._steps = 0  # tables seen since reset
