@@ -8,6 +8,22 @@ import time
 from collections.abc import Callable
 
 
+def three_car_table(step: int):
+    """A vehicle table of 8 rows with three cars abreast at 25 m/s (ids 0..2), 5 m further
+    on per ``step``: the states the bag and fault tests publish."""
+    import numpy as np
+
+    from intent_decision.features.vehicle_table import empty_table
+
+    t = empty_table(8)
+    t[:3, 0] = 1.0
+    t[:3, 1] = np.arange(3)
+    t[:3, 2] = 20.0 * np.arange(3) + 5.0 * step
+    t[:3, 4] = 25.0
+    t[:3, 7] = 1.0
+    return t
+
+
 def wait_for(pred: Callable[[], object], timeout: float = 10.0, poll: float = 0.01) -> bool:
     """Poll ``pred`` until it is truthy (True) or ``timeout`` seconds pass (False); the
     nodes spin in their own threads meanwhile."""

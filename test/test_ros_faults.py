@@ -27,10 +27,9 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 from lossy_relay import LossyRelay
-from ros_helpers import spin_in_background, wait_for
+from ros_helpers import spin_in_background, three_car_table, wait_for
 
 os.environ["ROS_DOMAIN_ID"] = "90"
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -41,7 +40,6 @@ from rosbags.rosbag2 import Reader, ReaderError
 from sensor_msgs.msg import Joy, PointCloud2
 from std_msgs.msg import String
 
-from intent_decision.features.vehicle_table import empty_table
 from intent_decision.maneuvers import IDLE
 from intent_decision.ros import bags
 from intent_decision.ros import contracts as c
@@ -55,16 +53,6 @@ RAW_STATES = "/lossy_link/vehicle_states"
 
 def _env(domain: int) -> dict:
     return dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-
-
-def _table(step: int) -> np.ndarray:
-    t = empty_table(8)
-    t[:3, 0] = 1.0
-    t[:3, 1] = np.arange(3)
-    t[:3, 2] = 20.0 * np.arange(3) + 5.0 * step
-    t[:3, 4] = 25.0
-    t[:3, 7] = 1.0
-    return t
 
 
 def _step_event(episode: int, step: int, stamp: int) -> dict:
@@ -133,7 +121,7 @@ def test_recorder_killed_leaves_a_readable_bag_that_says_what_it_missed(tmp_path
     stamp = 1_000_000_000
 
     def publish(episode: int, step: int) -> None:
-        pub_states.publish(c.table_to_states(_table(step), stamp, episode, step))
+        pub_states.publish(c.table_to_states(three_car_table(step), stamp, episode, step))
         published.append(stamp)
 
     try:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from ros_helpers import spin_in_background, wait_for
+from ros_helpers import spin_in_background, three_car_table, wait_for
 
 os.environ["ROS_DOMAIN_ID"] = "66"
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -35,7 +35,6 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import Joy, PointCloud2
 from std_msgs.msg import String
 
-from intent_decision.features.vehicle_table import empty_table
 from intent_decision.maneuvers import IDLE
 from intent_decision.ros import bags
 from intent_decision.ros import contracts as c
@@ -48,16 +47,6 @@ def _env() -> dict:
     env = dict(os.environ)
     env.update(ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     return env
-
-
-def _table(step: int) -> np.ndarray:
-    t = empty_table(8)
-    t[:3, 0] = 1.0
-    t[:3, 1] = np.arange(3)
-    t[:3, 2] = 20.0 * np.arange(3) + 5.0 * step
-    t[:3, 4] = 25.0
-    t[:3, 7] = 1.0
-    return t
 
 
 def _event(i: int) -> dict:
@@ -109,7 +98,7 @@ def test_record_cli_writes_complete_bag(ros_node, tmp_path):
         ), "recorder did not subscribe"
         time.sleep(0.3)
         for i in range(10):
-            pub_states.publish(c.table_to_states(_table(i), 1_000_000_000 + i, 0, i))
+            pub_states.publish(c.table_to_states(three_car_table(i), 1_000_000_000 + i, 0, i))
             pub_events.publish(c.event_to_msg(_event(i)))
             time.sleep(0.01)
         assert wait_for(lambda: pub_clock.get_subscription_count() >= 1, 30.0)
@@ -130,7 +119,7 @@ def test_record_cli_writes_complete_bag(ros_node, tmp_path):
         by_topic.setdefault(r.topic, []).append(r)
     states = [c.states_to_table(bags.deserialize(r)) for r in by_topic[c.TOPIC_STATES]]
     assert [s.step for s in states] == list(range(10))
-    np.testing.assert_array_equal(states[3].padded(8), _table(3))
+    np.testing.assert_array_equal(states[3].padded(8), three_car_table(3))
     events = [c.msg_to_event(bags.deserialize(r)) for r in by_topic[c.TOPIC_EPISODE_EVENTS]]
     assert events == [_event(i) for i in range(10)]
     clock = [c.stamp_to_ns(bags.deserialize(r).clock) for r in by_topic[c.TOPIC_CLOCK]]
