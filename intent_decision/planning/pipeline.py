@@ -69,9 +69,16 @@ class PlannerLayer:
     proposal breaks its ties. :attr:`stats` counts its overrides as ``vetoes``."""
 
     def __init__(self, scenario: str, config: InteractiveConfig, dt: float) -> None:
-        from intent_decision.planning.interactive import InteractivePlanner
+        """:raises ValueError: highway-env (its road model's lanes) is not installed."""
+        try:
+            from intent_decision.planning.interactive import InteractivePlanner
 
-        self.planner = InteractivePlanner(scenario, config, dt=dt)
+            self.planner = InteractivePlanner(scenario, config, dt=dt)
+        except ImportError as exc:
+            raise ValueError(
+                f"the interactive planner needs highway-env ({exc}); install the full kit: "
+                "pip install 'intent_decision[train]'"
+            ) from None
 
     @property
     def stats(self) -> _Vetoes:
