@@ -395,13 +395,15 @@ def test_lossy_slow_link_every_loss_is_counted_and_no_stale_state_is_decided(tmp
     assert len(unanswered) + len(surely_late) <= misses <= len(unanswered) + len(maybe_late)
     assert all(steps[s] == IDLE for s in unanswered)  # IDLE applied instead
 
-    # the recorder of the relay's output: missing = what the relay dropped, exactly; of the
-    # answers (which do not pass the link) at most the first, when it was sent before the
-    # recorder had matched its publisher (as for /clock, events and /diagnostics)
+    # the recorder of the relay's output: missing = what the relay dropped, exactly; the
+    # maneuvers (reliable, not through the link): every one the planner sent is in the bag
+    # or counted missing (those sent before the recorder had matched the planner, as for
+    # /clock, events and /diagnostics, more of them the slower the start)
     got = bags.read_bag(bag)
-    missing = got.recorder["missing"]
+    missing, recorded = got.recorder["missing"], got.recorder["recorded"]
     assert missing[STATES] == len(log.dropped), got.recorder
-    assert missing[c.TOPIC_INTENTIONS] <= 1 and missing[c.TOPIC_MANEUVER] <= 1, got.recorder
+    man = c.TOPIC_MANEUVER
+    assert recorded[man] + missing[man] == len(answered), (got.recorder, len(answered))
     assert f"missing from the bag: {STATES}={len(log.dropped)}" in rec_out, rec_out
     assert sum(r.topic == STATES for r in got.records) == len(log.published)
     assert got.recorder["recorded"][STATES] == len(log.published) == n_states - len(log.dropped)
