@@ -423,10 +423,7 @@ class InteractivePlanner:
         risk = np.zeros(len(back))
         fallback_ok = np.zeros(len(back), dtype=bool)
         if cfg.risk_budget is not None:
-            until = t_n
-            if cfg.risk_horizon_s is not None:
-                until = min(t_n, max(1, round(cfg.risk_horizon_s / self.dt)))
-            r_n = (outlook.weight[None] * (outlook.hit < until)).sum(axis=1)  # (C, N)
+            r_n = (outlook.weight[None] * (outlook.hit < t_n)).sum(axis=1)  # (C, N)
             p_hit = 1.0 - np.prod(1.0 - np.clip(r_n, 0.0, 1.0), axis=1)
             risk = p_hit[back] + (seq_box < t_n)
             safe, score = risk <= cfg.risk_budget, prog

@@ -72,9 +72,6 @@ class InteractiveConfig:
     it, over world 0 and that SV's own deviations; SVs taken as independent) instead of
     the contingent or strict test; the safest sequence where none is within it. None:
     :attr:`contingent` decides."""
-    risk_horizon_s: float | None = None
-    """With a risk budget: a predicted collision later than this counts as no risk (the
-    ego decides again before it, once the SVs' routes show) [s]; None: the whole horizon."""
     prune_distance: float | None = 10.0
     """With hypotheses: an SV's other route hypothesis gets no world of its own where its
     branch, as far as the SV can drive in the horizon, stays farther than this from every
