@@ -52,3 +52,29 @@ def parse_shield_args(
     except ValueError as exc:
         parser.error(str(exc))
     return args
+
+
+def simulator_vehicles(env) -> dict:
+    """Privileged: the simulator's vehicles by the id the vehicle table gives them (those
+    spawned since the last observation have none yet and are left out)."""
+    from intent_decision.scenarios.base import ID_ATTR
+
+    return {
+        int(getattr(v, ID_ATTR)): v
+        for v in env.unwrapped.road.vehicles
+        if getattr(v, ID_ATTR, None) is not None
+    }
+
+
+def true_branch(road, branches: Sequence[int], vehicle) -> int | None:
+    """Privileged: the index in ``branches`` (branch ids of ``road``, a
+    :class:`~intent_decision.planning.road_model.RoadModel`) of the first branch that
+    leads to ``vehicle``'s destination (its planned route's last node); None without one."""
+    route = getattr(vehicle, "route", None)
+    if not route:
+        return None
+    dest = route[-1][1]
+    for k, b in enumerate(branches):
+        if any(road.lanes[x][1] == dest for x in road.branch_list[b].lanes):
+            return k
+    return None

@@ -33,6 +33,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import simulator_vehicles, true_branch
+
 from intent_decision.evaluation.evaluate import run_episode
 from intent_decision.evaluation.metrics import format_summary, summarize, table_row
 from intent_decision.evaluation.policy_specs import load_policy
@@ -75,30 +78,17 @@ class TrueRoutes:
     true route only (the simulator's ``route``, read from ``env`` at every decision)."""
 
     def __init__(self, planner, env) -> None:
-        from intent_decision.scenarios.envs import ID_ATTR
-
-        self.belief, self.env, self.id_attr = planner.belief, env, ID_ATTR
-        self.road = planner.road
+        self.env, self.road = env, planner.road
         self._update = planner.belief.update
         planner.belief.update = self.update
 
     def update(self, table: np.ndarray):
         hyps, off_map = self._update(table)
-        vehicles = {
-            int(getattr(v, self.id_attr)): v
-            for v in self.env.unwrapped.road.vehicles
-            if getattr(v, self.id_attr, None) is not None
-        }
+        vehicles = simulator_vehicles(self.env)
         out = []
         for h in hyps:
-            route = getattr(vehicles.get(h.vid), "route", None)
-            dest = route[-1][1] if route else None
-            lanes = [
-                [self.road.lanes[x][1] for x in self.road.branch_list[b].lanes] for b in h.branches
-            ]
-            match = [k for k, nodes in enumerate(lanes) if dest in nodes]
-            if match:
-                k = match[0]
+            k = true_branch(self.road, h.branches, vehicles.get(h.vid))
+            if k is not None:
                 h = type(h)(
                     h.row,
                     h.vid,

@@ -45,6 +45,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import simulator_vehicles, true_branch
+
 from intent_decision.features.trajectory_buffer import TrajectoryBuffer
 from intent_decision.features.vehicle_table import COS, ID, PRESENCE, SIN, VX, VY, X, Y
 from intent_decision.models.agent import IntentAgent, fit_rows
@@ -52,7 +55,6 @@ from intent_decision.planning.interactive import InteractiveConfig, InteractiveP
 from intent_decision.planning.route_belief import BeliefParams, RouteBelief
 from intent_decision.planning.traffic import EgoPlan, ReactiveTraffic, World, build_worlds
 from intent_decision.scenarios import make_env
-from intent_decision.scenarios.envs import ID_ATTR
 from intent_decision.seeding import check_validation_seeds, training_episode_seeds
 
 KINDS = ("left", "straight", "right")
@@ -115,24 +117,12 @@ def kind_probs(belief: RouteBelief, hyps) -> dict[int, np.ndarray]:
 
 def truth_of(env, road, belief: RouteBelief, hyps_map) -> dict[int, tuple[int, float, int]]:
     """Per SV id on the map: (true kind, time to branch point [s], true branch id)."""
-    by_id = {
-        int(getattr(v, ID_ATTR)): v
-        for v in env.unwrapped.road.vehicles
-        if getattr(v, ID_ATTR, None) is not None
-    }
+    by_id = simulator_vehicles(env)
     out = {}
     for h in hyps_map:
         v = by_id.get(h.vid)
-        route = getattr(v, "route", None) if v is not None else None
-        if not route:
-            continue
-        dest = route[-1][1]
-        match = [
-            b
-            for b in h.branches
-            if any(road.lanes[x][1] == dest for x in road.branch_list[b].lanes)
-        ]
-        if not match:
+        k = true_branch(road, h.branches, v)
+        if k is None:
             continue
         a, _, _ = v.lane_index
         s = float(v.lane.local_coordinates(v.position)[0])
@@ -143,7 +133,7 @@ def truth_of(env, road, belief: RouteBelief, hyps_map) -> dict[int, tuple[int, f
         else:
             continue  # on its exit: the route is known to everyone
         ttb = d / max(float(v.speed), 1.0)
-        out[h.vid] = (KINDS.index(belief.kind(match[0])), ttb, match[0])
+        out[h.vid] = (KINDS.index(belief.kind(h.branches[k])), ttb, h.branches[k])
     return out
 
 
