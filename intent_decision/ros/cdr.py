@@ -19,6 +19,7 @@ from intent_decision.ros.contracts import (
     _state_message,
     _struct_dtype,
     intention_fields,
+    intention_records,
     msg_to_intentions,
     stamp_to_ns,
     states_to_table,
@@ -198,10 +199,7 @@ def intentions_cdr(
     ids: np.ndarray, intentions: np.ndarray, stamp_ns: int, frame_id: str = FRAME_ID
 ) -> bytes:
     """:func:`intentions_to_msg`, serialized (the bytes rclpy would publish)."""
-    intentions = np.asarray(intentions, dtype=np.float32)
-    ids = np.asarray(ids).reshape(-1)
-    if intentions.ndim != 2 or intentions.shape[0] != len(ids) or intentions.shape[1] < 1:
-        raise ContractError("field_layout", f"intentions: bad shape {intentions.shape}")
+    ids, intentions = intention_records(ids, intentions)
     layout = _intention_layout(intentions.shape[1], frame_id)
     rec = np.zeros(len(ids), dtype=layout.dtype)
     rec["id"] = ids.astype(np.uint32)

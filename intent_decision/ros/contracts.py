@@ -360,14 +360,21 @@ class IntentionMessage:
         return out
 
 
-def intentions_to_msg(
-    ids: np.ndarray, intentions: np.ndarray, stamp_ns: int, frame_id: str = FRAME_ID
-) -> PointCloud2:
-    """Encode ``(K, D)`` intentions of vehicles ``ids``; ``stamp_ns`` = the state's stamp."""
+def intention_records(ids, intentions) -> tuple[np.ndarray, np.ndarray]:
+    """``(ids (K,), intentions (K, D) float32)`` to encode, checked (one place for the
+    message and its serialized fast path). :raises ContractError: a bad shape."""
     intentions = np.asarray(intentions, dtype=np.float32)
     ids = np.asarray(ids).reshape(-1)
     if intentions.ndim != 2 or intentions.shape[0] != len(ids) or intentions.shape[1] < 1:
         raise ContractError("field_layout", f"intentions: bad shape {intentions.shape}")
+    return ids, intentions
+
+
+def intentions_to_msg(
+    ids: np.ndarray, intentions: np.ndarray, stamp_ns: int, frame_id: str = FRAME_ID
+) -> PointCloud2:
+    """Encode ``(K, D)`` intentions of vehicles ``ids``; ``stamp_ns`` = the state's stamp."""
+    ids, intentions = intention_records(ids, intentions)
     fields = intention_fields(intentions.shape[1])
     rec = np.zeros(len(ids), dtype=_struct_dtype(fields))
     rec["id"] = ids.astype(np.uint32)
