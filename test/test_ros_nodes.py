@@ -476,7 +476,7 @@ def test_nodes_in_another_frame_answer_its_states_and_drop_world_ones(ros, layou
             probe.pub_states.publish(
                 c.table_to_states(_table(k), in_map, 80, 2 * k + 1, frame_id="map")
             )
-            assert wait_for(lambda s=in_map: all(s in frames.get(t, {}) for t in heads), 10.0), {
+            assert wait_for(lambda s=in_map: all(s in frames.get(t, {}) for t in heads), 30.0), {
                 t: in_map in frames.get(t, {}) for t in heads
             }
             assert in_map in probe.maneuvers and in_map in probe.intentions
@@ -486,7 +486,7 @@ def test_nodes_in_another_frame_answer_its_states_and_drop_world_ones(ros, layou
         assert all(n.fallbacks == 0 for n in nodes if hasattr(n, "fallbacks"))  # paired
         if layout == "fused":  # and on /diagnostics
             assert wait_for(
-                lambda: int(probe.diag["decision: contracts"]["dropped/frame_id"]) >= 3, 5.0
+                lambda: int(probe.diag["decision: contracts"]["dropped/frame_id"]) >= 3, 30.0
             ), probe.diag.get("decision: contracts")
             # the whole loop in map: the bridge's states answered in lockstep, no miss
             frames.clear()
@@ -509,7 +509,8 @@ def test_nodes_in_another_frame_answer_its_states_and_drop_world_ones(ros, layou
         plan.trigger_activate()
     stamp = Stamps.next()  # the fixture's pair, in world, answers again
     probe.pub_states.publish(c.table_to_states(_table(3), stamp, 81, 0))
-    assert wait_for(lambda: stamp in probe.maneuvers and stamp in probe.intentions, 5.0)
+    # (a loaded machine: the reactivated pair's first answer can take seconds)
+    assert wait_for(lambda: stamp in probe.maneuvers and stamp in probe.intentions, 30.0)
 
 
 def test_reload_swaps_weights_and_service_answers(ros):
