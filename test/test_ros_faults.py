@@ -240,7 +240,9 @@ import os, signal, sys, time
 from rclpy.serialization import serialize_message
 from intent_decision.ros import bags, contracts as c
 w = bags.BagWriter(sys.argv[1], storage=sys.argv[2], flush_s=0.1)
-for i in range(60):
+for i in range(65):
+    if i == 60:
+        w.flush_s = None  # the last 5 are never flushed, however slow the machine
     ev = {"event": "step", "episode": 0, "step": i}
     w.write(c.TOPIC_EPISODE_EVENTS, serialize_message(c.event_to_msg(ev)), 1_000 + i)
     time.sleep(0.005)
@@ -260,7 +262,7 @@ def test_killed_writer_leaves_exactly_what_it_flushed(tmp_path, storage):
     )
     assert res.returncode == -signal.SIGKILL, res.stderr
     flushes, flushed = map(int, res.stdout.split())
-    assert flushes >= 2 and 0 < flushed < 60, res.stdout
+    assert flushes >= 2 and 0 < flushed <= 60, res.stdout
     got = bags.read_bag(bag)
     steps = [c.msg_to_event(bags.deserialize(r))["step"] for r in got.records]
     assert steps == list(range(flushed))  # everything up to the last flush, nothing after
