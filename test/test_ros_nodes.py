@@ -14,11 +14,12 @@ from __future__ import annotations
 import os
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import pytest
-from ros_helpers import wait_for
+from ros_helpers import spin_in_background, wait_for
 
 os.environ["ROS_DOMAIN_ID"] = "61"
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -103,6 +104,7 @@ def ros(tmp_path_factory):
         executor.add_node(n)
     spin = threading.Thread(target=executor.spin, daemon=True)
     spin.start()
+    retired: list = []  # nodes a test took out of the executor: destroyed once it stops
     yield {
         "executor": executor,
         "predictor": predictor,
@@ -111,11 +113,36 @@ def ros(tmp_path_factory):
         "ckpt": ckpt,
         "ckpt2": ckpt2,
         "node": probe_node,
+        "retired": retired,
     }
     executor.shutdown(timeout_sec=2.0)
-    for n in (predictor, planner, probe_node):
+    for n in (predictor, planner, probe_node, *retired):
         n.destroy_node()
     rclpy.try_shutdown()
+
+
+def _retire(ros, node) -> None:
+    """Deactivate ``node`` and take it out of the spinning executor. It is destroyed only
+    after the executor stops: destroying a node the executor's wait set may still hold
+    kills the executor's thread (``InvalidHandle``), and with it every later test."""
+    if node._state_machine.current_state[1] == "active":
+        node.trigger_deactivate()
+    ros["executor"].remove_node(node)
+    ros["retired"].append(node)
+
+
+@contextmanager
+def _listener(name: str):
+    """A plain node of the test, spun in its own thread, for subscriptions a test makes
+    and drops: its executor is stopped before the node (and so its subscriptions) is
+    destroyed, never while a wait set holds them."""
+    node = rclpy.create_node(name)
+    stop = spin_in_background(node)
+    try:
+        yield node
+    finally:
+        stop(5.0)
+        node.destroy_node()
 
 
 class Stamps:
@@ -313,10 +340,7 @@ def test_bad_inputs_dropped_counted_and_nodes_alive(ros):
 def _remove_decision_node(ros, node) -> None:
     """Take a test's decision_node out of the executor; the split pair answers again."""
     if node is not None:
-        if node._state_machine.current_state[1] == "active":
-            node.trigger_deactivate()
-        ros["executor"].remove_node(node)
-        node.destroy_node()
+        _retire(ros, node)
     ros["predictor"].trigger_activate()
     ros["planner"].trigger_activate()
 
@@ -402,10 +426,7 @@ def _bridge_run(ros, params: list) -> list[dict]:
         assert wait_for(bridge.done.is_set, 120.0), "the bridge's run did not end"
         return list(bridge.results)
     finally:
-        if bridge._state_machine.current_state[1] == "active":
-            bridge.trigger_deactivate()
-        ros["executor"].remove_node(bridge)
-        bridge.destroy_node()
+        _retire(ros, bridge)
 
 
 @pytest.mark.parametrize("layout", ["split", "fused"])
@@ -420,7 +441,7 @@ def test_nodes_in_another_frame_answer_its_states_and_drop_world_ones(ros, layou
     from intent_decision.ros.planner_node import PlannerNode
     from intent_decision.ros.predictor_node import PredictorNode
 
-    probe, pred, plan, node = ros["probe"], ros["predictor"], ros["planner"], ros["node"]
+    probe, pred, plan = ros["probe"], ros["predictor"], ros["planner"]
     params = [
         Parameter("checkpoint", value=str(ros["ckpt"])),
         Parameter("scenario", value=SCENARIO),
@@ -433,80 +454,78 @@ def test_nodes_in_another_frame_answer_its_states_and_drop_world_ones(ros, layou
             PredictorNode(parameter_overrides=params, namespace="in_map"),
             PlannerNode(parameter_overrides=params, namespace="in_map"),
         ]
-    frames: dict[str, dict[int, str]] = {}
+    with _listener("frames") as node:  # dropped, with its subscriptions, at the end
+        frames: dict[str, dict[int, str]] = {}
 
-    def keep(topic: str, header_of):
-        def on(msg) -> None:
-            h = header_of(msg)
-            frames.setdefault(topic, {})[c.stamp_to_ns(h.stamp)] = h.frame_id
+        def keep(topic: str, header_of):
+            def on(msg) -> None:
+                h = header_of(msg)
+                frames.setdefault(topic, {})[c.stamp_to_ns(h.stamp)] = h.frame_id
 
-        return on
+            return on
 
-    heads = {
-        c.TOPIC_STATES: (PointCloud2, lambda m: m.header),
-        c.TOPIC_INTENTIONS: (PointCloud2, lambda m: m.header),
-        c.TOPIC_MANEUVER: (Joy, lambda m: m.header),
-        c.TOPIC_TRAJECTORIES: (MarkerArray, lambda m: m.markers[0].header),
-        c.TOPIC_MANEUVER_MARKER: (Marker, lambda m: m.header),
-    }
-    subs = [
-        node.create_subscription(ty, topic, keep(topic, head), c.QOS_RELIABLE)
-        for topic, (ty, head) in heads.items()
-    ]
-    pred.trigger_deactivate()
-    plan.trigger_deactivate()
-    try:
-        for n in nodes:
-            ros["executor"].add_node(n)
-            n.trigger_configure()
-            n.trigger_activate()
-            assert n.frame_id == "map"
-        assert wait_for(lambda: probe.pub_states.get_subscription_count() >= 2 + len(nodes), 20.0)
-        shows = [
-            getattr(n, pub)
-            for n in nodes
-            for pub in ("pub_markers", "pub_maneuver_marker")
-            if hasattr(n, pub)
-        ]
-        assert wait_for(lambda: all(p.get_subscription_count() >= 1 for p in shows), 20.0)
-        for k in range(3):
-            in_world, in_map = Stamps.next(), Stamps.next()
-            dropped = [n.drops.counts["frame_id"] for n in nodes]
-            probe.pub_states.publish(c.table_to_states(_table(k), in_world, 80, 2 * k))
-            probe.pub_states.publish(
-                c.table_to_states(_table(k), in_map, 80, 2 * k + 1, frame_id="map")
-            )
-            assert wait_for(lambda s=in_map: all(s in frames.get(t, {}) for t in heads), 30.0), {
-                t: in_map in frames.get(t, {}) for t in heads
-            }
-            assert in_map in probe.maneuvers and in_map in probe.intentions
-            assert {t: frames[t][in_map] for t in heads} == dict.fromkeys(heads, "map")
-            assert [n.drops.counts["frame_id"] for n in nodes] == [d + 1 for d in dropped]
-            assert in_world not in probe.maneuvers and in_world not in probe.intentions
-        assert all(n.fallbacks == 0 for n in nodes if hasattr(n, "fallbacks"))  # paired
-        if layout == "fused":  # and on /diagnostics
+        heads = {
+            c.TOPIC_STATES: (PointCloud2, lambda m: m.header),
+            c.TOPIC_INTENTIONS: (PointCloud2, lambda m: m.header),
+            c.TOPIC_MANEUVER: (Joy, lambda m: m.header),
+            c.TOPIC_TRAJECTORIES: (MarkerArray, lambda m: m.markers[0].header),
+            c.TOPIC_MANEUVER_MARKER: (Marker, lambda m: m.header),
+        }
+        for topic, (ty, head) in heads.items():
+            node.create_subscription(ty, topic, keep(topic, head), c.QOS_RELIABLE)
+        pred.trigger_deactivate()
+        plan.trigger_deactivate()
+        try:
+            for n in nodes:
+                ros["executor"].add_node(n)
+                n.trigger_configure()
+                n.trigger_activate()
+                assert n.frame_id == "map"
             assert wait_for(
-                lambda: int(probe.diag["decision: contracts"]["dropped/frame_id"]) >= 3, 30.0
-            ), probe.diag.get("decision: contracts")
-            # the whole loop in map: the bridge's states answered in lockstep, no miss
-            frames.clear()
-            results = _bridge_run(ros, [Parameter("frame_id", value="map")])
-            assert len(results) == 1 and results[0]["deadline_misses"] == 0, results
-            assert set(frames[c.TOPIC_STATES].values()) == {"map"}
-            answered = set(frames[c.TOPIC_MANEUVER])
-            assert len(answered) >= results[0]["steps"] and set(
-                frames[c.TOPIC_MANEUVER].values()
-            ) == {"map"}
-    finally:
-        for sub in subs:
-            node.destroy_subscription(sub)
-        for n in nodes:
-            if n._state_machine.current_state[1] == "active":
-                n.trigger_deactivate()
-            ros["executor"].remove_node(n)
-            n.destroy_node()
-        pred.trigger_activate()
-        plan.trigger_activate()
+                lambda: probe.pub_states.get_subscription_count() >= 2 + len(nodes), 20.0
+            )
+            shows = [
+                getattr(n, pub)
+                for n in nodes
+                for pub in ("pub_markers", "pub_maneuver_marker")
+                if hasattr(n, pub)
+            ]
+            assert wait_for(lambda: all(p.get_subscription_count() >= 1 for p in shows), 20.0)
+            for k in range(3):
+                in_world, in_map = Stamps.next(), Stamps.next()
+                dropped = [n.drops.counts["frame_id"] for n in nodes]
+                probe.pub_states.publish(c.table_to_states(_table(k), in_world, 80, 2 * k))
+                probe.pub_states.publish(
+                    c.table_to_states(_table(k), in_map, 80, 2 * k + 1, frame_id="map")
+                )
+                assert wait_for(
+                    lambda s=in_map: all(s in frames.get(t, {}) for t in heads), 30.0
+                ), {t: in_map in frames.get(t, {}) for t in heads}
+                assert wait_for(
+                    lambda s=in_map: s in probe.maneuvers and s in probe.intentions, 10.0
+                )
+                assert {t: frames[t][in_map] for t in heads} == dict.fromkeys(heads, "map")
+                assert [n.drops.counts["frame_id"] for n in nodes] == [d + 1 for d in dropped]
+                assert in_world not in probe.maneuvers and in_world not in probe.intentions
+            assert all(n.fallbacks == 0 for n in nodes if hasattr(n, "fallbacks"))  # paired
+            if layout == "fused":  # and on /diagnostics
+                assert wait_for(
+                    lambda: int(probe.diag["decision: contracts"]["dropped/frame_id"]) >= 3, 30.0
+                ), probe.diag.get("decision: contracts")
+                # the whole loop in map: the bridge's states answered in lockstep, no miss
+                frames.clear()
+                results = _bridge_run(ros, [Parameter("frame_id", value="map")])
+                assert len(results) == 1 and results[0]["deadline_misses"] == 0, results
+                assert set(frames[c.TOPIC_STATES].values()) == {"map"}
+                answered = set(frames[c.TOPIC_MANEUVER])
+                assert len(answered) >= results[0]["steps"] and set(
+                    frames[c.TOPIC_MANEUVER].values()
+                ) == {"map"}
+        finally:
+            for n in nodes:
+                _retire(ros, n)
+            pred.trigger_activate()
+            plan.trigger_activate()
     stamp = Stamps.next()  # the fixture's pair, in world, answers again
     probe.pub_states.publish(c.table_to_states(_table(3), stamp, 81, 0))
     # (a loaded machine: the reactivated pair's first answer can take seconds)
@@ -636,54 +655,53 @@ def test_rviz_markers_show_vehicles_and_the_chosen_maneuver(ros, monkeypatch):
 
     from intent_decision.ros.decision_node import DecisionNode
 
-    probe, pred, plan, node = ros["probe"], ros["predictor"], ros["planner"], ros["node"]
+    probe, pred, plan = ros["probe"], ros["predictor"], ros["planner"]
     got: dict[str, dict] = {"markers": {}, "maneuver": {}}
-    subs = [
+    with _listener("displays") as node:  # dropped, with its subscriptions, at the end
         node.create_subscription(
             MarkerArray,
             c.TOPIC_TRAJECTORIES,
             lambda m: got["markers"].__setitem__(c.stamp_to_ns(m.markers[0].header.stamp), m),
             c.QOS_RELIABLE,
-        ),
+        )
         node.create_subscription(
             Marker,
             c.TOPIC_MANEUVER_MARKER,
             lambda m: got["maneuver"].__setitem__(c.stamp_to_ns(m.header.stamp), m),
             c.QOS_RELIABLE,
-        ),
-    ]
-    decision = None
-
-    def drive(episode: int) -> None:
-        for k in range(3):
-            stamp, table = Stamps.next(), _heading_table(k)
-            probe.pub_states.publish(c.table_to_states(table, stamp, episode, k))
-            assert wait_for(lambda s=stamp: s in got["markers"] and s in got["maneuver"], 20.0)
-            assert wait_for(lambda s=stamp: s in probe.maneuvers, 10.0)
-            _check_display(got, stamp, table, probe.maneuvers[stamp])
-
-    try:
-        assert wait_for(lambda: pred.pub_markers.get_subscription_count() >= 1, 20.0)
-        assert wait_for(lambda: plan.pub_maneuver_marker.get_subscription_count() >= 1, 20.0)
-        drive(70)
-        pred.trigger_deactivate()
-        plan.trigger_deactivate()
-        decision = DecisionNode(
-            parameter_overrides=[
-                Parameter("checkpoint", value=str(pred.checkpoint)),
-                Parameter("scenario", value=SCENARIO),
-            ]
         )
-        ros["executor"].add_node(decision)
-        decision.trigger_configure()
-        decision.trigger_activate()
-        assert wait_for(lambda: decision.pub_markers.get_subscription_count() >= 1, 20.0)
-        assert wait_for(lambda: decision.pub_maneuver_marker.get_subscription_count() >= 1, 20.0)
-        drive(71)
-    finally:
-        for sub in subs:
-            node.destroy_subscription(sub)
-        _remove_decision_node(ros, decision)
+        decision = None
+
+        def drive(episode: int) -> None:
+            for k in range(3):
+                stamp, table = Stamps.next(), _heading_table(k)
+                probe.pub_states.publish(c.table_to_states(table, stamp, episode, k))
+                assert wait_for(lambda s=stamp: s in got["markers"] and s in got["maneuver"], 20.0)
+                assert wait_for(lambda s=stamp: s in probe.maneuvers, 10.0)
+                _check_display(got, stamp, table, probe.maneuvers[stamp])
+
+        try:
+            assert wait_for(lambda: pred.pub_markers.get_subscription_count() >= 1, 20.0)
+            assert wait_for(lambda: plan.pub_maneuver_marker.get_subscription_count() >= 1, 20.0)
+            drive(70)
+            pred.trigger_deactivate()
+            plan.trigger_deactivate()
+            decision = DecisionNode(
+                parameter_overrides=[
+                    Parameter("checkpoint", value=str(pred.checkpoint)),
+                    Parameter("scenario", value=SCENARIO),
+                ]
+            )
+            ros["executor"].add_node(decision)
+            decision.trigger_configure()
+            decision.trigger_activate()
+            assert wait_for(lambda: decision.pub_markers.get_subscription_count() >= 1, 20.0)
+            assert wait_for(
+                lambda: decision.pub_maneuver_marker.get_subscription_count() >= 1, 20.0
+            )
+            drive(71)
+        finally:
+            _remove_decision_node(ros, decision)
     # nobody subscribes any more: the nodes answer and build no markers
     assert wait_for(lambda: pred.pub_markers.get_subscription_count() == 0, 20.0)
     assert wait_for(lambda: plan.pub_maneuver_marker.get_subscription_count() == 0, 20.0)
