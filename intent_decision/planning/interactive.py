@@ -40,6 +40,7 @@ from what it sends, as :class:`~.shield.PredictionShield` does.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,14 +77,24 @@ class _Outlook:
     hit: np.ndarray
     """First step at which candidate ``c`` meets SV ``n`` in world ``w`` ``(C, W, N)``
     (``T``: never)."""
-    clearance: np.ndarray
-    """Least gap to any SV ``(C, W)`` [m]."""
+    gaps: list[Callable[[], np.ndarray]]
+    """Each computes gaps ``(C, W, N', S)`` [m] at every sample (the SVs in parts): what
+    :meth:`clearance` reads, only where it is asked for."""
     weight: np.ndarray
     """How much each world weighs in each SV's collision probability ``(W, N)``."""
     world: World | None
     """The joint hypotheses (None: no SV on a lane)."""
     sv_xy: np.ndarray | None
     """The SVs' rolled-out positions ``(C, W, N_lane, T, 2)`` [m]."""
+
+    def clearance(self) -> np.ndarray:
+        """Least gap to any SV ``(C, W)`` [m] (inf: no SV)."""
+        out = np.full(self.hit.shape[:2], np.inf)
+        for gaps in self.gaps:
+            g = gaps()
+            if g.size:
+                out = np.minimum(out, g.min(axis=(2, 3)))
+        return out
 
 
 class InteractivePlanner:
@@ -308,7 +319,7 @@ class InteractivePlanner:
             np.broadcast_to(pos, (c_n, 2)), plan.xy, np.full(c_n, psi0), plan.heading
         )
         hit = np.full((c_n, 1, 0), self.steps, dtype=np.int64)
-        clearance = np.full((c_n, 1), np.inf)  # [m]
+        parts: list[Callable[[], np.ndarray]] = []
         weight = np.ones((1, 0))
         world, sv_xy = None, None
         if hyps:
@@ -322,12 +333,14 @@ class InteractivePlanner:
             rows = table[[h.row for h in hyps]]
             x0 = np.broadcast_to(rows[:, X : Y + 1], (*sv_xy.shape[:3], 2))
             h0 = np.broadcast_to(np.arctan2(rows[:, SIN], rows[:, COS]), sv_xy.shape[:3])
-            f_xy, f_h = self._frames(x0, sv_xy, h0, sv_h)
-            d = f_xy - e_xy[:, None, None]  # (C, W, N, F T, 2)
-            gaps = rect_gap(d, e_h[:, None, None], f_h, LENGTH, WIDTH, LENGTH, WIDTH)
-            hit, clearance = self._first_hit(gaps)
+            ego = (np.broadcast_to(pos, (c_n, 2)), plan.xy, np.full(c_n, psi0), plan.heading)
+            hit = self._sv_hits(ego, (x0, sv_xy, h0, sv_h))
+            parts.append(lambda: self._sv_gaps(ego, (x0, sv_xy, h0, sv_h)))
             weight = self._world_weights(world, hyps)
         if off_map:  # SVs on no lane: constant velocity, no reaction, in every world
+            e_xy, e_h = self._frames(
+                np.broadcast_to(pos, (c_n, 2)), plan.xy, np.full(c_n, psi0), plan.heading
+            )
             rows = table[off_map]
             n_s = e_xy.shape[1]  # samples: steps, or steps x frames
             t = (self.dt * self.steps / n_s) * np.arange(1, n_s + 1)
@@ -336,14 +349,14 @@ class InteractivePlanner:
             gaps = rect_gap(
                 cv[None] - e_xy[:, None], e_h[:, None], h[None], LENGTH, WIDTH, LENGTH, WIDTH
             )
-            hit_o, clr_o = self._first_hit(gaps[:, None])
+            hit_o = self._first_hit(gaps[:, None])
             w_n = hit.shape[1]
             hit = np.concatenate([hit, np.broadcast_to(hit_o, (c_n, w_n, len(off_map)))], axis=2)
-            clearance = np.minimum(clearance, clr_o)
+            parts.append(lambda: np.broadcast_to(gaps[:, None], (c_n, w_n, *gaps.shape[1:])))
             w_o = np.zeros((w_n, len(off_map)))
             w_o[0] = 1.0
             weight = np.concatenate([weight, w_o], axis=1)
-        return _Outlook(hit=hit, clearance=clearance, weight=weight, world=world, sv_xy=sv_xy)
+        return _Outlook(hit=hit, gaps=parts, weight=weight, world=world, sv_xy=sv_xy)
 
     def _prune(self, hyps: list[SVHypotheses], plan: EgoPlan) -> list[SVHypotheses]:
         """Each SV's hypotheses without the other routes that cannot bring it near the
@@ -418,7 +431,6 @@ class InteractivePlanner:
         prog = progress[back]
         firsts = np.array([s[0] for s in self.sequences])
         seq_hit, seq_box = hit_cw.min(axis=1)[back], box_t[back]
-        clearance = outlook.clearance.min(axis=1)
         several = hit_cw.shape[1] > 1
         risk = np.zeros(len(back))
         fallback_ok = np.zeros(len(back), dtype=bool)
@@ -449,6 +461,7 @@ class InteractivePlanner:
             pick = min(cand, key=lambda i: (risk[i], firsts[i] != proposal, -prog[i], i))
             fallback = "risk"
         else:
+            clearance = outlook.clearance().min(axis=1)
             pick = max(
                 range(len(self.sequences)),
                 key=lambda i: (
@@ -522,13 +535,62 @@ class InteractivePlanner:
             out[i] = est
         return out
 
-    def _first_hit(self, gaps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _first_hit(self, gaps: np.ndarray) -> np.ndarray:
         """Gaps ``(C, W, N, S)`` [m] (``S`` = T steps, or T x frames samples) -> the first
-        colliding step ``(C, W, N)`` (T: none) and the clearance ``(C, W)`` [m]."""
+        colliding step ``(C, W, N)`` (T: none)."""
         hit = gaps < self.config.margin
         per = gaps.shape[-1] // self.steps
-        first = np.where(hit.any(axis=-1), hit.argmax(axis=-1) // per, self.steps)
-        return first, gaps.min(axis=(2, 3))
+        return np.where(hit.any(axis=-1), hit.argmax(axis=-1) // per, self.steps)
+
+    def _sv_gaps(self, ego: tuple, svs: tuple) -> np.ndarray:
+        """Gaps ``(C, W, N, S)`` [m] between the ego and every SV at every sample (every
+        frame with ``frame_check``). ``ego``: positions now ``(C, 2)``, at the steps
+        ``(C, T, 2)``, headings now ``(C,)`` and at the steps ``(C, T)``; ``svs``: the same
+        with ``(C, W, N)`` in front."""
+        e_xy, e_h = self._frames(*ego)
+        f_xy, f_h = self._frames(*svs)
+        d = f_xy - e_xy[:, None, None]
+        return rect_gap(d, e_h[:, None, None], f_h, LENGTH, WIDTH, LENGTH, WIDTH)
+
+    def _sv_hits(self, ego: tuple, svs: tuple) -> np.ndarray:
+        """:meth:`_first_hit` of :meth:`_sv_gaps`, computed only at the steps where the
+        two can meet: the rectangles' gap is below ``margin`` only with centres closer
+        than ``reach`` (the separating axis bound), and during a step the centres'
+        distance stays within the step's relative displacement of its value at the
+        step's end. The same result as the full test (tested), at a fraction of its
+        cost."""
+        m, t_n, f = self.config.margin, self.steps, self.frames
+        diag = float(np.hypot(LENGTH, WIDTH))
+        reach = float(np.hypot(m + (LENGTH + diag) / 2, m + (WIDTH + diag) / 2)) + 1e-6  # [m]
+        e0, e_x, eh0, e_hd = ego
+        s0, s_x, sh0, s_hd = svs
+        d = s_x - e_x[:, None, None]  # (C, W, N, T, 2)
+        d_prev = np.concatenate([(s0 - e0[:, None, None])[..., None, :], d[..., :-1, :]], -2)
+        near = np.hypot(d[..., 0], d[..., 1]) - np.hypot(*np.moveaxis(d - d_prev, -1, 0)) < reach
+        hit = np.full(d.shape[:3], t_n, dtype=np.int64)
+        if not near.any():
+            return hit
+        c, w, n, j = np.nonzero(near)
+        frac = np.arange(1, f + 1) / f  # (F,)
+        sampled = f == 1 or not self.config.frame_check  # the steps themselves
+
+        def frames(x0, x, h0, h, idx):
+            if sampled:
+                return x[(*idx, j)][:, None], h[(*idx, j)][:, None]
+            xp = np.where((j == 0)[:, None], x0[idx], x[(*idx, np.maximum(j - 1, 0))])
+            xn = x[(*idx, j)]
+            hp = np.where(j == 0, h0[idx], h[(*idx, np.maximum(j - 1, 0))])
+            dh = (h[(*idx, j)] - hp + np.pi) % (2 * np.pi) - np.pi
+            return xp[:, None] + frac[:, None] * (xn - xp)[:, None], hp[:, None] + frac * dh[
+                :, None
+            ]
+
+        fe, fhe = frames(e0, e_x, eh0, e_hd, (c,))
+        fs, fhs = frames(s0, s_x, sh0, s_hd, (c, w, n))
+        gaps = rect_gap(fs - fe, fhe, fhs, LENGTH, WIDTH, LENGTH, WIDTH)  # (K, F)
+        met = (gaps < m).any(axis=-1)
+        np.minimum.at(hit, (c[met], w[met], n[met]), j[met])
+        return hit
 
     def _checks(self) -> set[int] | None:
         """The rollout steps at which the right of way is checked, from the decision count

@@ -238,8 +238,5 @@ class RoadModel:
         s = np.asarray(s, dtype=np.float64)
         bid = np.broadcast_to(bid, np.broadcast_shapes(np.shape(bid), s.shape))
         s = np.broadcast_to(s, bid.shape)
-        st = starts[bid]  # (..., K)
-        seg = (s[..., None] >= st[..., 1:]).sum(axis=-1)
-        lane = np.take_along_axis(lanes[bid], seg[..., None], axis=-1)[..., 0]
-        start = np.take_along_axis(st, seg[..., None], axis=-1)[..., 0]
-        return lane, s - start, seg
+        seg = (s[..., None] >= starts[bid, 1:]).sum(axis=-1)
+        return lanes[bid, seg], s - starts[bid, seg], seg

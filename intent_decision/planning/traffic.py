@@ -216,22 +216,26 @@ class ReactiveTraffic:
         ego_xy0 = ego.xy[:, 0] - ego.speed[:, 0, None] * self.dt * np.stack(
             [np.cos(ego.heading[:, 0]), np.sin(ego.heading[:, 0])], axis=-1
         )
+        # the ego at the start of each step, and its lane-local coordinates on every lane
+        e_xys = np.concatenate([ego_xy0[:, None], ego.xy[:, :-1]], axis=1)  # (C, T, 2)
+        e_hs = np.concatenate([ego.heading[:, :1], ego.heading[:, :-1]], axis=1)
+        e_vs = np.concatenate([ego.speed[:, :1], ego.speed[:, :-1]], axis=1)
+        e_local = road.local(np.arange(road.length.size), e_xys[:, :, None, :])  # (C, T, L)
+        xy, hd = road.positions(bid, s)
+        xy = xy + self._offset(world.lat0, hd)
+        rows = np.arange(c_n)[:, None, None]
         for j in range(t_n):
             lane, s_l, seg = road.lane_at(bid, s)  # (C, W, N)
-            xy, hd = road.positions(bid, s)
-            lat = world.lat0 * (decay[j - 1] if j else 1.0)
-            xy = xy + self._offset(lat, hd)
-            # the ego's position at the start of this step
-            e_xy = ego.xy[:, j - 1] if j else ego_xy0
-            e_h = ego.heading[:, j - 1] if j else ego.heading[:, 0]
-            e_v = ego.speed[:, j - 1] if j else ego.speed[:, 0]
+            # (xy, hd: where the SVs are at the start of this step)
+            e_xy, e_h, e_v = e_xys[:, j], e_hs[:, j], e_vs[:, j]
             if j in checks:
                 y_now = self._regulate(ego, j, xy, hd, s, v, bid, lane, e_xy, e_h, e_v)
                 released = yielding & ~y_now
                 target = np.where(released, limit, target)
                 yielding = y_now
                 ever |= y_now
-            gap, lead_v = self._leader(lane, s_l, seg, hd, v, bid, e_xy, e_h, e_v)
+            e_loc = (e_local[0][rows, j, lane], e_local[1][rows, j, lane])
+            gap, lead_v = self._leader(lane, s_l, seg, hd, v, bid, e_loc, e_h, e_v)
             acc = p.comfort_acc_max * (1.0 - (v / np.maximum(target, 1e-2)) ** p.delta)
             d_star = p.distance_wanted + v * p.time_wanted + v * (v - lead_v) / ab
             has = np.isfinite(gap)
@@ -270,18 +274,19 @@ class ReactiveTraffic:
         hd: np.ndarray,
         v: np.ndarray,
         bid: np.ndarray,
-        e_xy: np.ndarray,
+        e_local: tuple[np.ndarray, np.ndarray],
         e_h: np.ndarray,
         e_v: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Each SV's gap to its leader [m] (inf: none) and the leader's speed along its
         lane [m/s], ``(C, W, N)``: the nearest of the ego (on the SV's lane, ahead of it)
-        and the SVs on its lane or the first metres of the next one ahead of it."""
+        and the SVs on its lane or the first metres of the next one ahead of it.
+        ``e_local``: the ego's arc length along and offset from each SV's lane [m]."""
         p, road = self.params, self.road
         shape, n_n = lane.shape, lane.shape[-1]
         eye = np.eye(n_n, dtype=bool)
         # leaders: the ego on this SV's lane ahead of it ...
-        e_s, e_lat = road.local(lane, e_xy[:, None, None, :])
+        e_s, e_lat = e_local
         on = (
             (np.abs(e_lat) <= road.width[lane] / 2 + p.on_lane_margin)
             & (e_s >= -p.lane_extension)
@@ -293,11 +298,9 @@ class ReactiveTraffic:
         # ... or an SV on its lane (or the first metres of the next) ahead of it
         if n_n > 1 and p.sv_leaders:
             lanes_pad = road.tables()[6]
-            nxt = np.take_along_axis(
-                np.broadcast_to(lanes_pad[bid], (*shape, RoadModel.MAX_LANES)),
-                np.minimum(seg + 1, RoadModel.MAX_LANES - 1)[..., None],
-                -1,
-            )[..., 0]
+            nxt = lanes_pad[
+                np.broadcast_to(bid, shape), np.minimum(seg + 1, RoadModel.MAX_LANES - 1)
+            ]
             same = (lane[..., None, :] == lane[..., :, None]) & ~eye
             d_sv = np.where(same, s_l[..., None, :] - s_l[..., :, None], np.inf)
             d_sv = np.where(d_sv >= 0, d_sv, np.inf)
@@ -307,7 +310,7 @@ class ReactiveTraffic:
             d_nx = road.length[lane][..., :, None] - s_l[..., :, None] + s_l[..., None, :]
             d_sv = np.minimum(d_sv, np.where(follow & ~eye, d_nx, np.inf))
             k = d_sv.argmin(axis=-1)
-            g_sv = np.take_along_axis(d_sv, k[..., None], -1)[..., 0]
+            g_sv = d_sv.min(axis=-1)
             closer = g_sv < gap
             gap = np.where(closer, g_sv, gap)
             lead_v = np.where(closer, np.take_along_axis(v, k, -1), lead_v)
