@@ -4,7 +4,7 @@ wrong; the planner itself sees the table only).
 
 Usage::
 
-    python results/experiments/interactive_planner/diagnose.py --scenario intersection_v0 \\
+    python scripts/experiments/interactive_diagnose.py --scenario intersection_v0 \\
         --episodes 40 [--set key=value ...] --out diag.json
 
 Per collision: the SV hit, whether its true route matched the planner's most likely
