@@ -187,39 +187,53 @@ class InteractivePlanner:
             out += [(m, self.steps, IDLE) for m in (LANE_LEFT, LANE_RIGHT)]
         return list(dict.fromkeys(out))
 
+    def _speed_profiles(self, v: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every sequence's target speed index at each step, distance travelled [m] and
+        speed [m/s] at each step's end, ``(S, T)`` each, from speed ``v`` [m/s] and the
+        tracked target speed (MDPVehicle: FASTER / SLOWER step the target from the one
+        nearest the current speed; the speed follows with lag ``TAU_ACC`` per frame)."""
+        seqs = np.array(self.sequences)  # (S, 3): first, hold, second
+        ts = self.target_speeds
+        n, lo = ts.size, float(ts[0])
+        span = max(float(ts[-1]) - lo, 1e-9)
+        k_a = self.frame_dt / TAU_ACC
+        idx = np.full(len(seqs), int(self._actual))
+        vv = np.full(len(seqs), float(v))
+        d = np.zeros(len(seqs))
+        targets, dist, speed = (np.empty((len(seqs), self.steps)) for _ in range(3))
+        for j in range(self.steps):
+            m = np.where(j < seqs[:, 1], seqs[:, 0], seqs[:, 2])
+            near = np.clip(np.rint((vv - lo) / span * (n - 1)), 0, n - 1).astype(np.int64)
+            idx = np.where(m == FASTER, np.minimum(near + 1, n - 1), idx)
+            idx = np.where(m == SLOWER, np.maximum(near - 1, 0), idx)
+            targets[:, j] = idx
+            for _ in range(self.frames):
+                d = d + vv * self.frame_dt
+                vv = vv + k_a * (ts[idx] - vv)
+            dist[:, j], speed[:, j] = d, vv
+        return targets.astype(np.int64), dist, speed
+
     def _ego_plans(
         self, table: np.ndarray, lane: tuple, v: float
     ) -> tuple[EgoPlan, list[int], list[tuple], np.ndarray]:
         """The rollouts of every distinct sequence: the plan, each sequence's row in it,
         each row's target lane, and each row's number of target-speed changes."""
         pos = table[0, X : Y + 1]
-        ts = [float(x) for x in self.target_speeds]
-        k_a = self.frame_dt / TAU_ACC
+        seq_targets, seq_dist, seq_speed = self._speed_profiles(v)  # (S, T) each
         rows: dict[tuple, int] = {}
         back, lanes, dist, speed, changes = [], [], [], [], []
-        for first, hold, second in self.sequences:
+        for i, (first, _, _) in enumerate(self.sequences):
             target_lane = lane
             if first in (LANE_LEFT, LANE_RIGHT):
                 other = self.route.neighbour(lane, -1 if first == LANE_LEFT else 1)
                 target_lane = other if other is not None else lane
-            idx, vv, d = int(self._actual), float(v), 0.0
-            targets, d_row, v_row = [], [], []
-            for j in range(self.steps):
-                m = first if j < hold else second
-                if m in (FASTER, SLOWER):
-                    idx = self._apply_speed(idx, m, vv)
-                targets.append(idx)
-                for _ in range(self.frames):
-                    d += vv * self.frame_dt
-                    vv += k_a * (ts[idx] - vv)
-                d_row.append(d)
-                v_row.append(vv)
+            targets = [int(x) for x in seq_targets[i]]
             key = (target_lane, tuple(targets))
             if key not in rows:
                 rows[key] = len(lanes)
                 lanes.append(target_lane)
-                dist.append(d_row)
-                speed.append(v_row)
+                dist.append(seq_dist[i])
+                speed.append(seq_speed[i])
                 changes.append(int(np.count_nonzero(np.diff([self._actual, *targets]))))
             back.append(rows[key])
         keys = sorted(rows, key=rows.get)
