@@ -105,14 +105,14 @@ class InteractiveConfig:
             raise ValueError(f"holds must be >= 1 decisions, got {self.holds}")
 
 
-CONFIG_BY_SCENARIO: dict[str, dict] = {
-    "intersection_v0": {"hypotheses": True, "contingent": False, "risk_budget": 0.4},
-}
+CONFIG_BY_SCENARIO: dict[str, dict] = {}
 """Where a scenario's best configuration differs from :class:`InteractiveConfig`'s
-defaults, chosen on validation episodes (seeds 900050..900099; see
-``results/experiments/interactive_planner/README.md``): on intersection_v0 route
-hypotheses with a risk budget of 0.4 (88 % success against 80 % on the most likely route
-alone), elsewhere the most likely route (intersection_v1: 88 % against 84 %). Used by
+defaults, chosen on validation episodes (see
+``results/experiments/interactive_planner/README.md``). Empty: the defaults (each SV on
+its most likely route) are the best on every scenario measured. On 200 validation
+episodes (seeds 900200..900399) route hypotheses with a risk budget of 0.4 gave 76.0 %
+success and 82.0 % safety on intersection_v0 against 79.5 / 88.5 % with the most likely
+route, and on intersection_v1 no budget beat the most likely route's 82.5 %. Used by
 :meth:`InteractiveConfig.for_scenario`, ``InteractivePlanner(scenario)``, ``interactive:``
 policy specs and the nodes' ``interactive`` parameter."""
 
