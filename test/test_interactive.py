@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from intent_decision.planning import traffic
+from intent_decision.planning.collisions import CollisionTest
 from intent_decision.planning.interactive import InteractiveConfig, InteractivePlanner
 from intent_decision.planning.road_model import LENGTH, WIDTH, RoadModel
 from intent_decision.planning.route_belief import RouteBelief, SVHypotheses
@@ -233,35 +234,35 @@ def test_collisions_are_tested_at_every_frame() -> None:
     h_e, h_s = np.zeros((1, 2)), np.full((1, 2), np.pi / 2)
     step_gap = rect_gap(s_xy - e_xy, h_e, h_s, LENGTH, WIDTH, LENGTH, WIDTH)
     assert step_gap.min() > planner.config.margin  # missed at the steps
-    fe, fhe = planner._frames(e0, e_xy, np.zeros(1), h_e)
-    fs, fhs = planner._frames(s0, s_xy, np.full(1, np.pi / 2), h_s)
+    fe, fhe = planner.collide.frames_at(e0, e_xy, np.zeros(1), h_e)
+    fs, fhs = planner.collide.frames_at(s0, s_xy, np.full(1, np.pi / 2), h_s)
     assert fe.shape == (1, 2 * planner.frames, 2)
     gaps = rect_gap(fs - fe, fhe, fhs, LENGTH, WIDTH, LENGTH, WIDTH)
-    hit = planner._first_hit(gaps[:, None, None])
+    hit = planner.collide.first_hit(gaps[:, None, None])
     assert hit[0, 0] < planner.steps  # caught between them
 
 
 @pytest.mark.parametrize("frame_check", [True, False])
 def test_collision_test_at_the_near_steps_only_equals_the_full_test(frame_check: bool) -> None:
     """The planner tests the ego against an SV only at the steps where their centres can
-    come close enough (``_sv_hits``); on every rollout of a real episode (route
+    come close enough (``CollisionTest.hits``); on every rollout of a real episode (route
     hypotheses, several worlds) the first colliding step equals the full test's at
     every sample, and some pairs do collide."""
     config = InteractiveConfig(
         hypotheses=True, contingent=False, risk_budget=0.4, frame_check=frame_check
     )
     planner = InteractivePlanner("intersection_v0", config)
-    fast = planner._sv_hits
     compared = []
 
-    def both(ego, svs):
-        hit = fast(ego, svs)
-        full = planner._first_hit(planner._sv_gaps(ego, svs))
-        np.testing.assert_array_equal(hit, full)
-        compared.append(int((hit < planner.steps).sum()))
-        return hit
+    class Checked(CollisionTest):
+        def hits(self, ego, svs):
+            hit = super().hits(ego, svs)
+            np.testing.assert_array_equal(hit, self.first_hit(self.gaps(ego, svs)))
+            compared.append(int((hit < self.steps).sum()))
+            return hit
 
-    planner._sv_hits = both
+    test = planner.collide
+    planner.collide = Checked(test.margin, test.steps, test.frames)
     for t in idle_tables(900321, 40):
         planner.choose(t, FASTER)
     assert len(compared) >= 30 and sum(compared) > 0

@@ -47,6 +47,7 @@ import numpy as np
 
 from intent_decision.features.vehicle_table import COS, SIN, VX, VY, X, Y
 from intent_decision.maneuvers import FASTER, IDLE, MANEUVERS, SLOWER
+from intent_decision.planning.collisions import CollisionTest
 from intent_decision.planning.interactive_config import (
     CONFIG_BY_SCENARIO,
     InteractiveConfig,
@@ -128,6 +129,8 @@ class InteractivePlanner:
         )
         self.sequences = self._sequences()
         self.box = junction_box(self.road.network) if config.keep_clear else None  # [m]
+        frames = self.frames if config.frame_check else 1
+        self.collide = CollisionTest(config.margin, self.steps, frames)
         self.stats = PlannerStats()
         self.reset()
 
@@ -329,7 +332,7 @@ class InteractivePlanner:
         if cfg.hypotheses and cfg.prune_distance is not None:
             hyps = self._prune(hyps, plan)
         c_n = plan.xy.shape[0]
-        e_xy, e_h = self._frames(
+        e_xy, e_h = self.collide.frames_at(
             np.broadcast_to(pos, (c_n, 2)), plan.xy, np.full(c_n, psi0), plan.heading
         )
         hit = np.full((c_n, 1, 0), self.steps, dtype=np.int64)
@@ -348,11 +351,11 @@ class InteractivePlanner:
             x0 = np.broadcast_to(rows[:, X : Y + 1], (*sv_xy.shape[:3], 2))
             h0 = np.broadcast_to(np.arctan2(rows[:, SIN], rows[:, COS]), sv_xy.shape[:3])
             ego = (np.broadcast_to(pos, (c_n, 2)), plan.xy, np.full(c_n, psi0), plan.heading)
-            hit = self._sv_hits(ego, (x0, sv_xy, h0, sv_h))
-            parts.append(lambda: self._sv_gaps(ego, (x0, sv_xy, h0, sv_h)))
+            hit = self.collide.hits(ego, (x0, sv_xy, h0, sv_h))
+            parts.append(lambda: self.collide.gaps(ego, (x0, sv_xy, h0, sv_h)))
             weight = self._world_weights(world, hyps)
         if off_map:  # SVs on no lane: constant velocity, no reaction, in every world
-            e_xy, e_h = self._frames(
+            e_xy, e_h = self.collide.frames_at(
                 np.broadcast_to(pos, (c_n, 2)), plan.xy, np.full(c_n, psi0), plan.heading
             )
             rows = table[off_map]
@@ -363,7 +366,7 @@ class InteractivePlanner:
             gaps = rect_gap(
                 cv[None] - e_xy[:, None], e_h[:, None], h[None], LENGTH, WIDTH, LENGTH, WIDTH
             )
-            hit_o = self._first_hit(gaps[:, None])
+            hit_o = self.collide.first_hit(gaps[:, None])
             w_n = hit.shape[1]
             hit = np.concatenate([hit, np.broadcast_to(hit_o, (c_n, w_n, len(off_map)))], axis=2)
             parts.append(lambda: np.broadcast_to(gaps[:, None], (c_n, w_n, *gaps.shape[1:])))
@@ -499,26 +502,6 @@ class InteractivePlanner:
         inside = (np.abs(plan.xy) < self.box).all(axis=-1)
         return inside & (speed < STOPPED) & ~rising
 
-    def _frames(
-        self, x0: np.ndarray, x: np.ndarray, h0: np.ndarray, h: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Positions ``(..., T, 2)`` and headings ``(..., T)`` at the rollout's steps, from
-        ``x0`` ``(..., 2)`` / ``h0`` ``(...)`` now, interpolated at every simulation frame:
-        ``(..., frames T, 2)`` and ``(..., frames T)``. highway-env tests collisions at
-        every frame (15 Hz); at the 0.2 s steps alone two vehicles crossing at 8 m/s each
-        can overlap in between and be > 0.5 m apart at both samples."""
-        f = self.frames
-        if f == 1 or not self.config.frame_check:
-            return x, h
-        xp = np.concatenate([x0[..., None, :], x[..., :-1, :]], axis=-2)
-        hp = np.concatenate([h0[..., None], h[..., :-1]], axis=-1)
-        frac = np.arange(1, f + 1) / f  # (F,)
-        dx = x - xp
-        dh = (h - hp + np.pi) % (2 * np.pi) - np.pi
-        xs = xp[..., None, :] + frac[:, None] * dx[..., None, :]  # (..., T, F, 2)
-        hs = hp[..., None] + frac * dh[..., None]
-        return xs.reshape(*x.shape[:-2], -1, 2), hs.reshape(*h.shape[:-1], -1)
-
     def _yielding(self, hyps: list[SVHypotheses]) -> np.ndarray:
         """``(N,)``: SVs taken to be yielding now: standing (below ``STOPPED``) or braking
         harder than IDM's comfort since the last decision (highway-env's yielding SVs
@@ -548,63 +531,6 @@ class InteractivePlanner:
             self._sv_target[h.vid] = est
             out[i] = est
         return out
-
-    def _first_hit(self, gaps: np.ndarray) -> np.ndarray:
-        """Gaps ``(C, W, N, S)`` [m] (``S`` = T steps, or T x frames samples) -> the first
-        colliding step ``(C, W, N)`` (T: none)."""
-        hit = gaps < self.config.margin
-        per = gaps.shape[-1] // self.steps
-        return np.where(hit.any(axis=-1), hit.argmax(axis=-1) // per, self.steps)
-
-    def _sv_gaps(self, ego: tuple, svs: tuple) -> np.ndarray:
-        """Gaps ``(C, W, N, S)`` [m] between the ego and every SV at every sample (every
-        frame with ``frame_check``). ``ego``: positions now ``(C, 2)``, at the steps
-        ``(C, T, 2)``, headings now ``(C,)`` and at the steps ``(C, T)``; ``svs``: the same
-        with ``(C, W, N)`` in front."""
-        e_xy, e_h = self._frames(*ego)
-        f_xy, f_h = self._frames(*svs)
-        d = f_xy - e_xy[:, None, None]
-        return rect_gap(d, e_h[:, None, None], f_h, LENGTH, WIDTH, LENGTH, WIDTH)
-
-    def _sv_hits(self, ego: tuple, svs: tuple) -> np.ndarray:
-        """:meth:`_first_hit` of :meth:`_sv_gaps`, computed only at the steps where the
-        two can meet: the rectangles' gap is below ``margin`` only with centres closer
-        than ``reach`` (the separating axis bound), and during a step the centres'
-        distance stays within the step's relative displacement of its value at the
-        step's end. The same result as the full test (tested), at a fraction of its
-        cost."""
-        m, t_n, f = self.config.margin, self.steps, self.frames
-        diag = float(np.hypot(LENGTH, WIDTH))
-        reach = float(np.hypot(m + (LENGTH + diag) / 2, m + (WIDTH + diag) / 2)) + 1e-6  # [m]
-        e0, e_x, eh0, e_hd = ego
-        s0, s_x, sh0, s_hd = svs
-        d = s_x - e_x[:, None, None]  # (C, W, N, T, 2)
-        d_prev = np.concatenate([(s0 - e0[:, None, None])[..., None, :], d[..., :-1, :]], -2)
-        near = np.hypot(d[..., 0], d[..., 1]) - np.hypot(*np.moveaxis(d - d_prev, -1, 0)) < reach
-        hit = np.full(d.shape[:3], t_n, dtype=np.int64)
-        if not near.any():
-            return hit
-        c, w, n, j = np.nonzero(near)
-        frac = np.arange(1, f + 1) / f  # (F,)
-        sampled = f == 1 or not self.config.frame_check  # the steps themselves
-
-        def frames(x0, x, h0, h, idx):
-            if sampled:
-                return x[(*idx, j)][:, None], h[(*idx, j)][:, None]
-            xp = np.where((j == 0)[:, None], x0[idx], x[(*idx, np.maximum(j - 1, 0))])
-            xn = x[(*idx, j)]
-            hp = np.where(j == 0, h0[idx], h[(*idx, np.maximum(j - 1, 0))])
-            dh = (h[(*idx, j)] - hp + np.pi) % (2 * np.pi) - np.pi
-            return xp[:, None] + frac[:, None] * (xn - xp)[:, None], hp[:, None] + frac * dh[
-                :, None
-            ]
-
-        fe, fhe = frames(e0, e_x, eh0, e_hd, (c,))
-        fs, fhs = frames(s0, s_x, sh0, s_hd, (c, w, n))
-        gaps = rect_gap(fs - fe, fhe, fhs, LENGTH, WIDTH, LENGTH, WIDTH)  # (K, F)
-        met = (gaps < m).any(axis=-1)
-        np.minimum.at(hit, (c[met], w[met], n[met]), j[met])
-        return hit
 
     def _checks(self) -> set[int] | None:
         """The rollout steps at which the right of way is checked, from the decision count
