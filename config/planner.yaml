@@ -13,7 +13,7 @@ planner:
     intention_timeout_s: 1.0   # [s] wall time to wait for intentions before deciding without
     autostart: true   # configure + activate at start (false: bring-up by ros2 lifecycle set / a lifecycle manager)
     map: ""   # Lanelet2 map (.osm) to plan on ("" = the scenario's road, as evaluate; shipped: intent_decision/maps/data/<scenario>.osm; docs/maps.md)
-    interactive: false   # the interactive planner (maneuver sequences against SVs that react, over route hypotheses) instead of the shield
+    interactive: false   # the interactive planner (maneuver sequences against SVs that react, each on its most likely route) instead of the shield
     shield: false     # prediction shield (ours_shield): veto maneuvers whose rollout collides with the SVs' futures
     shield_horizon_s: 3.2     # [s] rollout length
     shield_margin_m: 0.5      # [m] clearance that still counts as a collision

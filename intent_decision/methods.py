@@ -136,7 +136,7 @@ REGISTRY: dict[str, Method] = {
             policy_prefix="interactive:",
             beyond_paper=True,
             summary="ours_plan proposing, the interactive planner deciding: maneuver "
-            "sequences against SVs that react, over their route hypotheses",
+            "sequences against SVs that react, each on its most likely route",
         ),
         Method(
             "ppo_ablation_plan",

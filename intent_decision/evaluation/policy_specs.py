@@ -12,7 +12,7 @@
   (:class:`~intent_decision.planning.pipeline.IntentAgentPolicy`, row ``ours_shield``);
 * ``interactive:CKPT[,hypotheses=false,...]``: the checkpoint's policy proposing, the
   interactive planner (:mod:`~intent_decision.planning.interactive`: maneuver sequences
-  against SVs that react, over their route hypotheses) deciding;
+  against SVs that react, each on its most likely route) deciding;
 * a path ending in ``.pt``: a checkpoint of our method (or its ablation), or in ``.npz``:
   its runtime weights (``intent-decision export CKPT --out W.npz``; the same decisions);
 * a path ending in ``.zip``: a Stable-Baselines3 baseline (DQN, A2C, PPO).

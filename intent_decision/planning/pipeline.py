@@ -64,7 +64,7 @@ class _Vetoes:
 
 class PlannerLayer:
     """The interactive planner (:class:`~.interactive.InteractivePlanner`: ego maneuver
-    sequences against SVs that react, over their route hypotheses) as the pipeline's
+    sequences against SVs that react, each on its most likely route) as the pipeline's
     safety layer: it reads the table (and the map), not the decoded futures; the policy's
     proposal breaks its ties. :attr:`stats` counts its overrides as ``vetoes``."""
 

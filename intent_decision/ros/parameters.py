@@ -231,7 +231,7 @@ def declare_shield(node) -> None:
         "interactive",
         False,
         "the interactive planner as the safety layer instead of the shield: maneuver "
-        "sequences against SVs that react, over their route hypotheses; the policy proposes",
+        "sequences against SVs that react, each on its most likely route; the policy proposes",
     )
     declare(
         node,
