@@ -220,7 +220,11 @@ class ReactiveTraffic:
         e_xys = np.concatenate([ego_xy0[:, None], ego.xy[:, :-1]], axis=1)  # (C, T, 2)
         e_hs = np.concatenate([ego.heading[:, :1], ego.heading[:, :-1]], axis=1)
         e_vs = np.concatenate([ego.speed[:, :1], ego.speed[:, :-1]], axis=1)
-        e_local = road.local(np.arange(road.length.size), e_xys[:, :, None, :])  # (C, T, L)
+        # (on the lanes of the SVs' branches only: column slot[lane] of e_local)
+        lanes = np.unique(road.tables()[6][bid])
+        slot = np.zeros(road.length.size, dtype=np.int64)
+        slot[lanes] = np.arange(lanes.size)
+        e_local = road.local(lanes, e_xys[:, :, None, :])  # (C, T, lanes)
         xy, hd = road.positions(bid, s)
         xy = xy + self._offset(world.lat0, hd)
         rows = np.arange(c_n)[:, None, None]
@@ -234,7 +238,7 @@ class ReactiveTraffic:
                 target = np.where(released, limit, target)
                 yielding = y_now
                 ever |= y_now
-            e_loc = (e_local[0][rows, j, lane], e_local[1][rows, j, lane])
+            e_loc = (e_local[0][rows, j, slot[lane]], e_local[1][rows, j, slot[lane]])
             gap, lead_v = self._leader(lane, s_l, seg, hd, v, bid, e_loc, e_h, e_v)
             acc = p.comfort_acc_max * (1.0 - (v / np.maximum(target, 1e-2)) ** p.delta)
             d_star = p.distance_wanted + v * p.time_wanted + v * (v - lead_v) / ab
