@@ -163,9 +163,10 @@ def test_replay_republish_keeps_relative_timing(ros_node, tmp_path):
     got = np.array([arrivals[i] - arrivals[0] for i in range(len(offsets_ms))]) * 1e3
     want = np.array(offsets_ms, dtype=float)
     assert np.all(np.diff(got) >= -1.0), got  # order kept
-    # each message within 30 ms of its recorded offset (loaded 2-core CI box), measured
-    # from the median lag, not the first message's (the first can wait for discovery)
-    lag = got - want
+    # each message after the first within 30 ms of its recorded offset (loaded 2-core CI
+    # box), measured from the median lag: the first can wait for discovery, so neither
+    # its arrival nor its lag is the reference
+    lag = (got - want)[1:]
     assert np.max(np.abs(lag - np.median(lag))) < 30.0, (got, want)
 
 
